@@ -1,0 +1,48 @@
+# MEMBOT: `make demo` installs (if needed) and runs the pipeline at small scale; `make test` runs the tests.
+SHELL := /bin/bash
+PYTHON312 ?= $(shell for p in $$HOME/.pyenv/versions/3.12*/bin/python3.12 /usr/local/bin/python3.12 /usr/bin/python3.12; do \
+                 [ -x "$$p" ] && echo "$$p" && break; done)
+VENV := .venv
+PY := $(VENV)/bin/python
+PIP := $(PY) -m pip
+STAMP := $(VENV)/.membot-installed
+DEMO_REPO := local/membot_demo
+
+.PHONY: install demo test test-slow lint bench bench-collect collect-metaworld clean
+
+install: $(STAMP)
+
+$(STAMP): pyproject.toml requirements/constraints.txt
+	@if [ -z "$(PYTHON312)" ]; then echo "python3.12 not found (pyenv: pyenv install 3.12); set PYTHON312=/path/to/python3.12"; exit 1; fi
+	@[ -x $(PY) ] || $(PYTHON312) -m venv $(VENV)
+	$(PIP) install --quiet --upgrade pip
+	$(PIP) install --quiet -c requirements/constraints.txt -e ".[dev]"
+	@# robosuite pins mink==0.0.5, which declares numpy<2 (lerobot needs numpy>=2): install both without deps.
+	$(PIP) install --quiet --no-deps robosuite==1.5.2 mink==0.0.5
+	@# robosuite's one-time macro setup (it warns on every import until this file exists)
+	@site=$$($(PY) -c "import importlib.util, pathlib; print(pathlib.Path(importlib.util.find_spec('robosuite').origin).parent)"); \
+	  [ -f "$$site/macros_private.py" ] || $(PY) "$$site/scripts/setup_macros.py"
+	@touch $@
+
+demo: install
+	$(VENV)/bin/membot collect metaworld --tasks='[reach-v3,push-v3]' --episodes=5 --repo_id=$(DEMO_REPO) --overwrite=true
+
+collect-metaworld: install
+	$(VENV)/bin/membot collect metaworld --protocol=$${PROTOCOL:-standard} $(ARGS)
+
+test: install
+	$(PY) -m pytest -q
+
+test-slow: install
+	$(PY) -m pytest -q -m slow
+
+lint: install
+	$(VENV)/bin/ruff check .
+
+bench: bench-collect
+
+bench-collect: install
+	$(PY) bench/bench_collect.py
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -1,0 +1,92 @@
+"""``membot <group> <source> [--key=value ...] [--config_path=FILE]``, LeRobot-style options.
+
+Examples::
+
+    membot collect metaworld --tasks='[reach-v3,push-v3]' --episodes=5 --overwrite=true
+    membot collect metaworld --config_path=datasets/metaworld_standard.yaml
+    membot info --repo_id=local/metaworld_standard
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import draccus
+import draccus.utils
+
+
+@dataclass
+class InfoConfig:
+    """``membot info``: summarize a local dataset."""
+
+    repo_id: str = "local/metaworld_standard"
+    root: str | None = None  # None = $HF_LEROBOT_HOME/<repo_id>
+
+
+def _collect_metaworld(args: list[str]) -> None:
+    from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld
+    from membot.data.summary import describe_dataset
+
+    cfg = _parse(CollectMetaWorldConfig, args)
+    root = collect_metaworld(cfg)
+    print(describe_dataset(cfg.repo_id, root))
+
+
+def _info(args: list[str]) -> None:
+    from membot.data.summary import describe_dataset
+    from membot.data.writing import default_root
+
+    cfg = _parse(InfoConfig, args)
+    print(describe_dataset(cfg.repo_id, cfg.root or default_root(cfg.repo_id)))
+
+
+COMMANDS: dict[tuple[str, ...], tuple[Callable[[list[str]], None], str]] = {
+    ("collect", "metaworld"): (_collect_metaworld, "scripted MetaWorld experts -> LeRobot dataset"),
+    ("info",): (_info, "summarize a local LeRobot dataset"),
+}
+
+
+def _parse(cls, args: list[str]):
+    config_path = None
+    rest = []
+    for arg in args:
+        if arg.startswith("--config_path="):
+            config_path = arg.split("=", 1)[1]
+        else:
+            rest.append(arg)
+    try:
+        return draccus.parse(cls, config_path=config_path, args=rest)
+    except draccus.utils.ParsingError as e:
+        # draccus hides the config's own message (bad task name, p outside [0, 1], ...) behind its cause
+        cause = e.__cause__
+        while isinstance(cause, draccus.utils.ParsingError | draccus.utils.DecodingError) and cause.__cause__:
+            cause = cause.__cause__
+        raise ValueError(str(cause) if cause else str(e)) from e
+
+
+def _usage() -> str:
+    rows = "\n".join(f"  membot {' '.join(k):<20} {doc}" for k, (_, doc) in COMMANDS.items())
+    return f"usage: membot <command> [--key=value ...] [--config_path=FILE]\n\ncommands:\n{rows}\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    for n in (2, 1):
+        key = tuple(argv[:n])
+        if key in COMMANDS:
+            try:
+                COMMANDS[key][0](argv[n:])
+            except (ValueError, FileExistsError, FileNotFoundError) as e:
+                sys.stderr.write(f"membot {' '.join(key)}: error: {e}\n")
+                return 2
+            return 0
+    sys.stderr.write(_usage())
+    return 0 if argv[:1] in (["-h"], ["--help"]) else 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""Datasets: scripted experts and converted demonstrations written as LeRobot v3.0 datasets."""

@@ -1,0 +1,251 @@
+"""Scripted MetaWorld experts -> one multi-task LeRobot v3.0 dataset.
+
+Expert episodes are simulated in worker processes while the main process writes the previous ones,
+so on two cores writing overlaps simulation. ``imap`` keeps episode order fixed, so the same config
+gives byte-identical arrays whatever the worker count.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import signal
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from lerobot.datasets import LeRobotDataset
+from tqdm.auto import tqdm
+
+from membot import __version__
+from membot.data.writing import MEMBOT_META, default_root, fast_state_writes, staged_root, write_json_atomic
+from membot.envs.metaworld import (
+    ACTION_DIM,
+    OBS_DIM,
+    MetaWorldEnvConfig,
+    control_fps,
+    make_metaworld_env,
+    validate_task,
+)
+from membot.experts.metaworld import MetaWorldExpert
+from membot.protocols import METAWORLD_TASKS, Protocol, get_protocol
+
+log = logging.getLogger(__name__)
+
+FEATURES: dict[str, dict] = {
+    "observation.state": {"dtype": "float32", "shape": (OBS_DIM,), "names": None},
+    "action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": None},
+    "next.reward": {"dtype": "float32", "shape": (1,), "names": None},
+    "next.success": {"dtype": "bool", "shape": (1,), "names": None},
+    "next.done": {"dtype": "bool", "shape": (1,), "names": None},
+}
+
+
+@dataclass
+class CollectMetaWorldConfig:
+    """``membot collect metaworld``: scripted-expert demos of MT1 tasks into one LeRobot dataset."""
+
+    tasks: list[str] = field(default_factory=lambda: list(METAWORLD_TASKS))
+    protocol: str = "standard"  # standard | paper (shared/protocol.md)
+    episodes: int | None = None  # per task; None = the protocol's (60)
+    repo_id: str | None = None  # None = local/metaworld_<protocol>
+    root: str | None = None  # None = $HF_LEROBOT_HOME/<repo_id>
+    overwrite: bool = False
+    workers: int = 1  # expert processes beside the writer; 0 simulates in the writing process
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        if not self.tasks:
+            raise ValueError("tasks is empty: name at least one MetaWorld MT1 task")
+        for task in self.tasks:
+            validate_task(task)
+        if len(set(self.tasks)) != len(self.tasks):
+            raise ValueError(f"tasks lists a task twice: {self.tasks}")
+        get_protocol(self.protocol)
+        if self.episodes is not None and self.episodes < 1:
+            raise ValueError(f"episodes={self.episodes} must be >= 1")
+        if self.workers < 0:
+            raise ValueError(f"workers={self.workers} must be >= 0")
+        if self.repo_id is None:
+            self.repo_id = f"local/metaworld_{self.protocol}"
+
+    @property
+    def episodes_per_task(self) -> int:
+        return self.episodes if self.episodes is not None else get_protocol(self.protocol).demo_episodes
+
+    @property
+    def resolved_root(self) -> Path:
+        return Path(self.root).expanduser() if self.root else default_root(self.repo_id)
+
+
+@dataclass
+class ExpertEpisode:
+    task: str
+    episode_index: int  # within its task
+    position_index: int  # which MT1 position set it ran on
+    observations: np.ndarray  # (T, 39) float32: what the expert saw before acting
+    actions: np.ndarray  # (T, 4) float32
+    rewards: np.ndarray  # (T,) float32: reward after each action
+    successes: np.ndarray  # (T,) bool: info['success'] after each action
+    fps: int  # the env's control rate, 1 / (timestep * frame_skip)
+
+    @property
+    def success(self) -> bool:
+        return bool(self.successes.any())
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+
+def demo_env_config(task: str, protocol: Protocol) -> MetaWorldEnvConfig:
+    return MetaWorldEnvConfig(
+        task=task,
+        position_seed=protocol.demo_position_seed,
+        max_steps=protocol.demo_max_steps,
+        terminate_on_success=protocol.demo_stop_on_success,
+    )
+
+
+_WORKER_CACHE: dict[tuple[str, str], tuple] = {}
+
+
+def run_expert_episode(task: str, protocol_name: str, episode_index: int) -> ExpertEpisode:
+    """Roll out the scripted expert for one demo episode; envs are cached per process."""
+    key = (task, protocol_name)
+    if key not in _WORKER_CACHE:
+        protocol = get_protocol(protocol_name)
+        _WORKER_CACHE[key] = (make_metaworld_env(demo_env_config(task, protocol)), MetaWorldExpert(task))
+    env, expert = _WORKER_CACHE[key]
+    obs, info = env.reset(options={"episode_index": episode_index})
+    position_index = info["position_index"]
+    observations, actions, rewards, successes = [], [], [], []
+    done = False
+    while not done:
+        action = expert.act(obs)
+        observations.append(obs)
+        actions.append(action)
+        obs, reward, terminated, truncated, info = env.step(action)
+        rewards.append(reward)
+        successes.append(info["success"] == 1.0)
+        done = terminated or truncated
+    return ExpertEpisode(
+        task=task,
+        episode_index=episode_index,
+        position_index=position_index,
+        observations=np.asarray(observations, dtype=np.float32),
+        actions=np.asarray(actions, dtype=np.float32),
+        rewards=np.asarray(rewards, dtype=np.float32),
+        successes=np.asarray(successes, dtype=bool),
+        fps=control_fps(env.unwrapped),
+    )
+
+
+def _job(args: tuple[str, str, int]) -> ExpertEpisode:
+    return run_expert_episode(*args)
+
+
+def _ignore_sigint() -> None:
+    # Ctrl-C is handled once, in the writer, which tears the pool down and removes the staging root.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def add_episode(dataset: LeRobotDataset, ep: ExpertEpisode) -> None:
+    last = len(ep) - 1
+    for t in range(len(ep)):
+        dataset.add_frame(
+            {
+                "observation.state": ep.observations[t],
+                "action": ep.actions[t],
+                "next.reward": ep.rewards[t : t + 1],
+                "next.success": ep.successes[t : t + 1],
+                "next.done": np.array([t == last]),
+                "task": ep.task,
+            }
+        )
+    dataset.save_episode()
+
+
+def collect_metaworld(cfg: CollectMetaWorldConfig) -> Path:
+    """Collect the demos of every task into ``cfg.resolved_root``; returns the root."""
+    protocol = get_protocol(cfg.protocol)
+    jobs = [(task, protocol.name, e) for task in cfg.tasks for e in range(cfg.episodes_per_task)]
+    root = cfg.resolved_root
+
+    per_task: dict[str, dict[str, list]] = {t: {"success": [], "length": []} for t in cfg.tasks}
+    with staged_root(root, overwrite=cfg.overwrite) as build_root, fast_state_writes(FEATURES):
+        dataset = None  # created on the first episode, whose env tells the control rate
+        pool = mp.get_context("fork").Pool(cfg.workers, initializer=_ignore_sigint) if cfg.workers else None
+        try:
+            episodes = pool.imap(_job, jobs, chunksize=1) if pool else map(_job, jobs)
+            bar = tqdm(episodes, total=len(jobs), desc="collect metaworld", unit="ep", disable=not cfg.progress)
+            for ep in bar:
+                if dataset is None:
+                    dataset = LeRobotDataset.create(
+                        repo_id=cfg.repo_id, root=build_root, fps=ep.fps, features=FEATURES,
+                        robot_type="sawyer", use_videos=False, video_backend="pyav",
+                    )
+                elif ep.fps != dataset.fps:
+                    raise ValueError(f"{ep.task} runs at {ep.fps} fps but the dataset at {dataset.fps}: "
+                                     "tasks with different control rates cannot share a dataset")
+                add_episode(dataset, ep)
+                per_task[ep.task]["success"].append(ep.success)
+                per_task[ep.task]["length"].append(len(ep))
+                bar.set_postfix(task=ep.task, success=f"{np.mean(per_task[ep.task]['success']):.2f}")
+        finally:
+            if pool:
+                pool.terminate()
+                pool.join()
+            # close the writer now, even on failure: left to __del__, it would write parquet footers into
+            # the staging root after staged_root has removed it
+            if dataset is not None:
+                dataset.finalize()
+        meta = {
+            "generator": "membot collect metaworld",
+            "membot_version": __version__,
+            "protocol": asdict(protocol),
+            "tasks": list(cfg.tasks),
+            "episodes_per_task": cfg.episodes_per_task,
+            "position_seed": protocol.demo_position_seed,
+            "fps": dataset.fps,
+            "total_episodes": len(jobs),
+            "total_frames": int(sum(sum(v["length"]) for v in per_task.values())),
+            "expert_success_rate": {t: float(np.mean(v["success"])) for t, v in per_task.items()},
+            "mean_episode_length": {t: float(np.mean(v["length"])) for t, v in per_task.items()},
+        }
+        write_json_atomic(build_root / MEMBOT_META, meta)
+        (build_root / "README.md").write_text(dataset_card(cfg.repo_id, meta))
+    return root.resolve()
+
+
+def dataset_card(repo_id: str, meta: dict) -> str:
+    """A Hub-style dataset card: what was collected, how, and how well the expert did."""
+    rows = "\n".join(
+        f"| {t} | {meta['episodes_per_task']} | {meta['mean_episode_length'][t]:.1f} | "
+        f"{meta['expert_success_rate'][t]:.2f} |"
+        for t in meta["tasks"]
+    )
+    p = meta["protocol"]
+    return f"""---
+license: mit
+task_categories: [robotics]
+tags: [LeRobot, metaworld, membot, observation-dropout]
+configs:
+- config_name: default
+  data_files: data/*/*.parquet
+---
+
+# {repo_id}
+
+Scripted-expert demonstrations of MetaWorld v3 MT1 tasks, written by `membot collect metaworld`
+(membot {meta['membot_version']}) in LeRobot dataset format v3.0.
+
+- Protocol: `{p['name']}`: {meta['episodes_per_task']} episodes per task, at most {p['demo_max_steps']} steps,
+  {'ending at the first success' if p['demo_stop_on_success'] else 'fixed length, no success filter'}.
+- Positions: the 50 position sets of `metaworld.MT1(task, seed={meta['position_seed']})`, episode k on set k mod 50.
+- Control rate: {meta['fps']} fps. Observation: `observation.state` (39,) float32; action (4,) float32 in [-1, 1].
+- Frames: {meta['total_frames']} in {meta['total_episodes']} episodes.
+
+| task | episodes | mean length | expert success |
+|---|---|---|---|
+{rows}
+"""

@@ -1,0 +1,90 @@
+"""Writing LeRobot datasets safely: staged roots that appear only when complete, and a fast path."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import lerobot.datasets.dataset_writer as _lerobot_writer
+from lerobot.utils.constants import HF_LEROBOT_HOME
+
+MEMBOT_META = "meta/membot.json"
+
+
+def default_root(repo_id: str) -> Path:
+    """Where a dataset lives when no ``--root`` is given: LeRobot's own cache, ``$HF_LEROBOT_HOME/<repo_id>``.
+
+    ``LeRobotDataset(repo_id)`` looks there first, so a dataset collected without ``--root`` loads by
+    repo id alone, with no Hub involved.
+    """
+    return Path(HF_LEROBOT_HOME) / repo_id
+
+
+@contextlib.contextmanager
+def staged_root(root: Path, overwrite: bool = False) -> Iterator[Path]:
+    """Yield a fresh path beside ``root`` to build a dataset in; move it to ``root`` only on success.
+
+    An exception or Ctrl-C inside the block deletes the staging folder, so ``root`` never holds a
+    half-written dataset. With ``overwrite`` an existing ``root`` is replaced only once the new one is
+    complete.
+    """
+    root = Path(root).expanduser().resolve()
+    if root.exists() and not overwrite:
+        raise FileExistsError(f"dataset root {root} already exists; pass --overwrite=true to replace it")
+    root.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{root.name}.tmp-", dir=root.parent))
+    try:
+        built = staging / root.name
+        yield built
+        if not built.is_dir():
+            raise RuntimeError(f"nothing was written to the staging root {built}")
+        if root.exists():
+            old = staging / f"{root.name}.old"
+            os.replace(root, old)
+        os.replace(built, root)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def _has_image_features(features: dict[str, dict]) -> bool:
+    return any(ft["dtype"] in ("image", "video") for ft in features.values())
+
+
+@contextlib.contextmanager
+def fast_state_writes(features: dict[str, dict]) -> Iterator[None]:
+    """Skip LeRobot's per-row image-embedding pass while writing a dataset that has no image features.
+
+    lerobot 0.6.1 runs ``embed_images`` (a row-by-row ``datasets.map``) on every saved episode; with no
+    images it changes nothing but costs about 1 ms per frame, more than the simulator itself
+    (``make bench-collect`` measures it). Only the name inside LeRobot's writer module is swapped, only for
+    the duration of the block, and only when no image or video feature exists.
+    """
+    if _has_image_features(features):
+        yield
+        return
+    original = _lerobot_writer.embed_images
+    _lerobot_writer.embed_images = lambda dataset: dataset
+    try:
+        yield
+    finally:
+        _lerobot_writer.embed_images = original
+
+
+def write_json_atomic(path: Path, payload: Any) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".partial")
+    tmp.write_text(json.dumps(payload, indent=2, sort_keys=False) + "\n")
+    os.replace(tmp, path)
+
+
+def read_membot_meta(root: Path) -> dict:
+    path = Path(root) / MEMBOT_META
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} not found: {root} was not written by a membot command")
+    return json.loads(path.read_text())

@@ -1,0 +1,1 @@
+"""Simulator environments: MetaWorld MT1 state envs (robosuite envs arrive with the robomimic work)."""

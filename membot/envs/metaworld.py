@@ -1,0 +1,130 @@
+"""MetaWorld v3 MT1 state environments (39-dim float32 observations), single and vectorized.
+
+Why not ``gymnasium.make('Meta-World/MT1')``: it draws a random position set at every reset, so which
+goal an episode gets depends on reset order. Here episode k of an env is pinned to position set
+``tasks[(offset + k * stride) % 50]`` of ``metaworld.MT1(task, seed=position_seed)``; a vector env of N
+sub-envs gives sub-env i the offset i and stride N, so N envs together run episodes 0, 1, 2, ... exactly
+once each, whatever order they finish in. The same episode index seeds the dropout mask.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import gymnasium as gym
+import metaworld
+import numpy as np
+from metaworld.env_dict import ALL_V3_ENVIRONMENTS
+from metaworld.wrappers import AutoTerminateOnSuccessWrapper
+
+from membot.dropout import DropoutConfig, ObservationDropout
+
+TASK_NAMES: tuple[str, ...] = tuple(sorted(ALL_V3_ENVIRONMENTS))
+OBS_DIM = 39
+ACTION_DIM = 4
+
+
+def validate_task(name: str) -> str:
+    if name not in ALL_V3_ENVIRONMENTS:
+        raise ValueError(
+            f"unknown MetaWorld task {name!r}. Valid MT1 task names ({len(TASK_NAMES)}): {', '.join(TASK_NAMES)}"
+        )
+    return name
+
+
+@functools.lru_cache(maxsize=64)
+def mt1_position_sets(task: str, position_seed: int) -> tuple:
+    """The 50 pre-sampled object/goal position sets of ``metaworld.MT1(task, seed=position_seed)``."""
+    return tuple(metaworld.MT1(validate_task(task), seed=position_seed).train_tasks)
+
+
+def control_fps(env: gym.Env | str) -> int:
+    """Control frequency from the simulator's control period (timestep * frame_skip), not a guess."""
+    if isinstance(env, str):
+        env = ALL_V3_ENVIRONMENTS[validate_task(env)]()
+    fps = 1.0 / env.unwrapped.dt
+    if abs(fps - round(fps)) > 1e-6:
+        raise ValueError(f"control period {env.unwrapped.dt}s is not a whole number of frames per second")
+    return int(round(fps))
+
+
+@dataclass
+class MetaWorldEnvConfig:
+    task: str = "reach-v3"
+    position_seed: int = 0
+    max_steps: int = 150
+    terminate_on_success: bool = True
+    dropout: DropoutConfig = field(default_factory=DropoutConfig)
+    mask_seed: int = 0
+    expose_mask: bool = False
+
+    def __post_init__(self) -> None:
+        validate_task(self.task)
+        if self.max_steps < 1:
+            raise ValueError(f"max_steps={self.max_steps} must be >= 1")
+
+
+class PositionSchedule(gym.Wrapper):
+    """Pins episode k to a fixed MT1 position set and reports ``episode_index`` / ``position_index``."""
+
+    def __init__(self, env: gym.Env, positions: tuple, offset: int = 0, stride: int = 1):
+        super().__init__(env)
+        self.positions = positions
+        self.offset = offset
+        self.stride = stride
+        self.episodes_started = 0
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        episode = self.offset + self.episodes_started * self.stride
+        if options and "episode_index" in options:
+            episode = int(options["episode_index"])
+        self.episodes_started += 1
+        position = episode % len(self.positions)
+        self.env.unwrapped.set_task(self.positions[position])
+        obs, info = self.env.reset(seed=seed, options=options)
+        return obs, {**info, "episode_index": episode, "position_index": position}
+
+
+class Float32Observation(gym.ObservationWrapper):
+    """LeRobot stores float32; MetaWorld emits float64."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        space = env.observation_space
+        self.observation_space = gym.spaces.Box(
+            space.low.astype(np.float32), space.high.astype(np.float32), space.shape, np.float32
+        )
+
+    def observation(self, observation: np.ndarray) -> np.ndarray:
+        return observation.astype(np.float32)
+
+
+def make_metaworld_env(cfg: MetaWorldEnvConfig, offset: int = 0, stride: int = 1) -> gym.Env:
+    """One MT1 state env: time limit, optional termination at success, float32 obs, dropout outermost."""
+    env = ALL_V3_ENVIRONMENTS[cfg.task]()
+    env.seed(cfg.position_seed)
+    env.max_path_length = max(env.max_path_length, cfg.max_steps)
+    env = gym.wrappers.TimeLimit(env, cfg.max_steps)
+    env = AutoTerminateOnSuccessWrapper(env)
+    env.toggle_terminate_on_success(cfg.terminate_on_success)
+    env = PositionSchedule(env, mt1_position_sets(cfg.task, cfg.position_seed), offset, stride)
+    env = Float32Observation(env)
+    return ObservationDropout(env, cfg.dropout, seed=cfg.mask_seed, expose_mask=cfg.expose_mask)
+
+
+def make_metaworld_vec_env(
+    cfg: MetaWorldEnvConfig,
+    num_envs: int,
+    asynchronous: bool = False,
+    autoreset_mode: gym.vector.AutoresetMode = gym.vector.AutoresetMode.NEXT_STEP,
+) -> gym.vector.VectorEnv:
+    """N envs that together run episodes 0, 1, 2, ... (sub-env i runs i, i + N, ...)."""
+    if num_envs < 1:
+        raise ValueError(f"num_envs={num_envs} must be >= 1")
+    fns: list[Callable[[], gym.Env]] = [
+        functools.partial(make_metaworld_env, cfg, i, num_envs) for i in range(num_envs)
+    ]
+    vec_cls = gym.vector.AsyncVectorEnv if asynchronous else gym.vector.SyncVectorEnv
+    return vec_cls(fns, autoreset_mode=autoreset_mode)

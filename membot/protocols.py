@@ -1,0 +1,43 @@
+"""The two measurement protocols of ``shared/protocol.md``, as data.
+
+Collection, evaluation and finetuning read their horizons and seeds from here, so a number labelled
+``standard`` or ``paper`` always means the same setting.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+METAWORLD_TASKS = ("drawer-close-v3", "handle-press-v3", "plate-slide-v3", "push-v3", "reach-v3")
+PAPER_TASKS = ("drawer-close-v3", "handle-press-v3", "plate-slide-v3")
+OBS_PROB_GRID = tuple(round(0.5 + 0.05 * i, 2) for i in range(11))
+
+
+@dataclass(frozen=True)
+class Protocol:
+    name: str
+    demo_episodes: int  # per task
+    demo_max_steps: int
+    demo_stop_on_success: bool  # end a demo at first success
+    eval_max_steps: int
+    demo_position_seed: int = 0  # metaworld.MT1(task, seed=...) for demos
+    eval_position_seed_base: int = 1000  # evaluation seed s uses MT1(task, seed=1000 + s)
+    eval_episodes: int = 100  # per evaluation seed
+    eval_seeds: tuple[int, ...] = (0, 1, 2)
+
+    def eval_position_seed(self, eval_seed: int) -> int:
+        return self.eval_position_seed_base + eval_seed
+
+
+PROTOCOLS: dict[str, Protocol] = {
+    "standard": Protocol("standard", demo_episodes=60, demo_max_steps=150, demo_stop_on_success=True,
+                         eval_max_steps=150),
+    "paper": Protocol("paper", demo_episodes=60, demo_max_steps=40, demo_stop_on_success=False,
+                      eval_max_steps=50),
+}
+
+
+def get_protocol(name: str) -> Protocol:
+    if name not in PROTOCOLS:
+        raise ValueError(f"unknown protocol {name!r}; choose one of {sorted(PROTOCOLS)}")
+    return PROTOCOLS[name]

@@ -1,0 +1,24 @@
+"""Test setup: no Hub, and a private LeRobot home so tests never touch the user's cache."""
+
+import os
+import tempfile
+
+# Before anything imports lerobot or huggingface_hub: both read these at import time.
+os.environ["HF_HUB_OFFLINE"] = "1"
+os.environ.setdefault("HF_LEROBOT_HOME", tempfile.mkdtemp(prefix="membot-test-lerobot-home-"))
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import pytest  # noqa: E402
+
+from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def small_dataset(tmp_path_factory):
+    """2 tasks x 3 standard-protocol episodes, collected once per session with one worker process."""
+    root = tmp_path_factory.mktemp("ds") / "mw_small"
+    cfg = CollectMetaWorldConfig(
+        tasks=["reach-v3", "drawer-close-v3"], episodes=3, repo_id="local/mw_small", root=str(root),
+        progress=False,
+    )
+    return cfg, collect_metaworld(cfg)
