@@ -12,11 +12,11 @@ DEMO_REPO := local/membot_demo
 
 install: $(STAMP)
 
-$(STAMP): pyproject.toml requirements/constraints.txt
+$(STAMP): pyproject.toml policies/pyproject.toml requirements/constraints.txt
 	@if [ -z "$(PYTHON312)" ]; then echo "python3.12 not found (pyenv: pyenv install 3.12); set PYTHON312=/path/to/python3.12"; exit 1; fi
 	@[ -x $(PY) ] || $(PYTHON312) -m venv $(VENV)
 	$(PIP) install --quiet --upgrade pip
-	$(PIP) install --quiet -c requirements/constraints.txt -e ".[dev]"
+	$(PIP) install --quiet -c requirements/constraints.txt -e ".[dev]" -e policies/
 	@# robosuite pins mink==0.0.5, which declares numpy<2 (lerobot needs numpy>=2): install both without deps.
 	$(PIP) install --quiet --no-deps robosuite==1.5.2 mink==0.0.5
 	@# robosuite's one-time macro setup (it warns on every import until this file exists)

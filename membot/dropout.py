@@ -100,10 +100,10 @@ def sample_mask_torch(
     p: float | torch.Tensor,
     shape: tuple[int, int],
     generator: torch.Generator | None = None,
-    mean_outage: float = 5.0,
+    mean_outage: float | torch.Tensor = 5.0,
     device: torch.device | str | None = None,
 ) -> torch.Tensor:
-    """A (B, T) bool mask for training batches; ``p`` may be a scalar or a per-row (B,) tensor."""
+    """A (B, T) bool mask for training batches; ``p`` and ``mean_outage`` may be scalars or per-row (B,)."""
     if mode not in MASK_MODES:
         raise ValueError(f"dropout mode {mode!r} is not one of {MASK_MODES}")
     batch, length = shape
@@ -113,11 +113,12 @@ def sample_mask_torch(
     u = torch.rand((batch, length), generator=generator, device=device)
     if mode == "iid":
         return u < p_row
-    if mean_outage < 1.0:
+    length_row = torch.as_tensor(mean_outage, dtype=torch.float32, device=device).expand(batch).reshape(batch, 1)
+    if bool((length_row < 1.0).any()):
         raise ValueError(f"burst mean_outage={mean_outage} must be >= 1 frame")
     never = p_row == 0  # p = 0: the chain starts in outage and never recovers
-    recover = torch.where(never, torch.zeros_like(p_row), torch.full_like(p_row, 1.0 / mean_outage))
-    drop = (1.0 - p_row) / (p_row.clamp_min(1e-12) * mean_outage)
+    recover = torch.where(never, torch.zeros_like(p_row), 1.0 / length_row)
+    drop = (1.0 - p_row) / (p_row.clamp_min(1e-12) * length_row)
     if bool((drop[~never] > 1.0).any()):
         raise ValueError(f"burst dropout needs mean_outage >= (1 - p) / p for every p, got L={mean_outage}")
     drop = drop.clamp(max=1.0)

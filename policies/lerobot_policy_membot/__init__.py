@@ -1,0 +1,14 @@
+"""LeRobot plugin for the ``membot`` policy type.
+
+lerobot-train / lerobot-eval import every installed distribution named ``lerobot_policy_*``; importing this
+package registers ``MembotConfig`` under ``--policy.type=membot``. The factory then finds
+``modeling_membot.MembotPolicy`` and ``processor_membot.make_membot_pre_post_processors`` by naming convention.
+"""
+
+from .configuration_membot import MembotConfig
+from .modeling_membot import MembotPolicy
+from .observers import OBSERVERS, Observer, register_observer
+from .processor_membot import make_membot_pre_post_processors
+
+__all__ = ["MembotConfig", "MembotPolicy", "OBSERVERS", "Observer", "register_observer",
+           "make_membot_pre_post_processors"]

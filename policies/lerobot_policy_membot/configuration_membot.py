@@ -1,0 +1,127 @@
+"""MembotConfig: ``--policy.type=membot``. Defaults follow the paper (Method, Implementation Details)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lerobot.configs import NormalizationMode, PreTrainedConfig
+from lerobot.optim import AdamConfig
+from lerobot.utils.constants import ACTION, OBS_STATE
+
+from .observers import OBSERVERS
+
+HISTORY_MODES = ("full", "partial")
+MASK_MODES = ("iid", "burst", "mixed")
+
+
+@PreTrainedConfig.register_subclass("membot")
+@dataclass
+class MembotConfig(PreTrainedConfig):
+    """Belief encoder (MLP encoder + memory observer), per-task tanh-Gaussian heads, observation decoder."""
+
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            "STATE": NormalizationMode.MEAN_STD,
+            # actions already live in the env's [-1, 1] box, the range of the tanh head
+            "ACTION": NormalizationMode.IDENTITY,
+        }
+    )
+
+    # --- architecture ---
+    observer: str = "lstm"  # lstm | gru | ssm | diag_ssm | none (see observers.OBSERVERS)
+    use_encoder: bool = True  # False with observer=none: the paper's plain "Memoryless Policy" (MLP on o_t)
+    encoder_dims: list[int] = field(default_factory=lambda: [256, 256, 128])  # 3 layers, ReLU + LayerNorm
+    observer_dim: int = 128  # LSTM/GRU hidden size, SSM state size
+    belief_dim: int = 128  # projected belief size (ssm, diag_ssm)
+    head_dims: list[int] = field(default_factory=lambda: [256, 256])  # + output layer = 3 layers
+    decoder_dims: list[int] = field(default_factory=lambda: [256, 256])
+    observer_input_mask: bool = True  # feed the availability bit m_t to the observer
+    observer_input_prev_action: bool = True  # feed a_{t-1} to the observer
+    log_std_min: float = -5.0
+    log_std_max: float = 2.0
+
+    # --- history ---
+    history: str = "full"  # full: whole episode | partial: the latest history_steps steps
+    history_steps: int = 10  # K for partial history (paper: 10)
+    full_history_steps: int = 150  # training window for full history: the longest episode (standard: 150)
+
+    # --- pretraining loss ---
+    recon_weight: float = 1.0  # lambda
+    p_mask_min: float = 0.0  # fraction of frames masked per sequence ~ U[p_mask_min, p_mask_max]
+    p_mask_max: float = 0.5
+    mask_mode: str = "mixed"  # iid | burst | mixed (half the sequences each)
+    mask_mean_outage: float = 5.0  # burst L, frames
+    p_mask_curriculum_steps: int = 0  # > 0: p_mask_max ramps up linearly from p_mask_min over these steps
+    action_clip_eps: float = 1e-3  # BC targets clipped to +-(1 - eps) before atanh
+
+    # --- tasks (filled from the dataset at first construction, then saved with the checkpoint) ---
+    task_names: list[str] = field(default_factory=list)
+
+    # --- optimizer (paper: Adam, lr 1e-4) ---
+    optimizer_lr: float = 1e-4
+    optimizer_grad_clip_norm: float = 10.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.observer not in OBSERVERS:
+            raise ValueError(f"policy.observer={self.observer!r} is unknown; choose one of {sorted(OBSERVERS)}")
+        if not self.use_encoder and self.observer != "none":
+            raise ValueError("policy.use_encoder=false (raw-observation policy) needs policy.observer=none")
+        if self.history not in HISTORY_MODES:
+            raise ValueError(f"policy.history={self.history!r} must be one of {HISTORY_MODES}")
+        if self.history_steps < 1:
+            raise ValueError(f"policy.history_steps={self.history_steps} (K) must be >= 1")
+        if self.full_history_steps < 1:
+            raise ValueError(f"policy.full_history_steps={self.full_history_steps} must be >= 1")
+        if self.recon_weight < 0:
+            raise ValueError(f"policy.recon_weight={self.recon_weight} (lambda) must be >= 0")
+        for name in ("p_mask_min", "p_mask_max"):
+            value = getattr(self, name)
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f"policy.{name}={value} is outside [0, 1]")
+        if self.p_mask_min > self.p_mask_max:
+            raise ValueError(f"policy.p_mask_min={self.p_mask_min} > policy.p_mask_max={self.p_mask_max}")
+        if self.mask_mode not in MASK_MODES:
+            raise ValueError(f"policy.mask_mode={self.mask_mode!r} must be one of {MASK_MODES}")
+        if self.mask_mean_outage < 1:
+            raise ValueError(f"policy.mask_mean_outage={self.mask_mean_outage} must be >= 1 frame")
+        if not self.encoder_dims or not self.head_dims:
+            raise ValueError("policy.encoder_dims and policy.head_dims need at least one layer each")
+
+    @property
+    def window(self) -> int:
+        return self.history_steps if self.history == "partial" else self.full_history_steps
+
+    @property
+    def observation_delta_indices(self) -> list[int]:
+        return list(range(1 - self.window, 1))
+
+    @property
+    def action_delta_indices(self) -> list[int]:
+        # one extra step back: a_{t-1} of the window's first step, an observer input
+        return list(range(-self.window, 1))
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None
+
+    def get_optimizer_preset(self) -> AdamConfig:
+        return AdamConfig(lr=self.optimizer_lr, grad_clip_norm=self.optimizer_grad_clip_norm)
+
+    def get_scheduler_preset(self) -> None:
+        return None
+
+    def validate_features(self) -> None:
+        if OBS_STATE not in self.input_features:
+            raise ValueError(
+                f"membot needs a '{OBS_STATE}' input feature; the dataset provides {sorted(self.input_features)}"
+            )
+        if ACTION not in self.output_features:
+            raise ValueError(
+                f"membot needs an '{ACTION}' output feature; the dataset provides {sorted(self.output_features)}"
+            )
+        if len(self.input_features[OBS_STATE].shape) != 1 or len(self.output_features[ACTION].shape) != 1:
+            raise ValueError(
+                f"membot takes flat vectors: '{OBS_STATE}' {self.input_features[OBS_STATE].shape}, "
+                f"'{ACTION}' {self.output_features[ACTION].shape}"
+            )

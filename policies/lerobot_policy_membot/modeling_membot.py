@@ -1,0 +1,295 @@
+"""MembotPolicy: o~_t -> f_phi (MLP encoder) -> g_psi (memory observer) -> b_t -> pi_theta (per-task head).
+
+Pretraining loss (``forward``): L = L_BC + lambda * L_recon over every valid step of a LeRobot window.
+Frames are masked on the fly (iid / burst masks from ``membot.dropout``), masked frames are zeroed
+before the encoder, and the decoder reconstructs the true observation at every step, masked ones included.
+
+Window layout: LeRobot windows end at frame t and are padded (``*_is_pad``) before the episode start.
+Each sequence is shifted so its valid steps come first; the observer then runs from the zero state over
+exactly the valid steps (packed sequences for LSTM/GRU) -- the same computation ``select_action``
+performs step by step from ``reset()``.
+"""
+
+from __future__ import annotations
+
+import collections
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.utils.constants import ACTION, OBS_STATE
+from torch import Tensor, nn
+
+from membot.dropout import sample_mask_torch
+
+from .configuration_membot import MembotConfig
+from .observers import make_observer
+from .processor_membot import OBS_AVAILABLE
+
+LOG_2PI = 1.8378770664093453
+
+
+def mlp(in_dim: int, dims: list[int], out_dim: int | None = None) -> nn.Sequential:
+    """Linear -> LayerNorm -> ReLU per hidden layer, then an optional plain output layer."""
+    layers: list[nn.Module] = []
+    for d in dims:
+        layers += [nn.Linear(in_dim, d), nn.LayerNorm(d), nn.ReLU()]
+        in_dim = d
+    if out_dim is not None:
+        layers.append(nn.Linear(in_dim, out_dim))
+    return nn.Sequential(*layers)
+
+
+class TaskHeads(nn.Module):
+    """One tanh-Gaussian head per task on the shared belief; returns (mean, log_std) before the tanh."""
+
+    def __init__(self, num_tasks: int, in_dim: int, dims: list[int], action_dim: int, log_std_range: tuple):
+        super().__init__()
+        self.heads = nn.ModuleList(mlp(in_dim, dims, 2 * action_dim) for _ in range(num_tasks))
+        self.action_dim = action_dim
+        self.log_std_min, self.log_std_max = log_std_range
+
+    def forward(self, belief: Tensor, task: Tensor) -> tuple[Tensor, Tensor]:
+        if len(self.heads) == 1:
+            out = self.heads[0](belief)
+        else:
+            out = belief.new_empty(belief.shape[0], 2 * self.action_dim)
+            for k in torch.unique(task).tolist():
+                rows = task == k
+                out[rows] = self.heads[k](belief[rows])
+        mean, raw_log_std = out.chunk(2, dim=-1)
+        # squash log_std smoothly into [min, max] (as in SAC implementations), keeping gradients alive
+        log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (torch.tanh(raw_log_std) + 1)
+        return mean, log_std
+
+
+def tanh_gaussian_log_prob(mean: Tensor, log_std: Tensor, action: Tensor, eps: float) -> Tensor:
+    """log pi(a) of a = tanh(u), u ~ N(mean, std), summed over action dims; a clipped to +-(1 - eps)."""
+    a = action.clamp(-1 + eps, 1 - eps)
+    u = torch.atanh(a)
+    gauss = -0.5 * (((u - mean) / log_std.exp()) ** 2 + 2 * log_std + LOG_2PI)
+    return (gauss - torch.log1p(-a.pow(2))).sum(-1)
+
+
+def sample_tanh_gaussian(mean: Tensor, log_std: Tensor) -> tuple[Tensor, Tensor]:
+    """Reparameterized a = tanh(u) and its log-probability (used by online SAC)."""
+    u = mean + log_std.exp() * torch.randn_like(mean)
+    a = torch.tanh(u)
+    gauss = -0.5 * (((u - mean) / log_std.exp()) ** 2 + 2 * log_std + LOG_2PI)
+    # log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)), stable for large |u|
+    log_det = 2 * (0.6931471805599453 - u - F.softplus(-2 * u))
+    return a, (gauss - log_det).sum(-1)
+
+
+def right_align(valid: Tensor) -> tuple[Tensor, Tensor]:
+    """Gather indices that move each row's contiguous valid block to the front, and its lengths."""
+    steps = torch.arange(valid.shape[1], device=valid.device)
+    lengths = valid.sum(1)
+    first = torch.where(valid, steps, valid.shape[1]).min(1).values.clamp(max=valid.shape[1] - 1)
+    index = (first[:, None] + steps[None]).clamp(max=valid.shape[1] - 1)
+    return index, lengths
+
+
+def take(x: Tensor, index: Tensor) -> Tensor:
+    """x (B, T, ...) gathered along T by index (B, T)."""
+    shape = index.shape + (1,) * (x.dim() - 2)
+    return torch.gather(x, 1, index.reshape(shape).expand(*index.shape, *x.shape[2:]))
+
+
+class MembotPolicy(PreTrainedPolicy):
+    config_class = MembotConfig
+    name = "membot"
+
+    def __init__(self, config: MembotConfig, dataset_meta: Any = None, **kwargs: Any):
+        if not isinstance(config, MembotConfig):
+            raise ValueError(
+                f"MembotPolicy needs a MembotConfig (policy type 'membot'), got {type(config).__name__}: "
+                "this checkpoint belongs to another policy type"
+            )
+        super().__init__(config)
+        config.validate_features()
+        if not config.task_names:
+            tasks = getattr(dataset_meta, "tasks", None)
+            config.task_names = list(tasks.index) if tasks is not None and len(tasks) else ["default"]
+        self.config = config
+        self.obs_dim = config.input_features[OBS_STATE].shape[0]
+        self.action_dim = config.output_features[ACTION].shape[0]
+
+        if config.use_encoder:
+            self.encoder = mlp(self.obs_dim, config.encoder_dims)
+            enc_dim = config.encoder_dims[-1]
+        else:
+            self.encoder, enc_dim = nn.Identity(), self.obs_dim
+        obs_in = enc_dim + int(config.observer_input_mask) + self.action_dim * int(config.observer_input_prev_action)
+        self.observer = make_observer(config.observer, obs_in, config.observer_dim, config.belief_dim)
+        belief_dim = self.observer.belief_dim
+        self.heads = TaskHeads(len(config.task_names), belief_dim, config.head_dims, self.action_dim,
+                               (config.log_std_min, config.log_std_max))
+        self.decoder = mlp(belief_dim, config.decoder_dims, self.obs_dim)
+        self.register_buffer("train_steps", torch.zeros((), dtype=torch.long))
+        self.reset()
+
+    # ---------------------------------------------------------------- shared pieces
+    def observer_input(self, obs: Tensor, available: Tensor, prev_action: Tensor) -> Tensor:
+        """Zero the missing frames (normalized space), encode, append m_t and a_{t-1} as configured."""
+        x = torch.where(available.unsqueeze(-1) > 0.5, obs, torch.zeros_like(obs))
+        parts = [self.encoder(x)]
+        if self.config.observer_input_mask:
+            parts.append(available.unsqueeze(-1).to(obs.dtype))
+        if self.config.observer_input_prev_action:
+            parts.append(prev_action)
+        return torch.cat(parts, dim=-1)
+
+    def _task_index(self, batch: dict[str, Any], batch_size: int, device: torch.device) -> Tensor:
+        if "task_index" in batch:
+            return torch.as_tensor(batch["task_index"], device=device).reshape(-1).long().expand(batch_size)
+        if len(self.config.task_names) == 1:
+            return torch.zeros(batch_size, dtype=torch.long, device=device)
+        if "task" in batch:
+            tasks = [batch["task"]] * batch_size if isinstance(batch["task"], str) else list(batch["task"])
+            unknown = sorted(set(tasks) - set(self.config.task_names))
+            if unknown:
+                raise ValueError(f"tasks {unknown} have no head; this policy knows {self.config.task_names}")
+            return torch.tensor([self.config.task_names.index(t) for t in tasks], device=device)
+        raise ValueError(f"multi-task policy ({self.config.task_names}) needs 'task_index' or 'task' in the batch")
+
+    def _sequence_beliefs(self, inputs: Tensor, lengths: Tensor) -> Tensor:
+        """Beliefs for right-padded sequences: the whole history, or each step's latest K steps."""
+        if self.config.history == "full" or not self.observer.stateful:
+            return self.observer.forward_sequence(inputs, lengths)
+        k = self.config.history_steps
+        batch, steps = inputs.shape[:2]
+        if steps <= k:
+            return self.observer.forward_sequence(inputs, lengths)
+        # partial history longer than K (evaluation over an episode): window [t-K+1, t] for each t
+        t = torch.arange(steps, device=inputs.device)
+        start = (t - k + 1).clamp(min=0)
+        index = (start[:, None] + torch.arange(k, device=inputs.device)[None]).clamp(max=steps - 1)  # (T, K)
+        win_len = (t + 1).clamp(max=k)
+        windows = inputs[:, index].reshape(batch * steps, k, -1)
+        out = self.observer.forward_sequence(windows, win_len.repeat(batch))
+        last = (win_len - 1).repeat(batch)
+        return out[torch.arange(batch * steps, device=inputs.device), last].reshape(batch, steps, -1)
+
+    @torch.no_grad()
+    def predict_sequence(self, obs: Tensor, available: Tensor, prev_actions: Tensor, task: Tensor) -> Tensor:
+        """Deterministic actions for whole episodes (B, T) from their start, teacher-forcing a_{t-1}."""
+        inputs = self.observer_input(obs, available, prev_actions)
+        lengths = torch.full((obs.shape[0],), obs.shape[1], device=obs.device)
+        beliefs = self._sequence_beliefs(inputs, lengths)
+        mean, _ = self.heads(beliefs.flatten(0, 1), task.repeat_interleave(obs.shape[1]))
+        return torch.tanh(mean).reshape(obs.shape[0], obs.shape[1], -1)
+
+    # ---------------------------------------------------------------- training
+    def _mask_probability_max(self) -> float:
+        cfg = self.config
+        if cfg.p_mask_curriculum_steps <= 0:
+            return cfg.p_mask_max
+        frac = min(1.0, float(self.train_steps) / cfg.p_mask_curriculum_steps)
+        return cfg.p_mask_min + frac * (cfg.p_mask_max - cfg.p_mask_min)
+
+    def sample_availability(self, batch_size: int, steps: int, device: torch.device) -> Tensor:
+        cfg = self.config
+        spread = self._mask_probability_max() - cfg.p_mask_min
+        p_mask = cfg.p_mask_min + torch.rand(batch_size, device=device) * spread
+        p_obs = 1.0 - p_mask
+        masks = []
+        if cfg.mask_mode in ("iid", "mixed"):
+            masks.append(sample_mask_torch("iid", p_obs, (batch_size, steps), device=device))
+        if cfg.mask_mode in ("burst", "mixed"):
+            # outages must be at least (1 - p) / p long for the chain to reach availability p
+            length = torch.maximum(torch.full_like(p_obs, cfg.mask_mean_outage), (1 - p_obs) / p_obs.clamp_min(1e-6))
+            masks.append(sample_mask_torch("burst", p_obs, (batch_size, steps), mean_outage=length, device=device))
+        if len(masks) == 1:
+            return masks[0]
+        use_burst = torch.rand(batch_size, 1, device=device) < 0.5
+        return torch.where(use_burst, masks[1], masks[0])
+
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
+        cfg = self.config
+        obs = batch[OBS_STATE]
+        actions = batch[ACTION]
+        if obs.dim() == 2:  # no window configured: treat each frame as a one-step sequence
+            obs, actions = obs.unsqueeze(1), actions.unsqueeze(1)
+        batch_size, steps = obs.shape[:2]
+        device = obs.device
+        obs_pad = batch.get(f"{OBS_STATE}_is_pad", torch.zeros(batch_size, steps, dtype=torch.bool, device=device))
+        if actions.shape[1] == steps + 1:
+            act_pad = batch.get(f"{ACTION}_is_pad", torch.zeros(batch_size, steps + 1, dtype=torch.bool, device=device))
+            prev = actions[:, :-1] * (~act_pad[:, :-1]).unsqueeze(-1)
+            target, target_pad = actions[:, 1:], act_pad[:, 1:]
+        else:
+            target, target_pad = actions, batch.get(f"{ACTION}_is_pad", torch.zeros_like(obs_pad))
+            prev = torch.cat([torch.zeros_like(target[:, :1]), target[:, :-1]], dim=1)
+        valid = ~obs_pad & ~target_pad
+        available = batch.get(OBS_AVAILABLE, torch.ones(batch_size, steps, device=device)).reshape(batch_size, steps)
+
+        index, lengths = right_align(valid)
+        obs, target, prev, available = (take(x, index) for x in (obs, target, prev, available))
+        valid = torch.arange(steps, device=device)[None] < lengths[:, None]
+
+        if self.training:
+            sampled = self.sample_availability(batch_size, steps, device)
+            available = available * sampled.to(available.dtype)
+            self.train_steps += 1
+        inputs = self.observer_input(obs, available, prev)
+        beliefs = self._sequence_beliefs(inputs, lengths)
+
+        task = self._task_index(batch, batch_size, device)[:, None].expand(batch_size, steps)
+        b, a_true, o_true, m = beliefs[valid], target[valid], obs[valid], available[valid]
+        mean, log_std = self.heads(b, task[valid])
+        bc_nll = -tanh_gaussian_log_prob(mean, log_std, a_true, cfg.action_clip_eps).mean()
+        recon_err = (self.decoder(b) - o_true).pow(2).mean(-1)
+        recon = recon_err.mean()
+        loss = bc_nll + cfg.recon_weight * recon
+        missing = m < 0.5
+        with torch.no_grad():
+            info = {
+                "bc_nll": bc_nll.item(),
+                "recon_mse": recon.item(),
+                "recon_mse_masked": recon_err[missing].mean().item() if missing.any() else float("nan"),
+                "action_mse": (torch.tanh(mean) - a_true).pow(2).mean().item(),
+                "masked_fraction": missing.float().mean().item(),
+                "valid_steps": int(valid.sum()),
+            }
+        return loss, info
+
+    # ---------------------------------------------------------------- inference
+    def reset(self) -> None:
+        """Forget the belief of every env in the batch (call at episode start)."""
+        self._state: Any = None
+        self._prev_action: Tensor | None = None
+        self._window: collections.deque[Tensor] = collections.deque(maxlen=self.config.history_steps)
+        self._batch_size: int | None = None
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
+        obs = batch[OBS_STATE]
+        if obs.dim() == 3:  # a window was given: act on its last frame
+            obs = obs[:, -1]
+        batch_size, device = obs.shape[0], obs.device
+        if self._batch_size != batch_size:
+            self.reset()
+            self._batch_size = batch_size
+            self._state = self.observer.initial_state(batch_size, device)
+            self._prev_action = torch.zeros(batch_size, self.action_dim, device=device)
+        available = batch.get(OBS_AVAILABLE, torch.ones(batch_size, device=device))
+        available = available.reshape(batch_size, -1)[:, -1]
+        inputs = self.observer_input(obs, available, self._prev_action)
+        if self.config.history == "partial" and self.observer.stateful:
+            self._window.append(inputs)
+            belief = self.observer.forward_sequence(torch.stack(list(self._window), dim=1))[:, -1]
+        else:
+            belief, self._state = self.observer.step(inputs, self._state)
+        mean, _ = self.heads(belief, self._task_index(batch, batch_size, device))
+        action = torch.tanh(mean)
+        self._prev_action = action
+        return action
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
+        return self.select_action(batch).unsqueeze(1)
+
+    def get_optim_params(self) -> dict:
+        return self.parameters()

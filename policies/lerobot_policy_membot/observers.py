@@ -1,0 +1,194 @@
+"""Memory observers g_psi: b_t, h_t = g(x_t, h_{t-1}), behind one small interface.
+
+A config string picks one (``MembotConfig.observer``); adding a variant is one class with
+``@register_observer("name")``. Every observer offers two ways to run:
+
+* ``forward_sequence(x, lengths)`` -- a whole right-padded batch from the zero state (training);
+* ``step(x, state)`` -- one step at a time (inference), which must agree with the sequence pass.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+from torch.nn.utils.rnn import pack_padded_sequence, pad_packed_sequence
+
+OBSERVERS: dict[str, type[Observer]] = {}
+
+
+def register_observer(name: str):
+    def deco(cls: type[Observer]) -> type[Observer]:
+        OBSERVERS[name] = cls
+        cls.name = name
+        return cls
+
+    return deco
+
+
+def make_observer(name: str, input_dim: int, hidden_dim: int, belief_dim: int) -> Observer:
+    if name not in OBSERVERS:
+        raise ValueError(f"unknown observer {name!r}; registered observers: {sorted(OBSERVERS)}")
+    return OBSERVERS[name](input_dim, hidden_dim, belief_dim)
+
+
+class Observer(nn.Module, ABC):
+    name: str = ""
+    stateful: bool = True  # False: the belief depends on the current input only
+
+    def __init__(self, input_dim: int, hidden_dim: int, belief_dim: int):
+        super().__init__()
+        self.input_dim, self.hidden_dim, self.belief_dim = input_dim, hidden_dim, belief_dim
+
+    @abstractmethod
+    def initial_state(self, batch_size: int, device: torch.device) -> Any: ...
+
+    @abstractmethod
+    def step(self, x: Tensor, state: Any) -> tuple[Tensor, Any]:
+        """x (B, D) -> belief (B, belief_dim), next state."""
+
+    @abstractmethod
+    def forward_sequence(self, x: Tensor, lengths: Tensor | None = None) -> Tensor:
+        """x (B, T, D), right-padded to ``lengths`` -> beliefs (B, T, belief_dim); padded steps are junk."""
+
+
+@register_observer("none")
+class NoMemory(Observer):
+    """Memoryless: the belief is the current input (the paper's "Memoryless Policy + MLP Encoder")."""
+
+    stateful = False
+
+    def __init__(self, input_dim: int, hidden_dim: int, belief_dim: int):
+        super().__init__(input_dim, hidden_dim, input_dim)
+
+    def initial_state(self, batch_size: int, device: torch.device) -> None:
+        return None
+
+    def step(self, x: Tensor, state: None) -> tuple[Tensor, None]:
+        return x, None
+
+    def forward_sequence(self, x: Tensor, lengths: Tensor | None = None) -> Tensor:
+        return x
+
+
+class _TorchRNN(Observer):
+    """LSTM / GRU from torch.nn; padded steps are skipped with packed sequences."""
+
+    rnn_cls: type[nn.RNNBase]
+
+    def __init__(self, input_dim: int, hidden_dim: int, belief_dim: int):
+        super().__init__(input_dim, hidden_dim, hidden_dim)
+        self.rnn = self.rnn_cls(input_dim, hidden_dim, num_layers=1, batch_first=True)
+
+    def initial_state(self, batch_size: int, device: torch.device) -> Any:
+        return None  # torch.nn RNNs start from zeros
+
+    def step(self, x: Tensor, state: Any) -> tuple[Tensor, Any]:
+        out, state = self.rnn(x.unsqueeze(1), state)
+        return out[:, 0], state
+
+    def forward_sequence(self, x: Tensor, lengths: Tensor | None = None) -> Tensor:
+        if lengths is None or bool((lengths == x.shape[1]).all()):
+            return self.rnn(x)[0]
+        packed = pack_padded_sequence(x, lengths.cpu(), batch_first=True, enforce_sorted=False)
+        out, _ = self.rnn(packed)
+        return pad_packed_sequence(out, batch_first=True, total_length=x.shape[1])[0]
+
+
+@register_observer("lstm")
+class LSTMObserver(_TorchRNN):
+    rnn_cls = nn.LSTM
+
+
+@register_observer("gru")
+class GRUObserver(_TorchRNN):
+    rnn_cls = nn.GRU
+
+
+@register_observer("ssm")
+class TanhSSMObserver(Observer):
+    """The paper's state-space observer: h_t = tanh(W_h h_{t-1} + W_o x_t + b), projected to the belief."""
+
+    def __init__(self, input_dim: int, hidden_dim: int, belief_dim: int):
+        super().__init__(input_dim, hidden_dim, belief_dim)
+        self.w_o = nn.Linear(input_dim, hidden_dim)
+        self.w_h = nn.Linear(hidden_dim, hidden_dim, bias=False)
+        self.proj = nn.Linear(hidden_dim, belief_dim)
+
+    def initial_state(self, batch_size: int, device: torch.device) -> Tensor:
+        return torch.zeros(batch_size, self.hidden_dim, device=device)
+
+    def step(self, x: Tensor, state: Tensor) -> tuple[Tensor, Tensor]:
+        h = torch.tanh(self.w_h(state) + self.w_o(x))
+        return self.proj(h), h
+
+    def forward_sequence(self, x: Tensor, lengths: Tensor | None = None) -> Tensor:
+        drive = self.w_o(x)  # all input projections in one matmul; only W_h h stays in the loop
+        h = x.new_zeros(x.shape[0], self.hidden_dim)
+        states = []
+        for t in range(x.shape[1]):
+            h = torch.tanh(self.w_h(h) + drive[:, t])
+            states.append(h)
+        return self.proj(torch.stack(states, dim=1))
+
+
+def linear_scan(decay: Tensor, drive: Tensor) -> Tensor:
+    """All h_t of h_t = decay_t * h_{t-1} + drive_t (h_{-1} = 0) along dim 1, in log2(T) parallel steps.
+
+    Hillis-Steele scan with the associative operator (a1, b1) . (a2, b2) = (a1 a2, a2 b1 + b2).
+    """
+    a, b = decay, drive
+    shift = 1
+    while shift < b.shape[1]:
+        b = b + a * F.pad(b[:, :-shift], (0, 0, shift, 0))
+        a = a * F.pad(a[:, :-shift], (0, 0, shift, 0), value=1.0)
+        shift *= 2
+    return b
+
+
+@register_observer("diag_ssm")
+class DiagonalSSMObserver(Observer):
+    """A selective diagonal linear recurrence (in the family of LRU / S5 / Mamba / minGRU).
+
+    h_t = a_t * h_{t-1} + (1 - a_t) * v_t with a_t = sigmoid(W_a x_t + c) in (0, 1) per channel and
+    v_t = W_v x_t. The input-dependent decay lets the observer hold its state through an outage (a_t -> 1
+    when the availability bit says the frame is missing). Linear in h, so training runs as a parallel scan.
+    """
+
+    parallel: bool = True  # False: the step-by-step loop (for checks and the scan benchmark)
+
+    def __init__(self, input_dim: int, hidden_dim: int, belief_dim: int):
+        super().__init__(input_dim, hidden_dim, belief_dim)
+        self.gate = nn.Linear(input_dim, hidden_dim)
+        self.value = nn.Linear(input_dim, hidden_dim)
+        self.norm = nn.LayerNorm(hidden_dim)
+        self.proj = nn.Linear(hidden_dim, belief_dim)
+        nn.init.constant_(self.gate.bias, 2.0)  # start with slow decay (a ~ 0.88): long memory
+
+    def initial_state(self, batch_size: int, device: torch.device) -> Tensor:
+        return torch.zeros(batch_size, self.hidden_dim, device=device)
+
+    def _read(self, h: Tensor) -> Tensor:
+        return self.proj(F.gelu(self.norm(h)))
+
+    def step(self, x: Tensor, state: Tensor) -> tuple[Tensor, Tensor]:
+        a = torch.sigmoid(self.gate(x))
+        h = a * state + (1 - a) * self.value(x)
+        return self._read(h), h
+
+    def forward_sequence(self, x: Tensor, lengths: Tensor | None = None) -> Tensor:
+        a = torch.sigmoid(self.gate(x))
+        drive = (1 - a) * self.value(x)
+        if self.parallel:
+            h = linear_scan(a, drive)
+        else:
+            state = x.new_zeros(x.shape[0], self.hidden_dim)
+            hs = []
+            for t in range(x.shape[1]):
+                state = a[:, t] * state + drive[:, t]
+                hs.append(state)
+            h = torch.stack(hs, dim=1)
+        return self._read(h)

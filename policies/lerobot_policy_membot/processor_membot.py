@@ -1,0 +1,69 @@
+"""Pre/post processors: availability bit from the raw observation, then LeRobot's normalization.
+
+The availability step runs before normalization on purpose: an outage is an all-zero *raw* observation
+(what ``membot.dropout.ObservationDropout`` emits), which normalization would turn into -mean/std. The
+policy then zeroes missing frames in normalized space, so the encoder sees the same input for an outage
+in training and in the simulator.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from lerobot.configs import PipelineFeatureType, PolicyFeature
+from lerobot.processor import (
+    ObservationProcessorStep,
+    PolicyAction,
+    PolicyProcessorPipeline,
+    ProcessorStepRegistry,
+)
+from lerobot.processor.factory import make_default_policy_processor_steps, make_policy_processor_pipelines
+from lerobot.utils.constants import OBS_STATE
+
+from .configuration_membot import MembotConfig
+
+OBS_AVAILABLE = "observation.available"
+
+
+@dataclass
+@ProcessorStepRegistry.register("membot_observation_availability")
+class ObservationAvailabilityStep(ObservationProcessorStep):
+    """Adds ``observation.available`` (1.0 / 0.0): 0 where the raw state vector is all zeros.
+
+    An availability bit already in the observation (e.g. from an env) is combined with it (logical and).
+    """
+
+    key: str = OBS_STATE
+
+    def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
+        state = observation[self.key]
+        available = (state != 0).any(dim=-1).to(torch.float32)
+        if OBS_AVAILABLE in observation:
+            given = torch.as_tensor(observation[OBS_AVAILABLE], dtype=torch.float32, device=available.device)
+            available = available * given.reshape(available.shape)
+        return {**observation, OBS_AVAILABLE: available}
+
+    def get_config(self) -> dict[str, Any]:
+        return {"key": self.key}
+
+    def transform_features(
+        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
+    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
+        return features
+
+
+def make_membot_pre_post_processors(
+    config: MembotConfig,
+    dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None,
+) -> tuple[
+    PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
+    PolicyProcessorPipeline[PolicyAction, PolicyAction],
+]:
+    s = make_default_policy_processor_steps(config, dataset_stats)
+    return make_policy_processor_pipelines(
+        input_steps=[s.rename_observations, s.add_batch_dim, ObservationAvailabilityStep(), s.to_device,
+                     s.normalize],
+        output_steps=[s.unnormalize, s.to_cpu],
+    )

@@ -1,0 +1,159 @@
+"""MembotPolicy: registration, equivalence of step-by-step and sequence inference, losses, bad input."""
+
+import pytest
+import torch
+from lerobot.configs import FeatureType, PolicyFeature
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot.utils.constants import ACTION, OBS_STATE
+from lerobot_policy_membot import MembotConfig, MembotPolicy
+from lerobot_policy_membot.observers import OBSERVERS, linear_scan, make_observer
+from lerobot_policy_membot.processor_membot import OBS_AVAILABLE
+
+VARIANTS = [
+    dict(observer="lstm"),
+    dict(observer="gru"),
+    dict(observer="ssm"),
+    dict(observer="diag_ssm"),
+    dict(observer="none"),
+    dict(observer="none", use_encoder=False, observer_input_mask=False, observer_input_prev_action=False),
+    dict(observer="lstm", history="partial", history_steps=10),
+    dict(observer="diag_ssm", history="partial", history_steps=4),
+    dict(observer="ssm", observer_input_mask=False, observer_input_prev_action=False),  # paper-faithful inputs
+]
+
+
+def make_policy(task_names=("a", "b"), **kw) -> MembotPolicy:
+    cfg = MembotConfig(device="cpu", task_names=list(task_names), **kw)
+    cfg.input_features = {OBS_STATE: PolicyFeature(FeatureType.STATE, (39,))}
+    cfg.output_features = {ACTION: PolicyFeature(FeatureType.ACTION, (4,))}
+    torch.manual_seed(0)
+    return MembotPolicy(cfg).eval()
+
+
+def test_membot_is_a_registered_lerobot_policy_type():
+    from lerobot.policies.factory import get_policy_class
+
+    assert "membot" in PreTrainedConfig.get_known_choices()
+    assert get_policy_class("membot") is MembotPolicy
+    assert set(OBSERVERS) >= {"lstm", "gru", "ssm", "diag_ssm", "none"}
+
+
+@pytest.mark.parametrize("variant", VARIANTS, ids=lambda v: "-".join(f"{k}={x}" for k, x in v.items()))
+def test_step_by_step_inference_equals_the_sequence_pass(variant):
+    policy = make_policy(**variant)
+    steps, envs = 40, 3
+    gen = torch.Generator().manual_seed(1)
+    obs = torch.randn(envs, steps, 39, generator=gen)
+    available = (torch.rand(envs, steps, generator=gen) < 0.6).float()
+    task = torch.tensor([0, 1, 1])
+    policy.reset()
+    stepped = []
+    for t in range(steps):
+        batch = {OBS_STATE: obs[:, t], OBS_AVAILABLE: available[:, t], "task_index": task}
+        stepped.append(policy.select_action(batch))
+    stepped = torch.stack(stepped, dim=1)
+    prev = torch.cat([torch.zeros(envs, 1, 4), stepped[:, :-1]], dim=1)
+    sequence = policy.predict_sequence(obs, available, prev, task)
+    torch.testing.assert_close(stepped, sequence, atol=1e-5, rtol=0)
+    # reset() forgets: the first action after it equals the first action of a fresh episode
+    policy.reset()
+    again = policy.select_action({OBS_STATE: obs[:, 0], OBS_AVAILABLE: available[:, 0], "task_index": task})
+    torch.testing.assert_close(again, stepped[:, 0], atol=0, rtol=0)
+
+
+def test_memory_carries_information_across_outages():
+    # same frames after an outage, different frames before it: a memory observer acts differently,
+    # the memoryless one identically
+    for observer, differs in (("lstm", True), ("diag_ssm", True), ("none", False)):
+        policy = make_policy(task_names=["a"], observer=observer)
+        obs = torch.randn(2, 6, 39, generator=torch.Generator().manual_seed(3))
+        obs[1, :3] = -obs[0, :3]
+        obs[1, 3:] = obs[0, 3:]
+        available = torch.tensor([[1, 1, 1, 0, 0, 0]] * 2, dtype=torch.float32)
+        prev = torch.zeros(2, 6, 4)
+        acts = policy.predict_sequence(obs, available, prev, torch.zeros(2, dtype=torch.long))
+        assert (not torch.allclose(acts[0, -1], acts[1, -1])) == differs, observer
+
+
+def test_diag_ssm_parallel_scan_equals_its_sequential_loop():
+    torch.manual_seed(0)
+    obs = make_observer("diag_ssm", 20, 32, 16)
+    x = torch.randn(5, 150, 20)
+    obs.parallel = True
+    parallel = obs.forward_sequence(x)
+    obs.parallel = False
+    sequential = obs.forward_sequence(x)
+    torch.testing.assert_close(parallel, sequential, atol=1e-5, rtol=1e-5)
+    a, b = torch.rand(2, 37, 3), torch.randn(2, 37, 3)
+    h, ref = torch.zeros(2, 3), []
+    for t in range(37):
+        h = a[:, t] * h + b[:, t]
+        ref.append(h)
+    torch.testing.assert_close(linear_scan(a, b), torch.stack(ref, 1), atol=1e-5, rtol=1e-5)
+
+
+def test_padded_windows_cost_nothing_and_change_nothing():
+    policy = make_policy(task_names=["a"], observer="gru", full_history_steps=12)
+    gen = torch.Generator().manual_seed(4)
+    obs, act = torch.randn(1, 8, 39, generator=gen), torch.rand(1, 9, 4, generator=gen) * 2 - 1
+    # the same 8 real steps, once alone and once at the end of a 12-step window padded in front
+    padded_obs = torch.cat([obs[:, :1].expand(1, 4, 39), obs], dim=1)
+    padded_act = torch.cat([act[:, :1].expand(1, 4, 4), act], dim=1)
+    pad = torch.tensor([[True] * 4 + [False] * 8])
+    pad_act = torch.tensor([[True] * 5 + [False] * 8])
+    plain = {OBS_STATE: obs, ACTION: act, f"{ACTION}_is_pad": torch.tensor([[True] + [False] * 8])}
+    windowed = {OBS_STATE: padded_obs, ACTION: padded_act, f"{OBS_STATE}_is_pad": pad, f"{ACTION}_is_pad": pad_act}
+    loss_plain, info_plain = policy.forward(plain)
+    loss_win, info_win = policy.forward(windowed)
+    assert info_plain["valid_steps"] == info_win["valid_steps"] == 8
+    torch.testing.assert_close(loss_plain, loss_win, atol=1e-5, rtol=1e-5)
+
+
+def test_training_forward_masks_frames_and_reports_losses():
+    policy = make_policy(task_names=["a"], p_mask_min=0.5, p_mask_max=0.5, mask_mode="iid").train()
+    batch = {OBS_STATE: torch.randn(64, 10, 39), ACTION: torch.rand(64, 11, 4) * 2 - 1}
+    loss, info = policy.forward(batch)
+    loss.backward()
+    assert abs(info["masked_fraction"] - 0.5) < 0.05
+    assert all(p.grad is not None for p in policy.encoder.parameters())
+    assert int(policy.train_steps) == 1
+
+
+@pytest.mark.parametrize(
+    "field,value,match",
+    [
+        ("observer", "transformer", "policy.observer='transformer' is unknown"),
+        ("history_steps", 0, r"history_steps=0 \(K\) must be >= 1"),
+        ("recon_weight", -0.1, r"recon_weight=-0.1 \(lambda\) must be >= 0"),
+        ("p_mask_max", 1.5, r"p_mask_max=1.5 is outside \[0, 1\]"),
+        ("p_mask_min", -0.2, r"p_mask_min=-0.2 is outside \[0, 1\]"),
+        ("history", "some", "policy.history='some'"),
+    ],
+)
+def test_bad_config_values_name_the_field(field, value, match):
+    with pytest.raises(ValueError, match=match):
+        MembotConfig(device="cpu", **{field: value})
+
+
+def test_features_without_state_or_action_are_rejected():
+    cfg = MembotConfig(device="cpu")
+    cfg.input_features = {"observation.environment_state": PolicyFeature(FeatureType.ENV, (10,))}
+    cfg.output_features = {ACTION: PolicyFeature(FeatureType.ACTION, (4,))}
+    with pytest.raises(ValueError, match="needs a 'observation.state' input feature"):
+        MembotPolicy(cfg)
+    cfg.input_features = {OBS_STATE: PolicyFeature(FeatureType.STATE, (39,))}
+    cfg.output_features = {}
+    with pytest.raises(ValueError, match="needs an 'action' output feature"):
+        MembotPolicy(cfg)
+
+
+def test_checkpoint_of_another_policy_type_is_refused(tmp_path):
+    from lerobot.policies.act.configuration_act import ACTConfig
+    from lerobot.policies.act.modeling_act import ACTPolicy
+
+    cfg = ACTConfig(device="cpu")
+    cfg.input_features = {"observation.environment_state": PolicyFeature(FeatureType.ENV, (39,))}
+    cfg.output_features = {ACTION: PolicyFeature(FeatureType.ACTION, (4,))}
+    ACTPolicy(cfg).save_pretrained(tmp_path)
+    with pytest.raises(ValueError, match="needs a MembotConfig.*got ACTConfig"):
+        MembotPolicy.from_pretrained(tmp_path)
