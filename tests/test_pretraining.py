@@ -1,0 +1,48 @@
+"""Pretraining on real LeRobot windows: BC overfits, and the belief reconstructs masked frames."""
+
+import torch
+from lerobot.policies.factory import make_policy, make_pre_post_processors
+from lerobot_policy_membot import MembotConfig
+
+from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld
+from membot.data.summary import load_local_dataset
+
+
+def test_overfitting_a_tiny_dataset(tmp_path):
+    cfg = CollectMetaWorldConfig(tasks=["reach-v3"], episodes=2, root=str(tmp_path / "tiny"), progress=False)
+    collect_metaworld(cfg)
+    policy_cfg = MembotConfig(device="cpu", observer="lstm", history="partial", history_steps=10,
+                              p_mask_min=0.3, p_mask_max=0.3, mask_mode="iid")
+    meta = load_local_dataset(cfg.repo_id, cfg.resolved_root).meta
+    fps = meta.fps
+    delta = {"observation.state": [i / fps for i in policy_cfg.observation_delta_indices],
+             "action": [i / fps for i in policy_cfg.action_delta_indices]}
+    ds = load_local_dataset(cfg.repo_id, cfg.resolved_root, delta_timestamps=delta)
+    torch.manual_seed(0)
+    policy = make_policy(policy_cfg, ds_meta=ds.meta)
+    pre, _ = make_pre_post_processors(policy_cfg, dataset_stats=ds.meta.stats)
+    loader = torch.utils.data.DataLoader(ds, batch_size=len(ds), shuffle=False)
+    batch = pre(next(iter(loader)))  # every window of the dataset in one batch
+    optim = torch.optim.Adam(policy.parameters(), lr=1e-3)
+
+    def evaluate():
+        torch.manual_seed(123)  # the same masks before and after training
+        with torch.no_grad():
+            return policy.forward(batch)[1]
+
+    policy.train()
+    start = evaluate()
+    for _ in range(250):
+        loss, _ = policy.forward(batch)
+        optim.zero_grad()
+        loss.backward()
+        optim.step()
+    end = evaluate()
+    assert end["bc_nll"] < start["bc_nll"] - 5.0, (start, end)
+    assert end["action_mse"] < 0.1 * start["action_mse"]
+    # predicting the dataset mean is 0 in normalized space: its error is the mean square of the target
+    obs = batch["observation.state"]
+    valid = ~batch["observation.state_is_pad"]
+    mean_baseline = obs[valid].pow(2).mean().item()
+    assert end["masked_fraction"] > 0.2
+    assert end["recon_mse_masked"] < 0.25 * mean_baseline, (end, mean_baseline)
