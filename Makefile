@@ -8,7 +8,7 @@ PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 DEMO_REPO := local/membot_demo
 
-.PHONY: install demo test test-slow lint bench bench-collect collect-metaworld clean
+.PHONY: install demo test test-slow lint bench bench-collect bench-train collect-metaworld clean
 
 install: $(STAMP)
 
@@ -24,8 +24,16 @@ $(STAMP): pyproject.toml policies/pyproject.toml requirements/constraints.txt
 	  [ -f "$$site/macros_private.py" ] || $(PY) "$$site/scripts/setup_macros.py"
 	@touch $@
 
+DEMO_OUT := outputs/demo
+
+# collect -> pretrain, at small scale on local data (evaluation joins with `make eval-dropout`)
 demo: install
 	$(VENV)/bin/membot collect metaworld --tasks='[reach-v3,push-v3]' --episodes=5 --repo_id=$(DEMO_REPO) --overwrite=true
+	rm -rf $(DEMO_OUT)/train
+	$(VENV)/bin/lerobot-train --config_path=train.yaml --dataset.repo_id=$(DEMO_REPO) --policy.history=partial \
+	  --policy.history_steps=10 --steps=300 --batch_size=64 --num_workers=0 --log_freq=50 --save_freq=300 \
+	  --output_dir=$(DEMO_OUT)/train
+	@echo "pretrained checkpoint: $(DEMO_OUT)/train/checkpoints/last/pretrained_model"
 
 collect-metaworld: install
 	$(VENV)/bin/membot collect metaworld --protocol=$${PROTOCOL:-standard} $(ARGS)
@@ -39,10 +47,13 @@ test-slow: install
 lint: install
 	$(VENV)/bin/ruff check .
 
-bench: bench-collect
+bench: bench-collect bench-train
 
 bench-collect: install
 	$(PY) bench/bench_collect.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache
+
+bench-train: install
+	$(PY) bench/bench_train.py
