@@ -157,3 +157,14 @@ def test_checkpoint_of_another_policy_type_is_refused(tmp_path):
     ACTPolicy(cfg).save_pretrained(tmp_path)
     with pytest.raises(ValueError, match="needs a MembotConfig.*got ACTConfig"):
         MembotPolicy.from_pretrained(tmp_path)
+
+
+def test_p_mask_curriculum_ramps_the_masked_fraction():
+    policy = make_policy(task_names=["a"], p_mask_min=0.0, p_mask_max=0.8, p_mask_curriculum_steps=100,
+                         mask_mode="iid").train()
+    batch = {OBS_STATE: torch.randn(512, 10, 39), ACTION: torch.rand(512, 11, 4) * 2 - 1}
+    _, first = policy.forward(batch)
+    policy.train_steps.fill_(100)
+    _, late = policy.forward(batch)
+    assert first["masked_fraction"] < 0.02  # the range starts at [0, 0]
+    assert abs(late["masked_fraction"] - 0.4) < 0.05  # then U[0, 0.8]: mean 0.4
