@@ -69,3 +69,21 @@ def test_lerobot_train_saves_a_checkpoint_that_reloads_and_acts_identically(name
     again = rollout(*load_pretrained(ckpt))
     np.testing.assert_array_equal(first, again)
     assert np.abs(first).max() <= 1.0 and first.std() > 0
+
+
+def test_policy_path_continues_from_a_membot_checkpoint(small_dataset, tmp_path):
+    cfg, root = small_dataset
+    common = [f"--dataset.repo_id={cfg.repo_id}", f"--dataset.root={root}", "--dataset.video_backend=pyav",
+              "--policy.push_to_hub=false", "--batch_size=4", "--num_workers=0", "--wandb.enable=false",
+              "--log_freq=1", "--policy.device=cpu"]
+    first = tmp_path / "first"
+    subprocess.run([LEROBOT_TRAIN, *common, "--policy.type=membot", "--policy.observer=gru",
+                    "--policy.history=partial", "--steps=2", "--save_freq=2", f"--output_dir={first}"],
+                   capture_output=True, text=True, check=True)
+    ckpt = first / "checkpoints" / "000002" / "pretrained_model"
+    second = tmp_path / "second"
+    run = subprocess.run([LEROBOT_TRAIN, *common, f"--policy.path={ckpt}", "--steps=1", "--save_freq=1",
+                          f"--output_dir={second}"], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr[-3000:]
+    saved = json.loads((second / "checkpoints" / "000001" / "pretrained_model" / "config.json").read_text())
+    assert saved["type"] == "membot" and saved["observer"] == "gru" and saved["history"] == "partial"
