@@ -48,7 +48,7 @@ def collect_fps(tasks, episodes, workers: int) -> tuple[float, int]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--episodes", type=int, default=20, help="episodes per task")
+    parser.add_argument("--episodes", type=int, default=60, help="episodes per task (protocol: 60)")
     args = parser.parse_args()
     tasks = METAWORLD_TASKS
     raw, frames = raw_fps(tasks, args.episodes)

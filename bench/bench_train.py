@@ -107,7 +107,7 @@ def latency(observer: str, history: str, calls: int = 500) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--iters", type=int, default=5)
+    parser.add_argument("--iters", type=int, default=3)
     args = parser.parse_args()
 
     from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld
