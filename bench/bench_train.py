@@ -35,8 +35,8 @@ OBSERVERS = ["lstm", "gru", "ssm", "diag_ssm", "none"]
 BATCH = 256
 
 
-def build(observer: str, window: int, **kw) -> MembotPolicy:
-    cfg = MembotConfig(device="cpu", observer=observer, history="partial", history_steps=window,
+def build(observer: str, window: int, history: str = "partial", **kw) -> MembotPolicy:
+    cfg = MembotConfig(device="cpu", observer=observer, history=history, history_steps=window,
                        task_names=[f"t{i}" for i in range(5)], **kw)
     cfg.input_features = {OBS_STATE: PolicyFeature(FeatureType.STATE, (39,))}
     cfg.output_features = {ACTION: PolicyFeature(FeatureType.ACTION, (4,))}
@@ -91,9 +91,7 @@ def scan_times(batch: int, iters: int) -> tuple[float, float]:
 
 
 def latency(observer: str, history: str, calls: int = 500) -> float:
-    policy = build(observer, 10).eval()
-    policy.config.history = history
-    policy.reset()
+    policy = build(observer, 10, history=history).eval()
     batch = {OBS_STATE: torch.randn(10, 39), OBS_AVAILABLE: torch.ones(10), "task_index": torch.zeros(10, dtype=int)}
     for _ in range(20):
         policy.select_action(batch)

@@ -16,7 +16,6 @@ import collections
 from typing import Any
 
 import torch
-import torch.nn.functional as F
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor, nn
@@ -70,16 +69,6 @@ def tanh_gaussian_log_prob(mean: Tensor, log_std: Tensor, action: Tensor, eps: f
     u = torch.atanh(a)
     gauss = -0.5 * (((u - mean) / log_std.exp()) ** 2 + 2 * log_std + LOG_2PI)
     return (gauss - torch.log1p(-a.pow(2))).sum(-1)
-
-
-def sample_tanh_gaussian(mean: Tensor, log_std: Tensor) -> tuple[Tensor, Tensor]:
-    """Reparameterized a = tanh(u) and its log-probability (used by online SAC)."""
-    u = mean + log_std.exp() * torch.randn_like(mean)
-    a = torch.tanh(u)
-    gauss = -0.5 * (((u - mean) / log_std.exp()) ** 2 + 2 * log_std + LOG_2PI)
-    # log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)), stable for large |u|
-    log_det = 2 * (0.6931471805599453 - u - F.softplus(-2 * u))
-    return a, (gauss - log_det).sum(-1)
 
 
 def right_align(valid: Tensor) -> tuple[Tensor, Tensor]:
