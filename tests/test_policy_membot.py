@@ -19,6 +19,8 @@ VARIANTS = [
     dict(observer="lstm", history="partial", history_steps=10),
     dict(observer="diag_ssm", history="partial", history_steps=4),
     dict(observer="ssm", observer_input_mask=False, observer_input_prev_action=False),  # paper-faithful inputs
+    dict(observer="framestack", use_encoder=False, observer_input_mask=False, observer_input_prev_action=False),
+    dict(observer="framestack"),
 ]
 
 
@@ -35,7 +37,7 @@ def test_membot_is_a_registered_lerobot_policy_type():
 
     assert "membot" in PreTrainedConfig.get_known_choices()
     assert get_policy_class("membot") is MembotPolicy
-    assert set(OBSERVERS) >= {"lstm", "gru", "ssm", "diag_ssm", "none"}
+    assert set(OBSERVERS) >= {"lstm", "gru", "ssm", "diag_ssm", "none", "framestack"}
 
 
 @pytest.mark.parametrize("variant", VARIANTS, ids=lambda v: "-".join(f"{k}={x}" for k, x in v.items()))

@@ -28,7 +28,7 @@ class MembotConfig(PreTrainedConfig):
     )
 
     # --- architecture ---
-    observer: str = "lstm"  # lstm | gru | ssm | diag_ssm | none (see observers.OBSERVERS)
+    observer: str = "lstm"  # lstm | gru | ssm | diag_ssm | none | framestack (see observers.OBSERVERS)
     use_encoder: bool = True  # False with observer=none: the paper's plain "Memoryless Policy" (MLP on o_t)
     encoder_dims: list[int] = field(default_factory=lambda: [256, 256, 128])  # 3 layers, ReLU + LayerNorm
     observer_dim: int = 128  # LSTM/GRU hidden size, SSM state size
@@ -65,8 +65,9 @@ class MembotConfig(PreTrainedConfig):
         super().__post_init__()
         if self.observer not in OBSERVERS:
             raise ValueError(f"policy.observer={self.observer!r} is unknown; choose one of {sorted(OBSERVERS)}")
-        if not self.use_encoder and self.observer != "none":
-            raise ValueError("policy.use_encoder=false (raw-observation policy) needs policy.observer=none")
+        if not self.use_encoder and self.observer not in ("none", "framestack"):
+            raise ValueError("policy.use_encoder=false (raw-observation policy) needs policy.observer=none "
+                             f"or framestack, got {self.observer!r}")
         if self.history not in HISTORY_MODES:
             raise ValueError(f"policy.history={self.history!r} must be one of {HISTORY_MODES}")
         if self.history_steps < 1:

@@ -5,9 +5,10 @@ Frames are masked on the fly (iid / burst masks from ``membot.dropout``), masked
 before the encoder, and the decoder reconstructs the true observation at every step, masked ones included.
 
 Window layout: LeRobot windows end at frame t and are padded (``*_is_pad``) before the episode start.
-Each sequence is shifted so its valid steps come first; the observer then runs from the zero state over
-exactly the valid steps (packed sequences for LSTM/GRU) -- the same computation ``select_action``
-performs step by step from ``reset()``.
+Each sequence is shifted so its valid steps come first and the batch is cut to its longest valid length;
+the observer then runs from the zero state, so every valid step's belief is the same computation
+``select_action`` performs step by step from ``reset()`` (steps after a row's end are never in the loss;
+LSTM/GRU skip them with packed sequences on CUDA).
 """
 
 from __future__ import annotations
@@ -120,10 +121,21 @@ class MembotPolicy(PreTrainedPolicy):
         self.reset()
 
     # ---------------------------------------------------------------- shared pieces
-    def observer_input(self, obs: Tensor, available: Tensor, prev_action: Tensor) -> Tensor:
-        """Zero the missing frames (normalized space), encode, append m_t and a_{t-1} as configured."""
+    def observer_input(
+        self, obs: Tensor, available: Tensor, prev_action: Tensor, valid: Tensor | None = None
+    ) -> Tensor:
+        """Zero the missing frames (normalized space), encode, append m_t and a_{t-1} as configured.
+
+        With ``valid`` (B, T) only valid steps go through the encoder; the others get zeros.
+        """
         x = torch.where(available.unsqueeze(-1) > 0.5, obs, torch.zeros_like(obs))
-        parts = [self.encoder(x)]
+        if valid is None or bool(valid.all()):
+            encoded = self.encoder(x)
+        else:
+            rows = self.encoder(x[valid])
+            encoded = rows.new_zeros(*valid.shape, rows.shape[-1])
+            encoded[valid] = rows
+        parts = [encoded]
         if self.config.observer_input_mask:
             parts.append(available.unsqueeze(-1).to(obs.dtype))
         if self.config.observer_input_prev_action:
@@ -215,6 +227,9 @@ class MembotPolicy(PreTrainedPolicy):
         available = batch.get(OBS_AVAILABLE, torch.ones(batch_size, steps, device=device)).reshape(batch_size, steps)
 
         index, lengths = right_align(valid)
+        # after the shift every row's valid steps come first: drop the columns that are padding in every row
+        steps = max(1, int(lengths.max()))
+        index = index[:, :steps]
         obs, target, prev, available = (take(x, index) for x in (obs, target, prev, available))
         valid = torch.arange(steps, device=device)[None] < lengths[:, None]
 
@@ -222,7 +237,7 @@ class MembotPolicy(PreTrainedPolicy):
             sampled = self.sample_availability(batch_size, steps, device)
             available = available * sampled.to(available.dtype)
             self.train_steps += 1
-        inputs = self.observer_input(obs, available, prev)
+        inputs = self.observer_input(obs, available, prev, valid)
         beliefs = self._sequence_beliefs(inputs, lengths)
 
         task = self._task_index(batch, batch_size, device)[:, None].expand(batch_size, steps)

@@ -75,7 +75,14 @@ class NoMemory(Observer):
 
 
 class _TorchRNN(Observer):
-    """LSTM / GRU from torch.nn; padded steps are skipped with packed sequences."""
+    """LSTM / GRU from torch.nn.
+
+    Sequences arrive right-padded (valid steps first), so the recurrence over the padded tail cannot
+    change any valid output. On CUDA the padded steps are skipped with packed sequences (cuDNN runs them
+    fused). On the CPU packing is slower than computing the tail: its backward pass slices the batch
+    step by step and fills a full-size gradient per slice (2.5x slower for 64 x 80 steps, measured), so
+    the CPU path runs the padded batch, trimmed by the policy to the longest valid length.
+    """
 
     rnn_cls: type[nn.RNNBase]
 
@@ -91,7 +98,7 @@ class _TorchRNN(Observer):
         return out[:, 0], state
 
     def forward_sequence(self, x: Tensor, lengths: Tensor | None = None) -> Tensor:
-        if lengths is None or bool((lengths == x.shape[1]).all()):
+        if lengths is None or not x.is_cuda or bool((lengths == x.shape[1]).all()):
             return self.rnn(x)[0]
         packed = pack_padded_sequence(x, lengths.cpu(), batch_first=True, enforce_sorted=False)
         out, _ = self.rnn(packed)
@@ -192,3 +199,26 @@ class DiagonalSSMObserver(Observer):
                 hs.append(state)
             h = torch.stack(hs, dim=1)
         return self._read(h)
+
+
+@register_observer("framestack")
+class FrameStack(Observer):
+    """No learned memory: the belief is the latest ``FRAMES`` inputs side by side (oldest first, zeros
+    before the episode start). The classic frame-stacking baseline for partial observability."""
+
+    frames: int = 4
+
+    def __init__(self, input_dim: int, hidden_dim: int, belief_dim: int):
+        super().__init__(input_dim, hidden_dim, input_dim * self.frames)
+
+    def initial_state(self, batch_size: int, device: torch.device) -> Tensor:
+        return torch.zeros(batch_size, self.frames - 1, self.input_dim, device=device)
+
+    def step(self, x: Tensor, state: Tensor) -> tuple[Tensor, Tensor]:
+        stacked = torch.cat([state, x.unsqueeze(1)], dim=1)
+        return stacked.flatten(1), stacked[:, 1:]
+
+    def forward_sequence(self, x: Tensor, lengths: Tensor | None = None) -> Tensor:
+        padded = F.pad(x, (0, 0, self.frames - 1, 0))
+        steps = x.shape[1]
+        return torch.cat([padded[:, i : i + steps] for i in range(self.frames)], dim=-1)

@@ -1,0 +1,1 @@
+"""Pretraining: in-memory LeRobot windows and the masked BC + reconstruction loop."""

@@ -1,0 +1,67 @@
+"""LeRobot windows from arrays held in memory: the same batches as ``LeRobotDataset`` + ``DataLoader``.
+
+Why: for state-only data, LeRobot 0.6.1 builds each window with one Arrow query per key and frame
+(``DatasetReader._query_hf_dataset``), which costs more than the model step itself (``make bench-train``).
+A MetaWorld dataset is a few MB, so this reads it once through ``LeRobotDataset`` and cuts windows by
+index arithmetic. The rules are LeRobot's: indices outside the episode are clamped to its edge frame
+and flagged in ``<key>_is_pad``; a test checks the batches equal LeRobot's own, key by key.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+
+class EpisodeWindows:
+    """Random batches of windows (``delta_indices`` per key) over the frames of a LeRobot dataset."""
+
+    def __init__(self, dataset: LeRobotDataset, delta_indices: dict[str, list[int]]):
+        missing = sorted(set(delta_indices) - set(dataset.features))
+        if missing:
+            raise KeyError(f"dataset {dataset.repo_id} has no feature(s) {missing}; it has {sorted(dataset.features)}")
+        table = dataset.hf_dataset.with_format(None).with_format("numpy")
+        columns = set(delta_indices) | {"episode_index", "index", "task_index"}
+        self.arrays = {key: np.asarray(table[key]) for key in columns}
+        self.deltas = {key: np.asarray(d, dtype=np.int64) for key, d in delta_indices.items()}
+        episodes = dataset.meta.episodes
+        ep_from = np.asarray(episodes["dataset_from_index"], dtype=np.int64)
+        ep_to = np.asarray(episodes["dataset_to_index"], dtype=np.int64)
+        order = np.asarray(episodes["episode_index"], dtype=np.int64)
+        self.first = np.zeros(order.max() + 1, dtype=np.int64)
+        self.last = np.zeros(order.max() + 1, dtype=np.int64)
+        self.first[order], self.last[order] = ep_from, ep_to - 1
+        # absolute frame index -> row; rows are stored in index order for a dataset written by LeRobot
+        index = self.arrays["index"].astype(np.int64)
+        self.row_of = np.full(index.max() + 1, -1, dtype=np.int64)
+        self.row_of[index] = np.arange(len(index))
+        self.tasks = dataset.meta.tasks
+        self.task_of_index = {int(i): t for t, i in zip(self.tasks.index, self.tasks["task_index"], strict=True)}
+
+    def __len__(self) -> int:
+        return len(self.arrays["index"])
+
+    def batch(self, rows: np.ndarray) -> dict[str, Any]:
+        """The collated batch of the windows that end at ``rows`` (what a DataLoader over LeRobot gives)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        abs_idx = self.arrays["index"][rows].astype(np.int64)
+        ep = self.arrays["episode_index"][rows].astype(np.int64)
+        first, last = self.first[ep][:, None], self.last[ep][:, None]
+        out: dict[str, Any] = {}
+        for key, delta in self.deltas.items():
+            want = abs_idx[:, None] + delta[None]
+            out[key] = torch.from_numpy(self.arrays[key][self.row_of[np.clip(want, first, last)]])
+            out[f"{key}_is_pad"] = torch.from_numpy((want < first) | (want > last))
+        task_index = self.arrays["task_index"][rows].astype(np.int64)
+        out["task_index"] = torch.from_numpy(task_index)
+        out["task"] = [self.task_of_index[int(i)] for i in task_index]
+        out["index"] = torch.from_numpy(abs_idx)
+        out["episode_index"] = torch.from_numpy(ep)
+        return out
+
+    def sample(self, batch_size: int, generator: np.random.Generator) -> dict[str, Any]:
+        """Frames drawn uniformly with replacement, as LeRobot's shuffled sampler does over an epoch."""
+        return self.batch(generator.integers(0, len(self), size=batch_size))
