@@ -8,15 +8,15 @@ PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 DEMO_REPO := local/membot_demo
 
-.PHONY: install demo test test-slow lint bench bench-collect bench-train collect-metaworld clean
+.PHONY: install demo test test-slow lint bench bench-collect bench-train collect-metaworld eval-dropout clean
 
 install: $(STAMP)
 
-$(STAMP): pyproject.toml policies/pyproject.toml requirements/constraints.txt
+$(STAMP): pyproject.toml policies/pyproject.toml envs/pyproject.toml requirements/constraints.txt
 	@if [ -z "$(PYTHON312)" ]; then echo "python3.12 not found (pyenv: pyenv install 3.12); set PYTHON312=/path/to/python3.12"; exit 1; fi
 	@[ -x $(PY) ] || $(PYTHON312) -m venv $(VENV)
 	$(PIP) install --quiet --upgrade pip
-	$(PIP) install --quiet -c requirements/constraints.txt -e ".[dev]" -e policies/
+	$(PIP) install --quiet -c requirements/constraints.txt -e ".[dev]" -e policies/ -e envs/
 	@# robosuite pins mink==0.0.5, which declares numpy<2 (lerobot needs numpy>=2): install both without deps.
 	$(PIP) install --quiet --no-deps robosuite==1.5.2 mink==0.0.5
 	@# robosuite's one-time macro setup (it warns on every import until this file exists)
@@ -34,6 +34,10 @@ demo: install
 	  --policy.history_steps=10 --steps=300 --batch_size=64 --num_workers=0 --log_freq=50 --save_freq=300 \
 	  --output_dir=$(DEMO_OUT)/train
 	@echo "pretrained checkpoint: $(DEMO_OUT)/train/checkpoints/last/pretrained_model"
+
+# PRESET=small (minutes) | cpu (the committed results, ~1.5 h on 2 cores) | full (shared/protocol.md's scale)
+eval-dropout: install
+	$(VENV)/bin/membot eval-dropout --preset=$${PRESET:-small} --protocol=$${PROTOCOL:-standard} $(ARGS)
 
 collect-metaworld: install
 	$(VENV)/bin/membot collect metaworld --protocol=$${PROTOCOL:-standard} $(ARGS)

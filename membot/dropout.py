@@ -173,6 +173,10 @@ class ObservationDropout(gym.Wrapper):
             else:
                 self.observation_space = gym.spaces.Dict({"state": inner, "available": available})
 
+    def configure(self, cfg: DropoutConfig, seed: int) -> None:
+        """New dropout settings from the next reset on (lets an evaluator reuse a built env)."""
+        self.cfg, self.mask_seed, self._stream = cfg, seed, None
+
     def _apply(self, obs: Any, info: dict) -> tuple[Any, dict]:
         assert self._stream is not None, "reset() must be called before step()"
         available = self._stream.next()

@@ -5,6 +5,8 @@ Examples::
     membot collect metaworld --tasks='[reach-v3,push-v3]' --episodes=5 --overwrite=true
     membot collect metaworld --config_path=datasets/metaworld_standard.yaml
     membot info --repo_id=local/metaworld_standard
+    membot eval-dropout --preset=small
+    membot eval-dropout --preset=cpu --methods='[membot_lstm_full,memoryless]' --tasks='[push-v3]'
 """
 
 from __future__ import annotations
@@ -43,9 +45,21 @@ def _info(args: list[str]) -> None:
     print(describe_dataset(cfg.repo_id, cfg.root or default_root(cfg.repo_id)))
 
 
+def _eval_dropout(args: list[str]) -> None:
+    from membot.evaluation.sweep import EvalDropoutConfig, run_eval_dropout
+
+    cfg = _parse(EvalDropoutConfig, args)
+    out = run_eval_dropout(cfg, command=" ".join(["membot eval-dropout", *args]))
+    print(f"eval-dropout results: {out}")
+    for name in ("table_absolute.md", "comparison_paper.md"):
+        if (out / name).is_file():
+            print(f"  {out / name}")
+
+
 COMMANDS: dict[tuple[str, ...], tuple[Callable[[list[str]], None], str]] = {
     ("collect", "metaworld"): (_collect_metaworld, "scripted MetaWorld experts -> LeRobot dataset"),
     ("info",): (_info, "summarize a local LeRobot dataset"),
+    ("eval-dropout",): (_eval_dropout, "success and return vs observation probability p (trains what is missing)"),
 }
 
 

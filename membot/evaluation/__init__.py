@@ -1,0 +1,1 @@
+"""Observation-dropout evaluation: methods, rollouts, sweeps and their reports."""

@@ -1,0 +1,52 @@
+"""The methods a sweep compares: the paper's six ablation rows plus ours, each a set of ``MembotConfig`` fields.
+
+Every method is a MEMBOT policy trained by the same loop on the same demos with the same frame masking,
+so rows differ only in what the table says. MEMBOT rows feed the observer our default inputs (encoded
+frame, availability bit m_t, previous action a_{t-1}). The memoryless rows see the current zeroed frame
+only (no m_t, no a_{t-1}: an a_{t-1} input would give them a one-step memory through their own actions),
+as in the paper.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+MEMORYLESS_INPUTS = {"observer_input_mask": False, "observer_input_prev_action": False}
+
+
+@dataclass(frozen=True)
+class Method:
+    name: str
+    label: str  # the row name in tables (the paper's wording for its rows)
+    policy: dict[str, Any] = field(default_factory=dict)
+    paper_row: bool = False
+
+
+METHODS: dict[str, Method] = {
+    m.name: m
+    for m in (
+        Method("membot_ssm", "MEMBOT - State Space", {"observer": "ssm", "history": "full"}, True),
+        Method("membot_lstm_full", "MEMBOT - LSTM (Full)", {"observer": "lstm", "history": "full"}, True),
+        Method("membot_lstm_partial10", "MEMBOT - LSTM (Partial-10)",
+               {"observer": "lstm", "history": "partial", "history_steps": 10}, True),
+        Method("membot_lstm_norecon", "MEMBOT - LSTM (No Recon)",
+               {"observer": "lstm", "history": "full", "recon_weight": 0.0}, True),
+        Method("memoryless_encoder", "Memoryless Policy + MLP Encoder",
+               {"observer": "none", "history": "partial", "history_steps": 1, **MEMORYLESS_INPUTS}, True),
+        Method("memoryless", "Memoryless Policy",
+               {"observer": "none", "use_encoder": False, "history": "partial", "history_steps": 1,
+                **MEMORYLESS_INPUTS}, True),
+        Method("membot_gru", "MEMBOT - GRU (Full)", {"observer": "gru", "history": "full"}),
+        Method("membot_diag_ssm", "MEMBOT - Diagonal SSM (Full)", {"observer": "diag_ssm", "history": "full"}),
+        Method("framestack4", "Frame stack (4) MLP",
+               {"observer": "framestack", "use_encoder": False, "history": "full", **MEMORYLESS_INPUTS}),
+    )
+}
+EXPERT = "expert"  # the scripted MetaWorld expert, memoryless (harness checks; no training)
+
+
+def get_method(name: str) -> Method:
+    if name not in METHODS:
+        raise ValueError(f"unknown method {name!r}; choose from {sorted(METHODS)} (or {EXPERT!r})")
+    return METHODS[name]

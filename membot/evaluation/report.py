@@ -1,0 +1,189 @@
+"""Summaries, Markdown tables and plots of an eval-dropout sweep, from its per-episode records.
+
+Metrics follow ``shared/protocol.md``: success rate (%) and mean episode return per evaluation seed, then
+mean and std over seeds; relative degradation (perf(p) - perf(1.0)) / perf(1.0) in % and retention
+perf(p) / perf(1.0), each computed per seed against the same seed's p = 1.0 cell and then averaged.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from membot.evaluation.methods import EXPERT, METHODS
+
+# the paper's Table 2, as published (shared/paper/table2_absolute.csv), kept beside our results
+PAPER_TABLE = Path(__file__).resolve().parents[2] / "results" / "paper" / "table2_absolute.csv"
+KEYS = ["method", "task", "mode", "p"]
+
+
+def label(method: str) -> str:
+    return METHODS[method].label if method in METHODS else ("Scripted expert" if method == EXPERT else method)
+
+
+def per_seed(records: pd.DataFrame) -> pd.DataFrame:
+    """One row per (method, task, mode, p, seed): success (%), return, and both relative to p = 1.0."""
+    g = records.groupby(KEYS + ["seed"], as_index=False).agg(
+        success=("success", lambda s: 100.0 * s.mean()), ret=("episode_return", "mean"),
+        episodes=("episode", "size"))
+    ref = g[np.isclose(g["p"], 1.0)][["method", "task", "mode", "seed", "success", "ret"]]
+    g = g.merge(ref.rename(columns={"success": "success_ref", "ret": "ret_ref"}),
+                on=["method", "task", "mode", "seed"], how="left")
+    for metric in ("success", "ret"):
+        base = g[f"{metric}_ref"].where(g[f"{metric}_ref"] > 0)
+        g[f"{metric}_retention"] = g[metric] / base
+        g[f"{metric}_degradation"] = 100.0 * (g[metric] - base) / base
+    return g.drop(columns=["success_ref", "ret_ref"])
+
+
+def summarize(records: pd.DataFrame) -> pd.DataFrame:
+    """Mean and std over seeds of every per-seed metric, one row per (method, task, mode, p)."""
+    g = per_seed(records)
+    metrics = ["success", "ret", "success_retention", "success_degradation", "ret_retention", "ret_degradation"]
+    agg = g.groupby(KEYS, as_index=False).agg(
+        seeds=("seed", "nunique"), episodes=("episodes", "sum"),
+        **{f"{m}_mean": (m, "mean") for m in metrics}, **{f"{m}_std": (m, lambda x: float(np.std(x))) for m in metrics})
+    return agg.sort_values(KEYS).reset_index(drop=True)
+
+
+def _fmt(mean: float, std: float, digits: int) -> str:
+    if not np.isfinite(mean):
+        return "n/a"
+    return f"{mean:.{digits}f} ± {std:.{digits}f}"
+
+
+def _block(summary: pd.DataFrame, metric: str, digits: int, higher_is_better: bool = True) -> str:
+    """Rows = methods, columns = p, best mean per column in bold."""
+    ps = sorted(summary["p"].unique())
+    methods = list(dict.fromkeys(summary["method"]))
+    pivot_mean = summary.pivot(index="method", columns="p", values=f"{metric}_mean")
+    pivot_std = summary.pivot(index="method", columns="p", values=f"{metric}_std")
+    best = {p: (pivot_mean[p].max() if higher_is_better else pivot_mean[p].min()) for p in ps}
+    lines = ["| method | " + " | ".join(f"p={p:.2f}" for p in ps) + " |", "|---|" + "---|" * len(ps)]
+    for m in methods:
+        cells = []
+        for p in ps:
+            mean, std = pivot_mean.loc[m, p], pivot_std.loc[m, p]
+            text = _fmt(mean, std, digits)
+            if np.isfinite(mean) and np.isclose(mean, best[p]) and len(methods) > 1:
+                text = f"**{text}**"
+            cells.append(text)
+        lines.append(f"| {label(m)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def tables_markdown(summary: pd.DataFrame, header: str) -> dict[str, str]:
+    """``table_absolute.md`` (Table 2 layout) and ``table_relative.md`` (appendix layout), per mode and task."""
+    out = {"table_absolute.md": [header], "table_relative.md": [header]}
+    for mode in sorted(summary["mode"].unique()):
+        for task in sorted(summary["task"].unique()):
+            s = summary[(summary["mode"] == mode) & (summary["task"] == task)]
+            if s.empty:
+                continue
+            out["table_absolute.md"] += [
+                f"## {task}, {mode} dropout", "", "Success rate (%), mean ± std over seeds", "",
+                _block(s, "success", 1), "", "Episode return", "", _block(s, "ret", 1), ""]
+            out["table_relative.md"] += [
+                f"## {task}, {mode} dropout", "",
+                "Relative degradation of success (%): (perf(p) - perf(1.0)) / perf(1.0); closest to 0 is best", "",
+                _block(s, "success_degradation", 1), "", "Retention of success: perf(p) / perf(1.0)", "",
+                _block(s, "success_retention", 2), ""]
+    return {k: "\n".join(v) + "\n" for k, v in out.items()}
+
+
+def paper_column(p: float) -> str:
+    """The paper CSV's column for p: 0.5 -> 'p0.5', 0.55 -> 'p0.55', 1.0 -> 'p1.0'."""
+    text = f"{p:.2f}".rstrip("0")
+    return f"p{text}0" if text.endswith(".") else f"p{text}"
+
+
+def paper_comparison(summary: pd.DataFrame, header: str, paper_csv: Path = PAPER_TABLE) -> str | None:
+    """Our success beside the paper's Table 2 for the rows and tasks both have (iid dropout: the paper's)."""
+    if not paper_csv.is_file():
+        return None
+    paper = pd.read_csv(paper_csv, comment="#")
+    paper = paper[paper["metric"] == "success"]
+    ours = summary[summary["mode"] == "iid"]
+    by_label = {label(m): m for m in ours["method"].unique()}
+    lines = [header, "", "Success rate (%): ours (mean over seeds) / paper. iid dropout, as in the paper.", ""]
+    any_row = False
+    for task in sorted(paper["task"].unique()):
+        ours_task = ours[ours["task"] == f"{task}-v3"]
+        rows = paper[(paper["task"] == task) & paper["method"].isin(by_label)]
+        if ours_task.empty or rows.empty:
+            continue
+        ps = sorted(ours_task["p"].unique())
+        lines += [f"## {task}", "", "| method | " + " | ".join(f"p={p:.2f}" for p in ps) + " |",
+                  "|---|" + "---|" * len(ps)]
+        for _, row in rows.iterrows():
+            m = by_label[row["method"]]
+            cells = []
+            for p in ps:
+                hit = ours_task[(ours_task["method"] == m) & np.isclose(ours_task["p"], p)]
+                theirs = row.get(paper_column(p), np.nan)
+                cells.append(f"{hit['success_mean'].iloc[0]:.1f} / {theirs:.1f}" if len(hit) else f"- / {theirs:.1f}")
+            lines.append(f"| {row['method']} | " + " | ".join(cells) + " |")
+        lines.append("")
+        any_row = True
+    return "\n".join(lines) + "\n" if any_row else None
+
+
+def plot_sweep(summary: pd.DataFrame, out_dir: Path, title: str) -> list[Path]:
+    """Figure 2 layout per mode (per task: success bars + return line vs p; relative degradation below),
+    and one retention-vs-p plot over all tasks."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    methods = list(dict.fromkeys(summary["method"]))
+    colors = {m: plt.cm.tab10(i % 10) for i, m in enumerate(methods)}
+    for mode in sorted(summary["mode"].unique()):
+        s_mode = summary[summary["mode"] == mode]
+        tasks = sorted(s_mode["task"].unique())
+        fig, axes = plt.subplots(2, len(tasks), figsize=(4.2 * len(tasks), 6.5), squeeze=False)
+        for j, task in enumerate(tasks):
+            s = s_mode[s_mode["task"] == task]
+            ps = sorted(s["p"].unique())
+            width = 0.8 * (min(np.diff(ps)) if len(ps) > 1 else 0.1) / len(methods)
+            top, twin, bottom = axes[0, j], axes[0, j].twinx(), axes[1, j]
+            for i, m in enumerate(methods):
+                sm = s[s["method"] == m].sort_values("p")
+                x = sm["p"].to_numpy() + (i - (len(methods) - 1) / 2) * width
+                top.bar(x, sm["success_mean"], width, color=colors[m], label=label(m))
+                twin.plot(sm["p"], sm["ret_mean"], color=colors[m], marker=".", lw=1)
+                bottom.plot(sm["p"], sm["success_degradation_mean"], color=colors[m], marker="o", ms=3)
+            top.set_title(task)
+            top.set_ylim(0, 105)
+            top.set_ylabel("success (%) [bars]")
+            twin.set_ylabel("return [lines]")
+            bottom.set_xlabel("observation probability p")
+            bottom.set_ylabel("relative degradation (%)")
+            bottom.axhline(0, color="k", lw=0.5)
+        axes[0, 0].legend(fontsize=7, loc="upper left")
+        fig.suptitle(f"{title}, {mode} dropout")
+        fig.tight_layout()
+        path = out_dir / f"fig_dropout_{mode}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        paths.append(path)
+
+        fig, ax = plt.subplots(figsize=(6, 4))
+        over_tasks = s_mode.groupby(["method", "p"], as_index=False)["success_retention_mean"].mean()
+        for m in methods:
+            sm = over_tasks[over_tasks["method"] == m].sort_values("p")
+            ax.plot(sm["p"], sm["success_retention_mean"], marker="o", ms=3, color=colors[m], label=label(m))
+        ax.axhline(0.9, color="grey", ls="--", lw=0.8)
+        ax.set_xlabel("observation probability p")
+        ax.set_ylabel("success retention, mean over tasks")
+        ax.set_title(f"{title}, {mode} dropout")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        path = out_dir / f"fig_retention_{mode}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        paths.append(path)
+    return paths

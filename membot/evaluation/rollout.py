@@ -1,0 +1,124 @@
+"""Batched evaluation rollouts under observation dropout.
+
+A cell is (policy, task, dropout mode, p, evaluation seed) run for a list of episode indices. Episode k of
+seed s always gets MT1(task, seed=1000 + s) position set k % 50 and the mask seeded by (1000 + s, k), so
+every method faces the same goals and the same outages. Episodes run in waves of ``len(envs)`` envs with
+one batched policy call per step; an env that finished waits for the wave (its policy row is ignored).
+Built envs are reused across cells: only their position sets and dropout settings change.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import gymnasium as gym
+import numpy as np
+
+from membot.dropout import INFO_KEY, DropoutConfig, ObservationDropout
+from membot.envs.metaworld import MetaWorldEnvConfig, PositionSchedule, make_metaworld_env, mt1_position_sets
+from membot.experts.metaworld import MetaWorldExpert
+
+
+class EvalPolicy(Protocol):
+    def reset(self) -> None: ...
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """(N, D) observations as the env gives them (zeros in an outage) -> (N, A) actions."""
+
+
+class ExpertPolicy:
+    """The scripted expert acting on what it is given: memoryless, so an outage hands it a zero vector."""
+
+    def __init__(self, task: str):
+        self.expert = MetaWorldExpert(task)
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return self.expert.act(obs)
+
+
+class CheckpointPolicy:
+    """A trained policy from a ``pretrained_model`` folder, with its saved processors, for one task."""
+
+    def __init__(self, path: str, task: str):
+        from membot.checkpoints import load_pretrained
+
+        self.policy, self.pre, self.post = load_pretrained(path)
+        names = getattr(self.policy.config, "task_names", None)
+        if names and task not in names and len(names) > 1:
+            raise ValueError(f"checkpoint {path} has no head for task {task!r}; it was trained on {names}")
+        self.task = task
+
+    def reset(self) -> None:
+        self.policy.reset()
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        from membot.checkpoints import act
+
+        return act(self.policy, self.pre, self.post, obs, self.task)
+
+
+def _find(env: gym.Env, cls: type) -> gym.Env:
+    while not isinstance(env, cls):
+        if not hasattr(env, "env"):
+            raise TypeError(f"no {cls.__name__} in the wrapper stack")
+        env = env.env
+    return env
+
+
+class EnvCache:
+    """Built MetaWorld eval envs per task (building one costs about 0.25 s), reconfigured per cell."""
+
+    def __init__(self, max_steps: int):
+        self.max_steps = max_steps
+        self.envs: dict[str, list[gym.Env]] = {}
+
+    def get(self, task: str, n: int, position_seed: int, dropout: DropoutConfig, mask_seed: int) -> list[gym.Env]:
+        envs = self.envs.setdefault(task, [])
+        while len(envs) < n:
+            envs.append(make_metaworld_env(MetaWorldEnvConfig(task=task, max_steps=self.max_steps)))
+        for env in envs[:n]:
+            _find(env, PositionSchedule).positions = mt1_position_sets(task, position_seed)
+            _find(env, ObservationDropout).configure(dropout, mask_seed)
+        return envs[:n]
+
+
+@dataclass
+class EpisodeRecord:
+    episode: int
+    success: bool
+    episode_return: float
+    length: int
+    available_fraction: float
+
+
+def run_episodes(policy: EvalPolicy, envs: list[gym.Env], episodes: list[int]) -> list[EpisodeRecord]:
+    """Run the given episode indices in waves; success = ``info['success']`` at any step."""
+    records: list[EpisodeRecord] = []
+    for start in range(0, len(episodes), len(envs)):
+        wave = episodes[start : start + len(envs)]
+        active = envs[: len(wave)]
+        n = len(wave)
+        obs = np.stack([env.reset(options={"episode_index": k})[0] for env, k in zip(active, wave, strict=True)])
+        policy.reset()
+        done = np.zeros(n, dtype=bool)
+        success = np.zeros(n, dtype=bool)
+        ret = np.zeros(n)
+        length = np.zeros(n, dtype=np.int64)
+        seen = np.zeros(n)
+        while not done.all():
+            actions = policy.act(obs)
+            for i in np.flatnonzero(~done):
+                o, r, terminated, truncated, info = active[i].step(actions[i])
+                obs[i] = o
+                ret[i] += float(r)
+                length[i] += 1
+                seen[i] += float(info[INFO_KEY])
+                success[i] |= bool(info.get("success", 0.0) >= 1.0)
+                done[i] = terminated or truncated
+        records += [EpisodeRecord(int(k), bool(success[i]), float(ret[i]), int(length[i]),
+                                  float(seen[i] / length[i])) for i, k in enumerate(wave)]
+    return records

@@ -1,0 +1,371 @@
+"""``make eval-dropout`` / ``membot eval-dropout``: success and return against observation probability p.
+
+From nothing to tables in one command: collect the demos if the dataset is missing, pretrain every method
+whose checkpoint is missing, evaluate the cells (method x task x mode x p x seed) that are not finished,
+then write the per-episode records, a summary JSON, Markdown tables and plots.
+
+Presets set the scale (fields left unset take the preset's value): ``small`` runs in minutes on 2 cores
+(``make demo``), ``cpu`` is the largest matrix this project has run on a 2-core machine, ``full`` is
+``shared/protocol.md``'s (100 episodes per seed, the paper's 10,000 training steps). Every output names the
+scale it ran at.
+
+Resumable: each finished cell is appended to ``cells.jsonl`` in the run folder; a rerun skips those cells
+(and finished checkpoints). Deterministic: masks and goal positions depend only on (seed, episode), and
+policies act with their mean action.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import multiprocessing as mp
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+from tqdm.auto import tqdm
+
+from membot.dropout import DropoutConfig
+from membot.envs.metaworld import validate_task
+from membot.evaluation.methods import EXPERT, METHODS, get_method
+from membot.protocols import METAWORLD_TASKS, OBS_PROB_GRID, PAPER_TASKS, get_protocol
+
+log = logging.getLogger(__name__)
+MODES = ("iid", "burst")
+BURST_GRID = (0.5, 0.7, 0.9, 1.0)
+
+
+@dataclass(frozen=True)
+class Preset:
+    tasks: tuple[str, ...]
+    methods: tuple[str, ...]
+    iid_probs: tuple[float, ...]
+    burst_probs: tuple[float, ...]
+    seeds: tuple[int, ...]
+    episodes: int  # per seed
+    demo_episodes: int  # per task
+    train_steps: int
+    batch_size: int
+    full_history_batch_size: int  # full-history windows cost ~8x a K=10 window on a CPU
+    lr: float  # Adam learning rate (paper: 1e-4 over 10,000 steps)
+
+
+PRESETS: dict[str, Preset] = {
+    "small": Preset(("reach-v3", "handle-press-v3"), ("membot_lstm_full", "memoryless"), (0.5, 0.75, 1.0), (),
+                    (0,), 6, 10, 300, 64, 32, 1e-3),
+    # about 1.5 h on 2 cores; 5,000 steps of 64 windows at lr 3e-4 instead of the paper's 10,000 x 256 at 1e-4
+    "cpu": Preset(METAWORLD_TASKS, tuple(METHODS), OBS_PROB_GRID, BURST_GRID, (0, 1, 2), 10, 60, 5000, 64, 64, 3e-4),
+    "full": Preset(METAWORLD_TASKS, tuple(METHODS), OBS_PROB_GRID, BURST_GRID, (0, 1, 2), 100, 60, 10_000, 256, 256,
+                   1e-4),
+}
+
+
+@dataclass
+class EvalDropoutConfig:
+    preset: str = "small"
+    protocol: str = "standard"  # standard | paper (shared/protocol.md)
+    methods: list[str] | None = None  # names from membot.evaluation.methods.METHODS, or 'expert'
+    tasks: list[str] | None = None
+    modes: list[str] | None = None  # iid, burst
+    obs_probs: list[float] | None = None  # iid grid
+    burst_obs_probs: list[float] | None = None
+    burst_mean_outage: float = 5.0  # L, frames
+    seeds: list[int] | None = None  # evaluation seeds s: positions MT1(task, seed=1000 + s)
+    episodes: int | None = None  # per seed
+    train_steps: int | None = None
+    batch_size: int | None = None
+    lr: float | None = None
+    demo_episodes: int | None = None
+    dataset_repo_id: str | None = None  # default local/metaworld_<protocol> (small: local/membot_demo_<protocol>)
+    dataset_root: str | None = None  # default $HF_LEROBOT_HOME/<dataset_repo_id>
+    checkpoints: dict[str, str] = field(default_factory=dict)  # method -> pretrained_model folder: no training
+    output_dir: str | None = None  # default results/eval_dropout/<protocol> (small: outputs/eval_dropout/...)
+    work_dir: str | None = None  # checkpoints and cell log; default outputs/eval_dropout/<protocol>/<preset>
+    workers: int = 2  # processes for training and evaluation
+    num_envs: int = 10  # envs stepped together per worker (one batched policy call per step)
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        if self.preset not in PRESETS:
+            raise ValueError(f"preset={self.preset!r} is unknown; choose one of {sorted(PRESETS)}")
+        get_protocol(self.protocol)
+        preset = PRESETS[self.preset]
+        if self.tasks is None:
+            self.tasks = list(PAPER_TASKS if self.protocol == "paper" and self.preset != "small" else preset.tasks)
+        self.methods = list(self.methods if self.methods is not None else preset.methods)
+        self.modes = list(self.modes if self.modes is not None else (MODES if preset.burst_probs else ("iid",)))
+        self.obs_probs = [float(p) for p in (self.obs_probs if self.obs_probs is not None else preset.iid_probs)]
+        self.burst_obs_probs = [float(p) for p in (self.burst_obs_probs if self.burst_obs_probs is not None
+                                                    else preset.burst_probs or preset.iid_probs)]
+        self.seeds = list(self.seeds if self.seeds is not None else preset.seeds)
+        for name in ("episodes", "train_steps", "batch_size", "demo_episodes", "lr"):
+            if getattr(self, name) is None:
+                setattr(self, name, getattr(preset, name))
+        for task in self.tasks:
+            validate_task(task)
+        for m in self.methods:
+            if m != EXPERT:
+                get_method(m)
+        for m in self.modes:
+            if m not in MODES:
+                raise ValueError(f"dropout mode {m!r} must be one of {MODES}")
+        for p in self.obs_probs + self.burst_obs_probs:
+            if not 0.0 < p <= 1.0:
+                raise ValueError(f"observation probability p={p} is outside (0, 1]")
+        for grid, mode in ((self.obs_probs, "iid"), (self.burst_obs_probs, "burst")):
+            if mode in self.modes and 1.0 not in grid:
+                raise ValueError(f"the {mode} grid {grid} needs p=1.0: degradation and retention are relative to it")
+        for name in ("episodes", "train_steps", "batch_size", "demo_episodes", "workers", "num_envs"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}={getattr(self, name)} must be >= 1")
+        if not self.seeds:
+            raise ValueError("seeds is empty")
+        if self.lr <= 0:
+            raise ValueError(f"lr={self.lr} must be > 0")
+        for m, path in self.checkpoints.items():
+            get_method(m)
+            if not (Path(path) / "config.json").is_file():
+                raise FileNotFoundError(f"checkpoint for {m!r} not found: {path} has no config.json")
+        DropoutConfig(mode="burst", p=min(self.burst_obs_probs), mean_outage=self.burst_mean_outage)
+        small = self.preset == "small"
+        self.dataset_repo_id = self.dataset_repo_id or (
+            f"local/membot_demo_{self.protocol}" if small else f"local/metaworld_{self.protocol}")
+        self.output_dir = self.output_dir or str(
+            Path("outputs" if small else "results") / "eval_dropout" / self.protocol)
+        self.work_dir = self.work_dir or str(Path("outputs") / "eval_dropout" / self.protocol / self.preset)
+
+    def cells(self) -> list[tuple[str, str, str, float, int]]:
+        """(method, task, mode, p, seed) in run order (grouped so workers reuse policies and envs)."""
+        out = []
+        for method in self.methods:
+            for task in self.tasks:
+                for mode in self.modes:
+                    for p in (self.obs_probs if mode == "iid" else self.burst_obs_probs):
+                        out += [(method, task, mode, p, s) for s in self.seeds]
+        return out
+
+    def scale(self) -> dict[str, Any]:
+        keys = ("preset", "protocol", "methods", "tasks", "modes", "obs_probs", "burst_obs_probs",
+                "burst_mean_outage", "seeds", "episodes", "train_steps", "batch_size", "lr", "demo_episodes",
+                "dataset_repo_id", "checkpoints")
+        out = {k: getattr(self, k) for k in keys}
+        out["full_history_batch_size"] = self._full_history_batch_size()
+        return out
+
+    def _full_history_batch_size(self) -> int:
+        preset = PRESETS[self.preset]
+        return min(self.batch_size, preset.full_history_batch_size)
+
+
+# ------------------------------------------------------------------------------------------ data + training
+def ensure_dataset(cfg: EvalDropoutConfig) -> Path:
+    from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld
+    from membot.data.writing import default_root
+
+    root = Path(cfg.dataset_root) if cfg.dataset_root else default_root(cfg.dataset_repo_id)
+    if (root / "meta" / "info.json").is_file():
+        return root
+    log.info("dataset %s is missing: collecting it", cfg.dataset_repo_id)
+    return collect_metaworld(CollectMetaWorldConfig(
+        protocol=cfg.protocol, tasks=list(cfg.tasks), episodes=cfg.demo_episodes, repo_id=cfg.dataset_repo_id,
+        root=str(root), progress=cfg.progress))
+
+
+def checkpoint_dir(cfg: EvalDropoutConfig, method: str) -> Path:
+    if method in cfg.checkpoints:
+        return Path(cfg.checkpoints[method])
+    return Path(cfg.work_dir) / "checkpoints" / method / "pretrained_model"
+
+
+def _train_one(args: tuple[EvalDropoutConfig, str]) -> str:
+    import torch
+    from lerobot_policy_membot import MembotConfig
+
+    from membot.training.pretrain import PretrainConfig, pretrain
+
+    cfg, method = args
+    torch.set_num_threads(1)
+    policy = MembotConfig(**{**get_method(method).policy, "optimizer_lr": cfg.lr})
+    full = policy.history == "full" and policy.observer != "none"
+    steps = cfg.train_steps
+    train = PretrainConfig(
+        repo_id=cfg.dataset_repo_id, root=cfg.dataset_root, output_dir=str(checkpoint_dir(cfg, method).parent),
+        policy=policy, steps=steps, batch_size=cfg._full_history_batch_size() if full else cfg.batch_size,
+        save_freq=max(1, steps // 4), log_freq=max(1, steps // 20), progress=False)
+    return str(pretrain(train, resume=True))
+
+
+def ensure_checkpoints(cfg: EvalDropoutConfig) -> None:
+    todo = [m for m in cfg.methods if m != EXPERT and m not in cfg.checkpoints and not _training_finished(cfg, m)]
+    if not todo:
+        return
+    # recurrent full-history methods cost the most: start them first so the pool ends together
+    todo.sort(key=lambda m: get_method(m).policy.get("history") != "full" or get_method(m).policy["observer"]
+              in ("none", "framestack"))
+    log.info("pretraining %s (%d steps each)", todo, cfg.train_steps)
+    jobs = [(cfg, m) for m in todo]
+    with _pool(cfg.workers) as pool:
+        for _ in tqdm(pool.imap_unordered(_train_one, jobs), total=len(jobs), desc="pretrain",
+                      disable=not cfg.progress):
+            pass
+
+
+def _training_finished(cfg: EvalDropoutConfig, method: str) -> bool:
+    import torch
+
+    state = checkpoint_dir(cfg, method).parent / "training_state.pt"
+    model = checkpoint_dir(cfg, method) / "config.json"
+    return model.is_file() and state.is_file() and torch.load(state, weights_only=False)["step"] >= cfg.train_steps
+
+
+# ------------------------------------------------------------------------------------------ evaluation
+_WORKER: dict[str, Any] = {}
+
+
+def _eval_cell(args: tuple[EvalDropoutConfig, tuple]) -> dict:
+    import torch
+
+    from membot.evaluation.rollout import CheckpointPolicy, EnvCache, ExpertPolicy, run_episodes
+
+    cfg, (method, task, mode, p, seed) = args
+    torch.set_num_threads(1)
+    protocol = get_protocol(cfg.protocol)
+    cache = _WORKER.setdefault("envs", EnvCache(protocol.eval_max_steps))
+    policies = _WORKER.setdefault("policies", {})
+    key = (method, task)
+    if key not in policies:
+        policies.clear()  # cells arrive grouped by method and task: keep one policy per worker
+        policies[key] = ExpertPolicy(task) if method == EXPERT else CheckpointPolicy(
+            str(checkpoint_dir(cfg, method)), task)
+    position_seed = protocol.eval_position_seed(seed)
+    dropout = DropoutConfig(mode=mode, p=p, mean_outage=cfg.burst_mean_outage)
+    envs = cache.get(task, min(cfg.num_envs, cfg.episodes), position_seed, dropout, mask_seed=position_seed)
+    records = run_episodes(policies[key], envs, list(range(cfg.episodes)))
+    return {"method": method, "task": task, "mode": mode, "p": p, "seed": seed,
+            "episodes": [dataclasses.asdict(r) for r in records]}
+
+
+def _cell_key(row: dict) -> tuple:
+    return (row["method"], row["task"], row["mode"], round(float(row["p"]), 4), int(row["seed"]))
+
+
+def _cell_dict(cell: tuple) -> dict:
+    return dict(zip(("method", "task", "mode", "p", "seed"), cell, strict=True))
+
+
+def read_cells(path: Path) -> list[dict]:
+    """Finished cells of the log; a line cut short by a crash is ignored (its cell runs again)."""
+    rows = []
+    if path.is_file():
+        for line in path.read_text().splitlines():
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+    return rows
+
+
+def evaluate(cfg: EvalDropoutConfig) -> pd.DataFrame:
+    """Run every unfinished cell, return all per-episode records of this config's cells."""
+    log_path = Path(cfg.work_dir) / "cells.jsonl"
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    finished = read_cells(log_path)
+    if log_path.is_file() and len(finished) != len(log_path.read_text().splitlines()):
+        # drop the line a crash cut short before appending after it
+        tmp = log_path.with_suffix(".partial")
+        tmp.write_text("".join(json.dumps(r) + "\n" for r in finished))
+        os.replace(tmp, log_path)
+    done = {_cell_key(r): r for r in finished if len(r["episodes"]) == cfg.episodes}
+    wanted = cfg.cells()
+    todo = [c for c in wanted if _cell_key(_cell_dict(c)) not in done]
+    if todo:
+        with _pool(cfg.workers) as pool, open(log_path, "a") as f:
+            for row in tqdm(pool.imap(_eval_cell, [(cfg, c) for c in todo], chunksize=1), total=len(todo),
+                            desc="eval-dropout cells", disable=not cfg.progress):
+                f.write(json.dumps(row) + "\n")
+                f.flush()
+                done[_cell_key(row)] = row
+    rows = []
+    for c in wanted:
+        cell = done[_cell_key(_cell_dict(c))]
+        rows += [{"method": cell["method"], "task": cell["task"], "mode": cell["mode"], "p": cell["p"],
+                  "seed": cell["seed"], **e} for e in cell["episodes"]]
+    return pd.DataFrame(rows)
+
+
+class _pool:
+    """A process pool (fork: workers inherit the loaded modules), or the current process for one worker."""
+
+    def __init__(self, workers: int):
+        self.workers = workers
+
+    def __enter__(self):
+        if self.workers == 1:
+            return self
+        self.pool = mp.get_context("fork").Pool(self.workers, maxtasksperchild=None)
+        return self.pool
+
+    def imap(self, fn, items, chunksize: int = 1):
+        return map(fn, items)
+
+    imap_unordered = imap
+
+    def __exit__(self, *exc) -> None:
+        if self.workers > 1:
+            self.pool.close() if exc[0] is None else self.pool.terminate()
+            self.pool.join()
+
+
+# ------------------------------------------------------------------------------------------ outputs
+def write_outputs(cfg: EvalDropoutConfig, records: pd.DataFrame, machine: dict, command: str) -> Path:
+    """Everything lands in a staging folder first and replaces ``output_dir`` only when complete."""
+    import shutil
+    import tempfile
+
+    from membot.evaluation.report import paper_comparison, plot_sweep, summarize, tables_markdown
+
+    out = Path(cfg.output_dir)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    try:
+        summary = summarize(records)
+        records.to_csv(stage / "episodes.csv", index=False)
+        summary.to_csv(stage / "summary.csv", index=False)
+        meta = {"command": command, "scale": cfg.scale(), "machine": machine,
+                "metrics": "success (%) and return per seed, then mean/std over seeds; degradation and retention "
+                           "per seed against p=1.0 (shared/protocol.md)",
+                "summary": json.loads(summary.to_json(orient="records"))}
+        (stage / "summary.json").write_text(json.dumps(meta, indent=1) + "\n")
+        header = (f"# eval-dropout, {cfg.protocol} protocol, preset `{cfg.preset}`\n\n"
+                  f"Command: `{command}`. Scale: {len(cfg.seeds)} seeds x {cfg.episodes} episodes per cell, "
+                  f"{cfg.train_steps} pretraining steps (batch {cfg.batch_size}, full-history batch "
+                  f"{cfg._full_history_batch_size()}, lr {cfg.lr:g}), burst L = {cfg.burst_mean_outage}. "
+                  f"Machine: {machine.get('cpu')}, {machine.get('cores')} cores.\n")
+        for name, text in tables_markdown(summary, header).items():
+            (stage / name).write_text(text)
+        comparison = paper_comparison(summary, header)
+        if comparison:
+            (stage / "comparison_paper.md").write_text(comparison)
+        plot_sweep(summary, stage, f"{cfg.protocol} protocol ({cfg.preset})")
+        if out.exists():
+            shutil.rmtree(out)
+        os.replace(stage, out)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+    return out
+
+
+def run_eval_dropout(cfg: EvalDropoutConfig, command: str | None = None) -> Path:
+    """The whole pipeline; ``command`` is the command line recorded in the outputs."""
+    from membot.machine import machine
+
+    command = command or f"membot eval-dropout --preset={cfg.preset} --protocol={cfg.protocol}"
+
+    if any(m != EXPERT and m not in cfg.checkpoints for m in cfg.methods):
+        ensure_dataset(cfg)
+        ensure_checkpoints(cfg)
+    records = evaluate(cfg)
+    return write_outputs(cfg, records, machine(), command)

@@ -1,0 +1,132 @@
+"""eval-dropout: the harness on the scripted expert, metrics by hand, resume, determinism, bad input,
+and the whole pipeline (train -> sweep -> tables and plots) on a tiny collected dataset."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from membot.evaluation.report import paper_column, per_seed, summarize
+from membot.evaluation.sweep import EvalDropoutConfig, read_cells, run_eval_dropout
+
+
+def expert_cfg(tmp_path: Path, **kw) -> EvalDropoutConfig:
+    args = dict(preset="small", methods=["expert"], tasks=["push-v3"], obs_probs=[0.5, 1.0], seeds=[0],
+                episodes=10, workers=1, num_envs=5, output_dir=str(tmp_path / "out"),
+                work_dir=str(tmp_path / "work"), progress=False)
+    args.update(kw)
+    return EvalDropoutConfig(**args)
+
+
+def success(out: Path, method: str, task: str, p: float, mode: str = "iid") -> float:
+    s = pd.read_csv(out / "summary.csv")
+    row = s[(s.method == method) & (s.task == task) & (s["mode"] == mode) & np.isclose(s.p, p)]
+    assert len(row) == 1
+    return float(row["success_mean"].iloc[0])
+
+
+def test_expert_succeeds_at_full_observation_and_a_memoryless_expert_degrades_under_dropout(tmp_path):
+    out = run_eval_dropout(expert_cfg(tmp_path))
+    assert success(out, "expert", "push-v3", 1.0) >= 90.0
+    # the scripted expert has no memory: zeroed frames send it the wrong way
+    assert success(out, "expert", "push-v3", 0.5) <= success(out, "expert", "push-v3", 1.0) - 30.0
+    episodes = pd.read_csv(out / "episodes.csv")
+    assert len(episodes) == 20 and set(episodes["episode"]) == set(range(10))
+    # the observed fraction follows p (10 episodes of up to 150 steps: loose bounds)
+    seen = episodes.groupby("p")["available_fraction"].mean()
+    assert seen[1.0] == 1.0 and 0.4 < seen[0.5] < 0.6
+    for name in ("table_absolute.md", "table_relative.md", "summary.json", "fig_dropout_iid.png",
+                 "fig_retention_iid.png"):
+        assert (out / name).is_file(), name
+    meta = json.loads((out / "summary.json").read_text())
+    assert meta["scale"]["episodes"] == 10 and meta["machine"]["cores"] >= 1
+
+
+def test_degradation_and_retention_match_hand_computed_values():
+    rows = []
+    # seed 0: 8/10 at p=1, 4/10 at p=0.5; seed 1: 10/10 and 5/10; returns 10 vs 6 and 20 vs 10
+    for seed, (n1, n05, r1, r05) in enumerate([(8, 4, 10.0, 6.0), (10, 5, 20.0, 10.0)]):
+        for p, n, r in ((1.0, n1, r1), (0.5, n05, r05)):
+            rows += [{"method": "m", "task": "t", "mode": "iid", "p": p, "seed": seed, "episode": k,
+                      "success": k < n, "episode_return": r} for k in range(10)]
+    df = pd.DataFrame(rows)
+    seeds = per_seed(df).set_index(["seed", "p"])
+    assert seeds.loc[(0, 0.5), "success"] == pytest.approx(40.0)
+    assert seeds.loc[(0, 0.5), "success_retention"] == pytest.approx(0.5)
+    assert seeds.loc[(0, 0.5), "success_degradation"] == pytest.approx(-50.0)
+    assert seeds.loc[(0, 0.5), "ret_retention"] == pytest.approx(0.6)
+    s = summarize(df).set_index("p")
+    assert s.loc[0.5, "success_mean"] == pytest.approx(45.0)
+    assert s.loc[0.5, "success_std"] == pytest.approx(5.0)  # population std of (40, 50)
+    assert s.loc[0.5, "success_retention_mean"] == pytest.approx(0.5)
+    assert s.loc[0.5, "ret_degradation_mean"] == pytest.approx((-40.0 + -50.0) / 2)
+    assert s.loc[1.0, "success_retention_mean"] == pytest.approx(1.0)
+    assert paper_column(0.5) == "p0.5" and paper_column(0.55) == "p0.55" and paper_column(1.0) == "p1.0"
+
+
+def test_resume_skips_finished_cells_and_same_seeds_give_same_numbers(tmp_path):
+    cfg = expert_cfg(tmp_path, tasks=["reach-v3"], episodes=4, obs_probs=[0.6, 1.0])
+    run_eval_dropout(cfg)
+    log = Path(cfg.work_dir) / "cells.jsonl"
+    first = read_cells(log)
+    assert len(first) == 2
+    # a crash mid-write leaves a cut line: it is ignored, and only missing cells run
+    with open(log, "a") as f:
+        f.write('{"method": "expert", "task": "reach-v3", "mo')
+    more = expert_cfg(tmp_path, tasks=["reach-v3"], episodes=4, obs_probs=[0.6, 0.8, 1.0])
+    out = run_eval_dropout(more)
+    cells = read_cells(log)
+    assert len(cells) == 3 and cells[:2] == first  # the two finished cells were not run again
+    again = run_eval_dropout(expert_cfg(tmp_path / "b", tasks=["reach-v3"], episodes=4, obs_probs=[0.6, 0.8, 1.0]))
+    a, b = pd.read_csv(out / "episodes.csv"), pd.read_csv(again / "episodes.csv")
+    pd.testing.assert_frame_equal(a, b)
+
+
+@pytest.mark.parametrize("args, match", [
+    (["--obs_probs=[0.0,1.0]"], "outside \\(0, 1\\]"),
+    (["--obs_probs=[0.5,1.5]"], "outside \\(0, 1\\]"),
+    (["--tasks=[push-v9]"], "unknown MetaWorld task"),
+    (["--methods=[membot_transformer]"], "unknown method"),
+    (["--checkpoints={membot_lstm_full: /nonexistent/ckpt}"], "checkpoint for 'membot_lstm_full' not found"),
+    (["--obs_probs=[0.5,0.9]"], "needs p=1.0"),
+])
+def test_bad_input_is_a_clear_error_and_writes_nothing(tmp_path, args, match):
+    out, work = tmp_path / "out", tmp_path / "work"
+    proc = subprocess.run([sys.executable, "-m", "membot.cli.main", "eval-dropout", f"--output_dir={out}",
+                           f"--work_dir={work}", "--progress=false", *args], capture_output=True, text=True)
+    assert proc.returncode == 2, proc.stderr
+    assert "membot eval-dropout: error:" in proc.stderr
+    import re
+
+    assert re.search(match, proc.stderr), proc.stderr
+    assert not out.exists() and not work.exists()
+
+
+def test_pipeline_trains_missing_checkpoints_then_writes_tables_and_plots(small_dataset, tmp_path):
+    cfg_ds, root = small_dataset
+    cfg = EvalDropoutConfig(
+        preset="small", methods=["membot_lstm_full", "memoryless"], tasks=["reach-v3"], obs_probs=[0.5, 1.0],
+        modes=["iid", "burst"], burst_obs_probs=[0.5, 1.0], seeds=[0, 1], episodes=3, train_steps=30,
+        batch_size=16, dataset_repo_id=cfg_ds.repo_id, dataset_root=str(root), workers=2, num_envs=3,
+        output_dir=str(tmp_path / "out"), work_dir=str(tmp_path / "work"), progress=False)
+    out = run_eval_dropout(cfg)
+    for method in cfg.methods:
+        state = tmp_path / "work" / "checkpoints" / method / "training_state.pt"
+        assert state.is_file()
+        import torch
+
+        assert torch.load(state, weights_only=False)["step"] == 30
+    episodes = pd.read_csv(out / "episodes.csv")
+    assert len(episodes) == 2 * 2 * 2 * 2 * 3  # methods x modes x p x seeds x episodes
+    table = (out / "table_absolute.md").read_text()
+    assert "MEMBOT - LSTM (Full)" in table and "Memoryless Policy" in table and "burst dropout" in table
+    assert "**" in table  # the best value per column is marked
+    for name in ("fig_dropout_iid.png", "fig_dropout_burst.png", "fig_retention_burst.png"):
+        assert (out / name).stat().st_size > 1000
+    # rerun: nothing to train, nothing to evaluate, same numbers
+    again = run_eval_dropout(cfg)
+    pd.testing.assert_frame_equal(episodes, pd.read_csv(again / "episodes.csv"))
