@@ -1,0 +1,74 @@
+"""``--env.type=membot_metaworld``: the LeRobot env plugin, and lerobot-eval on a membot checkpoint."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from lerobot.envs.configs import EnvConfig
+from lerobot.envs.factory import make_env
+from lerobot_env_membot import MembotMetaWorldEnv
+from lerobot_policy_membot import MembotConfig
+
+from membot.dropout import DropoutConfig
+from membot.evaluation.rollout import CheckpointPolicy, EnvCache, run_episodes
+from membot.training.pretrain import PretrainConfig, pretrain
+
+LEROBOT_EVAL = str(Path(sys.executable).with_name("lerobot-eval"))
+
+
+def test_env_type_is_registered_and_presents_lerobot_observations():
+    assert EnvConfig.get_choice_class("membot_metaworld") is MembotMetaWorldEnv
+    cfg = MembotMetaWorldEnv(task="reach-v3", obs_prob=0.5)
+    assert cfg.episode_length == 150
+    vec = make_env(cfg, n_envs=2)["reach-v3"][0]
+    obs, info = vec.reset()
+    assert obs["agent_pos"].shape == (2, 39) and obs["agent_pos"].dtype == np.float32
+    assert list(vec.call("task_description")) == ["reach-v3", "reach-v3"]
+    zeros = seen = 0
+    for _ in range(60):
+        obs, reward, term, trunc, info = vec.step(np.zeros((2, 4), dtype=np.float32))
+        dropped = ~info["obs_available"]
+        assert (obs["agent_pos"][dropped] == 0).all() and (obs["agent_pos"][~dropped] != 0).any(axis=1).all()
+        zeros += int(dropped.sum())
+        seen += 2
+        assert "is_success" in info
+    assert 0.3 < zeros / seen < 0.7
+    frames = vec.call("render")
+    assert frames[0].shape == (96, 96, 3) and frames[0].dtype == np.uint8 and (frames[0] != 255).any()
+    vec.close()
+
+
+@pytest.mark.parametrize("field, value, match", [
+    ("obs_prob", 0.0, "obs_prob"), ("task", "push-v9", "unknown MetaWorld task"),
+    ("dropout_mode", "bursty", "dropout_mode"),
+])
+def test_bad_env_settings_name_the_field(field, value, match):
+    with pytest.raises(ValueError, match=match):
+        MembotMetaWorldEnv(**{field: value})
+
+
+def test_lerobot_eval_runs_a_membot_checkpoint_and_agrees_with_the_sweep_harness(small_dataset, tmp_path):
+    cfg_ds, root = small_dataset
+    ckpt = pretrain(PretrainConfig(repo_id=cfg_ds.repo_id, root=str(root), output_dir=str(tmp_path / "train"),
+                                   policy=MembotConfig(observer="gru", history="full"), steps=20, batch_size=8,
+                                   save_freq=20, progress=False))
+    out = tmp_path / "eval"
+    proc = subprocess.run(
+        [LEROBOT_EVAL, f"--policy.path={ckpt}", "--env.type=membot_metaworld", "--env.task=reach-v3",
+         "--env.obs_prob=0.5", "--env.episode_length=40", "--eval.n_episodes=2", "--eval.batch_size=2",
+         "--eval.use_async_envs=false", "--policy.device=cpu", f"--output_dir={out}"],
+        capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    info = json.loads((out / "eval_info.json").read_text())
+    per_task = info["per_task"][0]["metrics"]
+    assert len(per_task["sum_rewards"]) == 2
+    assert list((out / "videos").rglob("*.mp4"))
+    # the same two episodes (positions MT1(seed=1000) sets 0 and 1, masks of episodes 0 and 1) in our harness
+    policy = CheckpointPolicy(str(ckpt), "reach-v3")
+    envs = EnvCache(max_steps=40).get("reach-v3", 2, 1000, DropoutConfig("iid", 0.5), mask_seed=1000)
+    ours = run_episodes(policy, envs, [0, 1])
+    np.testing.assert_allclose([r.episode_return for r in ours], per_task["sum_rewards"], rtol=1e-5)
+    assert [r.success for r in ours] == per_task["successes"]
