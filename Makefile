@@ -6,7 +6,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
-DEMO_REPO := local/membot_demo
+DEMO_REPO := local/membot_demo_standard
 
 .PHONY: install demo test test-slow lint bench bench-collect bench-train collect-metaworld eval-dropout clean
 
@@ -26,14 +26,19 @@ $(STAMP): pyproject.toml policies/pyproject.toml envs/pyproject.toml requirement
 
 DEMO_OUT := outputs/demo
 
-# collect -> pretrain, at small scale on local data (evaluation joins with `make eval-dropout`)
+# collect -> pretrain (lerobot-train) -> small dropout sweep -> table and plot, on local data, in minutes
 demo: install
-	$(VENV)/bin/membot collect metaworld --tasks='[reach-v3,push-v3]' --episodes=5 --repo_id=$(DEMO_REPO) --overwrite=true
-	rm -rf $(DEMO_OUT)/train
+	$(VENV)/bin/membot collect metaworld --tasks='[reach-v3,handle-press-v3]' --episodes=10 --repo_id=$(DEMO_REPO) \
+	  --overwrite=true
+	rm -rf $(DEMO_OUT)/train $(DEMO_OUT)/eval
 	$(VENV)/bin/lerobot-train --config_path=train.yaml --dataset.repo_id=$(DEMO_REPO) --policy.history=partial \
-	  --policy.history_steps=10 --steps=300 --batch_size=64 --num_workers=0 --log_freq=50 --save_freq=300 \
-	  --output_dir=$(DEMO_OUT)/train
-	@echo "pretrained checkpoint: $(DEMO_OUT)/train/checkpoints/last/pretrained_model"
+	  --policy.history_steps=10 --policy.optimizer_lr=1e-3 --steps=300 --batch_size=64 --num_workers=0 \
+	  --log_freq=50 --save_freq=300 --output_dir=$(DEMO_OUT)/train
+	$(VENV)/bin/membot eval-dropout --preset=small --dataset_repo_id=$(DEMO_REPO) \
+	  --checkpoints='{membot_lstm_partial10: $(DEMO_OUT)/train/checkpoints/last/pretrained_model}' \
+	  --output_dir=$(DEMO_OUT)/eval --work_dir=$(DEMO_OUT)/eval_work
+	@cat $(DEMO_OUT)/eval/table_absolute.md
+	@echo "plots: $(DEMO_OUT)/eval/fig_dropout_iid.png $(DEMO_OUT)/eval/fig_retention_iid.png"
 
 # PRESET=small (minutes) | cpu (the committed results, ~1.5 h on 2 cores) | full (shared/protocol.md's scale)
 eval-dropout: install

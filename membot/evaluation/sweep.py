@@ -54,7 +54,7 @@ class Preset:
 
 
 PRESETS: dict[str, Preset] = {
-    "small": Preset(("reach-v3", "handle-press-v3"), ("membot_lstm_full", "memoryless"), (0.5, 0.75, 1.0), (),
+    "small": Preset(("reach-v3", "handle-press-v3"), ("membot_lstm_partial10", "memoryless"), (0.5, 0.75, 1.0), (),
                     (0,), 6, 10, 300, 64, 32, 1e-3),
     # about 1.5 h on 2 cores; 5,000 steps of 64 windows at lr 3e-4 instead of the paper's 10,000 x 256 at 1e-4
     "cpu": Preset(METAWORLD_TASKS, tuple(METHODS), OBS_PROB_GRID, BURST_GRID, (0, 1, 2), 10, 60, 5000, 64, 64, 3e-4),
