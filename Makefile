@@ -8,7 +8,7 @@ PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 DEMO_REPO := local/membot_demo_standard
 
-.PHONY: install demo test test-slow lint bench bench-collect bench-train collect-metaworld eval-dropout clean
+.PHONY: install demo test test-slow lint bench bench-collect bench-train bench-eval collect-metaworld eval-dropout clean
 
 install: $(STAMP)
 
@@ -56,7 +56,7 @@ test-slow: install
 lint: install
 	$(VENV)/bin/ruff check .
 
-bench: bench-collect bench-train
+bench: bench-collect bench-train bench-eval
 
 bench-collect: install
 	$(PY) bench/bench_collect.py
@@ -66,3 +66,6 @@ clean:
 
 bench-train: install
 	$(PY) bench/bench_train.py
+
+bench-eval: install
+	$(PY) bench/bench_eval.py

@@ -25,7 +25,7 @@ def load_pretrained(path: str | Path, device: str = "cpu") -> tuple[Any, Any, An
     return policy.eval(), pre, post
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def act(policy: Any, pre: Any, post: Any, obs: np.ndarray, task: str | list[str]) -> np.ndarray:
     """One batched, stateful policy step on raw env observations (N, D) -> actions (N, A)."""
     obs = np.atleast_2d(obs)

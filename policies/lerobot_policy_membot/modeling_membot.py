@@ -51,11 +51,12 @@ class TaskHeads(nn.Module):
         self.log_std_min, self.log_std_max = log_std_range
 
     def forward(self, belief: Tensor, task: Tensor) -> tuple[Tensor, Tensor]:
-        if len(self.heads) == 1:
-            out = self.heads[0](belief)
+        present = [0] if len(self.heads) == 1 else torch.unique(task).tolist()
+        if len(present) == 1:  # one task in the batch (always, in a single-task eval): no scatter
+            out = self.heads[present[0]](belief)
         else:
             out = belief.new_empty(belief.shape[0], 2 * self.action_dim)
-            for k in torch.unique(task).tolist():
+            for k in present:
                 rows = task == k
                 out[rows] = self.heads[k](belief[rows])
         mean, raw_log_std = out.chunk(2, dim=-1)

@@ -93,9 +93,17 @@ class _TorchRNN(Observer):
     def initial_state(self, batch_size: int, device: torch.device) -> Any:
         return None  # torch.nn RNNs start from zeros
 
+    def _cell(self, x: Tensor, state: Any) -> Any:
+        """One step with the RNN's own weights. A length-1 call of the full RNN costs ~10x more on a CPU
+        (oneDNN sets up its sequence kernel on every call), and inference runs one step per env step."""
+        raise NotImplementedError
+
     def step(self, x: Tensor, state: Any) -> tuple[Tensor, Any]:
-        out, state = self.rnn(x.unsqueeze(1), state)
-        return out[:, 0], state
+        if state is None:
+            zeros = x.new_zeros(x.shape[0], self.hidden_dim)
+            state = (zeros, zeros) if isinstance(self.rnn, nn.LSTM) else zeros
+        state = self._cell(x, state)
+        return (state[0] if isinstance(state, tuple) else state), state
 
     def forward_sequence(self, x: Tensor, lengths: Tensor | None = None) -> Tensor:
         if lengths is None or not x.is_cuda or bool((lengths == x.shape[1]).all()):
@@ -109,10 +117,18 @@ class _TorchRNN(Observer):
 class LSTMObserver(_TorchRNN):
     rnn_cls = nn.LSTM
 
+    def _cell(self, x: Tensor, state: tuple[Tensor, Tensor]) -> tuple[Tensor, Tensor]:
+        r = self.rnn
+        return torch.lstm_cell(x, state, r.weight_ih_l0, r.weight_hh_l0, r.bias_ih_l0, r.bias_hh_l0)
+
 
 @register_observer("gru")
 class GRUObserver(_TorchRNN):
     rnn_cls = nn.GRU
+
+    def _cell(self, x: Tensor, state: Tensor) -> Tensor:
+        r = self.rnn
+        return torch.gru_cell(x, state, r.weight_ih_l0, r.weight_hh_l0, r.bias_ih_l0, r.bias_hh_l0)
 
 
 @register_observer("ssm")

@@ -1,0 +1,157 @@
+"""Eval throughput of the dropout sweep against raw ``env.step``, same processes, measured in the same run.
+
+    python bench/bench_eval.py [--checkpoint DIR] [--episodes N] [--workers W]      (make bench-eval)
+
+sweep: each of W processes runs ``run_episodes`` (the sweep's own rollout: batched policy call per step,
+waves of --num-envs envs, dropout) over the 5 MetaWorld tasks at p = 0.5 and 1.0, recording the actions it took.
+raw: the same processes replay exactly those actions open loop through the same envs (dropout wrapper
+included, resets included) with no policy, so both loops step the same trajectories. Env steps per second are summed over processes.
+Target (issue 4): sweep >= 0.8 x raw.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from common import machine, write_result  # noqa: E402
+
+from membot.dropout import DropoutConfig  # noqa: E402
+from membot.evaluation.rollout import CheckpointPolicy, EnvCache, run_episodes  # noqa: E402
+from membot.protocols import METAWORLD_TASKS  # noqa: E402
+
+SWEEP_CKPT = Path("outputs/eval_dropout/standard/cpu/checkpoints/membot_lstm_full/pretrained_model")
+
+
+class Recording:
+    """Wraps a policy and keeps every batch of actions it returns, wave by wave."""
+
+    def __init__(self, policy):
+        self.policy, self.waves = policy, []
+
+    def reset(self) -> None:
+        self.policy.reset()
+        self.waves.append([])
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        actions = self.policy.act(obs)
+        self.waves[-1].append(actions)
+        return actions
+
+
+def replay(envs, episodes: list[int], waves: list[list[np.ndarray]]) -> int:
+    """Step the envs with recorded actions exactly as run_episodes did; returns env steps taken."""
+    steps = 0
+    for w, start in enumerate(range(0, len(episodes), len(envs))):
+        wave = episodes[start : start + len(envs)]
+        active = envs[: len(wave)]
+        for env, k in zip(active, wave, strict=True):
+            env.reset(options={"episode_index": k})
+        done = np.zeros(len(wave), dtype=bool)
+        for actions in waves[w]:
+            for i in np.flatnonzero(~done):
+                _, _, terminated, truncated, _ = active[i].step(actions[i])
+                steps += 1
+                done[i] = terminated or truncated
+    return steps
+
+
+def worker(args) -> dict:
+    import torch
+
+    checkpoint, seed, episodes, num_envs = args
+    torch.set_num_threads(1)
+    cache = EnvCache(max_steps=150)
+    cells = [(task, p) for task in METAWORLD_TASKS for p in (0.5, 1.0)]
+    position_seed = 1000 + seed
+    for task, _ in cells:  # build envs and load policies outside the timed loops
+        cache.get(task, num_envs, position_seed, DropoutConfig("iid", 1.0), position_seed)
+    policies = {task: CheckpointPolicy(checkpoint, task) for task, _ in cells}
+    recorded, sweep_s, sweep_steps = {}, 0.0, 0
+    for task, p in cells:
+        envs = cache.get(task, num_envs, position_seed, DropoutConfig("iid", p), position_seed)
+        rec = Recording(policies[task])
+        t = time.perf_counter()
+        records = run_episodes(rec, envs, list(range(episodes)))
+        sweep_s += time.perf_counter() - t
+        sweep_steps += sum(r.length for r in records)
+        recorded[(task, p)] = rec.waves
+    raw_s, raw_steps = 0.0, 0
+    for task, p in cells:
+        envs = cache.get(task, num_envs, position_seed, DropoutConfig("iid", p), position_seed)
+        t = time.perf_counter()
+        raw_steps += replay(envs, list(range(episodes)), recorded[(task, p)])
+        raw_s += time.perf_counter() - t
+    return {"sweep_steps": sweep_steps, "sweep_s": sweep_s, "raw_steps": raw_steps, "raw_s": raw_s}
+
+
+def ensure_checkpoint(path: Path | None) -> Path:
+    if path is not None:
+        return path
+    if (SWEEP_CKPT / "config.json").is_file():
+        return SWEEP_CKPT
+    # fresh clone: a quick policy is enough to time rollouts (episode lengths follow its success)
+    from lerobot_policy_membot import MembotConfig
+
+    from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld
+    from membot.data.writing import default_root
+    from membot.training.pretrain import PretrainConfig, pretrain
+
+    repo = "local/membot_bench_eval"
+    if not (default_root(repo) / "meta" / "info.json").is_file():
+        collect_metaworld(CollectMetaWorldConfig(tasks=list(METAWORLD_TASKS), episodes=10, repo_id=repo))
+    return pretrain(PretrainConfig(repo_id=repo, output_dir="outputs/bench_eval/train",
+                                   policy=MembotConfig(observer="lstm", history="full", optimizer_lr=1e-3),
+                                   steps=500, batch_size=64, save_freq=500))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--checkpoint", type=Path, default=None)
+    parser.add_argument("--episodes", type=int, default=20, help="episodes per (task, p) cell and process")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--num-envs", type=int, default=20, help="envs per process (the sweep's --num_envs)")
+    args = parser.parse_args()
+    ckpt = ensure_checkpoint(args.checkpoint)
+    jobs = [(str(ckpt), seed, args.episodes, args.num_envs) for seed in range(args.workers)]
+    with mp.get_context("fork").Pool(args.workers) as pool:
+        results = pool.map(worker, jobs)
+    sweep = sum(r["sweep_steps"] for r in results) / max(r["sweep_s"] for r in results)
+    raw = sum(r["raw_steps"] for r in results) / max(r["raw_s"] for r in results)
+    ratio = sweep / raw
+    payload = {
+        "benchmark": "eval",
+        "command": f"python bench/bench_eval.py --episodes {args.episodes} --workers {args.workers} "
+                   f"--num-envs {args.num_envs}",
+        "checkpoint": str(ckpt), "workers": args.workers, "envs_per_worker": args.num_envs,
+        "cells": "5 tasks x p in (0.5, 1.0), iid, 150-step limit",
+        "env_steps": sum(r["sweep_steps"] for r in results),
+        "sweep_steps_per_s": round(sweep, 1), "raw_steps_per_s": round(raw, 1),
+        "ratio_sweep_over_raw": round(ratio, 3), "target_ratio": 0.8, "met": ratio >= 0.8,
+        "machine": machine(),
+    }
+    md = f"""# Eval throughput (`make bench-eval`)
+
+Command: `{payload['command']}`; checkpoint `{ckpt}`. {args.workers} processes, {args.num_envs} envs each,
+{payload['cells']}, {args.episodes} episodes per cell and process ({payload['env_steps']} env steps per loop).
+Machine: {payload['machine']['cpu']}, {payload['machine']['cores']} cores.
+
+| loop | env steps/s (all processes) | vs raw |
+|---|---|---|
+| raw `env.step`, replaying the sweep's actions (no policy) | {raw:.0f} | 1.00 |
+| sweep rollout (`run_episodes`: policy + processors + dropout, batched per step) | {sweep:.0f} | {ratio:.2f} |
+
+Target: sweep >= 0.8 x raw: **{'met' if ratio >= 0.8 else 'missed'}**.
+"""
+    write_result("bench_eval", payload, md)
+
+
+if __name__ == "__main__":
+    main()
