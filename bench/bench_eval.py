@@ -3,9 +3,10 @@
     python bench/bench_eval.py [--checkpoint DIR] [--episodes N] [--workers W]      (make bench-eval)
 
 sweep: each of W processes runs ``run_episodes`` (the sweep's own rollout: batched policy call per step,
-waves of --num-envs envs, dropout) over the 5 MetaWorld tasks at p = 0.5 and 1.0, recording the actions it took.
+waves of --num-envs envs, dropout) over the 5 MetaWorld tasks at p = 0.5 and 1.0, recording its actions.
 raw: the same processes replay exactly those actions open loop through the same envs (dropout wrapper
-included, resets included) with no policy, so both loops step the same trajectories. Env steps per second are summed over processes.
+and resets included) with no policy, so both loops step the same trajectories. Env steps per second are
+summed over processes.
 Target (issue 4): sweep >= 0.8 x raw.
 """
 
