@@ -13,9 +13,36 @@ from lerobot.utils.constants import OBS_STATE
 from lerobot.utils.import_utils import register_third_party_plugins
 
 
+def resolve_checkpoint(path: str | Path) -> Path:
+    """A local ``pretrained_model`` folder for a local path or a Hub repo id (``user/name``).
+
+    A repo id is fetched with ``snapshot_download`` (with ``HF_HUB_OFFLINE=1``: from the cache only).
+    """
+    local = Path(path).expanduser()
+    if (local / "config.json").is_file():
+        return local
+    text = str(path)
+    if local.exists() or text.startswith((".", "/", "~")) or text.count("/") != 1:
+        raise FileNotFoundError(f"checkpoint {text} not found: no config.json there")
+    from huggingface_hub import snapshot_download
+    from huggingface_hub.errors import HfHubHTTPError, LocalEntryNotFoundError, RepositoryNotFoundError
+
+    try:
+        return Path(snapshot_download(text, allow_patterns=["*.json", "*.safetensors", "*.md", "*.yaml"]))
+    except RepositoryNotFoundError as e:
+        raise FileNotFoundError(f"checkpoint {text}: not a local folder, and no such model repo on the Hub "
+                                "(or no access to it)") from e
+    except LocalEntryNotFoundError as e:
+        raise FileNotFoundError(f"checkpoint {text}: not a local folder and not in the Hub cache "
+                                "(offline, or the Hub is unreachable)") from e
+    except HfHubHTTPError as e:
+        raise FileNotFoundError(f"checkpoint {text}: the Hub answered HTTP "
+                                f"{e.response.status_code if e.response is not None else '?'}") from e
+
+
 def load_pretrained(path: str | Path, device: str = "cpu") -> tuple[Any, Any, Any]:
     """(policy, preprocessor, postprocessor) from a ``pretrained_model`` folder (or a Hub repo id)."""
-    path = str(path)
+    path = str(resolve_checkpoint(path))
     register_third_party_plugins()  # what lerobot-train / lerobot-eval do: makes 'membot' a known type
     cfg = PreTrainedConfig.from_pretrained(path)
     cfg.pretrained_path = Path(path)

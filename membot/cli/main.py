@@ -19,6 +19,8 @@ from dataclasses import dataclass
 import draccus
 import draccus.utils
 
+from membot.hub import HubError
+
 
 @dataclass
 class InfoConfig:
@@ -33,8 +35,50 @@ def _collect_metaworld(args: list[str]) -> None:
     from membot.data.summary import describe_dataset
 
     cfg = _parse(CollectMetaWorldConfig, args)
+    if cfg.push:
+        from membot.hub import check_push_ready
+
+        check_push_ready(cfg.repo_id)  # before collecting: a bad token should not cost a collection
     root = collect_metaworld(cfg)
     print(describe_dataset(cfg.repo_id, root))
+    if cfg.push:
+        from membot.hub import push_dataset
+
+        push_dataset(root, cfg.repo_id, private=cfg.private)
+        print(f"pushed dataset {cfg.repo_id} (private={cfg.private}); load it with LeRobotDataset({cfg.repo_id!r})")
+
+
+@dataclass
+class PushConfig:
+    """``membot push dataset|policy``: upload a local dataset root or a ``pretrained_model`` folder."""
+
+    repo_id: str = ""  # user/name on the Hub
+    path: str | None = None  # dataset root (default $HF_LEROBOT_HOME/<local_repo_id>) or checkpoint folder
+    local_repo_id: str | None = None  # dataset only: the local repo id whose root to push
+    private: bool = False
+    dataset_repo_id: str | None = None  # policy only: the training data, named in the model card
+
+
+def _push(kind: str):
+    def run(args: list[str]) -> None:
+        from membot import hub
+        from membot.data.writing import default_root
+
+        cfg = _parse(PushConfig, args)
+        if not cfg.repo_id:
+            raise ValueError("--repo_id=user/name is required")
+        if kind == "dataset":
+            root = cfg.path or (default_root(cfg.local_repo_id) if cfg.local_repo_id else None)
+            if root is None:
+                raise ValueError("name the dataset with --path=ROOT or --local_repo_id=ID")
+            hub.push_dataset(root, cfg.repo_id, private=cfg.private)
+        else:
+            if cfg.path is None:
+                raise ValueError("--path=CHECKPOINT (a pretrained_model folder) is required")
+            hub.push_policy(cfg.path, cfg.repo_id, private=cfg.private, dataset_repo_id=cfg.dataset_repo_id)
+        print(f"pushed {kind} {cfg.repo_id} (private={cfg.private})")
+
+    return run
 
 
 def _info(args: list[str]) -> None:
@@ -59,6 +103,8 @@ def _eval_dropout(args: list[str]) -> None:
 COMMANDS: dict[tuple[str, ...], tuple[Callable[[list[str]], None], str]] = {
     ("collect", "metaworld"): (_collect_metaworld, "scripted MetaWorld experts -> LeRobot dataset"),
     ("info",): (_info, "summarize a local LeRobot dataset"),
+    ("push", "dataset"): (_push("dataset"), "push a local LeRobot dataset to the Hub"),
+    ("push", "policy"): (_push("policy"), "push a membot checkpoint (pretrained_model folder) to the Hub"),
     ("eval-dropout",): (_eval_dropout, "success and return vs observation probability p (trains what is missing)"),
 }
 
@@ -94,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
         if key in COMMANDS:
             try:
                 COMMANDS[key][0](argv[n:])
-            except (ValueError, FileExistsError, FileNotFoundError) as e:
+            except (ValueError, FileExistsError, FileNotFoundError, HubError) as e:
                 sys.stderr.write(f"membot {' '.join(key)}: error: {e}\n")
                 return 2
             return 0

@@ -53,6 +53,8 @@ class CollectMetaWorldConfig:
     overwrite: bool = False
     workers: int = 1  # expert processes beside the writer; 0 simulates in the writing process
     progress: bool = True
+    push: bool = False  # push to the Hub as repo_id (user/name) once complete (LeRobotDataset.push_to_hub)
+    private: bool = False  # with push: a private Hub repo
 
     def __post_init__(self) -> None:
         if not self.tasks:

@@ -127,8 +127,12 @@ class EvalDropoutConfig:
             raise ValueError(f"lr={self.lr} must be > 0")
         for m, path in self.checkpoints.items():
             get_method(m)
-            if not (Path(path) / "config.json").is_file():
-                raise FileNotFoundError(f"checkpoint for {m!r} not found: {path} has no config.json")
+            from membot.checkpoints import resolve_checkpoint
+
+            try:  # a local folder, or a Hub repo id (downloaded once here)
+                self.checkpoints[m] = str(resolve_checkpoint(path))
+            except FileNotFoundError as e:
+                raise FileNotFoundError(f"checkpoint for {m!r} not found: {e}") from e
         DropoutConfig(mode="burst", p=min(self.burst_obs_probs), mean_outage=self.burst_mean_outage)
         small = self.preset == "small"
         self.dataset_repo_id = self.dataset_repo_id or (

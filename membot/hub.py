@@ -1,0 +1,151 @@
+"""Push datasets and checkpoints to the Hugging Face Hub with LeRobot's own push paths; clear auth errors.
+
+Loading back needs nothing here: ``LeRobotDataset("user/name")`` and ``--policy.path=user/name`` fetch from
+the Hub (``HF_ENDPOINT``), and with ``HF_HUB_OFFLINE=1`` they read what is cached. The token comes from
+``HF_TOKEN`` or the stored login (``hf auth login``) and is never printed or written by this module.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import shutil
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+from huggingface_hub import HfApi, RepoCard, constants
+from huggingface_hub.errors import HfHubHTTPError, LocalTokenNotFoundError
+from huggingface_hub.utils import get_session, hf_raise_for_status
+
+log = logging.getLogger(__name__)
+
+
+class HubError(RuntimeError):
+    """A push or load that cannot work, with the reason in words (never the token)."""
+
+
+@contextlib.contextmanager
+def card_validation_at_endpoint() -> Iterator[None]:
+    """Validate cards at ``HF_ENDPOINT`` instead of always at huggingface.co.
+
+    huggingface_hub 1.33's ``RepoCard.validate`` posts to ``https://huggingface.co/api/validate-yaml`` whatever
+    ``HF_ENDPOINT`` says, so pushing to a self-hosted or mirrored Hub fails where huggingface.co is not
+    reachable. Inside this block (LeRobot's dataset push and the policy card go through it) the same
+    request goes to the configured endpoint. With the default endpoint nothing changes.
+    """
+    if constants.ENDPOINT.rstrip("/") == "https://huggingface.co":
+        yield
+        return
+    original = RepoCard.validate
+
+    def validate(card: RepoCard, repo_type: str | None = None) -> None:
+        body = {"repoType": repo_type or card.repo_type, "content": str(card)}
+        response = get_session().post(f"{constants.ENDPOINT}/api/validate-yaml", json=body,
+                                      headers={"Accept": "text/plain"})
+        if response.status_code == 400:
+            raise ValueError(response.text)
+        hf_raise_for_status(response)
+
+    RepoCard.validate = validate
+    try:
+        yield
+    finally:
+        RepoCard.validate = original
+
+
+def check_push_ready(repo_id: str) -> str:
+    """The user name the token belongs to; raises HubError for offline mode, no token or a bad token."""
+    if constants.HF_HUB_OFFLINE:
+        raise HubError(f"cannot push {repo_id}: offline mode is on (HF_HUB_OFFLINE=1); unset it to push")
+    if "/" not in repo_id or repo_id.startswith("local/"):
+        raise HubError(f"--repo_id={repo_id!r} is not a Hub repo id: use user/name (or org/name)")
+    try:
+        user = HfApi().whoami()["name"]
+    except LocalTokenNotFoundError as e:
+        raise HubError("no Hugging Face token: set HF_TOKEN or run `hf auth login`") from e
+    except HfHubHTTPError as e:
+        status = e.response.status_code if e.response is not None else "?"
+        raise HubError(f"the Hub at {constants.ENDPOINT} rejected the token (HTTP {status}); "
+                       "check HF_TOKEN or run `hf auth login` again") from e
+    except OSError as e:
+        raise HubError(f"cannot reach the Hub at {constants.ENDPOINT}: {type(e).__name__}") from e
+    return user
+
+
+def _http_error(action: str, repo_id: str, e: HfHubHTTPError) -> HubError:
+    status = e.response.status_code if e.response is not None else "?"
+    reason = {401: "not authorized", 403: "no write access", 404: "repository not found"}.get(status, "HTTP error")
+    return HubError(f"{action} {repo_id} failed: {reason} (HTTP {status})")
+
+
+def push_dataset(root: str | Path, repo_id: str, private: bool = False) -> str:
+    """Push a local LeRobot dataset with ``LeRobotDataset.push_to_hub``; its membot card becomes the card text."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    check_push_ready(repo_id)
+    root = Path(root)
+    readme = root / "README.md"
+    description = readme.read_text() if readme.is_file() else None
+    if description and description.startswith("---"):  # LeRobot's card writes its own YAML header
+        description = description.split("---", 2)[2].lstrip()
+    dataset = LeRobotDataset(repo_id, root=root, video_backend="pyav")
+    try:
+        with card_validation_at_endpoint():
+            dataset.push_to_hub(private=private, tags=["membot", "observation-dropout"],
+                                dataset_description=description)
+    except HfHubHTTPError as e:
+        raise _http_error("pushing dataset", repo_id, e) from e
+    return repo_id
+
+
+def push_policy(path: str | Path, repo_id: str, private: bool = False, dataset_repo_id: str | None = None) -> str:
+    """Push a ``pretrained_model`` folder (weights, config, processors) with a membot model card."""
+    from membot.checkpoints import load_pretrained
+
+    check_push_ready(repo_id)
+    path = Path(path)
+    if not (path / "config.json").is_file():
+        raise FileNotFoundError(f"{path} is not a checkpoint folder: no config.json")
+    policy, _, _ = load_pretrained(path)
+    policy.config.repo_id, policy.config.private = repo_id, private
+    api = HfApi()
+    try:
+        api.create_repo(repo_id=repo_id, private=private, exist_ok=True)
+        with tempfile.TemporaryDirectory() as tmp:
+            staged = Path(tmp) / "model"
+            shutil.copytree(path, staged)
+            card = policy.generate_model_card(dataset_repo_id or "", policy.config.type, policy.config.license,
+                                              policy.config.tags)
+            card.save(str(staged / "README.md"))
+            api.upload_folder(repo_id=repo_id, folder_path=staged, repo_type="model",
+                              commit_message="Upload membot policy: weights, config, processors, card",
+                              allow_patterns=["*.safetensors", "*.json", "*.yaml", "*.md"])
+    except HfHubHTTPError as e:
+        raise _http_error("pushing policy", repo_id, e) from e
+    return repo_id
+
+
+def open_dataset(repo_id: str, root: str | Path | None = None, **kwargs):
+    """``LeRobotDataset(repo_id, root)``, which also opens a Hub download offline from the cache.
+
+    lerobot 0.6.1 stores Hub downloads in ``$HF_LEROBOT_HOME/hub`` and, even when they are cached, asks the
+    Hub for the dataset's version tags before opening one by repo id; with ``HF_HUB_OFFLINE=1`` that
+    fails. Offline, this finds the cached snapshot of the codebase-version tag and opens it as a root.
+    """
+    from lerobot.datasets.dataset_metadata import CODEBASE_VERSION
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.utils.constants import HF_LEROBOT_HOME, HF_LEROBOT_HUB_CACHE
+
+    kwargs.setdefault("video_backend", "pyav")
+    if root is None and constants.HF_HUB_OFFLINE and not (HF_LEROBOT_HOME / repo_id / "meta" / "info.json").is_file():
+        from huggingface_hub import snapshot_download
+        from huggingface_hub.errors import LocalEntryNotFoundError
+
+        try:
+            root = snapshot_download(repo_id, repo_type="dataset", revision=CODEBASE_VERSION,
+                                     cache_dir=HF_LEROBOT_HUB_CACHE)
+        except LocalEntryNotFoundError as e:
+            raise FileNotFoundError(f"dataset {repo_id} is not in the cache ({HF_LEROBOT_HUB_CACHE}) and offline "
+                                    "mode is on (HF_HUB_OFFLINE=1)") from e
+    return LeRobotDataset(repo_id, root=root, **kwargs)

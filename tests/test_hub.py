@@ -1,0 +1,173 @@
+"""Hub round trip against a Hub-compatible server on loopback (``tests/hub_server.py``).
+
+Push a collected dataset (``membot collect metaworld --push``) and a checkpoint (``lerobot-train
+--policy.push_to_hub`` and ``membot push policy``), then load both back by repo id into clean caches in
+fresh processes, and check that arrays, config, weights and actions are identical. The token must never
+appear in any output or written file.
+"""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hub_server import LocalHub
+from safetensors.torch import load_file
+
+TOKEN = "hf_membotTestToken0123456789SECRET"
+BIN = Path(sys.executable).parent
+
+
+@pytest.fixture(scope="module")
+def hub():
+    with LocalHub({TOKEN: "alice"}) as server:
+        yield server
+
+
+def run(args, env, timeout=600, ok=True):
+    proc = subprocess.run([str(a) for a in args], env=env, capture_output=True, text=True, timeout=timeout)
+    if ok:
+        assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
+    assert TOKEN not in proc.stdout and TOKEN not in proc.stderr
+    return proc
+
+
+def hub_env(hub, home: Path, token: str | None = TOKEN, offline: bool = False) -> dict:
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("HF_", "HUGGINGFACE"))}
+    env.update(HF_ENDPOINT=hub.endpoint, HF_HOME=str(home / "hf"), HF_LEROBOT_HOME=str(home / "lerobot"),
+               HF_HUB_OFFLINE="1" if offline else "0", HF_HUB_DISABLE_TELEMETRY="1",
+               HF_HUB_DISABLE_XET="1", PYTHONPATH=str(Path(__file__).resolve().parent.parent))
+    if token:
+        env["HF_TOKEN"] = token
+    return env
+
+
+def assert_token_absent(*roots: Path) -> None:
+    needle = TOKEN.encode()
+    for root in roots:
+        for f in root.rglob("*"):
+            if f.is_file() and f.name != "token":  # `hf auth login` stores it in HF_HOME/token on purpose
+                assert needle not in f.read_bytes(), f
+
+
+def test_dataset_push_and_load_back_identical(hub, tmp_path):
+    env = hub_env(hub, tmp_path / "pusher")
+    root = tmp_path / "ds"
+    out = run([BIN / "membot", "collect", "metaworld", "--tasks=[reach-v3]", "--episodes=2",
+               "--repo_id=alice/mw-reach", f"--root={root}", "--push=true", "--private=true", "--progress=false"], env)
+    assert "pushed dataset alice/mw-reach" in out.stdout
+    repo = hub.state.repos[("dataset", "alice/mw-reach")]
+    assert repo.private and "v3.0" in repo.tags  # LeRobot's push tags the codebase version
+    main = repo.commits[repo.branches["main"]]
+    card = main["README.md"].decode()
+    assert "standard" in card and "reach-v3" in card and "expert success" in card.lower()
+
+    # a fresh process with an empty cache loads it by repo id alone
+    reader = hub_env(hub, tmp_path / "reader")
+    code = ("from lerobot.datasets.lerobot_dataset import LeRobotDataset; import numpy as np, sys; "
+            "ds = LeRobotDataset('alice/mw-reach', video_backend='pyav'); "
+            "t = ds.hf_dataset.with_format('numpy'); "
+            "np.savez(sys.argv[1], obs=np.asarray(t['observation.state']), act=np.asarray(t['action']), "
+            "ep=np.asarray(t['episode_index']), n=len(ds))")
+    run([sys.executable, "-c", code, tmp_path / "back.npz"], reader)
+    back = np.load(tmp_path / "back.npz")
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    local = LeRobotDataset("alice/mw-reach", root=root, video_backend="pyav").hf_dataset.with_format("numpy")
+    np.testing.assert_array_equal(back["obs"], np.asarray(local["observation.state"]))
+    np.testing.assert_array_equal(back["act"], np.asarray(local["action"]))
+    np.testing.assert_array_equal(back["ep"], np.asarray(local["episode_index"]))
+    # offline: what is cached still loads (membot.hub.open_dataset: lerobot 0.6.1 asks the Hub for version
+    # tags before opening a cached download by repo id)
+    offline = code.replace("from lerobot.datasets.lerobot_dataset import LeRobotDataset",
+                           "from membot.hub import open_dataset as LeRobotDataset")
+    run([sys.executable, "-c", offline, tmp_path / "offline.npz"], hub_env(hub, tmp_path / "reader", offline=True))
+    np.testing.assert_array_equal(np.load(tmp_path / "offline.npz")["obs"], back["obs"])
+    # without the token the private repo is invisible, with a clear message
+    denied = run([sys.executable, "-c", code, tmp_path / "x.npz"], hub_env(hub, tmp_path / "anon", token=None),
+                 ok=False)
+    assert denied.returncode != 0
+    assert_token_absent(root, tmp_path / "reader", tmp_path / "anon")
+
+
+def test_checkpoint_push_from_lerobot_train_and_membot_push_load_back_identical(hub, small_dataset, tmp_path):
+    cfg_ds, root = small_dataset
+    env = hub_env(hub, tmp_path / "pusher")
+    out_dir = tmp_path / "train"
+    run([BIN / "lerobot-train", f"--dataset.repo_id={cfg_ds.repo_id}", f"--dataset.root={root}",
+         "--dataset.video_backend=pyav", "--policy.type=membot", "--policy.device=cpu", "--policy.history=partial",
+         "--policy.history_steps=4", "--policy.push_to_hub=true", "--policy.repo_id=alice/membot-test",
+         "--steps=4", "--batch_size=4", "--num_workers=0", "--save_freq=4", "--wandb.enable=false",
+         f"--output_dir={out_dir}"], env)
+    ckpt = out_dir / "checkpoints" / "last" / "pretrained_model"
+    repo = hub.state.repos[("model", "alice/membot-test")]
+    files = repo.commits[repo.branches["main"]]
+    assert {"config.json", "model.safetensors", "README.md", "policy_preprocessor.json"} <= set(files)
+    card = files["README.md"].decode()
+    assert "## MEMBOT" in card and cfg_ds.repo_id in card and '"observer": "lstm"' in card
+
+    # the card carries an eval-dropout table when the checkpoint has one; membot push policy sends it
+    (ckpt / "eval_dropout.md").write_text("| method | p=0.50 |\n|---|---|\n| MEMBOT | 42.0 |\n")
+    run([BIN / "membot", "push", "policy", f"--path={ckpt}", "--repo_id=alice/membot-pushed",
+         f"--dataset_repo_id={cfg_ds.repo_id}"], env)
+    pushed = hub.state.repos[("model", "alice/membot-pushed")]
+    assert "| MEMBOT | 42.0 |" in pushed.commits[pushed.branches["main"]]["README.md"].decode()
+
+    # load both back by repo id in a fresh process and act on fixed observations
+    obs = np.random.default_rng(0).normal(size=(6, 2, 39)).astype(np.float32)
+    np.save(tmp_path / "obs.npy", obs)
+    code = ("import sys, numpy as np; from membot.checkpoints import load_pretrained, act; "
+            "p, pre, post = load_pretrained(sys.argv[1]); obs = np.load(sys.argv[2]); p.reset(); "
+            "np.save(sys.argv[3], np.stack([act(p, pre, post, o, 'reach-v3') for o in obs]))")
+    reader = hub_env(hub, tmp_path / "reader")
+    for repo_id in ("alice/membot-test", "alice/membot-pushed"):
+        run([sys.executable, "-c", code, repo_id, tmp_path / "obs.npy", tmp_path / f"{repo_id[6:]}.npy"], reader)
+    from membot.checkpoints import act, load_pretrained
+
+    policy, pre, post = load_pretrained(ckpt)
+    policy.reset()
+    local = np.stack([act(policy, pre, post, o, "reach-v3") for o in obs])
+    for name in ("membot-test", "membot-pushed"):
+        np.testing.assert_array_equal(np.load(tmp_path / f"{name}.npy"), local)
+    cache = next((tmp_path / "reader" / "hf").rglob("model.safetensors"))
+    for k, v in load_file(ckpt / "model.safetensors").items():
+        torch.testing.assert_close(load_file(cache)[k], v, rtol=0, atol=0)
+    assert json.loads(next((tmp_path / "reader" / "hf").rglob("config.json")).read_text())["type"] == "membot"
+
+    # --policy.path=user/name in lerobot-eval, and eval-dropout on a checkpoint named by repo id
+    run([BIN / "lerobot-eval", "--policy.path=alice/membot-test", "--env.type=membot_metaworld",
+         "--env.task=reach-v3", "--env.episode_length=10", "--eval.n_episodes=1", "--eval.batch_size=1",
+         "--policy.device=cpu", f"--output_dir={tmp_path / 'le'}"], reader)
+    run([BIN / "membot", "eval-dropout", "--methods=[membot_lstm_partial10]", "--tasks=[reach-v3]",
+         "--checkpoints={membot_lstm_partial10: alice/membot-test}", "--obs_probs=[0.5,1.0]", "--episodes=2",
+         "--workers=1", f"--output_dir={tmp_path / 'ev'}", f"--work_dir={tmp_path / 'evw'}", "--progress=false"],
+        reader)
+    assert (tmp_path / "ev" / "table_absolute.md").is_file()
+    assert_token_absent(out_dir, tmp_path / "reader", tmp_path / "ev", tmp_path / "evw", tmp_path / "le")
+
+
+@pytest.mark.parametrize("case", ["bad_token", "no_token", "offline", "local_repo_id"])
+def test_push_errors_are_clear_and_never_show_the_token(hub, tmp_path, case):
+    env = hub_env(hub, tmp_path, token={"bad_token": TOKEN[:-3] + "XXX", "no_token": None}.get(case, TOKEN),
+                  offline=case == "offline")
+    repo_id = "local/ds" if case == "local_repo_id" else "alice/never"
+    proc = run([BIN / "membot", "collect", "metaworld", "--tasks=[reach-v3]", "--episodes=1", f"--repo_id={repo_id}",
+                f"--root={tmp_path / 'ds'}", "--push=true", "--progress=false"], env, ok=False)
+    assert proc.returncode == 2
+    expected = {"bad_token": "rejected the token", "no_token": "no Hugging Face token",
+                "offline": "offline mode", "local_repo_id": "not a Hub repo id"}[case]
+    assert expected in proc.stderr, proc.stderr
+    assert TOKEN[:-3] not in proc.stderr + proc.stdout
+    assert not (tmp_path / "ds").exists()  # checked before collecting: nothing written
+
+
+def test_missing_repo_is_a_clear_error(hub, tmp_path):
+    proc = run([BIN / "membot", "eval-dropout", "--methods=[memoryless]", "--tasks=[reach-v3]",
+                "--checkpoints={memoryless: alice/does-not-exist}", f"--output_dir={tmp_path / 'o'}",
+                f"--work_dir={tmp_path / 'w'}"], hub_env(hub, tmp_path), ok=False)
+    assert proc.returncode == 2
+    assert "no such model repo on the Hub" in proc.stderr, proc.stderr
