@@ -127,6 +127,8 @@ def test_pipeline_trains_missing_checkpoints_then_writes_tables_and_plots(small_
     assert "**" in table  # the best value per column is marked
     for name in ("fig_dropout_iid.png", "fig_dropout_burst.png", "fig_retention_burst.png"):
         assert (out / name).stat().st_size > 1000
+    card_table = (tmp_path / "work" / "checkpoints" / "membot_lstm_full" / "pretrained_model" / "eval_dropout.md")
+    assert "| reach-v3 | burst |" in card_table.read_text()
     # rerun: nothing to train, nothing to evaluate, same numbers
     again = run_eval_dropout(cfg)
     pd.testing.assert_frame_equal(episodes, pd.read_csv(again / "episodes.csv"))

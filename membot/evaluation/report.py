@@ -93,6 +93,20 @@ def tables_markdown(summary: pd.DataFrame, header: str) -> dict[str, str]:
     return {k: "\n".join(v) + "\n" for k, v in out.items()}
 
 
+def method_table(summary: pd.DataFrame, method: str, header: str) -> str:
+    """One method's success (%) per task and mode against p: the table a checkpoint's model card shows."""
+    s = summary[summary["method"] == method]
+    ps = sorted(s["p"].unique())
+    lines = [header, "", f"Success rate (%) of {label(method)}, mean ± std over seeds.", "",
+             "| task | dropout | " + " | ".join(f"p={p:.2f}" for p in ps) + " |", "|---|---|" + "---|" * len(ps)]
+    for (task, mode), g in s.groupby(["task", "mode"]):
+        by_p = {round(float(r.p), 4): r for r in g.itertuples()}
+        cells = [_fmt(by_p[round(p, 4)].success_mean, by_p[round(p, 4)].success_std, 1)
+                 if round(p, 4) in by_p else "-" for p in ps]
+        lines.append(f"| {task} | {mode} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def paper_column(p: float) -> str:
     """The paper CSV's column for p: 0.5 -> 'p0.5', 0.55 -> 'p0.55', 1.0 -> 'p1.0'."""
     text = f"{p:.2f}".rstrip("0")

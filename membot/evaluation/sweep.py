@@ -329,7 +329,7 @@ def write_outputs(cfg: EvalDropoutConfig, records: pd.DataFrame, machine: dict, 
     import shutil
     import tempfile
 
-    from membot.evaluation.report import paper_comparison, plot_sweep, summarize, tables_markdown
+    from membot.evaluation.report import method_table, paper_comparison, plot_sweep, summarize, tables_markdown
 
     out = Path(cfg.output_dir)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -354,12 +354,22 @@ def write_outputs(cfg: EvalDropoutConfig, records: pd.DataFrame, machine: dict, 
         if comparison:
             (stage / "comparison_paper.md").write_text(comparison)
         plot_sweep(summary, stage, f"{cfg.protocol} protocol ({cfg.preset})")
+        for method in cfg.methods:  # checkpoints trained here carry their table (model cards show it)
+            ckpt = checkpoint_dir(cfg, method)
+            if method != EXPERT and method not in cfg.checkpoints and ckpt.is_dir():
+                write_text_atomic(ckpt / "eval_dropout.md", method_table(summary, method, header))
         if out.exists():
             shutil.rmtree(out)
         os.replace(stage, out)
     finally:
         shutil.rmtree(stage, ignore_errors=True)
     return out
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".partial")
+    tmp.write_text(text)
+    os.replace(tmp, path)
 
 
 def run_eval_dropout(cfg: EvalDropoutConfig, command: str | None = None) -> Path:
