@@ -8,7 +8,8 @@ PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 DEMO_REPO := local/membot_demo_standard
 
-.PHONY: install demo test test-slow lint bench bench-collect bench-train bench-eval collect-metaworld eval-dropout clean
+.PHONY: install demo test test-slow lint bench bench-collect bench-train bench-eval bench-robomimic collect-metaworld eval-dropout \
+	convert-robomimic record-robosuite clean
 
 install: $(STAMP)
 
@@ -56,7 +57,7 @@ test-slow: install
 lint: install
 	$(VENV)/bin/ruff check .
 
-bench: bench-collect bench-train bench-eval
+bench: bench-collect bench-train bench-eval bench-robomimic
 
 bench-collect: install
 	$(PY) bench/bench_collect.py
@@ -69,3 +70,15 @@ bench-train: install
 
 bench-eval: install
 	$(PY) bench/bench_eval.py
+
+bench-robomimic: install
+	$(PY) bench/bench_robomimic.py
+
+# FILE=path/to/robomimic.hdf5 [ARGS='--repo_id=local/x --filter_key=train']
+convert-robomimic: install
+	$(VENV)/bin/membot convert robomimic $${FILE:?set FILE=path/to/file.hdf5} $(ARGS)
+
+# ENV=Lift|PickPlaceCan EPISODES=50
+record-robosuite: install
+	$(VENV)/bin/membot record robosuite --env_name=$${ENV:-Lift} --episodes=$${EPISODES:-50} \
+	  --output=outputs/robomimic/$${ENV:-Lift}_scripted.hdf5 $(ARGS)

@@ -5,6 +5,8 @@ Examples::
     membot collect metaworld --tasks='[reach-v3,push-v3]' --episodes=5 --overwrite=true
     membot collect metaworld --config_path=datasets/metaworld_standard.yaml
     membot info --repo_id=local/metaworld_standard
+    membot record robosuite --env_name=Lift --episodes=50 --output=outputs/robomimic/lift.hdf5
+    membot convert robomimic outputs/robomimic/lift.hdf5 --repo_id=local/robomimic_lift
     membot eval-dropout --preset=small
     membot eval-dropout --preset=cpu --methods='[membot_lstm_full,memoryless]' --tasks='[push-v3]'
 """
@@ -81,6 +83,46 @@ def _push(kind: str):
     return run
 
 
+def _with_file(args: list[str]) -> list[str]:
+    """``membot convert robomimic FILE ...``: a leading positional argument is ``--file``."""
+    return [f"--file={args[0]}", *args[1:]] if args and not args[0].startswith("-") else args
+
+
+def _convert_robomimic(args: list[str]) -> None:
+    from membot.data.robomimic import ConvertRobomimicConfig, convert_robomimic
+    from membot.data.summary import describe_dataset
+
+    cfg = _parse(ConvertRobomimicConfig, _with_file(args))
+    if not cfg.file:
+        raise ValueError("name the robomimic file: membot convert robomimic FILE.hdf5 [--repo_id=...]")
+    if cfg.push:
+        from membot.hub import check_push_ready
+
+        check_push_ready(cfg.repo_id or "")
+    root = convert_robomimic(cfg)
+    repo_id = cfg.repo_id or f"local/{root.name}"
+    print(describe_dataset(repo_id, root))
+    if cfg.push:
+        from membot.hub import push_dataset
+
+        push_dataset(root, cfg.repo_id, private=cfg.private)
+        print(f"pushed dataset {cfg.repo_id} (private={cfg.private})")
+
+
+def _record_robosuite(args: list[str]) -> None:
+    from membot.data.robomimic import RecordRobomimicConfig, record_robomimic
+
+    stats = record_robomimic(_parse(RecordRobomimicConfig, args))
+    print(f"{stats['env_name']}: expert success {stats['successes']}/{stats['episodes']} "
+          f"({stats['success_rate']:.2f}), {stats['demos_written']} demos -> {stats['file']}")
+
+
+def _download_robomimic(args: list[str]) -> None:
+    from membot.data.robomimic import DownloadRobomimicConfig, download_robomimic
+
+    print(download_robomimic(_parse(DownloadRobomimicConfig, args)))
+
+
 def _info(args: list[str]) -> None:
     from membot.data.summary import describe_dataset
     from membot.data.writing import default_root
@@ -102,6 +144,9 @@ def _eval_dropout(args: list[str]) -> None:
 
 COMMANDS: dict[tuple[str, ...], tuple[Callable[[list[str]], None], str]] = {
     ("collect", "metaworld"): (_collect_metaworld, "scripted MetaWorld experts -> LeRobot dataset"),
+    ("convert", "robomimic"): (_convert_robomimic, "robomimic HDF5 file -> LeRobot dataset"),
+    ("record", "robosuite"): (_record_robosuite, "scripted Lift / PickPlaceCan experts -> robomimic HDF5 file"),
+    ("download", "robomimic"): (_download_robomimic, "a robomimic v1.5 file from the Hub (amandlek/robomimic)"),
     ("info",): (_info, "summarize a local LeRobot dataset"),
     ("push", "dataset"): (_push("dataset"), "push a local LeRobot dataset to the Hub"),
     ("push", "policy"): (_push("policy"), "push a membot checkpoint (pretrained_model folder) to the Hub"),

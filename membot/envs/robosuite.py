@@ -1,0 +1,131 @@
+"""robosuite 1.5 environments rebuilt from robomimic ``env_args``, with the converter's observation layout.
+
+``env_args`` (``data`` attrs of a robomimic file, copied into the converted dataset's ``meta/robomimic.json``)
+name the env and its kwargs. Files written with robosuite 1.4 carry flat controller configs
+(``{"type": "OSC_POSE", ...}``); robosuite 1.5 wants composite ones, so they are converted with robosuite's
+own ``refactor_composite_controller_config``. The observation is the concatenation of the dataset's
+low-dim keys in the dataset's order (robomimic's ``object`` is robosuite's ``object-state``), so a policy
+trained on converted data sees in simulation exactly the vector it was trained on.
+"""
+
+from __future__ import annotations
+
+import copy
+import functools
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from membot.dropout import DropoutConfig, ObservationDropout
+
+ROBOSUITE_KEY = {"object": "object-state"}  # robomimic obs key -> robosuite obs key
+CONTROL_FPS = 20
+HORIZONS = {"Lift": 400, "PickPlaceCan": 400, "NutAssemblySquare": 400, "TwoArmTransport": 700, "ToolHang": 700}
+
+
+def robosuite_kwargs(env_args: dict) -> dict:
+    """robosuite.make kwargs from robomimic env_args: v1.4 controller configs converted, no rendering."""
+    from robosuite.controllers.composite.composite_controller_factory import refactor_composite_controller_config
+
+    kwargs = copy.deepcopy(env_args.get("env_kwargs", {}))
+    robots = kwargs.get("robots", ["Panda"])
+    robots = [robots] if isinstance(robots, str) else list(robots)
+    controller = kwargs.get("controller_configs")
+    if isinstance(controller, dict) and "body_parts" not in controller and "type" in controller:
+        arms = ["right", "left"] if kwargs.get("env_configuration") == "bimanual" else ["right"]
+        kwargs["controller_configs"] = refactor_composite_controller_config(controller, robots[0], arms)
+    kwargs.update(has_renderer=False, has_offscreen_renderer=False, use_camera_obs=False, ignore_done=True,
+                  hard_reset=False)
+    for key in ("camera_names", "camera_heights", "camera_widths", "camera_depths", "render_camera"):
+        kwargs.pop(key, None)
+    kwargs["robots"] = robots
+    return kwargs
+
+
+def flat_observation(obs: dict[str, np.ndarray], keys: list[str]) -> np.ndarray:
+    parts = []
+    for key in keys:
+        name = ROBOSUITE_KEY.get(key, key)
+        if name not in obs:
+            raise KeyError(f"robosuite observation has no {name!r} (for dataset key {key!r}); it has {sorted(obs)}")
+        parts.append(np.asarray(obs[name], dtype=np.float32).reshape(-1))
+    return np.concatenate(parts)
+
+
+class RobosuiteLowDim(gym.Env):
+    """A robosuite env as a Gymnasium env: flat float32 low-dim observations, success in ``info``."""
+
+    metadata = {"render_modes": [], "render_fps": CONTROL_FPS}
+
+    def __init__(self, env_args: dict, obs_keys: list[str], horizon: int | None = None,
+                 terminate_on_success: bool = True):
+        import robosuite
+
+        self.env_args, self.obs_keys = env_args, list(obs_keys)
+        self.env_name = env_args["env_name"]
+        self.sim_env = robosuite.make(self.env_name, **robosuite_kwargs(env_args))
+        self.horizon = horizon or HORIZONS.get(self.env_name, 400)
+        self.terminate_on_success = terminate_on_success
+        low, high = self.sim_env.action_spec
+        self.action_space = gym.spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+        dim = flat_observation(self.sim_env._get_observations(force_update=True), self.obs_keys).shape[0]
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (dim,), np.float32)
+        self._t = 0
+
+    def observe(self) -> np.ndarray:
+        return flat_observation(self.sim_env._get_observations(force_update=True), self.obs_keys)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if seed is not None:
+            np.random.seed(seed)  # robosuite's placement samplers draw from numpy's global generator
+        self.sim_env.reset()
+        self._t = 0
+        return self.observe(), {"episode_index": (options or {}).get("episode_index", 0)}
+
+    def reset_to(self, state: np.ndarray, model_file: str | None = None) -> np.ndarray:
+        """Reset to a recorded simulator state (and its model XML), as robomimic's playback does."""
+        if model_file is not None:
+            self.sim_env.reset_from_xml_string(model_file)
+            self.sim_env.sim.reset()
+        self.sim_env.sim.set_state_from_flattened(np.asarray(state))
+        self.sim_env.sim.forward()
+        self._t = 0
+        return self.observe()
+
+    def step(self, action):
+        obs, reward, _, info = self.sim_env.step(np.asarray(action, dtype=np.float64))
+        self._t += 1
+        success = bool(self.sim_env._check_success())
+        terminated = success and self.terminate_on_success
+        truncated = self._t >= self.horizon
+        return flat_observation(obs, self.obs_keys), float(reward), terminated, truncated, {**info, "success": success}
+
+    def close(self) -> None:
+        self.sim_env.close()
+
+
+def make_robosuite_env(env_args: dict, obs_keys: list[str], dropout: DropoutConfig | None = None,
+                       mask_seed: int = 0, horizon: int | None = None) -> gym.Env:
+    env = RobosuiteLowDim(env_args, obs_keys, horizon)
+    return ObservationDropout(env, dropout or DropoutConfig(), seed=mask_seed)
+
+
+def make_robosuite_vec_env(env_args: dict, obs_keys: list[str], num_envs: int, dropout: DropoutConfig | None = None,
+                           mask_seed: int = 0, asynchronous: bool = False) -> gym.vector.VectorEnv:
+    if num_envs < 1:
+        raise ValueError(f"num_envs={num_envs} must be >= 1")
+    fns: list[Callable[[], gym.Env]] = [
+        functools.partial(make_robosuite_env, env_args, obs_keys, dropout, mask_seed) for _ in range(num_envs)]
+    cls = gym.vector.AsyncVectorEnv if asynchronous else gym.vector.SyncVectorEnv
+    return cls(fns)
+
+
+def env_from_dataset(root: Any, **kwargs) -> gym.Env:
+    """The env of a converted robomimic dataset, from its ``meta/robomimic.json`` alone."""
+    from membot.data.robomimic import read_robomimic_meta
+
+    meta = read_robomimic_meta(root)
+    return make_robosuite_env(meta["env_args"], meta["obs_keys"], **kwargs)

@@ -1,0 +1,233 @@
+"""robomimic HDF5 -> LeRobot: scripted robosuite demos in robomimic's schema, exact conversion, the env
+rebuilt from the dataset alone, replay, key layouts of the other tasks, and every bad-input case."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+from membot.data.robomimic import (
+    ConvertRobomimicConfig,
+    DownloadRobomimicConfig,
+    RecordRobomimicConfig,
+    RobomimicFormatError,
+    convert_robomimic,
+    download_robomimic,
+    read_robomimic_meta,
+    record_robomimic,
+)
+
+MEMBOT = str(Path(sys.executable).with_name("membot"))
+
+
+@pytest.fixture(scope="module")
+def lift_file(tmp_path_factory):
+    out = tmp_path_factory.mktemp("rm") / "lift.hdf5"
+    stats = record_robomimic(RecordRobomimicConfig(env_name="Lift", episodes=3, output=str(out), progress=False,
+                                                   valid_fraction=0.34))
+    assert stats["success_rate"] == 1.0  # the scripted expert lifts the cube
+    return out
+
+
+def table(root):
+    return LeRobotDataset("local/x", root=root, video_backend="pyav").hf_dataset.with_format("numpy")
+
+
+def test_recorded_file_has_robomimics_schema(lift_file):
+    with h5py.File(lift_file) as f:
+        data = f["data"]
+        env_args = json.loads(data.attrs["env_args"])
+        assert env_args["env_name"] == "Lift" and "controller_configs" in env_args["env_kwargs"]
+        demos = sorted(data)
+        assert demos == ["demo_0", "demo_1", "demo_2"]
+        assert data.attrs["total"] == sum(data[d].attrs["num_samples"] for d in demos)
+        d = data["demo_0"]
+        n = d.attrs["num_samples"]
+        assert "<mujoco" in d.attrs["model_file"]
+        assert d["actions"].shape == (n, 7) and d["states"].shape[0] == n and d["rewards"].shape == (n,)
+        assert d["dones"][-1] == 1 and d["rewards"][-1] == 1.0
+        for key in ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object"):
+            assert d["obs"][key].shape[0] == n and d["next_obs"][key].shape[0] == n
+        np.testing.assert_array_equal(d["obs"]["object"][1:], d["next_obs"]["object"][:-1])
+        assert [x.decode() for x in f["mask/valid"][()]] == ["demo_2"]
+        assert [x.decode() for x in f["mask/train"][()]] == ["demo_0", "demo_1"]
+
+
+def test_conversion_is_exact_and_keeps_env_args(lift_file, tmp_path):
+    root = convert_robomimic(ConvertRobomimicConfig(file=str(lift_file), root=str(tmp_path / "ds"), progress=False))
+    t = table(root)
+    state, action, ep = (np.asarray(t[k]) for k in ("observation.state", "action", "episode_index"))
+    with h5py.File(lift_file) as f:
+        for e, name in enumerate(["demo_0", "demo_1", "demo_2"]):
+            d = f["data"][name]
+            want = np.concatenate([d["obs"][k][()] for k in ("robot0_eef_pos", "robot0_eef_quat",
+                                                               "robot0_gripper_qpos", "object")], axis=1)
+            np.testing.assert_array_equal(state[ep == e], want.astype(np.float32))
+            np.testing.assert_array_equal(action[ep == e], d["actions"][()].astype(np.float32))
+            np.testing.assert_array_equal(np.asarray(t["next.reward"])[ep == e].ravel(),
+                                          d["rewards"][()].astype(np.float32))
+            np.testing.assert_array_equal(np.asarray(t["next.done"])[ep == e].ravel(), d["dones"][()] > 0)
+        meta = read_robomimic_meta(root)
+        assert meta["env_args"] == json.loads(f["data"].attrs["env_args"])
+        assert meta["model_files"]["1"] == f["data/demo_1"].attrs["model_file"]
+    assert state.shape[1] == 19 and set(np.asarray(t["task_index"])) == {0}
+    assert meta["layout"][-1] == {"key": "object", "start": 9, "end": 19}
+    # a filter key selects episodes
+    valid = convert_robomimic(ConvertRobomimicConfig(file=str(lift_file), root=str(tmp_path / "valid"),
+                                                     filter_key="valid", progress=False))
+    assert read_robomimic_meta(valid)["demos"] == ["demo_2"]
+    np.testing.assert_array_equal(np.asarray(table(valid)["observation.state"]), state[ep == 2])
+
+
+def test_env_rebuilt_from_the_dataset_replays_its_demo(lift_file, tmp_path):
+    from membot.dropout import DropoutConfig
+    from membot.envs.robosuite import env_from_dataset
+
+    root = convert_robomimic(ConvertRobomimicConfig(file=str(lift_file), root=str(tmp_path / "ds"), progress=False))
+    env = env_from_dataset(root, dropout=DropoutConfig("iid", 0.5))
+    t = table(root)
+    assert env.observation_space.shape == (np.asarray(t["observation.state"]).shape[1],)
+    inner = env.unwrapped
+    ep = np.asarray(t["episode_index"]) == 1
+    recorded = np.asarray(t["observation.state"])[ep]
+    with h5py.File(lift_file) as f:
+        d = f["data/demo_1"]
+        first = inner.reset_to(d["states"][0], d.attrs["model_file"])
+        np.testing.assert_allclose(first, recorded[0], atol=1e-5)
+        worst = 0.0
+        for k, a in enumerate(d["actions"][()]):
+            obs, _, terminated, _, info = inner.step(a)
+            if k + 1 < len(recorded):
+                worst = max(worst, float(np.abs(obs - recorded[k + 1]).max()))
+    assert worst < 0.02 and info["success"] and terminated
+    # through the dropout wrapper, outages zero the whole vector
+    obs, info = env.reset(options={"episode_index": 0})
+    seen = [info["obs_available"]]
+    for _ in range(20):
+        obs, *_, info = env.step(np.zeros(7, dtype=np.float32))
+        seen.append(info["obs_available"])
+        assert info["obs_available"] or not obs.any()
+    assert 0 < sum(seen) < len(seen)
+    env.close()
+
+
+LAYOUTS = {  # env, low-dim obs dims in the file, action dim, expected state dim
+    "NutAssemblySquare": ({"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": 2, "object": 14}, 7, 23),
+    "ToolHang": ({"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": 2, "object": 44}, 7, 53),
+    "TwoArmTransport": ({"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": 2, "robot1_eef_pos": 3,
+                         "robot1_eef_quat": 4, "robot1_gripper_qpos": 2, "object": 41}, 14, 59),
+}
+
+
+def synthetic_file(path: Path, env_name: str, dims: dict, action_dim: int, demos: int = 2, steps: int = 5,
+                   **corrupt) -> Path:
+    rng = np.random.default_rng(0)
+    with h5py.File(path, "w") as f:
+        data = f.create_group("data")
+        data.attrs["env_args"] = json.dumps({"env_name": env_name, "type": 1, "env_kwargs": {}})
+        for i in range(demos):
+            g = data.create_group(f"demo_{i}")
+            g.create_dataset("actions", data=rng.uniform(-1, 1, (steps, action_dim)))
+            g.create_dataset("rewards", data=np.zeros(steps))
+            g.create_dataset("dones", data=np.zeros(steps, dtype=np.int64))
+            obs = g.create_group("obs")
+            for k, d in dims.items():
+                obs.create_dataset(k, data=rng.normal(size=(steps, d)))
+            obs.create_dataset("robot0_joint_pos", data=rng.normal(size=(steps, 7)))  # extra keys are ignored
+        data.attrs["total"] = demos * steps
+    if corrupt:
+        with h5py.File(path, "a") as f:
+            for where, value in corrupt.items():
+                target = where.replace("__", "/")
+                if value is None:
+                    del f[target]
+                else:
+                    del f[target]
+                    f.create_dataset(target, data=value)
+    return path
+
+
+@pytest.mark.parametrize("env_name", list(LAYOUTS))
+def test_key_layouts_of_square_toolhang_transport(env_name, tmp_path):
+    dims, action_dim, state_dim = LAYOUTS[env_name]
+    path = synthetic_file(tmp_path / "f.hdf5", env_name, dims, action_dim)
+    root = convert_robomimic(ConvertRobomimicConfig(file=str(path), root=str(tmp_path / "ds"), progress=False))
+    meta = read_robomimic_meta(root)
+    assert [x["key"] for x in meta["layout"]] == list(dims)  # robomimic's default order, robot1_* for two arms
+    t = table(root)
+    assert np.asarray(t["observation.state"]).shape == (10, state_dim)
+    assert np.asarray(t["action"]).shape == (10, action_dim)
+    with h5py.File(path) as f:
+        np.testing.assert_array_equal(np.asarray(t["observation.state"])[:5],
+                                      np.concatenate([f["data/demo_0/obs"][k][()] for k in dims], 1).astype(np.float32))
+
+
+@pytest.mark.parametrize("env_name, robots, config, state_dim, action_dim", [
+    ("NutAssemblySquare", ["Panda"], None, 23, 7),
+    ("TwoArmTransport", ["Panda", "Panda"], "opposed", 59, 14),
+])
+def test_robosuite_envs_give_the_converters_layout(env_name, robots, config, state_dim, action_dim):
+    from membot.data.robomimic import default_obs_keys
+    from membot.envs.robosuite import RobosuiteLowDim
+
+    kwargs = {"robots": robots, "controller_configs": {"type": "OSC_POSE", "input_max": 1, "input_min": -1,
+                                                       "output_max": [0.05] * 3 + [0.5] * 3,
+                                                       "output_min": [-0.05] * 3 + [-0.5] * 3, "kp": 150,
+                                                       "damping_ratio": 1, "impedance_mode": "fixed",
+                                                       "control_delta": True, "interpolation": None,
+                                                       "uncouple_pos_ori": True}}  # a v1.4-era flat config
+    if config:
+        kwargs["env_configuration"] = config
+    keys = default_obs_keys({"robot1_eef_pos"} if len(robots) == 2 else set())
+    env = RobosuiteLowDim({"env_name": env_name, "env_kwargs": kwargs}, keys)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (state_dim,) and env.action_space.shape == (action_dim,)
+    env.close()
+
+
+BAD = {
+    "not_hdf5": ("not an HDF5 file", None),
+    "no_data": ("no 'data' group", None),
+    "missing_key": ("data/demo_0/obs has no key 'object'", {"data__demo_0__obs__object": None}),
+    "length": ("data/demo_1/rewards has 4 steps, actions have 5", {"data__demo_1__rewards": np.zeros(4)}),
+    "nan": ("data/demo_0/obs/object holds NaN", {"data__demo_0__obs__object": np.full((5, 10), np.nan)}),
+    "range": ("data/demo_1/actions leave [-1, 1]", {"data__demo_1__actions": np.full((5, 7), 1.5)}),
+    "dtype": ("data/demo_0/actions has dtype int64", {"data__demo_0__actions": np.zeros((5, 7), dtype=np.int64)}),
+    "empty": ("data/demo_0 is empty", {"data__demo_0__actions": np.zeros((0, 7))}),
+    "filter": ("no filter key mask/valid", None),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD))
+def test_bad_input_names_file_demo_and_key_and_writes_nothing(case, tmp_path):
+    match, corrupt = BAD[case]
+    path = tmp_path / "bad.hdf5"
+    dims = {"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": 2, "object": 10}
+    if case == "not_hdf5":
+        path.write_text("this is not hdf5")
+    elif case == "no_data":
+        with h5py.File(path, "w") as f:
+            f.create_group("something_else")
+    else:
+        synthetic_file(path, "Lift", dims, 7, **(corrupt or {}))
+    args = [MEMBOT, "convert", "robomimic", str(path), f"--root={tmp_path / 'out'}", "--progress=false"]
+    if case == "filter":
+        args.append("--filter_key=valid")
+    proc = subprocess.run(args, capture_output=True, text=True)
+    assert proc.returncode == 2, proc.stderr
+    assert match in proc.stderr and str(path) in proc.stderr, proc.stderr
+    assert not (tmp_path / "out").exists()
+    assert [p.name for p in tmp_path.iterdir()] == ["bad.hdf5"]  # no staging folder left either
+
+
+def test_download_is_real_code_and_offline_says_so(tmp_path):
+    with pytest.raises(FileNotFoundError, match="offline|unreachable"):
+        download_robomimic(DownloadRobomimicConfig(task="lift", output_dir=str(tmp_path)))
+    with pytest.raises(ValueError, match="must be one of"):
+        download_robomimic(DownloadRobomimicConfig(task="kitchen"))
+    assert RobomimicFormatError.__mro__[1] is ValueError
