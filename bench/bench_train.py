@@ -5,9 +5,10 @@
 1. Train step (forward + backward + Adam) of MembotPolicy on batches of 256 windows of length 10 and 150,
    shaped like LeRobot's (observation window W, action window W + 1), random masks on. Reported as
    steps/s and samples/s (windows per second). Model compute only.
-2. LeRobot data loading for the same batches (LeRobotDataset windows via a DataLoader, num_workers=0),
-   reported beside it: on this CPU it, not the model, bounds long-window training.
-3. diag_ssm: its parallel scan against its own sequential loop, observer forward + backward at length 150.
+2. Data loading for the same batches: LeRobotDataset windows via a DataLoader (num_workers=0), and
+   membot's in-memory EpisodeWindows (the same batches) beside it.
+3. diag_ssm: its blocked parallel scan (hand-written backward) against its own sequential loop (autograd
+   through every step), observer forward + backward at length 150.
 4. select_action latency for a batch of 10 envs (preprocessed batch; median of many calls).
 """
 
@@ -78,6 +79,19 @@ def data_time(window: int, iters: int, root: Path) -> float:
     return timed(lambda: next(loader), iters, warmup=1)
 
 
+def fast_data_time(window: int, iters: int, root: Path) -> float:
+    """The same batches from membot's in-memory windows (what ``membot.training.pretrain`` uses)."""
+    import numpy as np
+
+    from membot.data.summary import load_local_dataset
+    from membot.training.windows import EpisodeWindows
+
+    windows = EpisodeWindows(load_local_dataset("local/bench", root),
+                             {OBS_STATE: list(range(1 - window, 1)), ACTION: list(range(-window, 1))})
+    rng = np.random.default_rng(0)
+    return timed(lambda: windows.sample(BATCH, rng), max(iters, 20), warmup=1)
+
+
 def scan_times(batch: int, iters: int) -> tuple[float, float]:
     torch.manual_seed(0)
     obs = make_observer("diag_ssm", 133, 128, 128)
@@ -115,7 +129,8 @@ def main() -> None:
         root = Path(tmp) / "bench"
         collect_metaworld(CollectMetaWorldConfig(episodes=10, root=str(root), repo_id="local/bench", progress=False))
         for window in (10, 150):
-            data_rows.append({"window": window, "batch_s": data_time(window, args.iters, root)})
+            data_rows.append({"window": window, "batch_s": data_time(window, args.iters, root),
+                              "memory_batch_s": fast_data_time(window, args.iters, root)})
     for window in (10, 150):
         for observer in OBSERVERS:
             sec = train_step_time(observer, window, args.iters)
@@ -136,7 +151,8 @@ def main() -> None:
                "select_action_latency_batch10": lat_rows, "machine": m}
     train_md = "\n".join(f"| {r['observer']} | {r['window']} | {r['steps_per_s']:.2f} | {r['samples_per_s']:.0f} |"
                          for r in rows)
-    data_md = "\n".join(f"| {r['window']} | {r['batch_s']:.2f} | {BATCH / r['batch_s']:.0f} |" for r in data_rows)
+    data_md = "\n".join(f"| {r['window']} | {r['batch_s']:.3f} | {r['memory_batch_s'] * 1e3:.2f} ms | "
+                        f"{r['batch_s'] / r['memory_batch_s']:.0f}x |" for r in data_rows)
     scan_md = "\n".join(f"| {r['batch']} | {r['parallel_ms']:.1f} | {r['sequential_ms']:.1f} | {r['speedup']:.1f}x |"
                         for r in scan_rows)
     lat_md = "\n".join(f"| {r['observer']} | {r['history']} | {r['median_ms']:.3f} |" for r in lat_rows)
@@ -152,10 +168,14 @@ Command: `{payload['command']}`. Machine: {m['cpu']}, {m['cores']} cores, torch 
 |---|---|---|---|
 {train_md}
 
-## LeRobot data loading for the same batches (LeRobotDataset windows, DataLoader, num_workers=0)
+## Data loading for the same batches
 
-| window | s per batch of {BATCH} | samples/s |
-|---|---|---|
+LeRobot: `LeRobotDataset` windows through a DataLoader (num_workers=0), what `lerobot-train` uses.
+In memory: `membot.training.windows.EpisodeWindows` (the same batches, tested key by key), what
+`membot eval-dropout` uses to pretrain its methods.
+
+| window | LeRobot s per batch of {BATCH} | in memory, per batch | speedup |
+|---|---|---|---|
 {data_md}
 
 ## diag_ssm: parallel scan vs its sequential loop (length 150, observer forward + backward)

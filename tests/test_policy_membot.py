@@ -170,3 +170,16 @@ def test_p_mask_curriculum_ramps_the_masked_fraction():
     _, late = policy.forward(batch)
     assert first["masked_fraction"] < 0.02  # the range starts at [0, 0]
     assert abs(late["masked_fraction"] - 0.4) < 0.05  # then U[0, 0.8]: mean 0.4
+
+
+def test_linear_scan_gradients_match_autograd_of_the_loop():
+    a = torch.rand(3, 23, 4, dtype=torch.float64).requires_grad_()
+    b = torch.randn(3, 23, 4, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(linear_scan, (a, b))
+    for steps in (1, 2, 9, 150):  # block edges: T = 1, a perfect square, and not one
+        a, b = torch.rand(2, steps, 3), torch.randn(2, steps, 3)
+        h, ref = torch.zeros(2, 3), []
+        for t in range(steps):
+            h = a[:, t] * h + b[:, t]
+            ref.append(h)
+        torch.testing.assert_close(linear_scan(a, b), torch.stack(ref, 1), atol=1e-5, rtol=1e-5)

@@ -9,6 +9,7 @@ A config string picks one (``MembotConfig.observer``); adding a variant is one c
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from typing import Any
 
@@ -158,18 +159,53 @@ class TanhSSMObserver(Observer):
         return self.proj(torch.stack(states, dim=1))
 
 
-def linear_scan(decay: Tensor, drive: Tensor) -> Tensor:
-    """All h_t of h_t = decay_t * h_{t-1} + drive_t (h_{-1} = 0) along dim 1, in log2(T) parallel steps.
+def _blocked_scan(a: Tensor, b: Tensor) -> Tensor:
+    """h_t = a_t h_{t-1} + b_t (h_{-1} = 0) along dim 1 in about 2 sqrt(T) sequential steps, no autograd.
 
-    Hillis-Steele scan with the associative operator (a1, b1) . (a2, b2) = (a1 a2, a2 b1 + b2).
+    The sequence is cut into blocks of C ~ sqrt(T) steps; the recurrence runs inside all blocks at once
+    (with the running product of a), then across the block ends, and each block adds its incoming carry.
     """
-    a, b = decay, drive
-    shift = 1
-    while shift < b.shape[1]:
-        b = b + a * F.pad(b[:, :-shift], (0, 0, shift, 0))
-        a = a * F.pad(a[:, :-shift], (0, 0, shift, 0), value=1.0)
-        shift *= 2
-    return b
+    batch, steps, dim = b.shape
+    c = max(1, math.isqrt(steps - 1) + 1)
+    n = -(-steps // c)
+    pad = n * c - steps
+    a = F.pad(a, (0, 0, 0, pad), value=1.0).reshape(batch, n, c, dim)
+    b = F.pad(b, (0, 0, 0, pad)).reshape(batch, n, c, dim)
+    h, prod = torch.empty_like(b), torch.empty_like(a)
+    h[:, :, 0], prod[:, :, 0] = b[:, :, 0], a[:, :, 0]
+    for t in range(1, c):
+        torch.addcmul(b[:, :, t], a[:, :, t], h[:, :, t - 1], out=h[:, :, t])
+        torch.mul(prod[:, :, t - 1], a[:, :, t], out=prod[:, :, t])
+    carry = b.new_zeros(batch, dim)
+    incoming = torch.empty(batch, n, dim, dtype=b.dtype, device=b.device)
+    for k in range(n):
+        incoming[:, k] = carry
+        carry = prod[:, k, -1] * carry + h[:, k, -1]
+    return (h + prod * incoming.unsqueeze(2)).reshape(batch, n * c, dim)[:, :steps]
+
+
+class _LinearRecurrence(torch.autograd.Function):
+    """The scan with a hand-written adjoint: backward is one more scan, in reverse, instead of an
+    autograd graph over every step (the graph, not the arithmetic, is what costs on a CPU)."""
+
+    @staticmethod
+    def forward(ctx, a: Tensor, b: Tensor) -> Tensor:
+        h = _blocked_scan(a, b)
+        ctx.save_for_backward(a, h)
+        return h
+
+    @staticmethod
+    def backward(ctx, grad_h: Tensor) -> tuple[Tensor, Tensor]:
+        a, h = ctx.saved_tensors
+        # g_t = dL/dh_t + a_{t+1} g_{t+1}; then dL/db_t = g_t and dL/da_t = g_t h_{t-1}
+        a_next = F.pad(a[:, 1:], (0, 0, 0, 1))
+        g = _blocked_scan(a_next.flip(1), grad_h.contiguous().flip(1)).flip(1)
+        return g * F.pad(h[:, :-1], (0, 0, 1, 0)), g
+
+
+def linear_scan(decay: Tensor, drive: Tensor) -> Tensor:
+    """All h_t of h_t = decay_t * h_{t-1} + drive_t (h_{-1} = 0) along dim 1, differentiable in both."""
+    return _LinearRecurrence.apply(decay.contiguous(), drive.contiguous())
 
 
 @register_observer("diag_ssm")
@@ -178,7 +214,8 @@ class DiagonalSSMObserver(Observer):
 
     h_t = a_t * h_{t-1} + (1 - a_t) * v_t with a_t = sigmoid(W_a x_t + c) in (0, 1) per channel and
     v_t = W_v x_t. The input-dependent decay lets the observer hold its state through an outage (a_t -> 1
-    when the availability bit says the frame is missing). Linear in h, so training runs as a parallel scan.
+    when the availability bit says the frame is missing). Linear in h, so training runs as a blocked
+    parallel scan with a hand-written backward (``linear_scan``).
     """
 
     parallel: bool = True  # False: the step-by-step loop (for checks and the scan benchmark)
