@@ -9,7 +9,7 @@ STAMP := $(VENV)/.membot-installed
 DEMO_REPO := local/membot_demo_standard
 
 .PHONY: install demo test test-slow lint bench bench-collect bench-train bench-eval bench-robomimic collect-metaworld eval-dropout \
-	convert-robomimic record-robosuite clean
+	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP)
 
@@ -44,6 +44,11 @@ demo: install
 # PRESET=small (minutes) | cpu (the committed results, ~1.5 h on 2 cores) | full (shared/protocol.md's scale)
 eval-dropout: install
 	$(VENV)/bin/membot eval-dropout --preset=$${PRESET:-small} --protocol=$${PROTOCOL:-standard} $(ARGS)
+
+# CKPT=path/or/repo TASK=push-v3 P=0.5 [ARGS='--total_env_steps=20000']
+finetune: install
+	$(VENV)/bin/membot finetune --policy.path=$${CKPT:?set CKPT=pretrained_model folder} --env.task=$${TASK:-push-v3} \
+	  --obs-prob=$${P:-0.5} --demo_repo_id=$${DEMOS:-local/metaworld_standard} $(ARGS)
 
 collect-metaworld: install
 	$(VENV)/bin/membot collect metaworld --protocol=$${PROTOCOL:-standard} $(ARGS)

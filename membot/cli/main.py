@@ -8,6 +8,7 @@ Examples::
     membot record robosuite --env_name=Lift --episodes=50 --output=outputs/robomimic/lift.hdf5
     membot convert robomimic outputs/robomimic/lift.hdf5 --repo_id=local/robomimic_lift
     membot eval-dropout --preset=small
+    membot finetune --policy.path=CKPT --env.task=push-v3 --obs-prob=0.5 --demo_repo_id=local/metaworld_standard
     membot eval-dropout --preset=cpu --methods='[membot_lstm_full,memoryless]' --tasks='[push-v3]'
 """
 
@@ -123,6 +124,15 @@ def _download_robomimic(args: list[str]) -> None:
     print(download_robomimic(_parse(DownloadRobomimicConfig, args)))
 
 
+def _finetune(args: list[str]) -> None:
+    from membot.finetune.sac import FinetuneConfig, finetune
+
+    # the issue's spelling: --obs-prob / --obs_prob for the env's observation probability
+    args = [a.replace("--obs-prob=", "--env.obs_prob=").replace("--obs_prob=", "--env.obs_prob=") for a in args]
+    out = finetune(_parse(FinetuneConfig, args))
+    print(f"finetuned checkpoint: {out} (load it with --policy.path={out})")
+
+
 def _info(args: list[str]) -> None:
     from membot.data.summary import describe_dataset
     from membot.data.writing import default_root
@@ -147,6 +157,7 @@ COMMANDS: dict[tuple[str, ...], tuple[Callable[[list[str]], None], str]] = {
     ("convert", "robomimic"): (_convert_robomimic, "robomimic HDF5 file -> LeRobot dataset"),
     ("record", "robosuite"): (_record_robosuite, "scripted Lift / PickPlaceCan experts -> robomimic HDF5 file"),
     ("download", "robomimic"): (_download_robomimic, "a robomimic v1.5 file from the Hub (amandlek/robomimic)"),
+    ("finetune",): (_finetune, "online recurrent SAC finetuning of a membot checkpoint under dropout"),
     ("info",): (_info, "summarize a local LeRobot dataset"),
     ("push", "dataset"): (_push("dataset"), "push a local LeRobot dataset to the Hub"),
     ("push", "policy"): (_push("policy"), "push a membot checkpoint (pretrained_model folder) to the Hub"),

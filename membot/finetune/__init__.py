@@ -1,0 +1,1 @@
+"""Online finetuning of pretrained MEMBOT policies (recurrent SAC)."""

@@ -1,0 +1,535 @@
+"""Online recurrent SAC finetuning of a pretrained MEMBOT policy under observation dropout.
+
+Read top to bottom: config, replay buffer of whole episodes, the belief pass over sequence windows, the
+critic / actor / temperature / BC updates, the loop, checkpoints. ``membot finetune --policy.path=CKPT
+--env.task=push-v3 --obs_prob=0.5`` runs it (``make finetune``).
+
+Design (why it is built this way):
+
+* Belief. The actor is the pretrained policy itself: MLP encoder -> memory observer -> belief b_t ->
+  the task's tanh-Gaussian head. The critics read the *same* belief, detached: Q_k(sg(b_t), a_t). TD
+  targets are noisy early in finetuning; letting them reshape the belief would wreck what pretraining
+  learned. The belief is trained by the actor loss (the paper's joint encoder-policy update: gradients
+  of alpha log pi - min Q flow through b_t into observer and encoder), by the BC updates, and by the
+  reconstruction term (weight 0.1 online). ``joint_encoder=False`` freezes encoder and observer (the
+  transfer setting): then only the heads move.
+* Recurrent replay. Episodes are stored whole; a sample is a window of ``burn_in + seq_len`` steps
+  ending at a random step, cut at the episode start (no stored hidden states: the belief is recomputed
+  from the zero state at the window start). Losses skip the first ``burn_in`` steps unless the window
+  starts at the episode start, where the recomputed belief is exact. Windows are drawn with priorities
+  0.9 max + 0.1 mean |TD error| over their steps (R2D2), corrected by importance weights.
+* Critics. An ensemble of ``num_critics`` Q-networks; the target is r + gamma (1 - terminal)
+  (min over a random subset of ``critic_subset`` target critics of Q(b', a') - alpha log pi(a'|b')),
+  a' from the current policy (REDQ/RLPD when num_critics > critic_subset). Targets are Polyak averages.
+* Temperature. alpha = exp(log_alpha), tuned by the dual loss toward ``target_entropy`` (default -|A|).
+* BC. Every ``bc_every`` gradient steps, one behaviour-cloning + reconstruction step on the demos with
+  the policy's own pretraining loss (``MembotPolicy.forward``), masks on.
+
+Resume is exact: a checkpoint is written only between episodes and holds weights, optimizers, replay
+buffer, priorities, every RNG state and the env's episode counter.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import logging
+import math
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from lerobot.utils.constants import ACTION, OBS_STATE
+from torch import Tensor, nn
+from tqdm.auto import tqdm
+
+from membot.dropout import DropoutConfig
+from membot.envs.metaworld import MetaWorldEnvConfig, make_metaworld_env, validate_task
+from membot.protocols import get_protocol
+
+log = logging.getLogger(__name__)
+STATE_FILE = "finetune_state.pt"
+
+
+# ------------------------------------------------------------------------------------------ config
+@dataclass
+class FinetuneEnv:
+    task: str = "reach-v3"
+    protocol: str = "standard"  # horizon (standard 150, paper 50)
+    obs_prob: float = 0.5  # p during finetuning
+    obs_prob_max: float | None = None  # with it, each episode draws p ~ U[obs_prob, obs_prob_max]
+    dropout_mode: str = "iid"
+    mean_outage: float = 5.0
+    position_seed: int = 0  # training positions: MT1(task, seed=0), the demo positions; eval uses 1000 + s
+
+
+@dataclass
+class PolicySource:
+    path: str = ""  # pretrained membot checkpoint: a pretrained_model folder or a Hub repo id
+
+
+@dataclass
+class FinetuneConfig:
+    policy: PolicySource = field(default_factory=PolicySource)
+    env: FinetuneEnv = field(default_factory=FinetuneEnv)
+    output_dir: str = "outputs/finetune"
+    demo_repo_id: str | None = None  # BC data; None: the checkpoint's training data is unknown -> no BC
+    demo_root: str | None = None
+    total_env_steps: int = 100_000  # paper: 100,000
+    learning_starts: int = 1_000  # env steps collected before the first update
+    utd: float = 1.0  # gradient updates per env step
+    batch_size: int = 256  # sequence windows per update
+    seq_len: int = 16  # steps of each window that carry losses
+    burn_in: int = 8  # steps that only warm the belief up
+    buffer_steps: int = 100_000
+    gamma: float = 0.99
+    tau: float = 0.005
+    lr: float = 1e-4
+    num_critics: int = 2
+    critic_subset: int = 2  # min over this many randomly chosen critics
+    critic_dims: list[int] = field(default_factory=lambda: [256, 256])
+    init_alpha: float = 0.1
+    target_entropy: float | None = None  # None: -action_dim
+    joint_encoder: bool = True  # actor gradients reach encoder + observer
+    bc_every: int = 2  # a BC step every this many gradient steps (0: never)
+    bc_batch_size: int = 64
+    recon_weight: float = 0.1  # lambda online
+    priority_eta: float = 0.9
+    priority_alpha: float = 0.6
+    priority_beta: float = 0.4
+    eval_every: int = 5_000  # env steps; 0: no periodic eval
+    eval_episodes: int = 20
+    save_every: int = 5_000  # env steps (at the next episode end)
+    seed: int = 0
+    resume: bool = False
+    progress: bool = True
+    wandb: bool = False
+
+    def __post_init__(self) -> None:
+        if not self.policy.path:
+            raise ValueError("--policy.path (a pretrained membot checkpoint) is required")
+        validate_task(self.env.task)
+        get_protocol(self.env.protocol)
+        for p in (self.env.obs_prob, self.env.obs_prob_max):
+            if p is not None and not 0.0 < p <= 1.0:
+                raise ValueError(f"observation probability {p} is outside (0, 1]")
+        if self.critic_subset < 1 or self.critic_subset > self.num_critics:
+            raise ValueError(f"critic_subset={self.critic_subset} must be in [1, num_critics={self.num_critics}]")
+        for name in ("total_env_steps", "batch_size", "seq_len", "buffer_steps"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}={getattr(self, name)} must be >= 1")
+
+
+# ------------------------------------------------------------------------------------------ replay
+class EpisodeReplay:
+    """Whole episodes in flat arrays (oldest dropped first), windows sampled with priorities."""
+
+    def __init__(self, capacity: int, obs_dim: int, action_dim: int):
+        self.capacity = capacity
+        self.obs = np.zeros((capacity, obs_dim), np.float32)  # what the agent saw (zeros in an outage)
+        self.next_obs = np.zeros((capacity, obs_dim), np.float32)
+        self.action = np.zeros((capacity, action_dim), np.float32)
+        self.reward = np.zeros(capacity, np.float32)
+        self.terminal = np.zeros(capacity, np.float32)  # 1 at success (true termination), not at time limit
+        self.episode = np.full(capacity, -1, np.int64)
+        self.step = np.zeros(capacity, np.int64)  # index within the episode
+        self.priority = np.zeros(capacity, np.float64)
+        self.size = self.cursor = 0
+        self.episodes_added = 0
+
+    def add_episode(self, obs, next_obs, action, reward, terminal) -> None:
+        n = len(action)
+        idx = (self.cursor + np.arange(n)) % self.capacity
+        # drop the whole episodes that the new one overwrites, so no window spans two episodes
+        stale = np.isin(self.episode, np.unique(self.episode[idx][self.episode[idx] >= 0]))
+        self.episode[stale] = -1
+        self.priority[stale] = 0.0
+        self.obs[idx], self.next_obs[idx], self.action[idx] = obs, next_obs, action
+        self.reward[idx], self.terminal[idx] = reward, terminal
+        self.episode[idx], self.step[idx] = self.episodes_added, np.arange(n)
+        self.priority[idx] = self.priority.max() if self.size else 1.0
+        self.episodes_added += 1
+        self.cursor = (self.cursor + n) % self.capacity
+        self.size = min(self.capacity, self.size + n)
+
+    def sample(self, batch: int, length: int, rng: np.random.Generator, alpha: float, beta: float):
+        """Window end indices by priority^alpha, (B, length) indices ending there, validity, IS weights."""
+        valid_end = self.episode >= 0
+        p = np.where(valid_end, self.priority, 0.0) ** alpha
+        p = p / p.sum()
+        ends = rng.choice(self.capacity, size=batch, p=p)
+        back = np.arange(length - 1, -1, -1)
+        steps_back = np.minimum(back[None], self.step[ends][:, None])  # cut at the episode start
+        index = (ends[:, None] - steps_back) % self.capacity
+        valid = back[None] <= self.step[ends][:, None]
+        weights = (len(np.flatnonzero(valid_end)) * p[ends]) ** (-beta)
+        return ends, index, valid, (weights / weights.max()).astype(np.float32)
+
+    def update_priorities(self, ends: np.ndarray, priorities: np.ndarray) -> None:
+        self.priority[ends] = np.maximum(priorities, 1e-6)
+
+    def state_dict(self) -> dict:
+        return {k: v for k, v in vars(self).items()}
+
+    def load_state_dict(self, state: dict) -> None:
+        vars(self).update(state)
+
+
+# ------------------------------------------------------------------------------------------ networks
+class CriticEnsemble(nn.Module):
+    """N independent Q(b, a) MLPs evaluated in one call: (N, B) values."""
+
+    def __init__(self, n: int, belief_dim: int, action_dim: int, dims: list[int]):
+        super().__init__()
+        from lerobot_policy_membot.modeling_membot import mlp
+
+        self.qs = nn.ModuleList(mlp(belief_dim + action_dim, dims, 1) for _ in range(n))
+
+    def forward(self, belief: Tensor, action: Tensor) -> Tensor:
+        x = torch.cat([belief, action], dim=-1)
+        return torch.stack([q(x).squeeze(-1) for q in self.qs])
+
+
+def ensemble_target(q_next: Tensor, subset: int, generator: torch.Generator | None = None) -> Tensor:
+    """min over a random subset of ``subset`` critics (rows of q_next (N, B)), as in REDQ."""
+    chosen = torch.randperm(q_next.shape[0], generator=generator)[:subset]
+    return q_next[chosen].min(dim=0).values
+
+
+def sample_action(mean: Tensor, log_std: Tensor) -> tuple[Tensor, Tensor]:
+    """Reparameterized tanh-Gaussian sample and its log-probability (summed over action dims)."""
+    u = mean + log_std.exp() * torch.randn_like(mean)
+    a = torch.tanh(u)
+    log_prob = (-0.5 * ((u - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+    return a, log_prob - torch.log1p(-a.pow(2) + 1e-6).sum(-1)
+
+
+# ------------------------------------------------------------------------------------------ the learner
+class RecurrentSAC:
+    def __init__(self, cfg: FinetuneConfig, policy, pre, post, task: str):
+        self.cfg, self.policy, self.pre, self.post, self.task = cfg, policy, pre, post, task
+        self.task_index = policy.config.task_names.index(task) if task in policy.config.task_names else 0
+        policy.config.recon_weight = cfg.recon_weight
+        belief_dim = policy.observer.belief_dim
+        self.action_dim = policy.action_dim
+        self.critics = CriticEnsemble(cfg.num_critics, belief_dim, self.action_dim, cfg.critic_dims)
+        self.targets = copy.deepcopy(self.critics).requires_grad_(False)
+        self.log_alpha = torch.tensor(math.log(cfg.init_alpha), requires_grad=True)
+        self.target_entropy = cfg.target_entropy if cfg.target_entropy is not None else -float(self.action_dim)
+        belief_params = list(policy.encoder.parameters()) + list(policy.observer.parameters())
+        head_params = list(policy.heads.parameters())
+        actor_params = head_params + (belief_params if cfg.joint_encoder else [])
+        if not cfg.joint_encoder:
+            for p in belief_params:
+                p.requires_grad_(False)
+        self.actor_opt = torch.optim.Adam(actor_params, lr=cfg.lr)
+        self.critic_opt = torch.optim.Adam(self.critics.parameters(), lr=cfg.lr)
+        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.lr)
+        self.bc_opt = torch.optim.Adam([p for p in policy.parameters() if p.requires_grad], lr=cfg.lr)
+        self.generator = torch.Generator().manual_seed(cfg.seed)
+        self.updates = 0
+
+    @property
+    def alpha(self) -> Tensor:
+        return self.log_alpha.exp()
+
+    def beliefs(self, obs: Tensor, prev_action: Tensor, valid: Tensor) -> Tensor:
+        """Beliefs (B, T, D) for raw observation windows, valid steps first (the policy's own sequence pass)."""
+        b, t = obs.shape[:2]
+        processed = self.pre({OBS_STATE: obs.reshape(b * t, -1), "task": [self.task] * (b * t)})
+        norm = processed[OBS_STATE].reshape(b, t, -1)
+        available = processed["observation.available"].reshape(b, t)
+        inputs = self.policy.observer_input(norm, available, prev_action, valid)
+        return self.policy._sequence_beliefs(inputs, valid.sum(1))
+
+    def head(self, belief: Tensor) -> tuple[Tensor, Tensor]:
+        task = torch.full(belief.shape[:1], self.task_index, dtype=torch.long)
+        return self.policy.heads(belief, task)
+
+    def update(self, replay: EpisodeReplay, rng: np.random.Generator, demos=None) -> dict[str, float]:
+        cfg = self.cfg
+        length = cfg.burn_in + cfg.seq_len
+        ends, index, valid_np, weights_np = replay.sample(cfg.batch_size, length, rng, cfg.priority_alpha,
+                                                          cfg.priority_beta)
+        # right-align: valid steps first (windows cut at the episode start are padded at their front)
+        order = np.argsort(~valid_np, axis=1, kind="stable")
+        index = np.take_along_axis(index, order, 1)
+        valid = torch.from_numpy(np.take_along_axis(valid_np, order, 1))
+        lengths = valid.sum(1)
+        obs = torch.from_numpy(replay.obs[index])
+        last = index[np.arange(len(index)), lengths.numpy() - 1]
+        # o_0 .. o_{n-1} and the final next observation: one pass gives b_t and b_{t+1}
+        seq_obs = torch.cat([obs, torch.zeros_like(obs[:, :1])], 1)
+        seq_obs[torch.arange(len(index)), lengths] = torch.from_numpy(replay.next_obs[last])
+        action = torch.from_numpy(replay.action[index])
+        step0 = replay.step[index[:, 0]] == 0  # the window starts its episode: zero prev action there
+        prev = torch.cat([torch.zeros_like(action[:, :1]), action], 1)
+        if not step0.all():
+            before = (index[:, 0] - 1) % replay.capacity
+            prev[~torch.from_numpy(step0), 0] = torch.from_numpy(replay.action[before[~step0]])
+        seq_valid = torch.cat([valid, torch.zeros_like(valid[:, :1])], 1)
+        seq_valid[torch.arange(len(index)), lengths] = True
+        reward = torch.from_numpy(replay.reward[index])
+        terminal = torch.from_numpy(replay.terminal[index])
+        # loss mask: valid, and past the burn-in unless the window starts at the episode start
+        pos = torch.arange(length)[None]
+        starts_episode = torch.from_numpy(step0)[:, None]
+        loss_mask = valid & (starts_episode | (pos >= cfg.burn_in))
+        weights = torch.from_numpy(weights_np)
+
+        belief_all = self.beliefs(seq_obs, prev, seq_valid)  # (B, L + 1, D)
+        b, b_next = belief_all[:, :-1], belief_all[:, 1:]
+        m = loss_mask
+
+        # --- critics: TD to r + gamma (1 - terminal) (min_subset Q_target(b', a') - alpha log pi(a'|b'))
+        with torch.no_grad():
+            mean, log_std = self.head(b_next[m])
+            a_next, logp_next = sample_action(mean, log_std)
+            q_next = ensemble_target(self.targets(b_next[m], a_next), cfg.critic_subset, self.generator)
+            target = reward[m] + cfg.gamma * (1 - terminal[m]) * (q_next - self.alpha * logp_next)
+        q = self.critics(b[m].detach(), action[m])
+        td = q - target[None]
+        w = weights[:, None].expand_as(m)[m]
+        critic_loss = (w[None] * td.pow(2)).mean()
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+
+        # --- actor: alpha log pi - min Q, gradients through the belief when joint
+        self.critics.requires_grad_(False)
+        mean, log_std = self.head(b[m])
+        a_pi, logp = sample_action(mean, log_std)
+        q_pi = self.critics(b[m].detach() if not cfg.joint_encoder else b[m], a_pi).min(dim=0).values
+        actor_loss = (self.alpha.detach() * logp - q_pi).mean()
+        self.actor_opt.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        self.actor_opt.step()
+        self.critics.requires_grad_(True)
+
+        # --- temperature
+        alpha_loss = -(self.log_alpha * (logp.detach() + self.target_entropy)).mean()
+        self.alpha_opt.zero_grad(set_to_none=True)
+        alpha_loss.backward()
+        self.alpha_opt.step()
+
+        # --- targets and priorities
+        with torch.no_grad():
+            for p, tp in zip(self.critics.parameters(), self.targets.parameters(), strict=True):
+                tp.mul_(1 - cfg.tau).add_(cfg.tau * p)
+            err = torch.zeros(m.shape)
+            err[m] = td.abs().mean(0)
+            counts = m.sum(1).clamp(min=1)
+            prio = cfg.priority_eta * err.max(1).values + (1 - cfg.priority_eta) * err.sum(1) / counts
+        replay.update_priorities(ends, prio.numpy().astype(np.float64))
+        self.updates += 1
+        info = {"critic_loss": critic_loss.item(), "actor_loss": actor_loss.item(), "alpha": self.alpha.item(),
+                "q_mean": q.mean().item(), "entropy": -logp.mean().item()}
+        if demos is not None and cfg.bc_every and self.updates % cfg.bc_every == 0:
+            info["bc_loss"] = self.bc_step(demos, rng)
+        return info
+
+    def bc_step(self, demos, rng: np.random.Generator) -> float:
+        self.policy.train()
+        batch = self.pre(demos.sample(self.cfg.bc_batch_size, rng))
+        loss, _ = self.policy.forward(batch)
+        self.bc_opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.policy.parameters(), self.policy.config.optimizer_grad_clip_norm)
+        self.bc_opt.step()
+        return loss.item()
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
+        """One step of the stateful policy (batch of 1), sampling unless deterministic."""
+        batch = self.pre({OBS_STATE: torch.as_tensor(obs[None], dtype=torch.float32), "task": [self.task]})
+        if deterministic:
+            return self.post(self.policy.select_action(batch)).numpy()[0]
+        p = self.policy
+        if p._batch_size != 1:
+            p.reset()
+            p._batch_size, p._state = 1, p.observer.initial_state(1, torch.device("cpu"))
+            p._prev_action = torch.zeros(1, p.action_dim)
+        inputs = p.observer_input(batch[OBS_STATE], batch["observation.available"].reshape(1), p._prev_action)
+        if p.config.history == "partial" and p.observer.stateful:
+            p._window.append(inputs)
+            belief = p.observer.forward_sequence(torch.stack(list(p._window), 1))[:, -1]
+        else:
+            belief, p._state = p.observer.step(inputs, p._state)
+        mean, log_std = self.head(belief)
+        action, _ = sample_action(mean, log_std)
+        p._prev_action = action
+        return self.post(action).numpy()[0]
+
+    # --- state for exact resume
+    def state_dict(self) -> dict:
+        return {"critics": self.critics.state_dict(), "targets": self.targets.state_dict(),
+                "log_alpha": self.log_alpha.detach().clone(), "actor_opt": self.actor_opt.state_dict(),
+                "critic_opt": self.critic_opt.state_dict(), "alpha_opt": self.alpha_opt.state_dict(),
+                "bc_opt": self.bc_opt.state_dict(), "generator": self.generator.get_state(), "updates": self.updates}
+
+    def load_state_dict(self, s: dict) -> None:
+        self.critics.load_state_dict(s["critics"])
+        self.targets.load_state_dict(s["targets"])
+        with torch.no_grad():
+            self.log_alpha.copy_(s["log_alpha"])
+        for name in ("actor_opt", "critic_opt", "alpha_opt", "bc_opt"):
+            getattr(self, name).load_state_dict(s[name])
+        self.generator.set_state(s["generator"])
+        self.updates = s["updates"]
+
+
+# ------------------------------------------------------------------------------------------ the loop
+def _check_compatible(policy, env, path: str) -> None:
+    obs_dim = policy.config.input_features[OBS_STATE].shape[0]
+    act_dim = policy.config.output_features[ACTION].shape[0]
+    if env.observation_space.shape != (obs_dim,) or env.action_space.shape != (act_dim,):
+        raise ValueError(f"checkpoint {path} takes observations {(obs_dim,)} and actions {(act_dim,)}; the env gives "
+                         f"{env.observation_space.shape} and {env.action_space.shape}")
+
+
+def evaluate(sac: RecurrentSAC, cfg: FinetuneConfig, episodes: int, p: float, seed: int = 0) -> dict[str, float]:
+    """Deterministic success and return under dropout p on the evaluation positions (the sweep's harness)."""
+    from membot.evaluation.rollout import EnvCache, run_episodes
+
+    class _Policy:
+        def reset(self) -> None:
+            sac.policy.reset()
+
+        def act(self, obs: np.ndarray) -> np.ndarray:
+            from membot.checkpoints import act
+
+            return act(sac.policy, sac.pre, sac.post, obs, sac.task)
+
+    protocol = get_protocol(cfg.env.protocol)
+    position_seed = protocol.eval_position_seed(seed)
+    envs = EnvCache(protocol.eval_max_steps).get(cfg.env.task, min(10, episodes), position_seed,
+                                                 DropoutConfig(cfg.env.dropout_mode, p, cfg.env.mean_outage),
+                                                 position_seed)
+    sac.policy.eval()
+    records = run_episodes(_Policy(), envs, list(range(episodes)))
+    return {"success": float(np.mean([r.success for r in records])),
+            "return": float(np.mean([r.episode_return for r in records]))}
+
+
+def _save(out: Path, sac: RecurrentSAC, replay: EpisodeReplay, env_steps: int, episodes: int,
+          rng: np.random.Generator) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=".ckpt-", dir=out))
+    try:
+        sac.policy.save_pretrained(tmp / "pretrained_model")
+        sac.pre.save_pretrained(tmp / "pretrained_model")
+        sac.post.save_pretrained(tmp / "pretrained_model")
+        torch.save({"sac": sac.state_dict(), "replay": replay.state_dict(), "env_steps": env_steps,
+                    "episodes": episodes, "numpy_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state()},
+                   tmp / STATE_FILE)
+        for name in ("pretrained_model", STATE_FILE):
+            if (out / name).is_dir():
+                shutil.rmtree(out / name)
+            os.replace(tmp / name, out / name)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def finetune(cfg: FinetuneConfig) -> Path:
+    """Run (or resume) finetuning; returns the final ``pretrained_model`` folder."""
+    from membot.checkpoints import load_pretrained
+
+    out = Path(cfg.output_dir)
+    resume = cfg.resume and (out / STATE_FILE).is_file()
+    policy, pre, post = load_pretrained(out / "pretrained_model" if resume else cfg.policy.path)
+    if getattr(policy, "name", None) != "membot":
+        raise ValueError(f"{cfg.policy.path} is a {getattr(policy, 'name', '?')!r} checkpoint; finetune needs membot")
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    sac = RecurrentSAC(cfg, policy, pre, post, cfg.env.task)
+    replay = EpisodeReplay(cfg.buffer_steps, policy.obs_dim, policy.action_dim)
+    protocol = get_protocol(cfg.env.protocol)
+    env = make_metaworld_env(MetaWorldEnvConfig(task=cfg.env.task, position_seed=cfg.env.position_seed,
+                                                max_steps=protocol.eval_max_steps, mask_seed=500 + cfg.seed))
+    _check_compatible(policy, env, cfg.policy.path)
+    demos = None
+    if cfg.demo_repo_id and cfg.bc_every:
+        from membot.hub import open_dataset
+        from membot.training.windows import EpisodeWindows
+
+        ds = open_dataset(cfg.demo_repo_id, root=cfg.demo_root)
+        demos = EpisodeWindows(ds, {OBS_STATE: policy.config.observation_delta_indices,
+                                    ACTION: policy.config.action_delta_indices})
+    env_steps = episodes = 0
+    if resume:
+        state = torch.load(out / STATE_FILE, weights_only=False)
+        sac.load_state_dict(state["sac"])
+        replay.load_state_dict(state["replay"])
+        env_steps, episodes = state["env_steps"], state["episodes"]
+        rng.bit_generator.state = state["numpy_rng"]
+        torch.set_rng_state(state["torch_rng"])
+        log.info("resumed %s at env step %d", out, env_steps)
+    log_path = out / "log.csv"
+    out.mkdir(parents=True, exist_ok=True)
+    fields = ["env_steps", "episode", "episode_return", "success", "p", "critic_loss", "actor_loss", "alpha",
+              "q_mean", "entropy", "bc_loss", "eval_success", "eval_return", "seconds"]
+    if not resume or not log_path.is_file():
+        with open(log_path, "w", newline="") as f:
+            csv.writer(f).writerow(fields)
+    next_save = (env_steps // cfg.save_every + 1) * cfg.save_every if cfg.save_every else None
+    next_eval = (env_steps // cfg.eval_every + 1) * cfg.eval_every if cfg.eval_every else None
+    bar = tqdm(total=cfg.total_env_steps, initial=env_steps, desc=f"finetune {cfg.env.task}", disable=not cfg.progress)
+    t0 = time.perf_counter()
+    last_good = None
+    while env_steps < cfg.total_env_steps:
+        p = cfg.env.obs_prob if cfg.env.obs_prob_max is None else float(rng.uniform(cfg.env.obs_prob,
+                                                                                    cfg.env.obs_prob_max))
+        env.configure(DropoutConfig(cfg.env.dropout_mode, p, cfg.env.mean_outage), 500 + cfg.seed)
+        obs, _ = env.reset(options={"episode_index": episodes})
+        policy.reset()
+        policy.eval()
+        rec: dict[str, list] = {"obs": [], "next_obs": [], "action": [], "reward": [], "terminal": []}
+        info_sum: dict[str, list[float]] = {}
+        done, success = False, False
+        while not done:
+            if env_steps < cfg.learning_starts:  # uniform actions from our own (checkpointed) generator
+                action = rng.uniform(-1.0, 1.0, policy.action_dim).astype(np.float32)
+            else:
+                action = sac.act(obs, False)
+            next_obs, reward, terminated, truncated, info = env.step(action)
+            success |= bool(info.get("success", 0.0) >= 1.0)
+            for k, v in (("obs", obs), ("next_obs", next_obs), ("action", action), ("reward", reward),
+                         ("terminal", float(terminated))):
+                rec[k].append(v)
+            obs, done = next_obs, terminated or truncated
+            env_steps += 1
+            bar.update(1)
+            if env_steps >= cfg.learning_starts and replay.size:
+                for _ in range(int(cfg.utd) + (rng.random() < cfg.utd % 1)):
+                    info_u = sac.update(replay, rng, demos)
+                    if not all(math.isfinite(v) for v in info_u.values()):
+                        raise FloatingPointError(f"non-finite loss {info_u} at env step {env_steps}; last good "
+                                                 f"checkpoint: {last_good or 'none yet'}")
+                    for k, v in info_u.items():
+                        info_sum.setdefault(k, []).append(v)
+                policy.eval()
+        replay.add_episode(*(np.asarray(rec[k], dtype=np.float32) for k in
+                             ("obs", "next_obs", "action", "reward", "terminal")))
+        episodes += 1
+        row = {"env_steps": env_steps, "episode": episodes, "episode_return": float(np.sum(rec["reward"])),
+               "success": int(success), "p": p, **{k: float(np.mean(v)) for k, v in info_sum.items()},
+               "seconds": round(time.perf_counter() - t0, 1)}
+        if next_eval is not None and env_steps >= next_eval:
+            result = evaluate(sac, cfg, cfg.eval_episodes, cfg.env.obs_prob)
+            row.update(eval_success=result["success"], eval_return=result["return"])
+            next_eval += cfg.eval_every
+        with open(log_path, "a", newline="") as f:
+            csv.DictWriter(f, fieldnames=fields, extrasaction="ignore").writerow(row)
+        bar.set_postfix(ret=f"{row['episode_return']:.0f}", succ=row["success"], alpha=f"{sac.alpha.item():.3f}")
+        if next_save is not None and env_steps >= next_save:
+            _save(out, sac, replay, env_steps, episodes, rng)
+            last_good, next_save = str(out / "pretrained_model"), next_save + cfg.save_every
+    bar.close()
+    _save(out, sac, replay, env_steps, episodes, rng)
+    return out / "pretrained_model"
+

@@ -1,0 +1,145 @@
+"""Recurrent SAC finetuning: ensemble target, temperature, encoder gradients, exact resume, bad input,
+and a short run that improves a weak policy (slow)."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from lerobot_policy_membot import MembotConfig
+
+from membot.checkpoints import load_pretrained
+from membot.finetune.sac import (
+    EpisodeReplay,
+    FinetuneConfig,
+    FinetuneEnv,
+    PolicySource,
+    RecurrentSAC,
+    ensemble_target,
+    evaluate,
+    finetune,
+)
+from membot.training.pretrain import PretrainConfig, pretrain
+
+SMALL = dict(encoder_dims=[32, 32], observer_dim=32, belief_dim=32, head_dims=[32], decoder_dims=[32])
+
+
+@pytest.fixture(scope="module")
+def weak_policy(small_dataset, tmp_path_factory):
+    cfg_ds, root = small_dataset
+    out = tmp_path_factory.mktemp("weak")
+    return pretrain(PretrainConfig(repo_id=cfg_ds.repo_id, root=str(root), output_dir=str(out),
+                                   policy=MembotConfig(observer="gru", **SMALL), steps=20, batch_size=8,
+                                   save_freq=20, progress=False))
+
+
+def small_cfg(ckpt, tmp_path, small_dataset, **kw) -> FinetuneConfig:
+    cfg_ds, root = small_dataset
+    args = dict(policy=PolicySource(str(ckpt)), env=FinetuneEnv(task="reach-v3", obs_prob=0.7),
+                output_dir=str(tmp_path / "ft"), demo_repo_id=cfg_ds.repo_id, demo_root=str(root),
+                total_env_steps=120, learning_starts=40, batch_size=8, seq_len=4, burn_in=2, buffer_steps=2000,
+                critic_dims=[32, 32], eval_every=0, save_every=0, progress=False, seed=3)
+    args.update(kw)
+    return FinetuneConfig(**args)
+
+
+def filled(sac: RecurrentSAC, episodes: int = 4, steps: int = 30, seed: int = 0) -> EpisodeReplay:
+    rng = np.random.default_rng(seed)
+    replay = EpisodeReplay(1000, 39, 4)
+    for _ in range(episodes):
+        obs = rng.normal(size=(steps, 39)).astype(np.float32)
+        obs[rng.random(steps) < 0.3] = 0.0  # outages, as the env reports them
+        replay.add_episode(obs, np.roll(obs, -1, 0), rng.uniform(-1, 1, (steps, 4)).astype(np.float32),
+                           rng.normal(size=steps).astype(np.float32), np.zeros(steps, np.float32))
+    return replay
+
+
+def test_ensemble_target_is_the_min_over_the_chosen_critics():
+    q = torch.tensor([[1.0, 5.0, 3.0], [2.0, 1.0, 9.0], [0.5, 7.0, 4.0], [3.0, 0.0, 8.0], [4.0, 6.0, 2.0]])
+    g1, g2 = torch.Generator().manual_seed(7), torch.Generator().manual_seed(7)
+    chosen = torch.randperm(5, generator=g2)[:2]
+    torch.testing.assert_close(ensemble_target(q, 2, g1), q[chosen].min(0).values)
+    torch.testing.assert_close(ensemble_target(q, 5), q.min(0).values)
+
+
+@pytest.mark.parametrize("joint", [True, False])
+def test_actor_gradients_reach_the_belief_encoder_only_when_joint(weak_policy, tmp_path, small_dataset, joint):
+    policy, pre, post = load_pretrained(weak_policy)
+    cfg = small_cfg(weak_policy, tmp_path, small_dataset, joint_encoder=joint, bc_every=0)
+    sac = RecurrentSAC(cfg, policy, pre, post, "reach-v3")
+    before = {n: p.detach().clone() for n, p in policy.named_parameters()}
+    sac.update(filled(sac), np.random.default_rng(0))
+    moved = {n for n, p in policy.named_parameters() if not torch.equal(p, before[n])}
+    encoder = {n for n in before if n.startswith(("encoder.", "observer."))}
+    assert any(n.startswith("heads.") for n in moved)  # the actor step always moves the head
+    if joint:
+        assert encoder <= moved
+    else:
+        assert not (encoder & moved)
+        assert all(p.grad is None for n, p in policy.named_parameters() if n in encoder)
+
+
+def test_alpha_moves_toward_the_target_entropy(weak_policy, tmp_path, small_dataset):
+    policy, pre, post = load_pretrained(weak_policy)
+    for target, direction in ((-50.0, -1), (50.0, 1)):  # entropy far above / below the target
+        cfg = small_cfg(weak_policy, tmp_path, small_dataset, target_entropy=target, bc_every=0, lr=1e-2)
+        sac = RecurrentSAC(cfg, policy, pre, post, "reach-v3")
+        replay, start = filled(sac), sac.alpha.item()
+        rng = np.random.default_rng(0)
+        for _ in range(5):
+            sac.update(replay, rng)
+        assert np.sign(sac.alpha.item() - start) == direction
+
+
+def test_resume_continues_exactly(weak_policy, tmp_path, small_dataset):
+    straight = finetune(small_cfg(weak_policy, tmp_path / "a", small_dataset, total_env_steps=160))
+    part = small_cfg(weak_policy, tmp_path / "b", small_dataset, total_env_steps=60)
+    finetune(part)  # stops at the first episode end after 60 steps, checkpoints there
+    resumed = finetune(small_cfg(weak_policy, tmp_path / "b", small_dataset, total_env_steps=160, resume=True))
+    from safetensors.torch import load_file
+
+    a, b = load_file(straight / "model.safetensors"), load_file(resumed / "model.safetensors")
+    assert a.keys() == b.keys()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0)
+    sa = torch.load(tmp_path / "a" / "ft" / "finetune_state.pt", weights_only=False)
+    sb = torch.load(tmp_path / "b" / "ft" / "finetune_state.pt", weights_only=False)
+    for k, v in sa["sac"]["critics"].items():
+        torch.testing.assert_close(v, sb["sac"]["critics"][k], rtol=0, atol=0)
+    np.testing.assert_array_equal(sa["replay"]["obs"], sb["replay"]["obs"])
+    assert sa["env_steps"] == sb["env_steps"]
+    # the result loads like any checkpoint, and its log has the promised columns
+    load_pretrained(resumed)
+    header = (tmp_path / "b" / "ft" / "log.csv").read_text().splitlines()[0]
+    for col in ("episode_return", "success", "critic_loss", "actor_loss", "alpha", "q_mean", "bc_loss"):
+        assert col in header
+
+
+def test_bad_input_is_a_clear_error(weak_policy, tmp_path):
+    membot = str(Path(sys.executable).with_name("membot"))
+    for args, match in (
+        ([f"--policy.path={tmp_path / 'nothing'}"], "not found"),
+        ([f"--policy.path={weak_policy}", "--env.task=push-v9"], "unknown MetaWorld task"),
+        ([f"--policy.path={weak_policy}", "--obs-prob=1.5"], "outside \\(0, 1\\]"),
+        ([f"--policy.path={weak_policy}", "--num_critics=2", "--critic_subset=3"], "critic_subset"),
+    ):
+        proc = subprocess.run([membot, "finetune", f"--output_dir={tmp_path / 'o'}", *args],
+                              capture_output=True, text=True)
+        assert proc.returncode == 2, proc.stderr
+        import re
+
+        assert re.search(match, proc.stderr), proc.stderr
+
+
+@pytest.mark.slow
+def test_short_finetune_improves_a_weak_policy_under_dropout(weak_policy, tmp_path, small_dataset):
+    cfg = small_cfg(weak_policy, tmp_path, small_dataset, total_env_steps=1500, learning_starts=150, bc_every=1,
+                    batch_size=16, seq_len=8, burn_in=4, lr=3e-4)
+    policy, pre, post = load_pretrained(weak_policy)
+    before = evaluate(RecurrentSAC(cfg, policy, pre, post, "reach-v3"), cfg, 20, 0.7)
+    out = finetune(cfg)
+    policy, pre, post = load_pretrained(out)
+    after = evaluate(RecurrentSAC(cfg, policy, pre, post, "reach-v3"), cfg, 20, 0.7)
+    assert after["success"] > before["success"], (before, after)
