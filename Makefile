@@ -8,7 +8,7 @@ PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 DEMO_REPO := local/membot_demo_standard
 
-.PHONY: install demo test test-slow lint bench bench-collect bench-train bench-eval bench-robomimic collect-metaworld eval-dropout \
+.PHONY: install demo test test-slow lint bench bench-collect bench-train bench-eval bench-robomimic bench-finetune finetune-curves collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP)
@@ -62,7 +62,7 @@ test-slow: install
 lint: install
 	$(VENV)/bin/ruff check .
 
-bench: bench-collect bench-train bench-eval bench-robomimic
+bench: bench-collect bench-train bench-eval bench-robomimic bench-finetune
 
 bench-collect: install
 	$(PY) bench/bench_collect.py
@@ -78,6 +78,13 @@ bench-eval: install
 
 bench-robomimic: install
 	$(PY) bench/bench_robomimic.py
+
+bench-finetune: install
+	$(PY) bench/bench_finetune.py
+
+# needs the cpu sweep's MEMBOT-LSTM checkpoint (make eval-dropout PRESET=cpu)
+finetune-curves: install
+	$(PY) scripts/finetune_curves.py
 
 # FILE=path/to/robomimic.hdf5 [ARGS='--repo_id=local/x --filter_key=train']
 convert-robomimic: install

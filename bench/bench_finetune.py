@@ -1,0 +1,111 @@
+"""Recurrent SAC speed on this CPU: env steps/s of acting, gradient updates/s per batch setting.
+
+    python bench/bench_finetune.py [--checkpoint DIR]      (make bench-finetune)
+
+acting: one MetaWorld env (reach-v3, p = 0.5) stepped by the stochastic finetuning policy (``sac.act``),
+no updates. updates: ``RecurrentSAC.update`` (critics, actor, temperature, targets, priorities; BC excluded)
+on a replay of collected episodes, for the paper's batch (256 windows) and the curves' batch (64), each
+window 8 burn-in + 16 steps; and one BC step alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_eval import ensure_checkpoint  # noqa: E402
+from common import machine, write_result  # noqa: E402
+
+from membot.checkpoints import load_pretrained  # noqa: E402
+from membot.dropout import DropoutConfig  # noqa: E402
+from membot.envs.metaworld import MetaWorldEnvConfig, make_metaworld_env  # noqa: E402
+from membot.finetune.sac import EpisodeReplay, FinetuneConfig, FinetuneEnv, PolicySource, RecurrentSAC  # noqa: E402
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--checkpoint", type=Path, default=None)
+    parser.add_argument("--steps", type=int, default=1500, help="env steps for the acting measurement")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    ckpt = ensure_checkpoint(args.checkpoint)
+    policy, pre, post = load_pretrained(ckpt)
+    cfg = FinetuneConfig(policy=PolicySource(str(ckpt)), env=FinetuneEnv(task="reach-v3", obs_prob=0.5),
+                         seq_len=16, burn_in=8)
+    sac = RecurrentSAC(cfg, policy, pre, post, "reach-v3")
+    env = make_metaworld_env(MetaWorldEnvConfig(task="reach-v3", dropout=DropoutConfig("iid", 0.5)))
+    replay = EpisodeReplay(20_000, 39, 4)
+    steps, t = 0, time.perf_counter()
+    while steps < args.steps:
+        obs, _ = env.reset()
+        policy.reset()
+        rec = {k: [] for k in ("obs", "next_obs", "action", "reward", "terminal")}
+        done = False
+        while not done:
+            a = sac.act(obs, deterministic=False)
+            nxt, r, term, trunc, _ = env.step(a)
+            for k, v in zip(rec, (obs, nxt, a, r, float(term)), strict=True):
+                rec[k].append(v)
+            obs, done, steps = nxt, term or trunc, steps + 1
+        replay.add_episode(*(np.asarray(rec[k], dtype=np.float32) for k in rec))
+    act_rate = steps / (time.perf_counter() - t)
+    rng = np.random.default_rng(0)
+    rows = []
+    for batch in (256, 64):
+        sac.cfg.batch_size = batch
+        sac.update(replay, rng)
+        n, t = 5 if batch == 256 else 15, time.perf_counter()
+        for _ in range(n):
+            sac.update(replay, rng)
+        rows.append({"batch": batch, "updates_per_s": n / (time.perf_counter() - t)})
+    from lerobot.utils.constants import ACTION, OBS_STATE
+
+    from membot.hub import open_dataset
+    from membot.training.windows import EpisodeWindows
+
+    demos = None
+    try:
+        demos = EpisodeWindows(open_dataset("local/metaworld_standard"),
+                               {OBS_STATE: policy.config.observation_delta_indices,
+                                ACTION: policy.config.action_delta_indices})
+    except FileNotFoundError:
+        pass
+    bc_rate = None
+    if demos is not None:
+        sac.bc_step(demos, rng)
+        t = time.perf_counter()
+        for _ in range(10):
+            sac.bc_step(demos, rng)
+        bc_rate = 10 / (time.perf_counter() - t)
+    m = machine()
+    payload = {"benchmark": "finetune", "command": "python bench/bench_finetune.py", "checkpoint": str(ckpt),
+               "acting_env_steps_per_s": round(act_rate, 1), "updates": rows,
+               "bc_steps_per_s_batch64": None if bc_rate is None else round(bc_rate, 2), "machine": m}
+    upd = "\n".join(f"| SAC update, batch {r['batch']} windows x (8 + 16) steps | {r['updates_per_s']:.2f} /s |"
+                    for r in rows)
+    md = f"""# Recurrent SAC speed (`make bench-finetune`)
+
+Command: `{payload['command']}`; checkpoint `{ckpt}` ({policy.config.observer}, history {policy.config.history}).
+Machine: {m['cpu']}, {m['cores']} cores, 1 torch thread.
+
+| what | rate |
+|---|---|
+| acting: stochastic policy + env.step (reach-v3, p = 0.5) | {act_rate:.0f} env steps/s |
+{upd}
+| BC step (batch 64 demo windows) | {'-' if bc_rate is None else f'{bc_rate:.2f} /s'} |
+
+At UTD 1 the update, not the simulator, sets the pace: the paper's 100,000 env steps at batch 256 would take
+100,000 / {rows[0]['updates_per_s']:.2f} s = {100_000 / rows[0]['updates_per_s'] / 3600:.1f} h of updates on this CPU.
+"""
+    write_result("bench_finetune", payload, md)
+
+
+if __name__ == "__main__":
+    main()
