@@ -176,10 +176,21 @@ def test_linear_scan_gradients_match_autograd_of_the_loop():
     a = torch.rand(3, 23, 4, dtype=torch.float64).requires_grad_()
     b = torch.randn(3, 23, 4, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(linear_scan, (a, b))
-    for steps in (1, 2, 9, 150):  # block edges: T = 1, a perfect square, and not one
-        a, b = torch.rand(2, steps, 3), torch.randn(2, steps, 3)
-        h, ref = torch.zeros(2, 3), []
+    for steps, width in ((1, 3), (2, 3), (9, 3), (150, 3), (150, 512)):  # block edges; both scan paths
+        a, b = torch.rand(2, steps, width), torch.randn(2, steps, width)
+        h, ref = torch.zeros(2, width), []
         for t in range(steps):
             h = a[:, t] * h + b[:, t]
             ref.append(h)
         torch.testing.assert_close(linear_scan(a, b), torch.stack(ref, 1), atol=1e-5, rtol=1e-5)
+    big_a = torch.rand(2, 150, 512, dtype=torch.float64).requires_grad_()  # the blocked path's adjoint
+    big_b = torch.randn(2, 150, 512, dtype=torch.float64, requires_grad=True)
+    (linear_scan(big_a, big_b) * torch.linspace(0, 1, 512, dtype=torch.float64)).sum().backward()
+    ref_a, ref_b = big_a.detach().clone().requires_grad_(), big_b.detach().clone().requires_grad_()
+    h, hs = torch.zeros(2, 512, dtype=torch.float64), []
+    for t in range(150):
+        h = ref_a[:, t] * h + ref_b[:, t]
+        hs.append(h)
+    (torch.stack(hs, 1) * torch.linspace(0, 1, 512, dtype=torch.float64)).sum().backward()
+    torch.testing.assert_close(big_a.grad, ref_a.grad)
+    torch.testing.assert_close(big_b.grad, ref_b.grad)

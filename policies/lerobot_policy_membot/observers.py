@@ -184,13 +184,31 @@ def _blocked_scan(a: Tensor, b: Tensor) -> Tensor:
     return (h + prod * incoming.unsqueeze(2)).reshape(batch, n * c, dim)[:, :steps]
 
 
+def _doubling_scan(a: Tensor, b: Tensor) -> Tensor:
+    """The same recurrence in log2(T) steps (Hillis-Steele; operator (a1, b1).(a2, b2) = (a1 a2, a2 b1 + b2)).
+
+    More arithmetic than the blocked scan but fewer, larger steps: faster while the tensors are small.
+    """
+    shift = 1
+    while shift < b.shape[1]:
+        b = b + a * F.pad(b[:, :-shift], (0, 0, shift, 0))
+        a = a * F.pad(a[:, :-shift], (0, 0, shift, 0), value=1.0)
+        shift *= 2
+    return b
+
+
+def _scan(a: Tensor, b: Tensor) -> Tensor:
+    # small problems are bound by the number of steps, large ones by memory traffic (measured on a CPU)
+    return _doubling_scan(a, b) if b.numel() <= 1 << 16 else _blocked_scan(a, b)
+
+
 class _LinearRecurrence(torch.autograd.Function):
     """The scan with a hand-written adjoint: backward is one more scan, in reverse, instead of an
     autograd graph over every step (the graph, not the arithmetic, is what costs on a CPU)."""
 
     @staticmethod
     def forward(ctx, a: Tensor, b: Tensor) -> Tensor:
-        h = _blocked_scan(a, b)
+        h = _scan(a, b)
         ctx.save_for_backward(a, h)
         return h
 
@@ -199,7 +217,7 @@ class _LinearRecurrence(torch.autograd.Function):
         a, h = ctx.saved_tensors
         # g_t = dL/dh_t + a_{t+1} g_{t+1}; then dL/db_t = g_t and dL/da_t = g_t h_{t-1}
         a_next = F.pad(a[:, 1:], (0, 0, 0, 1))
-        g = _blocked_scan(a_next.flip(1), grad_h.contiguous().flip(1)).flip(1)
+        g = _scan(a_next.flip(1), grad_h.contiguous().flip(1)).flip(1)
         return g * F.pad(h[:, :-1], (0, 0, 1, 0)), g
 
 
