@@ -40,6 +40,17 @@ def resolve_checkpoint(path: str | Path) -> Path:
                                 f"{e.response.status_code if e.response is not None else '?'}") from e
 
 
+def require_membot(path: str | Path) -> Path:
+    """The resolved checkpoint folder, or a clear error when it holds another policy type."""
+    import json
+
+    folder = resolve_checkpoint(path)
+    kind = json.loads((folder / "config.json").read_text()).get("type")
+    if kind != "membot":
+        raise ValueError(f"checkpoint {path} is a {kind!r} policy; this command needs a 'membot' checkpoint")
+    return folder
+
+
 def load_pretrained(path: str | Path, device: str = "cpu") -> tuple[Any, Any, Any]:
     """(policy, preprocessor, postprocessor) from a ``pretrained_model`` folder (or a Hub repo id)."""
     path = str(resolve_checkpoint(path))

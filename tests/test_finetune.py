@@ -133,6 +133,42 @@ def test_bad_input_is_a_clear_error(weak_policy, tmp_path):
         assert re.search(match, proc.stderr), proc.stderr
 
 
+def test_non_finite_losses_stop_the_run_and_keep_the_last_good_checkpoint(weak_policy, tmp_path, small_dataset):
+    # a learning rate this large blows the critics up within a few updates
+    cfg = small_cfg(weak_policy, tmp_path, small_dataset, total_env_steps=400, learning_starts=60, save_every=30,
+                    lr=1e12, bc_every=0)
+    with pytest.raises(FloatingPointError, match="last good checkpoint: .*pretrained_model"):
+        finetune(cfg)
+    policy, _, _ = load_pretrained(tmp_path / "ft" / "pretrained_model")  # still loads
+    assert all(torch.isfinite(p).all() for p in policy.parameters())
+
+
+def test_other_policy_types_and_mismatched_envs_are_refused(weak_policy, tmp_path, small_dataset):
+    import json
+    import shutil
+
+    other = tmp_path / "other"
+    shutil.copytree(weak_policy, other)
+    config = json.loads((other / "config.json").read_text())
+    (other / "config.json").write_text(json.dumps({**config, "type": "act"}))
+    with pytest.raises(ValueError, match="is a 'act' policy"):
+        finetune(small_cfg(other, tmp_path, small_dataset))
+    # a membot checkpoint for 19-dim robomimic Lift states cannot drive 39-dim MetaWorld
+    from test_robomimic import synthetic_file
+
+    from membot.data.robomimic import ConvertRobomimicConfig, convert_robomimic
+
+    dims = {"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": 2, "object": 10}
+    root = convert_robomimic(ConvertRobomimicConfig(file=str(synthetic_file(tmp_path / "l.hdf5", "Lift", dims, 7)),
+                                                    root=str(tmp_path / "lift"), repo_id="local/lift",
+                                                    progress=False))
+    lift = pretrain(PretrainConfig(repo_id="local/lift", root=str(root), output_dir=str(tmp_path / "lp"),
+                                   policy=MembotConfig(observer="gru", **SMALL), steps=2, batch_size=4,
+                                   save_freq=2, progress=False))
+    with pytest.raises(ValueError, match=r"takes observations \(19,\) and actions \(7,\)"):
+        finetune(small_cfg(lift, tmp_path, small_dataset, demo_repo_id=None))
+
+
 @pytest.mark.slow
 def test_short_finetune_improves_a_weak_policy_under_dropout(weak_policy, tmp_path, small_dataset):
     cfg = small_cfg(weak_policy, tmp_path, small_dataset, total_env_steps=1500, learning_starts=150, bc_every=1,

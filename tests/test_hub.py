@@ -147,7 +147,20 @@ def test_checkpoint_push_from_lerobot_train_and_membot_push_load_back_identical(
          "--workers=1", f"--output_dir={tmp_path / 'ev'}", f"--work_dir={tmp_path / 'evw'}", "--progress=false"],
         reader)
     assert (tmp_path / "ev" / "table_absolute.md").is_file()
-    assert_token_absent(out_dir, tmp_path / "reader", tmp_path / "ev", tmp_path / "evw", tmp_path / "le")
+    # --policy.path=user/name continues training in lerobot-train, and starts membot finetune
+    run([BIN / "lerobot-train", f"--dataset.repo_id={cfg_ds.repo_id}", f"--dataset.root={root}",
+         "--dataset.video_backend=pyav", "--policy.path=alice/membot-test", "--policy.device=cpu",
+         "--policy.push_to_hub=false", "--steps=1", "--batch_size=4", "--num_workers=0", "--save_freq=1",
+         "--wandb.enable=false", f"--output_dir={tmp_path / 'cont'}"], reader)
+    cont = json.loads((tmp_path / "cont" / "checkpoints" / "000001" / "pretrained_model" / "config.json").read_text())
+    assert cont["type"] == "membot" and cont["history"] == "partial" and cont["history_steps"] == 4
+    run([BIN / "membot", "finetune", "--policy.path=alice/membot-test", "--env.task=reach-v3",
+         "--total_env_steps=20", "--learning_starts=10", "--batch_size=4", "--seq_len=2", "--burn_in=1",
+         "--critic_dims=[16]", "--eval_every=0", "--save_every=0", "--progress=false",
+         f"--output_dir={tmp_path / 'ft'}"], reader)
+    assert (tmp_path / "ft" / "pretrained_model" / "model.safetensors").is_file()
+    assert_token_absent(out_dir, tmp_path / "reader", tmp_path / "ev", tmp_path / "evw", tmp_path / "le",
+                        tmp_path / "cont", tmp_path / "ft")
 
 
 @pytest.mark.parametrize("case", ["bad_token", "no_token", "offline", "local_repo_id"])

@@ -168,7 +168,9 @@ def test_key_layouts_of_square_toolhang_transport(env_name, tmp_path):
 
 
 @pytest.mark.parametrize("env_name, robots, config, state_dim, action_dim", [
+    ("PickPlaceCan", ["Panda"], None, 23, 7),
     ("NutAssemblySquare", ["Panda"], None, 23, 7),
+    ("ToolHang", ["Panda"], None, 53, 7),
     ("TwoArmTransport", ["Panda", "Panda"], "opposed", 59, 14),
 ])
 def test_robosuite_envs_give_the_converters_layout(env_name, robots, config, state_dim, action_dim):
@@ -188,6 +190,22 @@ def test_robosuite_envs_give_the_converters_layout(env_name, robots, config, sta
     obs, _ = env.reset(seed=0)
     assert obs.shape == (state_dim,) and env.action_space.shape == (action_dim,)
     env.close()
+
+
+def test_image_keys_become_lerobot_image_features(tmp_path):
+    dims = {"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": 2, "object": 10}
+    path = synthetic_file(tmp_path / "img.hdf5", "Lift", dims, 7)
+    frames = np.random.default_rng(1).integers(0, 256, (2, 5, 12, 16, 3), dtype=np.uint8)
+    with h5py.File(path, "a") as f:
+        for i in range(2):
+            f[f"data/demo_{i}/obs"].create_dataset("agentview_image", data=frames[i])
+    root = convert_robomimic(ConvertRobomimicConfig(file=str(path), root=str(tmp_path / "ds"), progress=False))
+    assert read_robomimic_meta(root)["image_keys"] == ["agentview_image"]
+    ds = LeRobotDataset("local/x", root=root, video_backend="pyav")
+    assert ds.meta.features["observation.images.agentview"]["shape"] == (12, 16, 3)
+    item = ds[6]  # episode 1, frame 1; LeRobot returns images as float CHW in [0, 1]
+    got = (item["observation.images.agentview"].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+    np.testing.assert_array_equal(got, frames[1, 1])
 
 
 BAD = {

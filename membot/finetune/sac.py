@@ -437,13 +437,11 @@ def _save(out: Path, sac: RecurrentSAC, replay: EpisodeReplay, env_steps: int, e
 
 def finetune(cfg: FinetuneConfig) -> Path:
     """Run (or resume) finetuning; returns the final ``pretrained_model`` folder."""
-    from membot.checkpoints import load_pretrained
+    from membot.checkpoints import load_pretrained, require_membot
 
     out = Path(cfg.output_dir)
     resume = cfg.resume and (out / STATE_FILE).is_file()
-    policy, pre, post = load_pretrained(out / "pretrained_model" if resume else cfg.policy.path)
-    if getattr(policy, "name", None) != "membot":
-        raise ValueError(f"{cfg.policy.path} is a {getattr(policy, 'name', '?')!r} checkpoint; finetune needs membot")
+    policy, pre, post = load_pretrained(require_membot(out / "pretrained_model" if resume else cfg.policy.path))
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     sac = RecurrentSAC(cfg, policy, pre, post, cfg.env.task)
@@ -478,6 +476,14 @@ def finetune(cfg: FinetuneConfig) -> Path:
             csv.writer(f).writerow(fields)
     next_save = (env_steps // cfg.save_every + 1) * cfg.save_every if cfg.save_every else None
     next_eval = (env_steps // cfg.eval_every + 1) * cfg.eval_every if cfg.eval_every else None
+    tracker = None
+    if cfg.wandb:  # optional; off by default
+        import dataclasses
+
+        import wandb
+
+        tracker = wandb.init(project="membot-finetune", config=dataclasses.asdict(cfg), dir=str(out),
+                             resume="allow", name=out.name)
     bar = tqdm(total=cfg.total_env_steps, initial=env_steps, desc=f"finetune {cfg.env.task}", disable=not cfg.progress)
     t0 = time.perf_counter()
     last_good = None
@@ -525,11 +531,15 @@ def finetune(cfg: FinetuneConfig) -> Path:
             next_eval += cfg.eval_every
         with open(log_path, "a", newline="") as f:
             csv.DictWriter(f, fieldnames=fields, extrasaction="ignore").writerow(row)
+        if tracker is not None:
+            tracker.log(row, step=env_steps)
         bar.set_postfix(ret=f"{row['episode_return']:.0f}", succ=row["success"], alpha=f"{sac.alpha.item():.3f}")
         if next_save is not None and env_steps >= next_save:
             _save(out, sac, replay, env_steps, episodes, rng)
             last_good, next_save = str(out / "pretrained_model"), next_save + cfg.save_every
     bar.close()
     _save(out, sac, replay, env_steps, episodes, rng)
+    if tracker is not None:
+        tracker.finish()
     return out / "pretrained_model"
 
