@@ -168,13 +168,14 @@ def test_crash_mid_collection_leaves_nothing(tmp_path, monkeypatch):
 
 def test_ctrl_c_leaves_nothing_at_the_root(tmp_path):
     root = tmp_path / "interrupted"
-    proc = subprocess.Popen([MEMBOT, "collect", "metaworld", "--episodes=60", f"--root={root}",
+    proc = subprocess.Popen([MEMBOT, "collect", "metaworld", "--episodes=500", f"--root={root}",
                              "--progress=false"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
     while time.time() < deadline and not any((tmp_path).glob(".interrupted.tmp-*/interrupted/data")):
         time.sleep(0.2)
     assert proc.poll() is None, proc.communicate()
     time.sleep(1.0)  # some episodes written
+    assert proc.poll() is None  # 2,500 episodes: far from done (a loaded machine cannot finish in time)
     proc.send_signal(signal.SIGINT)
     proc.communicate(timeout=60)
     assert proc.returncode != 0

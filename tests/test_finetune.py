@@ -40,7 +40,7 @@ def small_cfg(ckpt, tmp_path, small_dataset, **kw) -> FinetuneConfig:
     args = dict(policy=PolicySource(str(ckpt)), env=FinetuneEnv(task="reach-v3", obs_prob=0.7),
                 output_dir=str(tmp_path / "ft"), demo_repo_id=cfg_ds.repo_id, demo_root=str(root),
                 total_env_steps=120, learning_starts=40, batch_size=8, seq_len=4, burn_in=2, buffer_steps=2000,
-                critic_dims=[32, 32], eval_every=0, save_every=0, progress=False, seed=3)
+                critic_dims=[32, 32], eval_every=0, save_every=0, progress=False, seed=3, actor_starts=0)
     args.update(kw)
     return FinetuneConfig(**args)
 

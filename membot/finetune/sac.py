@@ -81,7 +81,8 @@ class FinetuneConfig:
     demo_repo_id: str | None = None  # BC data; None: the checkpoint's training data is unknown -> no BC
     demo_root: str | None = None
     total_env_steps: int = 100_000  # paper: 100,000
-    learning_starts: int = 1_000  # env steps collected before the first update
+    learning_starts: int = 1_000  # env steps collected (by the pretrained policy itself) before the first update
+    actor_starts: int = 1_000  # gradient updates of the critics alone before the actor and alpha move
     utd: float = 1.0  # gradient updates per env step
     batch_size: int = 256  # sequence windows per update
     seq_len: int = 16  # steps of each window that carry losses
@@ -93,7 +94,7 @@ class FinetuneConfig:
     num_critics: int = 2
     critic_subset: int = 2  # min over this many randomly chosen critics
     critic_dims: list[int] = field(default_factory=lambda: [256, 256])
-    init_alpha: float = 0.1
+    init_alpha: float = 1e-3  # small: a BC-pretrained policy is nearly deterministic; a large entropy bonus erases it
     target_entropy: float | None = None  # None: -action_dim
     joint_encoder: bool = True  # actor gradients reach encoder + observer
     bc_every: int = 2  # a BC step every this many gradient steps (0: never)
@@ -300,6 +301,17 @@ class RecurrentSAC:
         critic_loss.backward()
         self.critic_opt.step()
 
+        self.updates += 1
+        info = {"critic_loss": critic_loss.item(), "q_mean": q.mean().item()}
+        if self.updates > cfg.actor_starts:  # a fresh critic's gradients would steer the pretrained actor anywhere
+            info.update(self._actor_and_alpha(b, m))
+        self._targets_and_priorities(replay, ends, td, m)
+        if demos is not None and cfg.bc_every and self.updates % cfg.bc_every == 0:
+            info["bc_loss"] = self.bc_step(demos, rng)
+        return info
+
+    def _actor_and_alpha(self, b: Tensor, m: Tensor) -> dict[str, float]:
+        cfg = self.cfg
         # --- actor: alpha log pi - min Q, gradients through the belief when joint
         self.critics.requires_grad_(False)
         mean, log_std = self.head(b[m])
@@ -316,8 +328,10 @@ class RecurrentSAC:
         self.alpha_opt.zero_grad(set_to_none=True)
         alpha_loss.backward()
         self.alpha_opt.step()
+        return {"actor_loss": actor_loss.item(), "alpha": self.alpha.item(), "entropy": -logp.mean().item()}
 
-        # --- targets and priorities
+    def _targets_and_priorities(self, replay: EpisodeReplay, ends: np.ndarray, td: Tensor, m: Tensor) -> None:
+        cfg = self.cfg
         with torch.no_grad():
             for p, tp in zip(self.critics.parameters(), self.targets.parameters(), strict=True):
                 tp.mul_(1 - cfg.tau).add_(cfg.tau * p)
@@ -326,12 +340,6 @@ class RecurrentSAC:
             counts = m.sum(1).clamp(min=1)
             prio = cfg.priority_eta * err.max(1).values + (1 - cfg.priority_eta) * err.sum(1) / counts
         replay.update_priorities(ends, prio.numpy().astype(np.float64))
-        self.updates += 1
-        info = {"critic_loss": critic_loss.item(), "actor_loss": actor_loss.item(), "alpha": self.alpha.item(),
-                "q_mean": q.mean().item(), "entropy": -logp.mean().item()}
-        if demos is not None and cfg.bc_every and self.updates % cfg.bc_every == 0:
-            info["bc_loss"] = self.bc_step(demos, rng)
-        return info
 
     def bc_step(self, demos, rng: np.random.Generator) -> float:
         self.policy.train()
@@ -498,10 +506,7 @@ def finetune(cfg: FinetuneConfig) -> Path:
         info_sum: dict[str, list[float]] = {}
         done, success = False, False
         while not done:
-            if env_steps < cfg.learning_starts:  # uniform actions from our own (checkpointed) generator
-                action = rng.uniform(-1.0, 1.0, policy.action_dim).astype(np.float32)
-            else:
-                action = sac.act(obs, False)
+            action = sac.act(obs, False)  # the pretrained policy collects from the start
             next_obs, reward, terminated, truncated, info = env.step(action)
             success |= bool(info.get("success", 0.0) >= 1.0)
             for k, v in (("obs", obs), ("next_obs", next_obs), ("action", action), ("reward", reward),
