@@ -41,7 +41,8 @@ def job(args) -> list[dict]:
     out = ROOT / "outputs" / "finetune" / f"{task}_p{p:.2f}"
     cfg = FinetuneConfig(policy=PolicySource(str(ckpt)), env=FinetuneEnv(task=task, obs_prob=p),
                          output_dir=str(out), demo_repo_id="local/metaworld_standard", total_env_steps=steps,
-                         learning_starts=min(500, steps // 4), utd=0.5, batch_size=64, seq_len=16, burn_in=8,
+                         learning_starts=min(500, steps // 4), actor_starts=500, utd=0.5, batch_size=64,
+                         seq_len=16, burn_in=8,
                          eval_every=max(1, steps // 3), eval_episodes=10, save_every=max(1, steps // 3),
                          resume=True, progress=False)
     policy, pre, post = load_pretrained(ckpt)
@@ -98,7 +99,8 @@ def main() -> None:
     lines = ["# Finetuning curves (`make finetune-curves`)", "",
              f"Command: `python scripts/finetune_curves.py --env-steps {args.env_steps}`. Start: `{args.checkpoint}` "
              "(the cpu eval-dropout sweep's MEMBOT-LSTM full history). Recurrent SAC, UTD 0.5, batch 64 windows of "
-             "8 burn-in + 16 steps, BC every 2 updates on local/metaworld_standard, lambda 0.1. Eval: 10 episodes on "
+             "8 burn-in + 16 steps, actor lr 1e-5, critic lr 1e-4, 500 critic-only updates first, BC every 2 "
+             "updates on local/metaworld_standard, lambda 0.1. Eval: 10 episodes on "
              f"MT1(seed=1000) positions, deterministic. Machine: {m['cpu']}, {m['cores']} cores. The paper used "
              "100,000 env steps; this machine's budget is the number above.", "",
              "| task | p | " + " | ".join(f"step {s}" for s in sorted(curves.env_steps.unique())) + " |",

@@ -159,6 +159,15 @@ def test_checkpoint_push_from_lerobot_train_and_membot_push_load_back_identical(
          "--critic_dims=[16]", "--eval_every=0", "--save_every=0", "--progress=false",
          f"--output_dir={tmp_path / 'ft'}"], reader)
     assert (tmp_path / "ft" / "pretrained_model" / "model.safetensors").is_file()
+    # the finetuned checkpoint pushes the same way and loads back by repo id
+    run([BIN / "membot", "push", "policy", f"--path={tmp_path / 'ft' / 'pretrained_model'}",
+         "--repo_id=alice/membot-finetuned"], reader)
+    run([sys.executable, "-c", code, "alice/membot-finetuned", tmp_path / "obs.npy", tmp_path / "ft_back.npy"],
+        hub_env(hub, tmp_path / "reader2"))
+    policy, pre, post = load_pretrained(tmp_path / "ft" / "pretrained_model")
+    policy.reset()
+    np.testing.assert_array_equal(np.load(tmp_path / "ft_back.npy"),
+                                  np.stack([act(policy, pre, post, o, "reach-v3") for o in obs]))
     assert_token_absent(out_dir, tmp_path / "reader", tmp_path / "ev", tmp_path / "evw", tmp_path / "le",
                         tmp_path / "cont", tmp_path / "ft")
 

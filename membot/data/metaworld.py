@@ -7,9 +7,12 @@ gives byte-identical arrays whatever the worker count.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import multiprocessing as mp
 import signal
+import threading
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -167,6 +170,25 @@ def add_episode(dataset: LeRobotDataset, ep: ExpertEpisode) -> None:
     dataset.save_episode()
 
 
+@contextlib.contextmanager
+def interrupt_between_episodes() -> Iterator[threading.Event]:
+    """Ctrl-C sets a flag that the writer honours after the episode in hand.
+
+    Third-party code on the write path can catch and drop a KeyboardInterrupt raised inside it (``datasets``
+    catches it around some Arrow writes), which made Ctrl-C under load silently ignored. Off the main thread
+    signals cannot be caught, and the flag simply never fires.
+    """
+    flag = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield flag
+        return
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: flag.set())
+    try:
+        yield flag
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def collect_metaworld(cfg: CollectMetaWorldConfig) -> Path:
     """Collect the demos of every task into ``cfg.resolved_root``; returns the root."""
     protocol = get_protocol(cfg.protocol)
@@ -174,7 +196,8 @@ def collect_metaworld(cfg: CollectMetaWorldConfig) -> Path:
     root = cfg.resolved_root
 
     per_task: dict[str, dict[str, list]] = {t: {"success": [], "length": []} for t in cfg.tasks}
-    with staged_root(root, overwrite=cfg.overwrite) as build_root, fast_state_writes(FEATURES):
+    with staged_root(root, overwrite=cfg.overwrite) as build_root, fast_state_writes(FEATURES), \
+            interrupt_between_episodes() as interrupted:
         dataset = None  # created on the first episode, whose env tells the control rate
         pool = mp.get_context("fork").Pool(cfg.workers, initializer=_ignore_sigint) if cfg.workers else None
         try:
@@ -190,6 +213,8 @@ def collect_metaworld(cfg: CollectMetaWorldConfig) -> Path:
                     raise ValueError(f"{ep.task} runs at {ep.fps} fps but the dataset at {dataset.fps}: "
                                      "tasks with different control rates cannot share a dataset")
                 add_episode(dataset, ep)
+                if interrupted.is_set():
+                    raise KeyboardInterrupt("collection interrupted")
                 per_task[ep.task]["success"].append(ep.success)
                 per_task[ep.task]["length"].append(len(ep))
                 bar.set_postfix(task=ep.task, success=f"{np.mean(per_task[ep.task]['success']):.2f}")

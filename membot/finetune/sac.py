@@ -90,7 +90,10 @@ class FinetuneConfig:
     buffer_steps: int = 100_000
     gamma: float = 0.99
     tau: float = 0.005
-    lr: float = 1e-4
+    lr: float = 1e-4  # critics, temperature and BC steps (paper: 1e-4)
+    # 10x below the critics': at lr 1e-4 the actor's Adam steps, following a critic still far from the true
+    # returns, took the pretrained drawer-close policy from 100% to 0% in 1,500 env steps; at 1e-5 it held
+    actor_lr: float | None = 1e-5  # None: lr
     num_critics: int = 2
     critic_subset: int = 2  # min over this many randomly chosen critics
     critic_dims: list[int] = field(default_factory=lambda: [256, 256])
@@ -228,7 +231,7 @@ class RecurrentSAC:
         if not cfg.joint_encoder:
             for p in belief_params:
                 p.requires_grad_(False)
-        self.actor_opt = torch.optim.Adam(actor_params, lr=cfg.lr)
+        self.actor_opt = torch.optim.Adam(actor_params, lr=cfg.actor_lr if cfg.actor_lr is not None else cfg.lr)
         self.critic_opt = torch.optim.Adam(self.critics.parameters(), lr=cfg.lr)
         self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.lr)
         self.bc_opt = torch.optim.Adam([p for p in policy.parameters() if p.requires_grad], lr=cfg.lr)
