@@ -66,7 +66,13 @@ def main() -> None:
     parser.add_argument("--tasks", nargs="+", default=list(PAPER_TASKS))
     parser.add_argument("--probs", nargs="+", type=float, default=[0.5, 1.0])
     parser.add_argument("--checkpoint", type=Path, default=CKPT)
+    parser.add_argument("--report-only", action="store_true", help="rewrite the tables and plot from curves.csv")
     args = parser.parse_args()
+    if args.report_only:
+        curves = pd.read_csv(OUT / "curves.csv")
+        speed = json.loads((OUT / "speed.json").read_text())["runs"]
+        report(args, curves, speed, json.loads((OUT / "speed.json").read_text())["machine"])
+        return
     if not (args.checkpoint / "config.json").is_file():
         raise SystemExit(f"{args.checkpoint} missing: run `make eval-dropout PRESET=cpu` first (it trains it)")
     jobs = [(t, p, args.env_steps, args.checkpoint) for t in args.tasks for p in args.probs]
@@ -78,6 +84,12 @@ def main() -> None:
     curves.to_csv(OUT / "curves.csv", index=False)
     m = machine()
     (OUT / "speed.json").write_text(json.dumps({"runs": speed, "machine": m}, indent=1) + "\n")
+    report(args, curves, speed, m)
+
+
+def report(args, curves: pd.DataFrame, speed: list[dict], m: dict) -> None:
+    ckpt = args.checkpoint.resolve()
+    args.checkpoint = ckpt.relative_to(ROOT) if ckpt.is_relative_to(ROOT) else ckpt
 
     import matplotlib
 
@@ -103,12 +115,12 @@ def main() -> None:
              "updates on local/metaworld_standard, lambda 0.1. Eval: 10 episodes on "
              f"MT1(seed=1000) positions, deterministic. Machine: {m['cpu']}, {m['cores']} cores. The paper used "
              "100,000 env steps; this machine's budget is the number above.", "",
-             "| task | p | " + " | ".join(f"step {s}" for s in sorted(curves.env_steps.unique())) + " |",
-             "|---|---|" + "---|" * curves.env_steps.nunique()]
+             "Success (%) at each evaluation (the env step it ran at: evaluations wait for the episode end).", "",
+             "| task | p | pretrained | eval 1 | eval 2 | eval 3 |", "|---|---|---|---|---|---|"]
     for (task, p), c in curves.groupby(["task", "p"]):
-        by = dict(zip(c.env_steps, c.success, strict=True))
-        lines.append(f"| {task} | {p:.2f} | " + " | ".join(f"{100 * by[s]:.0f}%" if s in by else "-"
-                                                          for s in sorted(curves.env_steps.unique())) + " |")
+        c = c.sort_values("env_steps")
+        cells = [f"{100 * r.success:.0f}" + ("" if r.env_steps == 0 else f" (@{r.env_steps})") for r in c.itertuples()]
+        lines.append(f"| {task} | {p:.2f} | " + " | ".join(cells) + " |")
     lines += ["", "| task | p | env steps | seconds | env steps/s (incl. updates) |", "|---|---|---|---|---|"]
     lines += [f"| {r['task']} | {r['p']:.2f} | {r['env_steps']} | {r['seconds']:.0f} | "
               f"{r['env_steps'] / r['seconds']:.1f} |" for r in speed]
