@@ -179,3 +179,34 @@ def test_short_finetune_improves_a_weak_policy_under_dropout(weak_policy, tmp_pa
     policy, pre, post = load_pretrained(out)
     after = evaluate(RecurrentSAC(cfg, policy, pre, post, "reach-v3"), cfg, 20, 0.7)
     assert after["success"] > before["success"], (before, after)
+
+
+def test_finetunes_a_robosuite_task_from_a_converted_robomimic_dataset(tmp_path):
+    from membot.data.robomimic import (
+        ConvertRobomimicConfig,
+        RecordRobomimicConfig,
+        convert_robomimic,
+        record_robomimic,
+    )
+
+    hdf5 = tmp_path / "lift.hdf5"
+    record_robomimic(RecordRobomimicConfig(env_name="Lift", episodes=2, output=str(hdf5), progress=False))
+    root = convert_robomimic(ConvertRobomimicConfig(file=str(hdf5), root=str(tmp_path / "lift"),
+                                                    repo_id="local/lift", progress=False))
+    ckpt = pretrain(PretrainConfig(repo_id="local/lift", root=str(root), output_dir=str(tmp_path / "pre"),
+                                   policy=MembotConfig(observer="gru", **SMALL), steps=5, batch_size=4,
+                                   save_freq=5, progress=False))
+    cfg = FinetuneConfig(policy=PolicySource(str(ckpt)),
+                         env=FinetuneEnv(task="Lift", obs_prob=0.8, robosuite_dataset=str(root)),
+                         output_dir=str(tmp_path / "ft"), demo_repo_id="local/lift", demo_root=str(root),
+                         total_env_steps=40, learning_starts=20, actor_starts=0, batch_size=4, seq_len=4, burn_in=2,
+                         critic_dims=[16], eval_every=0, save_every=0, progress=False)
+    out = finetune(cfg)
+    policy, pre, post = load_pretrained(out)
+    assert policy.config.input_features["observation.state"].shape == (19,)
+    log = (tmp_path / "ft" / "log.csv").read_text().splitlines()
+    assert len(log) >= 2 and "critic_loss" in log[0]
+    with pytest.raises(ValueError, match="holds 'Lift'"):
+        finetune(FinetuneConfig(policy=PolicySource(str(ckpt)),
+                                env=FinetuneEnv(task="PickPlaceCan", robosuite_dataset=str(root)),
+                                output_dir=str(tmp_path / "x")))

@@ -60,7 +60,7 @@ class RobosuiteLowDim(gym.Env):
     metadata = {"render_modes": [], "render_fps": CONTROL_FPS}
 
     def __init__(self, env_args: dict, obs_keys: list[str], horizon: int | None = None,
-                 terminate_on_success: bool = True):
+                 terminate_on_success: bool = True, seed_base: int | None = None):
         import robosuite
 
         self.env_args, self.obs_keys = env_args, list(obs_keys)
@@ -68,6 +68,7 @@ class RobosuiteLowDim(gym.Env):
         self.sim_env = robosuite.make(self.env_name, **robosuite_kwargs(env_args))
         self.horizon = horizon or HORIZONS.get(self.env_name, 400)
         self.terminate_on_success = terminate_on_success
+        self.seed_base = seed_base  # with it, episode k's placement is drawn from numpy seed seed_base + k
         low, high = self.sim_env.action_spec
         self.action_space = gym.spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
         dim = flat_observation(self.sim_env._get_observations(force_update=True), self.obs_keys).shape[0]
@@ -79,6 +80,9 @@ class RobosuiteLowDim(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
+        episode = (options or {}).get("episode_index")
+        if seed is None and self.seed_base is not None and episode is not None:
+            seed = self.seed_base + int(episode)
         if seed is not None:
             np.random.seed(seed)  # robosuite's placement samplers draw from numpy's global generator
         self.sim_env.reset()
@@ -108,8 +112,8 @@ class RobosuiteLowDim(gym.Env):
 
 
 def make_robosuite_env(env_args: dict, obs_keys: list[str], dropout: DropoutConfig | None = None,
-                       mask_seed: int = 0, horizon: int | None = None) -> gym.Env:
-    env = RobosuiteLowDim(env_args, obs_keys, horizon)
+                       mask_seed: int = 0, horizon: int | None = None, seed_base: int | None = None) -> gym.Env:
+    env = RobosuiteLowDim(env_args, obs_keys, horizon, seed_base=seed_base)
     return ObservationDropout(env, dropout or DropoutConfig(), seed=mask_seed)
 
 

@@ -66,6 +66,9 @@ class FinetuneEnv:
     dropout_mode: str = "iid"
     mean_outage: float = 5.0
     position_seed: int = 0  # training positions: MT1(task, seed=0), the demo positions; eval uses 1000 + s
+    # robosuite instead of MetaWorld: a dataset converted by `membot convert robomimic`; its env_args rebuild
+    # the env and `task` must be its env name (e.g. Lift)
+    robosuite_dataset: str | None = None
 
 
 @dataclass
@@ -117,7 +120,8 @@ class FinetuneConfig:
     def __post_init__(self) -> None:
         if not self.policy.path:
             raise ValueError("--policy.path (a pretrained membot checkpoint) is required")
-        validate_task(self.env.task)
+        if self.env.robosuite_dataset is None:
+            validate_task(self.env.task)
         get_protocol(self.env.protocol)
         for p in (self.env.obs_prob, self.env.obs_prob_max):
             if p is not None and not 0.0 < p <= 1.0:
@@ -403,6 +407,26 @@ def _check_compatible(policy, env, path: str) -> None:
                          f"{env.observation_space.shape} and {env.action_space.shape}")
 
 
+def make_env(cfg: FinetuneConfig, dropout: DropoutConfig | None = None, mask_seed: int | None = None,
+             seed_base: int = 0):
+    """The finetuning env: MetaWorld MT1, or robosuite rebuilt from a converted robomimic dataset."""
+    mask_seed = 500 + cfg.seed if mask_seed is None else mask_seed
+    dropout = dropout or DropoutConfig(cfg.env.dropout_mode, cfg.env.obs_prob, cfg.env.mean_outage)
+    if cfg.env.robosuite_dataset is not None:
+        from membot.data.robomimic import read_robomimic_meta
+        from membot.envs.robosuite import make_robosuite_env
+
+        meta = read_robomimic_meta(cfg.env.robosuite_dataset)
+        if meta["env_args"]["env_name"] != cfg.env.task:
+            raise ValueError(f"--env.task={cfg.env.task!r} but {cfg.env.robosuite_dataset} holds "
+                             f"{meta['env_args']['env_name']!r}")
+        return make_robosuite_env(meta["env_args"], meta["obs_keys"], dropout, mask_seed, seed_base=seed_base)
+    protocol = get_protocol(cfg.env.protocol)
+    return make_metaworld_env(MetaWorldEnvConfig(task=cfg.env.task, position_seed=cfg.env.position_seed,
+                                                 max_steps=protocol.eval_max_steps, dropout=dropout,
+                                                 mask_seed=mask_seed))
+
+
 def evaluate(sac: RecurrentSAC, cfg: FinetuneConfig, episodes: int, p: float, seed: int = 0) -> dict[str, float]:
     """Deterministic success and return under dropout p on the evaluation positions (the sweep's harness)."""
     from membot.evaluation.rollout import EnvCache, run_episodes
@@ -418,9 +442,13 @@ def evaluate(sac: RecurrentSAC, cfg: FinetuneConfig, episodes: int, p: float, se
 
     protocol = get_protocol(cfg.env.protocol)
     position_seed = protocol.eval_position_seed(seed)
-    envs = EnvCache(protocol.eval_max_steps).get(cfg.env.task, min(10, episodes), position_seed,
-                                                 DropoutConfig(cfg.env.dropout_mode, p, cfg.env.mean_outage),
-                                                 position_seed)
+    dropout = DropoutConfig(cfg.env.dropout_mode, p, cfg.env.mean_outage)
+    if cfg.env.robosuite_dataset is not None:  # placements from numpy seeds 1000 + s + episode
+        envs = [make_env(cfg, dropout, mask_seed=position_seed, seed_base=position_seed * 1000)
+                for _ in range(min(2, episodes))]
+    else:
+        envs = EnvCache(protocol.eval_max_steps).get(cfg.env.task, min(10, episodes), position_seed, dropout,
+                                                     position_seed)
     sac.policy.eval()
     records = run_episodes(_Policy(), envs, list(range(episodes)))
     return {"success": float(np.mean([r.success for r in records])),
@@ -457,9 +485,7 @@ def finetune(cfg: FinetuneConfig) -> Path:
     rng = np.random.default_rng(cfg.seed)
     sac = RecurrentSAC(cfg, policy, pre, post, cfg.env.task)
     replay = EpisodeReplay(cfg.buffer_steps, policy.obs_dim, policy.action_dim)
-    protocol = get_protocol(cfg.env.protocol)
-    env = make_metaworld_env(MetaWorldEnvConfig(task=cfg.env.task, position_seed=cfg.env.position_seed,
-                                                max_steps=protocol.eval_max_steps, mask_seed=500 + cfg.seed))
+    env = make_env(cfg)
     _check_compatible(policy, env, cfg.policy.path)
     demos = None
     if cfg.demo_repo_id and cfg.bc_every:
