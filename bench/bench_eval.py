@@ -74,7 +74,7 @@ def worker(args) -> dict:
     position_seed = 1000 + seed
     for task, _ in cells:  # build envs and load policies outside the timed loops
         cache.get(task, num_envs, position_seed, DropoutConfig("iid", 1.0), position_seed)
-    policies = {task: CheckpointPolicy(checkpoint, task) for task, _ in cells}
+    policies = {task: CheckpointPolicy.load(checkpoint, task) for task, _ in cells}
     recorded, sweep_s, sweep_steps = {}, 0.0, 0
     for task, p in cells:
         envs = cache.get(task, num_envs, position_seed, DropoutConfig("iid", p), position_seed)

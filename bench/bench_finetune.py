@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from lerobot.utils.constants import ACTION, OBS_STATE
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -27,6 +28,8 @@ from membot.checkpoints import load_pretrained  # noqa: E402
 from membot.dropout import DropoutConfig  # noqa: E402
 from membot.envs.metaworld import MetaWorldEnvConfig, make_metaworld_env  # noqa: E402
 from membot.finetune.sac import EpisodeReplay, FinetuneConfig, FinetuneEnv, PolicySource, RecurrentSAC  # noqa: E402
+from membot.hub import open_dataset  # noqa: E402
+from membot.training.windows import EpisodeWindows  # noqa: E402
 
 
 def main() -> None:
@@ -65,10 +68,7 @@ def main() -> None:
         for _ in range(n):
             sac.update(replay, rng)
         rows.append({"batch": batch, "updates_per_s": n / (time.perf_counter() - t)})
-    from lerobot.utils.constants import ACTION, OBS_STATE
 
-    from membot.hub import open_dataset
-    from membot.training.windows import EpisodeWindows
 
     demos = None
     try:

@@ -1,7 +1,10 @@
-"""Loading trained policies the way ``--policy.path`` does, with their saved processors."""
+"""Saving and loading trained policies the way ``--policy.path`` expects them, with their saved processors."""
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -11,6 +14,26 @@ from lerobot.configs.policies import PreTrainedConfig
 from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 from lerobot.utils.constants import OBS_STATE
 from lerobot.utils.import_utils import register_third_party_plugins
+
+MODEL_DIR = "pretrained_model"
+
+
+def save_checkpoint(out: Path, policy: Any, pre: Any, post: Any, state: dict, state_file: str) -> None:
+    """``out/pretrained_model`` (weights, config, processors) and ``out/<state_file>`` (what resuming needs),
+    built in a temporary folder beside them and moved into place only when both are complete."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=".ckpt-", dir=out))
+    try:
+        for saver in (policy, pre, post):
+            saver.save_pretrained(tmp / MODEL_DIR)
+        torch.save(state, tmp / state_file)
+        for name in (MODEL_DIR, state_file):
+            if (out / name).is_dir():
+                shutil.rmtree(out / name)
+            os.replace(tmp / name, out / name)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def resolve_checkpoint(path: str | Path) -> Path:

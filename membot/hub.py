@@ -8,7 +8,6 @@ the Hub (``HF_ENDPOINT``), and with ``HF_HUB_OFFLINE=1`` they read what is cache
 from __future__ import annotations
 
 import contextlib
-import logging
 import shutil
 import tempfile
 from collections.abc import Iterator
@@ -17,8 +16,6 @@ from pathlib import Path
 from huggingface_hub import HfApi, RepoCard, constants
 from huggingface_hub.errors import HfHubHTTPError, LocalTokenNotFoundError
 from huggingface_hub.utils import get_session, hf_raise_for_status
-
-log = logging.getLogger(__name__)
 
 
 class HubError(RuntimeError):

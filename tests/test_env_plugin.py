@@ -67,7 +67,7 @@ def test_lerobot_eval_runs_a_membot_checkpoint_and_agrees_with_the_sweep_harness
     assert len(per_task["sum_rewards"]) == 2
     assert list((out / "videos").rglob("*.mp4"))
     # the same two episodes (positions MT1(seed=1000) sets 0 and 1, masks of episodes 0 and 1) in our harness
-    policy = CheckpointPolicy(str(ckpt), "reach-v3")
+    policy = CheckpointPolicy.load(str(ckpt), "reach-v3")
     envs = EnvCache(max_steps=40).get("reach-v3", 2, 1000, DropoutConfig("iid", 0.5), mask_seed=1000)
     ours = run_episodes(policy, envs, [0, 1])
     np.testing.assert_allclose([r.episode_return for r in ours], per_task["sum_rewards"], rtol=1e-5)

@@ -7,12 +7,9 @@ gives byte-identical arrays whatever the worker count.
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import multiprocessing as mp
 import signal
-import threading
-from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -21,7 +18,14 @@ from lerobot.datasets import LeRobotDataset
 from tqdm.auto import tqdm
 
 from membot import __version__
-from membot.data.writing import MEMBOT_META, default_root, fast_state_writes, staged_root, write_json_atomic
+from membot.data.writing import (
+    MEMBOT_META,
+    default_root,
+    fast_state_writes,
+    interrupt_between_episodes,
+    staged_root,
+    write_json_atomic,
+)
 from membot.envs.metaworld import (
     ACTION_DIM,
     OBS_DIM,
@@ -168,25 +172,6 @@ def add_episode(dataset: LeRobotDataset, ep: ExpertEpisode) -> None:
             }
         )
     dataset.save_episode()
-
-
-@contextlib.contextmanager
-def interrupt_between_episodes() -> Iterator[threading.Event]:
-    """Ctrl-C sets a flag that the writer honours after the episode in hand.
-
-    Third-party code on the write path can catch and drop a KeyboardInterrupt raised inside it (``datasets``
-    catches it around some Arrow writes), which made Ctrl-C under load silently ignored. Off the main thread
-    signals cannot be caught, and the flag simply never fires.
-    """
-    flag = threading.Event()
-    if threading.current_thread() is not threading.main_thread():
-        yield flag
-        return
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: flag.set())
-    try:
-        yield flag
-    finally:
-        signal.signal(signal.SIGINT, previous)
 
 
 def collect_metaworld(cfg: CollectMetaWorldConfig) -> Path:

@@ -25,7 +25,13 @@ from typing import Any
 
 import numpy as np
 
-from membot.data.writing import default_root, fast_state_writes, staged_root, write_json_atomic
+from membot.data.writing import (
+    default_root,
+    fast_state_writes,
+    interrupt_between_episodes,
+    staged_root,
+    write_json_atomic,
+)
 
 ROBOMIMIC_META = "meta/robomimic.json"
 FPS = 20
@@ -209,7 +215,8 @@ def convert_robomimic(cfg: ConvertRobomimicConfig) -> Path:
     root = Path(cfg.root).expanduser() if cfg.root else default_root(repo_id)
     feats = features(info)
     model_files = {}
-    with staged_root(root, overwrite=cfg.overwrite) as build, fast_state_writes(feats), h5py.File(path, "r") as f:
+    with staged_root(root, overwrite=cfg.overwrite) as build, fast_state_writes(feats), h5py.File(path, "r") as f, \
+            interrupt_between_episodes() as interrupted:
         ds = LeRobotDataset.create(repo_id=repo_id, root=build, fps=FPS, features=feats, use_videos=False,
                                    robot_type=str(info["env_args"].get("env_kwargs", {}).get("robots", "robosuite")))
         try:
@@ -230,6 +237,8 @@ def convert_robomimic(cfg: ConvertRobomimicConfig) -> Path:
                 ds.save_episode()
                 if "model_file" in demo.attrs:
                     model_files[str(e)] = demo.attrs["model_file"]
+                if interrupted.is_set():
+                    raise KeyboardInterrupt("conversion interrupted")
         finally:
             ds.finalize()
         write_json_atomic(build / ROBOMIMIC_META, {

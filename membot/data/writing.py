@@ -6,7 +6,9 @@ import contextlib
 import json
 import os
 import shutil
+import signal
 import tempfile
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -76,11 +78,35 @@ def fast_state_writes(features: dict[str, dict]) -> Iterator[None]:
         _lerobot_writer.embed_images = original
 
 
-def write_json_atomic(path: Path, payload: Any) -> None:
+@contextlib.contextmanager
+def interrupt_between_episodes() -> Iterator[threading.Event]:
+    """Ctrl-C sets a flag that the writer honours after the episode in hand.
+
+    Third-party code on the write path can catch and drop a KeyboardInterrupt raised inside it (``datasets``
+    catches it around some Arrow writes), which made Ctrl-C under load silently ignored. Off the main thread
+    signals cannot be caught, and the flag simply never fires.
+    """
+    flag = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield flag
+        return
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: flag.set())
+    try:
+        yield flag
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".partial")
-    tmp.write_text(json.dumps(payload, indent=2, sort_keys=False) + "\n")
+    tmp.write_text(text)
     os.replace(tmp, path)
+
+
+def write_json_atomic(path: Path, payload: Any) -> None:
+    write_text_atomic(path, json.dumps(payload, indent=2, sort_keys=False) + "\n")
 
 
 def read_membot_meta(root: Path) -> dict:

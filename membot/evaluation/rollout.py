@@ -15,6 +15,7 @@ from typing import Protocol
 import gymnasium as gym
 import numpy as np
 
+from membot.checkpoints import act, load_pretrained
 from membot.dropout import INFO_KEY, DropoutConfig, ObservationDropout
 from membot.envs.metaworld import MetaWorldEnvConfig, PositionSchedule, make_metaworld_env, mt1_position_sets
 from membot.experts.metaworld import MetaWorldExpert
@@ -41,23 +42,23 @@ class ExpertPolicy:
 
 
 class CheckpointPolicy:
-    """A trained policy from a ``pretrained_model`` folder, with its saved processors, for one task."""
+    """A trained policy with its processors, acting deterministically on one task."""
 
-    def __init__(self, path: str, task: str):
-        from membot.checkpoints import load_pretrained
-
-        self.policy, self.pre, self.post = load_pretrained(path)
-        names = getattr(self.policy.config, "task_names", None)
+    def __init__(self, policy, pre, post, task: str, source: str = "policy"):
+        names = getattr(policy.config, "task_names", None)
         if names and task not in names and len(names) > 1:
-            raise ValueError(f"checkpoint {path} has no head for task {task!r}; it was trained on {names}")
-        self.task = task
+            raise ValueError(f"checkpoint {source} has no head for task {task!r}; it was trained on {names}")
+        self.policy, self.pre, self.post, self.task = policy, pre, post, task
+
+    @classmethod
+    def load(cls, path: str, task: str) -> CheckpointPolicy:
+        """From a ``pretrained_model`` folder (or Hub repo id), with its saved processors."""
+        return cls(*load_pretrained(path), task, source=str(path))
 
     def reset(self) -> None:
         self.policy.reset()
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        from membot.checkpoints import act
-
         return act(self.policy, self.pre, self.post, obs, self.task)
 
 

@@ -242,7 +242,7 @@ def _eval_cell(args: tuple[EvalDropoutConfig, tuple]) -> dict:
     key = (method, task)
     if key not in policies:
         policies.clear()  # cells arrive grouped by method and task: keep one policy per worker
-        policies[key] = ExpertPolicy(task) if method == EXPERT else CheckpointPolicy(
+        policies[key] = ExpertPolicy(task) if method == EXPERT else CheckpointPolicy.load(
             str(checkpoint_dir(cfg, method)), task)
     position_seed = protocol.eval_position_seed(seed)
     dropout = DropoutConfig(mode=mode, p=p, mean_outage=cfg.burst_mean_outage)
@@ -329,6 +329,7 @@ def write_outputs(cfg: EvalDropoutConfig, records: pd.DataFrame, machine: dict, 
     import shutil
     import tempfile
 
+    from membot.data.writing import write_text_atomic
     from membot.evaluation.report import method_table, paper_comparison, plot_sweep, summarize, tables_markdown
 
     out = Path(cfg.output_dir)
@@ -364,12 +365,6 @@ def write_outputs(cfg: EvalDropoutConfig, records: pd.DataFrame, machine: dict, 
     finally:
         shutil.rmtree(stage, ignore_errors=True)
     return out
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".partial")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def run_eval_dropout(cfg: EvalDropoutConfig, command: str | None = None) -> Path:

@@ -35,9 +35,6 @@ import copy
 import csv
 import logging
 import math
-import os
-import shutil
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,6 +42,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from lerobot.utils.constants import ACTION, OBS_STATE
+from lerobot_policy_membot.modeling_membot import mlp, tanh_gaussian_sample
 from torch import Tensor, nn
 from tqdm.auto import tqdm
 
@@ -194,8 +192,6 @@ class CriticEnsemble(nn.Module):
 
     def __init__(self, n: int, belief_dim: int, action_dim: int, dims: list[int]):
         super().__init__()
-        from lerobot_policy_membot.modeling_membot import mlp
-
         self.qs = nn.ModuleList(mlp(belief_dim + action_dim, dims, 1) for _ in range(n))
 
     def forward(self, belief: Tensor, action: Tensor) -> Tensor:
@@ -207,14 +203,6 @@ def ensemble_target(q_next: Tensor, subset: int, generator: torch.Generator | No
     """min over a random subset of ``subset`` critics (rows of q_next (N, B)), as in REDQ."""
     chosen = torch.randperm(q_next.shape[0], generator=generator)[:subset]
     return q_next[chosen].min(dim=0).values
-
-
-def sample_action(mean: Tensor, log_std: Tensor) -> tuple[Tensor, Tensor]:
-    """Reparameterized tanh-Gaussian sample and its log-probability (summed over action dims)."""
-    u = mean + log_std.exp() * torch.randn_like(mean)
-    a = torch.tanh(u)
-    log_prob = (-0.5 * ((u - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
-    return a, log_prob - torch.log1p(-a.pow(2) + 1e-6).sum(-1)
 
 
 # ------------------------------------------------------------------------------------------ the learner
@@ -297,7 +285,7 @@ class RecurrentSAC:
         # --- critics: TD to r + gamma (1 - terminal) (min_subset Q_target(b', a') - alpha log pi(a'|b'))
         with torch.no_grad():
             mean, log_std = self.head(b_next[m])
-            a_next, logp_next = sample_action(mean, log_std)
+            a_next, logp_next = tanh_gaussian_sample(mean, log_std)
             q_next = ensemble_target(self.targets(b_next[m], a_next), cfg.critic_subset, self.generator)
             target = reward[m] + cfg.gamma * (1 - terminal[m]) * (q_next - self.alpha * logp_next)
         q = self.critics(b[m].detach(), action[m])
@@ -322,7 +310,7 @@ class RecurrentSAC:
         # --- actor: alpha log pi - min Q, gradients through the belief when joint
         self.critics.requires_grad_(False)
         mean, log_std = self.head(b[m])
-        a_pi, logp = sample_action(mean, log_std)
+        a_pi, logp = tanh_gaussian_sample(mean, log_std)
         q_pi = self.critics(b[m].detach() if not cfg.joint_encoder else b[m], a_pi).min(dim=0).values
         actor_loss = (self.alpha.detach() * logp - q_pi).mean()
         self.actor_opt.zero_grad(set_to_none=True)
@@ -362,23 +350,7 @@ class RecurrentSAC:
     def act(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
         """One step of the stateful policy (batch of 1), sampling unless deterministic."""
         batch = self.pre({OBS_STATE: torch.as_tensor(obs[None], dtype=torch.float32), "task": [self.task]})
-        if deterministic:
-            return self.post(self.policy.select_action(batch)).numpy()[0]
-        p = self.policy
-        if p._batch_size != 1:
-            p.reset()
-            p._batch_size, p._state = 1, p.observer.initial_state(1, torch.device("cpu"))
-            p._prev_action = torch.zeros(1, p.action_dim)
-        inputs = p.observer_input(batch[OBS_STATE], batch["observation.available"].reshape(1), p._prev_action)
-        if p.config.history == "partial" and p.observer.stateful:
-            p._window.append(inputs)
-            belief = p.observer.forward_sequence(torch.stack(list(p._window), 1))[:, -1]
-        else:
-            belief, p._state = p.observer.step(inputs, p._state)
-        mean, log_std = self.head(belief)
-        action, _ = sample_action(mean, log_std)
-        p._prev_action = action
-        return self.post(action).numpy()[0]
+        return self.post(self.policy.select_action(batch, sample=not deterministic)).numpy()[0]
 
     # --- state for exact resume
     def state_dict(self) -> dict:
@@ -429,16 +401,7 @@ def make_env(cfg: FinetuneConfig, dropout: DropoutConfig | None = None, mask_see
 
 def evaluate(sac: RecurrentSAC, cfg: FinetuneConfig, episodes: int, p: float, seed: int = 0) -> dict[str, float]:
     """Deterministic success and return under dropout p on the evaluation positions (the sweep's harness)."""
-    from membot.evaluation.rollout import EnvCache, run_episodes
-
-    class _Policy:
-        def reset(self) -> None:
-            sac.policy.reset()
-
-        def act(self, obs: np.ndarray) -> np.ndarray:
-            from membot.checkpoints import act
-
-            return act(sac.policy, sac.pre, sac.post, obs, sac.task)
+    from membot.evaluation.rollout import CheckpointPolicy, EnvCache, run_episodes
 
     protocol = get_protocol(cfg.env.protocol)
     position_seed = protocol.eval_position_seed(seed)
@@ -450,28 +413,19 @@ def evaluate(sac: RecurrentSAC, cfg: FinetuneConfig, episodes: int, p: float, se
         envs = EnvCache(protocol.eval_max_steps).get(cfg.env.task, min(10, episodes), position_seed, dropout,
                                                      position_seed)
     sac.policy.eval()
-    records = run_episodes(_Policy(), envs, list(range(episodes)))
+    records = run_episodes(CheckpointPolicy(sac.policy, sac.pre, sac.post, sac.task), envs, list(range(episodes)))
     return {"success": float(np.mean([r.success for r in records])),
             "return": float(np.mean([r.episode_return for r in records]))}
 
 
 def _save(out: Path, sac: RecurrentSAC, replay: EpisodeReplay, env_steps: int, episodes: int,
           rng: np.random.Generator) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".ckpt-", dir=out))
-    try:
-        sac.policy.save_pretrained(tmp / "pretrained_model")
-        sac.pre.save_pretrained(tmp / "pretrained_model")
-        sac.post.save_pretrained(tmp / "pretrained_model")
-        torch.save({"sac": sac.state_dict(), "replay": replay.state_dict(), "env_steps": env_steps,
-                    "episodes": episodes, "numpy_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state()},
-                   tmp / STATE_FILE)
-        for name in ("pretrained_model", STATE_FILE):
-            if (out / name).is_dir():
-                shutil.rmtree(out / name)
-            os.replace(tmp / name, out / name)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+    from membot.checkpoints import save_checkpoint
+
+    save_checkpoint(out, sac.policy, sac.pre, sac.post,
+                    {"sac": sac.state_dict(), "replay": replay.state_dict(), "env_steps": env_steps,
+                     "episodes": episodes, "numpy_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state()},
+                    STATE_FILE)
 
 
 def finetune(cfg: FinetuneConfig) -> Path:

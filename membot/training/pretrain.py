@@ -14,9 +14,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import os
-import shutil
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +26,7 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 from lerobot_policy_membot import MembotConfig
 from tqdm.auto import tqdm
 
+from membot.checkpoints import save_checkpoint
 from membot.training.windows import EpisodeWindows
 
 log = logging.getLogger(__name__)
@@ -59,22 +57,9 @@ def pretrained_dir(output_dir: str | Path) -> Path:
 
 
 def _save(output_dir: Path, policy, pre, post, optimizer, step: int, rng: np.random.Generator, log_rows) -> None:
-    output_dir.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".ckpt-", dir=output_dir))
-    try:
-        model_dir = tmp / "pretrained_model"
-        policy.save_pretrained(model_dir)
-        pre.save_pretrained(model_dir)
-        post.save_pretrained(model_dir)
-        torch.save({"step": step, "optimizer": optimizer.state_dict(), "numpy_rng": rng.bit_generator.state,
-                    "torch_rng": torch.get_rng_state(), "log": log_rows}, tmp / STATE_FILE)
-        for name in ("pretrained_model", STATE_FILE):
-            old = output_dir / name
-            if old.is_dir():
-                shutil.rmtree(old)
-            os.replace(tmp / name, old)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+    save_checkpoint(output_dir, policy, pre, post, {"step": step, "optimizer": optimizer.state_dict(),
+                                                     "numpy_rng": rng.bit_generator.state,
+                                                     "torch_rng": torch.get_rng_state(), "log": log_rows}, STATE_FILE)
 
 
 def pretrain(cfg: PretrainConfig, resume: bool = False) -> Path:

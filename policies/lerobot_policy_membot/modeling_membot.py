@@ -73,6 +73,15 @@ def tanh_gaussian_log_prob(mean: Tensor, log_std: Tensor, action: Tensor, eps: f
     return (gauss - torch.log1p(-a.pow(2))).sum(-1)
 
 
+def tanh_gaussian_sample(mean: Tensor, log_std: Tensor) -> tuple[Tensor, Tensor]:
+    """Reparameterized a = tanh(u), u ~ N(mean, std), and log pi(a) summed over action dims (SAC's actor)."""
+    std = log_std.exp()
+    noise = torch.randn_like(mean)
+    a = torch.tanh(mean + std * noise)
+    gauss = -0.5 * (noise.pow(2) + LOG_2PI) - log_std
+    return a, (gauss - torch.log1p(-a.pow(2) + 1e-6)).sum(-1)
+
+
 def right_align(valid: Tensor) -> tuple[Tensor, Tensor]:
     """Gather indices that move each row's contiguous valid block to the front, and its lengths."""
     steps = torch.arange(valid.shape[1], device=valid.device)
@@ -269,7 +278,8 @@ class MembotPolicy(PreTrainedPolicy):
         self._batch_size: int | None = None
 
     @torch.no_grad()
-    def select_action(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
+    def select_action(self, batch: dict[str, Tensor], sample: bool = False, **kwargs: Any) -> Tensor:
+        """tanh of the head's mean (evaluation), or with ``sample`` a draw from the tanh-Gaussian (exploration)."""
         obs = batch[OBS_STATE]
         if obs.dim() == 3:  # a window was given: act on its last frame
             obs = obs[:, -1]
@@ -287,8 +297,8 @@ class MembotPolicy(PreTrainedPolicy):
             belief = self.observer.forward_sequence(torch.stack(list(self._window), dim=1))[:, -1]
         else:
             belief, self._state = self.observer.step(inputs, self._state)
-        mean, _ = self.heads(belief, self._task_index(batch, batch_size, device))
-        action = torch.tanh(mean)
+        mean, log_std = self.heads(belief, self._task_index(batch, batch_size, device))
+        action = tanh_gaussian_sample(mean, log_std)[0] if sample else torch.tanh(mean)
         self._prev_action = action
         return action
 
