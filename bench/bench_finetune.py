@@ -3,9 +3,10 @@
     python bench/bench_finetune.py [--checkpoint DIR]      (make bench-finetune)
 
 acting: one MetaWorld env (reach-v3, p = 0.5) stepped by the stochastic finetuning policy (``sac.act``),
-no updates. updates: ``RecurrentSAC.update`` (critics, actor, temperature, targets, priorities; BC excluded)
-on a replay of collected episodes, for the paper's batch (256 windows) and the curves' batch (64), each
-window 8 burn-in + 16 steps; and one BC step alone.
+no updates; episodes run to the 150-step horizon as in finetuning. updates: ``RecurrentSAC.update`` (critics,
+actor, temperature, targets, priorities; BC excluded) on a replay of those episodes, for the default batch
+(8 whole episodes) and for burn-in windows (8 + 16 steps) at the paper's batch of 256 and at 64; and one
+BC step alone.
 """
 
 from __future__ import annotations
@@ -32,6 +33,10 @@ from membot.hub import open_dataset  # noqa: E402
 from membot.training.windows import EpisodeWindows  # noqa: E402
 
 
+def hours(row: dict) -> str:
+    return f"{100_000 / row['updates_per_s'] / 3600:.1f}"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--checkpoint", type=Path, default=None)
@@ -41,9 +46,10 @@ def main() -> None:
     ckpt = ensure_checkpoint(args.checkpoint)
     policy, pre, post = load_pretrained(ckpt)
     cfg = FinetuneConfig(policy=PolicySource(str(ckpt)), env=FinetuneEnv(task="reach-v3", obs_prob=0.5),
-                         seq_len=16, burn_in=8)
+                         seq_len=16, burn_in=8, actor_starts=0)
     sac = RecurrentSAC(cfg, policy, pre, post, "reach-v3")
-    env = make_metaworld_env(MetaWorldEnvConfig(task="reach-v3", dropout=DropoutConfig("iid", 0.5)))
+    env = make_metaworld_env(MetaWorldEnvConfig(task="reach-v3", dropout=DropoutConfig("iid", 0.5),
+                                                terminate_on_success=False))
     replay = EpisodeReplay(20_000, 39, 4)
     steps, t = 0, time.perf_counter()
     while steps < args.steps:
@@ -61,14 +67,16 @@ def main() -> None:
     act_rate = steps / (time.perf_counter() - t)
     rng = np.random.default_rng(0)
     rows = []
-    for batch in (256, 64):
-        sac.cfg.batch_size = batch
+    settings = [("8 whole episodes (default)", True, 8, 15), ("256 windows x (8 + 16) steps", False, 256, 5),
+                ("64 windows x (8 + 16) steps", False, 64, 15)]
+    for label, whole, batch, n in settings:
+        sac.cfg.whole_episodes, sac.cfg.batch_size = whole, batch
         sac.update(replay, rng)
-        n, t = 5 if batch == 256 else 15, time.perf_counter()
+        t = time.perf_counter()
         for _ in range(n):
             sac.update(replay, rng)
-        rows.append({"batch": batch, "updates_per_s": n / (time.perf_counter() - t)})
-
+        rows.append({"batch": label, "whole_episodes": whole, "batch_size": batch,
+                     "updates_per_s": n / (time.perf_counter() - t)})
 
     demos = None
     try:
@@ -88,8 +96,7 @@ def main() -> None:
     payload = {"benchmark": "finetune", "command": "python bench/bench_finetune.py", "checkpoint": str(ckpt),
                "acting_env_steps_per_s": round(act_rate, 1), "updates": rows,
                "bc_steps_per_s_batch64": None if bc_rate is None else round(bc_rate, 2), "machine": m}
-    upd = "\n".join(f"| SAC update, batch {r['batch']} windows x (8 + 16) steps | {r['updates_per_s']:.2f} /s |"
-                    for r in rows)
+    upd = "\n".join(f"| SAC update, batch {r['batch']} | {r['updates_per_s']:.2f} /s |" for r in rows)
     md = f"""# Recurrent SAC speed (`make bench-finetune`)
 
 Command: `{payload['command']}`; checkpoint `{ckpt}` ({policy.config.observer}, history {policy.config.history}).
@@ -101,8 +108,8 @@ Machine: {m['cpu']}, {m['cores']} cores, 1 torch thread.
 {upd}
 | BC step (batch 64 demo windows) | {'-' if bc_rate is None else f'{bc_rate:.2f} /s'} |
 
-At UTD 1 the update, not the simulator, sets the pace: the paper's 100,000 env steps at batch 256 would take
-100,000 / {rows[0]['updates_per_s']:.2f} s = {100_000 / rows[0]['updates_per_s'] / 3600:.1f} h of updates on this CPU.
+At UTD 1 the update, not the simulator, sets the pace: the paper's 100,000 env steps would take
+{hours(rows[0])} h of updates at the default batch on this CPU ({hours(rows[1])} h at 256 burn-in windows).
 """
     write_result("bench_finetune", payload, md)
 

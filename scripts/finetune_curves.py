@@ -1,11 +1,21 @@
-"""Finetuning curves: recurrent SAC from the eval-dropout sweep's pretrained MEMBOT-LSTM, per task and p.
+"""Finetuning curves: recurrent SAC from pretrained MEMBOT-LSTM policies, per start, variant, task and p.
 
-    python scripts/finetune_curves.py [--env-steps N] [--tasks ...] [--probs 0.5 1.0]    (make finetune-curves)
+    python scripts/finetune_curves.py [--env-steps N] [--starts sweep weak] [--variants sac bc_only]
+                                      [--tasks ...] [--probs 0.5 1.0]              (make finetune-curves)
 
-For each (task, p): evaluate the pretrained policy (step 0), finetune for N env steps at that p (UTD 0.5,
-BC on the standard demos every 2 updates), evaluating every N/3 steps on the evaluation positions
-(MT1 seed 1000, 10 episodes, deterministic actions, dropout p). Jobs run in 2 processes and resume from
-their checkpoints. Writes results/finetune/{curves.csv, curves.md, curves.png, speed.json}.
+Starts:
+  sweep    the cpu eval-dropout sweep's MEMBOT-LSTM (full history, 5,000 pretraining steps): near the ceiling
+  weak     the same policy config pretrained for only --weak-steps steps on the same demos (trained here if
+           missing): a start with room to improve
+Variants:
+  sac      recurrent SAC (UTD 0.5) with a BC step on the standard demos every 2 updates, the default finetuning
+  bc_only  the same run with the actor never moved by SAC (actor_starts past the end): what the BC steps and
+           the online data alone give, so the SAC gain can be read off
+
+Each run is evaluated before finetuning (env step 0) and --evals times during it on the evaluation positions
+(MT1 seed 1000, --eval-episodes episodes, deterministic actions, dropout p, ending at success). Jobs run in 2
+processes and resume from their checkpoints under --run-dir. Writes {curves.csv, curves.md, curves.png,
+speed.json} to --out (results/finetune).
 """
 
 from __future__ import annotations
@@ -26,8 +36,25 @@ from common import machine  # noqa: E402
 
 from membot.protocols import PAPER_TASKS  # noqa: E402
 
-CKPT = ROOT / "outputs/eval_dropout/standard/cpu/checkpoints/membot_lstm_full/pretrained_model"
+SWEEP_CKPT = ROOT / "outputs/eval_dropout/standard/cpu/checkpoints/membot_lstm_full/pretrained_model"
+DEMOS = "local/metaworld_standard"
 OUT = ROOT / "results" / "finetune"
+NEVER = 10**9  # actor_starts for bc_only
+
+
+def weak_start(run_dir: Path, steps: int) -> Path:
+    """The sweep's MEMBOT-LSTM config (lr 3e-4, 64 windows) pretrained for ``steps`` steps only."""
+    from lerobot_policy_membot import MembotConfig
+
+    from membot.evaluation.methods import get_method
+    from membot.training.pretrain import PretrainConfig, pretrain
+
+    out = run_dir / f"weak_start_{steps}"
+    if (out / "pretrained_model" / "config.json").is_file():
+        return out / "pretrained_model"
+    policy = MembotConfig(**{**get_method("membot_lstm_full").policy, "optimizer_lr": 3e-4})
+    return pretrain(PretrainConfig(repo_id=DEMOS, output_dir=str(out), policy=policy, steps=steps, batch_size=64,
+                                   save_freq=steps, log_freq=max(1, steps // 10)), resume=True)
 
 
 def job(args) -> list[dict]:
@@ -36,95 +63,132 @@ def job(args) -> list[dict]:
     from membot.checkpoints import load_pretrained
     from membot.finetune.sac import FinetuneConfig, FinetuneEnv, PolicySource, RecurrentSAC, evaluate, finetune
 
-    task, p, steps, ckpt = args
+    start, ckpt, variant, task, p, steps, run_dir, evals, eval_episodes = args
     torch.set_num_threads(1)
-    out = ROOT / "outputs" / "finetune" / f"{task}_p{p:.2f}"
+    out = run_dir / f"{start}_{variant}" / f"{task}_p{p:.2f}"
     cfg = FinetuneConfig(policy=PolicySource(str(ckpt)), env=FinetuneEnv(task=task, obs_prob=p),
-                         output_dir=str(out), demo_repo_id="local/metaworld_standard", total_env_steps=steps,
-                         learning_starts=min(500, steps // 4), actor_starts=500, utd=0.5, batch_size=64,
-                         seq_len=16, burn_in=8,
-                         eval_every=max(1, steps // 3), eval_episodes=10, save_every=max(1, steps // 3),
-                         resume=True, progress=False)
+                         output_dir=str(out), demo_repo_id=DEMOS, total_env_steps=steps,
+                         learning_starts=min(500, steps // 4), actor_starts=500 if variant == "sac" else NEVER,
+                         utd=0.5,
+                         eval_every=max(1, steps // evals), eval_episodes=eval_episodes,
+                         save_every=max(1, steps // evals), resume=True, progress=False)
     policy, pre, post = load_pretrained(ckpt)
-    start = evaluate(RecurrentSAC(cfg, policy, pre, post, task), cfg, 10, p)
+    before = evaluate(RecurrentSAC(cfg, policy, pre, post, task), cfg, eval_episodes, p)
     t = time.perf_counter()
     finetune(cfg)
     seconds = time.perf_counter() - t
     log = pd.read_csv(out / "log.csv")
-    rows = [{"task": task, "p": p, "env_steps": 0, "success": start["success"], "return": start["return"]}]
+    key = {"start": start, "variant": variant, "task": task, "p": p}
+    rows = [{**key, "env_steps": 0, "success": before["success"], "return": before["return"]}]
     for r in log.dropna(subset=["eval_success"]).itertuples():
-        rows.append({"task": task, "p": p, "env_steps": int(r.env_steps), "success": r.eval_success,
-                     "return": r.eval_return})
-    updates = int(log["critic_loss"].notna().sum())
-    return rows + [{"task": task, "p": p, "speed": True, "env_steps": int(log["env_steps"].iloc[-1]),
-                    "seconds": seconds, "episodes_with_updates": updates}]
+        rows.append({**key, "env_steps": int(r.env_steps), "success": r.eval_success, "return": r.eval_return})
+    return rows + [{**key, "speed": True, "env_steps": int(log["env_steps"].iloc[-1]), "seconds": seconds}]
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--env-steps", type=int, default=3000)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env-steps", type=int, default=10_000)
+    parser.add_argument("--starts", nargs="+", choices=["sweep", "weak"], default=["sweep", "weak"])
+    parser.add_argument("--sweep-variants", nargs="+", choices=["sac", "bc_only"], default=["sac"])
+    parser.add_argument("--weak-variants", nargs="+", choices=["sac", "bc_only"], default=["sac", "bc_only"])
     parser.add_argument("--tasks", nargs="+", default=list(PAPER_TASKS))
-    parser.add_argument("--probs", nargs="+", type=float, default=[0.5, 1.0])
-    parser.add_argument("--checkpoint", type=Path, default=CKPT)
+    parser.add_argument("--probs", nargs="+", type=float, default=[0.5, 1.0], help="p for the sweep start")
+    parser.add_argument("--weak-probs", nargs="+", type=float, default=[0.5], help="p for the weak start")
+    parser.add_argument("--weak-steps", type=int, default=300, help="pretraining steps of the weak start")
+    parser.add_argument("--evals", type=int, default=5, help="evaluations during each run")
+    parser.add_argument("--eval-episodes", type=int, default=20)
+    parser.add_argument("--checkpoint", type=Path, default=SWEEP_CKPT, help="the sweep start")
+    parser.add_argument("--run-dir", type=Path, default=ROOT / "outputs" / "finetune_curves",
+                        help="checkpoints and logs (runs resume from here)")
+    parser.add_argument("--out", type=Path, default=OUT, help="where the tables and plot go")
     parser.add_argument("--report-only", action="store_true", help="rewrite the tables and plot from curves.csv")
     args = parser.parse_args()
     if args.report_only:
-        curves = pd.read_csv(OUT / "curves.csv")
-        speed = json.loads((OUT / "speed.json").read_text())["runs"]
-        report(args, curves, speed, json.loads((OUT / "speed.json").read_text())["machine"])
+        saved = json.loads((args.out / "speed.json").read_text())
+        report(saved["args"], pd.read_csv(args.out / "curves.csv"), saved["runs"], saved["machine"], args.out)
         return
     if not (args.checkpoint / "config.json").is_file():
         raise SystemExit(f"{args.checkpoint} missing: run `make eval-dropout PRESET=cpu` first (it trains it)")
-    jobs = [(t, p, args.env_steps, args.checkpoint) for t in args.tasks for p in args.probs]
+    starts = {"sweep": args.checkpoint}
+    if "weak" in args.starts:
+        starts["weak"] = weak_start(args.run_dir, args.weak_steps)
+    jobs = []
+    for start in args.starts:
+        variants, probs = (args.weak_variants, args.weak_probs) if start == "weak" else (args.sweep_variants,
+                                                                                           args.probs)
+        jobs += [(start, starts[start], variant, t, p, args.env_steps, args.run_dir, args.evals, args.eval_episodes)
+                 for variant in variants for t in args.tasks for p in probs]
     with mp.get_context("fork").Pool(2) as pool:
-        results = [r for rows in pool.map(job, jobs) for r in rows]
+        results = [r for rows in pool.imap(job, jobs) for r in rows]
     curves = pd.DataFrame([r for r in results if "speed" not in r])
     speed = [r for r in results if "speed" in r]
-    OUT.mkdir(parents=True, exist_ok=True)
-    curves.to_csv(OUT / "curves.csv", index=False)
+    args.out.mkdir(parents=True, exist_ok=True)
+    curves.to_csv(args.out / "curves.csv", index=False)
     m = machine()
-    (OUT / "speed.json").write_text(json.dumps({"runs": speed, "machine": m}, indent=1) + "\n")
-    report(args, curves, speed, m)
-
-
-def report(args, curves: pd.DataFrame, speed: list[dict], m: dict) -> None:
+    saved_args = {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()
+                  if k not in ("run_dir", "out", "report_only")}
     ckpt = args.checkpoint.resolve()
-    args.checkpoint = ckpt.relative_to(ROOT) if ckpt.is_relative_to(ROOT) else ckpt
+    saved_args["checkpoint"] = str(ckpt.relative_to(ROOT) if ckpt.is_relative_to(ROOT) else ckpt)
+    (args.out / "speed.json").write_text(json.dumps({"runs": speed, "machine": m, "args": saved_args}, indent=1)
+                                         + "\n")
+    report(saved_args, curves, speed, m, args.out)
 
+
+LABELS = {("sweep", "sac"): "sweep start, SAC", ("weak", "sac"): "weak start, SAC",
+          ("sweep", "bc_only"): "sweep start, BC only", ("weak", "bc_only"): "weak start, BC only"}
+
+
+def report(a: dict, curves: pd.DataFrame, speed: list[dict], m: dict, out: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(args.tasks), figsize=(4.2 * len(args.tasks), 3.4), squeeze=False)
-    for ax, task in zip(axes[0], args.tasks, strict=True):
-        for p in args.probs:
-            c = curves[(curves.task == task) & (curves.p == p)].sort_values("env_steps")
-            ax.plot(c.env_steps, 100 * c.success, marker="o", label=f"p={p:.2f}")
+    tasks = list(dict.fromkeys(curves.task))
+    fig, axes = plt.subplots(1, len(tasks), figsize=(4.4 * len(tasks), 3.6), squeeze=False)
+    for ax, task in zip(axes[0], tasks, strict=True):
+        for (start, variant, p), c in curves[curves.task == task].groupby(["start", "variant", "p"], sort=False):
+            c = c.sort_values("env_steps")
+            ax.plot(c.env_steps, 100 * c.success, marker="o", linestyle="-" if variant == "sac" else "--",
+                    label=f"{LABELS[start, variant]}, p={p:.1f}")
         ax.set_title(task)
         ax.set_xlabel("finetuning env steps (0 = pretrained only)")
         ax.set_ylabel("eval success (%)")
         ax.set_ylim(-5, 105)
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(OUT / "curves.png", dpi=110)
+    fig.savefig(out / "curves.png", dpi=110)
+    n_evals = int(curves.groupby(["start", "variant", "task", "p"]).size().max()) - 1
+    command = " ".join(f"--{k.replace('_', '-')} " + (" ".join(map(str, v)) if isinstance(v, list) else str(v))
+                       for k, v in a.items() if k != "checkpoint")
     lines = ["# Finetuning curves (`make finetune-curves`)", "",
-             f"Command: `python scripts/finetune_curves.py --env-steps {args.env_steps}`. Start: `{args.checkpoint}` "
-             "(the cpu eval-dropout sweep's MEMBOT-LSTM full history). Recurrent SAC, UTD 0.5, batch 64 windows of "
-             "8 burn-in + 16 steps, actor lr 1e-5, critic lr 1e-4, 500 critic-only updates first, BC every 2 "
-             "updates on local/metaworld_standard, lambda 0.1. Eval: 10 episodes on "
-             f"MT1(seed=1000) positions, deterministic. Machine: {m['cpu']}, {m['cores']} cores. The paper used "
-             "100,000 env steps; this machine's budget is the number above.", "",
-             "Success (%) at each evaluation (the env step it ran at: evaluations wait for the episode end).", "",
-             "| task | p | pretrained | eval 1 | eval 2 | eval 3 |", "|---|---|---|---|---|---|"]
-    for (task, p), c in curves.groupby(["task", "p"]):
-        c = c.sort_values("env_steps")
-        cells = [f"{100 * r.success:.0f}" + ("" if r.env_steps == 0 else f" (@{r.env_steps})") for r in c.itertuples()]
-        lines.append(f"| {task} | {p:.2f} | " + " | ".join(cells) + " |")
-    lines += ["", "| task | p | env steps | seconds | env steps/s (incl. updates) |", "|---|---|---|---|---|"]
-    lines += [f"| {r['task']} | {r['p']:.2f} | {r['env_steps']} | {r['seconds']:.0f} | "
-              f"{r['env_steps'] / r['seconds']:.1f} |" for r in speed]
-    (OUT / "curves.md").write_text("\n".join(lines) + "\n")
+             f"Command: `python scripts/finetune_curves.py {command}`.", "",
+             f"Machine: {m['cpu']}, {m['cores']} cores, 2 runs at a time, 1 thread each.",
+             "",
+             f"- Sweep start: `{a['checkpoint']}`, the cpu eval-dropout sweep's MEMBOT-LSTM (full history, 5,000 "
+             f"pretraining steps). Weak start: the same config pretrained for {a['weak_steps']} steps on the same "
+             "demos (local/metaworld_standard, 60 episodes per task).",
+             "- SAC: `membot finetune`'s defaults at UTD 0.5: batches of 8 whole episodes, 8-step TD targets, "
+             "rewards x 0.01, 2 critics, actor lr 1e-5, critic lr 1e-4, 500 critic-only updates first, a BC step "
+             "(lambda 0.1) every 2 updates. BC only: the same run with the actor never moved by SAC. Training "
+             "episodes run to the 150-step horizon at the run's p.",
+             f"- Eval: {a['eval_episodes']} episodes on the MT1(seed=1000) positions, deterministic actions, "
+             "dropout p, ending at success (the eval-dropout harness). The paper finetuned for 100,000 env steps; "
+             f"this machine's budget is {a['env_steps']:,} per run.", "",
+             "Success (%) / mean return at each evaluation (at the env step given: evaluations wait for the "
+             "episode end).", "",
+             "| start | variant | task | p | pretrained | " + " | ".join(f"eval {i + 1}" for i in range(n_evals))
+             + " |", "|---|---|---|---|---|" + "---|" * n_evals]
+    for (start, variant, task, p), c in curves.groupby(["start", "variant", "task", "p"], sort=False):
+        c = c.sort_values("env_steps").rename(columns={"return": "ret"})
+        cells = [f"{100 * r.success:.0f}% / {r.ret:.0f}" + ("" if r.env_steps == 0 else f" (@{r.env_steps})")
+                 for r in c.itertuples()]
+        lines.append(f"| {start} | {variant} | {task} | {p:.2f} | " + " | ".join(cells) + " |")
+    lines += ["", "| start | variant | task | p | env steps | seconds | env steps/s (incl. updates) |",
+              "|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['start']} | {r['variant']} | {r['task']} | {r['p']:.2f} | {r['env_steps']} | "
+              f"{r['seconds']:.0f} | {r['env_steps'] / r['seconds']:.1f} |" for r in speed]
+    (out / "curves.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 

@@ -20,6 +20,8 @@ from membot.finetune.sac import (
     ensemble_target,
     evaluate,
     finetune,
+    make_env,
+    n_step_returns,
 )
 from membot.training.pretrain import PretrainConfig, pretrain
 
@@ -64,6 +66,33 @@ def test_ensemble_target_is_the_min_over_the_chosen_critics():
     torch.testing.assert_close(ensemble_target(q, 5), q.min(0).values)
 
 
+@pytest.mark.parametrize("n", [1, 3, 8])
+def test_n_step_returns_match_a_direct_sum(n):
+    rng = np.random.default_rng(n)
+    bsz, length, gamma = 6, 10, 0.9
+    reward = torch.from_numpy(rng.normal(size=(bsz, length)).astype(np.float32))
+    terminal = torch.from_numpy((rng.random((bsz, length)) < 0.1).astype(np.float32))
+    lengths = torch.from_numpy(rng.integers(1, length + 1, bsz))
+    ret, discount, boot = n_step_returns(reward, terminal, lengths, n, gamma)
+    for i in range(bsz):
+        for t in range(int(lengths[i])):
+            g, d, j = 0.0, 1.0, t
+            while j < min(t + n, int(lengths[i])):
+                g += d * float(reward[i, j])
+                d *= gamma
+                j += 1
+                if terminal[i, j - 1] > 0:
+                    d = 0.0
+                    break
+            assert ret[i, t].item() == pytest.approx(g, abs=1e-5)
+            assert discount[i, t].item() == pytest.approx(d, abs=1e-6)
+            assert boot[i, t].item() == j
+    if n == 1:  # the one-step target: r_t + gamma (1 - terminal_t) Q(b_{t+1})
+        valid = torch.arange(length)[None] < lengths[:, None]
+        torch.testing.assert_close(ret[valid], reward[valid])
+        torch.testing.assert_close(discount[valid], (gamma * (1 - terminal))[valid])
+
+
 @pytest.mark.parametrize("joint", [True, False])
 def test_actor_gradients_reach_the_belief_encoder_only_when_joint(weak_policy, tmp_path, small_dataset, joint):
     policy, pre, post = load_pretrained(weak_policy)
@@ -93,6 +122,25 @@ def test_alpha_moves_toward_the_target_entropy(weak_policy, tmp_path, small_data
         assert np.sign(sac.alpha.item() - start) == direction
 
 
+def test_whole_episode_windows_are_exactly_the_stored_episodes():
+    replay = EpisodeReplay(100, 3, 2)
+    lengths = [7, 12, 5, 30, 60]  # the last one overwrites the first two
+    for e, n in enumerate(lengths):
+        replay.add_episode(np.full((n, 3), e, np.float32), np.full((n, 3), e, np.float32), np.zeros((n, 2), np.float32),
+                           np.arange(n, dtype=np.float32), np.zeros(n, np.float32))
+    assert replay.longest_episode() == 60
+    ends, index, valid, _ = replay.sample(64, 60, np.random.default_rng(0), 0.6, 0.4, whole_episodes=True)
+    seen = set()
+    for row, ok in zip(index, valid, strict=True):
+        steps = row[ok]
+        episode = replay.obs[steps, 0]
+        assert len(set(episode)) == 1  # one episode per window
+        e = int(episode[0])
+        seen.add(e)
+        np.testing.assert_array_equal(replay.reward[steps], np.arange(lengths[e]))  # from its start to its end
+    assert seen == {2, 3, 4}
+
+
 def test_resume_continues_exactly(weak_policy, tmp_path, small_dataset):
     straight = finetune(small_cfg(weak_policy, tmp_path / "a", small_dataset, total_env_steps=160))
     part = small_cfg(weak_policy, tmp_path / "b", small_dataset, total_env_steps=60)
@@ -110,6 +158,7 @@ def test_resume_continues_exactly(weak_policy, tmp_path, small_dataset):
         torch.testing.assert_close(v, sb["sac"]["critics"][k], rtol=0, atol=0)
     np.testing.assert_array_equal(sa["replay"]["obs"], sb["replay"]["obs"])
     assert sa["env_steps"] == sb["env_steps"]
+    assert sb["sac"]["updates"] > 0  # the resumed part trained
     # the result loads like any checkpoint, and its log has the promised columns
     load_pretrained(resumed)
     header = (tmp_path / "b" / "ft" / "log.csv").read_text().splitlines()[0]
@@ -169,6 +218,30 @@ def test_other_policy_types_and_mismatched_envs_are_refused(weak_policy, tmp_pat
         finetune(small_cfg(lift, tmp_path, small_dataset, demo_repo_id=None))
 
 
+def test_training_episodes_run_past_success_to_the_horizon_and_evaluation_stops_there(weak_policy, tmp_path):
+    """Ending a training episode at success would forfeit the dense reward of the steps left."""
+    from membot.experts.metaworld import MetaWorldExpert
+
+    cfg = FinetuneConfig(policy=PolicySource(str(weak_policy)), env=FinetuneEnv(task="reach-v3", obs_prob=1.0))
+    expert = MetaWorldExpert("reach-v3")
+    lengths = {}
+    for evaluation in (False, True):
+        env = make_env(cfg, evaluation=evaluation)
+        obs, _ = env.reset(options={"episode_index": 0})
+        first_success = steps = None
+        for t in range(1, 1000):
+            obs, _, terminated, truncated, info = env.step(expert.act(obs))
+            if info["success"] >= 1.0 and first_success is None:
+                first_success = t
+            if terminated or truncated:
+                steps = t
+                break
+        lengths[evaluation] = (first_success, steps, terminated)
+    first, steps, terminated = lengths[False]
+    assert first is not None and first < 150 and steps == 150 and not terminated  # time limit, bootstrapped
+    assert lengths[True] == (first, first, True)
+
+
 @pytest.mark.slow
 def test_short_finetune_improves_a_weak_policy_under_dropout(weak_policy, tmp_path, small_dataset):
     cfg = small_cfg(weak_policy, tmp_path, small_dataset, total_env_steps=1500, learning_starts=150, bc_every=1,
@@ -197,15 +270,18 @@ def test_finetunes_a_robosuite_task_from_a_converted_robomimic_dataset(tmp_path)
                                    policy=MembotConfig(observer="gru", **SMALL), steps=5, batch_size=4,
                                    save_freq=5, progress=False))
     cfg = FinetuneConfig(policy=PolicySource(str(ckpt)),
-                         env=FinetuneEnv(task="Lift", obs_prob=0.8, robosuite_dataset=str(root)),
+                         env=FinetuneEnv(task="Lift", obs_prob=0.8, robosuite_dataset=str(root), horizon=30),
                          output_dir=str(tmp_path / "ft"), demo_repo_id="local/lift", demo_root=str(root),
-                         total_env_steps=40, learning_starts=20, actor_starts=0, batch_size=4, seq_len=4, burn_in=2,
+                         total_env_steps=70, learning_starts=20, actor_starts=0, batch_size=4, seq_len=4, burn_in=2,
                          critic_dims=[16], eval_every=0, save_every=0, progress=False)
     out = finetune(cfg)
     policy, pre, post = load_pretrained(out)
     assert policy.config.input_features["observation.state"].shape == (19,)
-    log = (tmp_path / "ft" / "log.csv").read_text().splitlines()
-    assert len(log) >= 2 and "critic_loss" in log[0]
+    import pandas as pd
+
+    log = pd.read_csv(tmp_path / "ft" / "log.csv")
+    assert list(log.env_steps) == [30, 60, 90]  # training episodes of the given horizon, past any success
+    assert log.critic_loss.notna().sum() == 2 and np.isfinite(log.critic_loss.dropna()).all()
     with pytest.raises(ValueError, match="holds 'Lift'"):
         finetune(FinetuneConfig(policy=PolicySource(str(ckpt)),
                                 env=FinetuneEnv(task="PickPlaceCan", robosuite_dataset=str(root)),

@@ -112,8 +112,9 @@ class RobosuiteLowDim(gym.Env):
 
 
 def make_robosuite_env(env_args: dict, obs_keys: list[str], dropout: DropoutConfig | None = None,
-                       mask_seed: int = 0, horizon: int | None = None, seed_base: int | None = None) -> gym.Env:
-    env = RobosuiteLowDim(env_args, obs_keys, horizon, seed_base=seed_base)
+                       mask_seed: int = 0, horizon: int | None = None, seed_base: int | None = None,
+                       terminate_on_success: bool = True) -> gym.Env:
+    env = RobosuiteLowDim(env_args, obs_keys, horizon, terminate_on_success=terminate_on_success, seed_base=seed_base)
     return ObservationDropout(env, dropout or DropoutConfig(), seed=mask_seed)
 
 

@@ -10,17 +10,28 @@ Design (why it is built this way):
   the task's tanh-Gaussian head. The critics read the *same* belief, detached: Q_k(sg(b_t), a_t). TD
   targets are noisy early in finetuning; letting them reshape the belief would wreck what pretraining
   learned. The belief is trained by the actor loss (the paper's joint encoder-policy update: gradients
-  of alpha log pi - min Q flow through b_t into observer and encoder), by the BC updates, and by the
-  reconstruction term (weight 0.1 online). ``joint_encoder=False`` freezes encoder and observer (the
-  transfer setting): then only the heads move.
-* Recurrent replay. Episodes are stored whole; a sample is a window of ``burn_in + seq_len`` steps
-  ending at a random step, cut at the episode start (no stored hidden states: the belief is recomputed
-  from the zero state at the window start). Losses skip the first ``burn_in`` steps unless the window
-  starts at the episode start, where the recomputed belief is exact. Windows are drawn with priorities
+  of alpha log pi(a|b) - min Q(sg(b), a) flow through a = pi(b) into observer and encoder), by the BC
+  updates, and by the reconstruction term (weight 0.1 online). The critic's input stays detached in the
+  actor loss too: with it attached, the encoder raised Q by moving the belief instead of the action, and
+  drawer-close fell from 100% to 20% (p=0.5) and 75% (p=1.0) by 8-10k env steps. ``joint_encoder=False``
+  freezes encoder and observer (the transfer setting): then only the heads move.
+* Recurrent replay. Episodes are stored whole, and by default a sample *is* a whole episode
+  (``whole_episodes``): the belief at every step is recomputed from the episode start with the current
+  weights, exactly the belief the policy has when it acts, so no hidden states are stored and none go
+  stale. A burn-in window from the zero state (``whole_episodes=False``: ``burn_in + seq_len`` steps
+  ending at a random step, losses past the burn-in) is close to that when every frame arrives and far from
+  it under dropout; measured on plate-slide at p=0.5, the actor trained on those beliefs took success from
+  95% to 70-75% in 3k env steps where whole episodes held 95%. Samples are drawn with priorities
   0.9 max + 0.1 mean |TD error| over their steps (R2D2), corrected by importance weights.
-* Critics. An ensemble of ``num_critics`` Q-networks; the target is r + gamma (1 - terminal)
-  (min over a random subset of ``critic_subset`` target critics of Q(b', a') - alpha log pi(a'|b')),
-  a' from the current policy (REDQ/RLPD when num_critics > critic_subset). Targets are Polyak averages.
+* Critics. An ensemble of ``num_critics`` Q-networks; the target is the ``n_step`` return within the
+  window plus gamma^n (1 - terminal) (min over a random subset of ``critic_subset`` target critics of
+  Q(b', a') - alpha log pi(a'|b')), a' from the current policy (REDQ/RLPD when num_critics >
+  critic_subset), b' the belief n steps on. Targets are Polyak averages. n-step targets (as in R2D2)
+  and rewards scaled by ``reward_scale`` (0.01 for MetaWorld) because the critic must be near the returns
+  by the time the actor starts: one-step targets on raw rewards had Q at 23 after 1,250 updates against
+  returns near 700 (plate-slide), a critic that only sees a few steps ahead.
+* Episodes. Training episodes run to the horizon and are cut by the time limit (bootstrapped), not ended
+  at success: an end at success forfeits the dense reward still to come, which teaches SAC to postpone it.
 * Temperature. alpha = exp(log_alpha), tuned by the dual loss toward ``target_entropy`` (default -|A|).
 * BC. Every ``bc_every`` gradient steps, one behaviour-cloning + reconstruction step on the demos with
   the policy's own pretraining loss (``MembotPolicy.forward``), masks on.
@@ -64,6 +75,12 @@ class FinetuneEnv:
     dropout_mode: str = "iid"
     mean_outage: float = 5.0
     position_seed: int = 0  # training positions: MT1(task, seed=0), the demo positions; eval uses 1000 + s
+    # Training episodes run to the horizon. Ending them at success forfeits the dense reward of the steps left
+    # (MetaWorld pays up to 10 a step at the goal), so SAC learns to put success off: on plate-slide, 3k steps
+    # raised the return from 126 to 163 while success fell from 100% to 80% (50 eval episodes). Evaluation
+    # still ends at success, as in the sweep.
+    terminate_on_success: bool = False
+    horizon: int | None = None  # training episode length; None: the protocol's (MetaWorld) or the task's (robosuite)
     # robosuite instead of MetaWorld: a dataset converted by `membot convert robomimic`; its env_args rebuild
     # the env and `task` must be its env name (e.g. Lift)
     robosuite_dataset: str | None = None
@@ -85,11 +102,26 @@ class FinetuneConfig:
     learning_starts: int = 1_000  # env steps collected (by the pretrained policy itself) before the first update
     actor_starts: int = 1_000  # gradient updates of the critics alone before the actor and alpha move
     utd: float = 1.0  # gradient updates per env step
-    batch_size: int = 256  # sequence windows per update
+    batch_size: int = 8  # sequence windows per update: 8 whole episodes ~ 1,200 steps (the paper's 256 were steps)
     seq_len: int = 16  # steps of each window that carry losses
     burn_in: int = 8  # steps that only warm the belief up
+    # Windows are whole episodes (batch_size episodes an update; seq_len and burn_in unused): every belief is
+    # then the one the policy has when it acts, computed from the episode start. A burn-in from the zero state
+    # is close to that with every frame seen, far from it under dropout, where the actor then learns on
+    # beliefs it never meets when acting.
+    # Measured on plate-slide at p=0.5 (3k env steps, 20 eval episodes): burn-in windows 95% -> 70-75%, whole
+    # episodes 95% -> 95%, and faster (whole episodes batch the LSTM over 8 long rows instead of 64 short ones).
+    whole_episodes: bool = True
     buffer_steps: int = 100_000
     gamma: float = 0.99
+    # n-step TD inside each window (R2D2): Polyak targets carry value back about one step per 1 / tau updates,
+    # n steps at a time with n-step targets
+    n_step: int = 8
+    # Rewards are multiplied by this in the TD targets (logs keep raw returns). Adam moves each critic weight by
+    # about lr a step, so a critic output climbs roughly 0.02 an update: at MetaWorld's scale (up to 10 a
+    # step, returns near 1,000) it would need tens of thousands of updates to reach the returns.
+    # None: 0.1 / the env's largest per-step reward (MetaWorld 10 -> 0.01, robosuite 1 -> 0.1).
+    reward_scale: float | None = None
     tau: float = 0.005
     lr: float = 1e-4  # critics, temperature and BC steps (paper: 1e-4)
     # 10x below the critics': at lr 1e-4 the actor's Adam steps, following a critic still far from the true
@@ -124,9 +156,11 @@ class FinetuneConfig:
         for p in (self.env.obs_prob, self.env.obs_prob_max):
             if p is not None and not 0.0 < p <= 1.0:
                 raise ValueError(f"observation probability {p} is outside (0, 1]")
+        if self.env.horizon is not None and self.env.horizon < 1:
+            raise ValueError(f"env.horizon={self.env.horizon} must be >= 1")
         if self.critic_subset < 1 or self.critic_subset > self.num_critics:
             raise ValueError(f"critic_subset={self.critic_subset} must be in [1, num_critics={self.num_critics}]")
-        for name in ("total_env_steps", "batch_size", "seq_len", "buffer_steps"):
+        for name in ("total_env_steps", "batch_size", "seq_len", "buffer_steps", "n_step"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}={getattr(self, name)} must be >= 1")
 
@@ -145,6 +179,7 @@ class EpisodeReplay:
         self.episode = np.full(capacity, -1, np.int64)
         self.step = np.zeros(capacity, np.int64)  # index within the episode
         self.priority = np.zeros(capacity, np.float64)
+        self.last = np.zeros(capacity, bool)  # the episode's final step: where a whole-episode window ends
         self.size = self.cursor = 0
         self.episodes_added = 0
 
@@ -158,14 +193,20 @@ class EpisodeReplay:
         self.obs[idx], self.next_obs[idx], self.action[idx] = obs, next_obs, action
         self.reward[idx], self.terminal[idx] = reward, terminal
         self.episode[idx], self.step[idx] = self.episodes_added, np.arange(n)
+        self.last[idx] = np.arange(n) == n - 1
         self.priority[idx] = self.priority.max() if self.size else 1.0
         self.episodes_added += 1
         self.cursor = (self.cursor + n) % self.capacity
         self.size = min(self.capacity, self.size + n)
 
-    def sample(self, batch: int, length: int, rng: np.random.Generator, alpha: float, beta: float):
-        """Window end indices by priority^alpha, (B, length) indices ending there, validity, IS weights."""
-        valid_end = self.episode >= 0
+    def longest_episode(self) -> int:
+        return int(self.step[self.episode >= 0].max()) + 1 if self.size else 0
+
+    def sample(self, batch: int, length: int, rng: np.random.Generator, alpha: float, beta: float,
+               whole_episodes: bool = False):
+        """Window end indices by priority^alpha, (B, length) indices ending there, validity, IS weights.
+        With ``whole_episodes`` windows end only at episode ends (pass length >= the longest episode)."""
+        valid_end = (self.episode >= 0) & (self.last if whole_episodes else True)
         p = np.where(valid_end, self.priority, 0.0) ** alpha
         p = p / p.sum()
         ends = rng.choice(self.capacity, size=batch, p=p)
@@ -205,6 +246,27 @@ def ensemble_target(q_next: Tensor, subset: int, generator: torch.Generator | No
     return q_next[chosen].min(dim=0).values
 
 
+def n_step_returns(reward: Tensor, terminal: Tensor, lengths: Tensor, n: int, gamma: float):
+    """Per window step t (B, L): sum_k gamma^k r_{t+k} over up to n steps, stopping at a terminal step or the
+    window's last valid step; gamma^k (0 after a terminal) to weigh the bootstrap; and its index t + k into
+    the (B, L + 1) beliefs, where position ``lengths`` holds the belief after the last step."""
+    bsz, length = reward.shape
+    t = torch.arange(length)[None].expand(bsz, length)
+    ret = torch.zeros(bsz, length)
+    discount = torch.ones(bsz, length)
+    steps = torch.zeros(bsz, length, dtype=torch.long)
+    alive = torch.ones(bsz, length, dtype=torch.bool)
+    for k in range(n):
+        j = t + k
+        use = alive & (j < lengths[:, None])
+        jc = j.clamp(max=length - 1)
+        ret = ret + torch.where(use, discount * reward.gather(1, jc), 0.0)
+        discount = torch.where(use, discount * gamma, discount)
+        steps = steps + use.long()
+        alive = alive & ~(use & (terminal.gather(1, jc) > 0))
+    return ret, torch.where(alive, discount, 0.0), t + steps
+
+
 # ------------------------------------------------------------------------------------------ the learner
 class RecurrentSAC:
     def __init__(self, cfg: FinetuneConfig, policy, pre, post, task: str):
@@ -229,6 +291,10 @@ class RecurrentSAC:
         self.bc_opt = torch.optim.Adam([p for p in policy.parameters() if p.requires_grad], lr=cfg.lr)
         self.generator = torch.Generator().manual_seed(cfg.seed)
         self.updates = 0
+        if cfg.reward_scale is not None:
+            self.reward_scale = cfg.reward_scale
+        else:
+            self.reward_scale = 0.1 if cfg.env.robosuite_dataset is not None else 0.01
 
     @property
     def alpha(self) -> Tensor:
@@ -249,9 +315,9 @@ class RecurrentSAC:
 
     def update(self, replay: EpisodeReplay, rng: np.random.Generator, demos=None) -> dict[str, float]:
         cfg = self.cfg
-        length = cfg.burn_in + cfg.seq_len
+        length = replay.longest_episode() if cfg.whole_episodes else cfg.burn_in + cfg.seq_len
         ends, index, valid_np, weights_np = replay.sample(cfg.batch_size, length, rng, cfg.priority_alpha,
-                                                          cfg.priority_beta)
+                                                          cfg.priority_beta, cfg.whole_episodes)
         # right-align: valid steps first (windows cut at the episode start are padded at their front)
         order = np.argsort(~valid_np, axis=1, kind="stable")
         index = np.take_along_axis(index, order, 1)
@@ -270,7 +336,7 @@ class RecurrentSAC:
             prev[~torch.from_numpy(step0), 0] = torch.from_numpy(replay.action[before[~step0]])
         seq_valid = torch.cat([valid, torch.zeros_like(valid[:, :1])], 1)
         seq_valid[torch.arange(len(index)), lengths] = True
-        reward = torch.from_numpy(replay.reward[index])
+        reward = torch.from_numpy(replay.reward[index]) * self.reward_scale
         terminal = torch.from_numpy(replay.terminal[index])
         # loss mask: valid, and past the burn-in unless the window starts at the episode start
         pos = torch.arange(length)[None]
@@ -279,15 +345,17 @@ class RecurrentSAC:
         weights = torch.from_numpy(weights_np)
 
         belief_all = self.beliefs(seq_obs, prev, seq_valid)  # (B, L + 1, D)
-        b, b_next = belief_all[:, :-1], belief_all[:, 1:]
+        b = belief_all[:, :-1]
         m = loss_mask
 
-        # --- critics: TD to r + gamma (1 - terminal) (min_subset Q_target(b', a') - alpha log pi(a'|b'))
+        # --- critics: TD to the n-step return + gamma^n (1 - terminal) (min_subset Q_target(b', a') - alpha log pi)
+        ret, discount, boot = n_step_returns(reward, terminal, lengths, cfg.n_step, cfg.gamma)
         with torch.no_grad():
-            mean, log_std = self.head(b_next[m])
+            b_boot = belief_all[torch.arange(len(index))[:, None], boot][m]
+            mean, log_std = self.head(b_boot)
             a_next, logp_next = tanh_gaussian_sample(mean, log_std)
-            q_next = ensemble_target(self.targets(b_next[m], a_next), cfg.critic_subset, self.generator)
-            target = reward[m] + cfg.gamma * (1 - terminal[m]) * (q_next - self.alpha * logp_next)
+            q_next = ensemble_target(self.targets(b_boot, a_next), cfg.critic_subset, self.generator)
+            target = ret[m] + discount[m] * (q_next - self.alpha * logp_next)
         q = self.critics(b[m].detach(), action[m])
         td = q - target[None]
         w = weights[:, None].expand_as(m)[m]
@@ -306,12 +374,12 @@ class RecurrentSAC:
         return info
 
     def _actor_and_alpha(self, b: Tensor, m: Tensor) -> dict[str, float]:
-        cfg = self.cfg
-        # --- actor: alpha log pi - min Q, gradients through the belief when joint
+        # --- actor: alpha log pi - min Q(sg(b), a(b)): gradients reach the belief (when joint) only through the
+        # action. Through Q's input the encoder could raise Q by moving b, not the action, off the critic's data.
         self.critics.requires_grad_(False)
         mean, log_std = self.head(b[m])
         a_pi, logp = tanh_gaussian_sample(mean, log_std)
-        q_pi = self.critics(b[m].detach() if not cfg.joint_encoder else b[m], a_pi).min(dim=0).values
+        q_pi = self.critics(b[m].detach(), a_pi).min(dim=0).values
         actor_loss = (self.alpha.detach() * logp - q_pi).mean()
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
@@ -380,10 +448,13 @@ def _check_compatible(policy, env, path: str) -> None:
 
 
 def make_env(cfg: FinetuneConfig, dropout: DropoutConfig | None = None, mask_seed: int | None = None,
-             seed_base: int = 0):
-    """The finetuning env: MetaWorld MT1, or robosuite rebuilt from a converted robomimic dataset."""
+             seed_base: int = 0, evaluation: bool = False):
+    """The finetuning env: MetaWorld MT1, or robosuite rebuilt from a converted robomimic dataset. Evaluation
+    envs keep the default horizon and end at success, as in the eval-dropout sweep."""
     mask_seed = 500 + cfg.seed if mask_seed is None else mask_seed
     dropout = dropout or DropoutConfig(cfg.env.dropout_mode, cfg.env.obs_prob, cfg.env.mean_outage)
+    terminate_on_success = evaluation or cfg.env.terminate_on_success
+    horizon = None if evaluation else cfg.env.horizon
     if cfg.env.robosuite_dataset is not None:
         from membot.data.robomimic import read_robomimic_meta
         from membot.envs.robosuite import make_robosuite_env
@@ -392,11 +463,12 @@ def make_env(cfg: FinetuneConfig, dropout: DropoutConfig | None = None, mask_see
         if meta["env_args"]["env_name"] != cfg.env.task:
             raise ValueError(f"--env.task={cfg.env.task!r} but {cfg.env.robosuite_dataset} holds "
                              f"{meta['env_args']['env_name']!r}")
-        return make_robosuite_env(meta["env_args"], meta["obs_keys"], dropout, mask_seed, seed_base=seed_base)
+        return make_robosuite_env(meta["env_args"], meta["obs_keys"], dropout, mask_seed, horizon=horizon,
+                                  seed_base=seed_base, terminate_on_success=terminate_on_success)
     protocol = get_protocol(cfg.env.protocol)
     return make_metaworld_env(MetaWorldEnvConfig(task=cfg.env.task, position_seed=cfg.env.position_seed,
-                                                 max_steps=protocol.eval_max_steps, dropout=dropout,
-                                                 mask_seed=mask_seed))
+                                                 max_steps=horizon or protocol.eval_max_steps, dropout=dropout,
+                                                 mask_seed=mask_seed, terminate_on_success=terminate_on_success))
 
 
 def evaluate(sac: RecurrentSAC, cfg: FinetuneConfig, episodes: int, p: float, seed: int = 0) -> dict[str, float]:
@@ -407,7 +479,7 @@ def evaluate(sac: RecurrentSAC, cfg: FinetuneConfig, episodes: int, p: float, se
     position_seed = protocol.eval_position_seed(seed)
     dropout = DropoutConfig(cfg.env.dropout_mode, p, cfg.env.mean_outage)
     if cfg.env.robosuite_dataset is not None:  # placements from numpy seeds 1000 + s + episode
-        envs = [make_env(cfg, dropout, mask_seed=position_seed, seed_base=position_seed * 1000)
+        envs = [make_env(cfg, dropout, mask_seed=position_seed, seed_base=position_seed * 1000, evaluation=True)
                 for _ in range(min(2, episodes))]
     else:
         envs = EnvCache(protocol.eval_max_steps).get(cfg.env.task, min(10, episodes), position_seed, dropout,
