@@ -12,8 +12,9 @@ Design (why it is built this way):
   learned. The belief is trained by the actor loss (the paper's joint encoder-policy update: gradients
   of alpha log pi(a|b) - min Q(sg(b), a) flow through a = pi(b) into observer and encoder), by the BC
   updates, and by the reconstruction term (weight 0.1 online). The critic's input stays detached in the
-  actor loss too: with it attached, the encoder raised Q by moving the belief instead of the action, and
-  drawer-close fell from 100% to 20% (p=0.5) and 75% (p=1.0) by 8-10k env steps. ``joint_encoder=False``
+  actor loss too: attached, the encoder can raise Q by moving the belief instead of the action; in one run
+  each, drawer-close fell to 20% at 8.1k env steps (p=0.5) and 75% at 10k (p=1.0) attached, against 80%
+  and 100% detached. ``joint_encoder=False``
   freezes encoder and observer (the transfer setting): then only the heads move.
 * Recurrent replay. Episodes are stored whole, and by default a sample *is* a whole episode
   (``whole_episodes``): the belief at every step is recomputed from the episode start with the current
