@@ -20,6 +20,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import draccus
+import draccus.argparsing
 import draccus.utils
 
 from membot.hub import HubError
@@ -173,8 +174,12 @@ def _parse(cls, args: list[str]):
             config_path = arg.split("=", 1)[1]
         else:
             rest.append(arg)
+    parser = draccus.argparsing.ArgumentParser(cls, config_path=config_path)
+    for action in parser.parser._actions:  # help comes from the configs' comments; argparse reads "%" as a format
+        if action.help:
+            action.help = action.help.replace("%", "%%")
     try:
-        return draccus.parse(cls, config_path=config_path, args=rest)
+        return parser.parse_args(rest)
     except draccus.utils.ParsingError as e:
         # draccus hides the config's own message (bad task name, p outside [0, 1], ...) behind its cause
         cause = e.__cause__
