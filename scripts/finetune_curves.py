@@ -179,29 +179,28 @@ def report(a: dict, curves: pd.DataFrame, speed: list[dict], m: dict, out: Path)
              "episode end).", "",
              "| start | variant | task | p | pretrained | " + " | ".join(f"eval {i + 1}" for i in range(n_evals))
              + " |", "|---|---|---|---|---|" + "---|" * n_evals]
+    change = ["", "Change in success (points), last evaluation minus pretrained, and mean over the evaluations after "
+              "step 0 minus pretrained:", "", "| start | variant | task | p | last - pretrained | mean - pretrained |",
+              "|---|---|---|---|---|---|"]
+    gains = {}  # (start, variant, task, p) -> (last, mean over evaluations), success in %
     for (start, variant, task, p), c in curves.groupby(["start", "variant", "task", "p"], sort=False):
         c = c.sort_values("env_steps").rename(columns={"return": "ret"})
         cells = [f"{100 * r.success:.0f}% / {r.ret:.0f}" + ("" if r.env_steps == 0 else f" (@{r.env_steps})")
                  for r in c.itertuples()]
         lines.append(f"| {start} | {variant} | {task} | {p:.2f} | " + " | ".join(cells) + " |")
-    lines += ["", "Change in success (points), last evaluation minus pretrained, and mean over the evaluations after "
-              "step 0 minus pretrained:", "", "| start | variant | task | p | last - pretrained | mean - pretrained |",
-              "|---|---|---|---|---|---|"]
-    gains = {}
-    for (start, variant, task, p), c in curves.groupby(["start", "variant", "task", "p"], sort=False):
-        c = c.sort_values("env_steps")
         first, later = 100 * c.success.iloc[0], 100 * c.success.iloc[1:]
         gains[start, variant, task, p] = (later.iloc[-1], later.mean())
-        lines.append(f"| {start} | {variant} | {task} | {p:.2f} | {later.iloc[-1] - first:+.0f} | "
-                     f"{later.mean() - first:+.1f} |")
-    pairs = [(k[2], k[3]) for k in gains if k[1] == "sac" and (k[0], "bc_only", k[2], k[3]) in gains]
-    starts_with_pairs = sorted({k[0] for k in gains if k[1] == "bc_only"})
-    for start in starts_with_pairs:
+        change.append(f"| {start} | {variant} | {task} | {p:.2f} | {later.iloc[-1] - first:+.0f} | "
+                      f"{later.mean() - first:+.1f} |")
+    lines += change
+    for start in sorted({k[0] for k in gains if k[1] == "bc_only"}):
+        both = [(task, p) for s_, v, task, p in gains if s_ == start and v == "sac" and
+                (start, "bc_only", task, p) in gains]
         lines += ["", f"SAC minus BC only ({start} start), success points at the last evaluation / mean over "
                   "evaluations:", ""]
-        lines += [f"- {task} p={p:.2f}: {gains[start, 'sac', task, p][0] - gains[start, 'bc_only', task, p][0]:+.0f}"
-                  f" / {gains[start, 'sac', task, p][1] - gains[start, 'bc_only', task, p][1]:+.1f}"
-                  for task, p in pairs if (start, "sac", task, p) in gains]
+        for task, p in both:
+            sac, bc = gains[start, "sac", task, p], gains[start, "bc_only", task, p]
+            lines.append(f"- {task} p={p:.2f}: {sac[0] - bc[0]:+.0f} / {sac[1] - bc[1]:+.1f}")
     lines += ["", "| start | variant | task | p | env steps | seconds | env steps/s (incl. updates) |",
               "|---|---|---|---|---|---|---|"]
     lines += [f"| {r['start']} | {r['variant']} | {r['task']} | {r['p']:.2f} | {r['env_steps']} | "

@@ -4,7 +4,8 @@ Read top to bottom: config, replay buffer of whole episodes, the belief pass ove
 critic / actor / temperature / BC updates, the loop, checkpoints. ``membot finetune --policy.path=CKPT
 --env.task=push-v3 --obs_prob=0.5`` runs it (``make finetune``).
 
-Design (why it is built this way):
+Design (why it is built this way). The figures quoted below come from one-seed diagnostic runs (3-10k env
+steps, 20 evaluation episodes) made while building this; they are not committed under ``results/``.
 
 * Belief. The actor is the pretrained policy itself: MLP encoder -> memory observer -> belief b_t ->
   the task's tanh-Gaussian head. The critics read the *same* belief, detached: Q_k(sg(b_t), a_t). TD
@@ -14,8 +15,8 @@ Design (why it is built this way):
   updates, and by the reconstruction term (weight 0.1 online). The critic's input stays detached in the
   actor loss too: attached, the encoder can raise Q by moving the belief instead of the action; in one run
   each, drawer-close fell to 20% at 8.1k env steps (p=0.5) and 75% at 10k (p=1.0) attached, against 80%
-  and 100% detached. ``joint_encoder=False``
-  freezes encoder and observer (the transfer setting): then only the heads move.
+  and 100% detached. ``joint_encoder=False`` freezes encoder and observer (the transfer setting): then
+  only the heads move.
 * Recurrent replay. Episodes are stored whole, and by default a sample *is* a whole episode
   (``whole_episodes``): the belief at every step is recomputed from the episode start with the current
   weights, exactly the belief the policy has when it acts, so no hidden states are stored and none go
