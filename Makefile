@@ -8,7 +8,7 @@ PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 DEMO_REPO := local/membot_demo_standard
 
-.PHONY: install demo test test-slow lint bench bench-collect bench-train bench-eval bench-robomimic bench-finetune finetune-curves collect-metaworld eval-dropout \
+.PHONY: install demo test test-slow lint bench bench-collect bench-train bench-eval bench-robomimic bench-finetune finetune-curves finetune-curves-long collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP)
@@ -85,6 +85,11 @@ bench-finetune: install
 # needs the cpu sweep's MEMBOT-LSTM checkpoint (make eval-dropout PRESET=cpu)
 finetune-curves: install
 	$(PY) scripts/finetune_curves.py
+
+# the weak start's seed-0 runs carried on to 30,000 env steps (resumes finetune-curves' runs at 10,000)
+finetune-curves-long: install
+	$(PY) scripts/finetune_curves.py --starts weak --weak-seeds 0 --env-steps 30000 --evals 15 \
+		--tasks drawer-close-v3 plate-slide-v3 --out results/finetune/long
 
 # FILE=path/to/robomimic.hdf5 [ARGS='--repo_id=local/x --filter_key=train']
 convert-robomimic: install

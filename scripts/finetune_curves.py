@@ -1,7 +1,7 @@
-"""Finetuning curves: recurrent SAC from pretrained MEMBOT-LSTM policies, per start, variant, task and p.
+"""Finetuning curves: recurrent SAC from pretrained MEMBOT-LSTM policies, per start, variant, task, p and seed.
 
-    python scripts/finetune_curves.py [--env-steps N] [--starts sweep weak] [--variants sac bc_only]
-                                      [--tasks ...] [--probs 0.5 1.0]              (make finetune-curves)
+    python scripts/finetune_curves.py [--env-steps N] [--starts sweep weak] [--weak-variants sac bc_only]
+                                      [--tasks ...] [--probs 0.5 1.0] [--weak-seeds 0 1 2]  (make finetune-curves)
 
 Starts:
   sweep    the cpu eval-dropout sweep's MEMBOT-LSTM (full history, 5,000 pretraining steps): near the ceiling
@@ -24,7 +24,6 @@ import argparse
 import json
 import multiprocessing as mp
 import sys
-import time
 from pathlib import Path
 
 import pandas as pd
@@ -63,26 +62,32 @@ def job(args) -> list[dict]:
     from membot.checkpoints import load_pretrained
     from membot.finetune.sac import FinetuneConfig, FinetuneEnv, PolicySource, RecurrentSAC, evaluate, finetune
 
-    start, ckpt, variant, task, p, steps, run_dir, evals, eval_episodes = args
+    start, ckpt, variant, task, p, seed, steps, run_dir, evals, eval_episodes = args
     torch.set_num_threads(1)
-    out = run_dir / f"{start}_{variant}" / f"{task}_p{p:.2f}"
+    out = run_dir / f"{start}_{variant}" / (f"{task}_p{p:.2f}" + (f"_s{seed}" if seed else ""))
     cfg = FinetuneConfig(policy=PolicySource(str(ckpt)), env=FinetuneEnv(task=task, obs_prob=p),
                          output_dir=str(out), demo_repo_id=DEMOS, total_env_steps=steps,
                          learning_starts=min(500, steps // 4), actor_starts=500 if variant == "sac" else NEVER,
-                         utd=0.5,
+                         utd=0.5, seed=seed,
                          eval_every=max(1, steps // evals), eval_episodes=eval_episodes,
                          save_every=max(1, steps // evals), resume=True, progress=False)
-    policy, pre, post = load_pretrained(ckpt)
-    before = evaluate(RecurrentSAC(cfg, policy, pre, post, task), cfg, eval_episodes, p)
-    t = time.perf_counter()
+    cached = out / "pretrained_eval.json"  # the start's evaluation, kept so that a rerun only resumes
+    if cached.is_file():
+        before = json.loads(cached.read_text())
+    else:
+        policy, pre, post = load_pretrained(ckpt)
+        before = evaluate(RecurrentSAC(cfg, policy, pre, post, task), cfg, eval_episodes, p)
+        out.mkdir(parents=True, exist_ok=True)
+        cached.write_text(json.dumps(before) + "\n")
     finetune(cfg)
-    seconds = time.perf_counter() - t
     log = pd.read_csv(out / "log.csv")
-    key = {"start": start, "variant": variant, "task": task, "p": p}
+    key = {"start": start, "variant": variant, "task": task, "p": p, "seed": seed}
     rows = [{**key, "env_steps": 0, "success": before["success"], "return": before["return"]}]
     for r in log.dropna(subset=["eval_success"]).itertuples():
         rows.append({**key, "env_steps": int(r.env_steps), "success": r.eval_success, "return": r.eval_return})
-    return rows + [{**key, "speed": True, "env_steps": int(log["env_steps"].iloc[-1]), "seconds": seconds}]
+    # the log's seconds are the run's total over resumes (finetuning only, not the start's evaluation)
+    return rows + [{**key, "speed": True, "env_steps": int(log["env_steps"].iloc[-1]),
+                    "seconds": float(log["seconds"].iloc[-1])}]
 
 
 def main() -> None:
@@ -94,6 +99,8 @@ def main() -> None:
     parser.add_argument("--tasks", nargs="+", default=list(PAPER_TASKS))
     parser.add_argument("--probs", nargs="+", type=float, default=[0.5, 1.0], help="p for the sweep start")
     parser.add_argument("--weak-probs", nargs="+", type=float, default=[0.5], help="p for the weak start")
+    parser.add_argument("--weak-seeds", nargs="+", type=int, default=[0, 1, 2],
+                        help="finetuning seeds for the weak start (the sweep start runs seed 0)")
     parser.add_argument("--weak-steps", type=int, default=300, help="pretraining steps of the weak start")
     parser.add_argument("--evals", type=int, default=5, help="evaluations during each run")
     parser.add_argument("--eval-episodes", type=int, default=20)
@@ -114,10 +121,10 @@ def main() -> None:
         starts["weak"] = weak_start(args.run_dir, args.weak_steps)
     jobs = []
     for start in args.starts:
-        variants, probs = (args.weak_variants, args.weak_probs) if start == "weak" else (args.sweep_variants,
-                                                                                           args.probs)
-        jobs += [(start, starts[start], variant, t, p, args.env_steps, args.run_dir, args.evals, args.eval_episodes)
-                 for variant in variants for t in args.tasks for p in probs]
+        variants, probs, seeds = ((args.weak_variants, args.weak_probs, args.weak_seeds) if start == "weak"
+                                  else (args.sweep_variants, args.probs, [0]))
+        jobs += [(start, starts[start], variant, t, p, seed, args.env_steps, args.run_dir, args.evals,
+                  args.eval_episodes) for seed in seeds for variant in variants for t in args.tasks for p in probs]
     with mp.get_context("fork").Pool(2) as pool:
         results = [r for rows in pool.imap(job, jobs) for r in rows]
     curves = pd.DataFrame([r for r in results if "speed" not in r])
@@ -138,36 +145,57 @@ LABELS = {("sweep", "sac"): "sweep start, SAC", ("weak", "sac"): "weak start, SA
           ("sweep", "bc_only"): "sweep start, BC only", ("weak", "bc_only"): "weak start, BC only"}
 
 
+def _pct(values) -> str:
+    return "/".join(f"{100 * v:.0f}" for v in values)
+
+
+def _points(values: list[float]) -> str:
+    """Mean change in points, each seed's in brackets when there are several."""
+    mean = f"{sum(values) / len(values):+.1f}"
+    return mean + (f" [{', '.join(f'{v:+.0f}' for v in values)}]" if len(values) > 1 else "")
+
+
 def report(a: dict, curves: pd.DataFrame, speed: list[dict], m: dict, out: Path) -> None:
+    """Tables and plot; with several seeds a cell is the mean over seeds, per-seed values in brackets."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    if "seed" not in curves:  # curves.csv written before seeds existed
+        curves = curves.assign(seed=0)
+    run = ["start", "variant", "task", "p"]
     tasks = list(dict.fromkeys(curves.task))
     fig, axes = plt.subplots(1, len(tasks), figsize=(4.4 * len(tasks), 3.6), squeeze=False)
     for ax, task in zip(axes[0], tasks, strict=True):
-        for (start, variant, p), c in curves[curves.task == task].groupby(["start", "variant", "p"], sort=False):
-            c = c.sort_values("env_steps")
-            ax.plot(c.env_steps, 100 * c.success, marker="o", linestyle="-" if variant == "sac" else "--",
-                    label=f"{LABELS[start, variant]}, p={p:.1f}")
+        for (start, variant, p), c in curves[curves.task == task].groupby(run[:2] + ["p"], sort=False):
+            by_step = c.groupby("env_steps").success
+            mean, n = 100 * by_step.mean(), int(by_step.size().max())
+            line, = ax.plot(mean.index, mean.values, marker="o", linestyle="-" if variant == "sac" else "--",
+                            label=f"{LABELS[start, variant]}, p={p:.1f}" + (f" ({n} seeds)" if n > 1 else ""))
+            if n > 1:
+                ax.fill_between(mean.index, 100 * by_step.min(), 100 * by_step.max(), color=line.get_color(),
+                                alpha=0.15)
         ax.set_title(task)
         ax.set_xlabel("finetuning env steps (0 = pretrained only)")
-        ax.set_ylabel("eval success (%)")
+        ax.set_ylabel("eval success (%; band: min-max over seeds)")
         ax.set_ylim(-5, 105)
         ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / "curves.png", dpi=110)
-    n_evals = int(curves.groupby(["start", "variant", "task", "p"]).size().max()) - 1
+    n_evals = int(curves.groupby(run + ["seed"]).size().max()) - 1
     command = " ".join(f"--{k.replace('_', '-')} " + (" ".join(map(str, v)) if isinstance(v, list) else str(v))
                        for k, v in a.items() if k != "checkpoint")
-    lines = ["# Finetuning curves (`make finetune-curves`)", "",
+    seeds = a.get("weak_seeds", [0])
+    lines = ["# Finetuning curves (`scripts/finetune_curves.py`)", "",
              f"Command: `python scripts/finetune_curves.py {command}`.", "",
              f"Machine: {m['cpu']}, {m['cores']} cores, 2 runs at a time, 1 thread each.",
              "",
              f"- Sweep start: `{a['checkpoint']}`, the cpu eval-dropout sweep's MEMBOT-LSTM (full history, 5,000 "
-             f"pretraining steps). Weak start: the same config pretrained for {a['weak_steps']} steps on the same "
-             "demos (local/metaworld_standard, 60 episodes per task).",
+             f"pretraining steps), finetuning seed 0. Weak start: the same config pretrained for {a['weak_steps']} "
+             "steps on the same demos (local/metaworld_standard, 60 episodes per task), finetuning seeds "
+             f"{', '.join(map(str, seeds))} (the seed drives the training positions' order, dropout masks, "
+             "sampling and exploration; the start and the evaluation are the same for every seed).",
              "- SAC: `membot finetune`'s defaults at UTD 0.5: batches of 8 whole episodes, 8-step TD targets, "
              "rewards x 0.01, 2 critics, actor lr 1e-5, critic lr 1e-4, 500 critic-only updates first, a BC step "
              "(lambda 0.1) every 2 updates. BC only: the same run with the actor never moved by SAC. Training "
@@ -176,35 +204,46 @@ def report(a: dict, curves: pd.DataFrame, speed: list[dict], m: dict, out: Path)
              "dropout p, ending at success (the eval-dropout harness). The paper finetuned for 100,000 env steps; "
              f"this machine's budget is {a['env_steps']:,} per run.", "",
              "Success (%) / mean return at each evaluation (at the env step given: evaluations wait for the "
-             "episode end).", "",
-             "| start | variant | task | p | pretrained | " + " | ".join(f"eval {i + 1}" for i in range(n_evals))
-             + " |", "|---|---|---|---|---|" + "---|" * n_evals]
+             "episode end). With several seeds: the mean over seeds, each seed's success in brackets.", "",
+             "| start | variant | task | p | seeds | pretrained | "
+             + " | ".join(f"eval {i + 1}" for i in range(n_evals)) + " |",
+             "|---|---|---|---|---|---|" + "---|" * n_evals]
     change = ["", "Change in success (points), last evaluation minus pretrained, and mean over the evaluations after "
-              "step 0 minus pretrained:", "", "| start | variant | task | p | last - pretrained | mean - pretrained |",
-              "|---|---|---|---|---|---|"]
-    gains = {}  # (start, variant, task, p) -> (last, mean over evaluations), success in %
-    for (start, variant, task, p), c in curves.groupby(["start", "variant", "task", "p"], sort=False):
-        c = c.sort_values("env_steps").rename(columns={"return": "ret"})
-        cells = [f"{100 * r.success:.0f}% / {r.ret:.0f}" + ("" if r.env_steps == 0 else f" (@{r.env_steps})")
-                 for r in c.itertuples()]
-        lines.append(f"| {start} | {variant} | {task} | {p:.2f} | " + " | ".join(cells) + " |")
-        first, later = 100 * c.success.iloc[0], 100 * c.success.iloc[1:]
-        gains[start, variant, task, p] = (later.iloc[-1], later.mean())
-        change.append(f"| {start} | {variant} | {task} | {p:.2f} | {later.iloc[-1] - first:+.0f} | "
-                      f"{later.mean() - first:+.1f} |")
+              "step 0 minus pretrained (mean over seeds, each seed in brackets):", "",
+              "| start | variant | task | p | last - pretrained | mean - pretrained |", "|---|---|---|---|---|---|"]
+    gains = {}  # (start, variant, task, p) -> per-seed (last, mean over evaluations) gains, success points
+    for key, c in curves.groupby(run, sort=False):
+        cells = []
+        for step, e in c.groupby("env_steps"):
+            cell = f"{100 * e.success.mean():.0f}% / {e['return'].mean():.0f}"
+            if len(e) > 1:
+                cell += f" [{_pct(e.sort_values('seed').success)}]"
+            cells.append(cell + ("" if step == 0 else f" (@{step})"))
+        lines.append("| " + " | ".join(map(str, key[:3])) + f" | {key[3]:.2f} | {c.seed.nunique()} | "
+                     + " | ".join(cells) + " |")
+        per_seed = []
+        for _, r in c.groupby("seed"):
+            r = 100 * r.sort_values("env_steps").success
+            per_seed.append((r.iloc[-1] - r.iloc[0], r.iloc[1:].mean() - r.iloc[0]))
+        gains[key] = per_seed
+        change.append("| " + " | ".join(map(str, key[:3])) + f" | {key[3]:.2f} | "
+                      + " | ".join(_points([g[i] for g in per_seed]) for i in (0, 1)) + " |")
     lines += change
     for start in sorted({k[0] for k in gains if k[1] == "bc_only"}):
         both = [(task, p) for s_, v, task, p in gains if s_ == start and v == "sac" and
                 (start, "bc_only", task, p) in gains]
-        lines += ["", f"SAC minus BC only ({start} start), success points at the last evaluation / mean over "
-                  "evaluations:", ""]
+        lines += ["", f"SAC minus BC only ({start} start, the same seeds paired), success points at the last "
+                  "evaluation / mean over evaluations; mean over seeds, each seed in brackets:", ""]
         for task, p in both:
-            sac, bc = gains[start, "sac", task, p], gains[start, "bc_only", task, p]
-            lines.append(f"- {task} p={p:.2f}: {sac[0] - bc[0]:+.0f} / {sac[1] - bc[1]:+.1f}")
-    lines += ["", "| start | variant | task | p | env steps | seconds | env steps/s (incl. updates) |",
-              "|---|---|---|---|---|---|---|"]
-    lines += [f"| {r['start']} | {r['variant']} | {r['task']} | {r['p']:.2f} | {r['env_steps']} | "
-              f"{r['seconds']:.0f} | {r['env_steps'] / r['seconds']:.1f} |" for r in speed]
+            diffs = [(s[0] - b[0], s[1] - b[1]) for s, b in zip(gains[start, "sac", task, p],
+                                                                 gains[start, "bc_only", task, p], strict=True)]
+            lines.append(f"- {task} p={p:.2f}: " + " / ".join(_points([d[i] for d in diffs]) for i in (0, 1)))
+    lines += ["", "Wall time of each run's finetuning (over resumes; not the start's evaluation). A run that shared "
+              "the 2 cores with other jobs than its pool partner is slower.", "",
+              "| start | variant | task | p | seed | env steps | seconds | env steps/s (incl. updates) |",
+              "|---|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['start']} | {r['variant']} | {r['task']} | {r['p']:.2f} | {r.get('seed', 0)} | "
+              f"{r['env_steps']} | {r['seconds']:.0f} | {r['env_steps'] / r['seconds']:.1f} |" for r in speed]
     (out / "curves.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 from lerobot_policy_membot import MembotConfig
@@ -164,6 +165,9 @@ def test_resume_continues_exactly(weak_policy, tmp_path, small_dataset):
     header = (tmp_path / "b" / "ft" / "log.csv").read_text().splitlines()[0]
     for col in ("episode_return", "success", "critic_loss", "actor_loss", "alpha", "q_mean", "bc_loss"):
         assert col in header
+    # wall time counts on across the resume: the log's seconds are the whole run's, not the last process's
+    seconds = pd.read_csv(tmp_path / "b" / "ft" / "log.csv")["seconds"]
+    assert seconds.is_monotonic_increasing and sb["seconds"] >= seconds.iloc[-1] > 0
 
 
 def test_bad_input_is_a_clear_error(weak_policy, tmp_path):

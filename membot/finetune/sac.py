@@ -493,13 +493,13 @@ def evaluate(sac: RecurrentSAC, cfg: FinetuneConfig, episodes: int, p: float, se
 
 
 def _save(out: Path, sac: RecurrentSAC, replay: EpisodeReplay, env_steps: int, episodes: int,
-          rng: np.random.Generator) -> None:
+          rng: np.random.Generator, seconds: float) -> None:
     from membot.checkpoints import save_checkpoint
 
     save_checkpoint(out, sac.policy, sac.pre, sac.post,
                     {"sac": sac.state_dict(), "replay": replay.state_dict(), "env_steps": env_steps,
-                     "episodes": episodes, "numpy_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state()},
-                    STATE_FILE)
+                     "episodes": episodes, "numpy_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+                     "seconds": seconds}, STATE_FILE)
 
 
 def finetune(cfg: FinetuneConfig) -> Path:
@@ -524,11 +524,13 @@ def finetune(cfg: FinetuneConfig) -> Path:
         demos = EpisodeWindows(ds, {OBS_STATE: policy.config.observation_delta_indices,
                                     ACTION: policy.config.action_delta_indices})
     env_steps = episodes = 0
+    seconds_before = 0.0  # wall time of the earlier parts of a resumed run: the log's seconds are the run's total
     if resume:
         state = torch.load(out / STATE_FILE, weights_only=False)
         sac.load_state_dict(state["sac"])
         replay.load_state_dict(state["replay"])
         env_steps, episodes = state["env_steps"], state["episodes"]
+        seconds_before = state.get("seconds", 0.0)
         rng.bit_generator.state = state["numpy_rng"]
         torch.set_rng_state(state["torch_rng"])
         log.info("resumed %s at env step %d", out, env_steps)
@@ -539,6 +541,9 @@ def finetune(cfg: FinetuneConfig) -> Path:
     if not resume or not log_path.is_file():
         with open(log_path, "w", newline="") as f:
             csv.writer(f).writerow(fields)
+    else:  # a log begun by an older version keeps its columns
+        with open(log_path, newline="") as f:
+            fields = next(csv.reader(f))
     next_save = (env_steps // cfg.save_every + 1) * cfg.save_every if cfg.save_every else None
     next_eval = (env_steps // cfg.eval_every + 1) * cfg.eval_every if cfg.eval_every else None
     tracker = None
@@ -586,7 +591,7 @@ def finetune(cfg: FinetuneConfig) -> Path:
         episodes += 1
         row = {"env_steps": env_steps, "episode": episodes, "episode_return": float(np.sum(rec["reward"])),
                "success": int(success), "p": p, **{k: float(np.mean(v)) for k, v in info_sum.items()},
-               "seconds": round(time.perf_counter() - t0, 1)}
+               "seconds": round(seconds_before + time.perf_counter() - t0, 1)}
         if next_eval is not None and env_steps >= next_eval:
             result = evaluate(sac, cfg, cfg.eval_episodes, cfg.env.obs_prob)
             row.update(eval_success=result["success"], eval_return=result["return"])
@@ -597,10 +602,10 @@ def finetune(cfg: FinetuneConfig) -> Path:
             tracker.log(row, step=env_steps)
         bar.set_postfix(ret=f"{row['episode_return']:.0f}", succ=row["success"], alpha=f"{sac.alpha.item():.3f}")
         if next_save is not None and env_steps >= next_save:
-            _save(out, sac, replay, env_steps, episodes, rng)
+            _save(out, sac, replay, env_steps, episodes, rng, seconds_before + time.perf_counter() - t0)
             last_good, next_save = str(out / "pretrained_model"), next_save + cfg.save_every
     bar.close()
-    _save(out, sac, replay, env_steps, episodes, rng)
+    _save(out, sac, replay, env_steps, episodes, rng, seconds_before + time.perf_counter() - t0)
     if tracker is not None:
         tracker.finish()
     return out / "pretrained_model"
