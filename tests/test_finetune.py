@@ -167,7 +167,8 @@ def test_resume_continues_exactly(weak_policy, tmp_path, small_dataset):
         assert col in header
     # wall time counts on across the resume: the log's seconds are the whole run's, not the last process's
     seconds = pd.read_csv(tmp_path / "b" / "ft" / "log.csv")["seconds"]
-    assert seconds.is_monotonic_increasing and sb["seconds"] >= seconds.iloc[-1] > 0
+    assert seconds.is_monotonic_increasing and seconds.iloc[-1] > 0
+    assert sb["seconds"] >= seconds.iloc[-1] - 0.05  # the state is saved after the last row (logged to 0.1 s)
 
 
 def test_bad_input_is_a_clear_error(weak_policy, tmp_path):
