@@ -212,7 +212,7 @@ def report(a: dict, curves: pd.DataFrame, speed: list[dict], m: dict, out: Path)
     change = ["", "Change in success (points), last evaluation minus pretrained, and mean over the evaluations after "
               "step 0 minus pretrained (mean over seeds, each seed in brackets):", "",
               "| start | variant | task | p | last - pretrained | mean - pretrained |", "|---|---|---|---|---|---|"]
-    gains = {}  # (start, variant, task, p) -> per-seed (last, mean over evaluations) gains, success points
+    gains = {}  # (start, variant, task, p) -> {seed: (last, mean over evaluations) gain in success points}
     for key, c in curves.groupby(run, sort=False):
         cells = []
         for step, e in c.groupby("env_steps"):
@@ -222,13 +222,13 @@ def report(a: dict, curves: pd.DataFrame, speed: list[dict], m: dict, out: Path)
             cells.append(cell + ("" if step == 0 else f" (@{step})"))
         lines.append("| " + " | ".join(map(str, key[:3])) + f" | {key[3]:.2f} | {c.seed.nunique()} | "
                      + " | ".join(cells) + " |")
-        per_seed = []
-        for _, r in c.groupby("seed"):
+        per_seed = {}
+        for seed, r in c.groupby("seed"):
             r = 100 * r.sort_values("env_steps").success
-            per_seed.append((r.iloc[-1] - r.iloc[0], r.iloc[1:].mean() - r.iloc[0]))
+            per_seed[seed] = (r.iloc[-1] - r.iloc[0], r.iloc[1:].mean() - r.iloc[0])
         gains[key] = per_seed
         change.append("| " + " | ".join(map(str, key[:3])) + f" | {key[3]:.2f} | "
-                      + " | ".join(_points([g[i] for g in per_seed]) for i in (0, 1)) + " |")
+                      + " | ".join(_points([g[i] for g in per_seed.values()]) for i in (0, 1)) + " |")
     lines += change
     for start in sorted({k[0] for k in gains if k[1] == "bc_only"}):
         both = [(task, p) for s_, v, task, p in gains if s_ == start and v == "sac" and
@@ -236,8 +236,8 @@ def report(a: dict, curves: pd.DataFrame, speed: list[dict], m: dict, out: Path)
         lines += ["", f"SAC minus BC only ({start} start, the same seeds paired), success points at the last "
                   "evaluation / mean over evaluations; mean over seeds, each seed in brackets:", ""]
         for task, p in both:
-            diffs = [(s[0] - b[0], s[1] - b[1]) for s, b in zip(gains[start, "sac", task, p],
-                                                                 gains[start, "bc_only", task, p], strict=True)]
+            sac, bc = gains[start, "sac", task, p], gains[start, "bc_only", task, p]
+            diffs = [(sac[s][0] - bc[s][0], sac[s][1] - bc[s][1]) for s in sorted(sac.keys() & bc.keys())]
             lines.append(f"- {task} p={p:.2f}: " + " / ".join(_points([d[i] for d in diffs]) for i in (0, 1)))
     lines += ["", "Wall time of each run's finetuning (over resumes; not the start's evaluation). A run that shared "
               "the 2 cores with other jobs than its pool partner is slower.", "",

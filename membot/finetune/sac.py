@@ -524,7 +524,7 @@ def finetune(cfg: FinetuneConfig) -> Path:
         demos = EpisodeWindows(ds, {OBS_STATE: policy.config.observation_delta_indices,
                                     ACTION: policy.config.action_delta_indices})
     env_steps = episodes = 0
-    seconds_before = 0.0  # wall time of the earlier parts of a resumed run: the log's seconds are the run's total
+    seconds_before = 0.0  # wall time of a resumed run's earlier parts: the log's seconds are the whole run's
     if resume:
         state = torch.load(out / STATE_FILE, weights_only=False)
         sac.load_state_dict(state["sac"])
@@ -555,7 +555,7 @@ def finetune(cfg: FinetuneConfig) -> Path:
         tracker = wandb.init(project="membot-finetune", config=dataclasses.asdict(cfg), dir=str(out),
                              resume="allow", name=out.name)
     bar = tqdm(total=cfg.total_env_steps, initial=env_steps, desc=f"finetune {cfg.env.task}", disable=not cfg.progress)
-    t0 = time.perf_counter()
+    t0 = time.perf_counter() - seconds_before
     last_good = None
     while env_steps < cfg.total_env_steps:
         p = cfg.env.obs_prob if cfg.env.obs_prob_max is None else float(rng.uniform(cfg.env.obs_prob,
@@ -591,7 +591,7 @@ def finetune(cfg: FinetuneConfig) -> Path:
         episodes += 1
         row = {"env_steps": env_steps, "episode": episodes, "episode_return": float(np.sum(rec["reward"])),
                "success": int(success), "p": p, **{k: float(np.mean(v)) for k, v in info_sum.items()},
-               "seconds": round(seconds_before + time.perf_counter() - t0, 1)}
+               "seconds": round(time.perf_counter() - t0, 1)}
         if next_eval is not None and env_steps >= next_eval:
             result = evaluate(sac, cfg, cfg.eval_episodes, cfg.env.obs_prob)
             row.update(eval_success=result["success"], eval_return=result["return"])
@@ -602,10 +602,10 @@ def finetune(cfg: FinetuneConfig) -> Path:
             tracker.log(row, step=env_steps)
         bar.set_postfix(ret=f"{row['episode_return']:.0f}", succ=row["success"], alpha=f"{sac.alpha.item():.3f}")
         if next_save is not None and env_steps >= next_save:
-            _save(out, sac, replay, env_steps, episodes, rng, seconds_before + time.perf_counter() - t0)
+            _save(out, sac, replay, env_steps, episodes, rng, time.perf_counter() - t0)
             last_good, next_save = str(out / "pretrained_model"), next_save + cfg.save_every
     bar.close()
-    _save(out, sac, replay, env_steps, episodes, rng, seconds_before + time.perf_counter() - t0)
+    _save(out, sac, replay, env_steps, episodes, rng, time.perf_counter() - t0)
     if tracker is not None:
         tracker.finish()
     return out / "pretrained_model"
