@@ -541,9 +541,6 @@ def finetune(cfg: FinetuneConfig) -> Path:
     if not resume or not log_path.is_file():
         with open(log_path, "w", newline="") as f:
             csv.writer(f).writerow(fields)
-    else:  # a log begun by an older version keeps its columns
-        with open(log_path, newline="") as f:
-            fields = next(csv.reader(f))
     next_save = (env_steps // cfg.save_every + 1) * cfg.save_every if cfg.save_every else None
     next_eval = (env_steps // cfg.eval_every + 1) * cfg.eval_every if cfg.eval_every else None
     tracker = None
