@@ -1,6 +1,6 @@
 """Finetuning curves: recurrent SAC from pretrained MEMBOT-LSTM policies, per start, variant, task, p and seed.
 
-    python scripts/finetune_curves.py [--env-steps N] [--starts sweep weak] [--weak-variants sac bc_only]
+    python scripts/finetune_curves.py [--env-steps N] [--starts sweep weak] [--weak-variants sac sac_bc bc_only]
                                       [--tasks ...] [--probs 0.5 1.0] [--weak-seeds 0 1 2]  (make finetune-curves)
 
 Starts:
@@ -9,6 +9,8 @@ Starts:
            missing): a start with room to improve
 Variants:
   sac      recurrent SAC (UTD 0.5) with a BC step on the standard demos every 2 updates, the default finetuning
+  sac_bc   the same with TD3+BC's anchor in the actor's loss (--actor-bc-weight x the demo action error, Q term
+           divided by mean |Q|)
   bc_only  the same run with the actor never moved by SAC (actor_starts past the end): what the BC steps and
            the online data alone give, so the SAC gain can be read off
 
@@ -39,6 +41,8 @@ SWEEP_CKPT = ROOT / "outputs/eval_dropout/standard/cpu/checkpoints/membot_lstm_f
 DEMOS = "local/metaworld_standard"
 OUT = ROOT / "results" / "finetune"
 NEVER = 10**9  # actor_starts for bc_only
+VARIANTS = ("sac", "sac_bc", "bc_only")
+ANCHOR = 2.0  # sac_bc's actor_bc_weight (TD3+BC's alpha 2.5 would be 0.4)
 
 
 def weak_start(run_dir: Path, steps: int) -> Path:
@@ -62,13 +66,13 @@ def job(args) -> list[dict]:
     from membot.checkpoints import load_pretrained
     from membot.finetune.sac import FinetuneConfig, FinetuneEnv, PolicySource, RecurrentSAC, evaluate, finetune
 
-    start, ckpt, variant, task, p, seed, steps, run_dir, evals, eval_episodes = args
+    start, ckpt, variant, task, p, seed, steps, run_dir, evals, eval_episodes, anchor = args
     torch.set_num_threads(1)
     out = run_dir / f"{start}_{variant}" / (f"{task}_p{p:.2f}" + (f"_s{seed}" if seed else ""))
     cfg = FinetuneConfig(policy=PolicySource(str(ckpt)), env=FinetuneEnv(task=task, obs_prob=p),
                          output_dir=str(out), demo_repo_id=DEMOS, total_env_steps=steps,
-                         learning_starts=min(500, steps // 4), actor_starts=500 if variant == "sac" else NEVER,
-                         utd=0.5, seed=seed,
+                         learning_starts=min(500, steps // 4), actor_starts=NEVER if variant == "bc_only" else 500,
+                         actor_bc_weight=anchor if variant == "sac_bc" else 0.0, utd=0.5, seed=seed,
                          eval_every=max(1, steps // evals), eval_episodes=eval_episodes,
                          save_every=max(1, steps // evals), resume=True, progress=False)
     cached = out / "pretrained_eval.json"  # the start's evaluation, kept so that a rerun only resumes
@@ -94,8 +98,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env-steps", type=int, default=10_000)
     parser.add_argument("--starts", nargs="+", choices=["sweep", "weak"], default=["sweep", "weak"])
-    parser.add_argument("--sweep-variants", nargs="+", choices=["sac", "bc_only"], default=["sac"])
-    parser.add_argument("--weak-variants", nargs="+", choices=["sac", "bc_only"], default=["sac", "bc_only"])
+    parser.add_argument("--sweep-variants", nargs="+", choices=VARIANTS, default=["sac"])
+    parser.add_argument("--weak-variants", nargs="+", choices=VARIANTS, default=list(VARIANTS))
+    parser.add_argument("--actor-bc-weight", type=float, default=ANCHOR, help="the sac_bc variant's anchor weight")
     parser.add_argument("--tasks", nargs="+", default=list(PAPER_TASKS))
     parser.add_argument("--probs", nargs="+", type=float, default=[0.5, 1.0], help="p for the sweep start")
     parser.add_argument("--weak-probs", nargs="+", type=float, default=[0.5], help="p for the weak start")
@@ -124,7 +129,8 @@ def main() -> None:
         variants, probs, seeds = ((args.weak_variants, args.weak_probs, args.weak_seeds) if start == "weak"
                                   else (args.sweep_variants, args.probs, [0]))
         jobs += [(start, starts[start], variant, t, p, seed, args.env_steps, args.run_dir, args.evals,
-                  args.eval_episodes) for seed in seeds for variant in variants for t in args.tasks for p in probs]
+                  args.eval_episodes, args.actor_bc_weight)
+                 for seed in seeds for variant in variants for t in args.tasks for p in probs]
     with mp.get_context("fork").Pool(2) as pool:
         results = [r for rows in pool.imap(job, jobs) for r in rows]
     curves = pd.DataFrame([r for r in results if "speed" not in r])
@@ -141,8 +147,8 @@ def main() -> None:
     report(saved_args, curves, speed, m, args.out)
 
 
-LABELS = {("sweep", "sac"): "sweep start, SAC", ("weak", "sac"): "weak start, SAC",
-          ("sweep", "bc_only"): "sweep start, BC only", ("weak", "bc_only"): "weak start, BC only"}
+LABELS = {"sac": "SAC", "sac_bc": "SAC + BC anchor", "bc_only": "BC only"}
+STYLES = {"sac": "-", "sac_bc": "-.", "bc_only": "--"}
 
 
 def _pct(values) -> str:
@@ -171,8 +177,8 @@ def report(a: dict, curves: pd.DataFrame, speed: list[dict], m: dict, out: Path)
         for (start, variant, p), c in curves[curves.task == task].groupby(run[:2] + ["p"], sort=False):
             by_step = c.groupby("env_steps").success
             mean, n = 100 * by_step.mean(), int(by_step.size().max())
-            line, = ax.plot(mean.index, mean.values, marker="o", linestyle="-" if variant == "sac" else "--",
-                            label=f"{LABELS[start, variant]}, p={p:.1f}" + (f" ({n} seeds)" if n > 1 else ""))
+            line, = ax.plot(mean.index, mean.values, marker="o", linestyle=STYLES[variant],
+                            label=f"{start} start, {LABELS[variant]}, p={p:.1f}" + (f" ({n} seeds)" if n > 1 else ""))
             if n > 1:
                 ax.fill_between(mean.index, 100 * by_step.min(), 100 * by_step.max(), color=line.get_color(),
                                 alpha=0.15)
@@ -188,6 +194,9 @@ def report(a: dict, curves: pd.DataFrame, speed: list[dict], m: dict, out: Path)
     command = " ".join(f"--{k.replace('_', '-')} " + (" ".join(map(str, v)) if isinstance(v, list) else str(v))
                        for k, v in a.items() if k != "checkpoint")
     seeds = a.get("weak_seeds", [0])
+    anchored = ("SAC + BC anchor (sac_bc): the same with TD3+BC's anchor in the actor's loss, (alpha log pi - Q) / "
+                f"mean|Q| + {a.get('actor_bc_weight', ANCHOR)} x the squared error of the deterministic action on a "
+                "demo batch. " if "sac_bc" in set(curves.variant) else "")
     lines = ["# Finetuning curves (`scripts/finetune_curves.py`)", "",
              f"Command: `python scripts/finetune_curves.py {command}`.", "",
              f"Machine: {m['cpu']}, {m['cores']} cores, 2 runs at a time, 1 thread each.",
@@ -199,8 +208,8 @@ def report(a: dict, curves: pd.DataFrame, speed: list[dict], m: dict, out: Path)
              "sampling and exploration; the start and the evaluation are the same for every seed).",
              "- SAC: `membot finetune`'s defaults at UTD 0.5: batches of 8 whole episodes, 8-step TD targets, "
              "rewards x 0.01, 2 critics, actor lr 1e-5, critic lr 1e-4, 500 critic-only updates first, a BC step "
-             "(lambda 0.1) every 2 updates. BC only: the same run with the actor never moved by SAC. Training "
-             "episodes run to the 150-step horizon at the run's p.",
+             "(lambda 0.1) every 2 updates. " + anchored + "BC only: the same run with the actor never moved by SAC. "
+             "Training episodes run to the 150-step horizon at the run's p.",
              f"- Eval: {a['eval_episodes']} episodes on the MT1(seed=1000) positions, deterministic actions, "
              "dropout p, ending at success (the eval-dropout harness). The paper finetuned for 100,000 env steps; "
              f"this machine's budget is {a['env_steps']:,} per run.", "",
@@ -230,13 +239,15 @@ def report(a: dict, curves: pd.DataFrame, speed: list[dict], m: dict, out: Path)
         change.append("| " + " | ".join(map(str, key[:3])) + f" | {key[3]:.2f} | "
                       + " | ".join(_points([g[i] for g in per_seed.values()]) for i in (0, 1)) + " |")
     lines += change
-    for start in sorted({k[0] for k in gains if k[1] == "bc_only"}):
-        both = [(task, p) for s_, v, task, p in gains if s_ == start and v == "sac" and
+    for start, variant in sorted({k[:2] for k in gains if k[1] != "bc_only"}):
+        both = [(task, p) for s_, v, task, p in gains if (s_, v) == (start, variant) and
                 (start, "bc_only", task, p) in gains]
-        lines += ["", f"SAC minus BC only ({start} start, the same seeds paired), success points at the last "
-                  "evaluation / mean over evaluations; mean over seeds, each seed in brackets:", ""]
+        if not both:
+            continue
+        lines += ["", f"{LABELS[variant]} minus BC only ({start} start, the same seeds paired), success points at "
+                  "the last evaluation / mean over evaluations; mean over seeds, each seed in brackets:", ""]
         for task, p in both:
-            sac, bc = gains[start, "sac", task, p], gains[start, "bc_only", task, p]
+            sac, bc = gains[start, variant, task, p], gains[start, "bc_only", task, p]
             diffs = [(sac[s][0] - bc[s][0], sac[s][1] - bc[s][1]) for s in sorted(sac.keys() & bc.keys())]
             lines.append(f"- {task} p={p:.2f}: " + " / ".join(_points([d[i] for d in diffs]) for i in (0, 1)))
     lines += ["", "Wall time of each run's finetuning (over resumes; not the start's evaluation). A run that shared "

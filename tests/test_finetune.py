@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
+from lerobot.utils.constants import ACTION, OBS_STATE
 from lerobot_policy_membot import MembotConfig
 
 from membot.checkpoints import load_pretrained
@@ -24,7 +25,9 @@ from membot.finetune.sac import (
     make_env,
     n_step_returns,
 )
+from membot.hub import open_dataset
 from membot.training.pretrain import PretrainConfig, pretrain
+from membot.training.windows import EpisodeWindows
 
 SMALL = dict(encoder_dims=[32, 32], observer_dim=32, belief_dim=32, head_dims=[32], decoder_dims=[32])
 
@@ -121,6 +124,43 @@ def test_alpha_moves_toward_the_target_entropy(weak_policy, tmp_path, small_data
         for _ in range(5):
             sac.update(replay, rng)
         assert np.sign(sac.alpha.item() - start) == direction
+
+
+def demo_action_mse(policy, batch) -> float:
+    """Squared error of the deterministic action (tanh of the mean) on demo windows."""
+    policy.eval()
+    with torch.no_grad():
+        return policy.forward(batch)[1]["action_mse"]
+
+
+def test_actor_bc_anchor_holds_the_actor_to_the_demos_when_the_critic_is_flat(weak_policy, tmp_path, small_dataset):
+    """With a Q that ignores the action, Adam still takes full-size actor steps on the entropy term's tiny
+    gradient; the BC term in the same step (actor_bc_weight) points them back at the demos."""
+    cfg_ds, root = small_dataset
+    error_ratio = {}
+    for weight in (0.0, 1.0):
+        policy, pre, post = load_pretrained(weak_policy)
+        cfg = small_cfg(weak_policy, tmp_path, small_dataset, actor_lr=3e-3, init_alpha=1e-6,
+                        actor_bc_weight=weight, bc_batch_size=16)
+        sac = RecurrentSAC(cfg, policy, pre, post, "reach-v3")
+        with torch.no_grad():  # flat critics: Q(b, a) = 0 for every action
+            for q in sac.critics.qs:
+                q[-1].weight.zero_()
+                q[-1].bias.zero_()
+        demos = EpisodeWindows(open_dataset(cfg_ds.repo_id, root=str(root)),
+                               {OBS_STATE: policy.config.observation_delta_indices,
+                                ACTION: policy.config.action_delta_indices})
+        fixed = pre(demos.sample(64, np.random.default_rng(123)))
+
+        before, rng = demo_action_mse(policy, fixed), np.random.default_rng(0)
+        belief, mask = torch.randn(8, 10, policy.observer.belief_dim), torch.ones(8, 10, dtype=torch.bool)
+        for _ in range(15):
+            info = sac._actor_and_alpha(belief, mask, demos, rng)
+        assert ("actor_bc_loss" in info) == (weight > 0)
+        error_ratio[weight] = demo_action_mse(policy, fixed) / before
+    # measured: the anchored actor's error fell to 0.52 of the start's, the unanchored one's to 0.88
+    assert error_ratio[1.0] < 0.7
+    assert error_ratio[1.0] < error_ratio[0.0] - 0.15
 
 
 def test_whole_episode_windows_are_exactly_the_stored_episodes():

@@ -37,6 +37,11 @@ steps, 20 evaluation episodes) made while building this; they are not committed 
 * Temperature. alpha = exp(log_alpha), tuned by the dual loss toward ``target_entropy`` (default -|A|).
 * BC. Every ``bc_every`` gradient steps, one behaviour-cloning + reconstruction step on the demos with
   the policy's own pretraining loss (``MembotPolicy.forward``), masks on.
+* Anchor (``actor_bc_weight``, off by default). Between those BC steps the actor follows Q alone, and a
+  critic that is still flat in the action moves it anyway: Adam scales even a tiny gradient up to a
+  full-lr step. TD3+BC's fix puts the demos in the actor's own step: (alpha log pi - Q) / mean|Q| +
+  weight x the deterministic action's squared error on a demo batch. The error, not the demos' NLL:
+  with the head's small std the NLL's gradient was 250-5,000x the Q term's, which left Q no say.
 
 Resume is exact: a checkpoint is written only between episodes and holds weights, optimizers, replay
 buffer, priorities, every RNG state and the env's episode counter.
@@ -137,6 +142,11 @@ class FinetuneConfig:
     joint_encoder: bool = True  # actor gradients reach encoder + observer
     bc_every: int = 2  # a BC step every this many gradient steps (0: never)
     bc_batch_size: int = 64
+    # TD3+BC's anchor in the actor's own loss, on the same optimizer step: (alpha log pi - Q) / mean|Q| +
+    # actor_bc_weight x the squared error of the deterministic action on a demo batch (TD3+BC's alpha = 2.5 is
+    # weight 0.4). The Q term is then scale-free and the demos pull back every step. 0: off, the actor follows
+    # Q alone between the separate BC steps. Costs one demo forward pass per actor update.
+    actor_bc_weight: float = 0.0
     recon_weight: float = 0.1  # lambda online
     priority_eta: float = 0.9
     priority_alpha: float = 0.6
@@ -369,13 +379,14 @@ class RecurrentSAC:
         self.updates += 1
         info = {"critic_loss": critic_loss.item(), "q_mean": q.mean().item()}
         if self.updates > cfg.actor_starts:  # a fresh critic's gradients would steer the pretrained actor anywhere
-            info.update(self._actor_and_alpha(b, m))
+            info.update(self._actor_and_alpha(b, m, demos, rng))
         self._targets_and_priorities(replay, ends, td, m)
         if demos is not None and cfg.bc_every and self.updates % cfg.bc_every == 0:
             info["bc_loss"] = self.bc_step(demos, rng)
         return info
 
-    def _actor_and_alpha(self, b: Tensor, m: Tensor) -> dict[str, float]:
+    def _actor_and_alpha(self, b: Tensor, m: Tensor, demos=None, rng: np.random.Generator | None = None
+                         ) -> dict[str, float]:
         # --- actor: alpha log pi - min Q(sg(b), a(b)): gradients reach the belief (when joint) only through the
         # action. Through Q's input the encoder could raise Q by moving b, not the action, off the critic's data.
         self.critics.requires_grad_(False)
@@ -383,6 +394,12 @@ class RecurrentSAC:
         a_pi, logp = tanh_gaussian_sample(mean, log_std)
         q_pi = self.critics(b[m].detach(), a_pi).min(dim=0).values
         actor_loss = (self.alpha.detach() * logp - q_pi).mean()
+        info = {}
+        if demos is not None and self.cfg.actor_bc_weight > 0:  # TD3+BC's anchor on the same step
+            self.policy.train()
+            anchor = self.policy.losses(self.pre(demos.sample(self.cfg.bc_batch_size, rng)))["action_mse"]
+            actor_loss = actor_loss / q_pi.abs().mean().detach().clamp(min=1e-3) + self.cfg.actor_bc_weight * anchor
+            info["actor_bc_loss"] = anchor.item()
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
         self.actor_opt.step()
@@ -393,7 +410,7 @@ class RecurrentSAC:
         self.alpha_opt.zero_grad(set_to_none=True)
         alpha_loss.backward()
         self.alpha_opt.step()
-        return {"actor_loss": actor_loss.item(), "alpha": self.alpha.item(), "entropy": -logp.mean().item()}
+        return {"actor_loss": actor_loss.item(), "alpha": self.alpha.item(), "entropy": -logp.mean().item(), **info}
 
     def _targets_and_priorities(self, replay: EpisodeReplay, ends: np.ndarray, td: Tensor, m: Tensor) -> None:
         cfg = self.cfg

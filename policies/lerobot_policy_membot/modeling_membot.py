@@ -218,6 +218,12 @@ class MembotPolicy(PreTrainedPolicy):
         return torch.where(use_burst, masks[1], masks[0])
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
+        """Pretraining loss: BC negative log-likelihood + recon_weight x reconstruction, on masked windows."""
+        terms = self.losses(batch)
+        return terms["loss"], terms["info"]
+
+    def losses(self, batch: dict[str, Tensor]) -> dict[str, Any]:
+        """The loss terms as tensors (finetuning anchors its actor on ``action_mse``) and their logged values."""
         cfg = self.config
         obs = batch[OBS_STATE]
         actions = batch[ACTION]
@@ -257,17 +263,18 @@ class MembotPolicy(PreTrainedPolicy):
         recon_err = (self.decoder(b) - o_true).pow(2).mean(-1)
         recon = recon_err.mean()
         loss = bc_nll + cfg.recon_weight * recon
+        action_mse = (torch.tanh(mean) - a_true).pow(2).mean()
         missing = m < 0.5
         with torch.no_grad():
             info = {
                 "bc_nll": bc_nll.item(),
                 "recon_mse": recon.item(),
                 "recon_mse_masked": recon_err[missing].mean().item() if missing.any() else float("nan"),
-                "action_mse": (torch.tanh(mean) - a_true).pow(2).mean().item(),
+                "action_mse": action_mse.item(),
                 "masked_fraction": missing.float().mean().item(),
                 "valid_steps": int(valid.sum()),
             }
-        return loss, info
+        return {"loss": loss, "bc_nll": bc_nll, "recon": recon, "action_mse": action_mse, "info": info}
 
     # ---------------------------------------------------------------- inference
     def reset(self) -> None:
