@@ -158,9 +158,9 @@ def test_actor_bc_anchor_holds_the_actor_to_the_demos_when_the_critic_is_flat(we
             info = sac._actor_and_alpha(belief, mask, demos, rng)
         assert ("actor_bc_loss" in info) == (weight > 0)
         error_ratio[weight] = demo_action_mse(policy, fixed) / before
-    # measured: the anchored actor's error fell to 0.52 of the start's, the unanchored one's to 0.88
-    assert error_ratio[1.0] < 0.7
-    assert error_ratio[1.0] < error_ratio[0.0] - 0.15
+    # measured: the anchored actor's error fell to 0.11 of the start's, the unanchored one's to 0.88
+    assert error_ratio[1.0] < 0.4
+    assert error_ratio[1.0] < error_ratio[0.0] - 0.4
 
 
 def test_whole_episode_windows_are_exactly_the_stored_episodes():
