@@ -88,7 +88,7 @@ finetune-curves: install
 
 # the weak start's seed-0 runs carried on to 30,000 env steps (resumes finetune-curves' runs at 10,000)
 finetune-curves-long: install
-	$(PY) scripts/finetune_curves.py --starts weak --weak-seeds 0 --env-steps 30000 --evals 15 \
+	$(PY) scripts/finetune_curves.py --starts weak --weak-variants sac bc_only --weak-seeds 0 --env-steps 30000 --evals 15 \
 		--tasks drawer-close-v3 plate-slide-v3 --out results/finetune/long
 
 # FILE=path/to/robomimic.hdf5 [ARGS='--repo_id=local/x --filter_key=train']

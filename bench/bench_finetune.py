@@ -5,8 +5,9 @@
 acting: one MetaWorld env (reach-v3, p = 0.5) stepped by the stochastic finetuning policy (``sac.act``),
 no updates; episodes run to the 150-step horizon as in finetuning. updates: ``RecurrentSAC.update`` (critics,
 actor, temperature, targets, priorities; BC excluded) on a replay of those episodes, for the default batch
-(8 whole episodes) and for burn-in windows (8 + 16 steps) at the paper's batch of 256 and at 64; and one
-BC step alone.
+(8 whole episodes) and for burn-in windows (8 + 16 steps) at the paper's batch of 256 and at 64; the default
+batch with the TD3+BC anchor on (``actor_bc_weight``: a demo forward pass in every actor step); and one BC
+step alone.
 """
 
 from __future__ import annotations
@@ -67,7 +68,7 @@ def main() -> None:
     act_rate = steps / (time.perf_counter() - t)
     rng = np.random.default_rng(0)
     rows = []
-    settings = [("8 whole episodes (default)", True, 8, 15), ("256 windows x (8 + 16) steps", False, 256, 5),
+    settings = [("8 whole episodes, no anchor", True, 8, 15), ("256 windows x (8 + 16) steps", False, 256, 5),
                 ("64 windows x (8 + 16) steps", False, 64, 15)]
     for label, whole, batch, n in settings:
         sac.cfg.whole_episodes, sac.cfg.batch_size = whole, batch
@@ -87,6 +88,14 @@ def main() -> None:
         pass
     bc_rate = None
     if demos is not None:
+        sac.cfg.whole_episodes, sac.cfg.batch_size = True, 8
+        sac.cfg.actor_bc_weight, sac.cfg.bc_every = 2.0, 0  # the anchor alone, BC steps timed below
+        sac.update(replay, rng, demos)
+        t = time.perf_counter()
+        for _ in range(15):
+            sac.update(replay, rng, demos)
+        rows.append({"batch": "8 whole episodes + BC anchor, demo batch 64 (default)", "whole_episodes": True,
+                     "batch_size": 8, "actor_bc_weight": 2.0, "updates_per_s": 15 / (time.perf_counter() - t)})
         sac.bc_step(demos, rng)
         t = time.perf_counter()
         for _ in range(10):
@@ -96,6 +105,7 @@ def main() -> None:
     payload = {"benchmark": "finetune", "command": "python bench/bench_finetune.py", "checkpoint": str(ckpt),
                "acting_env_steps_per_s": round(act_rate, 1), "updates": rows,
                "bc_steps_per_s_batch64": None if bc_rate is None else round(bc_rate, 2), "machine": m}
+    default = next((r for r in rows if r.get("actor_bc_weight")), rows[0])  # no demos here: no anchor row
     upd = "\n".join(f"| SAC update, batch {r['batch']} | {r['updates_per_s']:.2f} /s |" for r in rows)
     md = f"""# Recurrent SAC speed (`make bench-finetune`)
 
@@ -109,7 +119,8 @@ Machine: {m['cpu']}, {m['cores']} cores, 1 torch thread.
 | BC step (batch 64 demo windows) | {'-' if bc_rate is None else f'{bc_rate:.2f} /s'} |
 
 At UTD 1 the update, not the simulator, sets the pace: the paper's 100,000 env steps would take
-{hours(rows[0])} h of updates at the default batch on this CPU ({hours(rows[1])} h at 256 burn-in windows).
+{hours(default)} h of updates with the defaults on this CPU ({hours(rows[0])} h without the anchor,
+{hours(rows[1])} h at 256 burn-in windows), plus the BC steps.
 """
     write_result("bench_finetune", payload, md)
 

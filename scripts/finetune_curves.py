@@ -8,9 +8,9 @@ Starts:
   weak     the same policy config pretrained for only --weak-steps steps on the same demos (trained here if
            missing): a start with room to improve
 Variants:
-  sac      recurrent SAC (UTD 0.5) with a BC step on the standard demos every 2 updates, the default finetuning
+  sac      recurrent SAC (UTD 0.5) with a BC step on the standard demos every 2 updates, the anchor off
   sac_bc   the same with TD3+BC's anchor in the actor's loss (--actor-bc-weight x the demo action error, Q term
-           divided by mean |Q|)
+           divided by mean |Q|): `membot finetune`'s default
   bc_only  the same run with the actor never moved by SAC (actor_starts past the end): what the BC steps and
            the online data alone give, so the SAC gain can be read off
 
@@ -85,6 +85,8 @@ def job(args) -> list[dict]:
         cached.write_text(json.dumps(before) + "\n")
     finetune(cfg)
     log = pd.read_csv(out / "log.csv")
+    # up to the episode that reached this budget: a run carried on past it (finetune-curves-long) logs on
+    log = log.iloc[: int((log.env_steps >= steps).to_numpy().argmax()) + 1] if (log.env_steps >= steps).any() else log
     key = {"start": start, "variant": variant, "task": task, "p": p, "seed": seed}
     rows = [{**key, "env_steps": 0, "success": before["success"], "return": before["return"]}]
     for r in log.dropna(subset=["eval_success"]).itertuples():
@@ -196,7 +198,7 @@ def report(a: dict, curves: pd.DataFrame, speed: list[dict], m: dict, out: Path)
     seeds = a.get("weak_seeds", [0])
     anchored = ("SAC + BC anchor (sac_bc): the same with TD3+BC's anchor in the actor's loss, (alpha log pi - Q) / "
                 f"mean|Q| + {a.get('actor_bc_weight', ANCHOR)} x the squared error of the deterministic action on a "
-                "demo batch. " if "sac_bc" in set(curves.variant) else "")
+                "demo batch (`membot finetune`'s default). " if "sac_bc" in set(curves.variant) else "")
     lines = ["# Finetuning curves (`scripts/finetune_curves.py`)", "",
              f"Command: `python scripts/finetune_curves.py {command}`.", "",
              f"Machine: {m['cpu']}, {m['cores']} cores, 2 runs at a time, 1 thread each.",
@@ -206,7 +208,8 @@ def report(a: dict, curves: pd.DataFrame, speed: list[dict], m: dict, out: Path)
              "steps on the same demos (local/metaworld_standard, 60 episodes per task), finetuning seeds "
              f"{', '.join(map(str, seeds))} (the seed drives the training positions' order, dropout masks, "
              "sampling and exploration; the start and the evaluation are the same for every seed).",
-             "- SAC: `membot finetune`'s defaults at UTD 0.5: batches of 8 whole episodes, 8-step TD targets, "
+             "- SAC: `membot finetune` at UTD 0.5 with its anchor off (actor_bc_weight 0): batches of 8 whole "
+             "episodes, 8-step TD targets, "
              "rewards x 0.01, 2 critics, actor lr 1e-5, critic lr 1e-4, 500 critic-only updates first, a BC step "
              "(lambda 0.1) every 2 updates. " + anchored + "BC only: the same run with the actor never moved by SAC. "
              "Training episodes run to the 150-step horizon at the run's p.",

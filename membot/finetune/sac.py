@@ -37,11 +37,13 @@ steps, 20 evaluation episodes) made while building this; they are not committed 
 * Temperature. alpha = exp(log_alpha), tuned by the dual loss toward ``target_entropy`` (default -|A|).
 * BC. Every ``bc_every`` gradient steps, one behaviour-cloning + reconstruction step on the demos with
   the policy's own pretraining loss (``MembotPolicy.forward``), masks on.
-* Anchor (``actor_bc_weight``, off by default). Between those BC steps the actor follows Q alone, and a
+* Anchor (``actor_bc_weight``, 2 by default). Between those BC steps the actor follows Q alone, and a
   critic that is still flat in the action moves it anyway: Adam scales even a tiny gradient up to a
-  full-lr step. TD3+BC's fix puts the demos in the actor's own step: (alpha log pi - Q) / mean|Q| +
-  weight x the deterministic action's squared error on a demo batch. The error, not the demos' NLL:
-  with the head's small std the NLL's gradient was 250-5,000x the Q term's, which left Q no say.
+  full-lr step. Without the anchor, SAC ended below its own BC steps alone on drawer-close and plate-slide
+  (results/finetune/). TD3+BC's fix puts the demos in the actor's own step: (alpha log pi - Q) / mean|Q| +
+  weight x the deterministic action's squared error on a demo batch. The error, not the demos' NLL: with
+  the head's small std the NLL's gradient was 250-5,000x the Q term's, which left Q no say. Weight 2 over
+  TD3+BC's 0.4: at 0.4 the weak start lost success on both tasks tried (seed 1, 6k env steps).
 
 Resume is exact: a checkpoint is written only between episodes and holds weights, optimizers, replay
 buffer, priorities, every RNG state and the env's episode counter.
@@ -146,7 +148,7 @@ class FinetuneConfig:
     # actor_bc_weight x the squared error of the deterministic action on a demo batch (TD3+BC's alpha = 2.5 is
     # weight 0.4). The Q term is then scale-free and the demos pull back every step. 0: off, the actor follows
     # Q alone between the separate BC steps. Costs one demo forward pass per actor update.
-    actor_bc_weight: float = 0.0
+    actor_bc_weight: float = 2.0
     recon_weight: float = 0.1  # lambda online
     priority_eta: float = 0.9
     priority_alpha: float = 0.6
