@@ -43,7 +43,8 @@ steps, 20 evaluation episodes) made while building this; they are not committed 
   (results/finetune/). TD3+BC's fix puts the demos in the actor's own step: (alpha log pi - Q) / mean|Q| +
   weight x the deterministic action's squared error on a demo batch. The error, not the demos' NLL: with
   the head's small std the NLL's gradient was 250-5,000x the Q term's, which left Q no say. Weight 2 over
-  TD3+BC's 0.4: at 0.4 the weak start lost success on both tasks tried (seed 1, 6k env steps).
+  TD3+BC's 0.4 (weak start, seed 1, p=0.5): at 0.4 drawer-close was at 10% after 6k env steps and
+  plate-slide at 45% after 4k, against 100% and 90% at 2 and 60% and 95% for BC only.
 
 Resume is exact: a checkpoint is written only between episodes and holds weights, optimizers, replay
 buffer, priorities, every RNG state and the env's episode counter.
