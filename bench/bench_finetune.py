@@ -89,13 +89,14 @@ def main() -> None:
     bc_rate = None
     if demos is not None:
         sac.cfg.whole_episodes, sac.cfg.batch_size = True, 8
-        sac.cfg.actor_bc_weight, sac.cfg.bc_every = 2.0, 0  # the anchor alone, BC steps timed below
+        sac.cfg.bc_every = 0  # the default anchor alone; BC steps are timed below
         sac.update(replay, rng, demos)
         t = time.perf_counter()
         for _ in range(15):
             sac.update(replay, rng, demos)
         rows.append({"batch": "8 whole episodes + BC anchor, demo batch 64 (default)", "whole_episodes": True,
-                     "batch_size": 8, "actor_bc_weight": 2.0, "updates_per_s": 15 / (time.perf_counter() - t)})
+                     "batch_size": 8, "actor_bc_weight": sac.cfg.actor_bc_weight,
+                     "updates_per_s": 15 / (time.perf_counter() - t)})
         sac.bc_step(demos, rng)
         t = time.perf_counter()
         for _ in range(10):

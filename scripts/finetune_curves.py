@@ -35,6 +35,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 from common import machine  # noqa: E402
 
+from membot.finetune.sac import FinetuneConfig  # noqa: E402
 from membot.protocols import PAPER_TASKS  # noqa: E402
 
 SWEEP_CKPT = ROOT / "outputs/eval_dropout/standard/cpu/checkpoints/membot_lstm_full/pretrained_model"
@@ -42,7 +43,7 @@ DEMOS = "local/metaworld_standard"
 OUT = ROOT / "results" / "finetune"
 NEVER = 10**9  # actor_starts for bc_only
 VARIANTS = ("sac", "sac_bc", "bc_only")
-ANCHOR = 2.0  # sac_bc's actor_bc_weight (TD3+BC's alpha 2.5 would be 0.4)
+ANCHOR = FinetuneConfig.actor_bc_weight  # sac_bc's anchor weight: `membot finetune`'s default
 
 
 def weak_start(run_dir: Path, steps: int) -> Path:
@@ -86,7 +87,7 @@ def job(args) -> list[dict]:
     finetune(cfg)
     log = pd.read_csv(out / "log.csv")
     # up to the episode that reached this budget: a run carried on past it (finetune-curves-long) logs on
-    log = log.iloc[: int((log.env_steps >= steps).to_numpy().argmax()) + 1] if (log.env_steps >= steps).any() else log
+    log = log[log.env_steps.shift(fill_value=0) < steps]
     key = {"start": start, "variant": variant, "task": task, "p": p, "seed": seed}
     rows = [{**key, "env_steps": 0, "success": before["success"], "return": before["return"]}]
     for r in log.dropna(subset=["eval_success"]).itertuples():
