@@ -8,7 +8,7 @@ PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 DEMO_REPO := local/membot_demo_standard
 
-.PHONY: install demo test test-slow lint bench bench-collect bench-train bench-eval bench-robomimic bench-finetune finetune-curves finetune-curves-long collect-metaworld eval-dropout \
+.PHONY: install demo test test-slow lint bench bench-collect bench-train bench-eval bench-robomimic bench-finetune finetune-curves finetune-curves-long finetune-curves-p1 collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP)
@@ -90,6 +90,11 @@ finetune-curves: install
 finetune-curves-long: install
 	$(PY) scripts/finetune_curves.py --starts weak --weak-variants sac bc_only --weak-seeds 0 --env-steps 30000 --evals 15 \
 		--tasks drawer-close-v3 plate-slide-v3 --out results/finetune/long
+
+# the weak start at p = 1.0 (no dropout), seed 0: the default (anchored) SAC against BC only
+finetune-curves-p1: install
+	$(PY) scripts/finetune_curves.py --starts weak --weak-probs 1.0 --weak-variants sac_bc bc_only --weak-seeds 0 \
+		--out results/finetune/weak_p1
 
 # FILE=path/to/robomimic.hdf5 [ARGS='--repo_id=local/x --filter_key=train']
 convert-robomimic: install

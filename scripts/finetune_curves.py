@@ -1,7 +1,8 @@
 """Finetuning curves: recurrent SAC from pretrained MEMBOT-LSTM policies, per start, variant, task, p and seed.
 
-    python scripts/finetune_curves.py [--env-steps N] [--starts sweep weak] [--weak-variants sac sac_bc bc_only]
-                                      [--tasks ...] [--probs 0.5 1.0] [--weak-seeds 0 1 2]  (make finetune-curves)
+    python scripts/finetune_curves.py [--env-steps N] [--starts sweep weak] [--sweep-variants sac sac_bc]
+                                      [--weak-variants sac sac_bc bc_only] [--tasks ...] [--probs 0.5 1.0]
+                                      [--weak-probs 0.5] [--weak-seeds 0 1 2]  (make finetune-curves)
 
 Starts:
   sweep    the cpu eval-dropout sweep's MEMBOT-LSTM (full history, 5,000 pretraining steps): near the ceiling
@@ -101,7 +102,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env-steps", type=int, default=10_000)
     parser.add_argument("--starts", nargs="+", choices=["sweep", "weak"], default=["sweep", "weak"])
-    parser.add_argument("--sweep-variants", nargs="+", choices=VARIANTS, default=["sac"])
+    parser.add_argument("--sweep-variants", nargs="+", choices=VARIANTS, default=["sac", "sac_bc"])
     parser.add_argument("--weak-variants", nargs="+", choices=VARIANTS, default=list(VARIANTS))
     parser.add_argument("--actor-bc-weight", type=float, default=ANCHOR, help="the sac_bc variant's anchor weight")
     parser.add_argument("--tasks", nargs="+", default=list(PAPER_TASKS))
@@ -151,7 +152,8 @@ def main() -> None:
 
 
 LABELS = {"sac": "SAC", "sac_bc": "SAC + BC anchor", "bc_only": "BC only"}
-STYLES = {"sac": "-", "sac_bc": "-.", "bc_only": "--"}
+COLORS = {"sac": "tab:purple", "sac_bc": "tab:green", "bc_only": "tab:pink"}
+P_STYLES = {0.5: "-", 1.0: "--"}
 
 
 def _pct(values) -> str:
@@ -175,22 +177,25 @@ def report(a: dict, curves: pd.DataFrame, speed: list[dict], m: dict, out: Path)
         curves = curves.assign(seed=0)
     run = ["start", "variant", "task", "p"]
     tasks = list(dict.fromkeys(curves.task))
-    fig, axes = plt.subplots(1, len(tasks), figsize=(4.4 * len(tasks), 3.6), squeeze=False)
-    for ax, task in zip(axes[0], tasks, strict=True):
-        for (start, variant, p), c in curves[curves.task == task].groupby(run[:2] + ["p"], sort=False):
-            by_step = c.groupby("env_steps").success
-            mean, n = 100 * by_step.mean(), int(by_step.size().max())
-            line, = ax.plot(mean.index, mean.values, marker="o", linestyle=STYLES[variant],
-                            label=f"{start} start, {LABELS[variant]}, p={p:.1f}" + (f" ({n} seeds)" if n > 1 else ""))
-            if n > 1:
-                ax.fill_between(mean.index, 100 * by_step.min(), 100 * by_step.max(), color=line.get_color(),
-                                alpha=0.15)
-        ax.set_title(task)
-        ax.set_xlabel("finetuning env steps (0 = pretrained only)")
-        several = curves[curves.task == task].groupby(run + ["env_steps"]).size().max() > 1
-        ax.set_ylabel("eval success (%" + ("; band: min-max over seeds)" if several else ")"))
-        ax.set_ylim(-5, 105)
-        ax.legend(fontsize=7)
+    starts = list(dict.fromkeys(curves.start))
+    fig, axes = plt.subplots(len(starts), len(tasks), figsize=(4.4 * len(tasks), 3.4 * len(starts)), squeeze=False)
+    for row, start in zip(axes, starts, strict=True):
+        for ax, task in zip(row, tasks, strict=True):
+            here = curves[(curves.start == start) & (curves.task == task)]
+            for (variant, p), c in here.groupby(["variant", "p"], sort=False):
+                by_step = c.groupby("env_steps").success
+                mean, n = 100 * by_step.mean(), int(by_step.size().max())
+                ax.plot(mean.index, mean.values, marker="o", color=COLORS[variant], linestyle=P_STYLES.get(p, ":"),
+                        label=f"{LABELS[variant]}, p={p:.1f}" + (f" ({n} seeds)" if n > 1 else ""))
+                if n > 1:
+                    ax.fill_between(mean.index, 100 * by_step.min(), 100 * by_step.max(), color=COLORS[variant],
+                                    alpha=0.12)
+            ax.set_title(f"{task}, {start} start")
+            ax.set_xlabel("finetuning env steps (0 = pretrained only)")
+            several = here.groupby(run + ["env_steps"]).size().max() > 1
+            ax.set_ylabel("eval success (%" + ("; band: min-max over seeds)" if several else ")"))
+            ax.set_ylim(-5, 105)
+            ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     fig.savefig(out / "curves.png", dpi=110)
     n_evals = int(curves.groupby(run + ["seed"]).size().max()) - 1
