@@ -205,18 +205,22 @@ def report(a: dict, curves: pd.DataFrame, speed: list[dict], m: dict, out: Path)
     anchored = ("SAC + BC anchor (sac_bc): the same with TD3+BC's anchor in the actor's loss, (alpha log pi - Q) / "
                 f"mean|Q| + {a.get('actor_bc_weight', ANCHOR)} x the squared error of the deterministic action on a "
                 "demo batch (`membot finetune`'s default). " if "sac_bc" in set(curves.variant) else "")
+    start_text = {  # only the starts this report holds
+        "sweep": f"Sweep start: `{a['checkpoint']}`, the cpu eval-dropout sweep's MEMBOT-LSTM (full history, "
+                 "5,000 pretraining steps), finetuning seed 0.",
+        "weak": f"Weak start: the cpu eval-dropout sweep's MEMBOT-LSTM config pretrained for {a['weak_steps']} "
+                "steps on its demos (local/metaworld_standard, 60 episodes per task), finetuning seeds "
+                f"{', '.join(map(str, seeds))}."}
     lines = ["# Finetuning curves (`scripts/finetune_curves.py`)", "",
              f"Command: `python scripts/finetune_curves.py {command}`.", "",
              f"Machine: {m['cpu']}, {m['cores']} cores, 2 runs at a time, 1 thread each.",
              "",
-             f"- Sweep start: `{a['checkpoint']}`, the cpu eval-dropout sweep's MEMBOT-LSTM (full history, 5,000 "
-             f"pretraining steps), finetuning seed 0. Weak start: the same config pretrained for {a['weak_steps']} "
-             "steps on the same demos (local/metaworld_standard, 60 episodes per task), finetuning seeds "
-             f"{', '.join(map(str, seeds))} (the seed drives the training positions' order, dropout masks, "
-             "sampling and exploration; the start and the evaluation are the same for every seed).",
+             "- " + " ".join(start_text[s_] for s_ in dict.fromkeys(curves.start))
+             + " (The seed drives the training positions' order, dropout masks, sampling and exploration; the start "
+             "and the evaluation are the same for every seed.)",
              "- SAC: `membot finetune` at UTD 0.5 with its anchor off (actor_bc_weight 0): batches of 8 whole "
-             "episodes, 8-step TD targets, "
-             "rewards x 0.01, 2 critics, actor lr 1e-5, critic lr 1e-4, 500 critic-only updates first, a BC step "
+             "episodes, 8-step TD targets, rewards x 0.01, 2 critics, actor lr 1e-5, critic lr 1e-4, 500 "
+             "critic-only updates first, a BC step "
              "(lambda 0.1) every 2 updates. " + anchored + "BC only: the same run with the actor never moved by SAC. "
              "Training episodes run to the 150-step horizon at the run's p.",
              f"- Eval: {a['eval_episodes']} episodes on the MT1(seed=1000) positions, deterministic actions, "
