@@ -249,3 +249,16 @@ def test_download_is_real_code_and_offline_says_so(tmp_path):
     with pytest.raises(ValueError, match="must be one of"):
         download_robomimic(DownloadRobomimicConfig(task="kitchen"))
     assert RobomimicFormatError.__mro__[1] is ValueError
+
+
+def test_seeded_robosuite_episodes_repeat_in_a_new_process():
+    """Placements (and Lift's cube size) come from robosuite's own generator: seeded, an episode is the same in
+    every process, and episodes differ from each other."""
+    code = ("from membot.envs.robosuite import RobosuiteLowDim; import numpy as np; "
+            "env = RobosuiteLowDim({'env_name': 'Lift', 'env_kwargs': {}}, ['object'], seed_base=1000); "
+            "print([env.reset(options={'episode_index': k})[0][:3].round(6).tolist() for k in (0, 1)])")
+    runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+            .splitlines()[-1] for _ in range(2)]
+    assert runs[0] == runs[1]
+    first, second = json.loads(runs[0])
+    assert first != second

@@ -270,7 +270,7 @@ def record_robomimic(cfg: RecordRobomimicConfig) -> dict[str, Any]:
     import robosuite
     from tqdm.auto import tqdm
 
-    from membot.envs.robosuite import robosuite_kwargs
+    from membot.envs.robosuite import reseed, robosuite_kwargs
     from membot.experts.robosuite import EXPERTS
 
     if cfg.env_name not in EXPERTS:
@@ -279,7 +279,7 @@ def record_robomimic(cfg: RecordRobomimicConfig) -> dict[str, Any]:
     env_args = {"env_name": cfg.env_name, "env_version": robosuite.__version__, "type": 1,
                 "env_kwargs": {"robots": ["Panda"], "controller_configs": controller, "control_freq": FPS,
                                "reward_shaping": False, "use_object_obs": True, "horizon": cfg.max_steps}}
-    env = robosuite.make(cfg.env_name, **robosuite_kwargs(env_args))
+    env = robosuite.make(cfg.env_name, **robosuite_kwargs(env_args, seed=cfg.seed))
     out = Path(cfg.output)
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent)
@@ -291,7 +291,7 @@ def record_robomimic(cfg: RecordRobomimicConfig) -> dict[str, Any]:
             data = f.create_group("data")
             total = 0
             for ep in tqdm(range(cfg.episodes), desc=f"record {cfg.env_name}", disable=not cfg.progress):
-                np.random.seed(cfg.seed * 100_003 + ep)
+                reseed(env, cfg.seed * 100_003 + ep)
                 obs = env.reset()
                 expert = EXPERTS[cfg.env_name](env)
                 rec: dict[str, list] = {"states": [], "actions": [], "rewards": [], "dones": [], "obs": [],

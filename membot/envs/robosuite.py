@@ -25,8 +25,9 @@ CONTROL_FPS = 20
 HORIZONS = {"Lift": 400, "PickPlaceCan": 400, "NutAssemblySquare": 400, "TwoArmTransport": 700, "ToolHang": 700}
 
 
-def robosuite_kwargs(env_args: dict) -> dict:
-    """robosuite.make kwargs from robomimic env_args: v1.4 controller configs converted, no rendering."""
+def robosuite_kwargs(env_args: dict, seed: int = 0) -> dict:
+    """robosuite.make kwargs from robomimic env_args: v1.4 controller configs converted, no rendering, and a seed
+    for what the model draws when it is built (Lift's cube size comes from the env's generator at load time)."""
     from robosuite.controllers.composite.composite_controller_factory import refactor_composite_controller_config
 
     kwargs = copy.deepcopy(env_args.get("env_kwargs", {}))
@@ -41,7 +42,16 @@ def robosuite_kwargs(env_args: dict) -> dict:
     for key in ("camera_names", "camera_heights", "camera_widths", "camera_depths", "render_camera"):
         kwargs.pop(key, None)
     kwargs["robots"] = robots
+    kwargs["seed"] = seed
     return kwargs
+
+
+def reseed(sim_env: Any, seed: int) -> None:
+    """Seed what a robosuite reset draws: placements and robot joint noise come from ``sim_env.rng`` (a Generator
+    made at construction and shared with the placement sampler, so it is reseeded in place), the rest from numpy's
+    global generator."""
+    sim_env.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
+    np.random.seed(seed)
 
 
 def flat_observation(obs: dict[str, np.ndarray], keys: list[str]) -> np.ndarray:
@@ -84,7 +94,7 @@ class RobosuiteLowDim(gym.Env):
         if seed is None and self.seed_base is not None and episode is not None:
             seed = self.seed_base + int(episode)
         if seed is not None:
-            np.random.seed(seed)  # robosuite's placement samplers draw from numpy's global generator
+            reseed(self.sim_env, seed)
         self.sim_env.reset()
         self._t = 0
         return self.observe(), {"episode_index": (options or {}).get("episode_index", 0)}
