@@ -1,15 +1,9 @@
-"""Observation dropout: availability masks m_t and the env wrapper that applies them.
+"""Observation dropout in simulators: per-episode availability masks m_t (numpy) and the env wrapper that applies them.
 
-One module serves pretraining (torch masks over batches of windows), online finetuning and evaluation
-(the gymnasium wrapper), so every stage sees the same outage statistics. Protocol: ``shared/protocol.md``.
-
-Two mask processes:
-
-* ``iid``   -- m_t ~ Bernoulli(p) at every step, the first one included (the paper's setting).
-* ``burst`` -- a two-state Markov chain (Gilbert-Elliott) with stationary availability p and mean outage
-  length L.  From "available" the chain drops with probability q = (1 - p) / (p L); from "outage" it
-  recovers with probability r = 1 / L.  Then P(available) = r / (q + r) = p and outages are geometric
-  with mean L.  iid dropout is the special case L = 1 / p (q = 1 - p, r = p).
+One process definition serves pretraining, online finetuning and evaluation: the iid and burst (Gilbert-Elliott)
+chains and their feasibility rule live in ``lerobot_policy_membot.masks`` (the torch masks for training batches);
+this module draws the same chains step by step for envs, so every stage sees the same outage statistics.
+Protocol: ``shared/protocol.md``; ``p`` is always the probability that a frame is observed.
 
 Reproducibility: the mask of an episode depends only on (seed, episode index), never on what the
 policy did, so two methods evaluated with the same seed meet identical outages.
@@ -22,9 +16,10 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import torch
+from lerobot_policy_membot.masks import MASK_MODES, burst_transition_probs
 
-MASK_MODES = ("iid", "burst")
+__all__ = ["INFO_KEY", "MASK_MODES", "DropoutConfig", "MaskStream", "ObservationDropout", "burst_transition_probs",
+           "episode_rng", "sample_mask"]
 INFO_KEY = "obs_available"
 
 
@@ -43,21 +38,6 @@ class DropoutConfig:
             raise ValueError(f"dropout p={self.p} is outside [0, 1]")
         if self.mode == "burst":
             burst_transition_probs(self.p, self.mean_outage)  # validates L against p
-
-
-def burst_transition_probs(p: float, mean_outage: float) -> tuple[float, float]:
-    """(drop, recover) probabilities of the Gilbert-Elliott chain with availability p and mean outage L."""
-    if mean_outage < 1.0:
-        raise ValueError(f"burst mean_outage={mean_outage} must be >= 1 frame")
-    recover = 1.0 / mean_outage
-    if p == 0.0:
-        return 1.0, 0.0
-    drop = (1.0 - p) / (p * mean_outage)
-    if drop > 1.0:
-        raise ValueError(
-            f"burst dropout with p={p} needs mean_outage >= (1 - p) / p = {(1 - p) / p:.3f}, got {mean_outage}"
-        )
-    return drop, recover
 
 
 def episode_rng(seed: int, episode_index: int) -> np.random.Generator:
@@ -93,43 +73,6 @@ def sample_mask(cfg: DropoutConfig, length: int, rng: np.random.Generator) -> np
         return rng.random(length) < cfg.p
     stream = MaskStream(cfg, rng)
     return np.fromiter((stream.next() for _ in range(length)), dtype=bool, count=length)
-
-
-def sample_mask_torch(
-    mode: str,
-    p: float | torch.Tensor,
-    shape: tuple[int, int],
-    generator: torch.Generator | None = None,
-    mean_outage: float | torch.Tensor = 5.0,
-    device: torch.device | str | None = None,
-) -> torch.Tensor:
-    """A (B, T) bool mask for training batches; ``p`` and ``mean_outage`` may be scalars or per-row (B,)."""
-    if mode not in MASK_MODES:
-        raise ValueError(f"dropout mode {mode!r} is not one of {MASK_MODES}")
-    batch, length = shape
-    p_row = torch.as_tensor(p, dtype=torch.float32, device=device).expand(batch).reshape(batch, 1)
-    if bool(((p_row < 0) | (p_row > 1)).any()):
-        raise ValueError(f"dropout p must lie in [0, 1], got {p_row.flatten().tolist()}")
-    u = torch.rand((batch, length), generator=generator, device=device)
-    if mode == "iid":
-        return u < p_row
-    length_row = torch.as_tensor(mean_outage, dtype=torch.float32, device=device).expand(batch).reshape(batch, 1)
-    if bool((length_row < 1.0).any()):
-        raise ValueError(f"burst mean_outage={mean_outage} must be >= 1 frame")
-    never = p_row == 0  # p = 0: the chain starts in outage and never recovers
-    recover = torch.where(never, torch.zeros_like(p_row), 1.0 / length_row)
-    drop = (1.0 - p_row) / (p_row.clamp_min(1e-12) * length_row)
-    if bool((drop[~never] > 1.0).any()):
-        raise ValueError(f"burst dropout needs mean_outage >= (1 - p) / p for every p, got L={mean_outage}")
-    drop = drop.clamp(max=1.0)
-    out = torch.empty((batch, length), dtype=torch.bool, device=device)
-    state = u[:, :1] < p_row
-    out[:, :1] = state
-    for t in range(1, length):
-        ut = u[:, t : t + 1]
-        state = torch.where(state, ut >= drop, ut < recover)
-        out[:, t : t + 1] = state
-    return out
 
 
 def _space_with_zero(space: gym.Space) -> gym.Space:

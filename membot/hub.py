@@ -7,48 +7,17 @@ the Hub (``HF_ENDPOINT``), and with ``HF_HUB_OFFLINE=1`` they read what is cache
 
 from __future__ import annotations
 
-import contextlib
 import shutil
 import tempfile
-from collections.abc import Iterator
 from pathlib import Path
 
-from huggingface_hub import HfApi, RepoCard, constants
+from huggingface_hub import HfApi, constants
 from huggingface_hub.errors import HfHubHTTPError, LocalTokenNotFoundError
-from huggingface_hub.utils import get_session, hf_raise_for_status
+from lerobot_policy_membot.hub_card import card_validation_at_endpoint
 
 
 class HubError(RuntimeError):
     """A push or load that cannot work, with the reason in words (never the token)."""
-
-
-@contextlib.contextmanager
-def card_validation_at_endpoint() -> Iterator[None]:
-    """Validate cards at ``HF_ENDPOINT`` instead of always at huggingface.co.
-
-    huggingface_hub 1.33's ``RepoCard.validate`` posts to ``https://huggingface.co/api/validate-yaml`` whatever
-    ``HF_ENDPOINT`` says, so pushing to a self-hosted or mirrored Hub fails where huggingface.co is not
-    reachable. Inside this block (LeRobot's dataset push and the policy card go through it) the same
-    request goes to the configured endpoint. With the default endpoint nothing changes.
-    """
-    if constants.ENDPOINT.rstrip("/") == "https://huggingface.co":
-        yield
-        return
-    original = RepoCard.validate
-
-    def validate(card: RepoCard, repo_type: str | None = None) -> None:
-        body = {"repoType": repo_type or card.repo_type, "content": str(card)}
-        response = get_session().post(f"{constants.ENDPOINT}/api/validate-yaml", json=body,
-                                      headers={"Accept": "text/plain"})
-        if response.status_code == 400:
-            raise ValueError(response.text)
-        hf_raise_for_status(response)
-
-    RepoCard.validate = validate
-    try:
-        yield
-    finally:
-        RepoCard.validate = original
 
 
 def check_push_ready(repo_id: str) -> str:

@@ -2,13 +2,14 @@ import numpy as np
 import pytest
 import torch
 
+from lerobot_policy_membot.masks import min_mean_outage, sample_mask_torch
+
 from membot.dropout import (
     DropoutConfig,
     MaskStream,
     burst_transition_probs,
     episode_rng,
     sample_mask,
-    sample_mask_torch,
 )
 
 
@@ -91,3 +92,18 @@ def test_torch_burst_mean_outage():
     mask = sample_mask_torch("burst", 0.5, (1, 300_000), generator=torch.Generator().manual_seed(2), mean_outage=6.0)
     runs = outage_lengths(mask[0].numpy())
     assert abs(runs.mean() - 6.0) / 6.0 < 0.05
+
+
+@pytest.mark.parametrize("p", [0.2, 0.5, 0.9])
+def test_one_feasibility_rule_for_numpy_and_torch_masks(p):
+    """The shortest feasible mean outage is (1 - p) / p for the env masks and the training masks alike."""
+    shortest = min_mean_outage(p)
+    drop, _ = burst_transition_probs(p, max(1.0, shortest))
+    assert drop <= 1.0 and (shortest < 1.0 or drop == pytest.approx(1.0))
+    if shortest > 1.0:
+        with pytest.raises(ValueError, match="mean_outage >="):
+            burst_transition_probs(p, shortest * 0.9)
+        with pytest.raises(ValueError, match="mean_outage >="):
+            sample_mask_torch("burst", p, (2, 10), mean_outage=shortest * 0.9)
+        with pytest.raises(ValueError, match="mean_outage >="):
+            DropoutConfig("burst", p, shortest * 0.9)

@@ -6,9 +6,9 @@ package registers ``MembotConfig`` under ``--policy.type=membot``. The factory t
 """
 
 from .configuration_membot import MembotConfig
-from .modeling_membot import MembotPolicy
+from .modeling_membot import MembotPolicy, right_align, take, tanh_gaussian_log_prob, tanh_gaussian_sample
 from .observers import OBSERVERS, Observer, register_observer
-from .processor_membot import make_membot_pre_post_processors
+from .processor_membot import OBS_AVAILABLE, make_membot_pre_post_processors
 
-__all__ = ["MembotConfig", "MembotPolicy", "OBSERVERS", "Observer", "register_observer",
-           "make_membot_pre_post_processors"]
+__all__ = ["OBSERVERS", "OBS_AVAILABLE", "MembotConfig", "MembotPolicy", "Observer", "make_membot_pre_post_processors",
+           "register_observer", "right_align", "take", "tanh_gaussian_log_prob", "tanh_gaussian_sample"]

@@ -8,10 +8,11 @@ from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
+from .masks import MASK_MODES
 from .observers import OBSERVERS
 
 HISTORY_MODES = ("full", "partial")
-MASK_MODES = ("iid", "burst", "mixed")
+TRAINING_MASK_MODES = (*MASK_MODES, "mixed")  # mixed: half the sequences of a batch each
 
 
 @PreTrainedConfig.register_subclass("membot")
@@ -47,7 +48,9 @@ class MembotConfig(PreTrainedConfig):
 
     # --- pretraining loss ---
     recon_weight: float = 1.0  # lambda
-    p_mask_min: float = 0.0  # fraction of frames masked per sequence ~ U[p_mask_min, p_mask_max]
+    # Training masks are sized by the fraction of frames masked, 1 - p (p, the probability that a frame is
+    # observed, is what every env and sweep option names; docs/dropout.md): per sequence ~ U[p_mask_min, p_mask_max]
+    p_mask_min: float = 0.0
     p_mask_max: float = 0.5
     mask_mode: str = "mixed"  # iid | burst | mixed (half the sequences each)
     mask_mean_outage: float = 5.0  # burst L, frames
@@ -82,8 +85,8 @@ class MembotConfig(PreTrainedConfig):
                 raise ValueError(f"policy.{name}={value} is outside [0, 1]")
         if self.p_mask_min > self.p_mask_max:
             raise ValueError(f"policy.p_mask_min={self.p_mask_min} > policy.p_mask_max={self.p_mask_max}")
-        if self.mask_mode not in MASK_MODES:
-            raise ValueError(f"policy.mask_mode={self.mask_mode!r} must be one of {MASK_MODES}")
+        if self.mask_mode not in TRAINING_MASK_MODES:
+            raise ValueError(f"policy.mask_mode={self.mask_mode!r} must be one of {TRAINING_MASK_MODES}")
         if self.mask_mean_outage < 1:
             raise ValueError(f"policy.mask_mean_outage={self.mask_mean_outage} must be >= 1 frame")
         if not self.encoder_dims or not self.head_dims:

@@ -1,8 +1,11 @@
 """MembotPolicy: o~_t -> f_phi (MLP encoder) -> g_psi (memory observer) -> b_t -> pi_theta (per-task head).
 
 Pretraining loss (``forward``): L = L_BC + lambda * L_recon over every valid step of a LeRobot window.
-Frames are masked on the fly (iid / burst masks from ``membot.dropout``), masked frames are zeroed
+Frames are masked on the fly (iid / burst masks from ``masks``), masked frames are zeroed
 before the encoder, and the decoder reconstructs the true observation at every step, masked ones included.
+
+Algorithms built on the policy (online finetuning, transfer) use its public belief/actor API: ``beliefs``,
+``action_distribution``, ``task_index``, ``param_groups`` and ``bc_losses``.
 
 Window layout: LeRobot windows end at frame t and are padded (``*_is_pad``) before the episode start.
 Each sequence is shifted so its valid steps come first and the batch is cut to its longest valid length;
@@ -21,9 +24,8 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor, nn
 
-from membot.dropout import sample_mask_torch
-
 from .configuration_membot import MembotConfig
+from .masks import min_mean_outage, sample_mask_torch
 from .observers import make_observer
 from .processor_membot import OBS_AVAILABLE
 
@@ -83,7 +85,8 @@ def tanh_gaussian_sample(mean: Tensor, log_std: Tensor) -> tuple[Tensor, Tensor]
 
 
 def right_align(valid: Tensor) -> tuple[Tensor, Tensor]:
-    """Gather indices that move each row's contiguous valid block to the front, and its lengths."""
+    """Gather indices that move each row's contiguous valid block to the front, and its lengths: the layout
+    ``MembotPolicy.beliefs`` takes (use with ``take``)."""
     steps = torch.arange(valid.shape[1], device=valid.device)
     lengths = valid.sum(1)
     first = torch.where(valid, steps, valid.shape[1]).min(1).values.clamp(max=valid.shape[1] - 1)
@@ -130,7 +133,41 @@ class MembotPolicy(PreTrainedPolicy):
         self.register_buffer("train_steps", torch.zeros((), dtype=torch.long))
         self.reset()
 
-    # ---------------------------------------------------------------- shared pieces
+    # ---------------------------------------------------------------- public belief / actor API
+    @property
+    def belief_dim(self) -> int:
+        return self.observer.belief_dim
+
+    def beliefs(self, obs: Tensor, available: Tensor, prev_action: Tensor, valid: Tensor | None = None) -> Tensor:
+        """Beliefs (B, T, belief_dim) of sequences that start at an episode's first step, from the zero state.
+
+        ``obs`` (B, T, D) is normalized (the preprocessor's output), ``available`` (B, T) the availability bit,
+        ``prev_action`` (B, T, A) a_{t-1} (zeros at the first step). With ``valid`` (B, T) each row's valid steps
+        must come first (``right_align``); steps after a row's end give junk beliefs. The belief at step t is
+        the one ``select_action`` has after t + 1 steps from ``reset()``.
+        """
+        lengths = valid.sum(1) if valid is not None else torch.full((obs.shape[0],), obs.shape[1], device=obs.device)
+        return self._sequence_beliefs(self.observer_input(obs, available, prev_action, valid), lengths)
+
+    def action_distribution(self, belief: Tensor, task: int | Tensor) -> tuple[Tensor, Tensor]:
+        """(mean, log_std) of the tanh-Gaussian over actions, before the tanh, for beliefs (N, belief_dim) and a
+        task index (one int, or one per row); ``tanh_gaussian_sample`` / ``tanh_gaussian_log_prob`` use them."""
+        if isinstance(task, int):
+            task = torch.full(belief.shape[:1], task, dtype=torch.long, device=belief.device)
+        return self.heads(belief, task)
+
+    def task_index(self, task: str) -> int:
+        """The head index of a task name; a single-task policy answers 0 for any name."""
+        if task in self.config.task_names:
+            return self.config.task_names.index(task)
+        if len(self.config.task_names) == 1:
+            return 0
+        raise ValueError(f"task {task!r} has no head; this policy knows {self.config.task_names}")
+
+    def param_groups(self) -> dict[str, list[nn.Parameter]]:
+        """Parameters by part: ``encoder`` and ``observer`` (the belief), ``heads`` (the actor), ``decoder``."""
+        return {name: list(getattr(self, name).parameters()) for name in ("encoder", "observer", "heads", "decoder")}
+
     def observer_input(
         self, obs: Tensor, available: Tensor, prev_action: Tensor, valid: Tensor | None = None
     ) -> Tensor:
@@ -186,9 +223,7 @@ class MembotPolicy(PreTrainedPolicy):
     @torch.no_grad()
     def predict_sequence(self, obs: Tensor, available: Tensor, prev_actions: Tensor, task: Tensor) -> Tensor:
         """Deterministic actions for whole episodes (B, T) from their start, teacher-forcing a_{t-1}."""
-        inputs = self.observer_input(obs, available, prev_actions)
-        lengths = torch.full((obs.shape[0],), obs.shape[1], device=obs.device)
-        beliefs = self._sequence_beliefs(inputs, lengths)
+        beliefs = self.beliefs(obs, available, prev_actions)
         mean, _ = self.heads(beliefs.flatten(0, 1), task.repeat_interleave(obs.shape[1]))
         return torch.tanh(mean).reshape(obs.shape[0], obs.shape[1], -1)
 
@@ -209,8 +244,8 @@ class MembotPolicy(PreTrainedPolicy):
         if cfg.mask_mode in ("iid", "mixed"):
             masks.append(sample_mask_torch("iid", p_obs, (batch_size, steps), device=device))
         if cfg.mask_mode in ("burst", "mixed"):
-            # outages must be at least (1 - p) / p long for the chain to reach availability p
-            length = torch.maximum(torch.full_like(p_obs, cfg.mask_mean_outage), (1 - p_obs) / p_obs.clamp_min(1e-6))
+            # the shortest mean outage that reaches availability p
+            length = torch.maximum(torch.full_like(p_obs, cfg.mask_mean_outage), min_mean_outage(p_obs.clamp_min(1e-6)))
             masks.append(sample_mask_torch("burst", p_obs, (batch_size, steps), mean_outage=length, device=device))
         if len(masks) == 1:
             return masks[0]
@@ -219,12 +254,15 @@ class MembotPolicy(PreTrainedPolicy):
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
         """Pretraining loss: BC negative log-likelihood + recon_weight x reconstruction, on masked windows."""
-        terms = self.losses(batch)
+        terms = self.bc_losses(batch)
         return terms["loss"], terms["info"]
 
-    def losses(self, batch: dict[str, Tensor]) -> dict[str, Any]:
-        """The loss terms as tensors (finetuning anchors its actor on ``action_mse``) and their logged values."""
+    def bc_losses(self, batch: dict[str, Tensor], recon_weight: float | None = None) -> dict[str, Any]:
+        """The pretraining loss terms as tensors (``loss``, ``bc_nll``, ``recon``, ``action_mse``) and their logged
+        values (``info``), on a preprocessed batch of windows; frames are masked in train mode only.
+        ``recon_weight`` overrides the config's lambda (finetuning uses its own)."""
         cfg = self.config
+        recon_weight = cfg.recon_weight if recon_weight is None else recon_weight
         obs = batch[OBS_STATE]
         actions = batch[ACTION]
         if obs.dim() == 2:  # no window configured: treat each frame as a one-step sequence
@@ -253,8 +291,7 @@ class MembotPolicy(PreTrainedPolicy):
             sampled = self.sample_availability(batch_size, steps, device)
             available = available * sampled.to(available.dtype)
             self.train_steps += 1
-        inputs = self.observer_input(obs, available, prev, valid)
-        beliefs = self._sequence_beliefs(inputs, lengths)
+        beliefs = self.beliefs(obs, available, prev, valid)
 
         task = self._task_index(batch, batch_size, device)[:, None].expand(batch_size, steps)
         b, a_true, o_true, m = beliefs[valid], target[valid], obs[valid], available[valid]
@@ -262,7 +299,7 @@ class MembotPolicy(PreTrainedPolicy):
         bc_nll = -tanh_gaussian_log_prob(mean, log_std, a_true, cfg.action_clip_eps).mean()
         recon_err = (self.decoder(b) - o_true).pow(2).mean(-1)
         recon = recon_err.mean()
-        loss = bc_nll + cfg.recon_weight * recon
+        loss = bc_nll + recon_weight * recon
         action_mse = (torch.tanh(mean) - a_true).pow(2).mean()
         missing = m < 0.5
         with torch.no_grad():
@@ -324,7 +361,7 @@ class MembotPolicy(PreTrainedPolicy):
         import json
         from pathlib import Path
 
-        from membot.hub import card_validation_at_endpoint
+        from .hub_card import card_validation_at_endpoint
 
         with card_validation_at_endpoint():
             card = super().generate_model_card(dataset_repo_id, model_type, license,
