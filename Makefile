@@ -41,14 +41,14 @@ demo: install
 	@cat $(DEMO_OUT)/eval/table_absolute.md
 	@echo "plots: $(DEMO_OUT)/eval/fig_dropout_iid.png $(DEMO_OUT)/eval/fig_retention_iid.png"
 
-# PRESET=small (minutes) | cpu (the committed results, ~1.5 h on 2 cores) | full (shared/protocol.md's scale)
+# PRESET=small (minutes) | cpu (the committed results, ~1.5 h on 2 cores) | full (docs/protocol.md's scale)
 eval-dropout: install
 	$(VENV)/bin/membot eval-dropout --preset=$${PRESET:-small} --protocol=$${PROTOCOL:-standard} $(ARGS)
 
 # CKPT=path/or/repo TASK=push-v3 P=0.5 [ARGS='--total_env_steps=20000']
 finetune: install
 	$(VENV)/bin/membot finetune --policy.path=$${CKPT:?set CKPT=pretrained_model folder} --env.task=$${TASK:-push-v3} \
-	  --obs-prob=$${P:-0.5} --demo_repo_id=$${DEMOS:-local/metaworld_standard} $(ARGS)
+	  --env.dropout.p=$${P:-0.5} --demo_repo_id=$${DEMOS:-local/metaworld_standard} $(ARGS)
 
 collect-metaworld: install
 	$(VENV)/bin/membot collect metaworld --protocol=$${PROTOCOL:-standard} $(ARGS)

@@ -10,18 +10,13 @@ LeRobot writes, finalize, metadata), wall clock. Target (issue 2): collect >= 0.
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from common import machine, write_result  # noqa: E402
-
-from membot.data import metaworld as mw  # noqa: E402
-from membot.data.writing import read_membot_meta  # noqa: E402
-from membot.protocols import METAWORLD_TASKS  # noqa: E402
+from membot.data import metaworld as mw
+from membot.data.writing import read_membot_meta
+from membot.protocols import METAWORLD_TASKS
+from membot.results import machine, write_result
 
 
 def raw_fps(tasks, episodes) -> tuple[float, int]:

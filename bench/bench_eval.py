@@ -14,21 +14,15 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from common import machine, write_result  # noqa: E402
-
-from membot.dropout import DropoutConfig  # noqa: E402
-from membot.evaluation.rollout import CheckpointPolicy, EnvCache, run_episodes  # noqa: E402
-from membot.protocols import METAWORLD_TASKS  # noqa: E402
-
-SWEEP_CKPT = Path("outputs/eval_dropout/standard/cpu/checkpoints/membot_lstm_full/pretrained_model")
+from membot.dropout import DropoutConfig
+from membot.evaluation.rollout import CheckpointPolicy, EnvCache, eval_options, run_episodes
+from membot.protocols import METAWORLD_TASKS, get_protocol
+from membot.results import benchmark_checkpoint, machine, write_result
 
 
 class Recording:
@@ -47,14 +41,14 @@ class Recording:
         return actions
 
 
-def replay(envs, episodes: list[int], waves: list[list[np.ndarray]]) -> int:
+def replay(envs, episodes: list[int], waves: list[list[np.ndarray]], options: dict) -> int:
     """Step the envs with recorded actions exactly as run_episodes did; returns env steps taken."""
     steps = 0
     for w, start in enumerate(range(0, len(episodes), len(envs))):
         wave = episodes[start : start + len(envs)]
         active = envs[: len(wave)]
         for env, k in zip(active, wave, strict=True):
-            env.reset(options={"episode_index": k})
+            env.reset(options={**options, "episode_index": k})
         done = np.zeros(len(wave), dtype=bool)
         for actions in waves[w]:
             for i in np.flatnonzero(~done):
@@ -71,46 +65,27 @@ def worker(args) -> dict:
     torch.set_num_threads(1)
     cache = EnvCache(max_steps=150)
     cells = [(task, p) for task in METAWORLD_TASKS for p in (0.5, 1.0)]
-    position_seed = 1000 + seed
+    protocol = get_protocol("standard")
     for task, _ in cells:  # build envs and load policies outside the timed loops
-        cache.get(task, num_envs, position_seed, DropoutConfig("iid", 1.0), position_seed)
+        cache.get(task, num_envs)
     policies = {task: CheckpointPolicy.load(checkpoint, task) for task, _ in cells}
     recorded, sweep_s, sweep_steps = {}, 0.0, 0
     for task, p in cells:
-        envs = cache.get(task, num_envs, position_seed, DropoutConfig("iid", p), position_seed)
+        envs = cache.get(task, num_envs)
         rec = Recording(policies[task])
         t = time.perf_counter()
-        records = run_episodes(rec, envs, list(range(episodes)))
+        records = run_episodes(rec, envs, list(range(episodes)), eval_options(protocol, seed, DropoutConfig("iid", p)))
         sweep_s += time.perf_counter() - t
         sweep_steps += sum(r.length for r in records)
         recorded[(task, p)] = rec.waves
     raw_s, raw_steps = 0.0, 0
     for task, p in cells:
-        envs = cache.get(task, num_envs, position_seed, DropoutConfig("iid", p), position_seed)
+        envs = cache.get(task, num_envs)
         t = time.perf_counter()
-        raw_steps += replay(envs, list(range(episodes)), recorded[(task, p)])
+        raw_steps += replay(envs, list(range(episodes)), recorded[(task, p)],
+                            eval_options(protocol, seed, DropoutConfig("iid", p)))
         raw_s += time.perf_counter() - t
     return {"sweep_steps": sweep_steps, "sweep_s": sweep_s, "raw_steps": raw_steps, "raw_s": raw_s}
-
-
-def ensure_checkpoint(path: Path | None) -> Path:
-    if path is not None:
-        return path
-    if (SWEEP_CKPT / "config.json").is_file():
-        return SWEEP_CKPT
-    # fresh clone: a quick policy is enough to time rollouts (episode lengths follow its success)
-    from lerobot_policy_membot import MembotConfig
-
-    from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld
-    from membot.data.writing import default_root
-    from membot.training.pretrain import PretrainConfig, pretrain
-
-    repo = "local/membot_bench_eval"
-    if not (default_root(repo) / "meta" / "info.json").is_file():
-        collect_metaworld(CollectMetaWorldConfig(tasks=list(METAWORLD_TASKS), episodes=10, repo_id=repo))
-    return pretrain(PretrainConfig(repo_id=repo, output_dir="outputs/bench_eval/train",
-                                   policy=MembotConfig(observer="lstm", history="full", optimizer_lr=1e-3),
-                                   steps=500, batch_size=64, save_freq=500))
 
 
 def main() -> None:
@@ -120,7 +95,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--num-envs", type=int, default=20, help="envs per process (the sweep's --num_envs)")
     args = parser.parse_args()
-    ckpt = ensure_checkpoint(args.checkpoint)
+    ckpt = benchmark_checkpoint(args.checkpoint)
     jobs = [(str(ckpt), seed, args.episodes, args.num_envs) for seed in range(args.workers)]
     with mp.get_context("fork").Pool(args.workers) as pool:
         results = pool.map(worker, jobs)

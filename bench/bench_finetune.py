@@ -13,7 +13,6 @@ step alone.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
@@ -21,17 +20,14 @@ import numpy as np
 import torch
 from lerobot.utils.constants import ACTION, OBS_STATE
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from bench_eval import ensure_checkpoint  # noqa: E402
-from common import machine, write_result  # noqa: E402
-
-from membot.checkpoints import load_pretrained  # noqa: E402
-from membot.dropout import DropoutConfig  # noqa: E402
-from membot.envs.metaworld import MetaWorldEnvConfig, make_metaworld_env  # noqa: E402
-from membot.finetune.sac import EpisodeReplay, FinetuneConfig, FinetuneEnv, PolicySource, RecurrentSAC  # noqa: E402
-from membot.hub import open_dataset  # noqa: E402
-from membot.training.windows import EpisodeWindows  # noqa: E402
+from membot.checkpoints import load_pretrained
+from membot.dropout import DropoutConfig
+from membot.envs.metaworld import MetaWorldEnvConfig, make_metaworld_env
+from membot.finetune import EpisodeReplay, FinetuneConfig, FinetuneEnv, PolicySource, RecurrentSAC
+from membot.hub import open_dataset
+from membot.paths import default_repo_id
+from membot.results import benchmark_checkpoint, machine, write_result
+from membot.training.windows import EpisodeWindows
 
 
 def hours(row: dict) -> str:
@@ -44,9 +40,9 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=1500, help="env steps for the acting measurement")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    ckpt = ensure_checkpoint(args.checkpoint)
+    ckpt = benchmark_checkpoint(args.checkpoint)
     policy, pre, post = load_pretrained(ckpt)
-    cfg = FinetuneConfig(policy=PolicySource(str(ckpt)), env=FinetuneEnv(task="reach-v3", obs_prob=0.5),
+    cfg = FinetuneConfig(policy=PolicySource(str(ckpt)), env=FinetuneEnv(task="reach-v3", dropout=DropoutConfig(p=0.5)),
                          seq_len=16, burn_in=8, actor_starts=0)
     sac = RecurrentSAC(cfg, policy, pre, post, "reach-v3")
     env = make_metaworld_env(MetaWorldEnvConfig(task="reach-v3", dropout=DropoutConfig("iid", 0.5),
@@ -81,7 +77,7 @@ def main() -> None:
 
     demos = None
     try:
-        demos = EpisodeWindows(open_dataset("local/metaworld_standard"),
+        demos = EpisodeWindows(open_dataset(default_repo_id()),
                                {OBS_STATE: policy.config.observation_delta_indices,
                                 ACTION: policy.config.action_delta_indices})
     except FileNotFoundError:

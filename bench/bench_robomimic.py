@@ -12,23 +12,19 @@ Lift demos (every array copied, so the converter reads and checks all of it), th
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import h5py
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from common import machine, write_result  # noqa: E402
-
-from membot.data.robomimic import (  # noqa: E402
+from membot.data.robomimic import (
     ConvertRobomimicConfig,
     RecordRobomimicConfig,
     convert_robomimic,
     record_robomimic,
 )
+from membot.results import machine, write_result
 
 TARGETS = {"Lift": 0.9, "PickPlaceCan": 0.8}
 

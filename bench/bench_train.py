@@ -16,21 +16,18 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import torch
+from lerobot.configs import FeatureType, PolicyFeature
+from lerobot.utils.constants import ACTION, OBS_STATE
+from lerobot_policy_membot import MembotConfig, MembotPolicy
+from lerobot_policy_membot.observers import make_observer
+from lerobot_policy_membot.processor_membot import OBS_AVAILABLE
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from common import machine, write_result  # noqa: E402
-from lerobot.configs import FeatureType, PolicyFeature  # noqa: E402
-from lerobot.utils.constants import ACTION, OBS_STATE  # noqa: E402
-from lerobot_policy_membot import MembotConfig, MembotPolicy  # noqa: E402
-from lerobot_policy_membot.observers import make_observer  # noqa: E402
-from lerobot_policy_membot.processor_membot import OBS_AVAILABLE  # noqa: E402
+from membot.results import machine, write_result
 
 OBSERVERS = ["lstm", "gru", "ssm", "diag_ssm", "none"]
 BATCH = 256

@@ -15,7 +15,7 @@ from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 from lerobot.utils.constants import OBS_STATE
 from lerobot.utils.import_utils import register_third_party_plugins
 
-MODEL_DIR = "pretrained_model"
+from membot.paths import MODEL_DIR
 
 
 def save_checkpoint(out: Path, policy: Any, pre: Any, post: Any, state: dict, state_file: str) -> None:

@@ -3,7 +3,7 @@
 One process definition serves pretraining, online finetuning and evaluation: the iid and burst (Gilbert-Elliott)
 chains and their feasibility rule live in ``lerobot_policy_membot.masks`` (the torch masks for training batches);
 this module draws the same chains step by step for envs, so every stage sees the same outage statistics.
-Protocol: ``shared/protocol.md``; ``p`` is always the probability that a frame is observed.
+Protocol: ``docs/protocol.md``; ``p`` is always the probability that a frame is observed.
 
 Reproducibility: the mask of an episode depends only on (seed, episode index), never on what the
 policy did, so two methods evaluated with the same seed meet identical outages.
@@ -11,6 +11,8 @@ policy did, so two methods evaluated with the same seed meet identical outages.
 
 from __future__ import annotations
 
+import dataclasses
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -19,7 +21,7 @@ import numpy as np
 from lerobot_policy_membot.masks import MASK_MODES, burst_transition_probs
 
 __all__ = ["INFO_KEY", "MASK_MODES", "DropoutConfig", "MaskStream", "ObservationDropout", "burst_transition_probs",
-           "episode_rng", "sample_mask"]
+           "episode_rng", "sample_mask", "take_deprecated_dropout_fields"]
 INFO_KEY = "obs_available"
 
 
@@ -38,6 +40,24 @@ class DropoutConfig:
             raise ValueError(f"dropout p={self.p} is outside [0, 1]")
         if self.mode == "burst":
             burst_transition_probs(self.p, self.mean_outage)  # validates L against p
+
+
+# the flat spellings of earlier releases -> the DropoutConfig field they set
+DEPRECATED_DROPOUT_FIELDS = {"obs_prob": "p", "dropout_mode": "mode", "mean_outage": "mean_outage"}
+
+
+def take_deprecated_dropout_fields(cfg: Any, prefix: str) -> None:
+    """Move values given under the old flat names (``--env.obs_prob``, ``--env.dropout_mode``,
+    ``--env.mean_outage``) into ``cfg.dropout``, with a warning naming the new flag; the old fields go back to None.
+    Kept for one release."""
+    given = {new: getattr(cfg, old) for old, new in DEPRECATED_DROPOUT_FIELDS.items() if getattr(cfg, old) is not None}
+    if not given:
+        return
+    for old, new in DEPRECATED_DROPOUT_FIELDS.items():
+        if getattr(cfg, old) is not None:
+            warnings.warn(f"--{prefix}.{old} is deprecated: use --{prefix}.dropout.{new}", FutureWarning, stacklevel=3)
+            setattr(cfg, old, None)
+    cfg.dropout = dataclasses.replace(cfg.dropout, **given)
 
 
 def episode_rng(seed: int, episode_index: int) -> np.random.Generator:
@@ -100,9 +120,9 @@ class ObservationDropout(gym.Wrapper):
     observation becomes a dict ``{'state': obs, 'available': [m_t]}`` for policies that take the bit.
     """
 
-    def __init__(self, env: gym.Env, cfg: DropoutConfig, seed: int = 0, expose_mask: bool = False):
+    def __init__(self, env: gym.Env, cfg: DropoutConfig | None = None, seed: int = 0, expose_mask: bool = False):
         super().__init__(env)
-        self.cfg = cfg
+        self.cfg = cfg or DropoutConfig()
         self.mask_seed = seed
         self.expose_mask = expose_mask
         self._resets = 0
@@ -116,10 +136,6 @@ class ObservationDropout(gym.Wrapper):
             else:
                 self.observation_space = gym.spaces.Dict({"state": inner, "available": available})
 
-    def configure(self, cfg: DropoutConfig, seed: int) -> None:
-        """New dropout settings from the next reset on (lets an evaluator reuse a built env)."""
-        self.cfg, self.mask_seed, self._stream = cfg, seed, None
-
     def _apply(self, obs: Any, info: dict) -> tuple[Any, dict]:
         assert self._stream is not None, "reset() must be called before step()"
         available = self._stream.next()
@@ -132,10 +148,14 @@ class ObservationDropout(gym.Wrapper):
         return obs, info
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """``options`` may set this episode's ``dropout`` (a DropoutConfig) and ``mask_seed``; without them the
+        episode uses the settings the wrapper was built with."""
         obs, info = self.env.reset(seed=seed, options=options)
         episode = info.get("episode_index", self._resets)
         self._resets += 1
-        self._stream = MaskStream(self.cfg, episode_rng(self.mask_seed, episode))
+        options = options or {}
+        cfg, mask_seed = options.get("dropout", self.cfg), options.get("mask_seed", self.mask_seed)
+        self._stream = MaskStream(cfg, episode_rng(mask_seed, episode))
         return self._apply(obs, info)
 
     def step(self, action):

@@ -1,4 +1,4 @@
-"""The two measurement protocols of ``shared/protocol.md``, as data.
+"""The two measurement protocols of ``docs/protocol.md``, as data.
 
 Collection, evaluation and finetuning read their horizons and seeds from here, so a number labelled
 ``standard`` or ``paper`` always means the same setting.
@@ -24,9 +24,20 @@ class Protocol:
     eval_position_seed_base: int = 1000  # evaluation seed s uses MT1(task, seed=1000 + s)
     eval_episodes: int = 100  # per evaluation seed
     eval_seeds: tuple[int, ...] = (0, 1, 2)
+    finetune_mask_seed_base: int = 500  # finetuning seed f draws its training masks from seed 500 + f
+    robosuite_train_placement_seed_base: int = 0  # training episode k: placement seed k (the recorder's, seed 0)
 
     def eval_position_seed(self, eval_seed: int) -> int:
+        """MetaWorld positions MT1(task, seed=1000 + s) of evaluation seed s; also its mask seed."""
         return self.eval_position_seed_base + eval_seed
+
+    def finetune_mask_seed(self, finetune_seed: int) -> int:
+        return self.finetune_mask_seed_base + finetune_seed
+
+    def robosuite_eval_placement_seed_base(self, eval_seed: int) -> int:
+        """Evaluation seed s, episode k: robosuite placement seed (1000 + s) * 1000 + k, far from the demos'
+        seeds (recorder seed r, episode k: r * 100003 + k) and from the training episodes' (k)."""
+        return self.eval_position_seed(eval_seed) * 1000
 
 
 PROTOCOLS: dict[str, Protocol] = {

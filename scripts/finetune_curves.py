@@ -26,22 +26,19 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
-import sys
 from pathlib import Path
 
 import pandas as pd
 
+from membot.finetune import FinetuneConfig
+from membot.paths import default_repo_id, model_dir
+from membot.protocols import PAPER_TASKS
+from membot.results import RESULTS, SWEEP_LSTM_CHECKPOINT, machine
+
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "bench"))
 
-from common import machine  # noqa: E402
-
-from membot.finetune.sac import FinetuneConfig  # noqa: E402
-from membot.protocols import PAPER_TASKS  # noqa: E402
-
-SWEEP_CKPT = ROOT / "outputs/eval_dropout/standard/cpu/checkpoints/membot_lstm_full/pretrained_model"
-DEMOS = "local/metaworld_standard"
-OUT = ROOT / "results" / "finetune"
+DEMOS = default_repo_id()
+OUT = RESULTS / "finetune"
 NEVER = 10**9  # actor_starts for bc_only
 VARIANTS = ("sac", "sac_bc", "bc_only")
 ANCHOR = FinetuneConfig.actor_bc_weight  # sac_bc's anchor weight: `membot finetune`'s default
@@ -55,8 +52,8 @@ def weak_start(run_dir: Path, steps: int) -> Path:
     from membot.training.pretrain import PretrainConfig, pretrain
 
     out = run_dir / f"weak_start_{steps}"
-    if (out / "pretrained_model" / "config.json").is_file():
-        return out / "pretrained_model"
+    if (model_dir(out) / "config.json").is_file():
+        return model_dir(out)
     policy = MembotConfig(**{**get_method("membot_lstm_full").policy, "optimizer_lr": 3e-4})
     return pretrain(PretrainConfig(repo_id=DEMOS, output_dir=str(out), policy=policy, steps=steps, batch_size=64,
                                    save_freq=steps, log_freq=max(1, steps // 10)), resume=True)
@@ -66,12 +63,13 @@ def job(args) -> list[dict]:
     import torch
 
     from membot.checkpoints import load_pretrained
-    from membot.finetune.sac import FinetuneConfig, FinetuneEnv, PolicySource, RecurrentSAC, evaluate, finetune
+    from membot.dropout import DropoutConfig
+    from membot.finetune import FinetuneConfig, FinetuneEnv, PolicySource, RecurrentSAC, evaluate, finetune
 
     start, ckpt, variant, task, p, seed, steps, run_dir, evals, eval_episodes, anchor = args
     torch.set_num_threads(1)
     out = run_dir / f"{start}_{variant}" / (f"{task}_p{p:.2f}" + (f"_s{seed}" if seed else ""))
-    cfg = FinetuneConfig(policy=PolicySource(str(ckpt)), env=FinetuneEnv(task=task, obs_prob=p),
+    cfg = FinetuneConfig(policy=PolicySource(str(ckpt)), env=FinetuneEnv(task=task, dropout=DropoutConfig(p=p)),
                          output_dir=str(out), demo_repo_id=DEMOS, total_env_steps=steps,
                          learning_starts=min(500, steps // 4), actor_starts=NEVER if variant == "bc_only" else 500,
                          actor_bc_weight=anchor if variant == "sac_bc" else 0.0, utd=0.5, seed=seed,
@@ -113,7 +111,7 @@ def main() -> None:
     parser.add_argument("--weak-steps", type=int, default=300, help="pretraining steps of the weak start")
     parser.add_argument("--evals", type=int, default=5, help="evaluations during each run")
     parser.add_argument("--eval-episodes", type=int, default=20)
-    parser.add_argument("--checkpoint", type=Path, default=SWEEP_CKPT, help="the sweep start")
+    parser.add_argument("--checkpoint", type=Path, default=SWEEP_LSTM_CHECKPOINT, help="the sweep start")
     parser.add_argument("--run-dir", type=Path, default=ROOT / "outputs" / "finetune_curves",
                         help="checkpoints and logs (runs resume from here)")
     parser.add_argument("--out", type=Path, default=OUT, help="where the tables and plot go")

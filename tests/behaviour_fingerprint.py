@@ -59,8 +59,9 @@ def fingerprint(work: Path) -> dict:
 
     from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld
     from membot.data.robomimic import ConvertRobomimicConfig, RecordRobomimicConfig, convert_robomimic, record_robomimic
+    from membot.dropout import DropoutConfig
     from membot.evaluation.sweep import EvalDropoutConfig, checkpoint_dir, run_eval_dropout
-    from membot.finetune.sac import FinetuneConfig, FinetuneEnv, PolicySource, finetune
+    from membot.finetune import FinetuneConfig, FinetuneEnv, PolicySource, finetune
     from membot.training.pretrain import PretrainConfig, pretrain
 
     out: dict = {}
@@ -84,7 +85,7 @@ def fingerprint(work: Path) -> dict:
     ckpt = checkpoint_dir(sweep, "membot_lstm_full")
     ft = FinetuneConfig(
         policy=PolicySource(str(ckpt)),
-        env=FinetuneEnv(task="reach-v3", obs_prob=0.6, obs_prob_max=0.9, dropout_mode="burst", mean_outage=3.0),
+        env=FinetuneEnv(task="reach-v3", dropout=DropoutConfig("burst", 0.6, 3.0), p_max=0.9),
         output_dir=str(work / "ft"), demo_repo_id="local/fp", demo_root=str(root), total_env_steps=300,
         learning_starts=150, actor_starts=10, utd=0.25, batch_size=2, critic_dims=[32, 32], bc_batch_size=4,
         eval_every=300, eval_episodes=3, save_every=0, progress=False, seed=1)
@@ -106,7 +107,7 @@ def fingerprint(work: Path) -> dict:
     out["lift_pretrained"] = checkpoint_digest(lift)
     ft_lift = FinetuneConfig(
         policy=PolicySource(str(lift)),
-        env=FinetuneEnv(task="Lift", obs_prob=0.8, robosuite_dataset=str(lift_root), horizon=20),
+        env=FinetuneEnv(task="Lift", dropout=DropoutConfig(p=0.8), robosuite_dataset=str(lift_root), horizon=20),
         output_dir=str(work / "ft_lift"), demo_repo_id="local/fp_lift", demo_root=str(lift_root),
         total_env_steps=40, learning_starts=20, actor_starts=0, batch_size=2, critic_dims=[16], eval_every=40,
         eval_episodes=1, save_every=0, progress=False, seed=2)

@@ -17,4 +17,4 @@ def test_every_command_prints_its_help(command, capsys):
 def test_finetune_help_keeps_percent_signs_from_comments(capsys):
     with pytest.raises(SystemExit):
         main(["finetune", "--help"])
-    assert "95% -> 70-75%" in capsys.readouterr().out
+    assert "their success (%)" in capsys.readouterr().out

@@ -189,3 +189,22 @@ def test_cli_collects_and_prints_a_summary(tmp_path):
                          capture_output=True, text=True, check=True)
     assert "handle-press-v3" in out.stdout and "2 episodes" in out.stdout
     assert json.loads((root / "meta/membot.json").read_text())["tasks"] == ["handle-press-v3"]
+
+
+def test_a_killed_collection_leaves_litter_that_the_next_run_removes(tmp_path):
+    root = tmp_path / "killed"
+    proc = subprocess.Popen([MEMBOT, "collect", "metaworld", "--tasks=[reach-v3]", "--episodes=500", f"--root={root}",
+                             "--progress=false"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not any(tmp_path.glob(".killed.tmp-*/killed/data")):
+        time.sleep(0.2)
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(signal.SIGKILL)  # no cleanup runs: the staging folder stays behind
+    proc.communicate(timeout=60)
+    (litter,) = tmp_path.glob(".killed.tmp-*")
+    assert str(proc.pid) in litter.name and not root.exists()
+    # a live run's staging folder beside it is left alone
+    live = tmp_path / f".killed.tmp-{os.uname().nodename}-{os.getpid()}-abc"
+    live.mkdir()
+    collect_metaworld(CollectMetaWorldConfig(tasks=["reach-v3"], episodes=1, root=str(root), progress=False))
+    assert not litter.exists() and live.is_dir() and (root / "meta" / "info.json").is_file()

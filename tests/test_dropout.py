@@ -1,7 +1,6 @@
 import numpy as np
 import pytest
 import torch
-
 from lerobot_policy_membot.masks import min_mean_outage, sample_mask_torch
 
 from membot.dropout import (

@@ -13,7 +13,8 @@ from lerobot_env_membot import MembotMetaWorldEnv
 from lerobot_policy_membot import MembotConfig
 
 from membot.dropout import DropoutConfig
-from membot.evaluation.rollout import CheckpointPolicy, EnvCache, run_episodes
+from membot.evaluation.rollout import CheckpointPolicy, EnvCache, eval_options, run_episodes
+from membot.protocols import get_protocol
 from membot.training.pretrain import PretrainConfig, pretrain
 
 LEROBOT_EVAL = str(Path(sys.executable).with_name("lerobot-eval"))
@@ -21,7 +22,7 @@ LEROBOT_EVAL = str(Path(sys.executable).with_name("lerobot-eval"))
 
 def test_env_type_is_registered_and_presents_lerobot_observations():
     assert EnvConfig.get_choice_class("membot_metaworld") is MembotMetaWorldEnv
-    cfg = MembotMetaWorldEnv(task="reach-v3", obs_prob=0.5)
+    cfg = MembotMetaWorldEnv(task="reach-v3", dropout=DropoutConfig(p=0.5))
     assert cfg.episode_length == 150
     vec = make_env(cfg, n_envs=2)["reach-v3"][0]
     obs, info = vec.reset()
@@ -41,13 +42,19 @@ def test_env_type_is_registered_and_presents_lerobot_observations():
     vec.close()
 
 
-@pytest.mark.parametrize("field, value, match", [
-    ("obs_prob", 0.0, "obs_prob"), ("task", "push-v9", "unknown MetaWorld task"),
-    ("dropout_mode", "bursty", "dropout_mode"),
+@pytest.mark.parametrize("kwargs, match", [
+    ({"dropout": DropoutConfig(p=0.0)}, "env.dropout.p"), ({"task": "push-v9"}, "unknown MetaWorld task"),
+    ({"dropout_mode": "bursty"}, "dropout mode 'bursty'"),
 ])
-def test_bad_env_settings_name_the_field(field, value, match):
+def test_bad_env_settings_name_the_field(kwargs, match):
     with pytest.raises(ValueError, match=match):
-        MembotMetaWorldEnv(**{field: value})
+        MembotMetaWorldEnv(**kwargs)
+
+
+def test_old_flat_dropout_flags_still_work_with_a_warning():
+    with pytest.warns(FutureWarning, match="--env.obs_prob is deprecated: use --env.dropout.p"):
+        cfg = MembotMetaWorldEnv(obs_prob=0.5, dropout_mode="burst", mean_outage=3.0)
+    assert cfg.dropout == DropoutConfig("burst", 0.5, 3.0) and cfg.obs_prob is None
 
 
 def test_lerobot_eval_runs_a_membot_checkpoint_and_agrees_with_the_sweep_harness(small_dataset, tmp_path):
@@ -58,7 +65,7 @@ def test_lerobot_eval_runs_a_membot_checkpoint_and_agrees_with_the_sweep_harness
     out = tmp_path / "eval"
     proc = subprocess.run(
         [LEROBOT_EVAL, f"--policy.path={ckpt}", "--env.type=membot_metaworld", "--env.task=reach-v3",
-         "--env.obs_prob=0.5", "--env.episode_length=40", "--eval.n_episodes=2", "--eval.batch_size=2",
+         "--env.dropout.p=0.5", "--env.episode_length=40", "--eval.n_episodes=2", "--eval.batch_size=2",
          "--eval.use_async_envs=false", "--policy.device=cpu", f"--output_dir={out}"],
         capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -68,7 +75,7 @@ def test_lerobot_eval_runs_a_membot_checkpoint_and_agrees_with_the_sweep_harness
     assert list((out / "videos").rglob("*.mp4"))
     # the same two episodes (positions MT1(seed=1000) sets 0 and 1, masks of episodes 0 and 1) in our harness
     policy = CheckpointPolicy.load(str(ckpt), "reach-v3")
-    envs = EnvCache(max_steps=40).get("reach-v3", 2, 1000, DropoutConfig("iid", 0.5), mask_seed=1000)
-    ours = run_episodes(policy, envs, [0, 1])
+    envs = EnvCache(max_steps=40).get("reach-v3", 2)
+    ours = run_episodes(policy, envs, [0, 1], eval_options(get_protocol("standard"), 0, DropoutConfig("iid", 0.5)))
     np.testing.assert_allclose([r.episode_return for r in ours], per_task["sum_rewards"], rtol=1e-5)
     assert [r.success for r in ours] == per_task["successes"]

@@ -149,3 +149,24 @@ def test_vector_env_runs_each_episode_once_with_its_own_mask(asynchronous):
         single_obs, _ = make_metaworld_env(clean).reset(options={"episode_index": i})
         np.testing.assert_array_equal(vec_obs[i], single_obs)
     assert not np.array_equal(vec_obs[0][-3:], vec_obs[1][-3:])
+
+
+def test_reset_options_set_positions_and_dropout_for_that_episode_only():
+    built = MetaWorldEnvConfig("reach-v3", position_seed=0, max_steps=20, dropout=DropoutConfig("iid", 1.0),
+                               mask_seed=7)
+    env = make_metaworld_env(built)
+    other = make_metaworld_env(MetaWorldEnvConfig("reach-v3", position_seed=1000, max_steps=20,
+                                                  dropout=DropoutConfig("iid", 0.5), mask_seed=1000))
+    options = {"position_seed": 1000, "dropout": DropoutConfig("iid", 0.5), "mask_seed": 1000}
+    for k in (0, 3):  # the options give exactly the episode of an env built with those settings
+        obs, info = env.reset(options={**options, "episode_index": k})
+        want, want_info = other.reset(options={"episode_index": k})
+        np.testing.assert_array_equal(obs, want)
+        masks = [info[INFO_KEY]] + [env.step(np.zeros(4))[4][INFO_KEY] for _ in range(15)]
+        want_masks = [want_info[INFO_KEY]] + [other.step(np.zeros(4))[4][INFO_KEY] for _ in range(15)]
+        assert masks == want_masks and not all(masks)
+    # without options the next episode is the built env's again: its positions, every frame seen
+    obs, info = env.reset(options={"episode_index": 0})
+    np.testing.assert_array_equal(obs, make_metaworld_env(built).reset(options={"episode_index": 0})[0])
+    assert not np.array_equal(obs, other.reset(options={"episode_index": 0})[0])  # the goals differ
+    assert info[INFO_KEY] and all(env.step(np.zeros(4))[4][INFO_KEY] for _ in range(15))

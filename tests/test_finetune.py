@@ -13,7 +13,8 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 from lerobot_policy_membot import MembotConfig
 
 from membot.checkpoints import load_pretrained
-from membot.finetune.sac import (
+from membot.dropout import DropoutConfig
+from membot.finetune import (
     EpisodeReplay,
     FinetuneConfig,
     FinetuneEnv,
@@ -43,7 +44,7 @@ def weak_policy(small_dataset, tmp_path_factory):
 
 def small_cfg(ckpt, tmp_path, small_dataset, **kw) -> FinetuneConfig:
     cfg_ds, root = small_dataset
-    args = dict(policy=PolicySource(str(ckpt)), env=FinetuneEnv(task="reach-v3", obs_prob=0.7),
+    args = dict(policy=PolicySource(str(ckpt)), env=FinetuneEnv(task="reach-v3", dropout=DropoutConfig(p=0.7)),
                 output_dir=str(tmp_path / "ft"), demo_repo_id=cfg_ds.repo_id, demo_root=str(root),
                 total_env_steps=120, learning_starts=40, batch_size=8, seq_len=4, burn_in=2, buffer_steps=2000,
                 critic_dims=[32, 32], eval_every=0, save_every=0, progress=False, seed=3, actor_starts=0)
@@ -216,7 +217,7 @@ def test_bad_input_is_a_clear_error(weak_policy, tmp_path):
     for args, match in (
         ([f"--policy.path={tmp_path / 'nothing'}"], "not found"),
         ([f"--policy.path={weak_policy}", "--env.task=push-v9"], "unknown MetaWorld task"),
-        ([f"--policy.path={weak_policy}", "--obs-prob=1.5"], "outside \\(0, 1\\]"),
+        ([f"--policy.path={weak_policy}", "--obs-prob=1.5"], "p=1.5 is outside"),
         ([f"--policy.path={weak_policy}", "--num_critics=2", "--critic_subset=3"], "critic_subset"),
     ):
         proc = subprocess.run([membot, "finetune", f"--output_dir={tmp_path / 'o'}", *args],
@@ -267,7 +268,8 @@ def test_training_episodes_run_past_success_to_the_horizon_and_evaluation_stops_
     """Ending a training episode at success would forfeit the dense reward of the steps left."""
     from membot.experts.metaworld import MetaWorldExpert
 
-    cfg = FinetuneConfig(policy=PolicySource(str(weak_policy)), env=FinetuneEnv(task="reach-v3", obs_prob=1.0))
+    cfg = FinetuneConfig(policy=PolicySource(str(weak_policy)),
+                         env=FinetuneEnv(task="reach-v3", dropout=DropoutConfig(p=1.0)))
     expert = MetaWorldExpert("reach-v3")
     lengths = {}
     for evaluation in (False, True):
@@ -315,7 +317,8 @@ def test_finetunes_a_robosuite_task_from_a_converted_robomimic_dataset(tmp_path)
                                    policy=MembotConfig(observer="gru", **SMALL), steps=5, batch_size=4,
                                    save_freq=5, progress=False))
     cfg = FinetuneConfig(policy=PolicySource(str(ckpt)),
-                         env=FinetuneEnv(task="Lift", obs_prob=0.8, robosuite_dataset=str(root), horizon=30),
+                         env=FinetuneEnv(task="Lift", dropout=DropoutConfig(p=0.8), robosuite_dataset=str(root),
+                                         horizon=30),
                          output_dir=str(tmp_path / "ft"), demo_repo_id="local/lift", demo_root=str(root),
                          total_env_steps=70, learning_starts=20, actor_starts=0, batch_size=4, seq_len=4, burn_in=2,
                          critic_dims=[16], eval_every=0, save_every=0, progress=False)
@@ -331,3 +334,17 @@ def test_finetunes_a_robosuite_task_from_a_converted_robomimic_dataset(tmp_path)
         finetune(FinetuneConfig(policy=PolicySource(str(ckpt)),
                                 env=FinetuneEnv(task="PickPlaceCan", robosuite_dataset=str(root)),
                                 output_dir=str(tmp_path / "x")))
+
+
+def test_old_dropout_spellings_are_accepted_with_a_warning(weak_policy, tmp_path):
+    with pytest.warns(FutureWarning, match="--env.obs_prob is deprecated: use --env.dropout.p"):
+        env = FinetuneEnv(obs_prob=0.6, dropout_mode="burst", mean_outage=3.0, obs_prob_max=0.9)
+    assert env.dropout == DropoutConfig("burst", 0.6, 3.0) and env.p_max == 0.9
+    assert env.obs_prob is None and env.obs_prob_max is None
+    from membot.cli.main import FINETUNE_FLAG_ALIASES, _parse, _renamed
+
+    with pytest.warns(FutureWarning, match="--obs-prob is deprecated: use --env.dropout.p"):
+        args = _renamed([f"--policy.path={weak_policy}", "--obs-prob=0.7", "--env.dropout.mode=burst"],
+                        FINETUNE_FLAG_ALIASES)
+    cfg = _parse(FinetuneConfig, args)
+    assert cfg.env.dropout == DropoutConfig("burst", 0.7, 5.0)

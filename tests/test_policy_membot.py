@@ -194,3 +194,53 @@ def test_linear_scan_gradients_match_autograd_of_the_loop():
     (torch.stack(hs, 1) * torch.linspace(0, 1, 512, dtype=torch.float64)).sum().backward()
     torch.testing.assert_close(big_a.grad, ref_a.grad)
     torch.testing.assert_close(big_b.grad, ref_b.grad)
+
+
+@pytest.mark.parametrize("variant", [dict(observer="lstm"), dict(observer="diag_ssm"),
+                                     dict(observer="gru", history="partial", history_steps=5)],
+                         ids=lambda v: "-".join(f"{k}={x}" for k, x in v.items()))
+def test_public_belief_api_gives_what_select_action_acts_on(variant):
+    """beliefs + action_distribution on valid-first padded sequences = the step-by-step policy's actions."""
+    policy = make_policy(**variant)
+    gen = torch.Generator().manual_seed(3)
+    lengths = torch.tensor([12, 7])
+    obs = torch.randn(2, 12, 39, generator=gen)
+    available = (torch.rand(2, 12, generator=gen) < 0.6).float()
+    valid = torch.arange(12)[None] < lengths[:, None]
+    stepped = []
+    for row in range(2):
+        policy.reset()
+        acts = [policy.select_action({OBS_STATE: obs[row : row + 1, t], OBS_AVAILABLE: available[row : row + 1, t],
+                                      "task_index": torch.tensor([1])}) for t in range(int(lengths[row]))]
+        stepped.append(torch.cat(acts))
+    prev = torch.zeros(2, 12, 4)
+    for row, acts in enumerate(stepped):
+        prev[row, 1 : len(acts)] = acts[:-1]
+    beliefs = policy.beliefs(obs, available, prev, valid)
+    assert beliefs.shape == (2, 12, policy.belief_dim)
+    mean, log_std = policy.action_distribution(beliefs[valid], policy.task_index("b"))
+    torch.testing.assert_close(torch.tanh(mean), torch.cat(stepped), atol=1e-5, rtol=0)
+    assert (log_std >= policy.config.log_std_min).all() and (log_std <= policy.config.log_std_max).all()
+
+
+def test_param_groups_partition_the_parameters_and_task_index_names_unknown_tasks():
+    policy = make_policy()
+    groups = policy.param_groups()
+    assert list(groups) == ["encoder", "observer", "heads", "decoder"]
+    ids = [id(p) for group in groups.values() for p in group]
+    assert len(ids) == len(set(ids)) and set(ids) == {id(p) for p in policy.parameters()}
+    assert policy.task_index("b") == 1
+    with pytest.raises(ValueError, match="task 'c' has no head"):
+        policy.task_index("c")
+    assert make_policy(task_names=("a",)).task_index("anything") == 0
+
+
+def test_bc_losses_take_their_own_reconstruction_weight_without_touching_the_config():
+    policy = make_policy(task_names=("a",))
+    gen = torch.Generator().manual_seed(0)
+    batch = {OBS_STATE: torch.randn(4, 6, 39, generator=gen), ACTION: torch.rand(4, 7, 4, generator=gen) * 2 - 1}
+    base = policy.bc_losses(batch)
+    heavy = policy.bc_losses(batch, recon_weight=10.0)
+    torch.testing.assert_close(heavy["loss"], base["bc_nll"] + 10.0 * base["recon"])
+    torch.testing.assert_close(base["loss"], base["bc_nll"] + policy.config.recon_weight * base["recon"])
+    assert policy.config.recon_weight == 1.0

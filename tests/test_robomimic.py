@@ -18,9 +18,9 @@ from membot.data.robomimic import (
     RobomimicFormatError,
     convert_robomimic,
     download_robomimic,
-    read_robomimic_meta,
     record_robomimic,
 )
+from membot.envs.robosuite import read_robomimic_meta
 
 MEMBOT = str(Path(sys.executable).with_name("membot"))
 

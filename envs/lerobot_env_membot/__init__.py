@@ -6,7 +6,7 @@ the full 39-dim state. This env type builds the same envs as ``make eval-dropout
 outermost) and presents them the way ``lerobot-eval`` reads envs: a dict observation with ``agent_pos``,
 ``info['is_success']``, ``task`` / ``task_description`` attributes, and ``render()`` frames::
 
-    lerobot-eval --policy.path=CKPT --env.type=membot_metaworld --env.task=push-v3 --env.obs_prob=0.5
+    lerobot-eval --policy.path=CKPT --env.type=membot_metaworld --env.task=push-v3 --env.dropout.p=0.5
 """
 
 from .configuration_membot_env import MembotMetaWorldEnv

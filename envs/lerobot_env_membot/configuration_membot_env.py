@@ -10,7 +10,7 @@ from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
-from membot.dropout import MASK_MODES, DropoutConfig
+from membot.dropout import DropoutConfig, take_deprecated_dropout_fields
 from membot.envs.metaworld import ACTION_DIM, OBS_DIM, MetaWorldEnvConfig, make_metaworld_env, validate_task
 from membot.protocols import get_protocol
 
@@ -22,11 +22,9 @@ from .wrappers import LeRobotEnvView
 class MembotMetaWorldEnv(EnvConfig):
     task: str = "push-v3"
     fps: int = 80  # MetaWorld v3 control rate (timestep x frame_skip)
-    protocol: str = "standard"  # horizon from shared/protocol.md: standard 150 steps, paper 50
+    protocol: str = "standard"  # horizon from docs/protocol.md: standard 150 steps, paper 50
     episode_length: int | None = None  # None: the protocol's horizon
-    obs_prob: float = 1.0  # p: probability that a frame is observed
-    dropout_mode: str = "iid"  # iid | burst
-    mean_outage: float = 5.0  # burst L, frames
+    dropout: DropoutConfig = field(default_factory=DropoutConfig)  # --env.dropout.p (probability a frame is seen)
     eval_seed: int = 0  # positions MT1(task, seed=1000 + eval_seed), never the demo positions (seed 0)
     render_backend: str = "schematic"  # schematic (no OpenGL needed) | mujoco (needs EGL/OSMesa)
     features: dict[str, PolicyFeature] = field(default_factory=lambda: {
@@ -34,27 +32,26 @@ class MembotMetaWorldEnv(EnvConfig):
         "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(OBS_DIM,)),
     })
     features_map: dict[str, str] = field(default_factory=lambda: {"action": ACTION, "agent_pos": OBS_STATE})
+    # deprecated spellings, accepted for one release: --env.dropout.p / .mode / .mean_outage
+    obs_prob: float | None = None
+    dropout_mode: str | None = None
+    mean_outage: float | None = None
 
     def __post_init__(self) -> None:
+        take_deprecated_dropout_fields(self, "env")
         validate_task(self.task)
         protocol = get_protocol(self.protocol)
         if self.episode_length is None:
             self.episode_length = protocol.eval_max_steps
-        if not 0.0 < self.obs_prob <= 1.0:
-            raise ValueError(f"env.obs_prob={self.obs_prob} is outside (0, 1]")
-        if self.dropout_mode not in MASK_MODES:
-            raise ValueError(f"env.dropout_mode={self.dropout_mode!r} must be one of {MASK_MODES}")
+        if not 0.0 < self.dropout.p <= 1.0:
+            raise ValueError(f"env.dropout.p={self.dropout.p} is outside (0, 1]")
         if self.render_backend not in ("schematic", "mujoco"):
             raise ValueError(f"env.render_backend={self.render_backend!r} must be schematic or mujoco")
-        self.dropout()  # validates L against p for burst mode
-
-    def dropout(self) -> DropoutConfig:
-        return DropoutConfig(mode=self.dropout_mode, p=self.obs_prob, mean_outage=self.mean_outage)
 
     def env_config(self) -> MetaWorldEnvConfig:
         seed = get_protocol(self.protocol).eval_position_seed(self.eval_seed)
         return MetaWorldEnvConfig(task=self.task, position_seed=seed, max_steps=self.episode_length,
-                                  dropout=self.dropout(), mask_seed=seed)
+                                  dropout=self.dropout, mask_seed=seed)
 
     @property
     def gym_kwargs(self) -> dict:

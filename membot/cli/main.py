@@ -8,7 +8,7 @@ Examples::
     membot record robosuite --env_name=Lift --episodes=50 --output=outputs/robomimic/lift.hdf5
     membot convert robomimic outputs/robomimic/lift.hdf5 --repo_id=local/robomimic_lift
     membot eval-dropout --preset=small
-    membot finetune --policy.path=CKPT --env.task=push-v3 --obs-prob=0.5 --demo_repo_id=local/metaworld_standard
+    membot finetune --policy.path=CKPT --env.task=push-v3 --env.dropout.p=0.5 --demo_repo_id=local/metaworld_standard
     membot eval-dropout --preset=cpu --methods='[membot_lstm_full,memoryless]' --tasks='[push-v3]'
 """
 
@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import sys
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -24,13 +25,14 @@ import draccus.argparsing
 import draccus.utils
 
 from membot.hub import HubError
+from membot.paths import default_repo_id
 
 
 @dataclass
 class InfoConfig:
     """``membot info``: summarize a local dataset."""
 
-    repo_id: str = "local/metaworld_standard"
+    repo_id: str = default_repo_id()
     root: str | None = None  # None = $HF_LEROBOT_HOME/<repo_id>
 
 
@@ -125,12 +127,26 @@ def _download_robomimic(args: list[str]) -> None:
     print(download_robomimic(_parse(DownloadRobomimicConfig, args)))
 
 
-def _finetune(args: list[str]) -> None:
-    from membot.finetune.sac import FinetuneConfig, finetune
+# earlier spellings of `membot finetune` flags, accepted for one release with a warning (the config itself takes
+# --env.obs_prob, --env.dropout_mode, --env.mean_outage and --env.obs_prob_max the same way)
+FINETUNE_FLAG_ALIASES = {"--obs-prob": "--env.dropout.p", "--obs_prob": "--env.dropout.p"}
 
-    # the issue's spelling: --obs-prob / --obs_prob for the env's observation probability
-    args = [a.replace("--obs-prob=", "--env.obs_prob=").replace("--obs_prob=", "--env.obs_prob=") for a in args]
-    out = finetune(_parse(FinetuneConfig, args))
+
+def _renamed(args: list[str], aliases: dict[str, str]) -> list[str]:
+    out = []
+    for arg in args:
+        flag, sep, value = arg.partition("=")
+        if flag in aliases:
+            warnings.warn(f"{flag} is deprecated: use {aliases[flag]}", FutureWarning, stacklevel=2)
+            arg = f"{aliases[flag]}{sep}{value}"
+        out.append(arg)
+    return out
+
+
+def _finetune(args: list[str]) -> None:
+    from membot.finetune import FinetuneConfig, finetune
+
+    out = finetune(_parse(FinetuneConfig, _renamed(args, FINETUNE_FLAG_ALIASES)))
     print(f"finetuned checkpoint: {out} (load it with --policy.path={out})")
 
 

@@ -35,6 +35,7 @@ from membot.envs.metaworld import (
     validate_task,
 )
 from membot.experts.metaworld import MetaWorldExpert
+from membot.paths import default_repo_id
 from membot.protocols import METAWORLD_TASKS, Protocol, get_protocol
 
 log = logging.getLogger(__name__)
@@ -53,7 +54,7 @@ class CollectMetaWorldConfig:
     """``membot collect metaworld``: scripted-expert demos of MT1 tasks into one LeRobot dataset."""
 
     tasks: list[str] = field(default_factory=lambda: list(METAWORLD_TASKS))
-    protocol: str = "standard"  # standard | paper (shared/protocol.md)
+    protocol: str = "standard"  # standard | paper (docs/protocol.md)
     episodes: int | None = None  # per task; None = the protocol's (60)
     repo_id: str | None = None  # None = local/metaworld_<protocol>
     root: str | None = None  # None = $HF_LEROBOT_HOME/<repo_id>
@@ -76,7 +77,7 @@ class CollectMetaWorldConfig:
         if self.workers < 0:
             raise ValueError(f"workers={self.workers} must be >= 0")
         if self.repo_id is None:
-            self.repo_id = f"local/metaworld_{self.protocol}"
+            self.repo_id = default_repo_id(self.protocol)
 
     @property
     def episodes_per_task(self) -> int:

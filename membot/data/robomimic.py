@@ -32,8 +32,8 @@ from membot.data.writing import (
     staged_root,
     write_json_atomic,
 )
+from membot.envs.robosuite import ROBOMIMIC_META, reseed, robosuite_kwargs
 
-ROBOMIMIC_META = "meta/robomimic.json"
 FPS = 20
 DEFAULT_LOW_DIM_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object")
 TWO_ARM_KEYS = ("robot1_eef_pos", "robot1_eef_quat", "robot1_gripper_qpos")
@@ -195,13 +195,6 @@ def features(info: dict[str, Any]) -> dict[str, dict]:
     return feats
 
 
-def read_robomimic_meta(root: str | Path) -> dict:
-    path = Path(root) / ROBOMIMIC_META
-    if not path.is_file():
-        raise FileNotFoundError(f"{path} not found: {root} was not converted by `membot convert robomimic`")
-    return json.loads(path.read_text())
-
-
 def convert_robomimic(cfg: ConvertRobomimicConfig) -> Path:
     """Convert ``cfg.file``; returns the dataset root."""
     import h5py
@@ -270,7 +263,6 @@ def record_robomimic(cfg: RecordRobomimicConfig) -> dict[str, Any]:
     import robosuite
     from tqdm.auto import tqdm
 
-    from membot.envs.robosuite import reseed, robosuite_kwargs
     from membot.experts.robosuite import EXPERTS
 
     if cfg.env_name not in EXPERTS:

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import os
 import shutil
 import signal
+import socket
 import tempfile
 import threading
 from collections.abc import Iterator
@@ -16,6 +18,7 @@ from typing import Any
 import lerobot.datasets.dataset_writer as _lerobot_writer
 from lerobot.utils.constants import HF_LEROBOT_HOME
 
+log = logging.getLogger(__name__)
 MEMBOT_META = "meta/membot.json"
 
 
@@ -26,6 +29,41 @@ def default_root(repo_id: str) -> Path:
     repo id alone, with no Hub involved.
     """
     return Path(HF_LEROBOT_HOME) / repo_id
+
+
+def staging_dir(target: Path) -> Path:
+    """A fresh folder beside ``target`` to build it in, named ``.<name>.tmp-<host>-<pid>-*`` so that a later run
+    can tell a dead run's leftovers (``remove_stale_staging``) from a live run's work."""
+    remove_stale_staging(target)
+    return Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-{socket.gethostname()}-{os.getpid()}-", dir=target.parent))
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
+def remove_stale_staging(target: Path) -> list[Path]:
+    """Delete the staging folders beside ``target`` whose run died (``kill -9``, a crash) on this host; log the
+    ones it cannot judge (another host, or a name without a pid). Returns the folders removed."""
+    removed = []
+    host = socket.gethostname()
+    for folder in sorted(Path(target).parent.glob(f".{Path(target).name}.tmp-*")):
+        owner = folder.name[len(f".{Path(target).name}.tmp-"):].rsplit("-", 2)
+        if len(owner) == 3 and owner[0] == host and owner[1].isdigit():
+            if not _alive(int(owner[1])):
+                shutil.rmtree(folder, ignore_errors=True)
+                log.info("removed %s, the staging folder of a run that died (pid %s)", folder, owner[1])
+                removed.append(folder)
+        elif len(owner) != 3 or owner[0] != host:
+            log.warning("%s looks like the staging folder of an interrupted run (no live owner known); "
+                        "delete it if no other run is writing %s", folder, target)
+    return removed
 
 
 @contextlib.contextmanager
@@ -40,7 +78,7 @@ def staged_root(root: Path, overwrite: bool = False) -> Iterator[Path]:
     if root.exists() and not overwrite:
         raise FileExistsError(f"dataset root {root} already exists; pass --overwrite=true to replace it")
     root.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{root.name}.tmp-", dir=root.parent))
+    staging = staging_dir(root)
     try:
         built = staging / root.name
         yield built

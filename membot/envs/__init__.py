@@ -1,1 +1,5 @@
-"""Simulator environments: MetaWorld MT1 state envs (robosuite envs arrive with the robomimic work)."""
+"""Simulator environments: MetaWorld MT1 state envs and robosuite envs rebuilt from robomimic ``env_args``.
+
+Per-episode settings go through ``reset(options=...)``: ``episode_index``, ``dropout`` and ``mask_seed``
+(``ObservationDropout``), ``position_seed`` (MetaWorld), ``placement_seed_base`` (robosuite).
+"""

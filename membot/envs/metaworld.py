@@ -67,11 +67,16 @@ class MetaWorldEnvConfig:
 
 
 class PositionSchedule(gym.Wrapper):
-    """Pins episode k to a fixed MT1 position set and reports ``episode_index`` / ``position_index``."""
+    """Pins episode k to a fixed MT1 position set and reports ``episode_index`` / ``position_index``.
 
-    def __init__(self, env: gym.Env, positions: tuple, offset: int = 0, stride: int = 1):
+    ``reset(options=...)`` may name the episode (``episode_index``) and, for that episode, another
+    ``position_seed`` (the evaluation seeds' MT1(task, seed=1000 + s)) than the one the env was built with.
+    """
+
+    def __init__(self, env: gym.Env, task: str, position_seed: int, offset: int = 0, stride: int = 1):
         super().__init__(env)
-        self.positions = positions
+        self.task = task
+        self.position_seed = position_seed
         self.offset = offset
         self.stride = stride
         self.episodes_started = 0
@@ -81,8 +86,9 @@ class PositionSchedule(gym.Wrapper):
         if options and "episode_index" in options:
             episode = int(options["episode_index"])
         self.episodes_started += 1
-        position = episode % len(self.positions)
-        self.env.unwrapped.set_task(self.positions[position])
+        positions = mt1_position_sets(self.task, (options or {}).get("position_seed", self.position_seed))
+        position = episode % len(positions)
+        self.env.unwrapped.set_task(positions[position])
         obs, info = self.env.reset(seed=seed, options=options)
         return obs, {**info, "episode_index": episode, "position_index": position}
 
@@ -109,7 +115,7 @@ def make_metaworld_env(cfg: MetaWorldEnvConfig, offset: int = 0, stride: int = 1
     env = gym.wrappers.TimeLimit(env, cfg.max_steps)
     env = AutoTerminateOnSuccessWrapper(env)
     env.toggle_terminate_on_success(cfg.terminate_on_success)
-    env = PositionSchedule(env, mt1_position_sets(cfg.task, cfg.position_seed), offset, stride)
+    env = PositionSchedule(env, cfg.task, cfg.position_seed, offset, stride)
     env = Float32Observation(env)
     return ObservationDropout(env, cfg.dropout, seed=cfg.mask_seed, expose_mask=cfg.expose_mask)
 

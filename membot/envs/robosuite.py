@@ -11,8 +11,8 @@ trained on converted data sees in simulation exactly the vector it was trained o
 from __future__ import annotations
 
 import copy
-import functools
-from collections.abc import Callable
+import json
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -89,10 +89,13 @@ class RobosuiteLowDim(gym.Env):
         return flat_observation(self.sim_env._get_observations(force_update=True), self.obs_keys)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """``options['episode_index']`` k places the objects from seed ``seed_base + k``; ``options`` may set this
+        episode's ``placement_seed_base`` instead of the one the env was built with."""
         super().reset(seed=seed)
         episode = (options or {}).get("episode_index")
-        if seed is None and self.seed_base is not None and episode is not None:
-            seed = self.seed_base + int(episode)
+        seed_base = (options or {}).get("placement_seed_base", self.seed_base)
+        if seed is None and seed_base is not None and episode is not None:
+            seed = seed_base + int(episode)
         if seed is not None:
             reseed(self.sim_env, seed)
         self.sim_env.reset()
@@ -128,19 +131,21 @@ def make_robosuite_env(env_args: dict, obs_keys: list[str], dropout: DropoutConf
     return ObservationDropout(env, dropout or DropoutConfig(), seed=mask_seed)
 
 
-def make_robosuite_vec_env(env_args: dict, obs_keys: list[str], num_envs: int, dropout: DropoutConfig | None = None,
-                           mask_seed: int = 0, asynchronous: bool = False) -> gym.vector.VectorEnv:
-    if num_envs < 1:
-        raise ValueError(f"num_envs={num_envs} must be >= 1")
-    fns: list[Callable[[], gym.Env]] = [
-        functools.partial(make_robosuite_env, env_args, obs_keys, dropout, mask_seed) for _ in range(num_envs)]
-    cls = gym.vector.AsyncVectorEnv if asynchronous else gym.vector.SyncVectorEnv
-    return cls(fns)
+ROBOMIMIC_META = "meta/robomimic.json"  # written by `membot convert robomimic` beside LeRobot's own meta files
 
 
-def env_from_dataset(root: Any, **kwargs) -> gym.Env:
-    """The env of a converted robomimic dataset, from its ``meta/robomimic.json`` alone."""
-    from membot.data.robomimic import read_robomimic_meta
+def read_robomimic_meta(root: str | Path) -> dict:
+    """``env_args``, key layout and demo names of a converted robomimic dataset."""
+    path = Path(root) / ROBOMIMIC_META
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} not found: {root} was not converted by `membot convert robomimic`")
+    return json.loads(path.read_text())
 
+
+def env_from_dataset(root: str | Path, task: str | None = None, **kwargs: Any) -> gym.Env:
+    """The env of a converted robomimic dataset, from its ``meta/robomimic.json`` alone; ``task``, when given, must
+    be the dataset's env name. ``kwargs`` go to ``make_robosuite_env``."""
     meta = read_robomimic_meta(root)
+    if task is not None and meta["env_args"]["env_name"] != task:
+        raise ValueError(f"--env.task={task!r} but {root} holds {meta['env_args']['env_name']!r}")
     return make_robosuite_env(meta["env_args"], meta["obs_keys"], **kwargs)

@@ -1,6 +1,6 @@
 """Summaries, Markdown tables and plots of an eval-dropout sweep, from its per-episode records.
 
-Metrics follow ``shared/protocol.md``: success rate (%) and mean episode return per evaluation seed, then
+Metrics follow ``docs/protocol.md``: success rate (%) and mean episode return per evaluation seed, then
 mean and std over seeds; relative degradation (perf(p) - perf(1.0)) / perf(1.0) in % and retention
 perf(p) / perf(1.0), each computed per seed against the same seed's p = 1.0 cell and then averaged.
 """
@@ -14,7 +14,7 @@ import pandas as pd
 
 from membot.evaluation.methods import EXPERT, METHODS
 
-# the paper's Table 2, as published (shared/paper/table2_absolute.csv), kept beside our results
+# the paper's Table 2, as published (arXiv 2509.11225; results/paper/table2_absolute.csv), kept beside our results
 PAPER_TABLE = Path(__file__).resolve().parents[2] / "results" / "paper" / "table2_absolute.csv"
 KEYS = ["method", "task", "mode", "p"]
 

@@ -4,24 +4,25 @@ A cell is (policy, task, dropout mode, p, evaluation seed) run for a list of epi
 seed s always gets MT1(task, seed=1000 + s) position set k % 50 and the mask seeded by (1000 + s, k), so
 every method faces the same goals and the same outages. Episodes run in waves of ``len(envs)`` envs with
 one batched policy call per step; an env that finished waits for the wave (its policy row is ignored).
-Built envs are reused across cells: only their position sets and dropout settings change.
+Built envs are reused across cells: each reset names its episode, position seed and dropout (``reset(options=...)``).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol as Interface
 
 import gymnasium as gym
 import numpy as np
 
 from membot.checkpoints import act, load_pretrained
-from membot.dropout import INFO_KEY, DropoutConfig, ObservationDropout
-from membot.envs.metaworld import MetaWorldEnvConfig, PositionSchedule, make_metaworld_env, mt1_position_sets
+from membot.dropout import INFO_KEY, DropoutConfig
+from membot.envs.metaworld import MetaWorldEnvConfig, make_metaworld_env
 from membot.experts.metaworld import MetaWorldExpert
+from membot.protocols import Protocol
 
 
-class EvalPolicy(Protocol):
+class EvalPolicy(Interface):
     def reset(self) -> None: ...
 
     def act(self, obs: np.ndarray) -> np.ndarray:
@@ -62,29 +63,28 @@ class CheckpointPolicy:
         return act(self.policy, self.pre, self.post, obs, self.task)
 
 
-def _find(env: gym.Env, cls: type) -> gym.Env:
-    while not isinstance(env, cls):
-        if not hasattr(env, "env"):
-            raise TypeError(f"no {cls.__name__} in the wrapper stack")
-        env = env.env
-    return env
-
-
 class EnvCache:
-    """Built MetaWorld eval envs per task (building one costs about 0.25 s), reconfigured per cell."""
+    """Built MetaWorld eval envs per task (building one costs about 0.25 s), reused across cells: each episode's
+    positions and dropout come in through ``reset(options=...)`` (see ``eval_options``)."""
 
     def __init__(self, max_steps: int):
         self.max_steps = max_steps
         self.envs: dict[str, list[gym.Env]] = {}
 
-    def get(self, task: str, n: int, position_seed: int, dropout: DropoutConfig, mask_seed: int) -> list[gym.Env]:
+    def get(self, task: str, n: int) -> list[gym.Env]:
         envs = self.envs.setdefault(task, [])
         while len(envs) < n:
             envs.append(make_metaworld_env(MetaWorldEnvConfig(task=task, max_steps=self.max_steps)))
-        for env in envs[:n]:
-            _find(env, PositionSchedule).positions = mt1_position_sets(task, position_seed)
-            _find(env, ObservationDropout).configure(dropout, mask_seed)
         return envs[:n]
+
+
+def eval_options(protocol: Protocol, eval_seed: int, dropout: DropoutConfig, robosuite: bool = False) -> dict:
+    """The reset options of evaluation seed s: positions MT1(task, seed=1000 + s) (robosuite: placements seeded
+    from the same number), masks seeded by (1000 + s, episode)."""
+    position_seed = protocol.eval_position_seed(eval_seed)
+    where = ({"placement_seed_base": protocol.robosuite_eval_placement_seed_base(eval_seed)} if robosuite
+             else {"position_seed": position_seed})
+    return {**where, "dropout": dropout, "mask_seed": position_seed}
 
 
 @dataclass
@@ -96,14 +96,17 @@ class EpisodeRecord:
     available_fraction: float
 
 
-def run_episodes(policy: EvalPolicy, envs: list[gym.Env], episodes: list[int]) -> list[EpisodeRecord]:
-    """Run the given episode indices in waves; success = ``info['success']`` at any step."""
+def run_episodes(policy: EvalPolicy, envs: list[gym.Env], episodes: list[int],
+                 options: dict | None = None) -> list[EpisodeRecord]:
+    """Run the given episode indices in waves, each env reset with ``options`` and the episode's index;
+    success = ``info['success']`` at any step."""
     records: list[EpisodeRecord] = []
     for start in range(0, len(episodes), len(envs)):
         wave = episodes[start : start + len(envs)]
         active = envs[: len(wave)]
         n = len(wave)
-        obs = np.stack([env.reset(options={"episode_index": k})[0] for env, k in zip(active, wave, strict=True)])
+        obs = np.stack([env.reset(options={**(options or {}), "episode_index": k})[0]
+                        for env, k in zip(active, wave, strict=True)])
         policy.reset()
         done = np.zeros(n, dtype=bool)
         success = np.zeros(n, dtype=bool)

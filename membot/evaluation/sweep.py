@@ -6,7 +6,7 @@ then write the per-episode records, a summary JSON, Markdown tables and plots.
 
 Presets set the scale (fields left unset take the preset's value): ``small`` runs in minutes on 2 cores
 (``make demo``), ``cpu`` is the largest matrix this project has run on a 2-core machine, ``full`` is
-``shared/protocol.md``'s (100 episodes per seed, the paper's 10,000 training steps). Every output names the
+``docs/protocol.md``'s (100 episodes per seed, the paper's 10,000 training steps). Every output names the
 scale it ran at.
 
 Resumable: each finished cell is appended to ``cells.jsonl`` in the run folder; a rerun skips those cells
@@ -28,13 +28,13 @@ from typing import Any
 import pandas as pd
 from tqdm.auto import tqdm
 
-from membot.dropout import DropoutConfig
+from membot.dropout import MASK_MODES, DropoutConfig
 from membot.envs.metaworld import validate_task
 from membot.evaluation.methods import EXPERT, METHODS, get_method
+from membot.paths import TRAINING_STATE, default_repo_id, model_dir
 from membot.protocols import METAWORLD_TASKS, OBS_PROB_GRID, PAPER_TASKS, get_protocol
 
 log = logging.getLogger(__name__)
-MODES = ("iid", "burst")
 BURST_GRID = (0.5, 0.7, 0.9, 1.0)
 
 
@@ -66,7 +66,7 @@ PRESETS: dict[str, Preset] = {
 @dataclass
 class EvalDropoutConfig:
     preset: str = "small"
-    protocol: str = "standard"  # standard | paper (shared/protocol.md)
+    protocol: str = "standard"  # standard | paper (docs/protocol.md)
     methods: list[str] | None = None  # names from membot.evaluation.methods.METHODS, or 'expert'
     tasks: list[str] | None = None
     modes: list[str] | None = None  # iid, burst
@@ -96,7 +96,7 @@ class EvalDropoutConfig:
         if self.tasks is None:
             self.tasks = list(PAPER_TASKS if self.protocol == "paper" and self.preset != "small" else preset.tasks)
         self.methods = list(self.methods if self.methods is not None else preset.methods)
-        self.modes = list(self.modes if self.modes is not None else (MODES if preset.burst_probs else ("iid",)))
+        self.modes = list(self.modes if self.modes is not None else (MASK_MODES if preset.burst_probs else ("iid",)))
         self.obs_probs = [float(p) for p in (self.obs_probs if self.obs_probs is not None else preset.iid_probs)]
         self.burst_obs_probs = [float(p) for p in (self.burst_obs_probs if self.burst_obs_probs is not None
                                                     else preset.burst_probs or preset.iid_probs)]
@@ -110,8 +110,8 @@ class EvalDropoutConfig:
             if m != EXPERT:
                 get_method(m)
         for m in self.modes:
-            if m not in MODES:
-                raise ValueError(f"dropout mode {m!r} must be one of {MODES}")
+            if m not in MASK_MODES:
+                raise ValueError(f"dropout mode {m!r} must be one of {MASK_MODES}")
         for p in self.obs_probs + self.burst_obs_probs:
             if not 0.0 < p <= 1.0:
                 raise ValueError(f"observation probability p={p} is outside (0, 1]")
@@ -135,8 +135,7 @@ class EvalDropoutConfig:
                 raise FileNotFoundError(f"checkpoint for {m!r} not found: {e}") from e
         DropoutConfig(mode="burst", p=min(self.burst_obs_probs), mean_outage=self.burst_mean_outage)
         small = self.preset == "small"
-        self.dataset_repo_id = self.dataset_repo_id or (
-            f"local/membot_demo_{self.protocol}" if small else f"local/metaworld_{self.protocol}")
+        self.dataset_repo_id = self.dataset_repo_id or default_repo_id(self.protocol, demo=small)
         self.output_dir = self.output_dir or str(
             Path("outputs" if small else "results") / "eval_dropout" / self.protocol)
         self.work_dir = self.work_dir or str(Path("outputs") / "eval_dropout" / self.protocol / self.preset)
@@ -181,7 +180,7 @@ def ensure_dataset(cfg: EvalDropoutConfig) -> Path:
 def checkpoint_dir(cfg: EvalDropoutConfig, method: str) -> Path:
     if method in cfg.checkpoints:
         return Path(cfg.checkpoints[method])
-    return Path(cfg.work_dir) / "checkpoints" / method / "pretrained_model"
+    return model_dir(Path(cfg.work_dir) / "checkpoints" / method)
 
 
 def _train_one(args: tuple[EvalDropoutConfig, str]) -> str:
@@ -220,7 +219,7 @@ def ensure_checkpoints(cfg: EvalDropoutConfig) -> None:
 def _training_finished(cfg: EvalDropoutConfig, method: str) -> bool:
     import torch
 
-    state = checkpoint_dir(cfg, method).parent / "training_state.pt"
+    state = checkpoint_dir(cfg, method).parent / TRAINING_STATE
     model = checkpoint_dir(cfg, method) / "config.json"
     return model.is_file() and state.is_file() and torch.load(state, weights_only=False)["step"] >= cfg.train_steps
 
@@ -232,7 +231,7 @@ _WORKER: dict[str, Any] = {}
 def _eval_cell(args: tuple[EvalDropoutConfig, tuple]) -> dict:
     import torch
 
-    from membot.evaluation.rollout import CheckpointPolicy, EnvCache, ExpertPolicy, run_episodes
+    from membot.evaluation.rollout import CheckpointPolicy, EnvCache, ExpertPolicy, eval_options, run_episodes
 
     cfg, (method, task, mode, p, seed) = args
     torch.set_num_threads(1)
@@ -244,10 +243,9 @@ def _eval_cell(args: tuple[EvalDropoutConfig, tuple]) -> dict:
         policies.clear()  # cells arrive grouped by method and task: keep one policy per worker
         policies[key] = ExpertPolicy(task) if method == EXPERT else CheckpointPolicy.load(
             str(checkpoint_dir(cfg, method)), task)
-    position_seed = protocol.eval_position_seed(seed)
     dropout = DropoutConfig(mode=mode, p=p, mean_outage=cfg.burst_mean_outage)
-    envs = cache.get(task, min(cfg.num_envs, cfg.episodes), position_seed, dropout, mask_seed=position_seed)
-    records = run_episodes(policies[key], envs, list(range(cfg.episodes)))
+    envs = cache.get(task, min(cfg.num_envs, cfg.episodes))
+    records = run_episodes(policies[key], envs, list(range(cfg.episodes)), eval_options(protocol, seed, dropout))
     return {"method": method, "task": task, "mode": mode, "p": p, "seed": seed,
             "episodes": [dataclasses.asdict(r) for r in records]}
 
@@ -327,21 +325,20 @@ class _pool:
 def write_outputs(cfg: EvalDropoutConfig, records: pd.DataFrame, machine: dict, command: str) -> Path:
     """Everything lands in a staging folder first and replaces ``output_dir`` only when complete."""
     import shutil
-    import tempfile
 
-    from membot.data.writing import write_text_atomic
+    from membot.data.writing import staging_dir, write_text_atomic
     from membot.evaluation.report import method_table, paper_comparison, plot_sweep, summarize, tables_markdown
 
     out = Path(cfg.output_dir)
     out.parent.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    stage = staging_dir(out)
     try:
         summary = summarize(records)
         records.to_csv(stage / "episodes.csv", index=False)
         summary.to_csv(stage / "summary.csv", index=False)
         meta = {"command": command, "scale": cfg.scale(), "machine": machine,
                 "metrics": "success (%) and return per seed, then mean/std over seeds; degradation and retention "
-                           "per seed against p=1.0 (shared/protocol.md)",
+                           "per seed against p=1.0 (docs/protocol.md)",
                 "summary": json.loads(summary.to_json(orient="records"))}
         (stage / "summary.json").write_text(json.dumps(meta, indent=1) + "\n")
         header = (f"# eval-dropout, {cfg.protocol} protocol, preset `{cfg.preset}`\n\n"

@@ -3,7 +3,7 @@
 They read the simulator's true object poses (not the policy's observation) and command end-effector
 position deltas in the controller's [-1, 1] input box (1 = the controller's 5 cm output limit per step),
 with zero rotation and the gripper at -1 (open) / +1 (closed). Their job is to make real robomimic-format
-files on machines that cannot download the Hub ones; ``make bench-robosuite-experts`` reports their success.
+files on machines that cannot download the Hub ones; ``membot record robosuite`` reports their success rate.
 """
 
 from __future__ import annotations

@@ -27,10 +27,10 @@ from lerobot_policy_membot import MembotConfig
 from tqdm.auto import tqdm
 
 from membot.checkpoints import save_checkpoint
+from membot.paths import TRAINING_STATE, model_dir
 from membot.training.windows import EpisodeWindows
 
 log = logging.getLogger(__name__)
-STATE_FILE = "training_state.pt"
 
 
 @dataclass
@@ -52,14 +52,10 @@ class PretrainConfig:
                 raise ValueError(f"{name}={getattr(self, name)} must be >= 1")
 
 
-def pretrained_dir(output_dir: str | Path) -> Path:
-    return Path(output_dir) / "pretrained_model"
-
-
 def _save(output_dir: Path, policy, pre, post, optimizer, step: int, rng: np.random.Generator, log_rows) -> None:
-    save_checkpoint(output_dir, policy, pre, post, {"step": step, "optimizer": optimizer.state_dict(),
-                                                     "numpy_rng": rng.bit_generator.state,
-                                                     "torch_rng": torch.get_rng_state(), "log": log_rows}, STATE_FILE)
+    state = {"step": step, "optimizer": optimizer.state_dict(), "numpy_rng": rng.bit_generator.state,
+             "torch_rng": torch.get_rng_state(), "log": log_rows}
+    save_checkpoint(output_dir, policy, pre, post, state, TRAINING_STATE)
 
 
 def pretrain(cfg: PretrainConfig, resume: bool = False) -> Path:
@@ -70,11 +66,11 @@ def pretrain(cfg: PretrainConfig, resume: bool = False) -> Path:
     policy_cfg.device = "cpu"
     policy_cfg.push_to_hub = False
     state = None
-    if resume and (out / STATE_FILE).is_file():
+    if resume and (out / TRAINING_STATE).is_file():
         from membot.checkpoints import load_pretrained
 
-        policy, pre, post = load_pretrained(pretrained_dir(out))
-        state = torch.load(out / STATE_FILE, weights_only=False)
+        policy, pre, post = load_pretrained(model_dir(out))
+        state = torch.load(out / TRAINING_STATE, weights_only=False)
     else:
         torch.manual_seed(cfg.seed)
         policy = make_policy(policy_cfg, ds_meta=dataset.meta)
@@ -111,4 +107,4 @@ def pretrain(cfg: PretrainConfig, resume: bool = False) -> Path:
         if step % cfg.save_freq == 0 or step == cfg.steps:
             _save(out, policy, pre, post, optimizer, step, rng, rows)
     bar.close()
-    return pretrained_dir(out)
+    return model_dir(out)

@@ -1,0 +1,197 @@
+"""The finetuning loop, top to bottom: build the env, collect an episode with the current policy, update after every
+env step, evaluate and checkpoint between episodes. ``membot finetune --policy.path=CKPT --env.task=push-v3
+--env.dropout.p=0.5`` runs it (``make finetune``).
+
+Resume is exact: a checkpoint is written only between episodes and holds weights, optimizers, replay buffer,
+priorities, every RNG state and the env's episode counter.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import logging
+import math
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from lerobot.utils.constants import ACTION, OBS_STATE
+from tqdm.auto import tqdm
+
+from membot.envs.metaworld import MetaWorldEnvConfig, make_metaworld_env
+from membot.finetune.config import FinetuneConfig
+from membot.finetune.learner import RecurrentSAC
+from membot.finetune.replay import EpisodeReplay
+from membot.paths import FINETUNE_STATE, model_dir
+from membot.protocols import get_protocol
+
+log = logging.getLogger(__name__)
+LOG_FIELDS = ["env_steps", "episode", "episode_return", "success", "p", "critic_loss", "actor_loss", "alpha", "q_mean",
+              "entropy", "bc_loss", "eval_success", "eval_return", "seconds"]
+
+
+def make_env(cfg: FinetuneConfig, evaluation: bool = False) -> gym.Env:
+    """The finetuning env: MetaWorld MT1, or robosuite rebuilt from a converted robomimic dataset. Built with the
+    training settings; evaluation envs keep the task's default horizon and end at success, as in the sweep, and
+    get their positions and masks per episode through ``reset(options=...)``."""
+    protocol = get_protocol(cfg.env.protocol)
+    mask_seed = protocol.finetune_mask_seed(cfg.seed)
+    terminate_on_success = evaluation or cfg.env.terminate_on_success
+    horizon = None if evaluation else cfg.env.horizon
+    if cfg.robosuite:
+        from membot.envs.robosuite import env_from_dataset
+
+        return env_from_dataset(cfg.env.robosuite_dataset, task=cfg.env.task, dropout=cfg.env.dropout,
+                                mask_seed=mask_seed, horizon=horizon, terminate_on_success=terminate_on_success,
+                                seed_base=protocol.robosuite_train_placement_seed_base)
+    return make_metaworld_env(MetaWorldEnvConfig(task=cfg.env.task, position_seed=cfg.env.position_seed,
+                                                 max_steps=horizon or protocol.eval_max_steps, dropout=cfg.env.dropout,
+                                                 mask_seed=mask_seed, terminate_on_success=terminate_on_success))
+
+
+def evaluate(sac: RecurrentSAC, cfg: FinetuneConfig, episodes: int, p: float, seed: int = 0) -> dict[str, float]:
+    """Deterministic success and return under dropout p on evaluation seed ``seed``'s positions and masks (the
+    sweep's harness and reset options)."""
+    from membot.evaluation.rollout import CheckpointPolicy, EnvCache, eval_options, run_episodes
+
+    protocol = get_protocol(cfg.env.protocol)
+    options = eval_options(protocol, seed, dataclasses.replace(cfg.env.dropout, p=p), robosuite=cfg.robosuite)
+    if cfg.robosuite:
+        envs = [make_env(cfg, evaluation=True) for _ in range(min(2, episodes))]
+    else:
+        envs = EnvCache(protocol.eval_max_steps).get(cfg.env.task, min(10, episodes))
+    sac.policy.eval()
+    records = run_episodes(CheckpointPolicy(sac.policy, sac.pre, sac.post, sac.task), envs, list(range(episodes)),
+                           options)
+    return {"success": float(np.mean([r.success for r in records])),
+            "return": float(np.mean([r.episode_return for r in records]))}
+
+
+def _check_compatible(policy, env: gym.Env, path: str) -> None:
+    obs_dim, act_dim = policy.obs_dim, policy.action_dim
+    if env.observation_space.shape != (obs_dim,) or env.action_space.shape != (act_dim,):
+        raise ValueError(f"checkpoint {path} takes observations {(obs_dim,)} and actions {(act_dim,)}; the env gives "
+                         f"{env.observation_space.shape} and {env.action_space.shape}")
+
+
+def _save(out: Path, sac: RecurrentSAC, replay: EpisodeReplay, env_steps: int, episodes: int,
+          rng: np.random.Generator, seconds: float) -> None:
+    from membot.checkpoints import save_checkpoint
+
+    save_checkpoint(out, sac.policy, sac.pre, sac.post,
+                    {"sac": sac.state_dict(), "replay": replay.state_dict(), "env_steps": env_steps,
+                     "episodes": episodes, "numpy_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+                     "seconds": seconds}, FINETUNE_STATE)
+
+
+def _demos(cfg: FinetuneConfig, policy):
+    """In-memory windows over the demo dataset for the BC steps and the anchor, or None without demos."""
+    if not (cfg.demo_repo_id and cfg.bc_every):
+        return None
+    from membot.hub import open_dataset
+    from membot.training.windows import EpisodeWindows
+
+    return EpisodeWindows(open_dataset(cfg.demo_repo_id, root=cfg.demo_root),
+                          {OBS_STATE: policy.config.observation_delta_indices,
+                           ACTION: policy.config.action_delta_indices})
+
+
+def finetune(cfg: FinetuneConfig) -> Path:
+    """Run (or resume) finetuning; returns the final ``pretrained_model`` folder."""
+    from membot.checkpoints import load_pretrained, require_membot
+
+    out = Path(cfg.output_dir)
+    resume = cfg.resume and (out / FINETUNE_STATE).is_file()
+    policy, pre, post = load_pretrained(require_membot(model_dir(out) if resume else cfg.policy.path))
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    sac = RecurrentSAC(cfg, policy, pre, post, cfg.env.task)
+    replay = EpisodeReplay(cfg.buffer_steps, policy.obs_dim, policy.action_dim)
+    env = make_env(cfg)
+    _check_compatible(policy, env, cfg.policy.path)
+    demos = _demos(cfg, policy)
+    mask_seed = get_protocol(cfg.env.protocol).finetune_mask_seed(cfg.seed)
+    env_steps = episodes = 0
+    seconds_before = 0.0  # wall time of a resumed run's earlier parts: the log's seconds are the whole run's
+    if resume:
+        state = torch.load(out / FINETUNE_STATE, weights_only=False)
+        sac.load_state_dict(state["sac"])
+        replay.load_state_dict(state["replay"])
+        env_steps, episodes = state["env_steps"], state["episodes"]
+        seconds_before = state.get("seconds", 0.0)
+        rng.bit_generator.state = state["numpy_rng"]
+        torch.set_rng_state(state["torch_rng"])
+        log.info("resumed %s at env step %d", out, env_steps)
+    log_path = out / "log.csv"
+    out.mkdir(parents=True, exist_ok=True)
+    if not resume or not log_path.is_file():
+        with open(log_path, "w", newline="") as f:
+            csv.writer(f).writerow(LOG_FIELDS)
+    next_save = (env_steps // cfg.save_every + 1) * cfg.save_every if cfg.save_every else None
+    next_eval = (env_steps // cfg.eval_every + 1) * cfg.eval_every if cfg.eval_every else None
+    tracker = None
+    if cfg.wandb:  # optional; off by default
+        import wandb
+
+        tracker = wandb.init(project="membot-finetune", config=dataclasses.asdict(cfg), dir=str(out),
+                             resume="allow", name=out.name)
+    bar = tqdm(total=cfg.total_env_steps, initial=env_steps, desc=f"finetune {cfg.env.task}", disable=not cfg.progress)
+    t0 = time.perf_counter() - seconds_before
+    last_good = None
+    while env_steps < cfg.total_env_steps:
+        # --- collect one episode with the current (stochastic) policy, updating after every env step
+        p = cfg.env.dropout.p if cfg.env.p_max is None else float(rng.uniform(cfg.env.dropout.p, cfg.env.p_max))
+        obs, _ = env.reset(options={"episode_index": episodes, "dropout": dataclasses.replace(cfg.env.dropout, p=p),
+                                    "mask_seed": mask_seed})
+        policy.reset()
+        policy.eval()
+        rec: dict[str, list] = {"obs": [], "next_obs": [], "action": [], "reward": [], "terminal": []}
+        info_sum: dict[str, list[float]] = {}
+        done, success = False, False
+        while not done:
+            action = sac.act(obs, False)  # the pretrained policy collects from the start
+            next_obs, reward, terminated, truncated, info = env.step(action)
+            success |= bool(info.get("success", 0.0) >= 1.0)
+            for k, v in (("obs", obs), ("next_obs", next_obs), ("action", action), ("reward", reward),
+                         ("terminal", float(terminated))):
+                rec[k].append(v)
+            obs, done = next_obs, terminated or truncated
+            env_steps += 1
+            bar.update(1)
+            if env_steps >= cfg.learning_starts and replay.size:
+                for _ in range(int(cfg.utd) + (rng.random() < cfg.utd % 1)):
+                    info_u = sac.update(replay, rng, demos)
+                    if not all(math.isfinite(v) for v in info_u.values()):
+                        raise FloatingPointError(f"non-finite loss {info_u} at env step {env_steps}; last good "
+                                                 f"checkpoint: {last_good or 'none yet'}")
+                    for k, v in info_u.items():
+                        info_sum.setdefault(k, []).append(v)
+                policy.eval()
+        replay.add_episode(*(np.asarray(rec[k], dtype=np.float32) for k in
+                             ("obs", "next_obs", "action", "reward", "terminal")))
+        episodes += 1
+
+        # --- log, evaluate, checkpoint: between episodes only
+        row = {"env_steps": env_steps, "episode": episodes, "episode_return": float(np.sum(rec["reward"])),
+               "success": int(success), "p": p, **{k: float(np.mean(v)) for k, v in info_sum.items()},
+               "seconds": round(time.perf_counter() - t0, 1)}
+        if next_eval is not None and env_steps >= next_eval:
+            result = evaluate(sac, cfg, cfg.eval_episodes, cfg.env.dropout.p)
+            row.update(eval_success=result["success"], eval_return=result["return"])
+            next_eval += cfg.eval_every
+        with open(log_path, "a", newline="") as f:
+            csv.DictWriter(f, fieldnames=LOG_FIELDS, extrasaction="ignore").writerow(row)
+        if tracker is not None:
+            tracker.log(row, step=env_steps)
+        bar.set_postfix(ret=f"{row['episode_return']:.0f}", succ=row["success"], alpha=f"{sac.alpha.item():.3f}")
+        if next_save is not None and env_steps >= next_save:
+            _save(out, sac, replay, env_steps, episodes, rng, time.perf_counter() - t0)
+            last_good, next_save = str(model_dir(out)), next_save + cfg.save_every
+    bar.close()
+    _save(out, sac, replay, env_steps, episodes, rng, time.perf_counter() - t0)
+    if tracker is not None:
+        tracker.finish()
+    return model_dir(out)

@@ -1,0 +1,22 @@
+"""Where things live on disk: checkpoint folders, resume files and the default dataset names.
+
+One module so that ``pretrained_model``, the resume files and ``local/metaworld_<protocol>`` are spelled once.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+MODEL_DIR = "pretrained_model"  # what --policy.path points at: weights, config, processors
+TRAINING_STATE = "training_state.pt"  # `membot` pretraining: optimizer, RNG states, log
+FINETUNE_STATE = "finetune_state.pt"  # finetuning: critics, optimizers, replay, RNG states, env counters
+
+
+def model_dir(output_dir: str | Path) -> Path:
+    """The ``pretrained_model`` folder of a training or finetuning run."""
+    return Path(output_dir) / MODEL_DIR
+
+
+def default_repo_id(protocol: str = "standard", demo: bool = False) -> str:
+    """The local dataset a protocol's commands read by default; ``demo``: the small one `make demo` collects."""
+    return f"local/membot_demo_{protocol}" if demo else f"local/metaworld_{protocol}"

@@ -1,0 +1,45 @@
+"""What the benchmark scripts (``bench/``) and report scripts (``scripts/``) share: the ``results/`` folder, result
+files with the machine beside each figure, and the checkpoint they time."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from membot.machine import REPO, machine
+from membot.paths import model_dir
+
+RESULTS = REPO / "results"
+# the cpu eval-dropout sweep's MEMBOT-LSTM (full history, 5,000 steps): `make eval-dropout PRESET=cpu` trains it
+SWEEP_LSTM_CHECKPOINT = model_dir(REPO / "outputs/eval_dropout/standard/cpu/checkpoints/membot_lstm_full")
+__all__ = ["RESULTS", "SWEEP_LSTM_CHECKPOINT", "benchmark_checkpoint", "machine", "write_result"]
+
+
+def write_result(name: str, payload: dict, markdown: str) -> None:
+    """``results/<name>.json`` and ``results/<name>.md``; the Markdown is also printed."""
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / f"{name}.json").write_text(json.dumps(payload, indent=2) + "\n")
+    (RESULTS / f"{name}.md").write_text(markdown)
+    print(markdown)
+
+
+def benchmark_checkpoint(path: Path | None = None) -> Path:
+    """The checkpoint a benchmark times: ``path``, else the cpu sweep's MEMBOT-LSTM, else (fresh clone) a quick
+    one trained here; episode lengths, and so the timings, follow its success."""
+    if path is not None:
+        return path
+    if (SWEEP_LSTM_CHECKPOINT / "config.json").is_file():
+        return SWEEP_LSTM_CHECKPOINT
+    from lerobot_policy_membot import MembotConfig
+
+    from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld
+    from membot.data.writing import default_root
+    from membot.protocols import METAWORLD_TASKS
+    from membot.training.pretrain import PretrainConfig, pretrain
+
+    repo = "local/membot_bench_eval"
+    if not (default_root(repo) / "meta" / "info.json").is_file():
+        collect_metaworld(CollectMetaWorldConfig(tasks=list(METAWORLD_TASKS), episodes=10, repo_id=repo))
+    return pretrain(PretrainConfig(repo_id=repo, output_dir="outputs/bench_eval/train",
+                                   policy=MembotConfig(observer="lstm", history="full", optimizer_lr=1e-3),
+                                   steps=500, batch_size=64, save_freq=500))
