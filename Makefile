@@ -6,12 +6,23 @@ VENV := .venv
 PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
-DEMO_REPO := local/membot_demo_standard
 
-.PHONY: install demo test test-slow lint bench bench-collect bench-train bench-eval bench-robomimic bench-finetune finetune-curves finetune-curves-long finetune-curves-p1 collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-train bench-eval bench-robomimic bench-finetune finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
-install: $(STAMP)
+install: $(STAMP) system-packages
+
+# FFmpeg's shared libraries: LeRobot probes its video decoder (torchcodec) on every command and prints a long
+# traceback where they are missing. Installed from Debian/Ubuntu's archive when run as root; otherwise it says how.
+system-packages:
+	@if /sbin/ldconfig -p 2>/dev/null | grep -q 'libavformat\.so\.'; then :; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	  echo "installing FFmpeg's shared libraries (apt-get install ffmpeg) for LeRobot's video decoder"; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends ffmpeg >/dev/null; \
+	else \
+	  echo "note: FFmpeg's shared libraries are missing; LeRobot will print a torchcodec traceback and fall back to pyav"; \
+	  echo "      (harmless for state-only data). Install them with: sudo apt-get install ffmpeg"; \
+	fi
 
 $(STAMP): pyproject.toml policies/pyproject.toml envs/pyproject.toml requirements/constraints.txt
 	@if [ -z "$(PYTHON312)" ]; then echo "python3.12 not found (pyenv: pyenv install 3.12); set PYTHON312=/path/to/python3.12"; exit 1; fi
@@ -27,21 +38,34 @@ $(STAMP): pyproject.toml policies/pyproject.toml envs/pyproject.toml requirement
 
 DEMO_OUT := outputs/demo
 
-# collect -> pretrain (lerobot-train) -> small dropout sweep -> table and plot, on local data, in minutes
+# collect demos of two tasks -> pretrain MEMBOT and a memoryless policy (fast in-memory path) -> dropout sweep at
+# p = 0.5, 0.75, 1.0 -> success table with Wilson intervals and a plot; about 2 minutes on 2 cores after install
 demo: install
-	$(VENV)/bin/membot collect metaworld --tasks='[reach-v3,handle-press-v3]' --episodes=10 --repo_id=$(DEMO_REPO) \
-	  --overwrite=true
-	rm -rf $(DEMO_OUT)/train $(DEMO_OUT)/eval
-	$(VENV)/bin/lerobot-train --config_path=train.yaml --dataset.repo_id=$(DEMO_REPO) --policy.history=partial \
-	  --policy.history_steps=10 --policy.optimizer_lr=1e-3 --steps=300 --batch_size=64 --num_workers=0 \
-	  --log_freq=50 --save_freq=300 --output_dir=$(DEMO_OUT)/train
-	$(VENV)/bin/membot eval-dropout --preset=small --dataset_repo_id=$(DEMO_REPO) \
-	  --checkpoints='{membot_lstm_partial10: $(DEMO_OUT)/train/checkpoints/last/pretrained_model}' \
-	  --output_dir=$(DEMO_OUT)/eval --work_dir=$(DEMO_OUT)/eval_work
-	@cat $(DEMO_OUT)/eval/table_absolute.md
-	@echo "plots: $(DEMO_OUT)/eval/fig_dropout_iid.png $(DEMO_OUT)/eval/fig_retention_iid.png"
+	$(VENV)/bin/membot eval-dropout --preset=demo --output_dir=$(DEMO_OUT) --work_dir=$(DEMO_OUT)/work
 
-# PRESET=small (minutes) | cpu (the committed results, ~1.5 h on 2 cores) | full (docs/protocol.md's scale)
+# Every committed results folder, reproduced by name (each records its command, scale, seeds, machine, wall time)
+PAPER_ROWS := [membot_ssm,membot_lstm_full,membot_lstm_partial10,membot_lstm_norecon,memoryless_encoder,memoryless]
+
+# results/demo: the demo's sweep, from scratch (about 2 minutes)
+results-demo: install
+	rm -rf outputs/results_demo
+	$(VENV)/bin/membot eval-dropout --preset=demo --output_dir=results/demo --work_dir=outputs/results_demo
+
+# results/eval_dropout/standard: 5 tasks, 9 methods, iid + burst, 3 seeds (hours on 2 cores; its summary.json has no
+# wall time: the run predates recording it)
+results-standard: install
+	$(VENV)/bin/membot eval-dropout --preset=cpu --protocol=standard
+
+# results/eval_dropout/paper: the paper's six rows under its protocol (50-step episodes), iid, 3,000 steps
+results-paper: install
+	$(VENV)/bin/membot eval-dropout --preset=cpu --protocol=paper --methods='$(PAPER_ROWS)' --modes=[iid] \
+	  --train_steps=3000
+
+# README.md's result tables, rendered from results/ (a test checks they agree)
+readme: install
+	$(PY) scripts/render_readme.py
+
+# PRESET=demo | small (minutes) | cpu (the committed standard results: make results-standard) | full (docs/protocol.md's scale)
 eval-dropout: install
 	$(VENV)/bin/membot eval-dropout --preset=$${PRESET:-small} --protocol=$${PROTOCOL:-standard} $(ARGS)
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 import shutil
 import tempfile
@@ -81,7 +83,8 @@ def load_pretrained(path: str | Path, device: str = "cpu") -> tuple[Any, Any, An
     cfg = PreTrainedConfig.from_pretrained(path)
     cfg.pretrained_path = Path(path)
     cfg.device = device
-    policy = get_policy_class(cfg.type).from_pretrained(path, config=cfg)
+    with contextlib.redirect_stdout(io.StringIO()):  # lerobot prints "Loading weights from local directory"
+        policy = get_policy_class(cfg.type).from_pretrained(path, config=cfg)
     pre, post = make_pre_post_processors(cfg, pretrained_path=path)
     return policy.eval(), pre, post
 

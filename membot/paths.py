@@ -17,6 +17,7 @@ def model_dir(output_dir: str | Path) -> Path:
     return Path(output_dir) / MODEL_DIR
 
 
-def default_repo_id(protocol: str = "standard", demo: bool = False) -> str:
-    """The local dataset a protocol's commands read by default; ``demo``: the small one `make demo` collects."""
-    return f"local/membot_demo_{protocol}" if demo else f"local/metaworld_{protocol}"
+def default_repo_id(protocol: str = "standard", preset: str | None = None) -> str:
+    """The local dataset a protocol's commands read by default (the 60-demo one), or the smaller one a sweep preset
+    (``demo``, ``small``) collects for itself."""
+    return f"local/membot_{preset}_{protocol}" if preset else f"local/metaworld_{protocol}"

@@ -4,19 +4,24 @@ files with the machine beside each figure, and the checkpoint they time."""
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 from membot.machine import REPO, machine
 from membot.paths import model_dir
 
 RESULTS = REPO / "results"
+STARTED = time.perf_counter()  # a benchmark script imports this module first: its wall time counts from here
 # the cpu eval-dropout sweep's MEMBOT-LSTM (full history, 5,000 steps): `make eval-dropout PRESET=cpu` trains it
 SWEEP_LSTM_CHECKPOINT = model_dir(REPO / "outputs/eval_dropout/standard/cpu/checkpoints/membot_lstm_full")
 __all__ = ["RESULTS", "SWEEP_LSTM_CHECKPOINT", "benchmark_checkpoint", "machine", "write_result"]
 
 
 def write_result(name: str, payload: dict, markdown: str) -> None:
-    """``results/<name>.json`` and ``results/<name>.md``; the Markdown is also printed."""
+    """``results/<name>.json`` and ``results/<name>.md`` (with the script's wall time); the Markdown is also printed."""
+    wall = round(time.perf_counter() - STARTED, 1)
+    payload = {**payload, "wall_time_s": wall}
+    markdown = markdown.rstrip("\n") + f"\n\nWall time: {wall:.0f} s.\n"
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / f"{name}.json").write_text(json.dumps(payload, indent=2) + "\n")
     (RESULTS / f"{name}.md").write_text(markdown)

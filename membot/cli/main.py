@@ -163,8 +163,12 @@ def _eval_dropout(args: list[str]) -> None:
 
     cfg = _parse(EvalDropoutConfig, args)
     out = run_eval_dropout(cfg, command=" ".join(["membot eval-dropout", *args]))
+    print()
+    intervals = (out / "table_intervals.md").read_text()
+    print(intervals[intervals.index("Success (%)"):].strip() + "\n")  # the tables, without the header
     print(f"eval-dropout results: {out}")
-    for name in ("table_absolute.md", "comparison_paper.md"):
+    for name in ("table_absolute.md", "table_intervals.md", "comparison_paper.md", "fig_success_iid.png",
+                 "fig_success_burst.png"):
         if (out / name).is_file():
             print(f"  {out / name}")
 

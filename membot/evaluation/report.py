@@ -48,6 +48,41 @@ def summarize(records: pd.DataFrame) -> pd.DataFrame:
     return agg.sort_values(KEYS).reset_index(drop=True)
 
 
+def success_intervals(records: pd.DataFrame) -> pd.DataFrame:
+    """Success over all episodes of each (method, task, mode, p) cell, pooled over seeds, with its Wilson 95%
+    interval: columns successes, episodes, success, success_low, success_high (%)."""
+    from scipy.stats import binomtest
+
+    g = records.groupby(KEYS, as_index=False).agg(successes=("success", "sum"), episodes=("success", "size"))
+    cis = [binomtest(int(k), int(n)).proportion_ci(confidence_level=0.95, method="wilson")
+           for k, n in zip(g["successes"], g["episodes"], strict=True)]
+    g["success"] = 100.0 * g["successes"] / g["episodes"]
+    g["success_low"] = [100.0 * ci.low for ci in cis]
+    g["success_high"] = [100.0 * ci.high for ci in cis]
+    return g.sort_values(KEYS).reset_index(drop=True)
+
+
+def intervals_markdown(records: pd.DataFrame) -> str:
+    """Success (%) [Wilson 95% interval] per task, method and p, pooled over seeds: one table per dropout mode."""
+    cells = success_intervals(records)
+    order = {m: i for i, m in enumerate(dict.fromkeys(records["method"]))}  # the sweep's own method order
+    cells = cells.assign(rank=cells["method"].map(order)).sort_values(["task", "rank", "p"], kind="stable")
+    lines = []
+    for mode, part in cells.groupby("mode", sort=False):
+        ps = sorted(part["p"].unique())
+        episodes = sorted(part["episodes"].unique())
+        lines += [f"Success (%) [Wilson 95% interval], {mode} dropout, {'/'.join(map(str, episodes))} episodes a "
+                  "cell", "", "| task | method | " + " | ".join(f"p={p:.2f}" for p in ps) + " |",
+                  "|---|---|" + "---|" * len(ps)]
+        for (task, method), rows in part.groupby(["task", "method"], sort=False):
+            by_p = rows.set_index("p")
+            row = [f"{by_p.loc[p, 'success']:.0f} [{by_p.loc[p, 'success_low']:.0f}-{by_p.loc[p, 'success_high']:.0f}]"
+                   if p in by_p.index else "" for p in ps]
+            lines.append(f"| {task} | {label(method)} | " + " | ".join(row) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
 def _fmt(mean: float, std: float, digits: int) -> str:
     if not np.isfinite(mean):
         return "n/a"
@@ -144,6 +179,15 @@ def paper_comparison(summary: pd.DataFrame, header: str, paper_csv: Path = PAPER
     return "\n".join(lines) + "\n" if any_row else None
 
 
+def _save(fig, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def plot_sweep(summary: pd.DataFrame, out_dir: Path, title: str) -> list[Path]:
     """Figure 2 layout per mode (per task: success bars + return line vs p; relative degradation below),
     and one retention-vs-p plot over all tasks."""
@@ -179,11 +223,7 @@ def plot_sweep(summary: pd.DataFrame, out_dir: Path, title: str) -> list[Path]:
             bottom.axhline(0, color="k", lw=0.5)
         axes[0, 0].legend(fontsize=7, loc="upper left")
         fig.suptitle(f"{title}, {mode} dropout")
-        fig.tight_layout()
-        path = out_dir / f"fig_dropout_{mode}.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        paths.append(path)
+        paths.append(_save(fig, out_dir / f"fig_dropout_{mode}.png"))
 
         fig, ax = plt.subplots(figsize=(6, 4))
         over_tasks = s_mode.groupby(["method", "p"], as_index=False)["success_retention_mean"].mean()
@@ -195,9 +235,37 @@ def plot_sweep(summary: pd.DataFrame, out_dir: Path, title: str) -> list[Path]:
         ax.set_ylabel("success retention, mean over tasks")
         ax.set_title(f"{title}, {mode} dropout")
         ax.legend(fontsize=7)
-        fig.tight_layout()
-        path = out_dir / f"fig_retention_{mode}.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        paths.append(path)
+        paths.append(_save(fig, out_dir / f"fig_retention_{mode}.png"))
+    return paths
+
+
+def plot_success(records: pd.DataFrame, out_dir: Path, title: str) -> list[Path]:
+    """Per mode, one panel per task: success (%) against p for every method, with its Wilson 95% band."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cells = success_intervals(records)
+    methods = list(dict.fromkeys(records["method"]))
+    paths = []
+    for mode, part in cells.groupby("mode", sort=True):
+        tasks = sorted(part["task"].unique())
+        fig, axes = plt.subplots(1, len(tasks), figsize=(4.0 * len(tasks), 3.6), squeeze=False, sharey=True)
+        for ax, task in zip(axes[0], tasks, strict=True):
+            for i, m in enumerate(methods):
+                c = part[(part["task"] == task) & (part["method"] == m)].sort_values("p")
+                if c.empty:
+                    continue
+                color = plt.cm.tab10(i % 10)
+                ax.plot(c["p"], c["success"], marker="o", ms=4, color=color, label=label(m))
+                ax.fill_between(c["p"], c["success_low"], c["success_high"], color=color, alpha=0.15, lw=0)
+            ax.set_title(task)
+            ax.set_xlabel("observation probability p")
+            ax.set_ylim(-3, 103)
+            ax.grid(alpha=0.3)
+        axes[0, 0].set_ylabel("success (%), Wilson 95% band")
+        axes[0, 0].legend(fontsize=7, loc="lower right")
+        fig.suptitle(f"{title}, {mode} dropout")
+        paths.append(_save(fig, out_dir / f"fig_success_{mode}.png"))
     return paths

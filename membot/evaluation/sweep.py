@@ -4,10 +4,15 @@ From nothing to tables in one command: collect the demos if the dataset is missi
 whose checkpoint is missing, evaluate the cells (method x task x mode x p x seed) that are not finished,
 then write the per-episode records, a summary JSON, Markdown tables and plots.
 
-Presets set the scale (fields left unset take the preset's value): ``small`` runs in minutes on 2 cores
-(``make demo``), ``cpu`` is the largest matrix this project has run on a 2-core machine, ``full`` is
-``docs/protocol.md``'s (100 episodes per seed, the paper's 10,000 training steps). Every output names the
-scale it ran at.
+Presets set the scale (fields left unset take the preset's value):
+
+* ``demo`` (``make demo``, about 2 minutes on 2 cores) shows the point: MEMBOT holding its success at p = 0.5 on
+  two tasks where a memoryless policy with the same encoder collapses;
+* ``small``: a minute or two, for quick checks;
+* ``cpu``: the largest matrix this project has run on a 2-core machine;
+* ``full``: ``docs/protocol.md``'s scale (100 episodes per seed, the paper's 10,000 training steps).
+
+Every output names the scale it ran at.
 
 Resumable: each finished cell is appended to ``cells.jsonl`` in the run folder; a rerun skips those cells
 (and finished checkpoints). Deterministic: masks and goal positions depend only on (seed, episode), and
@@ -21,6 +26,8 @@ import json
 import logging
 import multiprocessing as mp
 import os
+import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -54,9 +61,12 @@ class Preset:
 
 
 PRESETS: dict[str, Preset] = {
+    # plate-slide and drawer-close: the memoryless baseline reaches 100% at p = 1.0 and falls apart at p = 0.5
+    "demo": Preset(("plate-slide-v3", "drawer-close-v3"), ("membot_lstm_partial10", "memoryless_encoder"),
+                   (0.5, 0.75, 1.0), (), (0,), 20, 30, 2500, 64, 32, 3e-4),
     "small": Preset(("reach-v3", "handle-press-v3"), ("membot_lstm_partial10", "memoryless"), (0.5, 0.75, 1.0), (),
                     (0,), 6, 10, 300, 64, 32, 1e-3),
-    # about 1.5 h on 2 cores; 5,000 steps of 64 windows at lr 3e-4 instead of the paper's 10,000 x 256 at 1e-4
+    # 5,000 steps of 64 windows at lr 3e-4 instead of the paper's 10,000 x 256 at 1e-4
     "cpu": Preset(METAWORLD_TASKS, tuple(METHODS), OBS_PROB_GRID, BURST_GRID, (0, 1, 2), 10, 60, 5000, 64, 64, 3e-4),
     "full": Preset(METAWORLD_TASKS, tuple(METHODS), OBS_PROB_GRID, BURST_GRID, (0, 1, 2), 100, 60, 10_000, 256, 256,
                    1e-4),
@@ -79,10 +89,10 @@ class EvalDropoutConfig:
     batch_size: int | None = None
     lr: float | None = None
     demo_episodes: int | None = None
-    dataset_repo_id: str | None = None  # default local/metaworld_<protocol> (small: local/membot_demo_<protocol>)
+    dataset_repo_id: str | None = None  # default local/metaworld_<protocol> (demo, small: local/membot_<preset>_...)
     dataset_root: str | None = None  # default $HF_LEROBOT_HOME/<dataset_repo_id>
     checkpoints: dict[str, str] = field(default_factory=dict)  # method -> pretrained_model folder: no training
-    output_dir: str | None = None  # default results/eval_dropout/<protocol> (small: outputs/eval_dropout/...)
+    output_dir: str | None = None  # default results/eval_dropout/<protocol> (demo, small: outputs/eval_dropout/...)
     work_dir: str | None = None  # checkpoints and cell log; default outputs/eval_dropout/<protocol>/<preset>
     workers: int = 2  # processes for training and evaluation
     num_envs: int = 10  # envs stepped together per worker (one batched policy call per step)
@@ -94,7 +104,8 @@ class EvalDropoutConfig:
         get_protocol(self.protocol)
         preset = PRESETS[self.preset]
         if self.tasks is None:
-            self.tasks = list(PAPER_TASKS if self.protocol == "paper" and self.preset != "small" else preset.tasks)
+            self.tasks = list(PAPER_TASKS if self.protocol == "paper" and self.preset in ("cpu", "full")
+                              else preset.tasks)
         self.methods = list(self.methods if self.methods is not None else preset.methods)
         self.modes = list(self.modes if self.modes is not None else (MASK_MODES if preset.burst_probs else ("iid",)))
         self.obs_probs = [float(p) for p in (self.obs_probs if self.obs_probs is not None else preset.iid_probs)]
@@ -134,8 +145,8 @@ class EvalDropoutConfig:
             except FileNotFoundError as e:
                 raise FileNotFoundError(f"checkpoint for {m!r} not found: {e}") from e
         DropoutConfig(mode="burst", p=min(self.burst_obs_probs), mean_outage=self.burst_mean_outage)
-        small = self.preset == "small"
-        self.dataset_repo_id = self.dataset_repo_id or default_repo_id(self.protocol, demo=small)
+        small = self.preset in ("demo", "small")
+        self.dataset_repo_id = self.dataset_repo_id or default_repo_id(self.protocol, self.preset if small else None)
         self.output_dir = self.output_dir or str(
             Path("outputs" if small else "results") / "eval_dropout" / self.protocol)
         self.work_dir = self.work_dir or str(Path("outputs") / "eval_dropout" / self.protocol / self.preset)
@@ -166,10 +177,14 @@ class EvalDropoutConfig:
 # ------------------------------------------------------------------------------------------ data + training
 def ensure_dataset(cfg: EvalDropoutConfig) -> Path:
     from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld
-    from membot.data.writing import default_root
+    from membot.data.writing import default_root, read_membot_meta
 
     root = Path(cfg.dataset_root) if cfg.dataset_root else default_root(cfg.dataset_repo_id)
     if (root / "meta" / "info.json").is_file():
+        missing = sorted(set(cfg.tasks) - set(read_membot_meta(root)["tasks"]))
+        if missing:
+            raise ValueError(f"dataset {cfg.dataset_repo_id} at {root} has no demos of {missing}: name another "
+                             "--dataset_repo_id (missing datasets are collected) or collect these tasks into it")
         return root
     log.info("dataset %s is missing: collecting it", cfg.dataset_repo_id)
     return collect_metaworld(CollectMetaWorldConfig(
@@ -183,22 +198,32 @@ def checkpoint_dir(cfg: EvalDropoutConfig, method: str) -> Path:
     return model_dir(Path(cfg.work_dir) / "checkpoints" / method)
 
 
-def _train_one(args: tuple[EvalDropoutConfig, str]) -> str:
+_TRAIN_STEPS: Any = None  # shared array: the step each pretraining job has reached (set before the pool forks)
+
+
+def _report_step(slot: int, step: int) -> None:
+    if _TRAIN_STEPS is not None:
+        _TRAIN_STEPS[slot] = step
+
+
+def _train_one(args: tuple[EvalDropoutConfig, str, int]) -> str:
+    import functools
+
     import torch
     from lerobot_policy_membot import MembotConfig
 
     from membot.training.pretrain import PretrainConfig, pretrain
 
-    cfg, method = args
+    cfg, method, slot = args
     torch.set_num_threads(1)
-    policy = MembotConfig(**{**get_method(method).policy, "optimizer_lr": cfg.lr})
+    policy = MembotConfig(**{**get_method(method).policy, "optimizer_lr": cfg.lr, "device": "cpu"})
     full = policy.history == "full" and policy.observer != "none"
     steps = cfg.train_steps
     train = PretrainConfig(
         repo_id=cfg.dataset_repo_id, root=cfg.dataset_root, output_dir=str(checkpoint_dir(cfg, method).parent),
         policy=policy, steps=steps, batch_size=cfg._full_history_batch_size() if full else cfg.batch_size,
         save_freq=max(1, steps // 4), log_freq=max(1, steps // 20), progress=False)
-    return str(pretrain(train, resume=True))
+    return str(pretrain(train, resume=True, on_step=functools.partial(_report_step, slot)))
 
 
 def ensure_checkpoints(cfg: EvalDropoutConfig) -> None:
@@ -209,11 +234,28 @@ def ensure_checkpoints(cfg: EvalDropoutConfig) -> None:
     todo.sort(key=lambda m: get_method(m).policy.get("history") != "full" or get_method(m).policy["observer"]
               in ("none", "framestack"))
     log.info("pretraining %s (%d steps each)", todo, cfg.train_steps)
-    jobs = [(cfg, m) for m in todo]
-    with _pool(cfg.workers) as pool:
-        for _ in tqdm(pool.imap_unordered(_train_one, jobs), total=len(jobs), desc="pretrain",
-                      disable=not cfg.progress):
-            pass
+    global _TRAIN_STEPS
+    _TRAIN_STEPS = mp.get_context("fork").Array("q", len(todo), lock=False)  # each slot has one writer
+    bar = tqdm(total=len(todo) * cfg.train_steps, desc=f"pretrain {len(todo)} methods", unit="step",
+               disable=not cfg.progress)
+    done = threading.Event()
+
+    def show_steps() -> None:  # the workers' step counts, summed, twice a second
+        while not done.wait(0.5):
+            bar.update(sum(_TRAIN_STEPS) - bar.n)
+
+    watcher = threading.Thread(target=show_steps, daemon=True)
+    watcher.start()
+    try:
+        with _pool(cfg.workers) as pool:
+            for _ in pool.imap_unordered(_train_one, [(cfg, m, i) for i, m in enumerate(todo)]):
+                pass
+    finally:
+        done.set()
+        watcher.join()
+        bar.update(sum(_TRAIN_STEPS) - bar.n)
+        bar.close()
+        _TRAIN_STEPS = None
 
 
 def _training_finished(cfg: EvalDropoutConfig, method: str) -> bool:
@@ -322,12 +364,21 @@ class _pool:
 
 
 # ------------------------------------------------------------------------------------------ outputs
-def write_outputs(cfg: EvalDropoutConfig, records: pd.DataFrame, machine: dict, command: str) -> Path:
+def write_outputs(cfg: EvalDropoutConfig, records: pd.DataFrame, machine: dict, command: str,
+                  timing: dict | None = None) -> Path:
     """Everything lands in a staging folder first and replaces ``output_dir`` only when complete."""
     import shutil
 
     from membot.data.writing import staging_dir, write_text_atomic
-    from membot.evaluation.report import method_table, paper_comparison, plot_sweep, summarize, tables_markdown
+    from membot.evaluation.report import (
+        intervals_markdown,
+        method_table,
+        paper_comparison,
+        plot_success,
+        plot_sweep,
+        summarize,
+        tables_markdown,
+    )
 
     out = Path(cfg.output_dir)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -336,7 +387,7 @@ def write_outputs(cfg: EvalDropoutConfig, records: pd.DataFrame, machine: dict, 
         summary = summarize(records)
         records.to_csv(stage / "episodes.csv", index=False)
         summary.to_csv(stage / "summary.csv", index=False)
-        meta = {"command": command, "scale": cfg.scale(), "machine": machine,
+        meta = {"command": command, "scale": cfg.scale(), "machine": machine, **(timing or {}),
                 "metrics": "success (%) and return per seed, then mean/std over seeds; degradation and retention "
                            "per seed against p=1.0 (docs/protocol.md)",
                 "summary": json.loads(summary.to_json(orient="records"))}
@@ -345,13 +396,16 @@ def write_outputs(cfg: EvalDropoutConfig, records: pd.DataFrame, machine: dict, 
                   f"Command: `{command}`. Scale: {len(cfg.seeds)} seeds x {cfg.episodes} episodes per cell, "
                   f"{cfg.train_steps} pretraining steps (batch {cfg.batch_size}, full-history batch "
                   f"{cfg._full_history_batch_size()}, lr {cfg.lr:g}), burst L = {cfg.burst_mean_outage}. "
-                  f"Machine: {machine.get('cpu')}, {machine.get('cores')} cores.\n")
+                  f"Machine: {machine.get('cpu')}, {machine.get('cores')} cores."
+                  + (f" Wall time: {timing['wall_time_s'] / 60:.1f} min." if timing else "") + "\n")
         for name, text in tables_markdown(summary, header).items():
             (stage / name).write_text(text)
+        (stage / "table_intervals.md").write_text(f"{header}\n{intervals_markdown(records)}")
         comparison = paper_comparison(summary, header)
         if comparison:
             (stage / "comparison_paper.md").write_text(comparison)
         plot_sweep(summary, stage, f"{cfg.protocol} protocol ({cfg.preset})")
+        plot_success(records, stage, f"{cfg.protocol} protocol ({cfg.preset})")
         for method in cfg.methods:  # checkpoints trained here carry their table (model cards show it)
             ckpt = checkpoint_dir(cfg, method)
             if method != EXPERT and method not in cfg.checkpoints and ckpt.is_dir():
@@ -369,9 +423,15 @@ def run_eval_dropout(cfg: EvalDropoutConfig, command: str | None = None) -> Path
     from membot.machine import machine
 
     command = command or f"membot eval-dropout --preset={cfg.preset} --protocol={cfg.protocol}"
-
-    if any(m != EXPERT and m not in cfg.checkpoints for m in cfg.methods):
+    start = time.perf_counter()
+    trained = [m for m in cfg.methods if m != EXPERT and m not in cfg.checkpoints]
+    reused = [m for m in trained if _training_finished(cfg, m)]
+    if trained:
         ensure_dataset(cfg)
         ensure_checkpoints(cfg)
+    cells_before = len(read_cells(Path(cfg.work_dir) / "cells.jsonl"))
     records = evaluate(cfg)
-    return write_outputs(cfg, records, machine(), command)
+    # wall time of this invocation; a run that reused checkpoints or cells says so, since its time covers less
+    timing = {"wall_time_s": round(time.perf_counter() - start, 1), "reused_checkpoints": reused,
+              "reused_cells": cells_before}
+    return write_outputs(cfg, records, machine(), command, timing)

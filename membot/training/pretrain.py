@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -58,8 +59,9 @@ def _save(output_dir: Path, policy, pre, post, optimizer, step: int, rng: np.ran
     save_checkpoint(output_dir, policy, pre, post, state, TRAINING_STATE)
 
 
-def pretrain(cfg: PretrainConfig, resume: bool = False) -> Path:
-    """Train, checkpoint every ``save_freq`` steps, return the final ``pretrained_model`` folder."""
+def pretrain(cfg: PretrainConfig, resume: bool = False, on_step: Callable[[int], None] | None = None) -> Path:
+    """Train, checkpoint every ``save_freq`` steps, return the final ``pretrained_model`` folder. ``on_step`` hears
+    each finished step's number (and a resumed run's starting step), for progress shown elsewhere."""
     out = Path(cfg.output_dir)
     dataset = LeRobotDataset(cfg.repo_id, root=cfg.root, video_backend="pyav")
     policy_cfg = dataclasses.replace(cfg.policy)
@@ -89,6 +91,8 @@ def pretrain(cfg: PretrainConfig, resume: bool = False) -> Path:
         log.info("resumed %s at step %d", out, step)
 
     bar = tqdm(total=cfg.steps, initial=step, disable=not cfg.progress, desc=f"pretrain {policy.config.observer}")
+    if on_step is not None:
+        on_step(step)
     t0 = time.perf_counter()
     while step < cfg.steps:
         batch = pre(windows.sample(cfg.batch_size, rng))
@@ -101,6 +105,8 @@ def pretrain(cfg: PretrainConfig, resume: bool = False) -> Path:
         optimizer.step()
         step += 1
         bar.update(1)
+        if on_step is not None:
+            on_step(step)
         if step % cfg.log_freq == 0 or step == cfg.steps:
             rows.append({"step": step, "loss": loss.item(), **info, "seconds": time.perf_counter() - t0})
             bar.set_postfix(loss=f"{loss.item():.3f}", bc=f"{info['bc_nll']:.3f}", rec=f"{info['recon_mse']:.3f}")
