@@ -1,0 +1,195 @@
+"""Render the README's result tables from the files in results/, so that no figure in it is typed by hand.
+
+    python scripts/render_readme.py            # rewrite the generated blocks of README.md (make readme)
+    python scripts/render_readme.py --check    # exit 1 if a block differs from what results/ says (a test runs it)
+
+A generated block sits between ``<!-- generated:NAME -->`` and ``<!-- /generated:NAME -->``; NAME picks the
+renderer below. Text outside the blocks is left alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+ROOT = Path(__file__).resolve().parent.parent
+BLOCK = re.compile(r"(<!-- generated:(?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- /generated:(?P=name) -->)", re.S)
+
+
+def _label(method: str) -> str:
+    from membot.evaluation.report import label
+
+    return label(method)
+
+
+def _ordered(methods) -> list[str]:
+    """The methods present, in the sweep's own order (membot.evaluation.methods.METHODS)."""
+    from membot.evaluation.methods import METHODS
+
+    present = set(methods)
+    return [m for m in METHODS if m in present] + sorted(present - set(METHODS))
+
+
+def _wall(meta: dict) -> str:
+    seconds = meta.get("wall_time_s")
+    if seconds is None:
+        return "wall time not recorded by the run that made it"
+    return f"{seconds / 60:.1f} min" if seconds >= 60 else f"{seconds:.0f} s"
+
+
+def demo(results: Path) -> str:
+    """`make demo`'s table: success with Wilson intervals, from the committed demo run."""
+    folder = results / "demo"
+    meta = json.loads((folder / "summary.json").read_text())
+    text = (folder / "table_intervals.md").read_text()
+    tables = text[text.index("| task |"):].strip()
+    return (f"{tables}\n\n`{meta['command']}` ({_wall(meta)}, {meta['machine']['cores']} cores; "
+            f"[results/demo/](results/demo/))\n")
+
+
+def headline(results: Path) -> str:
+    """The standard-protocol sweep: success at p = 0.5 / 1.0 per task, retention at 0.5 as its minimum over tasks."""
+    folder = results / "eval_dropout" / "standard"
+    meta = json.loads((folder / "summary.json").read_text())
+    s = pd.read_csv(folder / "summary.csv")
+    s = s[s["mode"] == "iid"]
+    tasks = sorted(s["task"].unique())
+    lines = ["| method | " + " | ".join(t.removesuffix("-v3") for t in tasks)
+             + " | retention at p=0.5: min over tasks (mean) |", "|---|" + "---|" * (len(tasks) + 1)]
+    for method in _ordered(s["method"]):
+        cells = []
+        for task in tasks:
+            c = s[(s["method"] == method) & (s["task"] == task)].set_index("p")["success_mean"]
+            cells.append(f"{c.loc[0.5]:.0f} / {c.loc[1.0]:.0f}")
+        ret = s[(s["method"] == method) & np.isclose(s["p"], 0.5)]["success_retention_mean"]
+        lines.append(f"| {_label(method)} | " + " | ".join(cells) + f" | {ret.min():.2f} ({ret.mean():.2f}) |")
+    scale = meta["scale"]
+    membot = [m for m in _ordered(s["method"]) if m.startswith("membot")]
+    half, full = s[np.isclose(s["p"], 0.5)], s[np.isclose(s["p"], 1.0)]
+    worst_ret = {m: half[half["method"] == m]["success_retention_mean"].min() for m in membot}
+    worst_full = {m: full[full["method"] == m].set_index("task")["success_mean"] for m in membot}
+    ret_met = [m for m in membot if worst_ret[m] >= 0.9]
+    full_met = [m for m in membot if worst_full[m].min() >= 95]
+    best_ret = max(membot, key=lambda m: worst_ret[m])
+    short = sorted({t for m in membot for t, v in worst_full[m].items() if v < 95})
+    targets = (f"\n\nTargets, checked per task over the {len(membot)} MEMBOT variants: retention at p = 0.5 of at "
+               f"least 0.9 on every task is met by {len(ret_met)} (best minimum: {worst_ret[best_ret]:.2f}, "
+               f"{_label(best_ret)}); "
+               f"success of at least 95% at p = 1.0 on every task is met by {len(full_met)}"
+               + (f" (tasks below it for some variant: {', '.join(short)})" if short else "") + ".")
+    return ("Success (%) at p = 0.5 / 1.0, iid dropout, standard protocol (150-step episodes), mean over "
+            f"{len(scale['seeds'])} evaluation seeds x {scale['episodes']} episodes on held-out positions:\n\n"
+            + "\n".join(lines) + f"\n\n`{meta['command']}` ({_wall(meta)}; "
+            "[results/eval_dropout/standard/](results/eval_dropout/standard/))" + targets + "\n")
+
+
+def paper(results: Path) -> str:
+    """Ours beside the paper's Table 2 at p = 0.5: under the paper's protocol, and ours under the standard one."""
+    from membot.evaluation.report import paper_column
+
+    theirs = pd.read_csv(results / "paper" / "table2_absolute.csv", comment="#")
+    theirs = theirs[theirs["metric"] == "success"]
+    ours = {name: pd.read_csv(results / "eval_dropout" / name / "summary.csv") for name in ("paper", "standard")}
+    meta = json.loads((results / "eval_dropout" / "paper" / "summary.json").read_text())
+    lines = ["| method | task | paper (paper protocol, 50 steps) | ours, paper protocol (50 steps) "
+             "| ours, standard protocol (150 steps) |", "|---|---|---|---|---|"]
+    for method in _ordered(ours["paper"]["method"]):
+        for task in sorted(theirs["task"].unique()):
+            row = theirs[(theirs["task"] == task) & (theirs["method"] == _label(method))]
+            if row.empty:
+                continue
+            cells = []
+            for name in ("paper", "standard"):
+                s = ours[name]
+                hit = s[(s["method"] == method) & (s["task"] == f"{task}-v3") & (s["mode"] == "iid")
+                        & np.isclose(s["p"], 0.5)]
+                cells.append(f"{hit['success_mean'].iloc[0]:.0f}" if len(hit) else "-")
+            lines.append(f"| {_label(method)} | {task} | {row[paper_column(0.5)].iloc[0]:.0f} | "
+                         + " | ".join(cells) + " |")
+    return ("Success (%) at p = 0.5, iid dropout. Only the first two columns share a protocol "
+            "([docs/protocol.md](docs/protocol.md)):\n\n" + "\n".join(lines)
+            + f"\n\n`{meta['command']}` ({_wall(meta)}; "
+            "[results/eval_dropout/paper/](results/eval_dropout/paper/comparison_paper.md))\n")
+
+
+def speed(results: Path) -> str:
+    """The benchmark figures, each from its results/bench_*.json."""
+    b = {name: json.loads((results / f"bench_{name}.json").read_text())
+         for name in ("collect", "eval", "train", "robomimic", "finetune")}
+    train = b["train"]
+    rows_latency = train["select_action_latency_batch10"]
+    latency = [r["median_ms"] for r in rows_latency if r["history"] == "full"]
+    lstm_k10 = [r["median_ms"] for r in rows_latency if r["observer"] == "lstm" and r["history"].startswith("partial")]
+    steps = {(r["observer"], r["window"]): r["steps_per_s"] for r in train["train_step"]}
+    loads = {r["window"]: r for r in train["data_loading"]}
+    scans = train["diag_ssm_scan"]
+    ups = {r["batch"]: r["updates_per_s"] for r in b["finetune"]["updates"]}
+    rows = [
+        ("`bench-collect`: collection vs raw expert + `env.step`",
+         f"{b['collect']['collect_fps_workers1']:.0f} vs {b['collect']['raw_expert_step_fps']:.0f} frames/s = "
+         f"{b['collect']['ratio_collect_over_raw']:.2f}x", f">= {b['collect']['target_ratio']}x"),
+        ("`bench-eval`: sweep rollout vs raw `env.step` replaying its actions",
+         f"{b['eval']['sweep_steps_per_s']:.0f} vs {b['eval']['raw_steps_per_s']:.0f} steps/s = "
+         f"{b['eval']['ratio_sweep_over_raw']:.2f}x", f">= {b['eval']['target_ratio']}x"),
+        ("`bench-train`: diag_ssm scan vs its autograd loop, length 150, batch "
+         + " / ".join(str(r["batch"]) for r in scans),
+         " / ".join(f"{r['recurrence_speedup']:.1f}x" for r in scans) + " (whole observer: "
+         + " / ".join(f"{r['speedup']:.1f}x" for r in scans) + ")", ">= 5x (the scan)"),
+        ("`bench-train`: `select_action`, 10 envs, median",
+         f"{min(latency):.3f}-{max(latency):.3f} ms, full history" + (f"; LSTM K=10: {lstm_k10[0]:.3f} ms" if lstm_k10
+                                                                     else ""),
+         "< 2 ms"),
+        ("`bench-train`: train step (model only), batch 256, LSTM window 10 / 150",
+         f"{steps[('lstm', 10)]:.2f} / {steps[('lstm', 150)]:.2f} steps/s", ""),
+        ("`bench-train`: a batch of 256 windows, LeRobot's loader vs in-memory windows, window 10 / 150",
+         " / ".join(f"{loads[w]['batch_s']:.3f} s vs {1e3 * loads[w]['memory_batch_s']:.2f} ms "
+                    f"({loads[w]['batch_s'] / loads[w]['memory_batch_s']:.0f}x)" for w in (10, 150)), ""),
+        ("`bench-robomimic`: scripted experts over 50 episodes",
+         ", ".join(f"{k} {100 * v['success_rate']:.0f}%" for k, v in b["robomimic"]["experts"].items()),
+         " / ".join(f">= {100 * v['target']:.0f}%" for v in b["robomimic"]["experts"].values())),
+        ("`bench-finetune`: acting; SAC updates by batch",
+         f"{b['finetune']['acting_env_steps_per_s']:.0f} env steps/s; "
+         + ", ".join(f"{k}: {v:.1f}/s" for k, v in ups.items()), ""),
+    ]
+    lines = ["| benchmark | figure | target |", "|---|---|---|"] + [f"| {a} | {f} | {t} |" for a, f, t in rows]
+    return "\n".join(lines) + "\n"
+
+
+RENDERERS = {"demo": demo, "headline": headline, "paper": paper, "speed": speed}
+
+
+def render(text: str, results: Path) -> str:
+    def fill(match: re.Match) -> str:
+        name = match.group("name")
+        if name not in RENDERERS:
+            raise KeyError(f"README block {name!r} has no renderer; known: {sorted(RENDERERS)}")
+        return match.group(1) + RENDERERS[name](results) + match.group(4)
+
+    return BLOCK.sub(fill, text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--check", action="store_true", help="exit 1 if the README is stale; write nothing")
+    parser.add_argument("--readme", type=Path, default=ROOT / "README.md")
+    parser.add_argument("--results", type=Path, default=ROOT / "results")
+    args = parser.parse_args(argv)
+    text = args.readme.read_text()
+    rendered = render(text, args.results)
+    if args.check:
+        if rendered != text:
+            sys.stderr.write(f"{args.readme} is stale against {args.results}: run python scripts/render_readme.py\n")
+            return 1
+        return 0
+    args.readme.write_text(rendered)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

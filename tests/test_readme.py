@@ -1,0 +1,48 @@
+"""The README's figures are rendered from results/, and every results folder is reproducible by a named target."""
+
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+
+ROOT = Path(__file__).resolve().parent.parent
+RENDER = [sys.executable, str(ROOT / "scripts" / "render_readme.py")]
+
+
+def test_readme_tables_agree_with_the_results():
+    proc = subprocess.run([*RENDER, "--check"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert "<!-- generated:headline -->\n|" not in (ROOT / "README.md").read_text()  # blocks are filled, not empty
+
+
+def test_a_changed_result_makes_the_readme_stale(tmp_path):
+    results = tmp_path / "results"
+    shutil.copytree(ROOT / "results", results, ignore=shutil.ignore_patterns("*.png", "episodes.csv"))
+    readme = tmp_path / "README.md"
+    shutil.copy(ROOT / "README.md", readme)
+    summary = results / "eval_dropout" / "standard" / "summary.csv"
+    frame = pd.read_csv(summary)
+    frame.loc[(frame["mode"] == "iid") & (frame["p"] == 0.5), "success_mean"] -= 10
+    frame.to_csv(summary, index=False)
+    proc = subprocess.run([*RENDER, "--check", f"--readme={readme}", f"--results={results}"], capture_output=True,
+                          text=True)
+    assert proc.returncode == 1 and "stale" in proc.stderr
+    subprocess.run([*RENDER, f"--readme={readme}", f"--results={results}"], check=True)
+    assert readme.read_text() != (ROOT / "README.md").read_text()
+
+
+def test_every_results_folder_has_a_target_named_in_the_readme():
+    readme = (ROOT / "README.md").read_text()
+    makefile = (ROOT / "Makefile").read_text()
+    named = set(re.findall(r"`make ([\w-]+)`", readme)) | {
+        f"bench-{b}" for b in re.findall(r"`(?:make )?bench-(\w+)`", readme)}
+    for target in named:
+        assert re.search(rf"^{re.escape(target)}:", makefile, re.M), f"README names `make {target}`; no such target"
+    folders = {p.relative_to(ROOT).as_posix() for p in (ROOT / "results").iterdir() if p.is_dir()}
+    folders |= {f"results/eval_dropout/{p.name}" for p in (ROOT / "results" / "eval_dropout").iterdir()}
+    folders.discard("results/eval_dropout")
+    for folder in folders:
+        assert f"`{folder}/`" in readme or f"[`{folder}/`]" in readme, f"{folder} has no reproduce-by-name row"
