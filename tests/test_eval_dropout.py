@@ -132,3 +132,13 @@ def test_pipeline_trains_missing_checkpoints_then_writes_tables_and_plots(small_
     # rerun: nothing to train, nothing to evaluate, same numbers
     again = run_eval_dropout(cfg)
     pd.testing.assert_frame_equal(episodes, pd.read_csv(again / "episodes.csv"))
+
+
+def test_a_dataset_without_a_requested_task_is_a_clear_error(small_dataset, tmp_path):
+    cfg_ds, root = small_dataset  # reach-v3 and drawer-close-v3 only
+    cfg = EvalDropoutConfig(preset="small", methods=["memoryless"], tasks=["push-v3"], obs_probs=[1.0],
+                            dataset_repo_id=cfg_ds.repo_id, dataset_root=str(root), output_dir=str(tmp_path / "o"),
+                            work_dir=str(tmp_path / "w"), progress=False)
+    with pytest.raises(ValueError, match=r"has no demos of \['push-v3'\]"):
+        run_eval_dropout(cfg)
+    assert not (tmp_path / "w" / "checkpoints").exists()  # refused before training anything

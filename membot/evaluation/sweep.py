@@ -177,11 +177,11 @@ class EvalDropoutConfig:
 # ------------------------------------------------------------------------------------------ data + training
 def ensure_dataset(cfg: EvalDropoutConfig) -> Path:
     from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld
-    from membot.data.writing import default_root, read_membot_meta
+    from membot.data.writing import default_root
 
     root = Path(cfg.dataset_root) if cfg.dataset_root else default_root(cfg.dataset_repo_id)
     if (root / "meta" / "info.json").is_file():
-        missing = sorted(set(cfg.tasks) - set(read_membot_meta(root)["tasks"]))
+        missing = sorted(set(cfg.tasks) - set(_dataset_tasks(cfg.dataset_repo_id, root)))
         if missing:
             raise ValueError(f"dataset {cfg.dataset_repo_id} at {root} has no demos of {missing}: name another "
                              "--dataset_repo_id (missing datasets are collected) or collect these tasks into it")
@@ -190,6 +190,13 @@ def ensure_dataset(cfg: EvalDropoutConfig) -> Path:
     return collect_metaworld(CollectMetaWorldConfig(
         protocol=cfg.protocol, tasks=list(cfg.tasks), episodes=cfg.demo_episodes, repo_id=cfg.dataset_repo_id,
         root=str(root), progress=cfg.progress))
+
+
+def _dataset_tasks(repo_id: str, root: Path) -> list[str]:
+    """The task names a dataset holds, from LeRobot's own metadata (any LeRobot dataset, not only ours)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    return list(LeRobotDatasetMetadata(repo_id, root=root).tasks.index)
 
 
 def checkpoint_dir(cfg: EvalDropoutConfig, method: str) -> Path:
