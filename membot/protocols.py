@@ -11,6 +11,7 @@ from dataclasses import dataclass
 METAWORLD_TASKS = ("drawer-close-v3", "handle-press-v3", "plate-slide-v3", "push-v3", "reach-v3")
 PAPER_TASKS = ("drawer-close-v3", "handle-press-v3", "plate-slide-v3")
 OBS_PROB_GRID = tuple(round(0.5 + 0.05 * i, 2) for i in range(11))
+SPLITS = ("test", "validation")  # validation chooses hyperparameters; test is what results report
 
 
 @dataclass(frozen=True)
@@ -21,23 +22,29 @@ class Protocol:
     demo_stop_on_success: bool  # end a demo at first success
     eval_max_steps: int
     demo_position_seed: int = 0  # metaworld.MT1(task, seed=...) for demos
-    eval_position_seed_base: int = 1000  # evaluation seed s uses MT1(task, seed=1000 + s)
+    eval_position_seed_base: int = 1000  # test split: evaluation seed s uses MT1(task, seed=1000 + s)
+    validation_position_seed_base: int = 2000  # validation split: MT1(task, seed=2000 + s)
     eval_episodes: int = 100  # per evaluation seed
     eval_seeds: tuple[int, ...] = (0, 1, 2)
     finetune_mask_seed_base: int = 500  # finetuning seed f draws its training masks from seed 500 + f
     robosuite_train_placement_seed_base: int = 0  # training episode k: placement seed k (the recorder's, seed 0)
 
-    def eval_position_seed(self, eval_seed: int) -> int:
-        """MetaWorld positions MT1(task, seed=1000 + s) of evaluation seed s; also its mask seed."""
-        return self.eval_position_seed_base + eval_seed
+    def eval_position_seed(self, eval_seed: int, split: str = "test") -> int:
+        """MetaWorld positions MT1(task, seed=1000 + s) of evaluation seed s (validation: 2000 + s); also its mask
+        seed, so the two splits share neither positions nor masks."""
+        if split not in SPLITS:
+            raise ValueError(f"split={split!r} must be one of {SPLITS}")
+        base = self.eval_position_seed_base if split == "test" else self.validation_position_seed_base
+        return base + eval_seed
 
     def finetune_mask_seed(self, finetune_seed: int) -> int:
         return self.finetune_mask_seed_base + finetune_seed
 
-    def robosuite_eval_placement_seed_base(self, eval_seed: int) -> int:
-        """Evaluation seed s, episode k: robosuite placement seed (1000 + s) * 1000 + k, far from the demos'
-        seeds (recorder seed r, episode k: r * 100003 + k) and from the training episodes' (k)."""
-        return self.eval_position_seed(eval_seed) * 1000
+    def robosuite_eval_placement_seed_base(self, eval_seed: int, split: str = "test") -> int:
+        """Evaluation seed s, episode k: robosuite placement seed (1000 + s) * 1000 + k (validation: (2000 + s) *
+        1000 + k), far from the demos' seeds (recorder seed r, episode k: r * 100003 + k) and the training
+        episodes' (k)."""
+        return self.eval_position_seed(eval_seed, split) * 1000
 
 
 PROTOCOLS: dict[str, Protocol] = {

@@ -142,3 +142,43 @@ def test_a_dataset_without_a_requested_task_is_a_clear_error(small_dataset, tmp_
     with pytest.raises(ValueError, match=r"has no demos of \['push-v3'\]"):
         run_eval_dropout(cfg)
     assert not (tmp_path / "w" / "checkpoints").exists()  # refused before training anything
+
+
+def test_validation_and_test_splits_share_no_positions_and_no_masks():
+    import pickle
+
+    from membot.dropout import DropoutConfig, episode_rng, sample_mask
+    from membot.envs.metaworld import mt1_position_sets
+    from membot.evaluation.rollout import eval_options
+    from membot.protocols import METAWORLD_TASKS, get_protocol
+
+    protocol = get_protocol("standard")
+    seeds = {split: {protocol.eval_position_seed(s, split) for s in protocol.eval_seeds}
+             for split in ("test", "validation")}
+    assert not seeds["test"] & seeds["validation"]
+    assert protocol.demo_position_seed not in seeds["test"] | seeds["validation"]
+    for task in METAWORLD_TASKS:
+        vectors = {split: {pickle.loads(t.data)["rand_vec"].round(6).tobytes() for seed in seeds[split]
+                           for t in mt1_position_sets(task, seed)} for split in seeds}
+        demos = {pickle.loads(t.data)["rand_vec"].round(6).tobytes() for t in mt1_position_sets(task, 0)}
+        assert not vectors["test"] & vectors["validation"], task
+        assert not (vectors["test"] | vectors["validation"]) & demos, task
+    dropout = DropoutConfig("iid", 0.5)
+    test, val = (eval_options(protocol, 0, dropout, split=split) for split in ("test", "validation"))
+    assert (test["position_seed"], val["position_seed"]) == (1000, 2000) and test["mask_seed"] != val["mask_seed"]
+    masks = {split: sample_mask(dropout, 150, episode_rng(opts["mask_seed"], 0)) for split, opts in
+             (("test", test), ("validation", val))}
+    assert not np.array_equal(masks["test"], masks["validation"])
+    with pytest.raises(ValueError, match="split='train'"):
+        EvalDropoutConfig(preset="small", split="train")
+
+
+def test_a_validation_sweep_reuses_no_test_cells(tmp_path):
+    test = run_eval_dropout(expert_cfg(tmp_path, tasks=["reach-v3"], episodes=3, obs_probs=[0.5, 1.0]))
+    val = run_eval_dropout(expert_cfg(tmp_path, tasks=["reach-v3"], episodes=3, obs_probs=[0.5, 1.0],
+                                      split="validation", output_dir=str(tmp_path / "val_out")))
+    cells = read_cells(tmp_path / "work" / "cells.jsonl")
+    assert sorted(c["split"] for c in cells) == ["test"] * 2 + ["validation"] * 2  # both ran, none reused
+    a, b = pd.read_csv(test / "episodes.csv"), pd.read_csv(val / "episodes.csv")
+    assert not np.allclose(a["episode_return"], b["episode_return"])  # other positions, other outcomes
+    assert "validation split" in (val / "table_absolute.md").read_text()

@@ -78,11 +78,12 @@ class EnvCache:
         return envs[:n]
 
 
-def eval_options(protocol: Protocol, eval_seed: int, dropout: DropoutConfig, robosuite: bool = False) -> dict:
+def eval_options(protocol: Protocol, eval_seed: int, dropout: DropoutConfig, robosuite: bool = False,
+                 split: str = "test") -> dict:
     """The reset options of evaluation seed s: positions MT1(task, seed=1000 + s) (robosuite: placements seeded
-    from the same number), masks seeded by (1000 + s, episode)."""
-    position_seed = protocol.eval_position_seed(eval_seed)
-    where = ({"placement_seed_base": protocol.robosuite_eval_placement_seed_base(eval_seed)} if robosuite
+    from the same number), masks seeded by (1000 + s, episode); 2000 + s on the validation split."""
+    position_seed = protocol.eval_position_seed(eval_seed, split)
+    where = ({"placement_seed_base": protocol.robosuite_eval_placement_seed_base(eval_seed, split)} if robosuite
              else {"position_seed": position_seed})
     return {**where, "dropout": dropout, "mask_seed": position_seed}
 

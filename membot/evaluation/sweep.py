@@ -39,7 +39,7 @@ from membot.dropout import MASK_MODES, DropoutConfig
 from membot.envs.metaworld import validate_task
 from membot.evaluation.methods import EXPERT, METHODS, get_method
 from membot.paths import TRAINING_STATE, default_repo_id, model_dir
-from membot.protocols import METAWORLD_TASKS, OBS_PROB_GRID, PAPER_TASKS, get_protocol
+from membot.protocols import METAWORLD_TASKS, OBS_PROB_GRID, PAPER_TASKS, SPLITS, get_protocol
 
 log = logging.getLogger(__name__)
 BURST_GRID = (0.5, 0.7, 0.9, 1.0)
@@ -77,6 +77,9 @@ PRESETS: dict[str, Preset] = {
 class EvalDropoutConfig:
     preset: str = "small"
     protocol: str = "standard"  # standard | paper (docs/protocol.md)
+    # test: the positions and masks results report (MT1 seed 1000 + s); validation: the ones that choose
+    # hyperparameters (2000 + s). A run on one never reuses the other's cells.
+    split: str = "test"
     methods: list[str] | None = None  # names from membot.evaluation.methods.METHODS, or 'expert'
     tasks: list[str] | None = None
     modes: list[str] | None = None  # iid, burst
@@ -102,6 +105,8 @@ class EvalDropoutConfig:
         if self.preset not in PRESETS:
             raise ValueError(f"preset={self.preset!r} is unknown; choose one of {sorted(PRESETS)}")
         get_protocol(self.protocol)
+        if self.split not in SPLITS:
+            raise ValueError(f"split={self.split!r} must be one of {SPLITS}")
         preset = PRESETS[self.preset]
         if self.tasks is None:
             self.tasks = list(PAPER_TASKS if self.protocol == "paper" and self.preset in ("cpu", "full")
@@ -147,8 +152,9 @@ class EvalDropoutConfig:
         DropoutConfig(mode="burst", p=min(self.burst_obs_probs), mean_outage=self.burst_mean_outage)
         small = self.preset in ("demo", "small")
         self.dataset_repo_id = self.dataset_repo_id or default_repo_id(self.protocol, self.preset if small else None)
+        suffix = "" if self.split == "test" else f"_{self.split}"  # validation runs never land in results/
         self.output_dir = self.output_dir or str(
-            Path("outputs" if small else "results") / "eval_dropout" / self.protocol)
+            Path("outputs" if small or suffix else "results") / "eval_dropout" / f"{self.protocol}{suffix}")
         self.work_dir = self.work_dir or str(Path("outputs") / "eval_dropout" / self.protocol / self.preset)
 
     def cells(self) -> list[tuple[str, str, str, float, int]]:
@@ -162,7 +168,7 @@ class EvalDropoutConfig:
         return out
 
     def scale(self) -> dict[str, Any]:
-        keys = ("preset", "protocol", "methods", "tasks", "modes", "obs_probs", "burst_obs_probs",
+        keys = ("preset", "protocol", "split", "methods", "tasks", "modes", "obs_probs", "burst_obs_probs",
                 "burst_mean_outage", "seeds", "episodes", "train_steps", "batch_size", "lr", "demo_episodes",
                 "dataset_repo_id", "checkpoints")
         out = {k: getattr(self, k) for k in keys}
@@ -294,17 +300,20 @@ def _eval_cell(args: tuple[EvalDropoutConfig, tuple]) -> dict:
             str(checkpoint_dir(cfg, method)), task)
     dropout = DropoutConfig(mode=mode, p=p, mean_outage=cfg.burst_mean_outage)
     envs = cache.get(task, min(cfg.num_envs, cfg.episodes))
-    records = run_episodes(policies[key], envs, list(range(cfg.episodes)), eval_options(protocol, seed, dropout))
-    return {"method": method, "task": task, "mode": mode, "p": p, "seed": seed,
+    records = run_episodes(policies[key], envs, list(range(cfg.episodes)),
+                           eval_options(protocol, seed, dropout, split=cfg.split))
+    return {"method": method, "task": task, "mode": mode, "p": p, "seed": seed, "split": cfg.split,
             "episodes": [dataclasses.asdict(r) for r in records]}
 
 
 def _cell_key(row: dict) -> tuple:
-    return (row["method"], row["task"], row["mode"], round(float(row["p"]), 4), int(row["seed"]))
+    # cells logged before splits existed were all on the test split
+    return (row["method"], row["task"], row["mode"], round(float(row["p"]), 4), int(row["seed"]),
+            row.get("split", "test"))
 
 
-def _cell_dict(cell: tuple) -> dict:
-    return dict(zip(("method", "task", "mode", "p", "seed"), cell, strict=True))
+def _cell_dict(cell: tuple, split: str) -> dict:
+    return {**dict(zip(("method", "task", "mode", "p", "seed"), cell, strict=True)), "split": split}
 
 
 def read_cells(path: Path) -> list[dict]:
@@ -331,7 +340,7 @@ def evaluate(cfg: EvalDropoutConfig) -> pd.DataFrame:
         os.replace(tmp, log_path)
     done = {_cell_key(r): r for r in finished if len(r["episodes"]) == cfg.episodes}
     wanted = cfg.cells()
-    todo = [c for c in wanted if _cell_key(_cell_dict(c)) not in done]
+    todo = [c for c in wanted if _cell_key(_cell_dict(c, cfg.split)) not in done]
     if todo:
         with _pool(cfg.workers) as pool, open(log_path, "a") as f:
             for row in tqdm(pool.imap(_eval_cell, [(cfg, c) for c in todo], chunksize=1), total=len(todo),
@@ -341,7 +350,7 @@ def evaluate(cfg: EvalDropoutConfig) -> pd.DataFrame:
                 done[_cell_key(row)] = row
     rows = []
     for c in wanted:
-        cell = done[_cell_key(_cell_dict(c))]
+        cell = done[_cell_key(_cell_dict(c, cfg.split))]
         rows += [{"method": cell["method"], "task": cell["task"], "mode": cell["mode"], "p": cell["p"],
                   "seed": cell["seed"], **e} for e in cell["episodes"]]
     return pd.DataFrame(rows)
@@ -399,7 +408,10 @@ def write_outputs(cfg: EvalDropoutConfig, records: pd.DataFrame, machine: dict, 
                            "per seed against p=1.0 (docs/protocol.md)",
                 "summary": json.loads(summary.to_json(orient="records"))}
         (stage / "summary.json").write_text(json.dumps(meta, indent=1) + "\n")
-        header = (f"# eval-dropout, {cfg.protocol} protocol, preset `{cfg.preset}`\n\n"
+        base = get_protocol(cfg.protocol).eval_position_seed(0, cfg.split)
+        header = (f"# eval-dropout, {cfg.protocol} protocol, preset `{cfg.preset}`, {cfg.split} split\n\n"
+                  f"Split: {cfg.split} (positions and masks of MT1(task, seed={base} + s)); the presets' "
+                  "hyperparameters were not chosen on a validation split.\n\n"
                   f"Command: `{command}`. Scale: {len(cfg.seeds)} seeds x {cfg.episodes} episodes per cell, "
                   f"{cfg.train_steps} pretraining steps (batch {cfg.batch_size}, full-history batch "
                   f"{cfg._full_history_batch_size()}, lr {cfg.lr:g}), burst L = {cfg.burst_mean_outage}. "

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 
 from membot.dropout import DropoutConfig, take_deprecated_dropout_fields
 from membot.envs.metaworld import validate_task
-from membot.protocols import get_protocol
+from membot.protocols import SPLITS, get_protocol
 
 
 @dataclass
@@ -89,6 +89,8 @@ class FinetuneConfig:
     priority_beta: float = 0.4
     eval_every: int = 5_000  # env steps; 0: no periodic eval
     eval_episodes: int = 20  # deterministic episodes per evaluation; eval_success is their success (%)
+    # test: positions MT1(task, seed=1000) as results report; validation (2000): the split to choose settings on
+    eval_split: str = "test"
     save_every: int = 5_000  # env steps (at the next episode end)
     seed: int = 0
     resume: bool = False
@@ -106,6 +108,8 @@ class FinetuneConfig:
                 raise ValueError(f"observation probability {name}={p} is outside (0, 1]")
         if self.env.horizon is not None and self.env.horizon < 1:
             raise ValueError(f"env.horizon={self.env.horizon} must be >= 1")
+        if self.eval_split not in SPLITS:
+            raise ValueError(f"eval_split={self.eval_split!r} must be one of {SPLITS}")
         if self.critic_subset < 1 or self.critic_subset > self.num_critics:
             raise ValueError(f"critic_subset={self.critic_subset} must be in [1, num_critics={self.num_critics}]")
         for name in ("total_env_steps", "batch_size", "seq_len", "buffer_steps", "n_step"):

@@ -52,13 +52,15 @@ def make_env(cfg: FinetuneConfig, evaluation: bool = False) -> gym.Env:
                                                  mask_seed=mask_seed, terminate_on_success=terminate_on_success))
 
 
-def evaluate(sac: RecurrentSAC, cfg: FinetuneConfig, episodes: int, p: float, seed: int = 0) -> dict[str, float]:
-    """Deterministic success and return under dropout p on evaluation seed ``seed``'s positions and masks (the
-    sweep's harness and reset options)."""
+def evaluate(sac: RecurrentSAC, cfg: FinetuneConfig, episodes: int, p: float, seed: int = 0,
+             split: str | None = None) -> dict[str, float]:
+    """Deterministic success and return under dropout p on evaluation seed ``seed``'s positions and masks of
+    ``split`` (default ``cfg.eval_split``), with the sweep's harness and reset options."""
     from membot.evaluation.rollout import CheckpointPolicy, EnvCache, eval_options, run_episodes
 
     protocol = get_protocol(cfg.env.protocol)
-    options = eval_options(protocol, seed, dataclasses.replace(cfg.env.dropout, p=p), robosuite=cfg.robosuite)
+    options = eval_options(protocol, seed, dataclasses.replace(cfg.env.dropout, p=p), robosuite=cfg.robosuite,
+                           split=split or cfg.eval_split)
     if cfg.robosuite:
         envs = [make_env(cfg, evaluation=True) for _ in range(min(2, episodes))]
     else:
