@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-train bench-eval bench-robomimic bench-finetune finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-train bench-eval bench-robomimic bench-finetune finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -60,6 +60,12 @@ results-standard: install
 results-paper: install
 	$(VENV)/bin/membot eval-dropout --preset=cpu --protocol=paper --methods='$(PAPER_ROWS)' --modes=[iid] \
 	  --train_steps=3000
+
+# results/memoryless_validation: why the plain memoryless row fails drawer-close at p = 1.0 (validation split)
+results-memoryless-validation: install
+	$(VENV)/bin/membot eval-dropout --preset=cpu --split=validation \
+	  --methods='[memoryless,memoryless_clean,memoryless_encoder]' --modes=[iid] --obs_probs='[0.5,1.0]' --seeds=[0] \
+	  --episodes=20 --output_dir=results/memoryless_validation --work_dir=outputs/exp_memoryless/work
 
 # README.md's result tables, rendered from results/ (a test checks they agree)
 readme: install

@@ -46,3 +46,20 @@ def test_every_results_folder_has_a_target_named_in_the_readme():
     folders.discard("results/eval_dropout")
     for folder in folders:
         assert f"`{folder}/`" in readme or f"[`{folder}/`]" in readme, f"{folder} has no reproduce-by-name row"
+
+
+def test_the_named_sweep_targets_reproduce_the_committed_scales():
+    import json
+
+    from membot.evaluation.sweep import EvalDropoutConfig
+
+    paper_rows = re.search(r"^PAPER_ROWS := \[(.*)\]$", (ROOT / "Makefile").read_text(), re.M).group(1).split(",")
+    targets = {"standard": EvalDropoutConfig(preset="cpu", protocol="standard"),
+               "paper": EvalDropoutConfig(preset="cpu", protocol="paper", methods=paper_rows, modes=["iid"],
+                                          train_steps=3000)}
+    for name, cfg in targets.items():
+        recorded = json.loads((ROOT / "results" / "eval_dropout" / name / "summary.json").read_text())["scale"]
+        now = cfg.scale()
+        for key in ("methods", "tasks", "modes", "obs_probs", "seeds", "episodes", "train_steps", "batch_size", "lr",
+                    "demo_episodes", "burst_mean_outage", "dataset_repo_id"):
+            assert now[key] == recorded[key], (name, key, now[key], recorded[key])

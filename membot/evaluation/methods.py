@@ -37,6 +37,10 @@ METHODS: dict[str, Method] = {
         Method("memoryless", "Memoryless Policy",
                {"observer": "none", "use_encoder": False, "history": "partial", "history_steps": 1,
                 **MEMORYLESS_INPUTS}, True),
+        # the same policy trained on unmasked frames only: what a memoryless MLP does without masked-frame targets
+        Method("memoryless_clean", "Memoryless Policy (clean frames)",
+               {"observer": "none", "use_encoder": False, "history": "partial", "history_steps": 1,
+                "p_mask_max": 0.0, **MEMORYLESS_INPUTS}),
         Method("membot_gru", "MEMBOT - GRU (Full)", {"observer": "gru", "history": "full"}),
         Method("membot_diag_ssm", "MEMBOT - Diagonal SSM (Full)", {"observer": "diag_ssm", "history": "full"}),
         Method("framestack4", "Frame stack (4) MLP",

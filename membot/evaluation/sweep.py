@@ -37,12 +37,17 @@ from tqdm.auto import tqdm
 
 from membot.dropout import MASK_MODES, DropoutConfig
 from membot.envs.metaworld import validate_task
-from membot.evaluation.methods import EXPERT, METHODS, get_method
+from membot.evaluation.methods import EXPERT, get_method
 from membot.paths import TRAINING_STATE, default_repo_id, model_dir
 from membot.protocols import METAWORLD_TASKS, OBS_PROB_GRID, PAPER_TASKS, SPLITS, get_protocol
 
 log = logging.getLogger(__name__)
 BURST_GRID = (0.5, 0.7, 0.9, 1.0)
+
+
+# the nine rows of the committed standard sweep (make results-standard); later methods are named with --methods
+CPU_METHODS = ("membot_ssm", "membot_lstm_full", "membot_lstm_partial10", "membot_lstm_norecon", "memoryless_encoder",
+               "memoryless", "membot_gru", "membot_diag_ssm", "framestack4")
 
 
 @dataclass(frozen=True)
@@ -67,8 +72,8 @@ PRESETS: dict[str, Preset] = {
     "small": Preset(("reach-v3", "handle-press-v3"), ("membot_lstm_partial10", "memoryless"), (0.5, 0.75, 1.0), (),
                     (0,), 6, 10, 300, 64, 32, 1e-3),
     # 5,000 steps of 64 windows at lr 3e-4 instead of the paper's 10,000 x 256 at 1e-4
-    "cpu": Preset(METAWORLD_TASKS, tuple(METHODS), OBS_PROB_GRID, BURST_GRID, (0, 1, 2), 10, 60, 5000, 64, 64, 3e-4),
-    "full": Preset(METAWORLD_TASKS, tuple(METHODS), OBS_PROB_GRID, BURST_GRID, (0, 1, 2), 100, 60, 10_000, 256, 256,
+    "cpu": Preset(METAWORLD_TASKS, CPU_METHODS, OBS_PROB_GRID, BURST_GRID, (0, 1, 2), 10, 60, 5000, 64, 64, 3e-4),
+    "full": Preset(METAWORLD_TASKS, CPU_METHODS, OBS_PROB_GRID, BURST_GRID, (0, 1, 2), 100, 60, 10_000, 256, 256,
                    1e-4),
 }
 
