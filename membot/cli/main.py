@@ -7,6 +7,7 @@ Examples::
     membot info --repo_id=local/metaworld_standard
     membot record robosuite --env_name=Lift --episodes=50 --output=outputs/robomimic/lift.hdf5
     membot convert robomimic outputs/robomimic/lift.hdf5 --repo_id=local/robomimic_lift
+    membot train --config_path=train.yaml --steps=2000
     membot eval-dropout --preset=small
     membot finetune --policy.path=CKPT --env.task=push-v3 --env.dropout.p=0.5 --demo_repo_id=local/metaworld_standard
     membot eval-dropout --preset=cpu --methods='[membot_lstm_full,memoryless]' --tasks='[push-v3]'
@@ -150,6 +151,13 @@ def _finetune(args: list[str]) -> None:
     print(f"finetuned checkpoint: {out} (load it with --policy.path={out})")
 
 
+def _train(args: list[str]) -> None:
+    from membot.training.train import main as train_main
+
+    out = train_main(args)
+    print(f"checkpoint: {out} (load it with --policy.path={out})")
+
+
 def _info(args: list[str]) -> None:
     from membot.data.summary import describe_dataset
     from membot.data.writing import default_root
@@ -179,6 +187,7 @@ COMMANDS: dict[tuple[str, ...], tuple[Callable[[list[str]], None], str]] = {
     ("record", "robosuite"): (_record_robosuite, "scripted Lift / PickPlaceCan experts -> robomimic HDF5 file"),
     ("download", "robomimic"): (_download_robomimic, "a robomimic v1.5 file from the Hub (amandlek/robomimic)"),
     ("finetune",): (_finetune, "online recurrent SAC finetuning of a membot checkpoint under dropout"),
+    ("train",): (_train, "lerobot-train's config and checkpoints for membot, fed by in-memory windows (fast)"),
     ("info",): (_info, "summarize a local LeRobot dataset"),
     ("push", "dataset"): (_push("dataset"), "push a local LeRobot dataset to the Hub"),
     ("push", "policy"): (_push("policy"), "push a membot checkpoint (pretrained_model folder) to the Hub"),

@@ -1,0 +1,124 @@
+"""``membot train``: ``lerobot-train``'s config and checkpoint layout, fed by in-memory windows.
+
+It takes the same ``TrainPipelineConfig`` (``membot train --config_path=train.yaml`` works as ``lerobot-train
+--config_path=train.yaml`` does) and writes the same ``checkpoints/<step>/{pretrained_model,training_state}`` folders
+with LeRobot's own ``save_checkpoint``, so ``--policy.path``, ``lerobot-eval`` and ``--resume=true`` read them. The
+difference is the data path: state windows come from ``EpisodeWindows`` (the same batches, tested key by key), which on
+a CPU is thousands of times faster to draw than LeRobot's loader. Each step's batch is drawn from a generator seeded by
+(seed, step), and LeRobot's training state restores the optimizer and the torch RNG, so a resumed run continues
+exactly.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from lerobot.common.train_utils import (
+    get_step_checkpoint_dir,
+    load_training_state,
+    save_checkpoint,
+    should_save_checkpoint,
+    update_last_checkpoint,
+)
+from lerobot.configs.train import TrainPipelineConfig
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from lerobot.optim.factory import make_optimizer_and_scheduler
+from lerobot.policies.factory import make_policy, make_pre_post_processors
+from lerobot.utils.constants import ACTION, OBS_STATE
+from lerobot.utils.random_utils import set_seed
+from tqdm.auto import tqdm
+
+from membot.paths import MODEL_DIR
+from membot.training.windows import EpisodeWindows
+
+log = logging.getLogger(__name__)
+
+
+def train(cfg: TrainPipelineConfig, progress: bool = True) -> Path:
+    """Train (or resume) a membot policy; returns the last checkpoint's ``pretrained_model`` folder."""
+    if not cfg.resume and (cfg.policy is None or cfg.policy.type != "membot"):
+        kind = None if cfg.policy is None else cfg.policy.type
+        raise ValueError(f"membot train trains --policy.type=membot (got {kind!r}); use lerobot-train for others")
+    cfg.validate()  # LeRobot's own checks: output_dir not reused unless resuming, resume loads the saved config
+    set_seed(cfg.seed)
+    dataset = LeRobotDataset(cfg.dataset.repo_id, root=cfg.dataset.root, revision=cfg.dataset.revision,
+                             video_backend="pyav")  # state windows: no video decoder
+    policy = make_policy(cfg=cfg.policy, ds_meta=dataset.meta)
+    pre, post = make_pre_post_processors(
+        policy_cfg=cfg.policy, pretrained_path=cfg.policy.pretrained_path,
+        **({} if cfg.resume else {"dataset_stats": dataset.meta.stats}))
+    windows = EpisodeWindows(dataset, {OBS_STATE: policy.config.observation_delta_indices,
+                                       ACTION: policy.config.action_delta_indices})
+    optimizer, scheduler = make_optimizer_and_scheduler(cfg, policy)
+    step = 0
+    if cfg.resume:
+        step, optimizer, scheduler = load_training_state(cfg.checkpoint_path, optimizer, scheduler)
+        log.info("resumed %s at step %d", cfg.output_dir, step)
+    clip = cfg.optimizer.grad_clip_norm if cfg.optimizer is not None else policy.config.optimizer_grad_clip_norm
+    output_dir = Path(cfg.output_dir)
+    last = None
+    policy.train()
+    bar = tqdm(total=cfg.steps, initial=step, desc=f"train membot {policy.config.observer}", unit="step",
+               disable=not progress)
+    t0 = time.perf_counter()
+    while step < cfg.steps:
+        batch = pre(windows.sample(cfg.batch_size, np.random.default_rng([cfg.seed, step])))
+        loss, info = policy.forward(batch)
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"loss became {loss.item()} at step {step}; last checkpoint: {last or 'none'}")
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), clip)
+        optimizer.step()
+        if scheduler is not None:
+            scheduler.step()
+        step += 1
+        bar.update(1)
+        if step % cfg.log_freq == 0 or step == cfg.steps:
+            bar.set_postfix(loss=f"{loss.item():.3f}", bc=f"{info['bc_nll']:.3f}", rec=f"{info['recon_mse']:.3f}")
+            log.info("step %d loss %.4f bc_nll %.4f recon_mse %.4f (%.1f steps/s)", step, loss.item(),
+                     info["bc_nll"], info["recon_mse"], step / max(time.perf_counter() - t0, 1e-9))
+        if cfg.save_checkpoint and should_save_checkpoint(step, cfg.save_freq, cfg.steps):
+            checkpoint = get_step_checkpoint_dir(output_dir, cfg.steps, step)
+            save_checkpoint(checkpoint, step, cfg, policy, optimizer, scheduler, pre, post)
+            update_last_checkpoint(checkpoint)
+            last = checkpoint / MODEL_DIR
+    bar.close()
+    return last if last is not None else output_dir
+
+
+def main(args: list[str]) -> Path:
+    """``membot train ARGS``: parsed exactly as ``lerobot-train ARGS`` is (LeRobot's parser, plugins, --config_path,
+    --policy.path, --resume)."""
+    import sys
+
+    from lerobot.configs import parser
+    from lerobot.utils.import_utils import register_third_party_plugins
+
+    register_third_party_plugins()
+    result: dict[str, Path] = {}
+
+    def run(cfg) -> None:
+        result["path"] = train(cfg)
+
+    run.__annotations__ = {"cfg": TrainPipelineConfig}  # LeRobot's parser reads the config class from here
+    argv = sys.argv
+    sys.argv = ["membot train", *args]
+    try:
+        parser.wrap()(run)()
+    except SystemExit as e:
+        # LeRobot's parser prints draccus' wrapper and exits; the config's own message (naming the field) is the
+        # innermost cause
+        cause = e.__context__
+        while cause is not None and (cause.__cause__ or cause.__context__) is not None:
+            cause = cause.__cause__ or cause.__context__
+        if isinstance(cause, ValueError):
+            raise ValueError(str(cause)) from e
+        raise
+    finally:
+        sys.argv = argv
+    return result["path"]
