@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-train bench-eval bench-robomimic bench-finetune finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-train bench-eval bench-robomimic bench-finetune bench-membot-train finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -92,7 +92,7 @@ test-slow: install
 lint: install
 	$(VENV)/bin/ruff check .
 
-bench: bench-collect bench-train bench-eval bench-robomimic bench-finetune
+bench: bench-collect bench-train bench-eval bench-robomimic bench-finetune bench-membot-train
 
 bench-collect: install
 	$(PY) bench/bench_collect.py
@@ -111,6 +111,9 @@ bench-robomimic: install
 
 bench-finetune: install
 	$(PY) bench/bench_finetune.py
+
+bench-membot-train: install
+	$(PY) bench/bench_membot_train.py
 
 # needs the cpu sweep's MEMBOT-LSTM checkpoint (make eval-dropout PRESET=cpu)
 finetune-curves: install

@@ -121,7 +121,7 @@ def paper(results: Path) -> str:
 def speed(results: Path) -> str:
     """The benchmark figures, each from its results/bench_*.json."""
     b = {name: json.loads((results / f"bench_{name}.json").read_text())
-         for name in ("collect", "eval", "train", "robomimic", "finetune")}
+         for name in ("collect", "eval", "train", "robomimic", "finetune", "membot_train")}
     train = b["train"]
     rows_latency = train["select_action_latency_batch10"]
     latency = [r["median_ms"] for r in rows_latency if r["history"] == "full"]
@@ -130,6 +130,7 @@ def speed(results: Path) -> str:
     loads = {r["window"]: r for r in train["data_loading"]}
     scans = train["diag_ssm_scan"]
     ups = {r["batch"]: r["updates_per_s"] for r in b["finetune"]["updates"]}
+    mt = b["membot_train"]
     rows = [
         ("`bench-collect`: collection vs raw expert + `env.step`",
          f"{b['collect']['collect_fps_workers1']:.0f} vs {b['collect']['raw_expert_step_fps']:.0f} frames/s = "
@@ -150,6 +151,9 @@ def speed(results: Path) -> str:
         ("`bench-train`: a batch of 256 windows, LeRobot's loader vs in-memory windows, window 10 / 150",
          " / ".join(f"{loads[w]['batch_s']:.3f} s vs {1e3 * loads[w]['memory_batch_s']:.2f} ms "
                     f"({loads[w]['batch_s'] / loads[w]['memory_batch_s']:.0f}x)" for w in (10, 150)), ""),
+        (f"`bench-membot-train`: `membot train` vs `lerobot-train`, same config, {mt['window']} history, batch "
+         f"{mt['batch_size']}", f"{mt['runs']['membot']['steps_per_s']:.2f} vs "
+         f"{mt['runs']['lerobot-train']['steps_per_s']:.2f} steps/s = {mt['speedup']:.1f}x", ""),
         ("`bench-robomimic`: scripted experts over 50 episodes",
          ", ".join(f"{k} {100 * v['success_rate']:.0f}%" for k, v in b["robomimic"]["experts"].items()),
          " / ".join(f">= {100 * v['target']:.0f}%" for v in b["robomimic"]["experts"].values())),
