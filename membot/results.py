@@ -12,7 +12,7 @@ from membot.paths import model_dir
 
 RESULTS = REPO / "results"
 STARTED = time.perf_counter()  # a benchmark script imports this module first: its wall time counts from here
-# the cpu eval-dropout sweep's MEMBOT-LSTM (full history, 5,000 steps): `make eval-dropout PRESET=cpu` trains it
+# the cpu eval-dropout sweep's MEMBOT-LSTM (full history, 5,000 steps): `make results-standard` trains it
 SWEEP_LSTM_CHECKPOINT = model_dir(REPO / "outputs/eval_dropout/standard/cpu/checkpoints/membot_lstm_full")
 __all__ = ["RESULTS", "SWEEP_LSTM_CHECKPOINT", "benchmark_checkpoint", "machine", "write_result"]
 

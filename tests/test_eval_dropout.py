@@ -182,3 +182,8 @@ def test_a_validation_sweep_reuses_no_test_cells(tmp_path):
     a, b = pd.read_csv(test / "episodes.csv"), pd.read_csv(val / "episodes.csv")
     assert not np.allclose(a["episode_return"], b["episode_return"])  # other positions, other outcomes
     assert "validation split" in (val / "table_absolute.md").read_text()
+    import json
+
+    assert json.loads((val / "summary.json").read_text())["reused_cells"] == 0  # the test cells were not its own
+    again = run_eval_dropout(expert_cfg(tmp_path, tasks=["reach-v3"], episodes=3, obs_probs=[0.5, 1.0]))
+    assert json.loads((again / "summary.json").read_text())["reused_cells"] == 2

@@ -333,6 +333,11 @@ def read_cells(path: Path) -> list[dict]:
     return rows
 
 
+def _finished_cells(cfg: EvalDropoutConfig, rows: list[dict]) -> dict[tuple, dict]:
+    """The logged cells that count as finished for this config (its episode count), by cell key."""
+    return {_cell_key(r): r for r in rows if len(r["episodes"]) == cfg.episodes}
+
+
 def evaluate(cfg: EvalDropoutConfig) -> pd.DataFrame:
     """Run every unfinished cell, return all per-episode records of this config's cells."""
     log_path = Path(cfg.work_dir) / "cells.jsonl"
@@ -343,7 +348,7 @@ def evaluate(cfg: EvalDropoutConfig) -> pd.DataFrame:
         tmp = log_path.with_suffix(".partial")
         tmp.write_text("".join(json.dumps(r) + "\n" for r in finished))
         os.replace(tmp, log_path)
-    done = {_cell_key(r): r for r in finished if len(r["episodes"]) == cfg.episodes}
+    done = _finished_cells(cfg, finished)
     wanted = cfg.cells()
     todo = [c for c in wanted if _cell_key(_cell_dict(c, cfg.split)) not in done]
     if todo:
@@ -453,7 +458,8 @@ def run_eval_dropout(cfg: EvalDropoutConfig, command: str | None = None) -> Path
     if trained:
         ensure_dataset(cfg)
         ensure_checkpoints(cfg)
-    cells_before = len(read_cells(Path(cfg.work_dir) / "cells.jsonl"))
+    finished = _finished_cells(cfg, read_cells(Path(cfg.work_dir) / "cells.jsonl"))
+    cells_before = sum(_cell_key(_cell_dict(c, cfg.split)) in finished for c in cfg.cells())  # this run's, reused
     records = evaluate(cfg)
     # wall time of this invocation; a run that reused checkpoints or cells says so, since its time covers less
     timing = {"wall_time_s": round(time.perf_counter() - start, 1), "reused_checkpoints": reused,

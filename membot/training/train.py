@@ -28,7 +28,7 @@ from lerobot.configs.train import TrainPipelineConfig
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.optim.factory import make_optimizer_and_scheduler
 from lerobot.policies.factory import make_policy, make_pre_post_processors
-from lerobot.utils.constants import ACTION, OBS_STATE
+from lerobot.utils.constants import ACTION, CHECKPOINTS_DIR, LAST_CHECKPOINT_LINK, OBS_STATE
 from lerobot.utils.random_utils import set_seed
 from tqdm.auto import tqdm
 
@@ -88,7 +88,8 @@ def train(cfg: TrainPipelineConfig, progress: bool = True) -> Path:
             update_last_checkpoint(checkpoint)
             last = checkpoint / MODEL_DIR
     bar.close()
-    return last if last is not None else output_dir
+    # the newest checkpoint, also when this run saved none (already at cfg.steps, or save_checkpoint off)
+    return last if last is not None else output_dir / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / MODEL_DIR
 
 
 def main(args: list[str]) -> Path:
