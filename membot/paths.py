@@ -8,12 +8,12 @@ from __future__ import annotations
 from pathlib import Path
 
 MODEL_DIR = "pretrained_model"  # what --policy.path points at: weights, config, processors
-TRAINING_STATE = "training_state.pt"  # `membot` pretraining: optimizer, RNG states, log
 FINETUNE_STATE = "finetune_state.pt"  # finetuning: critics, optimizers, replay, RNG states, env counters
 
 
 def model_dir(output_dir: str | Path) -> Path:
-    """The ``pretrained_model`` folder of a training or finetuning run."""
+    """The ``pretrained_model`` folder of a finetuning run (training runs use LeRobot's layout:
+    ``membot.training.train.last_model``)."""
     return Path(output_dir) / MODEL_DIR
 
 

@@ -8,13 +8,18 @@ import time
 from pathlib import Path
 
 from membot.machine import REPO, machine
-from membot.paths import model_dir
 
 RESULTS = REPO / "results"
 STARTED = time.perf_counter()  # a benchmark script imports this module first: its wall time counts from here
-# the cpu eval-dropout sweep's MEMBOT-LSTM (full history, 5,000 steps): `make results-standard` trains it
-SWEEP_LSTM_CHECKPOINT = model_dir(REPO / "outputs/eval_dropout/standard/cpu/checkpoints/membot_lstm_full")
-__all__ = ["RESULTS", "SWEEP_LSTM_CHECKPOINT", "benchmark_checkpoint", "machine", "write_result"]
+__all__ = ["RESULTS", "benchmark_checkpoint", "machine", "sweep_lstm_checkpoint", "write_result"]
+
+
+def sweep_lstm_checkpoint() -> Path:
+    """The cpu eval-dropout sweep's MEMBOT-LSTM (full history, 5,000 steps), which `make results-standard` trains."""
+    from membot.evaluation.sweep import EvalDropoutConfig, checkpoint_dir
+
+    cfg = EvalDropoutConfig(preset="cpu", work_dir=str(REPO / "outputs/eval_dropout/standard/cpu"))
+    return checkpoint_dir(cfg, "membot_lstm_full")
 
 
 def write_result(name: str, payload: dict, markdown: str) -> None:
@@ -33,8 +38,8 @@ def benchmark_checkpoint(path: Path | None = None) -> Path:
     one trained here; episode lengths, and so the timings, follow its success."""
     if path is not None:
         return path
-    if (SWEEP_LSTM_CHECKPOINT / "config.json").is_file():
-        return SWEEP_LSTM_CHECKPOINT
+    if (sweep_lstm_checkpoint() / "config.json").is_file():
+        return sweep_lstm_checkpoint()
     from lerobot_policy_membot import MembotConfig
 
     from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld

@@ -31,9 +31,9 @@ from pathlib import Path
 import pandas as pd
 
 from membot.finetune import FinetuneConfig
-from membot.paths import default_repo_id, model_dir
+from membot.paths import default_repo_id
 from membot.protocols import PAPER_TASKS
-from membot.results import RESULTS, SWEEP_LSTM_CHECKPOINT, machine
+from membot.results import RESULTS, machine, sweep_lstm_checkpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -52,8 +52,6 @@ def weak_start(run_dir: Path, steps: int) -> Path:
     from membot.training.pretrain import PretrainConfig, pretrain
 
     out = run_dir / f"weak_start_{steps}"
-    if (model_dir(out) / "config.json").is_file():
-        return model_dir(out)
     policy = MembotConfig(**{**get_method("membot_lstm_full").policy, "optimizer_lr": 3e-4})
     return pretrain(PretrainConfig(repo_id=DEMOS, output_dir=str(out), policy=policy, steps=steps, batch_size=64,
                                    save_freq=steps, log_freq=max(1, steps // 10)), resume=True)
@@ -111,7 +109,8 @@ def main() -> None:
     parser.add_argument("--weak-steps", type=int, default=300, help="pretraining steps of the weak start")
     parser.add_argument("--evals", type=int, default=5, help="evaluations during each run")
     parser.add_argument("--eval-episodes", type=int, default=20)
-    parser.add_argument("--checkpoint", type=Path, default=SWEEP_LSTM_CHECKPOINT, help="the sweep start")
+    parser.add_argument("--checkpoint", type=Path, default=None,
+                        help="the sweep start (default: the cpu sweep's MEMBOT-LSTM)")
     parser.add_argument("--run-dir", type=Path, default=ROOT / "outputs" / "finetune_curves",
                         help="checkpoints and logs (runs resume from here)")
     parser.add_argument("--out", type=Path, default=OUT, help="where the tables and plot go")
@@ -121,6 +120,7 @@ def main() -> None:
         saved = json.loads((args.out / "speed.json").read_text())
         report(saved["args"], pd.read_csv(args.out / "curves.csv"), saved["runs"], saved["machine"], args.out)
         return
+    args.checkpoint = args.checkpoint or sweep_lstm_checkpoint()
     if not (args.checkpoint / "config.json").is_file():
         raise SystemExit(f"{args.checkpoint} missing: run `make eval-dropout PRESET=cpu` first (it trains it)")
     starts = {"sweep": args.checkpoint}

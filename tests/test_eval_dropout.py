@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 
 from membot.evaluation.report import paper_column, per_seed, summarize
-from membot.evaluation.sweep import EvalDropoutConfig, read_cells, run_eval_dropout
+from membot.evaluation.sweep import EvalDropoutConfig, checkpoint_dir, read_cells, run_eval_dropout
 
 
 def expert_cfg(tmp_path: Path, **kw) -> EvalDropoutConfig:
@@ -115,11 +115,9 @@ def test_pipeline_trains_missing_checkpoints_then_writes_tables_and_plots(small_
         output_dir=str(tmp_path / "out"), work_dir=str(tmp_path / "work"), progress=False)
     out = run_eval_dropout(cfg)
     for method in cfg.methods:
-        state = tmp_path / "work" / "checkpoints" / method / "training_state.pt"
-        assert state.is_file()
-        import torch
-
-        assert torch.load(state, weights_only=False)["step"] == 30
+        state = tmp_path / "work" / "checkpoints" / method / "checkpoints/last/training_state/training_step.json"
+        assert json.loads(state.read_text())["step"] == 30  # membot train's (lerobot-train's) layout
+        assert (checkpoint_dir(cfg, method) / "train_config.json").is_file()  # rerun with membot/lerobot-train
     episodes = pd.read_csv(out / "episodes.csv")
     assert len(episodes) == 2 * 2 * 2 * 2 * 3  # methods x modes x p x seeds x episodes
     table = (out / "table_absolute.md").read_text()
@@ -127,7 +125,7 @@ def test_pipeline_trains_missing_checkpoints_then_writes_tables_and_plots(small_
     assert "**" in table  # the best value per column is marked
     for name in ("fig_dropout_iid.png", "fig_dropout_burst.png", "fig_retention_burst.png"):
         assert (out / name).stat().st_size > 1000
-    card_table = (tmp_path / "work" / "checkpoints" / "membot_lstm_full" / "pretrained_model" / "eval_dropout.md")
+    card_table = (checkpoint_dir(cfg, "membot_lstm_full") / "eval_dropout.md")
     assert "| reach-v3 | burst |" in card_table.read_text()
     # rerun: nothing to train, nothing to evaluate, same numbers
     again = run_eval_dropout(cfg)

@@ -1,8 +1,8 @@
 """``make eval-dropout`` / ``membot eval-dropout``: success and return against observation probability p.
 
-From nothing to tables in one command: collect the demos if the dataset is missing, pretrain every method
-whose checkpoint is missing, evaluate the cells (method x task x mode x p x seed) that are not finished,
-then write the per-episode records, a summary JSON, Markdown tables and plots.
+From nothing to tables in one command: collect the demos if the dataset is missing, pretrain every method whose
+checkpoint is missing (through ``membot train``, with step progress), evaluate the cells (method x task x mode x p x
+seed) that are not finished, then write the per-episode records, a summary JSON, Markdown tables and plots.
 
 Presets set the scale (fields left unset take the preset's value):
 
@@ -38,7 +38,7 @@ from tqdm.auto import tqdm
 from membot.dropout import MASK_MODES, DropoutConfig
 from membot.envs.metaworld import validate_task
 from membot.evaluation.methods import EXPERT, get_method
-from membot.paths import TRAINING_STATE, default_repo_id, model_dir
+from membot.paths import default_repo_id
 from membot.protocols import METAWORLD_TASKS, OBS_PROB_GRID, PAPER_TASKS, SPLITS, get_protocol
 
 log = logging.getLogger(__name__)
@@ -211,9 +211,11 @@ def _dataset_tasks(repo_id: str, root: Path) -> list[str]:
 
 
 def checkpoint_dir(cfg: EvalDropoutConfig, method: str) -> Path:
+    from membot.training.train import last_model
+
     if method in cfg.checkpoints:
         return Path(cfg.checkpoints[method])
-    return model_dir(Path(cfg.work_dir) / "checkpoints" / method)
+    return last_model(Path(cfg.work_dir) / "checkpoints" / method)
 
 
 _TRAIN_STEPS: Any = None  # shared array: the step each pretraining job has reached (set before the pool forks)
@@ -238,7 +240,7 @@ def _train_one(args: tuple[EvalDropoutConfig, str, int]) -> str:
     full = policy.history == "full" and policy.observer != "none"
     steps = cfg.train_steps
     train = PretrainConfig(
-        repo_id=cfg.dataset_repo_id, root=cfg.dataset_root, output_dir=str(checkpoint_dir(cfg, method).parent),
+        repo_id=cfg.dataset_repo_id, root=cfg.dataset_root, output_dir=str(Path(cfg.work_dir) / "checkpoints" / method),
         policy=policy, steps=steps, batch_size=cfg._full_history_batch_size() if full else cfg.batch_size,
         save_freq=max(1, steps // 4), log_freq=max(1, steps // 20), progress=False)
     return str(pretrain(train, resume=True, on_step=functools.partial(_report_step, slot)))
@@ -277,11 +279,9 @@ def ensure_checkpoints(cfg: EvalDropoutConfig) -> None:
 
 
 def _training_finished(cfg: EvalDropoutConfig, method: str) -> bool:
-    import torch
+    from membot.training.train import last_step
 
-    state = checkpoint_dir(cfg, method).parent / TRAINING_STATE
-    model = checkpoint_dir(cfg, method) / "config.json"
-    return model.is_file() and state.is_file() and torch.load(state, weights_only=False)["step"] >= cfg.train_steps
+    return last_step(Path(cfg.work_dir) / "checkpoints" / method) >= cfg.train_steps
 
 
 # ------------------------------------------------------------------------------------------ evaluation

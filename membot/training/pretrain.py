@@ -1,35 +1,26 @@
-"""Masked BC + reconstruction pretraining on in-memory LeRobot windows (what sweeps use to train many methods).
+"""Masked BC + reconstruction pretraining from Python: a ``membot train`` run built from a few fields.
 
-It builds the policy and its processors with LeRobot's own factories (``make_policy``,
-``make_pre_post_processors`` with the dataset stats), runs the loss of ``MembotPolicy.forward`` with Adam
-and gradient clipping as ``lerobot-train`` does, and saves the same ``pretrained_model`` folder
-(config, safetensors weights, processors), so ``--policy.path``, ``lerobot-eval`` and ``make eval-dropout``
-load either. The difference is the data path: ``EpisodeWindows`` instead of ``LeRobotDataset`` windows.
-
-Checkpoints are written to a temporary folder and moved into place; ``resume`` continues from the last one
-with the same optimizer and RNG state.
+Sweeps, the finetuning curves and tests train many small policies; this front end writes the
+``TrainPipelineConfig`` they describe to a ``train_config.json`` and runs ``membot train --config_path=...`` on it
+(``--resume=true`` from the newest checkpoint when asked), so every policy the project trains goes through the one
+public command and lands in ``lerobot-train``'s checkpoint layout.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import logging
-import time
+import shutil
+import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-import torch
-from lerobot.datasets.lerobot_dataset import LeRobotDataset
-from lerobot.policies.factory import make_policy, make_pre_post_processors
-from lerobot.utils.constants import ACTION, OBS_STATE
+from lerobot.configs.default import DatasetConfig
+from lerobot.configs.train import TrainPipelineConfig
 from lerobot_policy_membot import MembotConfig
-from tqdm.auto import tqdm
 
-from membot.checkpoints import save_checkpoint
-from membot.paths import TRAINING_STATE, model_dir
-from membot.training.windows import EpisodeWindows
+from membot.training.train import last_model, last_step, main
 
 log = logging.getLogger(__name__)
 
@@ -52,65 +43,31 @@ class PretrainConfig:
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}={getattr(self, name)} must be >= 1")
 
-
-def _save(output_dir: Path, policy, pre, post, optimizer, step: int, rng: np.random.Generator, log_rows) -> None:
-    state = {"step": step, "optimizer": optimizer.state_dict(), "numpy_rng": rng.bit_generator.state,
-             "torch_rng": torch.get_rng_state(), "log": log_rows}
-    save_checkpoint(output_dir, policy, pre, post, state, TRAINING_STATE)
+    def train_config(self) -> TrainPipelineConfig:
+        """The ``lerobot-train`` / ``membot train`` config of this run."""
+        policy = dataclasses.replace(self.policy, device="cpu", push_to_hub=False)
+        return TrainPipelineConfig(
+            dataset=DatasetConfig(repo_id=self.repo_id, root=self.root), policy=policy,
+            output_dir=Path(self.output_dir), steps=self.steps, batch_size=self.batch_size, seed=self.seed,
+            save_freq=self.save_freq, log_freq=self.log_freq, num_workers=0)
 
 
 def pretrain(cfg: PretrainConfig, resume: bool = False, on_step: Callable[[int], None] | None = None) -> Path:
-    """Train, checkpoint every ``save_freq`` steps, return the final ``pretrained_model`` folder. ``on_step`` hears
-    each finished step's number (and a resumed run's starting step), for progress shown elsewhere."""
+    """Train through ``membot train``, checkpoint every ``save_freq`` steps, return the newest ``pretrained_model``
+    folder. With ``resume``, a run that reached a checkpoint continues from it (a run stopped before its first
+    checkpoint starts again). ``on_step`` hears each finished step's number, for progress shown elsewhere."""
     out = Path(cfg.output_dir)
-    dataset = LeRobotDataset(cfg.repo_id, root=cfg.root, video_backend="pyav")
-    policy_cfg = dataclasses.replace(cfg.policy)
-    policy_cfg.device = "cpu"
-    policy_cfg.push_to_hub = False
-    state = None
-    if resume and (out / TRAINING_STATE).is_file():
-        from membot.checkpoints import load_pretrained
+    if resume and last_step(out) > 0:
+        if last_step(out) >= cfg.steps:
+            return last_model(out)
+        args = [f"--config_path={last_model(out) / 'train_config.json'}", "--resume=true", f"--steps={cfg.steps}"]
+        return main(args, progress=cfg.progress, on_step=on_step)
+    if resume and out.is_dir():
+        log.info("%s holds no checkpoint yet: training it from the start", out)
+        shutil.rmtree(out)
+    elif out.is_dir() and not any(out.iterdir()):
+        out.rmdir()  # an empty folder made for the run (LeRobot refuses any existing output_dir)
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg.train_config()._save_pretrained(Path(tmp))
+        return main([f"--config_path={Path(tmp) / 'train_config.json'}"], progress=cfg.progress, on_step=on_step)
 
-        policy, pre, post = load_pretrained(model_dir(out))
-        state = torch.load(out / TRAINING_STATE, weights_only=False)
-    else:
-        torch.manual_seed(cfg.seed)
-        policy = make_policy(policy_cfg, ds_meta=dataset.meta)
-        pre, post = make_pre_post_processors(policy.config, dataset_stats=dataset.meta.stats)
-    policy.train()
-    windows = EpisodeWindows(dataset, {OBS_STATE: policy.config.observation_delta_indices,
-                                       ACTION: policy.config.action_delta_indices})
-    optimizer = torch.optim.Adam(policy.parameters(), lr=policy.config.optimizer_lr)
-    rng = np.random.default_rng(cfg.seed)
-    step, rows = 0, []
-    if state is not None:
-        optimizer.load_state_dict(state["optimizer"])
-        rng.bit_generator.state = state["numpy_rng"]
-        torch.set_rng_state(state["torch_rng"])
-        step, rows = state["step"], state["log"]
-        log.info("resumed %s at step %d", out, step)
-
-    bar = tqdm(total=cfg.steps, initial=step, disable=not cfg.progress, desc=f"pretrain {policy.config.observer}")
-    if on_step is not None:
-        on_step(step)
-    t0 = time.perf_counter()
-    while step < cfg.steps:
-        batch = pre(windows.sample(cfg.batch_size, rng))
-        loss, info = policy.forward(batch)
-        if not torch.isfinite(loss):
-            raise FloatingPointError(f"loss became {loss.item()} at step {step}; last good checkpoint in {out}")
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(policy.parameters(), policy.config.optimizer_grad_clip_norm)
-        optimizer.step()
-        step += 1
-        bar.update(1)
-        if on_step is not None:
-            on_step(step)
-        if step % cfg.log_freq == 0 or step == cfg.steps:
-            rows.append({"step": step, "loss": loss.item(), **info, "seconds": time.perf_counter() - t0})
-            bar.set_postfix(loss=f"{loss.item():.3f}", bc=f"{info['bc_nll']:.3f}", rec=f"{info['recon_mse']:.3f}")
-        if step % cfg.save_freq == 0 or step == cfg.steps:
-            _save(out, policy, pre, post, optimizer, step, rng, rows)
-    bar.close()
-    return model_dir(out)

@@ -4,15 +4,17 @@ It takes the same ``TrainPipelineConfig`` (``membot train --config_path=train.ya
 --config_path=train.yaml`` does) and writes the same ``checkpoints/<step>/{pretrained_model,training_state}`` folders
 with LeRobot's own ``save_checkpoint``, so ``--policy.path``, ``lerobot-eval`` and ``--resume=true`` read them. The
 difference is the data path: state windows come from ``EpisodeWindows`` (the same batches, tested key by key), which on
-a CPU is thousands of times faster to draw than LeRobot's loader. Each step's batch is drawn from a generator seeded by
-(seed, step), and LeRobot's training state restores the optimizer and the torch RNG, so a resumed run continues
-exactly.
+a CPU is thousands of times faster to draw than LeRobot's loader. Batches come from one generator seeded by ``seed``
+whose state is saved beside LeRobot's training state (which restores the optimizer and the torch RNG), so a resumed
+run continues exactly. ``membot eval-dropout`` trains its methods through this same command.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +30,14 @@ from lerobot.configs.train import TrainPipelineConfig
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.optim.factory import make_optimizer_and_scheduler
 from lerobot.policies.factory import make_policy, make_pre_post_processors
-from lerobot.utils.constants import ACTION, CHECKPOINTS_DIR, LAST_CHECKPOINT_LINK, OBS_STATE
+from lerobot.utils.constants import (
+    ACTION,
+    CHECKPOINTS_DIR,
+    LAST_CHECKPOINT_LINK,
+    OBS_STATE,
+    TRAINING_STATE_DIR,
+    TRAINING_STEP,
+)
 from lerobot.utils.random_utils import set_seed
 from tqdm.auto import tqdm
 
@@ -36,10 +45,23 @@ from membot.paths import MODEL_DIR
 from membot.training.windows import EpisodeWindows
 
 log = logging.getLogger(__name__)
+BATCH_RNG = "batch_rng.json"  # in training_state/: the state of the generator that draws the windows
 
 
-def train(cfg: TrainPipelineConfig, progress: bool = True) -> Path:
-    """Train (or resume) a membot policy; returns the last checkpoint's ``pretrained_model`` folder."""
+def last_model(output_dir: str | Path) -> Path:
+    """The ``pretrained_model`` folder of a run's newest checkpoint (what ``--policy.path`` takes)."""
+    return Path(output_dir) / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / MODEL_DIR
+
+
+def last_step(output_dir: str | Path) -> int:
+    """The step of a run's newest checkpoint, 0 when it saved none."""
+    path = Path(output_dir) / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / TRAINING_STATE_DIR / TRAINING_STEP
+    return int(json.loads(path.read_text())["step"]) if path.is_file() else 0
+
+
+def train(cfg: TrainPipelineConfig, progress: bool = True, on_step: Callable[[int], None] | None = None) -> Path:
+    """Train (or resume) a membot policy; returns the last checkpoint's ``pretrained_model`` folder. ``on_step`` hears
+    each finished step's number (and a resumed run's starting step), for progress shown elsewhere."""
     if not cfg.resume and (cfg.policy is None or cfg.policy.type != "membot"):
         kind = None if cfg.policy is None else cfg.policy.type
         raise ValueError(f"membot train trains --policy.type=membot (got {kind!r}); use lerobot-train for others")
@@ -54,9 +76,11 @@ def train(cfg: TrainPipelineConfig, progress: bool = True) -> Path:
     windows = EpisodeWindows(dataset, {OBS_STATE: policy.config.observation_delta_indices,
                                        ACTION: policy.config.action_delta_indices})
     optimizer, scheduler = make_optimizer_and_scheduler(cfg, policy)
+    rng = np.random.default_rng(cfg.seed)
     step = 0
     if cfg.resume:
         step, optimizer, scheduler = load_training_state(cfg.checkpoint_path, optimizer, scheduler)
+        rng.bit_generator.state = json.loads((Path(cfg.checkpoint_path) / TRAINING_STATE_DIR / BATCH_RNG).read_text())
         log.info("resumed %s at step %d", cfg.output_dir, step)
     clip = cfg.optimizer.grad_clip_norm if cfg.optimizer is not None else policy.config.optimizer_grad_clip_norm
     output_dir = Path(cfg.output_dir)
@@ -64,9 +88,11 @@ def train(cfg: TrainPipelineConfig, progress: bool = True) -> Path:
     policy.train()
     bar = tqdm(total=cfg.steps, initial=step, desc=f"train membot {policy.config.observer}", unit="step",
                disable=not progress)
+    if on_step is not None:
+        on_step(step)
     t0 = time.perf_counter()
     while step < cfg.steps:
-        batch = pre(windows.sample(cfg.batch_size, np.random.default_rng([cfg.seed, step])))
+        batch = pre(windows.sample(cfg.batch_size, rng))
         loss, info = policy.forward(batch)
         if not torch.isfinite(loss):
             raise FloatingPointError(f"loss became {loss.item()} at step {step}; last checkpoint: {last or 'none'}")
@@ -78,6 +104,8 @@ def train(cfg: TrainPipelineConfig, progress: bool = True) -> Path:
             scheduler.step()
         step += 1
         bar.update(1)
+        if on_step is not None:
+            on_step(step)
         if step % cfg.log_freq == 0 or step == cfg.steps:
             bar.set_postfix(loss=f"{loss.item():.3f}", bc=f"{info['bc_nll']:.3f}", rec=f"{info['recon_mse']:.3f}")
             log.info("step %d loss %.4f bc_nll %.4f recon_mse %.4f (%.1f steps/s)", step, loss.item(),
@@ -85,14 +113,15 @@ def train(cfg: TrainPipelineConfig, progress: bool = True) -> Path:
         if cfg.save_checkpoint and should_save_checkpoint(step, cfg.save_freq, cfg.steps):
             checkpoint = get_step_checkpoint_dir(output_dir, cfg.steps, step)
             save_checkpoint(checkpoint, step, cfg, policy, optimizer, scheduler, pre, post)
+            (checkpoint / TRAINING_STATE_DIR / BATCH_RNG).write_text(json.dumps(rng.bit_generator.state))
             update_last_checkpoint(checkpoint)
             last = checkpoint / MODEL_DIR
     bar.close()
     # the newest checkpoint, also when this run saved none (already at cfg.steps, or save_checkpoint off)
-    return last if last is not None else output_dir / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / MODEL_DIR
+    return last if last is not None else last_model(output_dir)
 
 
-def main(args: list[str]) -> Path:
+def main(args: list[str], progress: bool = True, on_step: Callable[[int], None] | None = None) -> Path:
     """``membot train ARGS``: parsed exactly as ``lerobot-train ARGS`` is (LeRobot's parser, plugins, --config_path,
     --policy.path, --resume)."""
     import sys
@@ -104,7 +133,7 @@ def main(args: list[str]) -> Path:
     result: dict[str, Path] = {}
 
     def run(cfg) -> None:
-        result["path"] = train(cfg)
+        result["path"] = train(cfg, progress=progress, on_step=on_step)
 
     run.__annotations__ = {"cfg": TrainPipelineConfig}  # LeRobot's parser reads the config class from here
     argv = sys.argv
