@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-train bench-eval bench-robomimic bench-finetune bench-membot-train finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-train bench-eval bench-robomimic bench-finetune bench-membot-train finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -66,6 +66,11 @@ results-memoryless-validation: install
 	$(VENV)/bin/membot eval-dropout --preset=cpu --split=validation \
 	  --methods='[memoryless,memoryless_clean,memoryless_encoder]' --modes=[iid] --obs_probs='[0.5,1.0]' --seeds=[0] \
 	  --episodes=20 --output_dir=results/memoryless_validation --work_dir=outputs/exp_memoryless/work
+
+# results/eval_dropout/tuned: every method's training settings chosen on the validation split among the same
+# candidates, then 100 test episodes a cell at p = 0.5 (iid, burst) and 1.0, with the per-task targets (targets.md)
+results-tuned: install
+	$(VENV)/bin/membot tune-dropout
 
 # README.md's result tables, rendered from results/ (a test checks they agree)
 readme: install

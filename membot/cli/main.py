@@ -11,6 +11,7 @@ Examples::
     membot eval-dropout --preset=small
     membot finetune --policy.path=CKPT --env.task=push-v3 --env.dropout.p=0.5 --demo_repo_id=local/metaworld_standard
     membot eval-dropout --preset=cpu --methods='[membot_lstm_full,memoryless]' --tasks='[push-v3]'
+    membot tune-dropout --candidates='[base,long]' --test_episodes=25
 """
 
 from __future__ import annotations
@@ -181,6 +182,15 @@ def _eval_dropout(args: list[str]) -> None:
             print(f"  {out / name}")
 
 
+def _tune_dropout(args: list[str]) -> None:
+    from membot.evaluation.tuning import TuneDropoutConfig, tune_dropout
+
+    cfg = _parse(TuneDropoutConfig, args)
+    out = tune_dropout(cfg, command=" ".join(["membot tune-dropout", *args]))
+    print((out / "targets.md").read_text())
+    print(f"tune-dropout results: {out} (selection.md: the validation scores and the choice)")
+
+
 COMMANDS: dict[tuple[str, ...], tuple[Callable[[list[str]], None], str]] = {
     ("collect", "metaworld"): (_collect_metaworld, "scripted MetaWorld experts -> LeRobot dataset"),
     ("convert", "robomimic"): (_convert_robomimic, "robomimic HDF5 file -> LeRobot dataset"),
@@ -192,6 +202,7 @@ COMMANDS: dict[tuple[str, ...], tuple[Callable[[list[str]], None], str]] = {
     ("push", "dataset"): (_push("dataset"), "push a local LeRobot dataset to the Hub"),
     ("push", "policy"): (_push("policy"), "push a membot checkpoint (pretrained_model folder) to the Hub"),
     ("eval-dropout",): (_eval_dropout, "success and return vs observation probability p (trains what is missing)"),
+    ("tune-dropout",): (_tune_dropout, "choose each method's training settings on the validation split, report test"),
 }
 
 

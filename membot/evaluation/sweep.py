@@ -100,6 +100,11 @@ class EvalDropoutConfig:
     dataset_repo_id: str | None = None  # default local/metaworld_<protocol> (demo, small: local/membot_<preset>_...)
     dataset_root: str | None = None  # default $HF_LEROBOT_HOME/<dataset_repo_id>
     checkpoints: dict[str, str] = field(default_factory=dict)  # method -> pretrained_model folder: no training
+    # MembotConfig fields set for every trained method (e.g. {p_mask_max: 0.7}); a method's own settings win, so
+    # memoryless_clean stays on clean frames
+    policy_overrides: dict[str, Any] = field(default_factory=dict)
+    # what chose the training settings, stated in every output (membot tune-dropout names its validation run)
+    selection_note: str = "the presets' hyperparameters were not chosen on a validation split"
     output_dir: str | None = None  # default results/eval_dropout/<protocol> (demo, small: outputs/eval_dropout/...)
     work_dir: str | None = None  # checkpoints and cell log; default outputs/eval_dropout/<protocol>/<preset>
     workers: int = 2  # processes for training and evaluation
@@ -146,6 +151,13 @@ class EvalDropoutConfig:
             raise ValueError("seeds is empty")
         if self.lr <= 0:
             raise ValueError(f"lr={self.lr} must be > 0")
+        if self.policy_overrides:
+            from lerobot_policy_membot import MembotConfig
+
+            unknown = sorted(set(self.policy_overrides) - {f.name for f in dataclasses.fields(MembotConfig)})
+            if unknown:
+                raise ValueError(f"policy_overrides names {unknown}, which are not MembotConfig fields")
+            MembotConfig(**self.policy_overrides)  # its own range checks name the field at fault
         for m, path in self.checkpoints.items():
             get_method(m)
             from membot.checkpoints import resolve_checkpoint
@@ -163,7 +175,8 @@ class EvalDropoutConfig:
         self.work_dir = self.work_dir or str(Path("outputs") / "eval_dropout" / self.protocol / self.preset)
 
     def cells(self) -> list[tuple[str, str, str, float, int]]:
-        """(method, task, mode, p, seed) in run order (grouped so workers reuse policies and envs)."""
+        """(method, task, mode, p, seed) of every reported cell, in run order (grouped so workers reuse policies
+        and envs)."""
         out = []
         for method in self.methods:
             for task in self.tasks:
@@ -172,10 +185,22 @@ class EvalDropoutConfig:
                         out += [(method, task, mode, p, s) for s in self.seeds]
         return out
 
+    def source_cell(self, cell: tuple) -> tuple:
+        """The cell whose episodes ``cell`` reports: at p = 1.0 no frame drops in either mode, so the burst cell
+        is the iid one (same positions, same actions) whenever the iid grid has p = 1.0."""
+        method, task, mode, p, seed = cell
+        if mode != "iid" and p == 1.0 and "iid" in self.modes and 1.0 in self.obs_probs:
+            return (method, task, "iid", p, seed)
+        return cell
+
+    def run_cells(self) -> list[tuple[str, str, str, float, int]]:
+        """The cells that are evaluated: ``cells()`` without the ones another cell reports."""
+        return [c for c in self.cells() if self.source_cell(c) == c]
+
     def scale(self) -> dict[str, Any]:
         keys = ("preset", "protocol", "split", "methods", "tasks", "modes", "obs_probs", "burst_obs_probs",
                 "burst_mean_outage", "seeds", "episodes", "train_steps", "batch_size", "lr", "demo_episodes",
-                "dataset_repo_id", "checkpoints")
+                "dataset_repo_id", "checkpoints", "policy_overrides")
         out = {k: getattr(self, k) for k in keys}
         out["full_history_batch_size"] = self._full_history_batch_size()
         return out
@@ -236,7 +261,8 @@ def _train_one(args: tuple[EvalDropoutConfig, str, int]) -> str:
 
     cfg, method, slot = args
     torch.set_num_threads(1)
-    policy = MembotConfig(**{**get_method(method).policy, "optimizer_lr": cfg.lr, "device": "cpu"})
+    policy = MembotConfig(**{**cfg.policy_overrides, **get_method(method).policy, "optimizer_lr": cfg.lr,
+                             "device": "cpu"})
     full = policy.history == "full" and policy.observer != "none"
     steps = cfg.train_steps
     train = PretrainConfig(
@@ -349,8 +375,7 @@ def evaluate(cfg: EvalDropoutConfig) -> pd.DataFrame:
         tmp.write_text("".join(json.dumps(r) + "\n" for r in finished))
         os.replace(tmp, log_path)
     done = _finished_cells(cfg, finished)
-    wanted = cfg.cells()
-    todo = [c for c in wanted if _cell_key(_cell_dict(c, cfg.split)) not in done]
+    todo = [c for c in cfg.run_cells() if _cell_key(_cell_dict(c, cfg.split)) not in done]
     if todo:
         with _pool(cfg.workers) as pool, open(log_path, "a") as f:
             for row in tqdm(pool.imap(_eval_cell, [(cfg, c) for c in todo], chunksize=1), total=len(todo),
@@ -359,9 +384,9 @@ def evaluate(cfg: EvalDropoutConfig) -> pd.DataFrame:
                 f.flush()
                 done[_cell_key(row)] = row
     rows = []
-    for c in wanted:
-        cell = done[_cell_key(_cell_dict(c, cfg.split))]
-        rows += [{"method": cell["method"], "task": cell["task"], "mode": cell["mode"], "p": cell["p"],
+    for c in cfg.cells():
+        cell = done[_cell_key(_cell_dict(cfg.source_cell(c), cfg.split))]
+        rows += [{"method": cell["method"], "task": cell["task"], "mode": c[2], "p": cell["p"],
                   "seed": cell["seed"], **e} for e in cell["episodes"]]
     return pd.DataFrame(rows)
 
@@ -414,17 +439,23 @@ def write_outputs(cfg: EvalDropoutConfig, records: pd.DataFrame, machine: dict, 
         records.to_csv(stage / "episodes.csv", index=False)
         summary.to_csv(stage / "summary.csv", index=False)
         meta = {"command": command, "scale": cfg.scale(), "machine": machine, **(timing or {}),
+                "selection": cfg.selection_note,
                 "metrics": "success (%) and return per seed, then mean/std over seeds; degradation and retention "
                            "per seed against p=1.0 (docs/protocol.md)",
                 "summary": json.loads(summary.to_json(orient="records"))}
         (stage / "summary.json").write_text(json.dumps(meta, indent=1) + "\n")
         base = get_protocol(cfg.protocol).eval_position_seed(0, cfg.split)
         header = (f"# eval-dropout, {cfg.protocol} protocol, preset `{cfg.preset}`, {cfg.split} split\n\n"
-                  f"Split: {cfg.split} (positions and masks of MT1(task, seed={base} + s)); the presets' "
-                  "hyperparameters were not chosen on a validation split.\n\n"
+                  f"Split: {cfg.split} (positions and masks of MT1(task, seed={base} + s)); "
+                  f"{cfg.selection_note}.\n\n"
                   f"Command: `{command}`. Scale: {len(cfg.seeds)} seeds x {cfg.episodes} episodes per cell, "
                   f"{cfg.train_steps} pretraining steps (batch {cfg.batch_size}, full-history batch "
-                  f"{cfg._full_history_batch_size()}, lr {cfg.lr:g}), burst L = {cfg.burst_mean_outage}. "
+                  f"{cfg._full_history_batch_size()}, lr {cfg.lr:g}"
+                  + "".join(f", {k} = {v}" for k, v in cfg.policy_overrides.items())
+                  + f"), burst L = {cfg.burst_mean_outage}. "
+                  + (f"Given checkpoints (trained elsewhere, not by these settings): {sorted(cfg.checkpoints)}. "
+                     if cfg.checkpoints else "")
+                  +
                   f"Machine: {machine.get('cpu')}, {machine.get('cores')} cores."
                   + (f" Wall time: {timing['wall_time_s'] / 60:.1f} min." if timing else "") + "\n")
         for name, text in tables_markdown(summary, header).items():
@@ -459,7 +490,7 @@ def run_eval_dropout(cfg: EvalDropoutConfig, command: str | None = None) -> Path
         ensure_dataset(cfg)
         ensure_checkpoints(cfg)
     finished = _finished_cells(cfg, read_cells(Path(cfg.work_dir) / "cells.jsonl"))
-    cells_before = sum(_cell_key(_cell_dict(c, cfg.split)) in finished for c in cfg.cells())  # this run's, reused
+    cells_before = sum(_cell_key(_cell_dict(c, cfg.split)) in finished for c in cfg.run_cells())  # this run's, reused
     records = evaluate(cfg)
     # wall time of this invocation; a run that reused checkpoints or cells says so, since its time covers less
     timing = {"wall_time_s": round(time.perf_counter() - start, 1), "reused_checkpoints": reused,

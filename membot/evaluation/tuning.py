@@ -1,0 +1,236 @@
+"""``membot tune-dropout``: each method's training settings chosen on the validation split, then the test split.
+
+Every method gets the same budget: the same candidate settings (pretraining steps, learning rate, training-mask
+range), each trained once and scored on validation positions and masks (MT1 seed 2000 + s). The best candidate per
+method is then evaluated on the test split (seed 1000 + s) with many more episodes, so no test episode informs a
+choice. The folder holds the validation scores, the choice, the test sweep, and the issue's targets checked per task.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from membot.evaluation.methods import get_method
+from membot.evaluation.report import label, success_intervals
+from membot.evaluation.sweep import EvalDropoutConfig, checkpoint_dir, run_eval_dropout
+from membot.protocols import METAWORLD_TASKS
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One setting of the training knobs every method is tried with."""
+
+    train_steps: int
+    lr: float
+    policy: dict[str, Any] = field(default_factory=dict)  # MembotConfig overrides (a method's own settings win)
+
+    def describe(self) -> str:
+        extra = "".join(f", {k} {v}" for k, v in self.policy.items())
+        return f"{self.train_steps} steps, lr {self.lr:g}{extra}"
+
+
+# the cpu preset first (ties go to the earlier candidate); then what the issue asks to try where MEMBOT falls short
+CANDIDATES: dict[str, Candidate] = {
+    "base": Candidate(5000, 3e-4),
+    "long": Candidate(10_000, 3e-4),
+    "long_lr1e-3": Candidate(10_000, 1e-3),
+    "long_wide_mask": Candidate(10_000, 3e-4, {"p_mask_max": 0.7}),
+}
+# MEMBOT-LSTM (Partial-10) and every baseline row; full-history observers cost ~5x a step here (docs/evaluation-notes)
+TUNE_METHODS = ("membot_lstm_partial10", "memoryless", "memoryless_clean", "memoryless_encoder", "framestack4")
+MEMORYLESS = ("memoryless", "memoryless_clean", "memoryless_encoder", "framestack4")
+
+
+@dataclass
+class TuneDropoutConfig:
+    methods: list[str] = field(default_factory=lambda: list(TUNE_METHODS))
+    tasks: list[str] = field(default_factory=lambda: list(METAWORLD_TASKS))
+    # the settings every method is tried with (a config file can name others), and which of them to run
+    grid: dict[str, Candidate] = field(default_factory=lambda: dict(CANDIDATES))
+    candidates: list[str] | None = None  # None: the whole grid, in its order
+    p: float = 0.5  # the dropout level that is scored and reported (iid and burst), beside p = 1.0
+    burst_mean_outage: float = 5.0
+    validation_seeds: list[int] = field(default_factory=lambda: [0])
+    validation_episodes: int = 20  # per seed
+    test_seeds: list[int] = field(default_factory=lambda: [0, 1, 2, 3])
+    test_episodes: int = 25  # per seed: 100 a cell with four seeds
+    batch_size: int = 64
+    demo_episodes: int = 60
+    dataset_repo_id: str | None = None  # default local/metaworld_standard
+    dataset_root: str | None = None
+    output_dir: str = "results/eval_dropout/tuned"
+    work_dir: str = "outputs/tune_dropout"
+    workers: int = 2
+    num_envs: int = 10
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        self.candidates = list(self.grid) if self.candidates is None else list(self.candidates)
+        unknown = sorted(set(self.candidates) - set(self.grid))
+        if unknown:
+            raise ValueError(f"candidates {unknown} are unknown; choose from {list(self.grid)}")
+        if not self.candidates:
+            raise ValueError("candidates is empty")
+        for m in self.methods:
+            get_method(m)
+        if not 0.0 < self.p < 1.0:
+            raise ValueError(f"p={self.p} must be in (0, 1): it is compared with p = 1.0")
+        for name in ("validation_seeds", "test_seeds"):
+            if not getattr(self, name):
+                raise ValueError(f"{name} is empty")
+
+    def sweep(self, split: str, **kw: Any) -> EvalDropoutConfig:
+        """The eval-dropout run both stages share: standard protocol, iid and burst at p and 1.0."""
+        return EvalDropoutConfig(
+            preset="cpu", split=split, methods=list(self.methods), tasks=list(self.tasks), modes=["iid", "burst"],
+            obs_probs=[self.p, 1.0], burst_obs_probs=[self.p, 1.0], burst_mean_outage=self.burst_mean_outage,
+            batch_size=self.batch_size, demo_episodes=self.demo_episodes, dataset_repo_id=self.dataset_repo_id,
+            dataset_root=self.dataset_root,
+            workers=self.workers, num_envs=self.num_envs, progress=self.progress, **kw)
+
+    def validation_sweep(self, name: str) -> EvalDropoutConfig:
+        c = self.grid[name]
+        work = Path(self.work_dir) / name
+        return self.sweep("validation", seeds=list(self.validation_seeds), episodes=self.validation_episodes,
+                          train_steps=c.train_steps, lr=c.lr, policy_overrides=dict(c.policy), work_dir=str(work),
+                          output_dir=str(work / "validation"), selection_note=f"candidate `{name}` ({c.describe()})")
+
+
+def task_scores(records: pd.DataFrame, p: float) -> pd.DataFrame:
+    """Per (method, task): success (%) at p = 1.0 and at p (iid, burst), pooled over seeds, and their mean (the
+    score a candidate is chosen by)."""
+    cells = success_intervals(records)
+    wide = cells.pivot_table(index=["method", "task"], columns=["mode", "p"], values="success").reset_index()
+    out = pd.DataFrame({"method": wide["method"], "task": wide["task"], "clean": wide[("iid", 1.0)],
+                        "iid": wide[("iid", p)], "burst": wide[("burst", p)]})
+    out["score"] = out[["clean", "iid", "burst"]].mean(axis=1)
+    return out
+
+
+def choose(scores: dict[str, pd.DataFrame], order: list[str]) -> dict[str, str]:
+    """Per method, the candidate with the highest minimum over tasks of the score; ties go to the higher mean, then to
+    the candidate listed first."""
+    best: dict[str, tuple] = {}
+    for rank, name in enumerate(order):
+        for method, part in scores[name].groupby("method"):
+            key = (part["score"].min(), part["score"].mean(), -rank)
+            if method not in best or key > best[method][0]:
+                best[method] = (key, name)
+    return {m: name for m, (_, name) in best.items()}
+
+
+def validation_markdown(scores: dict[str, pd.DataFrame], chosen: dict[str, str], cfg: TuneDropoutConfig) -> str:
+    episodes = len(cfg.validation_seeds) * cfg.validation_episodes
+    lines = [f"# Validation split: the candidates, per method and task ({episodes} episodes a cell)", "",
+             f"Cell: success (%) at p = 1.0 / iid p = {cfg.p} / burst p = {cfg.p} (L = {cfg.burst_mean_outage}). "
+             "Score: the minimum over tasks of their mean; the chosen candidate per method is in bold. Validation "
+             "positions and masks: MT1(task, seed = 2000 + s); the test split (1000 + s) chose nothing.", "",
+             "| method | candidate | settings | " + " | ".join(cfg.tasks) + " | min score |",
+             "|---|---|---|" + "---|" * len(cfg.tasks) + "---|"]
+    for method in cfg.methods:
+        for name in cfg.candidates:
+            part = scores[name][scores[name]["method"] == method].set_index("task")
+            cells = [f"{part.loc[t, 'clean']:.0f} / {part.loc[t, 'iid']:.0f} / {part.loc[t, 'burst']:.0f}"
+                     for t in cfg.tasks]
+            mark = "**" if chosen[method] == name else ""
+            lines.append(f"| {label(method)} | {mark}{name}{mark} | {cfg.grid[name].describe()} | "
+                         + " | ".join(cells) + f" | {mark}{part['score'].min():.1f}{mark} |")
+    return "\n".join(lines) + "\n"
+
+
+def targets(records: pd.DataFrame, p: float, membot: list[str]) -> dict[str, Any]:
+    """The issue's per-task targets on the test records: for each MEMBOT row, the minimum over tasks of success at
+    p = 1.0 and of retention success(p)/success(1.0) (pooled episodes) under iid and burst dropout, and per task
+    whether its p = 1.0 interval reaches the best memoryless row's success."""
+    cells = success_intervals(records).set_index(["method", "task", "mode", "p"])
+    tasks = sorted(records["task"].unique())
+    baselines = [m for m in MEMORYLESS if m in set(records["method"])]
+    out: dict[str, Any] = {}
+    for m in membot:
+        per_task = {}
+        for t in tasks:
+            clean = cells.loc[(m, t, "iid", 1.0)]
+            row = {"success_1": clean["success"], "low_1": clean["success_low"], "high_1": clean["success_high"]}
+            for mode in ("iid", "burst"):
+                s = cells.loc[(m, t, mode, p), "success"]
+                row[f"success_{mode}"] = s
+                row[f"retention_{mode}"] = s / clean["success"] if clean["success"] > 0 else 0.0
+            if baselines:
+                best = max(baselines, key=lambda b: cells.loc[(b, t, "iid", 1.0), "success"])
+                row["best_memoryless"] = best
+                row["best_memoryless_1"] = cells.loc[(best, t, "iid", 1.0), "success"]
+                row["not_worse_than_memoryless"] = bool(row["high_1"] >= row["best_memoryless_1"])
+            per_task[t] = row
+        out[m] = {"tasks": per_task,
+                  "min_success_1": min(r["success_1"] for r in per_task.values()),
+                  "min_retention_iid": min(r["retention_iid"] for r in per_task.values()),
+                  "min_retention_burst": min(r["retention_burst"] for r in per_task.values()),
+                  "not_worse_than_memoryless_every_task": all(r.get("not_worse_than_memoryless", True)
+                                                              for r in per_task.values())}
+    return out
+
+
+def targets_markdown(result: dict[str, Any], p: float, episodes: int) -> str:
+    lines = [f"# Targets on the test split (per task, {episodes} episodes a cell, minimum over tasks)", "",
+             f"Retention: success(p = {p}) / success(p = 1.0), episodes pooled over seeds. Not worse than memoryless: "
+             "the upper end of the row's Wilson 95% interval at p = 1.0 reaches the best memoryless row's success.",
+             "", "| method | min success p=1.0 (target 95) | min retention iid (0.9) | min retention burst (0.7) | "
+             "not worse than best memoryless on every task |", "|---|---|---|---|---|"]
+    for m, r in result.items():
+        every = "yes" if r["not_worse_than_memoryless_every_task"] else "no"
+        lines.append(f"| {label(m)} | {r['min_success_1']:.0f} | {r['min_retention_iid']:.2f} | "
+                     f"{r['min_retention_burst']:.2f} | {every} |")
+    for m, r in result.items():
+        lines += ["", f"## {label(m)}, per task", "",
+                  "| task | p=1.0 [95% CI] | iid p | burst p | retention iid | retention burst | best memoryless "
+                  "p=1.0 |", "|---|---|---|---|---|---|---|"]
+        for t, row in r["tasks"].items():
+            best = (f"{row['best_memoryless_1']:.0f} ({label(row['best_memoryless'])})"
+                    if "best_memoryless" in row else "")
+            lines.append(f"| {t} | {row['success_1']:.0f} [{row['low_1']:.0f}-{row['high_1']:.0f}] | "
+                         f"{row['success_iid']:.0f} | {row['success_burst']:.0f} | {row['retention_iid']:.2f} | "
+                         f"{row['retention_burst']:.2f} | {best} |")
+    return "\n".join(lines) + "\n"
+
+
+def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -> Path:
+    """Validation runs of every candidate (resumable: finished checkpoints and cells are reused), the choice, the
+    test run of the chosen checkpoints, and the targets; returns the output folder."""
+    from membot.data.writing import write_text_atomic
+
+    start = time.perf_counter()
+    scores = {}
+    for name in cfg.candidates:
+        val = cfg.validation_sweep(name)
+        log.info("validation: candidate %s (%s)", name, cfg.grid[name].describe())
+        folder = run_eval_dropout(val, command=f"{command} (validation, candidate {name})")
+        scores[name] = task_scores(pd.read_csv(folder / "episodes.csv"), cfg.p)
+    chosen = choose(scores, list(cfg.candidates))
+    note = ("training settings chosen per method on the validation split (MT1 seed 2000 + s) among the candidates "
+            + ", ".join(f"{n} ({cfg.grid[n].describe()})" for n in cfg.candidates) + ": "
+            + ", ".join(f"{m} -> {chosen[m]}" for m in cfg.methods) + " (selection.md)")
+    test = cfg.sweep("test", seeds=list(cfg.test_seeds), episodes=cfg.test_episodes,
+                     checkpoints={m: str(checkpoint_dir(cfg.validation_sweep(chosen[m]), m)) for m in cfg.methods},
+                     work_dir=str(Path(cfg.work_dir) / "test"), output_dir=cfg.output_dir, selection_note=note)
+    out = run_eval_dropout(test, command=command)
+    records = pd.read_csv(out / "episodes.csv")
+    membot = [m for m in cfg.methods if m not in MEMORYLESS]
+    result = targets(records, cfg.p, membot)
+    episodes = len(cfg.test_seeds) * cfg.test_episodes
+    write_text_atomic(out / "selection.md", validation_markdown(scores, chosen, cfg))
+    write_text_atomic(out / "targets.md", targets_markdown(result, cfg.p, episodes))
+    selection = {"command": command, "chosen": chosen, "candidates": {n: vars(cfg.grid[n]) for n in cfg.candidates},
+                 "validation_scores": {n: json.loads(s.to_json(orient="records")) for n, s in scores.items()},
+                 "targets": result, "test_episodes_per_cell": episodes,
+                 "wall_time_s": round(time.perf_counter() - start, 1)}
+    write_text_atomic(out / "selection.json", json.dumps(selection, indent=1) + "\n")
+    return out

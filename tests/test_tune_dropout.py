@@ -1,0 +1,97 @@
+"""membot tune-dropout: candidates scored on the validation split only, the choice rule, the test run of the chosen
+checkpoints, and the per-task targets computed from episode records."""
+
+import json
+
+import pandas as pd
+import pytest
+
+from membot.evaluation.sweep import read_cells
+from membot.evaluation.tuning import Candidate, TuneDropoutConfig, choose, targets, task_scores, tune_dropout
+
+
+def records(rows: list[tuple]) -> pd.DataFrame:
+    """(method, task, mode, p, successes, episodes) -> one record per episode, seed 0."""
+    out = []
+    for method, task, mode, p, k, n in rows:
+        out += [{"method": method, "task": task, "mode": mode, "p": p, "seed": 0, "episode": i, "success": i < k,
+                 "ret": 0.0, "length": 150, "seen": p} for i in range(n)]
+    return pd.DataFrame(out)
+
+
+def cells_of(method: str, task: str, clean: int, iid: int, burst: int, n: int = 10) -> list[tuple]:
+    return [(method, task, "iid", 1.0, clean, n), (method, task, "burst", 1.0, clean, n),
+            (method, task, "iid", 0.5, iid, n), (method, task, "burst", 0.5, burst, n)]
+
+
+def test_choice_maximises_the_worst_task_then_the_mean_then_the_earlier_candidate():
+    a = task_scores(records(cells_of("m", "t1", 10, 10, 10) + cells_of("m", "t2", 4, 4, 4)), 0.5)  # min 40, mean 70
+    b = task_scores(records(cells_of("m", "t1", 6, 6, 6) + cells_of("m", "t2", 6, 6, 6)), 0.5)  # min 60
+    c = task_scores(records(cells_of("m", "t1", 6, 6, 6) + cells_of("m", "t2", 6, 6, 6)), 0.5)  # tie with b
+    assert a.set_index("task").loc["t2", "score"] == pytest.approx(40.0)
+    assert choose({"a": a, "b": b, "c": c}, ["a", "b", "c"]) == {"m": "b"}
+    assert choose({"a": a, "c": c, "b": b}, ["a", "c", "b"]) == {"m": "c"}
+
+
+def test_targets_are_per_task_minima_with_the_memoryless_comparison():
+    recs = records(cells_of("membot_lstm_partial10", "t1", 10, 9, 7) + cells_of("membot_lstm_partial10", "t2", 8, 8, 8)
+                   + cells_of("memoryless", "t1", 10, 0, 0) + cells_of("memoryless", "t2", 10, 1, 1)
+                   + cells_of("memoryless_encoder", "t1", 9, 0, 0) + cells_of("memoryless_encoder", "t2", 7, 0, 0))
+    r = targets(recs, 0.5, ["membot_lstm_partial10"])["membot_lstm_partial10"]
+    assert r["min_success_1"] == pytest.approx(80.0)
+    assert r["min_retention_iid"] == pytest.approx(0.9)  # t1: 90 / 100
+    assert r["min_retention_burst"] == pytest.approx(0.7)
+    assert r["tasks"]["t2"]["best_memoryless"] == "memoryless" and r["tasks"]["t2"]["best_memoryless_1"] == 100.0
+    # 8/10: Wilson upper end 94.3 < 100, so t2 is worse than the best memoryless row; t1 (10/10) is not
+    assert r["tasks"]["t1"]["not_worse_than_memoryless"] and not r["tasks"]["t2"]["not_worse_than_memoryless"]
+    assert r["not_worse_than_memoryless_every_task"] is False
+
+
+def test_tune_dropout_chooses_on_validation_and_reports_the_chosen_checkpoints_on_test(small_dataset, tmp_path):
+    cfg_ds, root = small_dataset
+    cfg = TuneDropoutConfig(
+        methods=["membot_lstm_partial10", "memoryless_clean"], tasks=["reach-v3"],
+        grid={"a": Candidate(6, 1e-3), "b": Candidate(12, 1e-3, {"p_mask_max": 0.7})},
+        validation_episodes=2, test_seeds=[0], test_episodes=3, batch_size=8, dataset_repo_id=cfg_ds.repo_id,
+        dataset_root=str(root), output_dir=str(tmp_path / "out"), work_dir=str(tmp_path / "work"), workers=1,
+        num_envs=2, progress=False)
+    out = tune_dropout(cfg)
+    selection = json.loads((out / "selection.json").read_text())
+    assert set(selection["chosen"]) == set(cfg.methods) and set(selection["chosen"].values()) <= {"a", "b"}
+    # the candidates ran on validation positions only, the test run on test positions only
+    for name in ("a", "b"):
+        assert {c["split"] for c in read_cells(tmp_path / "work" / name / "cells.jsonl")} == {"validation"}
+    test_cells = read_cells(tmp_path / "work" / "test" / "cells.jsonl")
+    assert {c["split"] for c in test_cells} == {"test"}
+    assert not [c for c in test_cells if c["mode"] == "burst" and c["p"] == 1.0]  # reported from the iid cell
+    episodes = pd.read_csv(out / "episodes.csv")
+    clean = episodes[episodes["p"] == 1.0].set_index(["method", "mode", "episode"])["success"]
+    assert len(episodes) == 2 * 4 * 3 and clean.xs("burst", level="mode").equals(clean.xs("iid", level="mode"))
+    # the test run evaluated the chosen candidate's checkpoints, and the overrides reached only the masked method
+    summary = json.loads((out / "summary.json").read_text())
+    for method, name in selection["chosen"].items():
+        assert summary["scale"]["checkpoints"][method].startswith(str(tmp_path / "work" / name))
+    lstm_b = json.loads((tmp_path / "work/b/checkpoints/membot_lstm_partial10/checkpoints/last/pretrained_model"
+                         "/config.json").read_text())
+    clean_b = json.loads((tmp_path / "work/b/checkpoints/memoryless_clean/checkpoints/last/pretrained_model"
+                          "/config.json").read_text())
+    assert lstm_b["p_mask_max"] == 0.7 and clean_b["p_mask_max"] == 0.0
+    assert "validation split" in summary["selection"] and "selection.md" in summary["selection"]
+    assert "| reach-v3 |" in (out / "targets.md").read_text()
+    assert "**" in (out / "selection.md").read_text()
+
+
+def test_bad_tuning_config_names_the_field():
+    with pytest.raises(ValueError, match="candidates \\['zz'\\] are unknown"):
+        TuneDropoutConfig(candidates=["zz"])
+    with pytest.raises(ValueError, match="p=1.0 must be in"):
+        TuneDropoutConfig(p=1.0)
+
+
+def test_policy_overrides_must_be_membot_fields():
+    from membot.evaluation.sweep import EvalDropoutConfig
+
+    with pytest.raises(ValueError, match="\\['nope'\\], which are not MembotConfig fields"):
+        EvalDropoutConfig(policy_overrides={"nope": 1})
+    with pytest.raises(ValueError, match="p_mask_max"):
+        EvalDropoutConfig(policy_overrides={"p_mask_max": 2.0})
