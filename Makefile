@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-train bench-eval bench-robomimic bench-finetune bench-membot-train finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-train bench-eval bench-robomimic bench-finetune bench-membot-train finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-new-tasks readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -71,6 +71,16 @@ results-memoryless-validation: install
 # candidates, then 100 test episodes a cell at p = 0.5 (iid, burst) and 1.0, with the per-task targets (targets.md)
 results-tuned: install
 	$(VENV)/bin/membot tune-dropout
+
+# results/eval_dropout/new_tasks: the same pipeline, untuned (the cpu preset's settings), on four MT1 tasks outside
+# the five: 2 seeds x 25 test episodes a cell at p = 0.5 (iid, burst) and 1.0
+NEW_TASKS = [button-press-topdown-v3,coffee-button-v3,window-open-v3,faucet-open-v3]
+TUNE_ROWS = [membot_lstm_partial10,memoryless,memoryless_clean,memoryless_encoder,framestack4]
+results-new-tasks: install
+	$(VENV)/bin/membot eval-dropout --preset=cpu --tasks='$(NEW_TASKS)' --methods='$(TUNE_ROWS)' --modes='[iid,burst]' \
+	  --obs_probs='[0.5,1.0]' --burst_obs_probs='[0.5,1.0]' --seeds='[0,1]' --episodes=25 \
+	  --dataset_repo_id=local/metaworld_standard_new4 --output_dir=results/eval_dropout/new_tasks \
+	  --work_dir=outputs/eval_dropout/new_tasks
 
 # README.md's result tables, rendered from results/ (a test checks they agree)
 readme: install

@@ -89,6 +89,66 @@ def headline(results: Path) -> str:
             "[results/eval_dropout/standard/](results/eval_dropout/standard/))" + targets + "\n")
 
 
+def _met(value: float, target: float, fmt: str) -> str:
+    gap = value - target
+    return (f"met ({value:{fmt}} against {target:{fmt}})" if gap >= 0
+            else f"missed by {-gap:{fmt}} ({value:{fmt}} against {target:{fmt}})")
+
+
+def tuned(results: Path) -> str:
+    """The tuned test-split run: per task success at p = 1.0 / 0.5 iid / 0.5 burst with each method's chosen
+    settings, the per-task minima, and the issue's targets met or missed."""
+    from membot.evaluation.report import success_intervals
+    from membot.evaluation.tuning import MEMORYLESS
+
+    folder = results / "eval_dropout" / "tuned"
+    meta = json.loads((folder / "summary.json").read_text())
+    sel = json.loads((folder / "selection.json").read_text())
+    cells = success_intervals(pd.read_csv(folder / "episodes.csv")).set_index(["method", "task", "mode", "p"])
+    scale = meta["scale"]
+    p = min(scale["obs_probs"])
+    tasks = scale["tasks"]
+    lines = ["| method | settings (chosen on validation) | " + " | ".join(t.removesuffix("-v3") for t in tasks)
+             + " | min p=1.0 | min retention iid | min retention burst |", "|---|---|" + "---|" * (len(tasks) + 3)]
+    for method in _ordered(sel["chosen"]):
+        row, clean_min, ret = [], [], {"iid": [], "burst": []}
+        for t in tasks:
+            clean = cells.loc[(method, t, "iid", 1.0), "success"]
+            got = {mode: cells.loc[(method, t, mode, p), "success"] for mode in ("iid", "burst")}
+            row.append(f"{clean:.0f} / {got['iid']:.0f} / {got['burst']:.0f}")
+            clean_min.append(clean)
+            for mode in ret:
+                ret[mode].append(got[mode] / clean if clean > 0 else 0.0)
+        lines.append(f"| {_label(method)} | {sel['chosen'][method]} | " + " | ".join(row)
+                     + f" | {min(clean_min):.0f} | {min(ret['iid']):.2f} | {min(ret['burst']):.2f} |")
+    notes = []
+    for method, r in sel["targets"].items():
+        worse = [t for t, row in r["tasks"].items() if not row.get("not_worse_than_memoryless", True)]
+        notes.append(
+            f"- {_label(method)}: success at p = 1.0 on every task {_met(r['min_success_1'], 95, '.0f')}; "
+            f"iid retention {_met(r['min_retention_iid'], 0.9, '.2f')}; burst retention "
+            f"{_met(r['min_retention_burst'], 0.7, '.2f')}; at p = 1.0 no worse than the best memoryless row "
+            + ("on every task (within the interval)" if not worse else f"missed on {', '.join(worse)}") + ".")
+    if "memoryless" in sel["chosen"] and "drawer-close-v3" in tasks:
+        dc = cells.loc[("memoryless", "drawer-close-v3", "iid", 1.0)]
+        notes.append(f"- Plain memoryless on drawer-close at p = 1.0: {dc['success']:.0f}% "
+                     f"[{dc['success_low']:.0f}-{dc['success_high']:.0f}] (target 90, or an explanation: "
+                     "[docs/evaluation-notes.md](docs/evaluation-notes.md)).")
+    baselines = [m for m in MEMORYLESS if m in sel["chosen"]]
+    episodes = sel["test_episodes_per_cell"]
+    return (f"Success (%) at p = 1.0 / iid p = {p} / burst p = {p} (L = {scale['burst_mean_outage']:g}) on the **test "
+            f"split** (MT1 seed 1000 + s; {len(scale['seeds'])} seeds x {scale['episodes']} = {episodes} episodes a "
+            "cell), standard protocol (150-step episodes). Each method's settings were chosen on the validation "
+            f"split (seed 2000 + s) among the same {len(sel['candidates'])} candidates "
+            f"([selection.md](results/eval_dropout/tuned/selection.md)); retention is success(p) / success(1.0) per "
+            f"task, and each column gives its minimum over tasks, not a mean. Memoryless rows: "
+            f"{', '.join(_label(m) for m in baselines)}.\n\n" + "\n".join(lines)
+            + f"\n\n`{meta['command']}` ({_wall({'wall_time_s': sel['wall_time_s']})} with the validation runs; "
+            "[results/eval_dropout/tuned/](results/eval_dropout/tuned/targets.md), Wilson intervals in "
+            "[table_intervals.md](results/eval_dropout/tuned/table_intervals.md))\n\nTargets, per task:\n\n"
+            + "\n".join(notes) + "\n")
+
+
 def paper(results: Path) -> str:
     """Ours beside the paper's Table 2 at p = 0.5: under the paper's protocol, and ours under the standard one."""
     from membot.evaluation.report import paper_column
@@ -165,7 +225,7 @@ def speed(results: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
-RENDERERS = {"demo": demo, "headline": headline, "paper": paper, "speed": speed}
+RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned, "paper": paper, "speed": speed}
 
 
 def render(text: str, results: Path) -> str:

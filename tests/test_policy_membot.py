@@ -244,3 +244,41 @@ def test_bc_losses_take_their_own_reconstruction_weight_without_touching_the_con
     torch.testing.assert_close(heavy["loss"], base["bc_nll"] + 10.0 * base["recon"])
     torch.testing.assert_close(base["loss"], base["bc_nll"] + policy.config.recon_weight * base["recon"])
     assert policy.config.recon_weight == 1.0
+
+
+def test_bad_likelihood_and_head_init_name_the_field():
+    with pytest.raises(ValueError, match="policy.bc_likelihood='gmm' must be one of"):
+        MembotConfig(device="cpu", bc_likelihood="gmm")
+    with pytest.raises(ValueError, match=r"policy.head_init_scale=0.0 must be in \(0, 1\]"):
+        MembotConfig(device="cpu", head_init_scale=0.0)
+
+
+def saturated_batch(steps: int = 10, batch: int = 64) -> dict:
+    """Windows whose gripper dimension is always exactly -1 or +1, as in every robomimic file."""
+    gen = torch.Generator().manual_seed(3)
+    action = torch.rand(batch, steps + 1, 4, generator=gen) * 1.2 - 0.6
+    action[..., 3] = torch.where(torch.rand(batch, 1, generator=gen) < 0.5, -1.0, 1.0)
+    return {OBS_STATE: torch.randn(batch, steps, 39, generator=gen), ACTION: action}
+
+
+def first_step(**kw) -> tuple[float, float]:
+    """(bc_nll, gradient norm) of the first training step on saturated actions."""
+    policy = make_policy(task_names=["a"], history="partial", history_steps=10, **kw).train()
+    loss, info = policy.forward(saturated_batch())
+    loss.backward()
+    grad = torch.sqrt(sum(p.grad.pow(2).sum() for p in policy.parameters() if p.grad is not None))
+    return info["bc_nll"], float(grad)
+
+
+def test_actions_at_the_bounds_keep_the_first_bc_step_well_conditioned():
+    paper_nll, paper_grad = first_step()
+    nll, grad = first_step(bc_likelihood="bounded_mean", head_init_scale=0.01)
+    assert torch.isfinite(torch.tensor([paper_nll, nll, paper_grad, grad])).all()
+    # atanh(1 - 1e-3) = 3.8 with some heads' std near exp(-5): the paper's loss starts huge
+    assert paper_nll > 100 and paper_grad > 5_000
+    assert nll < 20 and grad < 1_000 and grad < paper_grad / 20
+    # bounded for any action in [-1, 1]: the likelihood never takes atanh, even of exactly +-1
+    from lerobot_policy_membot import bounded_mean_log_prob
+
+    lp = bounded_mean_log_prob(torch.zeros(2, 4), torch.zeros(2, 4), torch.tensor([[1.0, -1.0, 1.0, -1.0]] * 2))
+    assert torch.allclose(lp, torch.full((2,), -4 * (0.5 + 0.5 * 1.8378770664093453)))

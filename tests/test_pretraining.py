@@ -46,3 +46,40 @@ def test_overfitting_a_tiny_dataset(tmp_path):
     mean_baseline = obs[valid].pow(2).mean().item()
     assert end["masked_fraction"] > 0.2
     assert end["recon_mse_masked"] < 0.25 * mean_baseline, (end, mean_baseline)
+
+
+def test_the_bounded_likelihood_fits_metaworld_actions_as_well_as_the_papers(small_dataset):
+    """The robomimic-safe loss (bounded_mean + small head init) loses no accuracy on MetaWorld demos: after the same
+    steps on the same batches, its mean action is as close to the expert's as the paper's tanh-Gaussian's."""
+    import numpy as np
+    import torch
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+    from lerobot.utils.constants import ACTION, OBS_STATE
+    from lerobot_policy_membot import MembotConfig
+
+    from membot.training.windows import EpisodeWindows
+
+    cfg_ds, root = small_dataset
+    dataset = LeRobotDataset(cfg_ds.repo_id, root=root)
+    mse = {}
+    for name, kw in {"paper": {}, "bounded": dict(bc_likelihood="bounded_mean", head_init_scale=0.01)}.items():
+        torch.manual_seed(0)
+        policy = make_policy(MembotConfig(device="cpu", history="partial", history_steps=4, encoder_dims=[64, 64],
+                                          head_dims=[64], decoder_dims=[64], observer_dim=64, optimizer_lr=1e-3, **kw),
+                             ds_meta=dataset.meta)
+        pre, _ = make_pre_post_processors(policy.config, dataset_stats=dataset.meta.stats)
+        windows = EpisodeWindows(dataset, {OBS_STATE: policy.config.observation_delta_indices,
+                                           ACTION: policy.config.action_delta_indices})
+        optimizer = torch.optim.Adam(policy.parameters(), lr=1e-3)
+        rng = np.random.default_rng(0)
+        for _ in range(300):
+            loss, _ = policy.train().forward(pre(windows.sample(32, rng)))
+            optimizer.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(policy.parameters(), 10.0)
+            optimizer.step()
+        with torch.no_grad():
+            mse[name] = policy.eval().forward(pre(windows.sample(512, np.random.default_rng(1))))[1]["action_mse"]
+    assert mse["paper"] < 0.1  # both learned the demos
+    assert mse["bounded"] <= 1.1 * mse["paper"] + 0.005, mse

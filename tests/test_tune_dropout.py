@@ -61,7 +61,8 @@ def test_tune_dropout_chooses_on_validation_and_reports_the_chosen_checkpoints_o
     # the candidates ran on validation positions only, the test run on test positions only
     for name in ("a", "b"):
         assert {c["split"] for c in read_cells(tmp_path / "work" / name / "cells.jsonl")} == {"validation"}
-    test_cells = read_cells(tmp_path / "work" / "test" / "cells.jsonl")
+    (test_log,) = (tmp_path / "work" / "test").glob("*/cells.jsonl")  # one folder per choice
+    test_cells = read_cells(test_log)
     assert {c["split"] for c in test_cells} == {"test"}
     assert not [c for c in test_cells if c["mode"] == "burst" and c["p"] == 1.0]  # reported from the iid cell
     episodes = pd.read_csv(out / "episodes.csv")

@@ -8,6 +8,7 @@ choice. The folder holds the validation scores, the choice, the test sweep, and 
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import time
@@ -38,12 +39,15 @@ class Candidate:
         return f"{self.train_steps} steps, lr {self.lr:g}{extra}"
 
 
-# the cpu preset first (ties go to the earlier candidate); then what the issue asks to try where MEMBOT falls short
+# the cpu preset first (ties go to the earlier candidate), then one change at a time where MEMBOT falls short: the
+# likelihood that stays bounded for actions at +-1 (with the small head init it needs), a wider training-mask range,
+# twice the steps (docs/evaluation-notes.md says what each bought)
+BOUNDED = {"bc_likelihood": "bounded_mean", "head_init_scale": 0.01}
 CANDIDATES: dict[str, Candidate] = {
     "base": Candidate(5000, 3e-4),
-    "long": Candidate(10_000, 3e-4),
-    "long_lr1e-3": Candidate(10_000, 1e-3),
-    "long_wide_mask": Candidate(10_000, 3e-4, {"p_mask_max": 0.7}),
+    "bounded": Candidate(5000, 3e-4, BOUNDED),
+    "bounded_wide_mask": Candidate(5000, 3e-4, {**BOUNDED, "p_mask_max": 0.7}),
+    "bounded_long": Candidate(10_000, 3e-4, BOUNDED),
 }
 # MEMBOT-LSTM (Partial-10) and every baseline row; full-history observers cost ~5x a step here (docs/evaluation-notes)
 TUNE_METHODS = ("membot_lstm_partial10", "memoryless", "memoryless_clean", "memoryless_encoder", "framestack4")
@@ -218,9 +222,12 @@ def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -
     note = ("training settings chosen per method on the validation split (MT1 seed 2000 + s) among the candidates "
             + ", ".join(f"{n} ({cfg.grid[n].describe()})" for n in cfg.candidates) + ": "
             + ", ".join(f"{m} -> {chosen[m]}" for m in cfg.methods) + " (selection.md)")
-    test = cfg.sweep("test", seeds=list(cfg.test_seeds), episodes=cfg.test_episodes,
-                     checkpoints={m: str(checkpoint_dir(cfg.validation_sweep(chosen[m]), m)) for m in cfg.methods},
-                     work_dir=str(Path(cfg.work_dir) / "test"), output_dir=cfg.output_dir, selection_note=note)
+    checkpoints = {m: str(checkpoint_dir(cfg.validation_sweep(chosen[m]), m)) for m in cfg.methods}
+    # test cells are logged per choice: a later choice never reuses cells of other checkpoints
+    choice = hashlib.sha256(json.dumps(checkpoints, sort_keys=True).encode()).hexdigest()[:10]
+    test = cfg.sweep("test", seeds=list(cfg.test_seeds), episodes=cfg.test_episodes, checkpoints=checkpoints,
+                     work_dir=str(Path(cfg.work_dir) / "test" / choice), output_dir=cfg.output_dir,
+                     selection_note=note)
     out = run_eval_dropout(test, command=command)
     records = pd.read_csv(out / "episodes.csv")
     membot = [m for m in cfg.methods if m not in MEMORYLESS]

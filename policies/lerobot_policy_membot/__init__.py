@@ -6,9 +6,17 @@ package registers ``MembotConfig`` under ``--policy.type=membot``. The factory t
 """
 
 from .configuration_membot import MembotConfig
-from .modeling_membot import MembotPolicy, right_align, take, tanh_gaussian_log_prob, tanh_gaussian_sample
+from .modeling_membot import (
+    MembotPolicy,
+    bounded_mean_log_prob,
+    right_align,
+    take,
+    tanh_gaussian_log_prob,
+    tanh_gaussian_sample,
+)
 from .observers import OBSERVERS, Observer, register_observer
 from .processor_membot import OBS_AVAILABLE, make_membot_pre_post_processors
 
-__all__ = ["OBSERVERS", "OBS_AVAILABLE", "MembotConfig", "MembotPolicy", "Observer", "make_membot_pre_post_processors",
-           "register_observer", "right_align", "take", "tanh_gaussian_log_prob", "tanh_gaussian_sample"]
+__all__ = ["OBSERVERS", "OBS_AVAILABLE", "MembotConfig", "MembotPolicy", "Observer", "bounded_mean_log_prob",
+           "make_membot_pre_post_processors", "register_observer", "right_align", "take", "tanh_gaussian_log_prob",
+           "tanh_gaussian_sample"]

@@ -13,6 +13,7 @@ from .observers import OBSERVERS
 
 HISTORY_MODES = ("full", "partial")
 TRAINING_MASK_MODES = (*MASK_MODES, "mixed")  # mixed: half the sequences of a batch each
+BC_LIKELIHOODS = ("tanh_gaussian", "bounded_mean")
 
 
 @PreTrainedConfig.register_subclass("membot")
@@ -56,6 +57,14 @@ class MembotConfig(PreTrainedConfig):
     mask_mean_outage: float = 5.0  # burst L, frames
     p_mask_curriculum_steps: int = 0  # > 0: p_mask_max ramps up linearly from p_mask_min over these steps
     action_clip_eps: float = 1e-3  # BC targets clipped to +-(1 - eps) before atanh
+    # the BC likelihood of a demo action. tanh_gaussian (the paper): a = tanh(u), u ~ N(mean, std), whose atanh makes
+    # the loss and its gradient huge for actions at +-1 (robomimic's gripper). bounded_mean (robomimic's Gaussian
+    # heads): a ~ N(tanh(mean), std), no atanh, bounded for any a in [-1, 1]. Both act with tanh(mean).
+    bc_likelihood: str = "tanh_gaussian"
+    # the heads' output layer is scaled by this at construction: 0.01 starts every head near mean 0 and the middle
+    # of the log_std range (SAC implementations' small output init); 1.0 keeps PyTorch's default, where some action
+    # dims start at a tiny std and the first BC gradients are thousands of times larger than later ones
+    head_init_scale: float = 1.0
 
     # --- tasks (filled from the dataset at first construction, then saved with the checkpoint) ---
     task_names: list[str] = field(default_factory=list)
@@ -87,6 +96,10 @@ class MembotConfig(PreTrainedConfig):
             raise ValueError(f"policy.p_mask_min={self.p_mask_min} > policy.p_mask_max={self.p_mask_max}")
         if self.mask_mode not in TRAINING_MASK_MODES:
             raise ValueError(f"policy.mask_mode={self.mask_mode!r} must be one of {TRAINING_MASK_MODES}")
+        if not 0.0 < self.head_init_scale <= 1.0:
+            raise ValueError(f"policy.head_init_scale={self.head_init_scale} must be in (0, 1]")
+        if self.bc_likelihood not in BC_LIKELIHOODS:
+            raise ValueError(f"policy.bc_likelihood={self.bc_likelihood!r} must be one of {BC_LIKELIHOODS}")
         if self.mask_mean_outage < 1:
             raise ValueError(f"policy.mask_mean_outage={self.mask_mean_outage} must be >= 1 frame")
         if not self.encoder_dims or not self.head_dims:

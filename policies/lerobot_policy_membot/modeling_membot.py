@@ -75,6 +75,13 @@ def tanh_gaussian_log_prob(mean: Tensor, log_std: Tensor, action: Tensor, eps: f
     return (gauss - torch.log1p(-a.pow(2))).sum(-1)
 
 
+def bounded_mean_log_prob(mean: Tensor, log_std: Tensor, action: Tensor) -> Tensor:
+    """log N(a; tanh(mean), std) summed over action dims, a clipped to [-1, 1]: robomimic's Gaussian-head likelihood.
+    The target never passes through atanh, so a demo action at exactly +-1 costs at most (2 / std)^2 / 2 per dim."""
+    z = (action.clamp(-1, 1) - torch.tanh(mean)) / log_std.exp()
+    return (-0.5 * (z.pow(2) + 2 * log_std + LOG_2PI)).sum(-1)
+
+
 def tanh_gaussian_sample(mean: Tensor, log_std: Tensor) -> tuple[Tensor, Tensor]:
     """Reparameterized a = tanh(u), u ~ N(mean, std), and log pi(a) summed over action dims (SAC's actor)."""
     std = log_std.exp()
@@ -129,6 +136,11 @@ class MembotPolicy(PreTrainedPolicy):
         belief_dim = self.observer.belief_dim
         self.heads = TaskHeads(len(config.task_names), belief_dim, config.head_dims, self.action_dim,
                                (config.log_std_min, config.log_std_max))
+        if config.head_init_scale != 1.0:
+            with torch.no_grad():  # in place: the modules built after the heads draw the same initial weights
+                for head in self.heads.heads:
+                    head[-1].weight.mul_(config.head_init_scale)
+                    head[-1].bias.mul_(config.head_init_scale)
         self.decoder = mlp(belief_dim, config.decoder_dims, self.obs_dim)
         self.register_buffer("train_steps", torch.zeros((), dtype=torch.long))
         self.reset()
@@ -296,7 +308,10 @@ class MembotPolicy(PreTrainedPolicy):
         task = self._task_index(batch, batch_size, device)[:, None].expand(batch_size, steps)
         b, a_true, o_true, m = beliefs[valid], target[valid], obs[valid], available[valid]
         mean, log_std = self.heads(b, task[valid])
-        bc_nll = -tanh_gaussian_log_prob(mean, log_std, a_true, cfg.action_clip_eps).mean()
+        if cfg.bc_likelihood == "bounded_mean":
+            bc_nll = -bounded_mean_log_prob(mean, log_std, a_true).mean()
+        else:
+            bc_nll = -tanh_gaussian_log_prob(mean, log_std, a_true, cfg.action_clip_eps).mean()
         recon_err = (self.decoder(b) - o_true).pow(2).mean(-1)
         recon = recon_err.mean()
         loss = bc_nll + recon_weight * recon
