@@ -149,6 +149,32 @@ def tuned(results: Path) -> str:
             + "\n".join(notes) + "\n")
 
 
+def new_tasks(results: Path) -> str:
+    """The untuned pipeline on four MT1 tasks outside the five: success at p = 1.0 / iid / burst with intervals."""
+    from membot.evaluation.report import success_intervals
+
+    folder = results / "eval_dropout" / "new_tasks"
+    meta = json.loads((folder / "summary.json").read_text())
+    cells = success_intervals(pd.read_csv(folder / "episodes.csv")).set_index(["method", "task", "mode", "p"])
+    scale = meta["scale"]
+    p = min(scale["obs_probs"])
+    tasks = scale["tasks"]
+    lines = ["| method | " + " | ".join(t.removesuffix("-v3") for t in tasks) + " |", "|---|" + "---|" * len(tasks)]
+    for method in _ordered(scale["methods"]):
+        row = []
+        for t in tasks:
+            clean = cells.loc[(method, t, "iid", 1.0)]
+            row.append(f"{clean['success']:.0f} [{clean['success_low']:.0f}-{clean['success_high']:.0f}] / "
+                       + " / ".join(f"{cells.loc[(method, t, mode, p), 'success']:.0f}" for mode in ("iid", "burst")))
+        lines.append(f"| {_label(method)} | " + " | ".join(row) + " |")
+    episodes = len(scale["seeds"]) * scale["episodes"]
+    return (f"Success (%) at p = 1.0 [Wilson 95%] / iid p = {p} / burst p = {p}, test split, {episodes} episodes a "
+            f"cell, untuned: the cpu preset's settings ({scale['train_steps']} steps, lr {scale['lr']:g}), "
+            f"{scale['demo_episodes']} demos per task:\n\n" + "\n".join(lines)
+            + f"\n\n`make results-new-tasks` ({_wall(meta)}; "
+            "[results/eval_dropout/new_tasks/](results/eval_dropout/new_tasks/table_intervals.md))\n")
+
+
 def paper(results: Path) -> str:
     """Ours beside the paper's Table 2 at p = 0.5: under the paper's protocol, and ours under the standard one."""
     from membot.evaluation.report import paper_column
@@ -225,7 +251,7 @@ def speed(results: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
-RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned, "paper": paper, "speed": speed}
+RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned, "new_tasks": new_tasks, "paper": paper, "speed": speed}
 
 
 def render(text: str, results: Path) -> str:
