@@ -15,7 +15,7 @@ def records(rows: list[tuple]) -> pd.DataFrame:
     out = []
     for method, task, mode, p, k, n in rows:
         out += [{"method": method, "task": task, "mode": mode, "p": p, "seed": 0, "episode": i, "success": i < k,
-                 "ret": 0.0, "length": 150, "seen": p} for i in range(n)]
+                 "episode_return": 0.0, "length": 150, "available_fraction": p} for i in range(n)]
     return pd.DataFrame(out)
 
 

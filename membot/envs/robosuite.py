@@ -22,7 +22,16 @@ from membot.dropout import DropoutConfig, ObservationDropout
 
 ROBOSUITE_KEY = {"object": "object-state"}  # robomimic obs key -> robosuite obs key
 CONTROL_FPS = 20
+# robomimic's rollout horizons (its paper configs: 400 steps for Lift, Can and Square, 700 for Transport and Tool Hang)
 HORIZONS = {"Lift": 400, "PickPlaceCan": 400, "NutAssemblySquare": 400, "TwoArmTransport": 700, "ToolHang": 700}
+
+
+def known_env(env_name: str, source: str | Path = "env_args") -> None:
+    """Refuse an env robosuite 1.5 does not register, naming where the name came from."""
+    import robosuite
+
+    if env_name not in robosuite.ALL_ENVIRONMENTS:
+        raise ValueError(f"{source}: robosuite has no env {env_name!r}; it has {sorted(robosuite.ALL_ENVIRONMENTS)}")
 
 
 def robosuite_kwargs(env_args: dict, seed: int = 0) -> dict:

@@ -42,6 +42,55 @@ class ExpertPolicy:
         return self.expert.act(obs)
 
 
+class RobosuiteExpertPolicy:
+    """robosuite's scripted expert acting on the observation it is given, as ``ExpertPolicy`` does for MetaWorld:
+    its end-effector and object positions are read from the frame (a dropped frame is the zero vector), the rest of
+    its plan from the simulator. A harness check: full success with every frame, less without."""
+
+    def __init__(self, task: str, envs: list[gym.Env]):
+        from membot.experts.robosuite import EXPERTS
+
+        if task not in EXPERTS:
+            raise ValueError(f"robosuite task {task!r} has no scripted expert; there are {sorted(EXPERTS)}")
+        scripted = EXPERTS[task]
+
+        class Observed(scripted):  # positions from the frame; offsets located at each reset
+            frame: np.ndarray
+            offsets: tuple[int, int]
+
+            def eef(self) -> np.ndarray:
+                return self.frame[self.offsets[0]:self.offsets[0] + 3]
+
+            def object_pos(self) -> np.ndarray:
+                return self.frame[self.offsets[1]:self.offsets[1] + 3]
+
+        self.scripted, self.envs = scripted, envs
+        self.experts = [Observed(env.unwrapped.sim_env) for env in envs]
+        self.action_dim = envs[0].action_space.shape[0]
+
+    @staticmethod
+    def _offset(frame: np.ndarray, value: np.ndarray, what: str) -> int:
+        """Where a simulator position sits in the flat observation (no layout is assumed: files differ)."""
+        for k in range(len(frame) - 2):
+            if np.allclose(frame[k:k + 3], value, atol=1e-5):
+                return k
+        raise ValueError(f"the observation does not contain the {what} position {value}")
+
+    def reset(self) -> None:
+        for expert, env in zip(self.experts, self.envs, strict=False):
+            expert.reset()
+            frame = env.unwrapped.observe()
+            expert.offsets = (self._offset(frame, self.scripted.eef(expert), "end-effector"),
+                              self._offset(frame, self.scripted.object_pos(expert), "object"))
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        actions = np.zeros((len(obs), self.action_dim), dtype=np.float32)
+        for i, frame in enumerate(obs):
+            self.experts[i].frame = np.asarray(frame, dtype=np.float64)
+            actions[i] = self.experts[i].act()
+        return actions
+
+
 class CheckpointPolicy:
     """A trained policy with its processors, acting deterministically on one task."""
 
@@ -76,6 +125,34 @@ class EnvCache:
         while len(envs) < n:
             envs.append(make_metaworld_env(MetaWorldEnvConfig(task=task, max_steps=self.max_steps)))
         return envs[:n]
+
+
+class RobosuiteEnvCache:
+    """robosuite eval envs per task, each rebuilt from its converted dataset's ``env_args`` (building one costs about
+    a second); placements and dropout come in through ``reset(options=...)``, as for MetaWorld."""
+
+    def __init__(self, datasets: dict[str, str], horizon: int | None = None):
+        self.datasets, self.horizon = dict(datasets), horizon
+        self.envs: dict[str, list[gym.Env]] = {}
+
+    def get(self, task: str, n: int) -> list[gym.Env]:
+        from membot.envs.robosuite import env_from_dataset
+
+        envs = self.envs.setdefault(task, [])
+        while len(envs) < n:
+            envs.append(env_from_dataset(self.datasets[task], task, horizon=self.horizon))
+        return envs[:n]
+
+
+def check_observation_size(policy, env: gym.Env, source: str, task: str) -> None:
+    """A checkpoint trained on another observation layout would act on garbage: refuse it, naming both sizes."""
+    from lerobot.utils.constants import OBS_STATE
+
+    want = tuple(policy.config.input_features[OBS_STATE].shape)
+    got = tuple(env.observation_space.shape)
+    if want != got:
+        raise ValueError(f"checkpoint {source} takes observation.state of shape {want}, but the {task} env gives "
+                         f"{got}: it was trained on another observation layout")
 
 
 def eval_options(protocol: Protocol, eval_seed: int, dropout: DropoutConfig, robosuite: bool = False,

@@ -99,6 +99,11 @@ class EvalDropoutConfig:
     demo_episodes: int | None = None
     dataset_repo_id: str | None = None  # default local/metaworld_<protocol> (demo, small: local/membot_<preset>_...)
     dataset_root: str | None = None  # default $HF_LEROBOT_HOME/<dataset_repo_id>
+    # robosuite tasks: env name -> a dataset converted by `membot convert robomimic`. Each is trained on its own
+    # dataset (one checkpoint per method and task) and evaluated in the env rebuilt from its env_args; with no
+    # --tasks, only these tasks run
+    robomimic: dict[str, str] = field(default_factory=dict)
+    robosuite_horizon: int | None = None  # episode length in robosuite; None: robomimic's rollout horizon per task
     checkpoints: dict[str, str] = field(default_factory=dict)  # method -> pretrained_model folder: no training
     # MembotConfig fields set for every trained method (e.g. {p_mask_max: 0.7}); a method's own settings win, so
     # memoryless_clean stays on clean frames
@@ -118,9 +123,12 @@ class EvalDropoutConfig:
         if self.split not in SPLITS:
             raise ValueError(f"split={self.split!r} must be one of {SPLITS}")
         preset = PRESETS[self.preset]
+        if self.tasks is None and self.robomimic:
+            self.tasks = list(self.robomimic)
         if self.tasks is None:
             self.tasks = list(PAPER_TASKS if self.protocol == "paper" and self.preset in ("cpu", "full")
                               else preset.tasks)
+        self._check_robomimic()
         self.methods = list(self.methods if self.methods is not None else preset.methods)
         self.modes = list(self.modes if self.modes is not None else (MASK_MODES if preset.burst_probs else ("iid",)))
         self.obs_probs = [float(p) for p in (self.obs_probs if self.obs_probs is not None else preset.iid_probs)]
@@ -130,7 +138,7 @@ class EvalDropoutConfig:
         for name in ("episodes", "train_steps", "batch_size", "demo_episodes", "lr"):
             if getattr(self, name) is None:
                 setattr(self, name, getattr(preset, name))
-        for task in self.tasks:
+        for task in self.metaworld_tasks:
             validate_task(task)
         for m in self.methods:
             if m != EXPERT:
@@ -144,6 +152,8 @@ class EvalDropoutConfig:
         for grid, mode in ((self.obs_probs, "iid"), (self.burst_obs_probs, "burst")):
             if mode in self.modes and 1.0 not in grid:
                 raise ValueError(f"the {mode} grid {grid} needs p=1.0: degradation and retention are relative to it")
+        if self.robosuite_horizon is not None and self.robosuite_horizon < 1:
+            raise ValueError(f"robosuite_horizon={self.robosuite_horizon} must be >= 1")
         for name in ("episodes", "train_steps", "batch_size", "demo_episodes", "workers", "num_envs"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}={getattr(self, name)} must be >= 1")
@@ -170,9 +180,36 @@ class EvalDropoutConfig:
         small = self.preset in ("demo", "small")
         self.dataset_repo_id = self.dataset_repo_id or default_repo_id(self.protocol, self.preset if small else None)
         suffix = "" if self.split == "test" else f"_{self.split}"  # validation runs never land in results/
+        benchmark = "robomimic" if not self.metaworld_tasks else self.protocol
         self.output_dir = self.output_dir or str(
-            Path("outputs" if small or suffix else "results") / "eval_dropout" / f"{self.protocol}{suffix}")
+            Path("outputs" if small or suffix else "results") / "eval_dropout" / f"{benchmark}{suffix}")
         self.work_dir = self.work_dir or str(Path("outputs") / "eval_dropout" / self.protocol / self.preset)
+
+    @property
+    def metaworld_tasks(self) -> list[str]:
+        return [t for t in self.tasks if t not in self.robomimic]
+
+    def _check_robomimic(self) -> None:
+        """Every robosuite task names a converted dataset whose env_args robosuite 1.5 knows."""
+        from membot.envs.robosuite import known_env, read_robomimic_meta
+
+        for task, root in self.robomimic.items():
+            env_name = read_robomimic_meta(root).get("env_args", {}).get("env_name")
+            if env_name is None:
+                raise ValueError(f"{root}: meta/robomimic.json has no env_args.env_name; convert the file again")
+            if env_name != task:
+                raise ValueError(f"robomimic.{task} points at {root}, a dataset of {env_name!r}")
+            known_env(env_name, root)
+            if EXPERT in self.methods:
+                from membot.experts.robosuite import EXPERTS
+
+                if task not in EXPERTS:
+                    raise ValueError(f"method {EXPERT!r}: robosuite task {task} has no scripted expert "
+                                     f"(there are {sorted(EXPERTS)})")
+        for task in self.tasks:
+            if task not in self.robomimic and task[:1].isupper():
+                raise ValueError(f"task {task!r} looks like a robosuite env: name its dataset with "
+                                 f"--robomimic='{{{task}: ROOT}}' (a `membot convert robomimic` output)")
 
     def cells(self) -> list[tuple[str, str, str, float, int]]:
         """(method, task, mode, p, seed) of every reported cell, in run order (grouped so workers reuse policies
@@ -200,7 +237,7 @@ class EvalDropoutConfig:
     def scale(self) -> dict[str, Any]:
         keys = ("preset", "protocol", "split", "methods", "tasks", "modes", "obs_probs", "burst_obs_probs",
                 "burst_mean_outage", "seeds", "episodes", "train_steps", "batch_size", "lr", "demo_episodes",
-                "dataset_repo_id", "checkpoints", "policy_overrides")
+                "dataset_repo_id", "checkpoints", "policy_overrides", "robomimic", "robosuite_horizon")
         out = {k: getattr(self, k) for k in keys}
         out["full_history_batch_size"] = self._full_history_batch_size()
         return out
@@ -217,14 +254,14 @@ def ensure_dataset(cfg: EvalDropoutConfig) -> Path:
 
     root = Path(cfg.dataset_root) if cfg.dataset_root else default_root(cfg.dataset_repo_id)
     if (root / "meta" / "info.json").is_file():
-        missing = sorted(set(cfg.tasks) - set(_dataset_tasks(cfg.dataset_repo_id, root)))
+        missing = sorted(set(cfg.metaworld_tasks) - set(_dataset_tasks(cfg.dataset_repo_id, root)))
         if missing:
             raise ValueError(f"dataset {cfg.dataset_repo_id} at {root} has no demos of {missing}: name another "
                              "--dataset_repo_id (missing datasets are collected) or collect these tasks into it")
         return root
     log.info("dataset %s is missing: collecting it", cfg.dataset_repo_id)
     return collect_metaworld(CollectMetaWorldConfig(
-        protocol=cfg.protocol, tasks=list(cfg.tasks), episodes=cfg.demo_episodes, repo_id=cfg.dataset_repo_id,
+        protocol=cfg.protocol, tasks=list(cfg.metaworld_tasks), episodes=cfg.demo_episodes, repo_id=cfg.dataset_repo_id,
         root=str(root), progress=cfg.progress))
 
 
@@ -235,12 +272,32 @@ def _dataset_tasks(repo_id: str, root: Path) -> list[str]:
     return list(LeRobotDatasetMetadata(repo_id, root=root).tasks.index)
 
 
-def checkpoint_dir(cfg: EvalDropoutConfig, method: str) -> Path:
+def _run_dir(cfg: EvalDropoutConfig, method: str, task: str | None = None) -> Path:
+    """Where a method is trained: one multi-task run on the MetaWorld dataset, one run per robosuite dataset."""
+    if task in cfg.robomimic:
+        return Path(cfg.work_dir) / "checkpoints" / "robomimic" / task / method
+    return Path(cfg.work_dir) / "checkpoints" / method
+
+
+def checkpoint_dir(cfg: EvalDropoutConfig, method: str, task: str | None = None) -> Path:
+    """The ``pretrained_model`` a method acts with on ``task`` (the MetaWorld checkpoint when ``task`` is None)."""
     from membot.training.train import last_model
 
-    if method in cfg.checkpoints:
+    if method in cfg.checkpoints and task not in cfg.robomimic:
         return Path(cfg.checkpoints[method])
-    return last_model(Path(cfg.work_dir) / "checkpoints" / method)
+    return last_model(_run_dir(cfg, method, task))
+
+
+def _train_jobs(cfg: EvalDropoutConfig) -> list[tuple[str, str | None]]:
+    """(method, robosuite task or None for the MetaWorld run) of every checkpoint this config trains."""
+    jobs = []
+    for m in cfg.methods:
+        if m == EXPERT:
+            continue
+        if cfg.metaworld_tasks and m not in cfg.checkpoints:
+            jobs.append((m, None))
+        jobs += [(m, t) for t in cfg.robomimic if t in cfg.tasks]
+    return jobs
 
 
 _TRAIN_STEPS: Any = None  # shared array: the step each pretraining job has reached (set before the pool forks)
@@ -251,7 +308,7 @@ def _report_step(slot: int, step: int) -> None:
         _TRAIN_STEPS[slot] = step
 
 
-def _train_one(args: tuple[EvalDropoutConfig, str, int]) -> str:
+def _train_one(args: tuple[EvalDropoutConfig, tuple[str, str | None], int]) -> str:
     import functools
 
     import torch
@@ -259,26 +316,41 @@ def _train_one(args: tuple[EvalDropoutConfig, str, int]) -> str:
 
     from membot.training.pretrain import PretrainConfig, pretrain
 
-    cfg, method, slot = args
+    cfg, (method, task), slot = args
     torch.set_num_threads(1)
-    policy = MembotConfig(**{**cfg.policy_overrides, **get_method(method).policy, "optimizer_lr": cfg.lr,
+    robomimic = task in cfg.robomimic
+    # robomimic grippers sit exactly at +-1: its datasets train with the likelihood that stays bounded there
+    bounds = {"bc_likelihood": "bounded_mean", "head_init_scale": 0.01} if robomimic else {}
+    policy = MembotConfig(**{**bounds, **cfg.policy_overrides, **get_method(method).policy, "optimizer_lr": cfg.lr,
                              "device": "cpu"})
+    if robomimic and policy.history == "full":
+        policy.full_history_steps = _robomimic_window(cfg.robomimic[task])
     full = policy.history == "full" and policy.observer != "none"
     steps = cfg.train_steps
+    repo_id, root = ((f"local/{Path(cfg.robomimic[task]).name}", cfg.robomimic[task]) if robomimic
+                     else (cfg.dataset_repo_id, cfg.dataset_root))
     train = PretrainConfig(
-        repo_id=cfg.dataset_repo_id, root=cfg.dataset_root, output_dir=str(Path(cfg.work_dir) / "checkpoints" / method),
+        repo_id=repo_id, root=root, output_dir=str(_run_dir(cfg, method, task)),
         policy=policy, steps=steps, batch_size=cfg._full_history_batch_size() if full else cfg.batch_size,
         save_freq=max(1, steps // 4), log_freq=max(1, steps // 20), progress=False)
     return str(pretrain(train, resume=True, on_step=functools.partial(_report_step, slot)))
 
 
+def _robomimic_window(root: str) -> int:
+    """Full-history windows of a robomimic dataset: its longest demo."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    meta = LeRobotDatasetMetadata(f"local/{Path(root).name}", root=root)
+    return int(max(meta.episodes["length"]))
+
+
 def ensure_checkpoints(cfg: EvalDropoutConfig) -> None:
-    todo = [m for m in cfg.methods if m != EXPERT and m not in cfg.checkpoints and not _training_finished(cfg, m)]
+    todo = [job for job in _train_jobs(cfg) if not _training_finished(cfg, *job)]
     if not todo:
         return
     # recurrent full-history methods cost the most: start them first so the pool ends together
-    todo.sort(key=lambda m: get_method(m).policy.get("history") != "full" or get_method(m).policy["observer"]
-              in ("none", "framestack"))
+    todo.sort(key=lambda job: get_method(job[0]).policy.get("history") != "full"
+              or get_method(job[0]).policy["observer"] in ("none", "framestack"))
     log.info("pretraining %s (%d steps each)", todo, cfg.train_steps)
     global _TRAIN_STEPS
     _TRAIN_STEPS = mp.get_context("fork").Array("q", len(todo), lock=False)  # each slot has one writer
@@ -304,10 +376,10 @@ def ensure_checkpoints(cfg: EvalDropoutConfig) -> None:
         _TRAIN_STEPS = None
 
 
-def _training_finished(cfg: EvalDropoutConfig, method: str) -> bool:
+def _training_finished(cfg: EvalDropoutConfig, method: str, task: str | None = None) -> bool:
     from membot.training.train import last_step
 
-    return last_step(Path(cfg.work_dir) / "checkpoints" / method) >= cfg.train_steps
+    return last_step(_run_dir(cfg, method, task)) >= cfg.train_steps
 
 
 # ------------------------------------------------------------------------------------------ evaluation
@@ -317,22 +389,39 @@ _WORKER: dict[str, Any] = {}
 def _eval_cell(args: tuple[EvalDropoutConfig, tuple]) -> dict:
     import torch
 
-    from membot.evaluation.rollout import CheckpointPolicy, EnvCache, ExpertPolicy, eval_options, run_episodes
+    from membot.evaluation.rollout import (
+        CheckpointPolicy,
+        EnvCache,
+        ExpertPolicy,
+        RobosuiteEnvCache,
+        RobosuiteExpertPolicy,
+        check_observation_size,
+        eval_options,
+        run_episodes,
+    )
 
     cfg, (method, task, mode, p, seed) = args
     torch.set_num_threads(1)
     protocol = get_protocol(cfg.protocol)
-    cache = _WORKER.setdefault("envs", EnvCache(protocol.eval_max_steps))
+    robosuite = task in cfg.robomimic
+    # a worker (or the main process, with one worker) may serve several configs: caches are keyed by what they hold
+    cache = (_WORKER.setdefault(("robosuite", cfg.robomimic[task], cfg.robosuite_horizon),
+                                RobosuiteEnvCache({task: cfg.robomimic[task]}, cfg.robosuite_horizon)) if robosuite
+             else _WORKER.setdefault(("metaworld", protocol.eval_max_steps), EnvCache(protocol.eval_max_steps)))
+    envs = cache.get(task, min(cfg.num_envs, cfg.episodes))
     policies = _WORKER.setdefault("policies", {})
-    key = (method, task)
+    path = None if method == EXPERT else str(checkpoint_dir(cfg, method, task if robosuite else None))
+    key = (method, task, path, len(envs))
     if key not in policies:
         policies.clear()  # cells arrive grouped by method and task: keep one policy per worker
-        policies[key] = ExpertPolicy(task) if method == EXPERT else CheckpointPolicy.load(
-            str(checkpoint_dir(cfg, method)), task)
+        if method == EXPERT:
+            policies[key] = RobosuiteExpertPolicy(task, envs) if robosuite else ExpertPolicy(task)
+        else:
+            policies[key] = CheckpointPolicy.load(path, task)
+            check_observation_size(policies[key].policy, envs[0], path, task)
     dropout = DropoutConfig(mode=mode, p=p, mean_outage=cfg.burst_mean_outage)
-    envs = cache.get(task, min(cfg.num_envs, cfg.episodes))
     records = run_episodes(policies[key], envs, list(range(cfg.episodes)),
-                           eval_options(protocol, seed, dropout, split=cfg.split))
+                           eval_options(protocol, seed, dropout, robosuite=robosuite, split=cfg.split))
     return {"method": method, "task": task, "mode": mode, "p": p, "seed": seed, "split": cfg.split,
             "episodes": [dataclasses.asdict(r) for r in records]}
 
@@ -466,9 +555,9 @@ def write_outputs(cfg: EvalDropoutConfig, records: pd.DataFrame, machine: dict, 
             (stage / "comparison_paper.md").write_text(comparison)
         plot_sweep(summary, stage, f"{cfg.protocol} protocol ({cfg.preset})")
         plot_success(records, stage, f"{cfg.protocol} protocol ({cfg.preset})")
-        for method in cfg.methods:  # checkpoints trained here carry their table (model cards show it)
-            ckpt = checkpoint_dir(cfg, method)
-            if method != EXPERT and method not in cfg.checkpoints and ckpt.is_dir():
+        for method, task in _train_jobs(cfg):  # checkpoints trained here carry their table (model cards show it)
+            ckpt = checkpoint_dir(cfg, method, task)
+            if ckpt.is_dir():
                 write_text_atomic(ckpt / "eval_dropout.md", method_table(summary, method, header))
         if out.exists():
             shutil.rmtree(out)
@@ -484,10 +573,11 @@ def run_eval_dropout(cfg: EvalDropoutConfig, command: str | None = None) -> Path
 
     command = command or f"membot eval-dropout --preset={cfg.preset} --protocol={cfg.protocol}"
     start = time.perf_counter()
-    trained = [m for m in cfg.methods if m != EXPERT and m not in cfg.checkpoints]
-    reused = [m for m in trained if _training_finished(cfg, m)]
-    if trained:
+    jobs = _train_jobs(cfg)
+    reused = [m if t is None else f"{m}@{t}" for m, t in jobs if _training_finished(cfg, m, t)]
+    if any(t is None for _, t in jobs):
         ensure_dataset(cfg)
+    if jobs:
         ensure_checkpoints(cfg)
     finished = _finished_cells(cfg, read_cells(Path(cfg.work_dir) / "cells.jsonl"))
     cells_before = sum(_cell_key(_cell_dict(c, cfg.split)) in finished for c in cfg.run_cells())  # this run's, reused

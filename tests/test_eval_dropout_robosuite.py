@@ -1,0 +1,95 @@
+"""eval-dropout on robosuite tasks: trained per converted robomimic dataset, evaluated in the env rebuilt from its
+env_args on seeded placements, deterministic, and bad input refused before anything is written."""
+
+import json
+import shutil
+
+import pandas as pd
+import pytest
+
+from membot.data.robomimic import ConvertRobomimicConfig, RecordRobomimicConfig, convert_robomimic, record_robomimic
+from membot.evaluation.sweep import EvalDropoutConfig, checkpoint_dir, run_eval_dropout
+
+
+@pytest.fixture(scope="module")
+def lift_root(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("rs")
+    record_robomimic(RecordRobomimicConfig(env_name="Lift", episodes=2, output=str(tmp / "lift.hdf5"), progress=False,
+                                           valid_fraction=0.0))
+    return convert_robomimic(ConvertRobomimicConfig(file=str(tmp / "lift.hdf5"), root=str(tmp / "lift"),
+                                                    repo_id="local/lift", progress=False))
+
+
+def sweep(lift_root, tmp_path, name: str, **kw) -> EvalDropoutConfig:
+    return EvalDropoutConfig(
+        preset="small", methods=["membot_lstm_partial10", "memoryless"], robomimic={"Lift": str(lift_root)},
+        modes=["iid"], obs_probs=[0.5, 1.0], seeds=[0], episodes=2, train_steps=4, batch_size=8, workers=1,
+        num_envs=2, robosuite_horizon=12, output_dir=str(tmp_path / name / "out"),
+        work_dir=str(tmp_path / name / "work"), progress=False, **kw)
+
+
+def test_robosuite_tasks_train_per_dataset_and_evaluate_deterministically(lift_root, tmp_path):
+    cfg = sweep(lift_root, tmp_path, "a")
+    assert cfg.tasks == ["Lift"] and cfg.metaworld_tasks == []
+    out = run_eval_dropout(cfg)
+    episodes = pd.read_csv(out / "episodes.csv")
+    assert len(episodes) == 2 * 2 * 2 and set(episodes["task"]) == {"Lift"}
+    assert (episodes["length"] <= 12).all()
+    seen = episodes.groupby("p")["available_fraction"].mean()
+    assert seen.loc[1.0] == 1.0 and 0.2 < seen.loc[0.5] < 0.8  # the mask reached the robosuite env
+    for method in cfg.methods:
+        config = json.loads((checkpoint_dir(cfg, method, "Lift") / "config.json").read_text())
+        assert config["task_names"] == ["Lift"] and config["input_features"]["observation.state"]["shape"] == [19]
+        assert config["bc_likelihood"] == "bounded_mean"  # the gripper sits at +-1 in robomimic data
+    assert "Lift" in (out / "table_intervals.md").read_text()
+    again = run_eval_dropout(sweep(lift_root, tmp_path, "b"))  # a fresh work dir: retrained, re-evaluated
+    pd.testing.assert_frame_equal(episodes, pd.read_csv(again / "episodes.csv"))
+
+
+def test_bad_robosuite_input_is_refused_naming_it(lift_root, tmp_path):
+    with pytest.raises(ValueError, match="'Lift' looks like a robosuite env: name its dataset with --robomimic"):
+        EvalDropoutConfig(tasks=["Lift"], output_dir=str(tmp_path / "o"))
+    with pytest.raises(FileNotFoundError, match="robomimic.json not found"):
+        EvalDropoutConfig(robomimic={"Lift": str(tmp_path / "nowhere")}, output_dir=str(tmp_path / "o"))
+    broken = tmp_path / "broken"
+    shutil.copytree(lift_root, broken)
+    meta = json.loads((broken / "meta" / "robomimic.json").read_text())
+    (broken / "meta" / "robomimic.json").write_text(json.dumps({**meta, "env_args": {}}))
+    with pytest.raises(ValueError, match="has no env_args.env_name"):
+        EvalDropoutConfig(robomimic={"Lift": str(broken)}, output_dir=str(tmp_path / "o"))
+    meta["env_args"]["env_name"] = "Juggle"
+    (broken / "meta" / "robomimic.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="robosuite has no env 'Juggle'"):
+        EvalDropoutConfig(robomimic={"Juggle": str(broken)}, output_dir=str(tmp_path / "o"))
+    with pytest.raises(ValueError, match="robomimic.PickPlaceCan points at .*, a dataset of 'Lift'"):
+        EvalDropoutConfig(robomimic={"PickPlaceCan": str(lift_root)}, output_dir=str(tmp_path / "o"))
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_checkpoint_of_another_observation_layout_is_refused(lift_root, small_dataset, tmp_path):
+    from lerobot_policy_membot import MembotConfig
+
+    from membot.evaluation.rollout import RobosuiteEnvCache, check_observation_size
+    from membot.training.pretrain import PretrainConfig, pretrain
+
+    cfg_ds, root = small_dataset
+    ckpt = pretrain(PretrainConfig(repo_id=cfg_ds.repo_id, root=str(root), output_dir=str(tmp_path / "mw"),
+                                   policy=MembotConfig(history="partial", history_steps=2), steps=1, batch_size=2,
+                                   progress=False))
+    from membot.checkpoints import load_pretrained
+
+    env = RobosuiteEnvCache({"Lift": str(lift_root)}, horizon=5).get("Lift", 1)[0]
+    assert env.observation_space.shape == (19,)  # the dataset's layout
+    with pytest.raises(ValueError, match=r"takes observation.state of shape \(39,\), but the Lift env gives \(19,\)"):
+        check_observation_size(load_pretrained(ckpt)[0], env, str(ckpt), "Lift")
+
+
+def test_the_harness_with_the_scripted_lift_expert(lift_root, tmp_path):
+    """The expert reads its positions from the frame it is given: it lifts the cube with every frame and fails when
+    half of them are zeros, so the sweep's robosuite path delivers the masks it claims to."""
+    cfg = EvalDropoutConfig(preset="small", methods=["expert"], robomimic={"Lift": str(lift_root)}, modes=["iid"],
+                            obs_probs=[0.5, 1.0], seeds=[0], episodes=10, workers=2, num_envs=5, robosuite_horizon=150,
+                            output_dir=str(tmp_path / "out"), work_dir=str(tmp_path / "work"), progress=False)
+    success = pd.read_csv(run_eval_dropout(cfg) / "episodes.csv").groupby("p")["success"].mean()
+    assert success.loc[1.0] >= 0.9
+    assert success.loc[0.5] <= success.loc[1.0] - 0.5
