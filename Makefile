@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-train bench-eval bench-robomimic bench-finetune bench-membot-train finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-new-tasks readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-train bench-eval bench-robomimic bench-finetune bench-membot-train finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-new-tasks results-robomimic readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -81,6 +81,21 @@ results-new-tasks: install
 	  --obs_probs='[0.5,1.0]' --burst_obs_probs='[0.5,1.0]' --seeds='[0,1]' --episodes=25 \
 	  --dataset_repo_id=local/metaworld_standard_new4 --output_dir=results/eval_dropout/new_tasks \
 	  --work_dir=outputs/eval_dropout/new_tasks
+
+# results/eval_dropout/robomimic: robosuite Lift and PickPlaceCan under dropout, each method trained on 200
+# scripted-expert attempts (successes kept, as robomimic's PH data), the scripted expert beside them
+RM_DATA = outputs/robomimic/data
+RM_ROWS = [expert,membot_lstm_partial10,memoryless_encoder,framestack4]
+results-robomimic: install
+	for env in Lift PickPlaceCan; do \
+	  test -f $(RM_DATA)/$$env.hdf5 || $(VENV)/bin/membot record robosuite --env_name=$$env --episodes=200 \
+	    --valid_fraction=0 --output=$(RM_DATA)/$$env.hdf5 || exit 1; \
+	  test -f $(RM_DATA)/$$env/meta/info.json || $(VENV)/bin/membot convert robomimic $(RM_DATA)/$$env.hdf5 \
+	    --repo_id=local/robomimic_$$env --root=$(RM_DATA)/$$env || exit 1; \
+	done
+	$(VENV)/bin/membot eval-dropout --preset=cpu --robomimic='{Lift: $(RM_DATA)/Lift, PickPlaceCan: $(RM_DATA)/PickPlaceCan}' \
+	  --methods='$(RM_ROWS)' --modes='[iid,burst]' --obs_probs='[0.5,1.0]' --burst_obs_probs='[0.5,1.0]' --seeds='[0]' \
+	  --episodes=30
 
 # README.md's result tables, rendered from results/ (a test checks they agree)
 readme: install

@@ -149,11 +149,10 @@ def tuned(results: Path) -> str:
             + "\n".join(notes) + "\n")
 
 
-def new_tasks(results: Path) -> str:
-    """The untuned pipeline on four MT1 tasks outside the five: success at p = 1.0 / iid / burst with intervals."""
+def _success_grid(folder: Path) -> tuple[str, dict, float]:
+    """Methods x tasks of a sweep at p = 1.0 [Wilson 95%] / iid p / burst p, its summary.json, and p."""
     from membot.evaluation.report import success_intervals
 
-    folder = results / "eval_dropout" / "new_tasks"
     meta = json.loads((folder / "summary.json").read_text())
     cells = success_intervals(pd.read_csv(folder / "episodes.csv")).set_index(["method", "task", "mode", "p"])
     scale = meta["scale"]
@@ -167,12 +166,32 @@ def new_tasks(results: Path) -> str:
             row.append(f"{clean['success']:.0f} [{clean['success_low']:.0f}-{clean['success_high']:.0f}] / "
                        + " / ".join(f"{cells.loc[(method, t, mode, p), 'success']:.0f}" for mode in ("iid", "burst")))
         lines.append(f"| {_label(method)} | " + " | ".join(row) + " |")
-    episodes = len(scale["seeds"]) * scale["episodes"]
-    return (f"Success (%) at p = 1.0 [Wilson 95%] / iid p = {p} / burst p = {p}, test split, {episodes} episodes a "
-            f"cell, untuned: the cpu preset's settings ({scale['train_steps']} steps, lr {scale['lr']:g}), "
-            f"{scale['demo_episodes']} demos per task:\n\n" + "\n".join(lines)
-            + f"\n\n`make results-new-tasks` ({_wall(meta)}; "
+    return "\n".join(lines), meta, p
+
+
+def new_tasks(results: Path) -> str:
+    """The untuned pipeline on four MT1 tasks outside the five."""
+    folder = results / "eval_dropout" / "new_tasks"
+    table, meta, p = _success_grid(folder)
+    scale = meta["scale"]
+    return (f"Success (%) at p = 1.0 [Wilson 95%] / iid p = {p} / burst p = {p}, test split, "
+            f"{len(scale['seeds']) * scale['episodes']} episodes a cell, untuned: the cpu preset's settings "
+            f"({scale['train_steps']} steps, lr {scale['lr']:g}, the paper's loss), {scale['demo_episodes']} demos per "
+            f"task:\n\n{table}\n\n`make results-new-tasks` ({_wall(meta)}; "
             "[results/eval_dropout/new_tasks/](results/eval_dropout/new_tasks/table_intervals.md))\n")
+
+
+def robomimic(results: Path) -> str:
+    """The sweep on robosuite tasks trained from scripted robomimic-format demos."""
+    folder = results / "eval_dropout" / "robomimic"
+    table, meta, p = _success_grid(folder)
+    scale = meta["scale"]
+    return (f"Success (%) at p = 1.0 [Wilson 95%] / iid p = {p} / burst p = {p} (L = {scale['burst_mean_outage']:g}) "
+            f"in robosuite, test placements, {len(scale['seeds']) * scale['episodes']} episodes a cell, "
+            f"{scale['train_steps']} training steps per method and task (lr {scale['lr']:g}, bounded likelihood); "
+            "Scripted expert: acting on the frames it is given:\n\n"
+            f"{table}\n\n`make results-robomimic` ({_wall(meta)}; "
+            "[results/eval_dropout/robomimic/](results/eval_dropout/robomimic/table_intervals.md))\n")
 
 
 def paper(results: Path) -> str:
@@ -251,7 +270,8 @@ def speed(results: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
-RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned, "new_tasks": new_tasks, "paper": paper, "speed": speed}
+RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned, "new_tasks": new_tasks, "robomimic": robomimic,
+             "paper": paper, "speed": speed}
 
 
 def render(text: str, results: Path) -> str:

@@ -183,7 +183,7 @@ class EvalDropoutConfig:
         benchmark = "robomimic" if not self.metaworld_tasks else self.protocol
         self.output_dir = self.output_dir or str(
             Path("outputs" if small or suffix else "results") / "eval_dropout" / f"{benchmark}{suffix}")
-        self.work_dir = self.work_dir or str(Path("outputs") / "eval_dropout" / self.protocol / self.preset)
+        self.work_dir = self.work_dir or str(Path("outputs") / "eval_dropout" / benchmark / self.preset)
 
     @property
     def metaworld_tasks(self) -> list[str]:
