@@ -93,3 +93,40 @@ def test_the_harness_with_the_scripted_lift_expert(lift_root, tmp_path):
     success = pd.read_csv(run_eval_dropout(cfg) / "episodes.csv").groupby("p")["success"].mean()
     assert success.loc[1.0] >= 0.9
     assert success.loc[0.5] <= success.loc[1.0] - 0.5
+
+
+def test_lerobot_eval_on_robosuite_gives_the_sweeps_episodes(lift_root, tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import numpy as np
+    from lerobot_env_membot import MembotRobosuiteEnv
+    from lerobot_policy_membot import MembotConfig
+
+    from membot.dropout import DropoutConfig
+    from membot.evaluation.rollout import CheckpointPolicy, RobosuiteEnvCache, eval_options, run_episodes
+    from membot.protocols import get_protocol
+    from membot.training.pretrain import PretrainConfig, pretrain
+
+    ckpt = pretrain(PretrainConfig(repo_id="local/lift", root=str(lift_root), output_dir=str(tmp_path / "train"),
+                                   policy=MembotConfig(observer="gru", history="partial", history_steps=4,
+                                                       bc_likelihood="bounded_mean", head_init_scale=0.01),
+                                   steps=4, batch_size=4, save_freq=4, progress=False))
+    assert MembotRobosuiteEnv(dataset=str(lift_root)).features["agent_pos"].shape == (19,)
+    with pytest.raises(ValueError, match="--env.task='PickPlaceCan' but .* holds 'Lift'"):
+        MembotRobosuiteEnv(dataset=str(lift_root), task="PickPlaceCan")
+    out = tmp_path / "eval"
+    proc = subprocess.run(
+        [str(Path(sys.executable).with_name("lerobot-eval")), f"--policy.path={ckpt}", "--env.type=membot_robosuite",
+         f"--env.dataset={lift_root}", "--env.dropout.p=0.5", "--env.episode_length=12", "--eval.n_episodes=2",
+         "--eval.batch_size=2", "--eval.use_async_envs=false", "--policy.device=cpu", f"--output_dir={out}"],
+        capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    metrics = json.loads((out / "eval_info.json").read_text())["per_task"][0]["metrics"]
+    policy = CheckpointPolicy.load(str(ckpt), "Lift")
+    envs = RobosuiteEnvCache({"Lift": str(lift_root)}, horizon=12).get("Lift", 2)
+    ours = run_episodes(policy, envs, [0, 1], eval_options(get_protocol("standard"), 0, DropoutConfig("iid", 0.5),
+                                                           robosuite=True))
+    np.testing.assert_allclose([r.episode_return for r in ours], metrics["sum_rewards"], rtol=1e-5)
+    assert [r.success for r in ours] == metrics["successes"]

@@ -7,9 +7,12 @@ outermost) and presents them the way ``lerobot-eval`` reads envs: a dict observa
 ``info['is_success']``, ``task`` / ``task_description`` attributes, and ``render()`` frames::
 
     lerobot-eval --policy.path=CKPT --env.type=membot_metaworld --env.task=push-v3 --env.dropout.p=0.5
+
+``--env.type=membot_robosuite --env.dataset=ROOT`` does the same for a converted robomimic dataset's robosuite env.
 """
 
 from .configuration_membot_env import MembotMetaWorldEnv
+from .robosuite_env import MembotRobosuiteEnv
 from .wrappers import LeRobotEnvView
 
-__all__ = ["LeRobotEnvView", "MembotMetaWorldEnv"]
+__all__ = ["LeRobotEnvView", "MembotMetaWorldEnv", "MembotRobosuiteEnv"]

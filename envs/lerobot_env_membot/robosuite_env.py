@@ -1,0 +1,128 @@
+"""``MembotRobosuiteEnv``: ``--env.type=membot_robosuite``, a converted robomimic dataset's robosuite env with dropout.
+
+The env is rebuilt from the dataset's ``env_args`` with its observation layout, as ``membot eval-dropout
+--robomimic`` builds it: episode k of evaluation seed s is placed from seed (1000 + s) x 1000 + k and masked from
+(1000 + s, k), so ``lerobot-eval`` episodes equal the sweep's::
+
+    lerobot-eval --policy.path=CKPT --env.type=membot_robosuite --env.dataset=ROOT --env.dropout.p=0.5
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+from lerobot.configs import FeatureType, PolicyFeature
+from lerobot.envs.configs import EnvConfig
+from lerobot.utils.constants import ACTION, OBS_STATE
+
+from membot.dropout import INFO_KEY, DropoutConfig, ObservationDropout
+from membot.envs.robosuite import CONTROL_FPS, HORIZONS, RobosuiteLowDim, known_env, read_robomimic_meta
+from membot.protocols import SPLITS, get_protocol
+
+FRAME = 96
+
+
+class EpisodeCounter(gym.Wrapper):
+    """Sub-env ``offset`` of ``stride`` runs episodes offset, offset + stride, ... when resets do not name one (a
+    vector env's autoresets), so N envs together run episodes 0, 1, 2, ... as the sweep does."""
+
+    def __init__(self, env: gym.Env, offset: int = 0, stride: int = 1):
+        super().__init__(env)
+        self.offset, self.stride, self.started = offset, stride, 0
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        options = dict(options or {})
+        options.setdefault("episode_index", self.offset + self.started * self.stride)
+        self.started += 1
+        return self.env.reset(seed=seed, options=options)
+
+
+class RobosuiteEnvView(gym.Wrapper):
+    """Dict observation ``{'agent_pos': state}``, ``info['is_success']``, ``task`` attributes, and ``render()``: a
+    plain frame (grey border while the observation is dropped), since these envs are built without a renderer."""
+
+    def __init__(self, env: gym.Env, task: str, fps: int, max_steps: int):
+        super().__init__(env)
+        self.task = self.task_description = task
+        self._max_episode_steps = max_steps  # what lerobot-eval reads (a TimeLimit's attribute on other envs)
+        self.observation_space = gym.spaces.Dict({"agent_pos": env.observation_space})
+        self.metadata = {**env.metadata, "render_fps": fps}
+        self._available = True
+
+    def _view(self, obs: np.ndarray, info: dict) -> tuple[dict, dict]:
+        self._available = bool(info.get(INFO_KEY, True))
+        return {"agent_pos": obs}, {**info, "is_success": bool(info.get("success", False))}
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        return self._view(*self.env.reset(seed=seed, options=options))
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        obs, info = self._view(obs, info)
+        return obs, reward, terminated, truncated, info
+
+    def render(self) -> np.ndarray:
+        img = np.full((FRAME, FRAME, 3), 255, dtype=np.uint8)
+        if not self._available:
+            img[:3], img[-3:], img[:, :3], img[:, -3:] = 160, 160, 160, 160
+        return img
+
+
+@EnvConfig.register_subclass("membot_robosuite")
+@dataclass
+class MembotRobosuiteEnv(EnvConfig):
+    dataset: str = ""  # a `membot convert robomimic` output: the env, its layout and the feature shapes
+    task: str | None = None  # the dataset's env name (checked when given)
+    fps: int = CONTROL_FPS
+    episode_length: int | None = None  # None: robomimic's rollout horizon for the task
+    dropout: DropoutConfig = field(default_factory=DropoutConfig)  # --env.dropout.p (probability a frame is seen)
+    eval_seed: int = 0
+    split: str = "test"  # test: placements (1000 + s) x 1000 + k; validation: (2000 + s) x 1000 + k
+    features: dict[str, PolicyFeature] = field(default_factory=dict)
+    features_map: dict[str, str] = field(default_factory=lambda: {"action": ACTION, "agent_pos": OBS_STATE})
+
+    def __post_init__(self) -> None:
+        if not self.dataset:
+            raise ValueError("--env.dataset=ROOT is required: a dataset written by `membot convert robomimic`")
+        meta = read_robomimic_meta(self.dataset)
+        env_name = meta.get("env_args", {}).get("env_name")
+        if env_name is None:
+            raise ValueError(f"{self.dataset}: meta/robomimic.json has no env_args.env_name")
+        known_env(env_name, self.dataset)
+        if self.task is not None and self.task != env_name:
+            raise ValueError(f"--env.task={self.task!r} but {self.dataset} holds {env_name!r}")
+        self.task = env_name
+        if self.split not in SPLITS:
+            raise ValueError(f"env.split={self.split!r} must be one of {SPLITS}")
+        if not 0.0 < self.dropout.p <= 1.0:
+            raise ValueError(f"env.dropout.p={self.dropout.p} is outside (0, 1]")
+        self.episode_length = self.episode_length or HORIZONS.get(env_name, 400)
+        info = json.loads((Path(self.dataset) / "meta" / "info.json").read_text())["features"]
+        self.features = {
+            "action": PolicyFeature(type=FeatureType.ACTION, shape=tuple(info[ACTION]["shape"])),
+            "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=tuple(info[OBS_STATE]["shape"])),
+        }
+
+    @property
+    def gym_kwargs(self) -> dict:
+        return {}
+
+    def make_one(self, index: int = 0, stride: int = 1) -> gym.Env:
+        protocol = get_protocol("standard")
+        meta = read_robomimic_meta(self.dataset)
+        env = RobosuiteLowDim(meta["env_args"], meta["obs_keys"], self.episode_length,
+                              seed_base=protocol.robosuite_eval_placement_seed_base(self.eval_seed, self.split))
+        env = EpisodeCounter(env, index, stride)
+        env = ObservationDropout(env, self.dropout, seed=protocol.eval_position_seed(self.eval_seed, self.split))
+        return RobosuiteEnvView(env, self.task, self.fps, self.episode_length)
+
+    def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, gym.vector.VectorEnv]]:
+        fns = [functools.partial(self.make_one, i, n_envs) for i in range(n_envs)]
+        vec_cls = gym.vector.AsyncVectorEnv if use_async_envs and n_envs > 1 else gym.vector.SyncVectorEnv
+        # SAME_STEP: lerobot-eval reads success from info['final_info'] of the step that ends an episode
+        return {self.task: {0: vec_cls(fns, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)}}
