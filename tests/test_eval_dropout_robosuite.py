@@ -130,3 +130,34 @@ def test_lerobot_eval_on_robosuite_gives_the_sweeps_episodes(lift_root, tmp_path
                                                            robosuite=True))
     np.testing.assert_allclose([r.episode_return for r in ours], metrics["sum_rewards"], rtol=1e-5)
     assert [r.success for r in ours] == metrics["successes"]
+
+
+FLAT_OSC = {"type": "OSC_POSE", "input_max": 1, "input_min": -1, "output_max": [0.05] * 3 + [0.5] * 3,
+            "output_min": [-0.05] * 3 + [-0.5] * 3, "kp": 150, "damping_ratio": 1, "impedance_mode": "fixed",
+            "control_delta": True, "interpolation": None, "uncouple_pos_ori": True}  # as robomimic v1.4 files have
+
+
+@pytest.mark.parametrize("env_name, robots, configuration", [
+    ("ToolHang", ["Panda"], None), ("TwoArmTransport", ["Panda", "Panda"], "opposed")])
+def test_the_sweep_runs_unchanged_on_the_hub_only_tasks(env_name, robots, configuration, tmp_path):
+    """Tool Hang and Transport files come only from the Hub: a short synthetic file with their layouts and env_args
+    trains and evaluates through the same sweep."""
+    import h5py
+    from test_robomimic import LAYOUTS, synthetic_file
+
+    dims, action_dim, state_dim = LAYOUTS[env_name]
+    path = synthetic_file(tmp_path / "f.hdf5", env_name, dims, action_dim, steps=6)
+    env_kwargs = {"robots": robots, "controller_configs": FLAT_OSC,
+                  **({"env_configuration": configuration} if configuration else {})}
+    with h5py.File(path, "a") as f:
+        f["data"].attrs["env_args"] = json.dumps({"env_name": env_name, "type": 1, "env_kwargs": env_kwargs})
+    root = convert_robomimic(ConvertRobomimicConfig(file=str(path), root=str(tmp_path / "ds"), progress=False))
+    cfg = EvalDropoutConfig(preset="small", methods=["memoryless"], robomimic={env_name: str(root)}, modes=["iid"],
+                            obs_probs=[0.5, 1.0], seeds=[0], episodes=1, train_steps=2, batch_size=4, workers=1,
+                            num_envs=1, robosuite_horizon=4, output_dir=str(tmp_path / "out"),
+                            work_dir=str(tmp_path / "work"), progress=False)
+    episodes = pd.read_csv(run_eval_dropout(cfg) / "episodes.csv")
+    assert len(episodes) == 2 and (episodes["length"] == 4).all()
+    config = json.loads((checkpoint_dir(cfg, "memoryless", env_name) / "config.json").read_text())
+    assert config["input_features"]["observation.state"]["shape"] == [state_dim]
+    assert config["output_features"]["action"]["shape"] == [action_dim]
