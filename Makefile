@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-train bench-eval bench-robomimic bench-finetune bench-membot-train finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-new-tasks results-robomimic readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-new-tasks results-robomimic readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -122,7 +122,7 @@ test-slow: install
 lint: install
 	$(VENV)/bin/ruff check .
 
-bench: bench-collect bench-train bench-eval bench-robomimic bench-finetune bench-membot-train
+bench: bench-collect bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train
 
 bench-collect: install
 	$(PY) bench/bench_collect.py
@@ -135,6 +135,14 @@ bench-train: install
 
 bench-eval: install
 	$(PY) bench/bench_eval.py
+
+# robosuite Lift from a small scripted-demo dataset (recorded here when missing)
+BENCH_LIFT = outputs/bench_eval_robosuite/lift
+bench-eval-robosuite: install
+	test -f $(BENCH_LIFT)/meta/info.json || { $(VENV)/bin/membot record robosuite --env_name=Lift --episodes=20 \
+	  --valid_fraction=0 --output=$(BENCH_LIFT).hdf5 && $(VENV)/bin/membot convert robomimic $(BENCH_LIFT).hdf5 \
+	  --repo_id=local/lift --root=$(BENCH_LIFT); }
+	$(PY) bench/bench_eval.py --robomimic $(BENCH_LIFT) --episodes 10 --num-envs 5
 
 bench-robomimic: install
 	$(PY) bench/bench_robomimic.py

@@ -1,13 +1,16 @@
 """Eval throughput of the dropout sweep against raw ``env.step``, same processes, measured in the same run.
 
     python bench/bench_eval.py [--checkpoint DIR] [--episodes N] [--workers W]      (make bench-eval)
+    python bench/bench_eval.py --robomimic ROOT [--checkpoint DIR]                  (make bench-eval-robosuite)
 
 sweep: each of W processes runs ``run_episodes`` (the sweep's own rollout: batched policy call per step,
 waves of --num-envs envs, dropout) over the 5 MetaWorld tasks at p = 0.5 and 1.0, recording its actions.
 raw: the same processes replay exactly those actions open loop through the same envs (dropout wrapper
 and resets included) with no policy, so both loops step the same trajectories. Env steps per second are
 summed over processes.
-Target (issue 4): sweep >= 0.8 x raw.
+With --robomimic, the cells are that converted dataset's robosuite task at p = 0.5 and 1.0 (envs rebuilt from its
+env_args, robomimic's horizon, seeded placements) and the result is ``results/bench_eval_robosuite``.
+Target (issues 4 and 17): sweep >= 0.8 x raw.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from membot.dropout import DropoutConfig
-from membot.evaluation.rollout import CheckpointPolicy, EnvCache, eval_options, run_episodes
+from membot.evaluation.rollout import CheckpointPolicy, EnvCache, RobosuiteEnvCache, eval_options, run_episodes
 from membot.protocols import METAWORLD_TASKS, get_protocol
 from membot.results import benchmark_checkpoint, machine, write_result
 
@@ -61,11 +64,18 @@ def replay(envs, episodes: list[int], waves: list[list[np.ndarray]], options: di
 def worker(args) -> dict:
     import torch
 
-    checkpoint, seed, episodes, num_envs = args
+    checkpoint, seed, episodes, num_envs, robomimic = args
     torch.set_num_threads(1)
-    cache = EnvCache(max_steps=150)
-    cells = [(task, p) for task in METAWORLD_TASKS for p in (0.5, 1.0)]
+    if robomimic:
+        from membot.envs.robosuite import read_robomimic_meta
+
+        task = read_robomimic_meta(robomimic)["env_args"]["env_name"]
+        cache, tasks = RobosuiteEnvCache({task: robomimic}), [task]
+    else:
+        cache, tasks = EnvCache(max_steps=150), list(METAWORLD_TASKS)
+    cells = [(task, p) for task in tasks for p in (0.5, 1.0)]
     protocol = get_protocol("standard")
+    options = {p: eval_options(protocol, seed, DropoutConfig("iid", p), robosuite=bool(robomimic)) for p in (0.5, 1.0)}
     for task, _ in cells:  # build envs and load policies outside the timed loops
         cache.get(task, num_envs)
     policies = {task: CheckpointPolicy.load(checkpoint, task) for task, _ in cells}
@@ -74,7 +84,7 @@ def worker(args) -> dict:
         envs = cache.get(task, num_envs)
         rec = Recording(policies[task])
         t = time.perf_counter()
-        records = run_episodes(rec, envs, list(range(episodes)), eval_options(protocol, seed, DropoutConfig("iid", p)))
+        records = run_episodes(rec, envs, list(range(episodes)), options[p])
         sweep_s += time.perf_counter() - t
         sweep_steps += sum(r.length for r in records)
         recorded[(task, p)] = rec.waves
@@ -82,8 +92,7 @@ def worker(args) -> dict:
     for task, p in cells:
         envs = cache.get(task, num_envs)
         t = time.perf_counter()
-        raw_steps += replay(envs, list(range(episodes)), recorded[(task, p)],
-                            eval_options(protocol, seed, DropoutConfig("iid", p)))
+        raw_steps += replay(envs, list(range(episodes)), recorded[(task, p)], options[p])
         raw_s += time.perf_counter() - t
     return {"sweep_steps": sweep_steps, "sweep_s": sweep_s, "raw_steps": raw_steps, "raw_s": raw_s}
 
@@ -94,9 +103,12 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=20, help="episodes per (task, p) cell and process")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--num-envs", type=int, default=20, help="envs per process (the sweep's --num_envs)")
+    parser.add_argument("--robomimic", type=Path, default=None, help="a converted robomimic dataset (its task)")
+    parser.add_argument("--name", default=None, help="results/<name>.{json,md} (default bench_eval[_robosuite])")
     args = parser.parse_args()
-    ckpt = benchmark_checkpoint(args.checkpoint)
-    jobs = [(str(ckpt), seed, args.episodes, args.num_envs) for seed in range(args.workers)]
+    ckpt = (benchmark_checkpoint(args.checkpoint) if args.robomimic is None
+            else args.checkpoint or robosuite_checkpoint(args.robomimic))
+    jobs = [(str(ckpt), seed, args.episodes, args.num_envs, str(args.robomimic or "")) for seed in range(args.workers)]
     with mp.get_context("fork").Pool(args.workers) as pool:
         results = pool.map(worker, jobs)
     sweep = sum(r["sweep_steps"] for r in results) / max(r["sweep_s"] for r in results)
@@ -105,15 +117,17 @@ def main() -> None:
     payload = {
         "benchmark": "eval",
         "command": f"python bench/bench_eval.py --episodes {args.episodes} --workers {args.workers} "
-                   f"--num-envs {args.num_envs}",
+                   f"--num-envs {args.num_envs}" + (f" --robomimic {args.robomimic}" if args.robomimic else ""),
         "checkpoint": str(ckpt), "workers": args.workers, "envs_per_worker": args.num_envs,
-        "cells": "5 tasks x p in (0.5, 1.0), iid, 150-step limit",
+        "cells": (f"robosuite dataset {args.robomimic.name} x p in (0.5, 1.0), iid, robomimic's horizon"
+                  if args.robomimic else "5 tasks x p in (0.5, 1.0), iid, 150-step limit"),
         "env_steps": sum(r["sweep_steps"] for r in results),
         "sweep_steps_per_s": round(sweep, 1), "raw_steps_per_s": round(raw, 1),
         "ratio_sweep_over_raw": round(ratio, 3), "target_ratio": 0.8, "met": ratio >= 0.8,
         "machine": machine(),
     }
-    md = f"""# Eval throughput (`make bench-eval`)
+    name = args.name or ("bench_eval_robosuite" if args.robomimic else "bench_eval")
+    md = f"""# Eval throughput (`make {name.replace('_', '-')}`)
 
 Command: `{payload['command']}`; checkpoint `{ckpt}`. {args.workers} processes, {args.num_envs} envs each,
 {payload['cells']}, {args.episodes} episodes per cell and process ({payload['env_steps']} env steps per loop).
@@ -126,7 +140,20 @@ Machine: {payload['machine']['cpu']}, {payload['machine']['cores']} cores.
 
 Target: sweep >= 0.8 x raw: **{'met' if ratio >= 0.8 else 'missed'}**.
 """
-    write_result("bench_eval", payload, md)
+    write_result(name, payload, md)
+
+
+def robosuite_checkpoint(root: Path) -> Path:
+    """A MEMBOT-LSTM (Partial-10) trained briefly on the dataset (episode lengths, and so timings, follow it)."""
+    from lerobot_policy_membot import MembotConfig
+
+    from membot.training.pretrain import PretrainConfig, pretrain
+
+    return pretrain(PretrainConfig(
+        repo_id=f"local/{root.name}", root=str(root), output_dir=f"outputs/bench_eval_robosuite/{root.name}",
+        policy=MembotConfig(observer="lstm", history="partial", history_steps=10, optimizer_lr=1e-3,
+                            bc_likelihood="bounded_mean", head_init_scale=0.01),
+        steps=500, batch_size=64, save_freq=500), resume=True)
 
 
 if __name__ == "__main__":
