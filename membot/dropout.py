@@ -112,7 +112,8 @@ def _zero_like(obs: Any) -> Any:
 
 
 class ObservationDropout(gym.Wrapper):
-    """Zeroes the whole observation when m_t = 0 and reports m_t in ``info['obs_available']``.
+    """Zeroes the whole observation when m_t = 0 and reports m_t in ``info['obs_available']``. With ``dims`` only
+    those entries of a flat observation drop (one sensor group, e.g. robosuite's object state, while the rest stays).
 
     The episode index that seeds the mask is read from ``info['episode_index']`` when the inner env
     publishes one (our MetaWorld schedule does, so sub-envs of a vector env stay aligned with the
@@ -120,9 +121,11 @@ class ObservationDropout(gym.Wrapper):
     observation becomes a dict ``{'state': obs, 'available': [m_t]}`` for policies that take the bit.
     """
 
-    def __init__(self, env: gym.Env, cfg: DropoutConfig | None = None, seed: int = 0, expose_mask: bool = False):
+    def __init__(self, env: gym.Env, cfg: DropoutConfig | None = None, seed: int = 0, expose_mask: bool = False,
+                 dims: list[int] | None = None):
         super().__init__(env)
         self.cfg = cfg or DropoutConfig()
+        self.dims = None if dims is None else np.asarray(dims, dtype=np.int64)
         self.mask_seed = seed
         self.expose_mask = expose_mask
         self._resets = 0
@@ -140,7 +143,11 @@ class ObservationDropout(gym.Wrapper):
         assert self._stream is not None, "reset() must be called before step()"
         available = self._stream.next()
         if not available:
-            obs = _zero_like(obs)
+            if self.dims is None:
+                obs = _zero_like(obs)
+            else:
+                obs = np.array(obs, copy=True)
+                obs[..., self.dims] = 0
         info = {**info, INFO_KEY: available}
         if self.expose_mask:
             bit = np.array([float(available)], dtype=np.float32)

@@ -20,9 +20,9 @@ def lift_root(tmp_path_factory):
                                                     repo_id="local/lift", progress=False))
 
 
-def sweep(lift_root, tmp_path, name: str, **kw) -> EvalDropoutConfig:
+def sweep(lift_root, tmp_path, name: str, methods=("membot_lstm_partial10", "memoryless"), **kw) -> EvalDropoutConfig:
     return EvalDropoutConfig(
-        preset="small", methods=["membot_lstm_partial10", "memoryless"], robomimic={"Lift": str(lift_root)},
+        preset="small", methods=list(methods), robomimic={"Lift": str(lift_root)},
         modes=["iid"], obs_probs=[0.5, 1.0], seeds=[0], episodes=2, train_steps=4, batch_size=8, workers=1,
         num_envs=2, robosuite_horizon=12, output_dir=str(tmp_path / name / "out"),
         work_dir=str(tmp_path / name / "work"), progress=False, **kw)
@@ -161,3 +161,36 @@ def test_the_sweep_runs_unchanged_on_the_hub_only_tasks(env_name, robots, config
     config = json.loads((checkpoint_dir(cfg, "memoryless", env_name) / "config.json").read_text())
     assert config["input_features"]["observation.state"]["shape"] == [state_dim]
     assert config["output_features"]["action"]["shape"] == [action_dim]
+
+
+def test_object_state_dropout_hides_one_group_with_its_own_bit(lift_root, tmp_path):
+    """Per-group dropout: the object state (robomimic's object key, entries 9-18 of Lift's 19) drops while
+    proprioception stays, in the env, in the policy's availability bit and in its training masks."""
+    import numpy as np
+    import torch
+    from lerobot.utils.constants import OBS_STATE
+
+    from membot.checkpoints import load_pretrained
+    from membot.dropout import DropoutConfig
+    from membot.envs.robosuite import env_from_dataset
+
+    env = env_from_dataset(lift_root, "Lift", dropout_group="object", dropout=DropoutConfig(p=0.5), horizon=30)
+    obs, info = env.reset(options={"episode_index": 0})
+    frames, bits = [obs], [info["obs_available"]]
+    for _ in range(29):
+        obs, _, _, _, info = env.step(np.zeros(7, dtype=np.float32))
+        frames.append(obs)
+        bits.append(info["obs_available"])
+    frames, bits = np.stack(frames), np.array(bits)
+    assert 0 < bits.sum() < len(bits)
+    assert (frames[~bits, 9:] == 0).all() and (frames[~bits, :9] != 0).any(axis=1).all()  # proprioception stays
+    assert (frames[bits, 9:] != 0).any(axis=1).all()
+    cfg = sweep(lift_root, tmp_path, "g", robosuite_dropout="object", methods=["membot_lstm_partial10"])
+    out = run_eval_dropout(cfg)
+    assert json.loads((out / "summary.json").read_text())["scale"]["robosuite_dropout"] == "object"
+    policy, pre, _ = load_pretrained(checkpoint_dir(cfg, "membot_lstm_partial10", "Lift"))
+    assert policy.config.mask_dims == list(range(9, 19))
+    batch = pre({OBS_STATE: torch.as_tensor(frames[:2], dtype=torch.float32), "task": ["Lift", "Lift"]})
+    assert batch["observation.available"].tolist() == [float(b) for b in bits[:2]]
+    with pytest.raises(ValueError, match="robosuite_dropout='camera' must be one of"):
+        EvalDropoutConfig(robomimic={"Lift": str(lift_root)}, robosuite_dropout="camera")

@@ -282,3 +282,20 @@ def test_actions_at_the_bounds_keep_the_first_bc_step_well_conditioned():
 
     lp = bounded_mean_log_prob(torch.zeros(2, 4), torch.zeros(2, 4), torch.tensor([[1.0, -1.0, 1.0, -1.0]] * 2))
     assert torch.allclose(lp, torch.full((2,), -4 * (0.5 + 0.5 * 1.8378770664093453)))
+
+
+def test_a_masked_group_hides_only_its_entries():
+    policy = make_policy(task_names=["a"], mask_dims=[0, 1, 2])
+    obs = torch.randn(2, 5, 39)
+    prev = torch.zeros(2, 5, 4)
+    enc = policy.config.encoder_dims[-1]
+    hidden = policy.observer_input(obs, torch.zeros(2, 5), prev)[..., :enc]
+    group_zeroed = obs.clone()
+    group_zeroed[..., :3] = 0
+    torch.testing.assert_close(hidden, policy.observer_input(group_zeroed, torch.ones(2, 5), prev)[..., :enc])
+    assert not torch.allclose(hidden, make_policy(task_names=["a"]).observer_input(obs, torch.zeros(2, 5), prev)
+                              [..., :enc])
+    with pytest.raises(ValueError, match="index past the 39-dim state"):
+        make_policy(mask_dims=[39])
+    with pytest.raises(ValueError, match="must be distinct state indices"):
+        MembotConfig(device="cpu", mask_dims=[1, 1])

@@ -21,7 +21,14 @@ from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 from membot.dropout import INFO_KEY, DropoutConfig, ObservationDropout
-from membot.envs.robosuite import CONTROL_FPS, HORIZONS, RobosuiteLowDim, known_env, read_robomimic_meta
+from membot.envs.robosuite import (
+    CONTROL_FPS,
+    HORIZONS,
+    RobosuiteLowDim,
+    group_dims,
+    known_env,
+    read_robomimic_meta,
+)
 from membot.protocols import SPLITS, get_protocol
 
 FRAME = 96
@@ -83,6 +90,7 @@ class MembotRobosuiteEnv(EnvConfig):
     dropout: DropoutConfig = field(default_factory=DropoutConfig)  # --env.dropout.p (probability a frame is seen)
     eval_seed: int = 0
     split: str = "test"  # test: placements (1000 + s) x 1000 + k; validation: (2000 + s) x 1000 + k
+    dropout_group: str = "all"  # what an outage hides: all (the frame) | object (the object state only)
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=lambda: {"action": ACTION, "agent_pos": OBS_STATE})
 
@@ -101,6 +109,7 @@ class MembotRobosuiteEnv(EnvConfig):
             raise ValueError(f"env.split={self.split!r} must be one of {SPLITS}")
         if not 0.0 < self.dropout.p <= 1.0:
             raise ValueError(f"env.dropout.p={self.dropout.p} is outside (0, 1]")
+        group_dims(meta, self.dropout_group)  # an unknown group, or one the layout lacks, is refused here
         self.episode_length = self.episode_length or HORIZONS.get(env_name, 400)
         info = json.loads((Path(self.dataset) / "meta" / "info.json").read_text())["features"]
         self.features = {
@@ -118,7 +127,8 @@ class MembotRobosuiteEnv(EnvConfig):
         env = RobosuiteLowDim(meta["env_args"], meta["obs_keys"], self.episode_length,
                               seed_base=protocol.robosuite_eval_placement_seed_base(self.eval_seed, self.split))
         env = EpisodeCounter(env, index, stride)
-        env = ObservationDropout(env, self.dropout, seed=protocol.eval_position_seed(self.eval_seed, self.split))
+        env = ObservationDropout(env, self.dropout, seed=protocol.eval_position_seed(self.eval_seed, self.split),
+                                 dims=group_dims(meta, self.dropout_group))
         return RobosuiteEnvView(env, self.task, self.fps, self.episode_length)
 
     def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, gym.vector.VectorEnv]]:

@@ -133,11 +133,28 @@ class RobosuiteLowDim(gym.Env):
         self.sim_env.close()
 
 
+DROPOUT_GROUPS = ("all", "object")  # what an outage hides: the whole frame, or the object state only
+
+
+def group_dims(meta: dict, group: str) -> list[int] | None:
+    """The state entries an outage of ``group`` hides, from a converted dataset's layout (None: the whole frame).
+    ``object`` is robomimic's object key: the object state drops while proprioception (robot*) stays."""
+    if group not in DROPOUT_GROUPS:
+        raise ValueError(f"dropout group {group!r} must be one of {DROPOUT_GROUPS}")
+    if group == "all":
+        return None
+    dims = [i for part in meta["layout"] if part["key"] == "object" for i in range(part["start"], part["end"])]
+    if not dims:
+        raise ValueError(f"dropout group 'object': the dataset's layout {[x['key'] for x in meta['layout']]} has no "
+                         "object key")
+    return dims
+
+
 def make_robosuite_env(env_args: dict, obs_keys: list[str], dropout: DropoutConfig | None = None,
                        mask_seed: int = 0, horizon: int | None = None, seed_base: int | None = None,
-                       terminate_on_success: bool = True) -> gym.Env:
+                       terminate_on_success: bool = True, dropout_dims: list[int] | None = None) -> gym.Env:
     env = RobosuiteLowDim(env_args, obs_keys, horizon, terminate_on_success=terminate_on_success, seed_base=seed_base)
-    return ObservationDropout(env, dropout or DropoutConfig(), seed=mask_seed)
+    return ObservationDropout(env, dropout or DropoutConfig(), seed=mask_seed, dims=dropout_dims)
 
 
 ROBOMIMIC_META = "meta/robomimic.json"  # written by `membot convert robomimic` beside LeRobot's own meta files
@@ -151,10 +168,11 @@ def read_robomimic_meta(root: str | Path) -> dict:
     return json.loads(path.read_text())
 
 
-def env_from_dataset(root: str | Path, task: str | None = None, **kwargs: Any) -> gym.Env:
+def env_from_dataset(root: str | Path, task: str | None = None, dropout_group: str = "all", **kwargs: Any) -> gym.Env:
     """The env of a converted robomimic dataset, from its ``meta/robomimic.json`` alone; ``task``, when given, must
-    be the dataset's env name. ``kwargs`` go to ``make_robosuite_env``."""
+    be the dataset's env name; ``dropout_group`` what an outage hides. ``kwargs`` go to ``make_robosuite_env``."""
     meta = read_robomimic_meta(root)
     if task is not None and meta["env_args"]["env_name"] != task:
         raise ValueError(f"--env.task={task!r} but {root} holds {meta['env_args']['env_name']!r}")
-    return make_robosuite_env(meta["env_args"], meta["obs_keys"], **kwargs)
+    return make_robosuite_env(meta["env_args"], meta["obs_keys"], dropout_dims=group_dims(meta, dropout_group),
+                              **kwargs)

@@ -131,8 +131,8 @@ class RobosuiteEnvCache:
     """robosuite eval envs per task, each rebuilt from its converted dataset's ``env_args`` (building one costs about
     a second); placements and dropout come in through ``reset(options=...)``, as for MetaWorld."""
 
-    def __init__(self, datasets: dict[str, str], horizon: int | None = None):
-        self.datasets, self.horizon = dict(datasets), horizon
+    def __init__(self, datasets: dict[str, str], horizon: int | None = None, dropout_group: str = "all"):
+        self.datasets, self.horizon, self.dropout_group = dict(datasets), horizon, dropout_group
         self.envs: dict[str, list[gym.Env]] = {}
 
     def get(self, task: str, n: int) -> list[gym.Env]:
@@ -140,7 +140,8 @@ class RobosuiteEnvCache:
 
         envs = self.envs.setdefault(task, [])
         while len(envs) < n:
-            envs.append(env_from_dataset(self.datasets[task], task, horizon=self.horizon))
+            envs.append(env_from_dataset(self.datasets[task], task, dropout_group=self.dropout_group,
+                                         horizon=self.horizon))
         return envs[:n]
 
 

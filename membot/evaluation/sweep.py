@@ -104,6 +104,9 @@ class EvalDropoutConfig:
     # --tasks, only these tasks run
     robomimic: dict[str, str] = field(default_factory=dict)
     robosuite_horizon: int | None = None  # episode length in robosuite; None: robomimic's rollout horizon per task
+    # what an outage hides in robosuite: all (the frame) | object (the object state; proprioception stays). Methods
+    # train with the same group masked (policy.mask_dims), so the group's availability bit is theirs
+    robosuite_dropout: str = "all"
     checkpoints: dict[str, str] = field(default_factory=dict)  # method -> pretrained_model folder: no training
     # MembotConfig fields set for every trained method (e.g. {p_mask_max: 0.7}); a method's own settings win, so
     # memoryless_clean stays on clean frames
@@ -191,7 +194,10 @@ class EvalDropoutConfig:
 
     def _check_robomimic(self) -> None:
         """Every robosuite task names a converted dataset whose env_args robosuite 1.5 knows."""
-        from membot.envs.robosuite import known_env, read_robomimic_meta
+        from membot.envs.robosuite import DROPOUT_GROUPS, known_env, read_robomimic_meta
+
+        if self.robosuite_dropout not in DROPOUT_GROUPS:
+            raise ValueError(f"robosuite_dropout={self.robosuite_dropout!r} must be one of {DROPOUT_GROUPS}")
 
         for task, root in self.robomimic.items():
             env_name = read_robomimic_meta(root).get("env_args", {}).get("env_name")
@@ -237,7 +243,8 @@ class EvalDropoutConfig:
     def scale(self) -> dict[str, Any]:
         keys = ("preset", "protocol", "split", "methods", "tasks", "modes", "obs_probs", "burst_obs_probs",
                 "burst_mean_outage", "seeds", "episodes", "train_steps", "batch_size", "lr", "demo_episodes",
-                "dataset_repo_id", "checkpoints", "policy_overrides", "robomimic", "robosuite_horizon")
+                "dataset_repo_id", "checkpoints", "policy_overrides", "robomimic", "robosuite_horizon",
+                "robosuite_dropout")
         out = {k: getattr(self, k) for k in keys}
         out["full_history_batch_size"] = self._full_history_batch_size()
         return out
@@ -325,6 +332,10 @@ def _train_one(args: tuple[EvalDropoutConfig, tuple[str, str | None], int]) -> s
                              "device": "cpu"})
     if robomimic and policy.history == "full":
         policy.full_history_steps = _robomimic_window(cfg.robomimic[task])
+    if robomimic and cfg.robosuite_dropout != "all":
+        from membot.envs.robosuite import group_dims, read_robomimic_meta
+
+        policy.mask_dims = group_dims(read_robomimic_meta(cfg.robomimic[task]), cfg.robosuite_dropout)
     full = policy.history == "full" and policy.observer != "none"
     steps = cfg.train_steps
     repo_id, root = ((f"local/{Path(cfg.robomimic[task]).name}", cfg.robomimic[task]) if robomimic
@@ -405,8 +416,9 @@ def _eval_cell(args: tuple[EvalDropoutConfig, tuple]) -> dict:
     protocol = get_protocol(cfg.protocol)
     robosuite = task in cfg.robomimic
     # a worker (or the main process, with one worker) may serve several configs: caches are keyed by what they hold
-    cache = (_WORKER.setdefault(("robosuite", cfg.robomimic[task], cfg.robosuite_horizon),
-                                RobosuiteEnvCache({task: cfg.robomimic[task]}, cfg.robosuite_horizon)) if robosuite
+    cache = (_WORKER.setdefault(("robosuite", cfg.robomimic[task], cfg.robosuite_horizon, cfg.robosuite_dropout),
+                                RobosuiteEnvCache({task: cfg.robomimic[task]}, cfg.robosuite_horizon,
+                                                  cfg.robosuite_dropout)) if robosuite
              else _WORKER.setdefault(("metaworld", protocol.eval_max_steps), EnvCache(protocol.eval_max_steps)))
     envs = cache.get(task, min(cfg.num_envs, cfg.episodes))
     policies = _WORKER.setdefault("policies", {})

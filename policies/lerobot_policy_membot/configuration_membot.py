@@ -55,6 +55,9 @@ class MembotConfig(PreTrainedConfig):
     p_mask_max: float = 0.5
     mask_mode: str = "mixed"  # iid | burst | mixed (half the sequences each)
     mask_mean_outage: float = 5.0  # burst L, frames
+    # the state entries an outage hides, one sensor group with its own availability bit (e.g. robosuite's object
+    # state while proprioception stays); empty: the whole frame, the paper's setting
+    mask_dims: list[int] = field(default_factory=list)
     p_mask_curriculum_steps: int = 0  # > 0: p_mask_max ramps up linearly from p_mask_min over these steps
     action_clip_eps: float = 1e-3  # BC targets clipped to +-(1 - eps) before atanh
     # the BC likelihood of a demo action. tanh_gaussian (the paper): a = tanh(u), u ~ N(mean, std), whose atanh makes
@@ -102,6 +105,8 @@ class MembotConfig(PreTrainedConfig):
             raise ValueError(f"policy.bc_likelihood={self.bc_likelihood!r} must be one of {BC_LIKELIHOODS}")
         if self.mask_mean_outage < 1:
             raise ValueError(f"policy.mask_mean_outage={self.mask_mean_outage} must be >= 1 frame")
+        if any(d < 0 for d in self.mask_dims) or len(set(self.mask_dims)) != len(self.mask_dims):
+            raise ValueError(f"policy.mask_dims={self.mask_dims} must be distinct state indices >= 0")
         if not self.encoder_dims or not self.head_dims:
             raise ValueError("policy.encoder_dims and policy.head_dims need at least one layer each")
 

@@ -30,15 +30,19 @@ OBS_AVAILABLE = "observation.available"
 @dataclass
 @ProcessorStepRegistry.register("membot_observation_availability")
 class ObservationAvailabilityStep(ObservationProcessorStep):
-    """Adds ``observation.available`` (1.0 / 0.0): 0 where the raw state vector is all zeros.
+    """Adds ``observation.available`` (1.0 / 0.0): 0 where the raw state vector is all zeros (with ``dims``: where
+    those entries, the group that drops, are all zeros).
 
     An availability bit already in the observation (e.g. from an env) is combined with it (logical and).
     """
 
     key: str = OBS_STATE
+    dims: list[int] | None = None
 
     def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
         state = observation[self.key]
+        if self.dims:
+            state = state[..., list(self.dims)]
         available = (state != 0).any(dim=-1).to(torch.float32)
         if OBS_AVAILABLE in observation:
             given = torch.as_tensor(observation[OBS_AVAILABLE], dtype=torch.float32, device=available.device)
@@ -46,7 +50,7 @@ class ObservationAvailabilityStep(ObservationProcessorStep):
         return {**observation, OBS_AVAILABLE: available}
 
     def get_config(self) -> dict[str, Any]:
-        return {"key": self.key}
+        return {"key": self.key, **({"dims": list(self.dims)} if self.dims else {})}
 
     def transform_features(
         self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
@@ -63,7 +67,8 @@ def make_membot_pre_post_processors(
 ]:
     s = make_default_policy_processor_steps(config, dataset_stats)
     return make_policy_processor_pipelines(
-        input_steps=[s.rename_observations, s.add_batch_dim, ObservationAvailabilityStep(), s.to_device,
+        input_steps=[s.rename_observations, s.add_batch_dim,
+                     ObservationAvailabilityStep(dims=list(config.mask_dims) or None), s.to_device,
                      s.normalize],
         output_steps=[s.unnormalize, s.to_cpu],
     )
