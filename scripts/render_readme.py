@@ -181,17 +181,26 @@ def new_tasks(results: Path) -> str:
             "[results/eval_dropout/new_tasks/](results/eval_dropout/new_tasks/table_intervals.md))\n")
 
 
-def robomimic(results: Path) -> str:
-    """The sweep on robosuite tasks trained from scripted robomimic-format demos."""
-    folder = results / "eval_dropout" / "robomimic"
+def _robomimic(results: Path, name: str, what: str) -> str:
+    folder = results / "eval_dropout" / name
     table, meta, p = _success_grid(folder)
     scale = meta["scale"]
     return (f"Success (%) at p = 1.0 [Wilson 95%] / iid p = {p} / burst p = {p} (L = {scale['burst_mean_outage']:g}) "
-            f"in robosuite, test placements, {len(scale['seeds']) * scale['episodes']} episodes a cell, "
+            f"in robosuite, {what}, test placements, {len(scale['seeds']) * scale['episodes']} episodes a cell, "
             f"{scale['train_steps']} training steps per method and task (lr {scale['lr']:g}, bounded likelihood); "
-            "Scripted expert: acting on the frames it is given:\n\n"
-            f"{table}\n\n`make results-robomimic` ({_wall(meta)}; "
-            "[results/eval_dropout/robomimic/](results/eval_dropout/robomimic/table_intervals.md))\n")
+            "the scripted expert acts on the frames it is given:\n\n"
+            f"{table}\n\n`{meta['command']}` ({_wall(meta)}; `make results-robomimic`; "
+            f"[results/eval_dropout/{name}/](results/eval_dropout/{name}/table_intervals.md))\n")
+
+
+def robomimic(results: Path) -> str:
+    """The sweep on robosuite tasks trained from scripted robomimic-format demos, whole frames dropping."""
+    return _robomimic(results, "robomimic", "whole frames dropping")
+
+
+def robomimic_object(results: Path) -> str:
+    """The same with only the object state dropping (proprioception stays)."""
+    return _robomimic(results, "robomimic_object", "only the object state dropping (proprioception stays)")
 
 
 def paper(results: Path) -> str:
@@ -226,7 +235,7 @@ def paper(results: Path) -> str:
 def speed(results: Path) -> str:
     """The benchmark figures, each from its results/bench_*.json."""
     b = {name: json.loads((results / f"bench_{name}.json").read_text())
-         for name in ("collect", "eval", "train", "robomimic", "finetune", "membot_train")}
+         for name in ("collect", "eval", "eval_robosuite", "train", "robomimic", "finetune", "membot_train")}
     train = b["train"]
     rows_latency = train["select_action_latency_batch10"]
     latency = [r["median_ms"] for r in rows_latency if r["history"] == "full"]
@@ -243,6 +252,9 @@ def speed(results: Path) -> str:
         ("`bench-eval`: sweep rollout vs raw `env.step` replaying its actions",
          f"{b['eval']['sweep_steps_per_s']:.0f} vs {b['eval']['raw_steps_per_s']:.0f} steps/s = "
          f"{b['eval']['ratio_sweep_over_raw']:.2f}x", f">= {b['eval']['target_ratio']}x"),
+        ("`bench-eval-robosuite`: the same on robosuite Lift",
+         f"{b['eval_robosuite']['sweep_steps_per_s']:.0f} vs {b['eval_robosuite']['raw_steps_per_s']:.0f} steps/s = "
+         f"{b['eval_robosuite']['ratio_sweep_over_raw']:.2f}x", f">= {b['eval_robosuite']['target_ratio']}x"),
         ("`bench-train`: diag_ssm scan vs its autograd loop, length 150, batch "
          + " / ".join(str(r["batch"]) for r in scans),
          " / ".join(f"{r['recurrence_speedup']:.1f}x" for r in scans) + " (whole observer: "
@@ -271,7 +283,7 @@ def speed(results: Path) -> str:
 
 
 RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned, "new_tasks": new_tasks, "robomimic": robomimic,
-             "paper": paper, "speed": speed}
+             "robomimic_object": robomimic_object, "paper": paper, "speed": speed}
 
 
 def render(text: str, results: Path) -> str:
