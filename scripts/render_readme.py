@@ -91,8 +91,8 @@ def headline(results: Path) -> str:
 
 def _met(value: float, target: float, fmt: str) -> str:
     gap = value - target
-    return (f"met ({value:{fmt}} against {target:{fmt}})" if gap >= 0
-            else f"missed by {-gap:{fmt}} ({value:{fmt}} against {target:{fmt}})")
+    return (f"met ({value:{fmt}} against {target:g})" if gap >= 0
+            else f"missed by {-gap:{fmt}} ({value:{fmt}} against {target:g})")
 
 
 def tuned(results: Path) -> str:
@@ -120,14 +120,14 @@ def tuned(results: Path) -> str:
             for mode in ret:
                 ret[mode].append(got[mode] / clean if clean > 0 else 0.0)
         lines.append(f"| {_label(method)} | {sel['chosen'][method]} | " + " | ".join(row)
-                     + f" | {min(clean_min):.0f} | {min(ret['iid']):.2f} | {min(ret['burst']):.2f} |")
+                     + f" | {min(clean_min):.0f} | {min(ret['iid']):.3f} | {min(ret['burst']):.3f} |")
     notes = []
     for method, r in sel["targets"].items():
         worse = [t for t, row in r["tasks"].items() if not row.get("not_worse_than_memoryless", True)]
         notes.append(
             f"- {_label(method)}: success at p = 1.0 on every task {_met(r['min_success_1'], 95, '.0f')}; "
-            f"iid retention {_met(r['min_retention_iid'], 0.9, '.2f')}; burst retention "
-            f"{_met(r['min_retention_burst'], 0.7, '.2f')}; at p = 1.0 no worse than the best memoryless row "
+            f"iid retention {_met(r['min_retention_iid'], 0.9, '.3f')}; burst retention "
+            f"{_met(r['min_retention_burst'], 0.7, '.3f')}; at p = 1.0 no worse than the best memoryless row "
             + ("on every task (within the interval)" if not worse else f"missed on {', '.join(worse)}") + ".")
     if "memoryless" in sel["chosen"] and "drawer-close-v3" in tasks:
         dc = cells.loc[("memoryless", "drawer-close-v3", "iid", 1.0)]

@@ -191,8 +191,8 @@ def targets_markdown(result: dict[str, Any], p: float, episodes: int) -> str:
              "not worse than best memoryless on every task |", "|---|---|---|---|---|"]
     for m, r in result.items():
         every = "yes" if r["not_worse_than_memoryless_every_task"] else "no"
-        lines.append(f"| {label(m)} | {r['min_success_1']:.0f} | {r['min_retention_iid']:.2f} | "
-                     f"{r['min_retention_burst']:.2f} | {every} |")
+        lines.append(f"| {label(m)} | {r['min_success_1']:.0f} | {r['min_retention_iid']:.3f} | "
+                     f"{r['min_retention_burst']:.3f} | {every} |")
     for m, r in result.items():
         lines += ["", f"## {label(m)}, per task", "",
                   "| task | p=1.0 [95% CI] | iid p | burst p | retention iid | retention burst | best memoryless "
@@ -201,8 +201,8 @@ def targets_markdown(result: dict[str, Any], p: float, episodes: int) -> str:
             best = (f"{row['best_memoryless_1']:.0f} ({label(row['best_memoryless'])})"
                     if "best_memoryless" in row else "")
             lines.append(f"| {t} | {row['success_1']:.0f} [{row['low_1']:.0f}-{row['high_1']:.0f}] | "
-                         f"{row['success_iid']:.0f} | {row['success_burst']:.0f} | {row['retention_iid']:.2f} | "
-                         f"{row['retention_burst']:.2f} | {best} |")
+                         f"{row['success_iid']:.0f} | {row['success_burst']:.0f} | {row['retention_iid']:.3f} | "
+                         f"{row['retention_burst']:.3f} | {best} |")
     return "\n".join(lines) + "\n"
 
 
