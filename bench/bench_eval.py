@@ -150,7 +150,7 @@ def robosuite_checkpoint(root: Path) -> Path:
     from membot.training.pretrain import PretrainConfig, pretrain
 
     return pretrain(PretrainConfig(
-        repo_id=f"local/{root.name}", root=str(root), output_dir=f"outputs/bench_eval_robosuite/{root.name}",
+        repo_id=f"local/{root.name}", root=str(root), output_dir=f"outputs/bench_eval_robosuite/train_{root.name}",
         policy=MembotConfig(observer="lstm", history="partial", history_steps=10, optimizer_lr=1e-3,
                             bc_likelihood="bounded_mean", head_init_scale=0.01),
         steps=500, batch_size=64, save_freq=500), resume=True)

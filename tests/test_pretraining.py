@@ -1,5 +1,6 @@
 """Pretraining on real LeRobot windows: BC overfits, and the belief reconstructs masked frames."""
 
+import pytest
 import torch
 from lerobot.policies.factory import make_policy, make_pre_post_processors
 from lerobot_policy_membot import MembotConfig
@@ -83,3 +84,18 @@ def test_the_bounded_likelihood_fits_metaworld_actions_as_well_as_the_papers(sma
             mse[name] = policy.eval().forward(pre(windows.sample(512, np.random.default_rng(1))))[1]["action_mse"]
     assert mse["paper"] < 0.1  # both learned the demos
     assert mse["bounded"] <= 1.1 * mse["paper"] + 0.005, mse
+
+
+def test_resuming_into_a_folder_that_is_not_a_run_removes_nothing(small_dataset, tmp_path):
+    from lerobot_policy_membot import MembotConfig
+
+    from membot.training.pretrain import PretrainConfig, pretrain
+
+    cfg_ds, root = small_dataset
+    (tmp_path / "data").mkdir()
+    (tmp_path / "data" / "keep.txt").write_text("a dataset, say")
+    with pytest.raises(FileExistsError, match="is not a training run"):
+        pretrain(PretrainConfig(repo_id=cfg_ds.repo_id, root=str(root), output_dir=str(tmp_path / "data"),
+                                policy=MembotConfig(history="partial", history_steps=2), steps=1, batch_size=2,
+                                progress=False), resume=True)
+    assert (tmp_path / "data" / "keep.txt").is_file()

@@ -62,7 +62,10 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, on_step: Callable[[int],
             return last_model(out)
         args = [f"--config_path={last_model(out) / 'train_config.json'}", "--resume=true", f"--steps={cfg.steps}"]
         return main(args, progress=cfg.progress, on_step=on_step)
-    if resume and out.is_dir():
+    if resume and out.is_dir() and any(out.iterdir()):
+        if not (out / "checkpoints").is_dir():
+            raise FileExistsError(f"{out} exists and is not a training run (no checkpoints/): pick another "
+                                  "output_dir; nothing was removed")
         log.info("%s holds no checkpoint yet: training it from the start", out)
         shutil.rmtree(out)
     elif out.is_dir() and not any(out.iterdir()):
