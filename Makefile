@@ -84,7 +84,7 @@ results-new-tasks: install
 
 # results/eval_dropout/robomimic: robosuite Lift and PickPlaceCan under dropout, each method trained on 200
 # scripted-expert attempts (successes kept, as robomimic's PH data), the scripted expert beside them;
-# results/eval_dropout/robomimic_object: the same with only the object state dropping (proprioception stays)
+# results/eval_dropout/robomimic_object: Lift with only the object state dropping (proprioception stays)
 RM_DATA = outputs/robomimic/data
 RM_ROWS = [expert,membot_lstm_partial10,memoryless_encoder,framestack4]
 results-robomimic: install
@@ -97,7 +97,7 @@ results-robomimic: install
 	$(VENV)/bin/membot eval-dropout --preset=cpu --robomimic='{Lift: $(RM_DATA)/Lift, PickPlaceCan: $(RM_DATA)/PickPlaceCan}' \
 	  --methods='$(RM_ROWS)' --modes='[iid,burst]' --obs_probs='[0.5,1.0]' --burst_obs_probs='[0.5,1.0]' --seeds='[0]' \
 	  --episodes=30
-	$(VENV)/bin/membot eval-dropout --preset=cpu --robomimic='{Lift: $(RM_DATA)/Lift, PickPlaceCan: $(RM_DATA)/PickPlaceCan}' \
+	$(VENV)/bin/membot eval-dropout --preset=cpu --robomimic='{Lift: $(RM_DATA)/Lift}' \
 	  --robosuite_dropout=object --methods='[expert,membot_lstm_partial10,memoryless_encoder]' --modes='[iid,burst]' \
 	  --obs_probs='[0.5,1.0]' --burst_obs_probs='[0.5,1.0]' --seeds='[0]' --episodes=30 \
 	  --output_dir=results/eval_dropout/robomimic_object --work_dir=outputs/eval_dropout/robomimic_object/cpu
