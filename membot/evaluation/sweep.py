@@ -107,7 +107,8 @@ class EvalDropoutConfig:
     # what an outage hides in robosuite: all (the frame) | object (the object state; proprioception stays). Methods
     # train with the same group masked (policy.mask_dims), so the group's availability bit is theirs
     robosuite_dropout: str = "all"
-    checkpoints: dict[str, str] = field(default_factory=dict)  # method -> pretrained_model folder: no training
+    # method -> pretrained_model folder, used instead of training (MetaWorld tasks; robosuite tasks always train)
+    checkpoints: dict[str, str] = field(default_factory=dict)
     # MembotConfig fields set for every trained method (e.g. {p_mask_max: 0.7}); a method's own settings win, so
     # memoryless_clean stays on clean frames
     policy_overrides: dict[str, Any] = field(default_factory=dict)
@@ -198,7 +199,6 @@ class EvalDropoutConfig:
 
         if self.robosuite_dropout not in DROPOUT_GROUPS:
             raise ValueError(f"robosuite_dropout={self.robosuite_dropout!r} must be one of {DROPOUT_GROUPS}")
-
         for task, root in self.robomimic.items():
             env_name = read_robomimic_meta(root).get("env_args", {}).get("env_name")
             if env_name is None:
