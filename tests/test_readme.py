@@ -20,7 +20,7 @@ def test_readme_tables_agree_with_the_results():
 
 def test_a_changed_result_makes_the_readme_stale(tmp_path):
     results = tmp_path / "results"
-    shutil.copytree(ROOT / "results", results, ignore=shutil.ignore_patterns("*.png", "episodes.csv"))
+    shutil.copytree(ROOT / "results", results, ignore=shutil.ignore_patterns("*.png"))
     readme = tmp_path / "README.md"
     shutil.copy(ROOT / "README.md", readme)
     summary = results / "eval_dropout" / "standard" / "summary.csv"
