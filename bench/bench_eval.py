@@ -147,12 +147,13 @@ def robosuite_checkpoint(root: Path) -> Path:
     """A MEMBOT-LSTM (Partial-10) trained briefly on the dataset (episode lengths, and so timings, follow it)."""
     from lerobot_policy_membot import MembotConfig
 
+    from membot.evaluation.methods import BOUNDED_LIKELIHOOD
     from membot.training.pretrain import PretrainConfig, pretrain
 
     return pretrain(PretrainConfig(
         repo_id=f"local/{root.name}", root=str(root), output_dir=f"outputs/bench_eval_robosuite/train_{root.name}",
         policy=MembotConfig(observer="lstm", history="partial", history_steps=10, optimizer_lr=1e-3,
-                            bc_likelihood="bounded_mean", head_init_scale=0.01),
+                            **BOUNDED_LIKELIHOOD),
         steps=500, batch_size=64, save_freq=500), resume=True)
 
 

@@ -38,8 +38,9 @@ def benchmark_checkpoint(path: Path | None = None) -> Path:
     one trained here; episode lengths, and so the timings, follow its success."""
     if path is not None:
         return path
-    if (sweep_lstm_checkpoint() / "config.json").is_file():
-        return sweep_lstm_checkpoint()
+    sweep = sweep_lstm_checkpoint()
+    if (sweep / "config.json").is_file():
+        return sweep
     from lerobot_policy_membot import MembotConfig
 
     from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld

@@ -99,28 +99,26 @@ def tuned(results: Path) -> str:
     """The tuned test-split run: per task success at p = 1.0 / 0.5 iid / 0.5 burst with each method's chosen
     settings, the per-task minima, and the issue's targets met or missed."""
     from membot.evaluation.report import success_intervals
-    from membot.evaluation.tuning import MEMORYLESS
+    from membot.evaluation.tuning import MEMORYLESS, task_scores
 
     folder = results / "eval_dropout" / "tuned"
     meta = json.loads((folder / "summary.json").read_text())
     sel = json.loads((folder / "selection.json").read_text())
-    cells = success_intervals(pd.read_csv(folder / "episodes.csv")).set_index(["method", "task", "mode", "p"])
+    records = pd.read_csv(folder / "episodes.csv")
+    cells = success_intervals(records).set_index(["method", "task", "mode", "p"])
     scale = meta["scale"]
     p = min(scale["obs_probs"])
     tasks = scale["tasks"]
+    scores = task_scores(records, p).set_index(["method", "task"])
     lines = ["| method | settings (chosen on validation) | " + " | ".join(t.removesuffix("-v3") for t in tasks)
              + " | min p=1.0 | min retention iid | min retention burst |", "|---|---|" + "---|" * (len(tasks) + 3)]
     for method in _ordered(sel["chosen"]):
-        row, clean_min, ret = [], [], {"iid": [], "burst": []}
-        for t in tasks:
-            clean = cells.loc[(method, t, "iid", 1.0), "success"]
-            got = {mode: cells.loc[(method, t, mode, p), "success"] for mode in ("iid", "burst")}
-            row.append(f"{clean:.0f} / {got['iid']:.0f} / {got['burst']:.0f}")
-            clean_min.append(clean)
-            for mode in ret:
-                ret[mode].append(got[mode] / clean if clean > 0 else 0.0)
+        part = scores.loc[method].loc[tasks]
+        retention = {mode: (part[mode] / part["clean"]).where(part["clean"] > 0, 0.0) for mode in ("iid", "burst")}
+        row = [f"{r.clean:.0f} / {r.iid:.0f} / {r.burst:.0f}" for r in part.itertuples()]
         lines.append(f"| {_label(method)} | {sel['chosen'][method]} | " + " | ".join(row)
-                     + f" | {min(clean_min):.0f} | {min(ret['iid']):.3f} | {min(ret['burst']):.3f} |")
+                     + f" | {part['clean'].min():.0f} | {retention['iid'].min():.3f} | "
+                     f"{retention['burst'].min():.3f} |")
     notes = []
     for method, r in sel["targets"].items():
         worse = [t for t, row in r["tasks"].items() if not row.get("not_worse_than_memoryless", True)]

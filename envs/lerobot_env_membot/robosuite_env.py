@@ -20,33 +20,18 @@ from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
-from membot.dropout import INFO_KEY, DropoutConfig, ObservationDropout
+from membot.dropout import INFO_KEY, DropoutConfig
 from membot.envs.robosuite import (
     CONTROL_FPS,
     HORIZONS,
-    RobosuiteLowDim,
+    dataset_env_name,
+    env_from_dataset,
     group_dims,
-    known_env,
     read_robomimic_meta,
 )
 from membot.protocols import SPLITS, get_protocol
 
 FRAME = 96
-
-
-class EpisodeCounter(gym.Wrapper):
-    """Sub-env ``offset`` of ``stride`` runs episodes offset, offset + stride, ... when resets do not name one (a
-    vector env's autoresets), so N envs together run episodes 0, 1, 2, ... as the sweep does."""
-
-    def __init__(self, env: gym.Env, offset: int = 0, stride: int = 1):
-        super().__init__(env)
-        self.offset, self.stride, self.started = offset, stride, 0
-
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        options = dict(options or {})
-        options.setdefault("episode_index", self.offset + self.started * self.stride)
-        self.started += 1
-        return self.env.reset(seed=seed, options=options)
 
 
 class RobosuiteEnvView(gym.Wrapper):
@@ -98,10 +83,7 @@ class MembotRobosuiteEnv(EnvConfig):
         if not self.dataset:
             raise ValueError("--env.dataset=ROOT is required: a dataset written by `membot convert robomimic`")
         meta = read_robomimic_meta(self.dataset)
-        env_name = meta.get("env_args", {}).get("env_name")
-        if env_name is None:
-            raise ValueError(f"{self.dataset}: meta/robomimic.json has no env_args.env_name")
-        known_env(env_name, self.dataset)
+        env_name = dataset_env_name(meta, self.dataset)
         if self.task is not None and self.task != env_name:
             raise ValueError(f"--env.task={self.task!r} but {self.dataset} holds {env_name!r}")
         self.task = env_name
@@ -122,13 +104,13 @@ class MembotRobosuiteEnv(EnvConfig):
         return {}
 
     def make_one(self, index: int = 0, stride: int = 1) -> gym.Env:
+        # sub-env index of stride runs episodes index, index + stride, ...: together the sweep's episodes 0, 1, 2, ...
         protocol = get_protocol("standard")
-        meta = read_robomimic_meta(self.dataset)
-        env = RobosuiteLowDim(meta["env_args"], meta["obs_keys"], self.episode_length,
-                              seed_base=protocol.robosuite_eval_placement_seed_base(self.eval_seed, self.split))
-        env = EpisodeCounter(env, index, stride)
-        env = ObservationDropout(env, self.dropout, seed=protocol.eval_position_seed(self.eval_seed, self.split),
-                                 dims=group_dims(meta, self.dropout_group))
+        env = env_from_dataset(
+            self.dataset, self.task, dropout_group=self.dropout_group, dropout=self.dropout,
+            mask_seed=protocol.eval_position_seed(self.eval_seed, self.split), horizon=self.episode_length,
+            seed_base=protocol.robosuite_eval_placement_seed_base(self.eval_seed, self.split), offset=index,
+            stride=stride)
         return RobosuiteEnvView(env, self.task, self.fps, self.episode_length)
 
     def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, gym.vector.VectorEnv]]:

@@ -34,6 +34,15 @@ def known_env(env_name: str, source: str | Path = "env_args") -> None:
         raise ValueError(f"{source}: robosuite has no env {env_name!r}; it has {sorted(robosuite.ALL_ENVIRONMENTS)}")
 
 
+def dataset_env_name(meta: dict, source: str | Path) -> str:
+    """The robosuite env a converted dataset's ``meta/robomimic.json`` names, refused when missing or unknown."""
+    env_name = meta.get("env_args", {}).get("env_name")
+    if env_name is None:
+        raise ValueError(f"{source}: meta/robomimic.json has no env_args.env_name; convert the file again")
+    known_env(env_name, source)
+    return env_name
+
+
 def robosuite_kwargs(env_args: dict, seed: int = 0) -> dict:
     """robosuite.make kwargs from robomimic env_args: v1.4 controller configs converted, no rendering, and a seed
     for what the model draws when it is built (Lift's cube size comes from the env's generator at load time)."""
@@ -79,7 +88,7 @@ class RobosuiteLowDim(gym.Env):
     metadata = {"render_modes": [], "render_fps": CONTROL_FPS}
 
     def __init__(self, env_args: dict, obs_keys: list[str], horizon: int | None = None,
-                 terminate_on_success: bool = True, seed_base: int | None = None):
+                 terminate_on_success: bool = True, seed_base: int | None = None, offset: int = 0, stride: int = 1):
         import robosuite
 
         self.env_args, self.obs_keys = env_args, list(obs_keys)
@@ -88,6 +97,9 @@ class RobosuiteLowDim(gym.Env):
         self.horizon = horizon or HORIZONS.get(self.env_name, 400)
         self.terminate_on_success = terminate_on_success
         self.seed_base = seed_base  # with it, episode k's placement is drawn from numpy seed seed_base + k
+        # a reset that names no episode runs the next of offset, offset + stride, ... (sub-env offset of stride in a
+        # vector env, so N envs together run episodes 0, 1, 2, ... as the sweep does)
+        self.offset, self.stride, self._started = offset, stride, 0
         low, high = self.sim_env.action_spec
         self.action_space = gym.spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
         dim = flat_observation(self.sim_env._get_observations(force_update=True), self.obs_keys).shape[0]
@@ -98,18 +110,21 @@ class RobosuiteLowDim(gym.Env):
         return flat_observation(self.sim_env._get_observations(force_update=True), self.obs_keys)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """``options['episode_index']`` k places the objects from seed ``seed_base + k``; ``options`` may set this
-        episode's ``placement_seed_base`` instead of the one the env was built with."""
+        """Episode k (``options['episode_index']``, else the next of this env's schedule) places the objects from seed
+        ``seed_base + k``; ``options`` may set this episode's ``placement_seed_base`` instead of the one the env was
+        built with."""
         super().reset(seed=seed)
-        episode = (options or {}).get("episode_index")
-        seed_base = (options or {}).get("placement_seed_base", self.seed_base)
-        if seed is None and seed_base is not None and episode is not None:
-            seed = seed_base + int(episode)
+        options = options or {}
+        episode = int(options.get("episode_index", self.offset + self._started * self.stride))
+        self._started += 1
+        seed_base = options.get("placement_seed_base", self.seed_base)
+        if seed is None and seed_base is not None:
+            seed = seed_base + episode
         if seed is not None:
             reseed(self.sim_env, seed)
         self.sim_env.reset()
         self._t = 0
-        return self.observe(), {"episode_index": (options or {}).get("episode_index", 0)}
+        return self.observe(), {"episode_index": episode}
 
     def reset_to(self, state: np.ndarray, model_file: str | None = None) -> np.ndarray:
         """Reset to a recorded simulator state (and its model XML), as robomimic's playback does."""
@@ -152,8 +167,10 @@ def group_dims(meta: dict, group: str) -> list[int] | None:
 
 def make_robosuite_env(env_args: dict, obs_keys: list[str], dropout: DropoutConfig | None = None,
                        mask_seed: int = 0, horizon: int | None = None, seed_base: int | None = None,
-                       terminate_on_success: bool = True, dropout_dims: list[int] | None = None) -> gym.Env:
-    env = RobosuiteLowDim(env_args, obs_keys, horizon, terminate_on_success=terminate_on_success, seed_base=seed_base)
+                       terminate_on_success: bool = True, dropout_dims: list[int] | None = None, offset: int = 0,
+                       stride: int = 1) -> gym.Env:
+    env = RobosuiteLowDim(env_args, obs_keys, horizon, terminate_on_success=terminate_on_success, seed_base=seed_base,
+                          offset=offset, stride=stride)
     return ObservationDropout(env, dropout or DropoutConfig(), seed=mask_seed, dims=dropout_dims)
 
 
@@ -172,7 +189,8 @@ def env_from_dataset(root: str | Path, task: str | None = None, dropout_group: s
     """The env of a converted robomimic dataset, from its ``meta/robomimic.json`` alone; ``task``, when given, must
     be the dataset's env name; ``dropout_group`` what an outage hides. ``kwargs`` go to ``make_robosuite_env``."""
     meta = read_robomimic_meta(root)
-    if task is not None and meta["env_args"]["env_name"] != task:
-        raise ValueError(f"--env.task={task!r} but {root} holds {meta['env_args']['env_name']!r}")
+    env_name = dataset_env_name(meta, root)
+    if task is not None and env_name != task:
+        raise ValueError(f"--env.task={task!r} but {root} holds {env_name!r}")
     return make_robosuite_env(meta["env_args"], meta["obs_keys"], dropout_dims=group_dims(meta, dropout_group),
                               **kwargs)

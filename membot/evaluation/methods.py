@@ -47,6 +47,9 @@ METHODS: dict[str, Method] = {
                {"observer": "framestack", "use_encoder": False, "history": "full", **MEMORYLESS_INPUTS}),
     )
 }
+# robomimic's Gaussian-head likelihood and a small head initialisation: well-conditioned for actions at exactly +-1
+# (robomimic's grippers; MetaWorld's experts too). The defaults stay the paper's (docs/evaluation-notes.md)
+BOUNDED_LIKELIHOOD = {"bc_likelihood": "bounded_mean", "head_init_scale": 0.01}
 EXPERT = "expert"  # the scripted MetaWorld expert, memoryless (harness checks; no training)
 
 

@@ -37,7 +37,7 @@ from tqdm.auto import tqdm
 
 from membot.dropout import MASK_MODES, DropoutConfig
 from membot.envs.metaworld import validate_task
-from membot.evaluation.methods import EXPERT, get_method
+from membot.evaluation.methods import BOUNDED_LIKELIHOOD, EXPERT, get_method
 from membot.paths import default_repo_id
 from membot.protocols import METAWORLD_TASKS, OBS_PROB_GRID, PAPER_TASKS, SPLITS, get_protocol
 
@@ -195,17 +195,14 @@ class EvalDropoutConfig:
 
     def _check_robomimic(self) -> None:
         """Every robosuite task names a converted dataset whose env_args robosuite 1.5 knows."""
-        from membot.envs.robosuite import DROPOUT_GROUPS, known_env, read_robomimic_meta
+        from membot.envs.robosuite import DROPOUT_GROUPS, dataset_env_name, read_robomimic_meta
 
         if self.robosuite_dropout not in DROPOUT_GROUPS:
             raise ValueError(f"robosuite_dropout={self.robosuite_dropout!r} must be one of {DROPOUT_GROUPS}")
         for task, root in self.robomimic.items():
-            env_name = read_robomimic_meta(root).get("env_args", {}).get("env_name")
-            if env_name is None:
-                raise ValueError(f"{root}: meta/robomimic.json has no env_args.env_name; convert the file again")
+            env_name = dataset_env_name(read_robomimic_meta(root), root)
             if env_name != task:
                 raise ValueError(f"robomimic.{task} points at {root}, a dataset of {env_name!r}")
-            known_env(env_name, root)
             if EXPERT in self.methods:
                 from membot.experts.robosuite import EXPERTS
 
@@ -327,7 +324,7 @@ def _train_one(args: tuple[EvalDropoutConfig, tuple[str, str | None], int]) -> s
     torch.set_num_threads(1)
     robomimic = task in cfg.robomimic
     # robomimic grippers sit exactly at +-1: its datasets train with the likelihood that stays bounded there
-    bounds = {"bc_likelihood": "bounded_mean", "head_init_scale": 0.01} if robomimic else {}
+    bounds = BOUNDED_LIKELIHOOD if robomimic else {}
     policy = MembotConfig(**{**bounds, **cfg.policy_overrides, **get_method(method).policy, "optimizer_lr": cfg.lr,
                              "device": "cpu"})
     if robomimic and policy.history == "full":

@@ -18,7 +18,7 @@ from typing import Any
 
 import pandas as pd
 
-from membot.evaluation.methods import get_method
+from membot.evaluation.methods import BOUNDED_LIKELIHOOD, get_method
 from membot.evaluation.report import label, success_intervals
 from membot.evaluation.sweep import EvalDropoutConfig, checkpoint_dir, run_eval_dropout
 from membot.protocols import METAWORLD_TASKS
@@ -42,12 +42,11 @@ class Candidate:
 # the cpu preset first (ties go to the earlier candidate), then one change at a time where MEMBOT falls short: the
 # likelihood that stays bounded for actions at +-1 (with the small head init it needs), a wider training-mask range,
 # twice the steps (docs/evaluation-notes.md says what each bought)
-BOUNDED = {"bc_likelihood": "bounded_mean", "head_init_scale": 0.01}
 CANDIDATES: dict[str, Candidate] = {
     "base": Candidate(5000, 3e-4),
-    "bounded": Candidate(5000, 3e-4, BOUNDED),
-    "bounded_wide_mask": Candidate(5000, 3e-4, {**BOUNDED, "p_mask_max": 0.7}),
-    "bounded_long": Candidate(10_000, 3e-4, BOUNDED),
+    "bounded": Candidate(5000, 3e-4, BOUNDED_LIKELIHOOD),
+    "bounded_wide_mask": Candidate(5000, 3e-4, {**BOUNDED_LIKELIHOOD, "p_mask_max": 0.7}),
+    "bounded_long": Candidate(10_000, 3e-4, BOUNDED_LIKELIHOOD),
 }
 # MEMBOT-LSTM (Partial-10) and every baseline row; full-history observers cost ~5x a step here (docs/evaluation-notes)
 TUNE_METHODS = ("membot_lstm_partial10", "memoryless", "memoryless_clean", "memoryless_encoder", "framestack4")

@@ -57,8 +57,9 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, on_step: Callable[[int],
     folder. With ``resume``, a run that reached a checkpoint continues from it (a run stopped before its first
     checkpoint starts again). ``on_step`` hears each finished step's number, for progress shown elsewhere."""
     out = Path(cfg.output_dir)
-    if resume and last_step(out) > 0:
-        if last_step(out) >= cfg.steps:
+    reached = last_step(out) if resume else 0
+    if reached > 0:
+        if reached >= cfg.steps:
             return last_model(out)
         args = [f"--config_path={last_model(out) / 'train_config.json'}", "--resume=true", f"--steps={cfg.steps}"]
         return main(args, progress=cfg.progress, on_step=on_step)

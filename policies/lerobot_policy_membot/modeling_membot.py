@@ -143,12 +143,14 @@ class MembotPolicy(PreTrainedPolicy):
                     head[-1].bias.mul_(config.head_init_scale)
         self.decoder = mlp(belief_dim, config.decoder_dims, self.obs_dim)
         self.register_buffer("train_steps", torch.zeros((), dtype=torch.long))
+        if config.mask_dims and max(config.mask_dims) >= self.obs_dim:
+            raise ValueError(f"policy.mask_dims={config.mask_dims} index past the {self.obs_dim}-dim state")
+        # the state entries a missing frame hides: all of them, or the one group of mask_dims
+        group = torch.ones(self.obs_dim, dtype=torch.bool)
         if config.mask_dims:
-            if max(config.mask_dims) >= self.obs_dim:
-                raise ValueError(f"policy.mask_dims={config.mask_dims} index past the {self.obs_dim}-dim state")
-            group = torch.zeros(self.obs_dim, dtype=torch.bool)
+            group[:] = False
             group[list(config.mask_dims)] = True
-            self.register_buffer("group_mask", group, persistent=False)
+        self.register_buffer("group_mask", group, persistent=False)
         self.reset()
 
     # ---------------------------------------------------------------- public belief / actor API
@@ -189,15 +191,13 @@ class MembotPolicy(PreTrainedPolicy):
     def observer_input(
         self, obs: Tensor, available: Tensor, prev_action: Tensor, valid: Tensor | None = None
     ) -> Tensor:
-        """Zero the missing frames (normalized space), encode, append m_t and a_{t-1} as configured.
+        """Zero the missing frames (normalized space; only the ``mask_dims`` group when set), encode, append m_t and
+        a_{t-1} as configured.
 
         With ``valid`` (B, T) only valid steps go through the encoder; the others get zeros.
         """
-        if self.config.mask_dims:  # one group drops: zero its entries only
-            hide = (available.unsqueeze(-1) < 0.5) & self.group_mask
-            x = torch.where(hide, torch.zeros_like(obs), obs)
-        else:
-            x = torch.where(available.unsqueeze(-1) > 0.5, obs, torch.zeros_like(obs))
+        hide = (available.unsqueeze(-1) < 0.5) & self.group_mask
+        x = torch.where(hide, torch.zeros_like(obs), obs)
         if valid is None or bool(valid.all()):
             encoded = self.encoder(x)
         else:
