@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-new-tasks results-robomimic readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-new-tasks results-robomimic results-transfer readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -28,7 +28,7 @@ $(STAMP): pyproject.toml policies/pyproject.toml envs/pyproject.toml requirement
 	@if [ -z "$(PYTHON312)" ]; then echo "python3.12 not found (pyenv: pyenv install 3.12); set PYTHON312=/path/to/python3.12"; exit 1; fi
 	@[ -x $(PY) ] || $(PYTHON312) -m venv $(VENV)
 	$(PIP) install --quiet --upgrade pip
-	$(PIP) install --quiet -c requirements/constraints.txt -e ".[dev]" -e policies/ -e envs/
+	$(PIP) install --quiet -c requirements/constraints.txt -e ".[dev,ray]" -e policies/ -e envs/
 	@# robosuite pins mink==0.0.5, which declares numpy<2 (lerobot needs numpy>=2): install both without deps.
 	$(PIP) install --quiet --no-deps robosuite==1.5.2 mink==0.0.5
 	@# robosuite's one-time macro setup (it warns on every import until this file exists)
@@ -82,6 +82,11 @@ results-new-tasks: install
 	  --dataset_repo_id=local/metaworld_standard_new4 --output_dir=results/eval_dropout/new_tasks \
 	  --work_dir=outputs/eval_dropout/new_tasks
 
+# results/transfer: make results-tuned's MEMBOT-LSTM belief, frozen, with a new head trained on N demos of two
+# held-out tasks (make results-new-tasks' dataset), against the same architecture and a memoryless MLP from scratch
+results-transfer: install
+	$(PY) scripts/transfer.py
+
 # results/eval_dropout/robomimic: robosuite Lift and PickPlaceCan under dropout, each method trained on 200
 # scripted-expert attempts (successes kept, as robomimic's PH data), the scripted expert beside them;
 # results/eval_dropout/robomimic_object: Lift with only the object state dropping (proprioception stays)
@@ -119,7 +124,7 @@ collect-metaworld: install
 	$(VENV)/bin/membot collect metaworld --protocol=$${PROTOCOL:-standard} $(ARGS)
 
 test: install
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=15
 
 test-slow: install
 	$(PY) -m pytest -q -m slow
@@ -127,7 +132,8 @@ test-slow: install
 lint: install
 	$(VENV)/bin/ruff check .
 
-bench: bench-collect bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train
+bench: bench-collect bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train \
+	bench-backends bench-gpu
 
 bench-collect: install
 	$(PY) bench/bench_collect.py
@@ -157,6 +163,16 @@ bench-finetune: install
 
 bench-membot-train: install
 	$(PY) bench/bench_membot_train.py
+
+# the small preset's sweep on the process pool (1 and 2 workers) and on Ray (2): results/bench_backends
+bench-backends: install
+	$(PY) bench/bench_backends.py
+
+# pretraining and rollout throughput on CUDA when present (else the CPU) and the full preset's estimated cost:
+# results/bench_gpu_<device>. On the CPU the timed steps are cut to keep it to minutes
+bench-gpu: install
+	if $(PY) -c "import sys, torch; sys.exit(not torch.cuda.is_available())"; then $(PY) bench/bench_gpu.py; \
+	else $(PY) bench/bench_gpu.py --iters 3 --episodes 10; fi
 
 # needs the cpu sweep's MEMBOT-LSTM checkpoint (make eval-dropout PRESET=cpu)
 finetune-curves: install

@@ -13,7 +13,7 @@ policy:
   full_history_steps: 150             # standard protocol: demos are at most 150 steps
   recon_weight: 1.0
   optimizer_lr: 1.0e-4
-  device: cpu
+  # device: left out, LeRobot picks CUDA when present (else the CPU); --policy.device=cpu forces the CPU
   push_to_hub: false
 steps: 10000
 batch_size: 256

@@ -85,7 +85,9 @@ def load_pretrained(path: str | Path, device: str = "cpu") -> tuple[Any, Any, An
     cfg.device = device
     with contextlib.redirect_stdout(io.StringIO()):  # lerobot prints "Loading weights from local directory"
         policy = get_policy_class(cfg.type).from_pretrained(path, config=cfg)
-    pre, post = make_pre_post_processors(cfg, pretrained_path=path)
+    # the saved device step says where it was trained; this run's device wins (a GPU checkpoint loads on a CPU)
+    pre, post = make_pre_post_processors(cfg, pretrained_path=path,
+                                         preprocessor_overrides={"device_processor": {"device": device}})
     return policy.eval(), pre, post
 
 

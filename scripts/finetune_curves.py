@@ -16,8 +16,9 @@ Variants:
            the online data alone give, so the SAC gain can be read off
 
 Each run is evaluated before finetuning (env step 0) and --evals times during it on the evaluation positions
-(MT1 seed 1000, --eval-episodes episodes, deterministic actions, dropout p, ending at success). Jobs run in 2
-processes and resume from their checkpoints under --run-dir. Writes {curves.csv, curves.md, curves.png,
+(MT1 seed 1000, --eval-episodes episodes, deterministic actions, dropout p, ending at success). Jobs run in
+--workers processes (or as Ray tasks: --backend ray [--ray-address auto]) and resume from their checkpoints under
+--run-dir. Writes {curves.csv, curves.md, curves.png,
 speed.json} to --out (results/finetune).
 """
 
@@ -25,12 +26,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing as mp
 from pathlib import Path
 
 import pandas as pd
 
 from membot.finetune import FinetuneConfig
+from membot.parallel import BACKENDS, job_runner
 from membot.paths import default_repo_id
 from membot.protocols import PAPER_TASKS
 from membot.results import RESULTS, machine, sweep_lstm_checkpoint
@@ -94,6 +95,12 @@ def job(args) -> list[dict]:
                     "seconds": float(log["seconds"].iloc[-1])}]
 
 
+def indexed_job(item: tuple[int, tuple]) -> tuple[int, list[dict]]:
+    """``job`` with its place in the job list, so results finishing in any order are reported in list order."""
+    index, args = item
+    return index, job(args)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env-steps", type=int, default=10_000)
@@ -115,6 +122,9 @@ def main() -> None:
                         help="checkpoints and logs (runs resume from here)")
     parser.add_argument("--out", type=Path, default=OUT, help="where the tables and plot go")
     parser.add_argument("--report-only", action="store_true", help="rewrite the tables and plot from curves.csv")
+    parser.add_argument("--workers", type=int, default=2, help="processes (or CPUs of a local Ray instance)")
+    parser.add_argument("--backend", choices=BACKENDS, default="process", help="where the runs execute")
+    parser.add_argument("--ray-address", default=None, help="a running Ray cluster (default: start a local one)")
     args = parser.parse_args()
     if args.report_only:
         saved = json.loads((args.out / "speed.json").read_text())
@@ -133,15 +143,16 @@ def main() -> None:
         jobs += [(start, starts[start], variant, t, p, seed, args.env_steps, args.run_dir, args.evals,
                   args.eval_episodes, args.actor_bc_weight)
                  for seed in seeds for variant in variants for t in args.tasks for p in probs]
-    with mp.get_context("fork").Pool(2) as pool:
-        results = [r for rows in pool.imap(job, jobs) for r in rows]
+    with job_runner(args.backend, args.workers, args.ray_address) as runner:
+        finished = dict(runner.map(indexed_job, list(enumerate(jobs))))
+    results = [r for i in range(len(jobs)) for r in finished[i]]
     curves = pd.DataFrame([r for r in results if "speed" not in r])
     speed = [r for r in results if "speed" in r]
     args.out.mkdir(parents=True, exist_ok=True)
     curves.to_csv(args.out / "curves.csv", index=False)
     m = machine()
     saved_args = {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()
-                  if k not in ("run_dir", "out", "report_only")}
+                  if k not in ("run_dir", "out", "report_only", "workers", "backend", "ray_address")}
     ckpt = args.checkpoint.resolve()
     saved_args["checkpoint"] = str(ckpt.relative_to(ROOT) if ckpt.is_relative_to(ROOT) else ckpt)
     (args.out / "speed.json").write_text(json.dumps({"runs": speed, "machine": m, "args": saved_args}, indent=1)

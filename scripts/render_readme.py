@@ -1,6 +1,7 @@
-"""Render the README's result tables from the files in results/, so that no figure in it is typed by hand.
+"""Render the README's (and docs/scaling.md's) result tables from the files in results/, so that no figure in them
+is typed by hand.
 
-    python scripts/render_readme.py            # rewrite the generated blocks of README.md (make readme)
+    python scripts/render_readme.py            # rewrite the generated blocks of both files (make readme)
     python scripts/render_readme.py --check    # exit 1 if a block differs from what results/ says (a test runs it)
 
 A generated block sits between ``<!-- generated:NAME -->`` and ``<!-- /generated:NAME -->``; NAME picks the
@@ -243,6 +244,9 @@ def speed(results: Path) -> str:
     scans = train["diag_ssm_scan"]
     ups = {r["batch"]: r["updates_per_s"] for r in b["finetune"]["updates"]}
     mt = b["membot_train"]
+    backends = json.loads((results / "bench_backends.json").read_text())
+    gpu = _gpu_bench(results)
+    gpu_steps = {(r["observer"], r["window"]): r["steps_per_s"] for r in gpu["train_steps_per_s"]}
     rows = [
         ("`bench-collect`: collection vs raw expert + `env.step`",
          f"{b['collect']['collect_fps_workers1']:.0f} vs {b['collect']['raw_expert_step_fps']:.0f} frames/s = "
@@ -275,13 +279,104 @@ def speed(results: Path) -> str:
         ("`bench-finetune`: acting; SAC updates by batch",
          f"{b['finetune']['acting_env_steps_per_s']:.0f} env steps/s; "
          + ", ".join(f"{k}: {v:.1f}/s" for k, v in ups.items()), ""),
+        ("`bench-backends`: sweep wall time, Ray vs process pool (2 workers), preset "
+         + " / ".join(f"`{p['preset']}`" for p in backends["presets"]) + "; the pool, 1 -> 2 workers",
+         " / ".join(f"{p['ray_over_pool']:.2f}x" for p in backends["presets"]) + "; "
+         + " / ".join(f"{p['pool_speedup_1_to_2']:.2f}x faster" for p in backends["presets"]), "<= 1.2x"),
+        (f"`bench-gpu` on {gpu['device']}: LSTM pretraining, batch 256, window 10 / 150; `--preset=full` estimate, "
+         "1 machine", f"{gpu_steps[('lstm', 10)]:.2f} / {gpu_steps[('lstm', 150)]:.2f} steps/s; "
+         f"{gpu['full_preset_estimate']['machines']['1']['total_h']:.0f} h", ""),
     ]
     lines = ["| benchmark | figure | target |", "|---|---|---|"] + [f"| {a} | {f} | {t} |" for a, f, t in rows]
     return "\n".join(lines) + "\n"
 
 
+def transfer(results: Path) -> str:
+    """Offline transfer to held-out tasks: success against N demos per variant, and the sample-efficiency ratio."""
+    meta = json.loads((results / "transfer" / "summary.json").read_text())
+    cells = pd.DataFrame(meta["cells"])
+    demos = meta["demos"]
+    lines = ["| task | p | variant | " + " | ".join(f"N = {n}" for n in demos) + " |",
+             "|---|---|---|" + "---|" * len(demos)]
+    for (task, p, variant), row in cells.groupby(["task", "p", "variant"], sort=False):
+        row = row.set_index("demos")
+        lines.append(f"| {task} | {p:.1f} | {variant} | " + " | ".join(
+            f"{row.loc[n, 'success']:.0f} [{row.loc[n, 'low']:.0f}-{row.loc[n, 'high']:.0f}]" for n in demos) + " |")
+    ratios = [e for e in meta["efficiency"] if e["p"] == 0.5]
+    met = sum((e["ratio_scratch_over_transfer"] or 0) >= 2 for e in ratios)
+    text = "; ".join(f"{e['task']}: " + (f"{e['ratio_scratch_over_transfer']:.1f}x" if e["ratio_scratch_over_transfer"]
+                                          else f"n/a (transfer needs {e['demos_needed']['transfer'] or 'more than'} "
+                                               f"{'' if e['demos_needed']['transfer'] else max(demos)}, scratch "
+                                               f"{e['demos_needed']['scratch'] or 'more than ' + str(max(demos))})")
+                     for e in ratios)
+    return ("\n".join(lines) + f"\n\nSuccess (%) [Wilson 95%], {len(meta['seeds'])} seed(s) x {meta['episodes']} test "
+            f"episodes a cell, {meta['steps']} training steps for every variant. Sample-efficiency ratio at p = 0.5 "
+            f"(demos from scratch / with transfer to reach 90% of the from-scratch plateau on N in {demos}): {text}. "
+            f"Target >= 2x on at least three held-out tasks: {met} of {len(ratios)} measured "
+            f"({'met' if met >= 3 else 'missed'}). `{meta['command']}` ({meta['wall_time_s'] / 60:.1f} min; "
+            "[results/transfer/](results/transfer/summary.md))\n")
+
+
+def _gpu_bench(results: Path) -> dict:
+    """``make bench-gpu``'s newest figures, from a CUDA run when one is committed, else from the CPU run."""
+    for device in ("cuda", "cpu"):
+        path = results / f"bench_gpu_{device}.json"
+        if path.is_file():
+            return json.loads(path.read_text())
+    raise FileNotFoundError(f"no results/bench_gpu_*.json under {results}: run make bench-gpu")
+
+
+def scaling(results: Path) -> str:
+    """docs/scaling.md: the backends' wall times, pretraining and rollout throughput, the full preset's estimate."""
+    b = json.loads((results / "bench_backends.json").read_text())
+    g = _gpu_bench(results)
+    runs = "\n".join(f"| `{p['preset']}` ({p['episodes']} episodes) | {r['backend']} | {r['workers']} | "
+                     f"{r['wall_s']:.1f} |" for p in b["presets"] for r in p["runs"])
+    ratios = "; ".join(f"`{p['preset']}` **{p['ray_over_pool']:.2f}x** ({p['ray_overhead_s']:.0f} s more: "
+                       f"{'met' if p['ray_over_pool'] <= b['target_ray_over_pool'] else 'missed'})"
+                       for p in b["presets"])
+    speedups = "; ".join(f"`{p['preset']}` **{p['pool_speedup_1_to_2']:.2f}x**" for p in b["presets"])
+    steps = {(r["observer"], r["window"]): r["steps_per_s"] for r in g["train_steps_per_s"]}
+    observers = list(dict.fromkeys(o for o, _ in steps))
+    train = "\n".join(f"| {o} | {steps[(o, 10)]:.2f} | {steps[(o, 150)]:.2f} |" for o in observers)
+    e = g["full_preset_estimate"]
+    est = "\n".join(f"| {n} | {v['train_h']:.1f} | {v['eval_h']:.1f} | {v['total_h']:.1f} |"
+                     for n, v in e["machines"].items())
+    return f"""**Backends** (`make bench-backends`, {b['machine']['cpu']}, {b['machine']['cores']} cores; each run
+trains and evaluates from an empty work folder, the same episodes on every backend):
+
+| preset | backend | workers | wall time (s) |
+|---|---|---|---|
+{runs}
+
+Ray (its own local instance, started inside the run) over the process pool at 2 workers, target <=
+{b['target_ray_over_pool']}x: {ratios}. The pool from 1 to 2 workers: {speedups} faster.
+
+**Pretraining steps/s, batch {g['batch']}, on {g['device']}** ({g['card']}; `make bench-gpu`):
+
+| observer | window 10 | window 150 |
+|---|---|---|
+{train}
+
+Sweep rollout on {g['device']}, one process: **{g['rollout_env_steps_per_s_per_process']:.0f} env steps/s**.
+
+**Estimated wall time of `--preset=full`** at these rates ({e['train_jobs']} pretraining jobs of 10,000 steps,
+{e['cells']:,} cells x {e['episodes_per_cell']} episodes x {e['mean_episode_length']} steps, {e['workers_per_machine']}
+worker processes a machine; model only, no start-up):
+
+| machines | pretraining (h) | evaluation (h) | total (h) |
+|---|---|---|---|
+{est}
+
+[results/bench_backends.md](../results/bench_backends.md), [results/bench_gpu_{g['device'].split(':')[0]}.md]\
+(../results/bench_gpu_{g['device'].split(':')[0]}.md)
+"""
+
+
 RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned, "new_tasks": new_tasks, "robomimic": robomimic,
-             "robomimic_object": robomimic_object, "paper": paper, "speed": speed}
+             "robomimic_object": robomimic_object, "paper": paper, "speed": speed, "scaling": scaling,
+             "transfer": transfer}
+DOCUMENTS = ("README.md", "docs/scaling.md")  # the files whose generated blocks this script keeps
 
 
 def render(text: str, results: Path) -> str:
@@ -297,18 +392,20 @@ def render(text: str, results: Path) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--check", action="store_true", help="exit 1 if the README is stale; write nothing")
-    parser.add_argument("--readme", type=Path, default=ROOT / "README.md")
+    parser.add_argument("--readme", type=Path, default=None, help="one file to render (default: README.md and "
+                        "docs/scaling.md)")
     parser.add_argument("--results", type=Path, default=ROOT / "results")
     args = parser.parse_args(argv)
-    text = args.readme.read_text()
-    rendered = render(text, args.results)
-    if args.check:
-        if rendered != text:
-            sys.stderr.write(f"{args.readme} is stale against {args.results}: run python scripts/render_readme.py\n")
-            return 1
-        return 0
-    args.readme.write_text(rendered)
-    return 0
+    stale = False
+    for path in [args.readme] if args.readme else [ROOT / d for d in DOCUMENTS]:
+        text = path.read_text()
+        rendered = render(text, args.results)
+        if args.check and rendered != text:
+            sys.stderr.write(f"{path} is stale against {args.results}: run python scripts/render_readme.py\n")
+            stale = True
+        elif not args.check:
+            path.write_text(rendered)
+    return int(stale)
 
 
 if __name__ == "__main__":

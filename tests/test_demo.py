@@ -1,11 +1,13 @@
 """`make demo`'s preset keeps showing the product's point (fixed seeds, about 2 minutes on 2 cores)."""
 
 import pandas as pd
+import pytest
 
 from membot.evaluation.report import success_intervals
 from membot.evaluation.sweep import PRESETS, EvalDropoutConfig, run_eval_dropout
 
 
+@pytest.mark.slow  # `make demo` runs the same preset; about 2 minutes (make test-slow)
 def test_demo_preset_shows_membot_holding_where_memoryless_collapses(tmp_path):
     cfg = EvalDropoutConfig(preset="demo", dataset_root=str(tmp_path / "ds"), output_dir=str(tmp_path / "out"),
                             work_dir=str(tmp_path / "work"), progress=False)

@@ -94,16 +94,27 @@ def test_dataset_push_and_load_back_identical(hub, tmp_path):
     assert_token_absent(root, tmp_path / "reader", tmp_path / "anon")
 
 
-def test_checkpoint_push_from_lerobot_train_and_membot_push_load_back_identical(hub, small_dataset, tmp_path):
+def push_from_lerobot_train(hub, small_dataset, tmp_path: Path) -> Path:
+    """lerobot-train with --policy.push_to_hub=true into alice/membot-test; returns the local checkpoint."""
     cfg_ds, root = small_dataset
-    env = hub_env(hub, tmp_path / "pusher")
     out_dir = tmp_path / "train"
     run([BIN / "lerobot-train", f"--dataset.repo_id={cfg_ds.repo_id}", f"--dataset.root={root}",
          "--dataset.video_backend=pyav", "--policy.type=membot", "--policy.device=cpu", "--policy.history=partial",
          "--policy.history_steps=4", "--policy.push_to_hub=true", "--policy.repo_id=alice/membot-test",
          "--steps=4", "--batch_size=4", "--num_workers=0", "--save_freq=4", "--wandb.enable=false",
-         f"--output_dir={out_dir}"], env)
-    ckpt = out_dir / "checkpoints" / "last" / "pretrained_model"
+         f"--output_dir={out_dir}"], hub_env(hub, tmp_path / "pusher"))
+    return out_dir / "checkpoints" / "last" / "pretrained_model"
+
+
+LOAD_AND_ACT = ("import sys, numpy as np; from membot.checkpoints import load_pretrained, act; "
+                "p, pre, post = load_pretrained(sys.argv[1]); obs = np.load(sys.argv[2]); p.reset(); "
+                "np.save(sys.argv[3], np.stack([act(p, pre, post, o, 'reach-v3') for o in obs]))")
+
+
+def test_checkpoint_push_from_lerobot_train_and_membot_push_load_back_identical(hub, small_dataset, tmp_path):
+    cfg_ds, root = small_dataset
+    env = hub_env(hub, tmp_path / "pusher")
+    ckpt = push_from_lerobot_train(hub, small_dataset, tmp_path)
     repo = hub.state.repos[("model", "alice/membot-test")]
     files = repo.commits[repo.branches["main"]]
     assert {"config.json", "model.safetensors", "README.md", "policy_preprocessor.json"} <= set(files)
@@ -120,9 +131,7 @@ def test_checkpoint_push_from_lerobot_train_and_membot_push_load_back_identical(
     # load both back by repo id in a fresh process and act on fixed observations
     obs = np.random.default_rng(0).normal(size=(6, 2, 39)).astype(np.float32)
     np.save(tmp_path / "obs.npy", obs)
-    code = ("import sys, numpy as np; from membot.checkpoints import load_pretrained, act; "
-            "p, pre, post = load_pretrained(sys.argv[1]); obs = np.load(sys.argv[2]); p.reset(); "
-            "np.save(sys.argv[3], np.stack([act(p, pre, post, o, 'reach-v3') for o in obs]))")
+    code = LOAD_AND_ACT
     reader = hub_env(hub, tmp_path / "reader")
     for repo_id in ("alice/membot-test", "alice/membot-pushed"):
         run([sys.executable, "-c", code, repo_id, tmp_path / "obs.npy", tmp_path / f"{repo_id[6:]}.npy"], reader)
@@ -137,6 +146,18 @@ def test_checkpoint_push_from_lerobot_train_and_membot_push_load_back_identical(
     for k, v in load_file(ckpt / "model.safetensors").items():
         torch.testing.assert_close(load_file(cache)[k], v, rtol=0, atol=0)
     assert json.loads(next((tmp_path / "reader" / "hf").rglob("config.json")).read_text())["type"] == "membot"
+    assert_token_absent(tmp_path / "train", tmp_path / "reader")
+
+
+@pytest.mark.slow
+def test_a_pushed_checkpoint_runs_by_repo_id_in_every_command(hub, small_dataset, tmp_path):
+    cfg_ds, root = small_dataset
+    push_from_lerobot_train(hub, small_dataset, tmp_path)
+    obs = np.random.default_rng(0).normal(size=(6, 2, 39)).astype(np.float32)
+    np.save(tmp_path / "obs.npy", obs)
+    code = LOAD_AND_ACT
+    reader = hub_env(hub, tmp_path / "reader")
+    from membot.checkpoints import act, load_pretrained
 
     # --policy.path=user/name in lerobot-eval, and eval-dropout on a checkpoint named by repo id
     run([BIN / "lerobot-eval", "--policy.path=alice/membot-test", "--env.type=membot_metaworld",
@@ -168,7 +189,7 @@ def test_checkpoint_push_from_lerobot_train_and_membot_push_load_back_identical(
     policy.reset()
     np.testing.assert_array_equal(np.load(tmp_path / "ft_back.npy"),
                                   np.stack([act(policy, pre, post, o, "reach-v3") for o in obs]))
-    assert_token_absent(out_dir, tmp_path / "reader", tmp_path / "ev", tmp_path / "evw", tmp_path / "le",
+    assert_token_absent(tmp_path / "train", tmp_path / "reader", tmp_path / "ev", tmp_path / "evw", tmp_path / "le",
                         tmp_path / "cont", tmp_path / "ft")
 
 

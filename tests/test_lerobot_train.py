@@ -42,7 +42,12 @@ def rollout(policy, pre, post, steps=30):
     return np.stack(actions)
 
 
-@pytest.mark.parametrize("name", list(VARIANTS))
+# gru, ssm and the encoder-only memoryless row share their code path with a variant kept in make test
+SLOW_VARIANTS = ("gru", "ssm", "mlp_encoder_memoryless")
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW_VARIANTS else n
+                                  for n in VARIANTS])
 def test_lerobot_train_saves_a_checkpoint_that_reloads_and_acts_identically(name, small_dataset, tmp_path):
     cfg, root = small_dataset
     out = tmp_path / "run"

@@ -17,6 +17,7 @@ Examples::
 from __future__ import annotations
 
 import logging
+import os
 import sys
 import warnings
 from collections.abc import Callable
@@ -156,7 +157,8 @@ def _train(args: list[str]) -> None:
     from membot.training.train import main as train_main
 
     out = train_main(args)
-    print(f"checkpoint: {out} (load it with --policy.path={out})")
+    if int(os.environ.get("RANK", "0")) == 0:  # under accelerate launch / torchrun, the main process says it once
+        print(f"checkpoint: {out} (load it with --policy.path={out})")
 
 
 def _info(args: list[str]) -> None:

@@ -101,9 +101,9 @@ class CheckpointPolicy:
         self.policy, self.pre, self.post, self.task = policy, pre, post, task
 
     @classmethod
-    def load(cls, path: str, task: str) -> CheckpointPolicy:
-        """From a ``pretrained_model`` folder (or Hub repo id), with its saved processors."""
-        return cls(*load_pretrained(path), task, source=str(path))
+    def load(cls, path: str, task: str, device: str = "cpu") -> CheckpointPolicy:
+        """From a ``pretrained_model`` folder (or Hub repo id), with its saved processors, acting on ``device``."""
+        return cls(*load_pretrained(path, device), task, source=str(path))
 
     def reset(self) -> None:
         self.policy.reset()

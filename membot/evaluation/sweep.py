@@ -24,7 +24,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-import multiprocessing as mp
 import os
 import threading
 import time
@@ -38,6 +37,7 @@ from tqdm.auto import tqdm
 from membot.dropout import MASK_MODES, DropoutConfig
 from membot.envs.metaworld import validate_task
 from membot.evaluation.methods import BOUNDED_LIKELIHOOD, EXPERT, get_method
+from membot.parallel import backend_session, check_backend, job_runner
 from membot.paths import default_repo_id
 from membot.protocols import METAWORLD_TASKS, OBS_PROB_GRID, PAPER_TASKS, SPLITS, get_protocol
 
@@ -116,7 +116,12 @@ class EvalDropoutConfig:
     selection_note: str = "the presets' hyperparameters were not chosen on a validation split"
     output_dir: str | None = None  # default results/eval_dropout/<protocol> (demo, small: outputs/eval_dropout/...)
     work_dir: str | None = None  # checkpoints and cell log; default outputs/eval_dropout/<protocol>/<preset>
-    workers: int = 2  # processes for training and evaluation
+    # where methods train and act: None picks CUDA when present (LeRobot's detection), else the CPU; or name one
+    device: str | None = None
+    workers: int = 2  # processes for training and evaluation (CPUs of the local Ray instance)
+    # where jobs run: process (a pool on this machine) | ray (Ray tasks; pip install -e ".[ray]"). Same results
+    backend: str = "process"
+    ray_address: str | None = None  # a running Ray cluster ("auto", "ray://head:10001"); None starts a local one
     num_envs: int = 10  # envs stepped together per worker (one batched policy call per step)
     progress: bool = True
 
@@ -161,6 +166,10 @@ class EvalDropoutConfig:
         for name in ("episodes", "train_steps", "batch_size", "demo_episodes", "workers", "num_envs"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}={getattr(self, name)} must be >= 1")
+        check_backend(self.backend, self.workers)
+        resolve_device(self.device)  # a device this machine lacks is an error now, not in a worker
+        if self.ray_address and self.backend != "ray":
+            raise ValueError(f"ray_address={self.ray_address!r} needs backend=ray (backend={self.backend!r})")
         if not self.seeds:
             raise ValueError("seeds is empty")
         if self.lr <= 0:
@@ -251,6 +260,16 @@ class EvalDropoutConfig:
         return min(self.batch_size, preset.full_history_batch_size)
 
 
+def resolve_device(device: str | None) -> str:
+    """The torch device a run uses: ``device`` (checked), or CUDA when present and the CPU otherwise."""
+    import torch
+    from lerobot.utils.device_utils import get_safe_torch_device
+
+    if device:
+        return str(get_safe_torch_device(device))
+    return "cuda" if torch.cuda.is_available() else "cpu"
+
+
 # ------------------------------------------------------------------------------------------ data + training
 def ensure_dataset(cfg: EvalDropoutConfig) -> Path:
     from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld
@@ -304,15 +323,7 @@ def _train_jobs(cfg: EvalDropoutConfig) -> list[tuple[str, str | None]]:
     return jobs
 
 
-_TRAIN_STEPS: Any = None  # shared array: the step each pretraining job has reached (set before the pool forks)
-
-
-def _report_step(slot: int, step: int) -> None:
-    if _TRAIN_STEPS is not None:
-        _TRAIN_STEPS[slot] = step
-
-
-def _train_one(args: tuple[EvalDropoutConfig, tuple[str, str | None], int]) -> str:
+def _train_one(args: tuple[EvalDropoutConfig, tuple[str, str | None], int, Any]) -> str:
     import functools
 
     import torch
@@ -320,13 +331,13 @@ def _train_one(args: tuple[EvalDropoutConfig, tuple[str, str | None], int]) -> s
 
     from membot.training.pretrain import PretrainConfig, pretrain
 
-    cfg, (method, task), slot = args
+    cfg, (method, task), slot, steps_seen = args
     torch.set_num_threads(1)
     robomimic = task in cfg.robomimic
     # robomimic grippers sit exactly at +-1: its datasets train with the likelihood that stays bounded there
     bounds = BOUNDED_LIKELIHOOD if robomimic else {}
     policy = MembotConfig(**{**bounds, **cfg.policy_overrides, **get_method(method).policy, "optimizer_lr": cfg.lr,
-                             "device": "cpu"})
+                             "device": resolve_device(cfg.device)})
     if robomimic and policy.history == "full":
         policy.full_history_steps = _robomimic_window(cfg.robomimic[task])
     if robomimic and cfg.robosuite_dropout != "all":
@@ -341,7 +352,7 @@ def _train_one(args: tuple[EvalDropoutConfig, tuple[str, str | None], int]) -> s
         repo_id=repo_id, root=root, output_dir=str(_run_dir(cfg, method, task)),
         policy=policy, steps=steps, batch_size=cfg._full_history_batch_size() if full else cfg.batch_size,
         save_freq=max(1, steps // 4), log_freq=max(1, steps // 20), progress=False)
-    return str(pretrain(train, resume=True, on_step=functools.partial(_report_step, slot)))
+    return str(pretrain(train, resume=True, on_step=functools.partial(steps_seen.set, slot)))
 
 
 def _robomimic_window(root: str) -> int:
@@ -359,29 +370,29 @@ def ensure_checkpoints(cfg: EvalDropoutConfig) -> None:
     # recurrent full-history methods cost the most: start them first so the pool ends together
     todo.sort(key=lambda job: get_method(job[0]).policy.get("history") != "full"
               or get_method(job[0]).policy["observer"] in ("none", "framestack"))
-    log.info("pretraining %s (%d steps each)", todo, cfg.train_steps)
-    global _TRAIN_STEPS
-    _TRAIN_STEPS = mp.get_context("fork").Array("q", len(todo), lock=False)  # each slot has one writer
+    log.info("pretraining %s (%d steps each, %s backend)", todo, cfg.train_steps, cfg.backend)
     bar = tqdm(total=len(todo) * cfg.train_steps, desc=f"pretrain {len(todo)} methods", unit="step",
                disable=not cfg.progress)
-    done = threading.Event()
+    with job_runner(cfg.backend, cfg.workers, cfg.ray_address, slots=len(todo)) as runner:
+        done = threading.Event()
 
-    def show_steps() -> None:  # the workers' step counts, summed, twice a second
-        while not done.wait(0.5):
-            bar.update(sum(_TRAIN_STEPS) - bar.n)
+        def show_steps() -> None:  # the jobs' step counts, summed, twice a second
+            while not done.wait(0.5):
+                bar.update(runner.steps.total() - bar.n)
 
-    watcher = threading.Thread(target=show_steps, daemon=True)
-    watcher.start()
-    try:
-        with _pool(cfg.workers) as pool:
-            for _ in pool.imap_unordered(_train_one, [(cfg, m, i) for i, m in enumerate(todo)]):
+        watcher = threading.Thread(target=show_steps, daemon=True)
+        watcher.start()
+        finished = False
+        try:
+            for _ in runner.map(_train_one, [(cfg, m, i, runner.steps) for i, m in enumerate(todo)]):
                 pass
-    finally:
-        done.set()
-        watcher.join()
-        bar.update(sum(_TRAIN_STEPS) - bar.n)
-        bar.close()
-        _TRAIN_STEPS = None
+            finished = True
+        finally:
+            done.set()
+            watcher.join()
+            # every job done: the whole bar (Ray's counts arrive throttled, so the last steps may be unsent)
+            bar.update((bar.total if finished else max(runner.steps.total(), bar.n)) - bar.n)
+            bar.close()
 
 
 def _training_finished(cfg: EvalDropoutConfig, method: str, task: str | None = None) -> bool:
@@ -426,7 +437,7 @@ def _eval_cell(args: tuple[EvalDropoutConfig, tuple]) -> dict:
         if method == EXPERT:
             policies[key] = RobosuiteExpertPolicy(task, envs) if robosuite else ExpertPolicy(task)
         else:
-            policies[key] = CheckpointPolicy.load(path, task)
+            policies[key] = CheckpointPolicy.load(path, task, resolve_device(cfg.device))
             check_observation_size(policies[key].policy, envs[0], path, task)
     dropout = DropoutConfig(mode=mode, p=p, mean_outage=cfg.burst_mean_outage)
     records = run_episodes(policies[key], envs, list(range(cfg.episodes)),
@@ -475,8 +486,8 @@ def evaluate(cfg: EvalDropoutConfig) -> pd.DataFrame:
     done = _finished_cells(cfg, finished)
     todo = [c for c in cfg.run_cells() if _cell_key(_cell_dict(c, cfg.split)) not in done]
     if todo:
-        with _pool(cfg.workers) as pool, open(log_path, "a") as f:
-            for row in tqdm(pool.imap(_eval_cell, [(cfg, c) for c in todo], chunksize=1), total=len(todo),
+        with job_runner(cfg.backend, cfg.workers, cfg.ray_address) as runner, open(log_path, "a") as f:
+            for row in tqdm(runner.map(_eval_cell, [(cfg, c) for c in todo]), total=len(todo),
                             desc="eval-dropout cells", disable=not cfg.progress):
                 f.write(json.dumps(row) + "\n")
                 f.flush()
@@ -487,29 +498,6 @@ def evaluate(cfg: EvalDropoutConfig) -> pd.DataFrame:
         rows += [{"method": cell["method"], "task": cell["task"], "mode": c[2], "p": cell["p"],
                   "seed": cell["seed"], **e} for e in cell["episodes"]]
     return pd.DataFrame(rows)
-
-
-class _pool:
-    """A process pool (fork: workers inherit the loaded modules), or the current process for one worker."""
-
-    def __init__(self, workers: int):
-        self.workers = workers
-
-    def __enter__(self):
-        if self.workers == 1:
-            return self
-        self.pool = mp.get_context("fork").Pool(self.workers, maxtasksperchild=None)
-        return self.pool
-
-    def imap(self, fn, items, chunksize: int = 1):
-        return map(fn, items)
-
-    imap_unordered = imap
-
-    def __exit__(self, *exc) -> None:
-        if self.workers > 1:
-            self.pool.close() if exc[0] is None else self.pool.terminate()
-            self.pool.join()
 
 
 # ------------------------------------------------------------------------------------------ outputs
@@ -585,13 +573,14 @@ def run_eval_dropout(cfg: EvalDropoutConfig, command: str | None = None) -> Path
     jobs = _train_jobs(cfg)
     reused = [m if t is None else f"{m}@{t}" for m, t in jobs if _training_finished(cfg, m, t)]
     if any(t is None for _, t in jobs):
-        ensure_dataset(cfg)
-    if jobs:
-        ensure_checkpoints(cfg)
+        ensure_dataset(cfg)  # before Ray starts: collection forks its own pool
     finished = _finished_cells(cfg, read_cells(Path(cfg.work_dir) / "cells.jsonl"))
     cells_before = sum(_cell_key(_cell_dict(c, cfg.split)) in finished for c in cfg.run_cells())  # this run's, reused
-    records = evaluate(cfg)
+    with backend_session(cfg.backend, cfg.workers, cfg.ray_address):  # one Ray start for training and cells
+        if jobs:
+            ensure_checkpoints(cfg)
+        records = evaluate(cfg)
     # wall time of this invocation; a run that reused checkpoints or cells says so, since its time covers less
     timing = {"wall_time_s": round(time.perf_counter() - start, 1), "reused_checkpoints": reused,
-              "reused_cells": cells_before}
+              "reused_cells": cells_before, "backend": cfg.backend, "workers": cfg.workers}
     return write_outputs(cfg, records, machine(), command, timing)

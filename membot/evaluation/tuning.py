@@ -73,6 +73,8 @@ class TuneDropoutConfig:
     output_dir: str = "results/eval_dropout/tuned"
     work_dir: str = "outputs/tune_dropout"
     workers: int = 2
+    backend: str = "process"  # process | ray (membot.parallel); the sweeps' jobs run there
+    ray_address: str | None = None
     num_envs: int = 10
     progress: bool = True
 
@@ -98,7 +100,8 @@ class TuneDropoutConfig:
             obs_probs=[self.p, 1.0], burst_obs_probs=[self.p, 1.0], burst_mean_outage=self.burst_mean_outage,
             batch_size=self.batch_size, demo_episodes=self.demo_episodes, dataset_repo_id=self.dataset_repo_id,
             dataset_root=self.dataset_root,
-            workers=self.workers, num_envs=self.num_envs, progress=self.progress, **kw)
+            workers=self.workers, backend=self.backend, ray_address=self.ray_address, num_envs=self.num_envs,
+            progress=self.progress, **kw)
 
     def validation_sweep(self, name: str) -> EvalDropoutConfig:
         c = self.grid[name]

@@ -29,6 +29,7 @@ log = logging.getLogger(__name__)
 class PretrainConfig:
     repo_id: str
     root: str | None = None  # None: $HF_LEROBOT_HOME/<repo_id>
+    episodes: list[int] | None = None  # train on these episodes only (LeRobot's dataset.episodes); None: all
     output_dir: str = "outputs/pretrain"
     policy: MembotConfig = field(default_factory=MembotConfig)
     steps: int = 10_000
@@ -45,9 +46,9 @@ class PretrainConfig:
 
     def train_config(self) -> TrainPipelineConfig:
         """The ``lerobot-train`` / ``membot train`` config of this run."""
-        policy = dataclasses.replace(self.policy, device="cpu", push_to_hub=False)
+        policy = dataclasses.replace(self.policy, push_to_hub=False)  # its device: None picks CUDA when present
         return TrainPipelineConfig(
-            dataset=DatasetConfig(repo_id=self.repo_id, root=self.root), policy=policy,
+            dataset=DatasetConfig(repo_id=self.repo_id, root=self.root, episodes=self.episodes), policy=policy,
             output_dir=Path(self.output_dir), steps=self.steps, batch_size=self.batch_size, seed=self.seed,
             save_freq=self.save_freq, log_freq=self.log_freq, num_workers=0)
 

@@ -1,0 +1,93 @@
+"""Job backends on one machine: the sweep's wall time with the process pool at 1 and 2 workers and with Ray at 2
+(make bench-backends), on the `small` preset (seconds of work: Ray's fixed start-up shows) and the `demo` preset
+(minutes).
+
+    python bench/bench_backends.py [--presets small demo]
+
+Each run is the whole pipeline (pretraining and evaluation) from an empty work folder on the same preset and
+dataset (collected first, outside the timing), so the runs differ only in where jobs execute. The Ray run starts
+and stops its own local instance inside its wall time: that start-up, and its workers importing the stack (they
+are spawned, where the pool's are forked), is what the backend costs. All runs of a preset must give the same
+episodes; the script checks it before writing ``results/bench_backends``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import pandas as pd
+
+from membot.evaluation.sweep import EvalDropoutConfig, ensure_dataset, run_eval_dropout
+from membot.results import machine, write_result
+
+RUNS = (("process", 1), ("process", 2), ("ray", 2))
+
+
+def time_preset(preset: str, tmp: str) -> dict:
+    def cfg(backend: str, workers: int) -> EvalDropoutConfig:
+        name = f"{preset}_{backend}{workers}"
+        return EvalDropoutConfig(preset=preset, backend=backend, workers=workers, output_dir=f"{tmp}/{name}/out",
+                                 work_dir=f"{tmp}/{name}/work", progress=False)
+
+    ensure_dataset(cfg("process", 1))
+    runs, episodes = [], {}
+    for backend, workers in RUNS:
+        start = time.perf_counter()
+        out = run_eval_dropout(cfg(backend, workers))
+        runs.append({"backend": backend, "workers": workers, "wall_s": round(time.perf_counter() - start, 1)})
+        episodes[(backend, workers)] = pd.read_csv(out / "episodes.csv")
+        print(preset, runs[-1], flush=True)
+        shutil.rmtree(Path(tmp) / f"{preset}_{backend}{workers}")
+    for run, frame in episodes.items():  # the same results on every backend
+        pd.testing.assert_frame_equal(episodes[RUNS[0]], frame, obj=f"{preset} episodes of {run}")
+    wall = {(r["backend"], r["workers"]): r["wall_s"] for r in runs}
+    scale = cfg("process", 1).scale()
+    return {"preset": preset, "runs": runs, "episodes": len(episodes[RUNS[0]]),
+            "ray_over_pool": round(wall[("ray", 2)] / wall[("process", 2)], 3),
+            "ray_overhead_s": round(wall[("ray", 2)] - wall[("process", 2)], 1),
+            "pool_speedup_1_to_2": round(wall[("process", 1)] / wall[("process", 2)], 3),
+            "scale": {k: scale[k] for k in ("tasks", "methods", "obs_probs", "seeds", "episodes", "train_steps")}}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--presets", nargs="+", default=["small", "demo"])
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        presets = [time_preset(p, tmp) for p in args.presets]
+    m = machine()
+    command = "python bench/bench_backends.py" + (
+        f" --presets {' '.join(args.presets)}" if args.presets != ["small", "demo"] else "")
+    payload = {"benchmark": "backends", "command": command, "presets": presets, "target_ray_over_pool": 1.2,
+               "machine": m}
+    sections = []
+    for p in presets:
+        sc = p["scale"]
+        table = "\n".join(f"| {r['backend']} | {r['workers']} | {r['wall_s']:.1f} |" for r in p["runs"])
+        sections.append(f"""## Preset `{p['preset']}`
+
+{len(sc['tasks'])} tasks, {len(sc['methods'])} methods, p in {sc['obs_probs']}, {len(sc['seeds'])} seed(s) x
+{sc['episodes']} episodes, {sc['train_steps']} pretraining steps; {p['episodes']} episodes, identical on every
+backend (checked).
+
+| backend | workers | wall time (s) |
+|---|---|---|
+{table}
+
+- Ray over the process pool, 2 workers each: **{p['ray_over_pool']:.2f}x** the wall time, {p['ray_overhead_s']:.0f} s
+  more (target <= 1.2x: **{'met' if p['ray_over_pool'] <= 1.2 else 'missed'}**).
+- Process pool, 1 -> 2 workers: **{p['pool_speedup_1_to_2']:.2f}x** faster on {m['cores']} cores.
+""")
+    md = (f"# Job backends (`make bench-backends`)\n\nCommand: `{command}`. Machine: {m['cpu']}, {m['cores']} "
+          "cores. Each run trains and evaluates from an empty work folder; the Ray run starts and stops its own "
+          "local instance inside its wall time.\n\n" + "\n".join(sections))
+    write_result("bench_backends", payload, md)
+    print(md)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,214 @@
+"""Where independent jobs run: a process pool on this machine (the default, nothing to install) or Ray tasks on a
+local instance or a cluster (``pip install -e ".[ray]"``).
+
+The sweep's pretraining jobs and cells and the finetuning curves' runs go through ``job_runner``. Both backends
+yield each job's result as it finishes, so callers log finished work at once and a restarted driver resumes from
+that log; Ray also reruns a task whose worker died (``max_retries``). Jobs are module-level functions of picklable
+arguments. On a cluster every node needs this package installed and the work folders on a shared filesystem: jobs
+read datasets and write checkpoints under the paths they are given.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import time
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
+from typing import Any, Protocol
+
+BACKENDS = ("process", "ray")
+RAY_MAX_RETRIES = 3  # a task whose worker process or node is lost runs again, up to this many times
+
+
+class StepCounts(Protocol):
+    """Slots of progress counts: each job writes its own slot, the driver reads the sum."""
+
+    def set(self, slot: int, value: int) -> None: ...
+
+    def total(self) -> int: ...
+
+
+class JobRunner(Protocol):
+    steps: StepCounts
+
+    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
+        """``fn(item)`` for every item, yielded in the order they finish."""
+        ...
+
+
+# ------------------------------------------------------------------------------------------ process pool
+_FORKED: dict[int, Any] = {}  # counters made before the pool forks, found by key in the workers
+
+
+def _forked_counts(key: int) -> _ForkedCounts:
+    return _FORKED[key]
+
+
+class _ForkedCounts:
+    """A shared array inherited by forked workers; it pickles to its key, so it can travel in a job's arguments."""
+
+    def __init__(self, slots: int):
+        self.key = max(_FORKED, default=0) + 1
+        self.array = mp.get_context("fork").Array("q", max(slots, 1), lock=False)  # one writer per slot
+        _FORKED[self.key] = self
+
+    def __reduce__(self):
+        return _forked_counts, (self.key,)
+
+    def set(self, slot: int, value: int) -> None:
+        self.array[slot] = value
+
+    def total(self) -> int:
+        return int(sum(self.array))
+
+
+class _ProcessRunner:
+    """A fork pool (workers inherit the loaded modules), or the calling process itself for one worker."""
+
+    def __init__(self, workers: int, slots: int):
+        self.steps = _ForkedCounts(slots)
+        self.pool = mp.get_context("fork").Pool(workers) if workers > 1 else None
+
+    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
+        return self.pool.imap_unordered(fn, items) if self.pool is not None else map(fn, items)
+
+    def close(self, failed: bool) -> None:
+        if self.pool is not None:
+            self.pool.terminate() if failed else self.pool.close()
+            self.pool.join()
+        _FORKED.pop(self.steps.key, None)
+
+
+# ------------------------------------------------------------------------------------------ Ray
+class _RayRunner:
+    """Ray tasks of one CPU each, on the cluster at ``address`` or on a local instance of ``workers`` CPUs that
+    this runner starts and stops."""
+
+    def __init__(self, workers: int, slots: int, address: str | None):
+        ray = _import_ray()
+        self.ray = ray
+        self.started = not ray.is_initialized()
+        if self.started:
+            _init_ray(ray, workers, address)
+
+        @ray.remote(num_cpus=0)
+        class Counts:
+            def __init__(self, n: int):
+                self.values = [0] * n
+
+            def set(self, slot: int, value: int) -> None:
+                self.values[slot] = value
+
+            def total(self) -> int:
+                return sum(self.values)
+
+        # the counter actor takes a worker process of its own: only made when jobs report into it
+        self.steps = _RayCounts(Counts.remote(slots), ray) if slots else _NoCounts()
+
+    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
+        remote = self.ray.remote(num_cpus=1, max_retries=RAY_MAX_RETRIES)(fn)
+        pending = [remote.remote(item) for item in items]
+        while pending:
+            done, pending = self.ray.wait(pending, num_returns=1)
+            yield self.ray.get(done[0])
+
+    def close(self, failed: bool) -> None:
+        if self.started:
+            self.ray.shutdown()
+
+
+class _RayCounts:
+    """Counts held by a Ray actor: a job's ``set`` is fire-and-forget and sent at most every ``EVERY_S`` seconds (a
+    remote call per training step would cost more CPU than the progress bar is worth); the driver's ``total`` waits."""
+
+    EVERY_S = 0.25
+
+    def __init__(self, actor: Any, ray: Any):
+        self.actor = actor
+        self._ray = ray
+        self._sent = 0.0
+
+    def __reduce__(self):
+        return _ray_counts, (self.actor,)
+
+    def set(self, slot: int, value: int) -> None:
+        now = time.monotonic()
+        if now - self._sent >= self.EVERY_S:
+            self._sent = now
+            self.actor.set.remote(slot, value)
+
+    def total(self) -> int:
+        return int(self._ray.get(self.actor.total.remote()))
+
+
+class _NoCounts:
+    """For a runner made with no slots."""
+
+    def set(self, slot: int, value: int) -> None:
+        raise IndexError(f"slot {slot}: this runner was made with no progress slots")
+
+    def total(self) -> int:
+        return 0
+
+
+def _import_ray() -> Any:
+    try:
+        import ray
+    except ImportError as e:
+        raise ImportError('backend="ray" needs Ray: pip install -e ".[ray]"') from e
+    return ray
+
+
+def _init_ray(ray: Any, workers: int, address: str | None) -> None:
+    if address:
+        ray.init(address=address, log_to_driver=False)
+    else:  # a private local instance on the loopback interface, sized like the process pool
+        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, _node_ip_address="127.0.0.1")
+
+
+def _ray_counts(actor: Any) -> _RayCounts:
+    import ray
+
+    return _RayCounts(actor, ray)
+
+
+# ------------------------------------------------------------------------------------------ the one entry point
+def check_backend(backend: str, workers: int) -> None:
+    if backend not in BACKENDS:
+        raise ValueError(f"backend={backend!r} must be one of {BACKENDS}")
+    if workers < 1:
+        raise ValueError(f"workers={workers} must be >= 1")
+
+
+@contextmanager
+def backend_session(backend: str = "process", workers: int = 2, address: str | None = None) -> Iterator[None]:
+    """Keeps one Ray connection (or local instance) up across a pipeline's batches of jobs, since starting one costs
+    seconds; runners inside reuse it. Nothing to do for the process pool."""
+    check_backend(backend, workers)
+    if backend != "ray":
+        yield
+        return
+    ray = _import_ray()
+    started = not ray.is_initialized()
+    if started:
+        _init_ray(ray, workers, address)
+    try:
+        yield
+    finally:
+        if started:
+            ray.shutdown()
+
+
+@contextmanager
+def job_runner(backend: str = "process", workers: int = 2, address: str | None = None,
+               slots: int = 0) -> Iterator[JobRunner]:
+    """A runner for one batch of jobs; ``slots`` progress counters are made for jobs to report steps into.
+    ``address`` (Ray only) joins a running cluster, e.g. ``"auto"`` or ``"ray://head:10001"``."""
+    check_backend(backend, workers)
+    runner = _ProcessRunner(workers, slots) if backend == "process" else _RayRunner(workers, slots, address)
+    failed = True
+    try:
+        yield runner
+        failed = False
+    finally:
+        runner.close(failed)

@@ -1,0 +1,112 @@
+"""Job backends: the process pool (default, no Ray) and Ray tasks on a local instance the test starts and stops on
+loopback give the same sweep, and a Ray run resumes from the cells another run logged."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from membot.evaluation.sweep import EvalDropoutConfig, checkpoint_dir, read_cells, run_eval_dropout
+from membot.parallel import job_runner
+
+
+def _square(x: int) -> int:
+    return x * x
+
+
+def _report_then_square(args) -> int:
+    x, counts = args
+    counts.set(x, 10 * x)
+    return x * x
+
+
+def _die_once(marker: str) -> str:
+    """Kills its worker process the first time (as a lost node would), succeeds when run again."""
+    import os
+
+    if not Path(marker).exists():
+        Path(marker).write_text("died once")
+        os._exit(1)
+    return "done"
+
+
+def test_the_process_backend_never_imports_ray():
+    code = ("import sys; from membot.parallel import job_runner\n"
+            "with job_runner('process', workers=2, slots=2) as r: out = sorted(r.map(abs, [-1, -2]))\n"
+            "assert out == [1, 2], out; assert 'ray' not in sys.modules, 'ray imported'")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_process_runner_yields_every_result_and_counts_steps(workers):
+    with job_runner("process", workers=workers, slots=4) as runner:
+        assert sorted(runner.map(_report_then_square, [(i, runner.steps) for i in range(4)])) == [0, 1, 4, 9]
+        assert runner.steps.total() == 10 * (0 + 1 + 2 + 3)  # written in the workers, read here
+
+
+def test_a_bad_backend_is_a_clear_error(tmp_path):
+    with pytest.raises(ValueError, match="backend='dask' must be one of"):
+        EvalDropoutConfig(backend="dask", output_dir=str(tmp_path / "o"))
+    with pytest.raises(ValueError, match="ray_address='auto' needs backend=ray"):
+        EvalDropoutConfig(ray_address="auto", output_dir=str(tmp_path / "o"))
+
+
+ray = pytest.importorskip("ray")
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    """One local Ray instance (2 CPUs, loopback) for the module's tests; runners join it instead of starting one.
+    Its workers import this module's jobs from the tests folder."""
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, _node_ip_address="127.0.0.1",
+             runtime_env={"env_vars": {"PYTHONPATH": str(Path(__file__).parent)}})
+    yield
+    ray.shutdown()
+
+
+def test_ray_runner_yields_every_result_and_counts_steps(local_ray):
+    with job_runner("ray", workers=2, slots=4) as runner:
+        assert sorted(runner.map(_report_then_square, [(i, runner.steps) for i in range(4)])) == [0, 1, 4, 9]
+        assert runner.steps.total() == 60
+    assert ray.is_initialized()  # a runner leaves an instance it did not start running
+
+
+def test_a_task_whose_ray_worker_dies_runs_again(local_ray, tmp_path):
+    marker = tmp_path / "marker"
+    with job_runner("ray", workers=2) as runner:
+        assert list(runner.map(_die_once, [str(marker)])) == ["done"]
+    assert marker.read_text() == "died once"
+
+
+def test_ray_backend_gives_the_process_pools_sweep_and_resumes_from_its_log(small_dataset, local_ray, tmp_path):
+    cfg_ds, root = small_dataset
+
+    def cfg(backend: str, name: str) -> EvalDropoutConfig:
+        return EvalDropoutConfig(
+            preset="small", methods=["membot_lstm_partial10", "memoryless"], tasks=["reach-v3"],
+            obs_probs=[0.5, 1.0], modes=["iid"], seeds=[0, 1], episodes=3, train_steps=20, batch_size=8,
+            dataset_repo_id=cfg_ds.repo_id, dataset_root=str(root), workers=2, num_envs=3, backend=backend,
+            output_dir=str(tmp_path / name / "out"), work_dir=str(tmp_path / name / "work"), progress=False)
+
+    pool = run_eval_dropout(cfg("process", "pool"))
+    on_ray = cfg("ray", "ray")
+    first = run_eval_dropout(on_ray)
+    expected = pd.read_csv(pool / "episodes.csv")
+    pd.testing.assert_frame_equal(expected, pd.read_csv(first / "episodes.csv"))
+    for method in on_ray.methods:  # trained as Ray tasks, to the same weights
+        a = (checkpoint_dir(cfg("process", "pool"), method) / "model.safetensors").read_bytes()
+        assert a == (checkpoint_dir(on_ray, method) / "model.safetensors").read_bytes()
+    assert json.loads((first / "summary.json").read_text())["backend"] == "ray"
+
+    # a driver restarted after half the cells: Ray runs only the other half, and the tables do not change
+    log = tmp_path / "ray" / "work" / "cells.jsonl"
+    rows = read_cells(log)
+    log.write_text("".join(json.dumps(r) + "\n" for r in rows[: len(rows) // 2]))
+    again = run_eval_dropout(on_ray)
+    assert json.loads((again / "summary.json").read_text())["reused_cells"] == len(rows) // 2
+    assert len(read_cells(log)) == len(rows)
+    pd.testing.assert_frame_equal(expected, pd.read_csv(again / "episodes.csv"))
