@@ -72,6 +72,14 @@ class MembotConfig(PreTrainedConfig):
     # --- tasks (filled from the dataset at first construction, then saved with the checkpoint) ---
     task_names: list[str] = field(default_factory=list)
 
+    # --- adapting a pretrained policy (with --policy.path) to new tasks ---
+    # heads added for these tasks when a checkpoint loads; they join task_names (and this list empties), so the
+    # saved checkpoint knows them. A name the policy already has is an error.
+    new_tasks: list[str] = field(default_factory=list)
+    # train only the heads of the tasks in the training data: the encoder, observer and decoder keep their weights,
+    # and the other tasks' heads (hence their actions) stay as they were
+    freeze_belief: bool = False
+
     # --- optimizer (paper: Adam, lr 1e-4) ---
     optimizer_lr: float = 1e-4
     optimizer_grad_clip_norm: float = 10.0
@@ -107,6 +115,8 @@ class MembotConfig(PreTrainedConfig):
             raise ValueError(f"policy.mask_mean_outage={self.mask_mean_outage} must be >= 1 frame")
         if any(d < 0 for d in self.mask_dims) or len(set(self.mask_dims)) != len(self.mask_dims):
             raise ValueError(f"policy.mask_dims={self.mask_dims} must be distinct state indices >= 0")
+        if len(set(self.new_tasks)) != len(self.new_tasks):
+            raise ValueError(f"policy.new_tasks={self.new_tasks} names a task twice")
         if not self.encoder_dims or not self.head_dims:
             raise ValueError("policy.encoder_dims and policy.head_dims need at least one layer each")
 

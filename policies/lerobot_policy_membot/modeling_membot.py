@@ -17,6 +17,7 @@ LSTM/GRU skip them with packed sequences on CUDA).
 from __future__ import annotations
 
 import collections
+import json
 from typing import Any
 
 import torch
@@ -91,6 +92,23 @@ def tanh_gaussian_sample(mean: Tensor, log_std: Tensor) -> tuple[Tensor, Tensor]
     return a, (gauss - torch.log1p(-a.pow(2) + 1e-6)).sum(-1)
 
 
+def _check_dataset(config: MembotConfig, meta: Any, data_tasks: list[str], obs_dim: int) -> None:
+    """A dataset this policy trains on must fit it: its state size, and demos of every new task (a frame of a task
+    without a head is an error when it arrives: ``--dataset.episodes`` may leave such tasks out)."""
+    shape = tuple(meta.features.get(OBS_STATE, {}).get("shape", ()))
+    if shape and shape != (obs_dim,):
+        raise ValueError(f"dataset {getattr(meta, 'repo_id', '?')} has {OBS_STATE} of {shape[0]} dims; this policy "
+                         f"was trained on {obs_dim}: a checkpoint adapts only to data of its own source")
+    known = sorted(set(config.new_tasks) & set(config.task_names))
+    if known:
+        raise ValueError(f"policy.new_tasks names {', '.join(known)}, which this policy already has a head for "
+                         f"(it knows {config.task_names})")
+    absent = [t for t in config.new_tasks if t not in data_tasks]
+    if absent:
+        raise ValueError(f"dataset {getattr(meta, 'repo_id', '?')} has no demos of policy.new_tasks {absent}; "
+                         f"its tasks are {data_tasks}")
+
+
 def right_align(valid: Tensor) -> tuple[Tensor, Tensor]:
     """Gather indices that move each row's contiguous valid block to the front, and its lengths: the layout
     ``MembotPolicy.beliefs`` takes (use with ``take``)."""
@@ -119,12 +137,16 @@ class MembotPolicy(PreTrainedPolicy):
             )
         super().__init__(config)
         config.validate_features()
+        tasks = getattr(dataset_meta, "tasks", None)
+        data_tasks = list(tasks.index) if tasks is not None else []
         if not config.task_names:
-            tasks = getattr(dataset_meta, "tasks", None)
-            config.task_names = list(tasks.index) if tasks is not None and len(tasks) else ["default"]
+            config.task_names = data_tasks or ["default"]
         self.config = config
         self.obs_dim = config.input_features[OBS_STATE].shape[0]
         self.action_dim = config.output_features[ACTION].shape[0]
+        if dataset_meta is not None:
+            _check_dataset(config, dataset_meta, data_tasks, self.obs_dim)
+        config.task_names, config.new_tasks = [*config.task_names, *config.new_tasks], []
 
         if config.use_encoder:
             self.encoder = mlp(self.obs_dim, config.encoder_dims)
@@ -151,7 +173,17 @@ class MembotPolicy(PreTrainedPolicy):
             group[:] = False
             group[list(config.mask_dims)] = True
         self.register_buffer("group_mask", group, persistent=False)
+        if config.freeze_belief:
+            self._freeze(data_tasks)
         self.reset()
+
+    def _freeze(self, data_tasks: list[str]) -> None:
+        """Keep the belief (encoder, observer), the decoder and the heads of tasks absent from the training data."""
+        training = set(data_tasks) or set(self.config.task_names)
+        for part in (self.encoder, self.observer, self.decoder):
+            part.requires_grad_(False)
+        for name, head in zip(self.config.task_names, self.heads.heads, strict=True):
+            head.requires_grad_(name in training)
 
     # ---------------------------------------------------------------- public belief / actor API
     @property
@@ -212,15 +244,19 @@ class MembotPolicy(PreTrainedPolicy):
         return torch.cat(parts, dim=-1)
 
     def _task_index(self, batch: dict[str, Any], batch_size: int, device: torch.device) -> Tensor:
-        if "task_index" in batch:
-            return torch.as_tensor(batch["task_index"], device=device).reshape(-1).long().expand(batch_size)
+        """Each row's head: by task name when the batch has names (a dataset numbers its own tasks, which need not be
+        this policy's order), else by the batch's ``task_index``."""
         if len(self.config.task_names) == 1:
             return torch.zeros(batch_size, dtype=torch.long, device=device)
+        if "task" not in batch and "task_index" in batch:
+            return torch.as_tensor(batch["task_index"], device=device).reshape(-1).long().expand(batch_size)
         if "task" in batch:
             tasks = [batch["task"]] * batch_size if isinstance(batch["task"], str) else list(batch["task"])
             unknown = sorted(set(tasks) - set(self.config.task_names))
-            if unknown:
-                raise ValueError(f"tasks {unknown} have no head; this policy knows {self.config.task_names}")
+            if unknown:  # a batch of tasks the policy never learned (a task of another dataset, a misspelt name)
+                raise ValueError(f"this policy has no head for task(s) {unknown} (it knows {self.config.task_names}); "
+                                 f"to learn them from a pretrained policy, add --policy.new_tasks='"
+                                 f"{json.dumps(unknown)}' (JSON, as every --policy.* value after --policy.path)")
             return torch.tensor([self.config.task_names.index(t) for t in tasks], device=device)
         raise ValueError(f"multi-task policy ({self.config.task_names}) needs 'task_index' or 'task' in the batch")
 
@@ -376,7 +412,7 @@ class MembotPolicy(PreTrainedPolicy):
         return self.select_action(batch).unsqueeze(1)
 
     def get_optim_params(self) -> dict:
-        return self.parameters()
+        return [p for p in self.parameters() if p.requires_grad]
 
     def generate_model_card(self, dataset_repo_id: str, model_type: str, license: str | None,
                             tags: list[str] | None, cfg: Any = None, dataset_meta: Any = None) -> Any:
