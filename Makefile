@@ -82,7 +82,7 @@ results-new-tasks: install
 	  --dataset_repo_id=local/metaworld_standard_new4 --output_dir=results/eval_dropout/new_tasks \
 	  --work_dir=outputs/eval_dropout/new_tasks
 
-# results/transfer: make results-tuned's MEMBOT-LSTM belief, frozen, with a new head trained on N demos of two
+# results/transfer: make results-tuned's MEMBOT-LSTM belief, frozen, with a new head trained on N demos of three
 # held-out tasks (make results-new-tasks' dataset), against the same architecture and a memoryless MLP from scratch
 results-transfer: install
 	$(PY) scripts/transfer.py

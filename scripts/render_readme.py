@@ -298,17 +298,19 @@ def transfer(results: Path) -> str:
     demos = meta["demos"]
     lines = ["| task | p | variant | " + " | ".join(f"N = {n}" for n in demos) + " |",
              "|---|---|---|" + "---|" * len(demos)]
-    for (task, p, variant), row in cells.groupby(["task", "p", "variant"], sort=False):
-        row = row.set_index("demos")
+    for task, p, variant in ((t, p, v) for t in meta["tasks"] for p in (0.5, 1.0) for v in meta["variants"]):
+        row = cells[(cells.task == task) & (cells.p == p) & (cells.variant == variant)].set_index("demos")
         lines.append(f"| {task} | {p:.1f} | {variant} | " + " | ".join(
             f"{row.loc[n, 'success']:.0f} [{row.loc[n, 'low']:.0f}-{row.loc[n, 'high']:.0f}]" for n in demos) + " |")
     ratios = [e for e in meta["efficiency"] if e["p"] == 0.5]
     met = sum((e["ratio_scratch_over_transfer"] or 0) >= 2 for e in ratios)
-    text = "; ".join(f"{e['task']}: " + (f"{e['ratio_scratch_over_transfer']:.1f}x" if e["ratio_scratch_over_transfer"]
-                                          else f"n/a (transfer needs {e['demos_needed']['transfer'] or 'more than'} "
-                                               f"{'' if e['demos_needed']['transfer'] else max(demos)}, scratch "
-                                               f"{e['demos_needed']['scratch'] or 'more than ' + str(max(demos))})")
-                     for e in ratios)
+    def one(e: dict) -> str:
+        if e["ratio_scratch_over_transfer"]:
+            return f"{e['task']} **{e['ratio_scratch_over_transfer']:.1f}x**"
+        need = {v: f"N = {n}" if n else f"beyond N = {max(demos)}" for v, n in e["demos_needed"].items()}
+        return f"{e['task']} no ratio (the bar is reached: scratch {need['scratch']}, transfer {need['transfer']})"
+
+    text = "; ".join(one(e) for e in ratios)
     return ("\n".join(lines) + f"\n\nSuccess (%) [Wilson 95%], {len(meta['seeds'])} seed(s) x {meta['episodes']} test "
             f"episodes a cell, {meta['steps']} training steps for every variant. Sample-efficiency ratio at p = 0.5 "
             f"(demos from scratch / with transfer to reach 90% of the from-scratch plateau on N in {demos}): {text}. "

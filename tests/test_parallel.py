@@ -69,8 +69,13 @@ def local_ray():
 
 
 def test_ray_runner_yields_every_result_and_counts_steps(local_ray):
+    import time
+
     with job_runner("ray", workers=2, slots=4) as runner:
         assert sorted(runner.map(_report_then_square, [(i, runner.steps) for i in range(4)])) == [0, 1, 4, 9]
+        deadline = time.monotonic() + 10  # the jobs' reports are fire-and-forget: they may land just after
+        while runner.steps.total() != 60 and time.monotonic() < deadline:
+            time.sleep(0.1)
         assert runner.steps.total() == 60
     assert ray.is_initialized()  # a runner leaves an instance it did not start running
 

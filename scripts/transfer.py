@@ -1,0 +1,241 @@
+"""Offline transfer to held-out tasks: a pretrained MEMBOT belief with a new head trained on N demos of a task it
+never saw, against the same architecture and a memoryless policy trained from scratch on the same demos
+(make results-transfer).
+
+    python scripts/transfer.py [--tasks TASK ...] [--demos 1 3 10 30] [--steps 1000] [--seeds 0 1 2]
+                               [--episodes 20] [--out results/transfer]
+
+Pretrained belief: `make results-tuned`'s MEMBOT-LSTM (Partial-10) at its validation-chosen settings, trained on the
+five MetaWorld tasks of the standard protocol. Held-out demos: `make results-new-tasks`' dataset (60 scripted demos
+of each of four MT1 tasks outside the five); a run takes the task's first N episodes (nested: N = 1 is in N = 3).
+Variants, each trained for --steps steps at batch 64 and lr 3e-4 with the pretrained run's settings:
+
+  transfer         --policy.path=PRETRAINED --policy.new_tasks=[task] --policy.freeze_belief=true
+  transfer_finetune  the same without freezing: every part starts from the pretrained weights and trains
+  scratch          the same architecture and settings, from random initialisation
+  memoryless       the memoryless MLP (memoryless_encoder's config, the same settings), from scratch
+
+Each is evaluated on the test split (positions MT1(task, seed 1000 + s), masks by (seed, episode)), iid at p = 0.5
+and 1.0. Nothing here is chosen on these cells: the settings are the pretrained run's. The scratch rows normalise
+with the held-out dataset's statistics (all its demos), the transfer row with the pretrained checkpoint's.
+Every run resumes from its checkpoint and every cell from the sweep's cell log under --work-dir.
+Writes {runs.csv, summary.md, summary.json, fig_transfer.png} to --out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import time
+from pathlib import Path
+
+import pandas as pd
+
+from membot.results import RESULTS, machine
+
+ROOT = Path(__file__).resolve().parent.parent
+# the four tasks of make results-new-tasks: two presses (like handle-press), a slide (like drawer-close and
+# plate-slide) and a rotation none of the five has
+HELD_OUT = ("button-press-topdown-v3", "coffee-button-v3", "window-open-v3", "faucet-open-v3")
+DATASET = "local/metaworld_standard_new4"  # make results-new-tasks
+VARIANTS = ("transfer", "transfer_finetune", "scratch", "memoryless")
+METHOD_OF = {"transfer": "membot_lstm_partial10", "transfer_finetune": "membot_lstm_partial10",
+             "scratch": "membot_lstm_partial10", "memoryless": "memoryless_encoder"}
+PROBS = (0.5, 1.0)
+
+
+def pretrained_checkpoint() -> tuple[Path, dict]:
+    """make results-tuned's MEMBOT-LSTM (Partial-10) checkpoint and the candidate settings it was chosen with."""
+    from membot.evaluation.sweep import checkpoint_dir
+    from membot.evaluation.tuning import TuneDropoutConfig
+
+    selection = json.loads((RESULTS / "eval_dropout" / "tuned" / "selection.json").read_text())
+    name = selection["chosen"]["membot_lstm_partial10"]
+    path = checkpoint_dir(TuneDropoutConfig().validation_sweep(name), "membot_lstm_partial10")
+    if not (path / "config.json").is_file():
+        raise SystemExit(f"{path} is missing: run `make results-tuned` first (it trains it)")
+    return path, {"candidate": name, **selection["candidates"][name]}
+
+
+def task_episodes(root: Path, task: str) -> list[int]:
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    episodes = LeRobotDatasetMetadata(DATASET, root=root).episodes
+    found = [int(e) for e, tasks in zip(episodes["episode_index"], episodes["tasks"], strict=True) if task in tasks]
+    if not found:
+        raise SystemExit(f"dataset {DATASET} has no demos of {task}: run `make results-new-tasks` first")
+    return found
+
+
+def train(variant: str, task: str, episodes: list[int], seed: int, steps: int, settings: dict, pretrained: Path,
+          root: Path, out: Path) -> Path:
+    """One adaptation or from-scratch run through `membot train` (resumes from its newest checkpoint)."""
+    from membot.training.pretrain import PretrainConfig, pretrain
+    from membot.training.train import last_model, last_step
+    from membot.training.train import main as membot_train
+
+    if last_step(out) == 0 and out.exists():
+        shutil.rmtree(out)  # this script's own run folder, stopped before its first checkpoint
+    if variant.startswith("transfer"):
+        if last_step(out) >= steps:
+            return last_model(out)
+        if last_step(out) > 0:
+            return membot_train([f"--config_path={last_model(out) / 'train_config.json'}", "--resume=true"],
+                                progress=False)
+        return membot_train([f"--policy.path={pretrained}", f"--dataset.repo_id={DATASET}", f"--dataset.root={root}",
+                             f"--dataset.episodes={episodes}", f"--policy.new_tasks={json.dumps([task])}",
+                             f"--policy.freeze_belief={str(variant == 'transfer').lower()}",
+                             "--policy.push_to_hub=false",
+                             f"--policy.optimizer_lr={settings['lr']}", f"--steps={steps}", "--batch_size=64",
+                             f"--seed={seed}", f"--save_freq={steps}", f"--log_freq={max(1, steps // 10)}",
+                             "--num_workers=0", f"--output_dir={out}"], progress=False)
+    from lerobot_policy_membot import MembotConfig
+
+    from membot.evaluation.methods import get_method
+
+    policy = MembotConfig(**{**settings["policy"], **get_method(METHOD_OF[variant]).policy,
+                             "optimizer_lr": settings["lr"], "device": "cpu"})
+    return pretrain(PretrainConfig(repo_id=DATASET, root=str(root), episodes=episodes, output_dir=str(out),
+                                   policy=policy, steps=steps, batch_size=64, seed=seed, save_freq=steps,
+                                   log_freq=max(1, steps // 10), progress=False), resume=True)
+
+
+def job(args: tuple) -> list[dict]:
+    """Train one (task, N, variant, seed) and evaluate it at p = 0.5 and 1.0; returns per-episode rows."""
+    import torch
+
+    from membot.evaluation.sweep import EvalDropoutConfig, run_eval_dropout
+
+    variant, task, n, seed, steps, settings, pretrained, root, work, episodes = args
+    torch.set_num_threads(1)
+    run = work / task / f"n{n}" / f"{variant}_s{seed}"
+    ckpt = train(variant, task, task_episodes(root, task)[:n], seed, steps, settings, pretrained, root, run / "train")
+    method = METHOD_OF[variant]
+    cfg = EvalDropoutConfig(preset="cpu", tasks=[task], methods=[method], checkpoints={method: str(ckpt)},
+                            modes=["iid"], obs_probs=list(PROBS), seeds=[seed], episodes=episodes, workers=1,
+                            output_dir=str(run / "eval"), work_dir=str(run / "eval_work"), progress=False)
+    records = pd.read_csv(run_eval_dropout(cfg) / "episodes.csv")
+    return [{"variant": variant, "task": task, "demos": n, "seed": seed, "p": r.p, "episode": r.episode,
+             "success": bool(r.success)} for r in records.itertuples()]
+
+
+def efficiency(cells: pd.DataFrame, task: str, p: float) -> dict:
+    """Demos each variant needs to reach 90% of the from-scratch plateau (its best over the N grid), and the
+    ratio scratch / transfer; None where a variant never reaches it on the grid."""
+    rows = cells[(cells.task == task) & (cells.p == p)]
+    rate = {v: rows[rows.variant == v].set_index("demos")["success"].sort_index() for v in VARIANTS}
+    bar = 0.9 * rate["scratch"].max()
+    need = {v: next((int(n) for n, s in r.items() if s >= bar and s > 0), None) for v, r in rate.items()}
+    ratio = (need["scratch"] / need["transfer"]) if need["scratch"] and need["transfer"] else None
+    return {"task": task, "p": p, "scratch_plateau": float(rate["scratch"].max()), "bar": bar, "demos_needed": need,
+            "ratio_scratch_over_transfer": ratio}
+
+
+def report(records: pd.DataFrame, meta: dict, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from membot.evaluation.report import success_intervals
+
+    # the sweep's pooled Wilson intervals, with the variant as its method and N as its mode
+    cells = (success_intervals(records.rename(columns={"variant": "method", "demos": "mode"}))
+             .rename(columns={"method": "variant", "mode": "demos", "success_low": "low", "success_high": "high"}))
+    eff = [efficiency(cells, t, p) for t in meta["tasks"] for p in PROBS]
+    lines = ["# Offline transfer to held-out tasks (`make results-transfer`)\n",
+             f"Command: `{meta['command']}`. Pretrained: `{meta['pretrained']}` ({meta['settings']['candidate']}: "
+             f"5 MetaWorld tasks; {meta['settings']}). Held-out tasks: {', '.join(meta['tasks'])} (never in "
+             f"pretraining). {meta['steps']} steps at batch 64 for every variant; seeds {meta['seeds']}; "
+             f"{meta['episodes']} test episodes a cell (MT1 seed 1000 + s), iid dropout. Machine: "
+             f"{meta['machine']['cpu']}, {meta['machine']['cores']} cores; wall time {meta['wall_time_s'] / 60:.1f} "
+             "min. Nothing was chosen on these cells.\n",
+             "Success (%) [Wilson 95%], pooled over seeds:\n",
+             "| task | p | variant | " + " | ".join(f"N={n}" for n in meta["demos"]) + " |",
+             "|---|---|---|" + "---|" * len(meta["demos"])]
+    for task in meta["tasks"]:
+        for p in PROBS:
+            for v in VARIANTS:
+                row = cells[(cells.task == task) & (cells.p == p) & (cells.variant == v)].set_index("demos")
+                lines.append(f"| {task} | {p:.1f} | {v} | " + " | ".join(
+                    f"{row.loc[n, 'success']:.0f} [{row.loc[n, 'low']:.0f}-{row.loc[n, 'high']:.0f}]"
+                    for n in meta["demos"]) + " |")
+    lines += ["", "Sample efficiency: demos to reach 90% of the from-scratch plateau (its best over the N grid); "
+              "the target is a ratio scratch / transfer >= 2 at p = 0.5 on at least three held-out tasks.\n",
+              "| task | p | scratch plateau | scratch needs | transfer needs | ratio |", "|---|---|---|---|---|---|"]
+    for e in eff:
+        need, ratio = e["demos_needed"], e["ratio_scratch_over_transfer"]
+        lines.append(f"| {e['task']} | {e['p']:.1f} | {e['scratch_plateau']:.0f}% | {need['scratch'] or 'not reached'}"
+                     f" | {need['transfer'] or 'not reached'} | {f'{ratio:.1f}x' if ratio else 'n/a'} |")
+    (out / "summary.md").write_text("\n".join(lines) + "\n")
+    (out / "summary.json").write_text(json.dumps({**meta, "cells": json.loads(cells.to_json(orient="records")),
+                                                  "efficiency": eff}, indent=1) + "\n")
+    fig, axes = plt.subplots(len(meta["tasks"]), len(PROBS), figsize=(4 * len(PROBS), 3 * len(meta["tasks"])),
+                             squeeze=False)
+    for i, task in enumerate(meta["tasks"]):
+        for j, p in enumerate(PROBS):
+            ax = axes[i][j]
+            for v in VARIANTS:
+                row = cells[(cells.task == task) & (cells.p == p) & (cells.variant == v)].sort_values("demos")
+                ax.plot(row.demos, row.success, marker="o", label=v)
+                ax.fill_between(row.demos, row.low, row.high, alpha=0.15)
+            ax.set_xscale("log")
+            ax.set_title(f"{task}, p = {p}")
+            ax.set_xlabel("demos of the new task")
+            ax.set_ylabel("success (%)")
+            ax.set_ylim(-5, 105)
+    axes[0][0].legend()
+    fig.tight_layout()
+    fig.savefig(out / "fig_transfer.png", dpi=100)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--tasks", nargs="+", default=list(HELD_OUT))
+    parser.add_argument("--demos", nargs="+", type=int, default=[1, 3, 10, 30])
+    parser.add_argument("--steps", type=int, default=1000)
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="training and evaluation seeds")
+    parser.add_argument("--episodes", type=int, default=20, help="test episodes per cell and seed")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--work-dir", type=Path, default=ROOT / "outputs" / "transfer")
+    parser.add_argument("--out", type=Path, default=RESULTS / "transfer")
+    parser.add_argument("--report-only", action="store_true", help="rewrite the tables and plot from runs.csv")
+    args = parser.parse_args()
+    if args.report_only:
+        meta = {k: v for k, v in json.loads((args.out / "summary.json").read_text()).items()
+                if k not in ("cells", "efficiency")}
+        report(pd.read_csv(args.out / "runs.csv"), {**meta, "variants": list(VARIANTS)}, args.out)
+        return
+    from tqdm.auto import tqdm
+
+    from membot.data.writing import default_root
+    from membot.parallel import job_runner
+
+    start = time.perf_counter()
+    pretrained, settings = pretrained_checkpoint()
+    root = default_root(DATASET)
+    jobs = [(v, t, n, s, args.steps, settings, pretrained, root, args.work_dir, args.episodes)
+            for t in args.tasks for n in args.demos for s in args.seeds for v in VARIANTS]
+    rows = []
+    with job_runner("process", args.workers) as runner:
+        for result in tqdm(runner.map(job, jobs), total=len(jobs), desc="transfer runs"):
+            rows += result
+    records = pd.DataFrame(rows).sort_values(["task", "demos", "variant", "seed", "p", "episode"])
+    args.out.mkdir(parents=True, exist_ok=True)
+    records.to_csv(args.out / "runs.csv", index=False)
+    command = "python scripts/transfer.py" + "".join(
+        f" --{k} {' '.join(map(str, v)) if isinstance(v, list) else v}" for k, v in
+        (("tasks", args.tasks), ("demos", args.demos), ("steps", args.steps), ("seeds", args.seeds),
+         ("episodes", args.episodes)))
+    ckpt = pretrained.resolve()
+    meta = {"command": command, "pretrained": str(ckpt.relative_to(ROOT) if ckpt.is_relative_to(ROOT) else ckpt),
+            "settings": settings, "tasks": args.tasks, "demos": args.demos, "steps": args.steps, "seeds": args.seeds,
+            "episodes": args.episodes, "variants": list(VARIANTS), "machine": machine(),
+            "wall_time_s": round(time.perf_counter() - start, 1)}
+    report(records, meta, args.out)
+    print((args.out / "summary.md").read_text())
+
+
+if __name__ == "__main__":
+    main()
