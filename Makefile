@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-new-tasks results-robomimic results-transfer readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-new-tasks results-robomimic results-transfer results-transfer-wide15 readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -86,6 +86,11 @@ results-new-tasks: install
 # held-out tasks (make results-new-tasks' dataset), against the same architecture and a memoryless MLP from scratch
 results-transfer: install
 	$(PY) scripts/transfer.py
+
+# results/transfer_wide15: the same, from a belief pretrained by the same recipe on fifteen tasks (the five and ten
+# more, collected and trained here when missing: about 10 min); the from-scratch rows are make results-transfer's
+results-transfer-wide15: install
+	$(PY) scripts/transfer.py --belief wide15
 
 # results/eval_dropout/robomimic: robosuite Lift and PickPlaceCan under dropout, each method trained on 200
 # scripted-expert attempts (successes kept, as robomimic's PH data), the scripted expert beside them;

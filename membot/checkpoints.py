@@ -76,13 +76,16 @@ def require_membot(path: str | Path) -> Path:
     return folder
 
 
-def load_pretrained(path: str | Path, device: str = "cpu") -> tuple[Any, Any, Any]:
-    """(policy, preprocessor, postprocessor) from a ``pretrained_model`` folder (or a Hub repo id)."""
+def load_pretrained(path: str | Path, device: str = "cpu", new_tasks: list[str] | None = None) -> tuple[Any, Any, Any]:
+    """(policy, preprocessor, postprocessor) from a ``pretrained_model`` folder (or a Hub repo id); ``new_tasks``
+    adds a head (and an unfitted input map) for each, as ``--policy.new_tasks`` does."""
     path = str(resolve_checkpoint(path))
     register_third_party_plugins()  # what lerobot-train / lerobot-eval do: makes 'membot' a known type
     cfg = PreTrainedConfig.from_pretrained(path)
     cfg.pretrained_path = Path(path)
     cfg.device = device
+    if new_tasks:
+        cfg.new_tasks = list(new_tasks)
     with contextlib.redirect_stdout(io.StringIO()):  # lerobot prints "Loading weights from local directory"
         policy = get_policy_class(cfg.type).from_pretrained(path, config=cfg)
     # the saved device step says where it was trained; this run's device wins (a GPU checkpoint loads on a CPU)

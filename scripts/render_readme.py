@@ -291,32 +291,49 @@ def speed(results: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
-def transfer(results: Path) -> str:
-    """Offline transfer to held-out tasks: success against N demos per variant, and the sample-efficiency ratio."""
-    meta = json.loads((results / "transfer" / "summary.json").read_text())
-    cells = pd.DataFrame(meta["cells"])
-    demos = meta["demos"]
-    lines = ["| task | p | variant | " + " | ".join(f"N = {n}" for n in demos) + " |",
-             "|---|---|---|" + "---|" * len(demos)]
-    for task, p, variant in ((t, p, v) for t in meta["tasks"] for p in (0.5, 1.0) for v in meta["variants"]):
-        row = cells[(cells.task == task) & (cells.p == p) & (cells.variant == variant)].set_index("demos")
-        lines.append(f"| {task} | {p:.1f} | {variant} | " + " | ".join(
-            f"{row.loc[n, 'success']:.0f} [{row.loc[n, 'low']:.0f}-{row.loc[n, 'high']:.0f}]" for n in demos) + " |")
-    ratios = [e for e in meta["efficiency"] if e["p"] == 0.5]
-    met = sum((e["ratio_scratch_over_transfer"] or 0) >= 2 for e in ratios)
-    def one(e: dict) -> str:
-        if e["ratio_scratch_over_transfer"]:
-            return f"{e['task']} **{e['ratio_scratch_over_transfer']:.1f}x**"
-        need = {v: f"N = {n}" if n else f"beyond N = {max(demos)}" for v, n in e["demos_needed"].items()}
-        return f"{e['task']} no ratio (the bar is reached: scratch {need['scratch']}, transfer {need['transfer']})"
+TRANSFER_BELIEFS = (("transfer", "5 tasks"), ("transfer_wide15", "15 tasks"))  # results folder, pretraining set
+TRANSFER_LABELS = {"transfer": "frozen + map", "transfer_unmapped": "frozen, no map", "transfer_finetune": "finetuned"}
 
-    text = "; ".join(one(e) for e in ratios)
-    return ("\n".join(lines) + f"\n\nSuccess (%) [Wilson 95%], {len(meta['seeds'])} seed(s) x {meta['episodes']} test "
-            f"episodes a cell, {meta['steps']} training steps for every variant. Sample-efficiency ratio at p = 0.5 "
-            f"(demos from scratch / with transfer to reach 90% of the from-scratch plateau on N in {demos}): {text}. "
-            f"Target >= 2x on at least three held-out tasks: {met} of {len(ratios)} measured "
-            f"({'met' if met >= 3 else 'missed'}). `{meta['command']}` ({meta['wall_time_s'] / 60:.1f} min; "
-            "[results/transfer/](results/transfer/summary.md))\n")
+
+def transfer(results: Path) -> str:
+    """Offline transfer to held-out tasks at p = 0.5: success against N demos per variant and pretrained belief, and
+    the sample-efficiency ratios (p = 1.0 is in each summary.md)."""
+    runs = [(folder, label, json.loads((results / folder / "summary.json").read_text()))
+            for folder, label in TRANSFER_BELIEFS if (results / folder / "summary.json").is_file()]
+    first = runs[0][2]
+    demos, columns = first["demos"], [(runs[0][2], "scratch", "scratch"), (runs[0][2], "memoryless", "memoryless")]
+    for _, label, meta in runs:
+        columns += [(meta, v, f"{TRANSFER_LABELS[v]} ({label})") for v in TRANSFER_LABELS if v in meta["variants"]]
+    lines = ["| task | N | " + " | ".join(c[2] for c in columns) + " |", "|---|---|" + "---|" * len(columns)]
+    for task in first["tasks"]:
+        for n in demos:
+            row = []
+            for meta, variant, _ in columns:
+                cells = pd.DataFrame(meta["cells"])
+                c = cells[(cells.task == task) & (cells.p == 0.5) & (cells.variant == variant) & (cells.demos == n)]
+                row.append(f"{c.success.iloc[0]:.0f} [{c.low.iloc[0]:.0f}-{c.high.iloc[0]:.0f}]")
+            lines.append(f"| {task} | {n} | " + " | ".join(row) + " |")
+    summary = []
+    for folder, label, meta in runs:
+        ratios = [e for e in meta["efficiency"] if e["p"] == 0.5]
+        for v in TRANSFER_LABELS:
+            if v not in meta["variants"]:
+                continue
+            got = [(e["task"], e.get("ratios", {"transfer": e["ratio_scratch_over_transfer"]}).get(v)) for e in ratios]
+            met = sum((r or 0) >= 2 for _, r in got)
+            text = ", ".join(f"{t} {f'**{r:.1f}x**' if r else 'n/a'}" for t, r in got)
+            summary.append(f"- {TRANSFER_LABELS[v]}, belief of {label}: {text}; >= 2x on {met} of {len(got)}"
+                           + (" (the target's variant)" if v == "transfer" else ""))
+        summary.append(f"  (`{meta['command']}`, {meta['wall_time_s'] / 60:.1f} min; "
+                       f"[results/{folder}/](results/{folder}/summary.md))")
+    met = max(sum((e["ratio_scratch_over_transfer"] or 0) >= 2 for e in meta["efficiency"] if e["p"] == 0.5)
+              for _, _, meta in runs)
+    return ("\n".join(lines) + f"\n\nSuccess (%) at iid p = 0.5 [Wilson 95%], {len(first['seeds'])} seeds x "
+            f"{first['episodes']} test episodes a cell, {first['steps']} training steps for every variant. "
+            "Sample-efficiency ratio at p = 0.5 (demos from scratch / with transfer to reach 90% of the from-scratch "
+            f"plateau on N in {demos}; n/a: the bar is not reached on the grid). Target >= 2x on at least three "
+            f"held-out tasks: {'met' if met >= 3 else 'missed'} (best belief: {met} of {len(first['tasks'])}).\n\n"
+            + "\n".join(summary) + "\n")
 
 
 def _gpu_bench(results: Path) -> dict:

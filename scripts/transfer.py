@@ -2,22 +2,30 @@
 never saw, against the same architecture and a memoryless policy trained from scratch on the same demos
 (make results-transfer).
 
-    python scripts/transfer.py [--tasks TASK ...] [--demos 1 3 10 30] [--steps 1000] [--seeds 0 1 2]
-                               [--episodes 20] [--out results/transfer]
+    python scripts/transfer.py [--belief tuned5|wide15] [--tasks TASK ...] [--demos 1 3 10 30] [--steps 1000]
+                               [--seeds 0 1 2] [--episodes 20] [--out results/transfer]
 
-Pretrained belief: `make results-tuned`'s MEMBOT-LSTM (Partial-10) at its validation-chosen settings, trained on the
-five MetaWorld tasks of the standard protocol. Held-out demos: `make results-new-tasks`' dataset (60 scripted demos
+Pretrained belief (--belief):
+  tuned5  `make results-tuned`'s MEMBOT-LSTM (Partial-10) at its validation-chosen settings, trained on the five
+          MetaWorld tasks of the standard protocol (make results-transfer)
+  wide15  the same recipe (method, candidate settings, steps, seed) on fifteen tasks: the five and ten more, among
+          them a sibling of each held-out task (button-press, coffee-push, window-close, faucet-close); collected
+          and trained here when missing (make results-transfer-wide15)
+ Held-out demos: `make results-new-tasks`' dataset (60 scripted demos
 of each of four MT1 tasks outside the five); a run takes the task's first N episodes (nested: N = 1 is in N = 3).
 Variants, each trained for --steps steps at batch 64 and lr 3e-4 with the pretrained run's settings:
 
-  transfer         --policy.path=PRETRAINED --policy.new_tasks=[task] --policy.freeze_belief=true
+  transfer           --policy.path=PRETRAINED --policy.new_tasks=[task] --policy.freeze_belief=true (the new
+                     task's input map fitted on its N demos: --policy.input_map_range's default)
   transfer_finetune  the same without freezing: every part starts from the pretrained weights and trains
+  transfer_unmapped  transfer with --policy.input_map_range=0: no input map (the first measurement)
   scratch          the same architecture and settings, from random initialisation
   memoryless       the memoryless MLP (memoryless_encoder's config, the same settings), from scratch
 
 Each is evaluated on the test split (positions MT1(task, seed 1000 + s), masks by (seed, episode)), iid at p = 0.5
 and 1.0. Nothing here is chosen on these cells: the settings are the pretrained run's. The scratch rows normalise
-with the held-out dataset's statistics (all its demos), the transfer row with the pretrained checkpoint's.
+with the held-out dataset's statistics (all its demos), the transfer rows with the pretrained checkpoint's (then the
+input map).
 Every run resumes from its checkpoint and every cell from the sweep's cell log under --work-dir.
 Writes {runs.csv, summary.md, summary.json, fig_transfer.png} to --out.
 """
@@ -39,23 +47,40 @@ ROOT = Path(__file__).resolve().parent.parent
 # plate-slide) and a rotation none of the five has
 HELD_OUT = ("button-press-topdown-v3", "coffee-button-v3", "window-open-v3", "faucet-open-v3")
 DATASET = "local/metaworld_standard_new4"  # make results-new-tasks
-VARIANTS = ("transfer", "transfer_finetune", "scratch", "memoryless")
-METHOD_OF = {"transfer": "membot_lstm_partial10", "transfer_finetune": "membot_lstm_partial10",
-             "scratch": "membot_lstm_partial10", "memoryless": "memoryless_encoder"}
+# ten more MT1 tasks whose scripted experts succeed within the standard protocol's 150 steps (6 of 6 tried on each)
+WIDER = ("door-close-v3", "drawer-open-v3", "window-close-v3", "button-press-v3", "coffee-push-v3", "faucet-close-v3",
+         "lever-pull-v3", "reach-wall-v3", "dial-turn-v3", "sweep-into-v3")
+WIDE_DATASET = "local/metaworld_standard_wide15"
+TRANSFERS = ("transfer", "transfer_finetune", "transfer_unmapped")  # from the pretrained checkpoint
+VARIANTS = (*TRANSFERS, "scratch", "memoryless")
+METHOD_OF = {**dict.fromkeys(TRANSFERS, "membot_lstm_partial10"), "scratch": "membot_lstm_partial10",
+             "memoryless": "memoryless_encoder"}
 PROBS = (0.5, 1.0)
 
 
-def pretrained_checkpoint() -> tuple[Path, dict]:
-    """make results-tuned's MEMBOT-LSTM (Partial-10) checkpoint and the candidate settings it was chosen with."""
-    from membot.evaluation.sweep import checkpoint_dir
+def pretrained_checkpoint(belief: str, work: Path) -> tuple[Path, dict]:
+    """The belief's MEMBOT-LSTM (Partial-10) checkpoint, its pretraining tasks and the candidate settings that
+    make results-tuned chose for it on the validation split; wide15 is trained (and its dataset collected) here."""
+    import dataclasses
+
+    from membot.evaluation.sweep import checkpoint_dir, ensure_checkpoints, ensure_dataset
     from membot.evaluation.tuning import TuneDropoutConfig
 
     selection = json.loads((RESULTS / "eval_dropout" / "tuned" / "selection.json").read_text())
     name = selection["chosen"]["membot_lstm_partial10"]
-    path = checkpoint_dir(TuneDropoutConfig().validation_sweep(name), "membot_lstm_partial10")
-    if not (path / "config.json").is_file():
-        raise SystemExit(f"{path} is missing: run `make results-tuned` first (it trains it)")
-    return path, {"candidate": name, **selection["candidates"][name]}
+    recipe = TuneDropoutConfig().validation_sweep(name)
+    settings = {"candidate": name, **selection["candidates"][name]}
+    if belief == "tuned5":
+        path = checkpoint_dir(recipe, "membot_lstm_partial10")
+        if not (path / "config.json").is_file():
+            raise SystemExit(f"{path} is missing: run `make results-tuned` first (it trains it)")
+        return path, {**settings, "pretraining_tasks": list(recipe.tasks)}
+    wide = dataclasses.replace(recipe, tasks=[*recipe.tasks, *WIDER], dataset_repo_id=WIDE_DATASET, dataset_root=None,
+                               methods=["membot_lstm_partial10"], work_dir=str(work / "pretrain_wide15"),
+                               output_dir=str(work / "pretrain_wide15" / "unused"))
+    ensure_dataset(wide)
+    ensure_checkpoints(wide)
+    return checkpoint_dir(wide, "membot_lstm_partial10"), {**settings, "pretraining_tasks": list(wide.tasks)}
 
 
 def task_episodes(root: Path, task: str) -> list[int]:
@@ -85,7 +110,8 @@ def train(variant: str, task: str, episodes: list[int], seed: int, steps: int, s
                                 progress=False)
         return membot_train([f"--policy.path={pretrained}", f"--dataset.repo_id={DATASET}", f"--dataset.root={root}",
                              f"--dataset.episodes={episodes}", f"--policy.new_tasks={json.dumps([task])}",
-                             f"--policy.freeze_belief={str(variant == 'transfer').lower()}",
+                             f"--policy.freeze_belief={str(variant != 'transfer_finetune').lower()}",
+                             *(["--policy.input_map_range=0"] if variant == "transfer_unmapped" else []),
                              "--policy.push_to_hub=false",
                              f"--policy.optimizer_lr={settings['lr']}", f"--steps={steps}", "--batch_size=64",
                              f"--seed={seed}", f"--save_freq={steps}", f"--log_freq={max(1, steps // 10)}",
@@ -107,9 +133,11 @@ def job(args: tuple) -> list[dict]:
 
     from membot.evaluation.sweep import EvalDropoutConfig, run_eval_dropout
 
-    variant, task, n, seed, steps, settings, pretrained, root, work, episodes = args
+    variant, task, n, seed, steps, settings, pretrained, root, work, episodes, belief = args
     torch.set_num_threads(1)
-    run = work / task / f"n{n}" / f"{variant}_s{seed}"
+    # the from-scratch rows do not depend on the belief: every belief's table shares them
+    prefix = f"{belief}_" if belief != "tuned5" and variant in TRANSFERS else ""
+    run = work / task / f"n{n}" / f"{prefix}{variant}_s{seed}"
     ckpt = train(variant, task, task_episodes(root, task)[:n], seed, steps, settings, pretrained, root, run / "train")
     method = METHOD_OF[variant]
     cfg = EvalDropoutConfig(preset="cpu", tasks=[task], methods=[method], checkpoints={method: str(ckpt)},
@@ -122,14 +150,14 @@ def job(args: tuple) -> list[dict]:
 
 def efficiency(cells: pd.DataFrame, task: str, p: float) -> dict:
     """Demos each variant needs to reach 90% of the from-scratch plateau (its best over the N grid), and the
-    ratio scratch / transfer; None where a variant never reaches it on the grid."""
+    ratio scratch / transfer per transfer variant; None where a variant never reaches it on the grid."""
     rows = cells[(cells.task == task) & (cells.p == p)]
     rate = {v: rows[rows.variant == v].set_index("demos")["success"].sort_index() for v in VARIANTS}
     bar = 0.9 * rate["scratch"].max()
     need = {v: next((int(n) for n, s in r.items() if s >= bar and s > 0), None) for v, r in rate.items()}
-    ratio = (need["scratch"] / need["transfer"]) if need["scratch"] and need["transfer"] else None
+    ratios = {v: need["scratch"] / need[v] if need["scratch"] and need[v] else None for v in TRANSFERS}
     return {"task": task, "p": p, "scratch_plateau": float(rate["scratch"].max()), "bar": bar, "demos_needed": need,
-            "ratio_scratch_over_transfer": ratio}
+            "ratio_scratch_over_transfer": ratios["transfer"], "ratios": ratios}
 
 
 def report(records: pd.DataFrame, meta: dict, out: Path) -> None:
@@ -144,13 +172,16 @@ def report(records: pd.DataFrame, meta: dict, out: Path) -> None:
     cells = (success_intervals(records.rename(columns={"variant": "method", "demos": "mode"}))
              .rename(columns={"method": "variant", "mode": "demos", "success_low": "low", "success_high": "high"}))
     eff = [efficiency(cells, t, p) for t in meta["tasks"] for p in PROBS]
-    lines = ["# Offline transfer to held-out tasks (`make results-transfer`)\n",
+    target = "make results-transfer" + ("" if meta.get("belief", "tuned5") == "tuned5" else f"-{meta['belief']}")
+    lines = [f"# Offline transfer to held-out tasks (`{target}`)\n",
              f"Command: `{meta['command']}`. Pretrained: `{meta['pretrained']}` ({meta['settings']['candidate']}: "
-             f"5 MetaWorld tasks; {meta['settings']}). Held-out tasks: {', '.join(meta['tasks'])} (never in "
+             f"{len(meta['settings']['pretraining_tasks'])} MetaWorld tasks; {meta['settings']}). "
+             f"Held-out tasks: {', '.join(meta['tasks'])} (never in "
              f"pretraining). {meta['steps']} steps at batch 64 for every variant; seeds {meta['seeds']}; "
              f"{meta['episodes']} test episodes a cell (MT1 seed 1000 + s), iid dropout. Machine: "
              f"{meta['machine']['cpu']}, {meta['machine']['cores']} cores; wall time {meta['wall_time_s'] / 60:.1f} "
-             "min. Nothing was chosen on these cells.\n",
+             "min (this run; runs already in the work dir are reused, not retrained). Nothing was chosen on these "
+             "cells.\n",
              "Success (%) [Wilson 95%], pooled over seeds:\n",
              "| task | p | variant | " + " | ".join(f"N={n}" for n in meta["demos"]) + " |",
              "|---|---|---|" + "---|" * len(meta["demos"])]
@@ -163,11 +194,13 @@ def report(records: pd.DataFrame, meta: dict, out: Path) -> None:
                     for n in meta["demos"]) + " |")
     lines += ["", "Sample efficiency: demos to reach 90% of the from-scratch plateau (its best over the N grid); "
               "the target is a ratio scratch / transfer >= 2 at p = 0.5 on at least three held-out tasks.\n",
-              "| task | p | scratch plateau | scratch needs | transfer needs | ratio |", "|---|---|---|---|---|---|"]
+              "| task | p | scratch plateau | scratch needs | " + " | ".join(f"{v} needs (ratio)" for v in TRANSFERS)
+              + " |", "|---|---|---|---|" + "---|" * len(TRANSFERS)]
     for e in eff:
-        need, ratio = e["demos_needed"], e["ratio_scratch_over_transfer"]
+        need = e["demos_needed"]
         lines.append(f"| {e['task']} | {e['p']:.1f} | {e['scratch_plateau']:.0f}% | {need['scratch'] or 'not reached'}"
-                     f" | {need['transfer'] or 'not reached'} | {f'{ratio:.1f}x' if ratio else 'n/a'} |")
+                     " | " + " | ".join(f"{need[v]} ({e['ratios'][v]:.1f}x)" if e["ratios"][v] else
+                                        f"{need[v] or 'not reached'} (n/a)" for v in TRANSFERS) + " |")
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     (out / "summary.json").write_text(json.dumps({**meta, "cells": json.loads(cells.to_json(orient="records")),
                                                   "efficiency": eff}, indent=1) + "\n")
@@ -192,6 +225,7 @@ def report(records: pd.DataFrame, meta: dict, out: Path) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--belief", choices=["tuned5", "wide15"], default="tuned5")
     parser.add_argument("--tasks", nargs="+", default=list(HELD_OUT))
     parser.add_argument("--demos", nargs="+", type=int, default=[1, 3, 10, 30])
     parser.add_argument("--steps", type=int, default=1000)
@@ -199,12 +233,18 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=20, help="test episodes per cell and seed")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--work-dir", type=Path, default=ROOT / "outputs" / "transfer")
-    parser.add_argument("--out", type=Path, default=RESULTS / "transfer")
+    parser.add_argument("--out", type=Path, default=None, help="default results/transfer (tuned5), "
+                        "results/transfer_wide15 (wide15)")
     parser.add_argument("--report-only", action="store_true", help="rewrite the tables and plot from runs.csv")
     args = parser.parse_args()
+    args.out = args.out or RESULTS / ("transfer" if args.belief == "tuned5" else f"transfer_{args.belief}")
     if args.report_only:
         meta = {k: v for k, v in json.loads((args.out / "summary.json").read_text()).items()
                 if k not in ("cells", "efficiency")}
+        if "pretraining_tasks" not in meta["settings"]:  # written before the file named them: tuned5's five
+            from membot.evaluation.tuning import TuneDropoutConfig
+
+            meta["settings"]["pretraining_tasks"] = list(TuneDropoutConfig().tasks)
         report(pd.read_csv(args.out / "runs.csv"), {**meta, "variants": list(VARIANTS)}, args.out)
         return
     from tqdm.auto import tqdm
@@ -213,9 +253,9 @@ def main() -> None:
     from membot.parallel import job_runner
 
     start = time.perf_counter()
-    pretrained, settings = pretrained_checkpoint()
+    pretrained, settings = pretrained_checkpoint(args.belief, args.work_dir)
     root = default_root(DATASET)
-    jobs = [(v, t, n, s, args.steps, settings, pretrained, root, args.work_dir, args.episodes)
+    jobs = [(v, t, n, s, args.steps, settings, pretrained, root, args.work_dir, args.episodes, args.belief)
             for t in args.tasks for n in args.demos for s in args.seeds for v in VARIANTS]
     rows = []
     with job_runner("process", args.workers) as runner:
@@ -226,12 +266,12 @@ def main() -> None:
     records.to_csv(args.out / "runs.csv", index=False)
     command = "python scripts/transfer.py" + "".join(
         f" --{k} {' '.join(map(str, v)) if isinstance(v, list) else v}" for k, v in
-        (("tasks", args.tasks), ("demos", args.demos), ("steps", args.steps), ("seeds", args.seeds),
-         ("episodes", args.episodes)))
+        (("belief", args.belief), ("tasks", args.tasks), ("demos", args.demos), ("steps", args.steps),
+         ("seeds", args.seeds), ("episodes", args.episodes)))
     ckpt = pretrained.resolve()
     meta = {"command": command, "pretrained": str(ckpt.relative_to(ROOT) if ckpt.is_relative_to(ROOT) else ckpt),
             "settings": settings, "tasks": args.tasks, "demos": args.demos, "steps": args.steps, "seeds": args.seeds,
-            "episodes": args.episodes, "variants": list(VARIANTS), "machine": machine(),
+            "episodes": args.episodes, "variants": list(VARIANTS), "belief": args.belief, "machine": machine(),
             "wall_time_s": round(time.perf_counter() - start, 1)}
     report(records, meta, args.out)
     print((args.out / "summary.md").read_text())

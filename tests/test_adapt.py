@@ -68,9 +68,21 @@ def test_a_new_head_on_a_frozen_belief_leaves_the_old_tasks_bit_identical(pretra
     old = [k for k in before if k.startswith(BELIEF) or k.startswith(("heads.heads.0.", "heads.heads.1."))]
     assert old and all(torch.equal(before[k], after[k]) for k in old)  # belief and old heads untouched
     new_head = [k for k in after if k.startswith("heads.heads.2.")]
-    assert new_head and set(after) - set(before) == set(new_head)
+    assert new_head and set(after) - set(before) == {*new_head, "input_maps.maps.0.scale", "input_maps.maps.0.shift"}
     policy, pre, post = load_pretrained(adapted)
     assert policy.config.task_names == ["reach-v3", "drawer-close-v3", "push-v3"] and policy.config.new_tasks == []
+    assert policy.config.mapped_tasks == ["push-v3"]
+    # the map was fitted on the chosen demos (episode 0), in the checkpoint's normalized space, and it loads back
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.utils.constants import OBS_STATE
+    from lerobot_policy_membot.modeling_membot import InputMaps
+
+    demo = LeRobotDataset(push_demos[0], root=push_demos[1], episodes=[0])
+    states = torch.from_numpy(np.stack(demo.hf_dataset.with_format("numpy")[OBS_STATE]))
+    expected = InputMaps(["push-v3"], 39)
+    expected.fit("push-v3", pre({OBS_STATE: states, "task": ["push-v3"] * len(states)})[OBS_STATE],
+                 policy.config.input_map_range)
+    torch.testing.assert_close(policy.input_maps.state_dict(), expected.state_dict(), rtol=0, atol=1e-6)
     obs = np.random.default_rng(0).normal(size=(5, 3, 39)).astype(np.float32)
 
     def actions(path: Path, task: str) -> np.ndarray:
@@ -110,6 +122,13 @@ def test_heads_follow_task_names_not_the_datasets_task_index(pretrained):
     assert policy._task_index(batch, 2, torch.device("cpu")).tolist() == [1, 0]
     del batch["task"]  # a batch without names still uses its indices
     assert policy._task_index(batch, 2, torch.device("cpu")).tolist() == [0, 1]
+
+
+def test_input_map_range_0_adds_no_map(pretrained, push_demos, tmp_path):
+    out = adapt_here(pretrained, push_demos, tmp_path / "o", '--policy.new_tasks=["push-v3"]',
+                     "--policy.input_map_range=0")
+    policy, _, _ = load_pretrained(out)
+    assert policy.config.mapped_tasks == [] and not any(k.startswith("input_maps") for k in policy.state_dict())
 
 
 @pytest.mark.parametrize("extra, match", [

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+import torch
 
 from membot.evaluation.report import paper_column, per_seed, summarize
 from membot.evaluation.sweep import EvalDropoutConfig, checkpoint_dir, read_cells, run_eval_dropout
@@ -184,4 +185,5 @@ def test_a_validation_sweep_reuses_no_test_cells(tmp_path):
 
     assert json.loads((val / "summary.json").read_text())["reused_cells"] == 0  # the test cells were not its own
     again = run_eval_dropout(expert_cfg(tmp_path, tasks=["reach-v3"], episodes=3, obs_probs=[0.5, 1.0]))
-    assert json.loads((again / "summary.json").read_text())["reused_cells"] == 2
+    summary = json.loads((again / "summary.json").read_text())
+    assert summary["reused_cells"] == 2 and summary["device"] == ("cuda" if torch.cuda.is_available() else "cpu")

@@ -348,3 +348,27 @@ def test_old_dropout_spellings_are_accepted_with_a_warning(weak_policy, tmp_path
                         FINETUNE_FLAG_ALIASES)
     cfg = _parse(FinetuneConfig, args)
     assert cfg.env.dropout == DropoutConfig("burst", 0.7, 5.0)
+
+
+def test_online_adaptation_adds_a_head_for_a_new_task_and_keeps_the_belief(weak_policy, tmp_path, small_dataset):
+    from safetensors.torch import load_file
+
+    from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld
+
+    with pytest.raises(ValueError, match="policy.new_tasks names reach-v3, which this policy already has a head"):
+        finetune(small_cfg(weak_policy, tmp_path, small_dataset, policy=PolicySource(str(weak_policy), new_task=True)))
+    root = collect_metaworld(CollectMetaWorldConfig(tasks=["push-v3"], episodes=2, repo_id="local/push_ft",
+                                                    root=str(tmp_path / "push"), progress=False))
+    final = finetune(small_cfg(weak_policy, tmp_path, small_dataset, joint_encoder=False,
+                               policy=PolicySource(str(weak_policy), new_task=True),
+                               env=FinetuneEnv(task="push-v3", dropout=DropoutConfig(p=0.7)),
+                               demo_repo_id="local/push_ft", demo_root=str(root)))
+    policy, _, _ = load_pretrained(final)
+    assert policy.config.task_names == ["reach-v3", "drawer-close-v3", "push-v3"]
+    assert policy.config.mapped_tasks == ["push-v3"] and not torch.equal(policy.input_maps.maps[0].shift,
+                                                                         torch.zeros(39))  # fitted on the demos
+    before, after = load_file(weak_policy / "model.safetensors"), load_file(final / "model.safetensors")
+    kept = [k for k in before if k.startswith(("encoder.", "observer.", "heads.heads.0.", "heads.heads.1."))]
+    assert kept and all(torch.equal(before[k], after[k]) for k in kept)  # the belief and the old heads
+    assert {k for k in after if k.startswith("heads.heads.2.")}  # the new head, saved
+    assert len(pd.read_csv(tmp_path / "ft" / "log.csv")) >= 1

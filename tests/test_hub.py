@@ -149,6 +149,37 @@ def test_checkpoint_push_from_lerobot_train_and_membot_push_load_back_identical(
     assert_token_absent(tmp_path / "train", tmp_path / "reader")
 
 
+def test_an_adapted_checkpoint_keeps_its_new_head_and_input_map_through_the_hub(hub, small_dataset, tmp_path):
+    """A pretrained belief adapted to a new task (head + fitted input map) pushes and acts the same by repo id."""
+    from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld
+
+    cfg_ds, root = small_dataset
+    local_env = hub_env(hub, tmp_path / "local", token=None, offline=True)
+    run([BIN / "membot", "train", f"--dataset.repo_id={cfg_ds.repo_id}", f"--dataset.root={root}",
+         "--policy.type=membot", "--policy.device=cpu", "--policy.history=partial", "--policy.history_steps=4",
+         "--policy.push_to_hub=false", "--steps=2", "--batch_size=4", "--save_freq=2",
+         f"--output_dir={tmp_path / 'pre'}"], local_env)
+    push = collect_metaworld(CollectMetaWorldConfig(tasks=["push-v3"], episodes=1, repo_id="local/push_hub",
+                                                    root=str(tmp_path / "push"), progress=False))
+    run([BIN / "membot", "train", f"--policy.path={tmp_path / 'pre/checkpoints/last/pretrained_model'}",
+         "--dataset.repo_id=local/push_hub", f"--dataset.root={push}", '--policy.new_tasks=["push-v3"]',
+         "--policy.freeze_belief=true", "--policy.device=cpu", "--policy.push_to_hub=false", "--steps=2",
+         "--batch_size=4", "--save_freq=2", f"--output_dir={tmp_path / 'adapted'}"], local_env)
+    ckpt = tmp_path / "adapted/checkpoints/last/pretrained_model"
+    assert json.loads((ckpt / "config.json").read_text())["mapped_tasks"] == ["push-v3"]
+    run([BIN / "membot", "push", "policy", f"--path={ckpt}", "--repo_id=alice/membot-adapted",
+         "--dataset_repo_id=local/push_hub"], hub_env(hub, tmp_path / "pusher"))
+    obs = np.random.default_rng(1).normal(size=(5, 2, 39)).astype(np.float32)
+    np.save(tmp_path / "obs.npy", obs)
+    code = LOAD_AND_ACT.replace("'reach-v3'", "sys.argv[4]")
+    for task in ("push-v3", "reach-v3"):
+        run([sys.executable, "-c", code, "alice/membot-adapted", tmp_path / "obs.npy", tmp_path / f"{task}.npy", task],
+            hub_env(hub, tmp_path / "reader"))
+        run([sys.executable, "-c", code, ckpt, tmp_path / "obs.npy", tmp_path / f"{task}_local.npy", task], local_env)
+        np.testing.assert_array_equal(np.load(tmp_path / f"{task}.npy"), np.load(tmp_path / f"{task}_local.npy"))
+    assert not np.allclose(np.load(tmp_path / "push-v3.npy"), np.load(tmp_path / "reach-v3.npy"))  # its own head
+
+
 @pytest.mark.slow
 def test_a_pushed_checkpoint_runs_by_repo_id_in_every_command(hub, small_dataset, tmp_path):
     cfg_ds, root = small_dataset

@@ -42,7 +42,26 @@ def test_membot_is_a_registered_lerobot_policy_type():
 
 @pytest.mark.parametrize("variant", VARIANTS, ids=lambda v: "-".join(f"{k}={x}" for k, x in v.items()))
 def test_step_by_step_inference_equals_the_sequence_pass(variant):
-    policy = make_policy(**variant)
+    assert_steps_equal_sequence(make_policy(**variant))
+
+
+def test_an_input_map_applies_step_by_step_as_in_the_sequence_pass():
+    policy = make_policy(observer="lstm", history="partial", history_steps=4, mapped_tasks=["b"])
+    frames = torch.randn(200, 39, generator=torch.Generator().manual_seed(5))
+    frames[:, 7] += 50.0  # a constant offset out of range: re-centred
+    frames[:, 9] *= 30.0  # a spread out of range: shrunk
+    policy.fit_input_maps({"b": frames})
+    scale, shift = policy.input_maps.maps[0].scale, policy.input_maps.maps[0].shift
+    assert scale[9] < 0.1 and shift[7] < -45 and (scale[:7] == 1).all() and (shift[:7] == 0).all()
+    seen = policy.map_inputs(frames, 1)
+    assert (seen.mean(0).abs() + 3 * seen.std(0, unbiased=False) <= 10 + 1e-4).all()  # all within the range
+    obs = torch.randn(2, 5, 39)
+    mapped = policy.map_inputs(obs, torch.tensor([0, 1]))
+    assert torch.equal(mapped[0], obs[0]) and not torch.equal(mapped[1], obs[1])  # task a has no map
+    assert_steps_equal_sequence(policy)
+
+
+def assert_steps_equal_sequence(policy: MembotPolicy) -> None:
     steps, envs = 40, 3
     gen = torch.Generator().manual_seed(1)
     obs = torch.randn(envs, steps, 39, generator=gen)

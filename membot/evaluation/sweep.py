@@ -582,5 +582,6 @@ def run_eval_dropout(cfg: EvalDropoutConfig, command: str | None = None) -> Path
         records = evaluate(cfg)
     # wall time of this invocation; a run that reused checkpoints or cells says so, since its time covers less
     timing = {"wall_time_s": round(time.perf_counter() - start, 1), "reused_checkpoints": reused,
-              "reused_cells": cells_before, "backend": cfg.backend, "workers": cfg.workers}
+              "reused_cells": cells_before, "backend": cfg.backend, "workers": cfg.workers,
+              "device": resolve_device(cfg.device)}
     return write_outputs(cfg, records, machine(), command, timing)

@@ -44,6 +44,9 @@ class FinetuneEnv:
 @dataclass
 class PolicySource:
     path: str = ""  # pretrained membot checkpoint: a pretrained_model folder or a Hub repo id
+    # add a head for env.task, a task the checkpoint does not know (online adaptation); its input map is fitted on the
+    # demos when given. --joint_encoder=false keeps the belief frozen, so only the new head learns.
+    new_task: bool = False
 
 
 @dataclass

@@ -56,7 +56,7 @@ class RecurrentSAC:
         b, t = obs.shape[:2]
         processed = self.pre({OBS_STATE: obs.reshape(b * t, -1), "task": [self.task] * (b * t)})
         norm = processed[OBS_STATE].reshape(b, t, -1)
-        return self.policy.beliefs(norm, processed[OBS_AVAILABLE].reshape(b, t), prev_action, valid)
+        return self.policy.beliefs(norm, processed[OBS_AVAILABLE].reshape(b, t), prev_action, valid, self.task_index)
 
     def head(self, belief: Tensor) -> tuple[Tensor, Tensor]:
         return self.policy.action_distribution(belief, self.task_index)

@@ -107,7 +107,9 @@ def finetune(cfg: FinetuneConfig) -> Path:
 
     out = Path(cfg.output_dir)
     resume = cfg.resume and (out / FINETUNE_STATE).is_file()
-    policy, pre, post = load_pretrained(require_membot(model_dir(out) if resume else cfg.policy.path))
+    new_tasks = [cfg.env.task] if cfg.policy.new_task and not resume else None
+    policy, pre, post = load_pretrained(require_membot(model_dir(out) if resume else cfg.policy.path),
+                                        new_tasks=new_tasks)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     sac = RecurrentSAC(cfg, policy, pre, post, cfg.env.task)
@@ -115,6 +117,10 @@ def finetune(cfg: FinetuneConfig) -> Path:
     env = make_env(cfg)
     _check_compatible(policy, env, cfg.policy.path)
     demos = _demos(cfg, policy)
+    if new_tasks and demos is not None and policy.config.input_map_range > 0:
+        from membot.training.windows import fit_input_maps
+
+        fit_input_maps(policy, pre, demos)
     mask_seed = get_protocol(cfg.env.protocol).finetune_mask_seed(cfg.seed)
     env_steps = episodes = 0
     seconds_before = 0.0  # wall time of a resumed run's earlier parts: the log's seconds are the whole run's

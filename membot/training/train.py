@@ -49,7 +49,7 @@ from lerobot.utils.random_utils import set_seed
 from tqdm.auto import tqdm
 
 from membot.paths import MODEL_DIR
-from membot.training.windows import EpisodeWindows
+from membot.training.windows import EpisodeWindows, fit_input_maps
 
 log = logging.getLogger(__name__)
 BATCH_RNG = "batch_rng.json"  # in training_state/: the state of the generator that draws the windows
@@ -87,6 +87,8 @@ def train(cfg: TrainPipelineConfig, progress: bool = True, on_step: Callable[[in
     config = policy.config
     windows = EpisodeWindows(dataset, {OBS_STATE: config.observation_delta_indices,
                                        ACTION: config.action_delta_indices})
+    if not cfg.resume and policy.added_tasks and config.input_map_range > 0:
+        fit_input_maps(policy, pre, windows)
     optimizer, scheduler = make_optimizer_and_scheduler(cfg, policy)
     rng = np.random.default_rng(cfg.seed)
     step = 0

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from lerobot.utils.constants import OBS_STATE
 
 
 class EpisodeWindows:
@@ -39,6 +40,7 @@ class EpisodeWindows:
         self.row_of = np.full(index.max() + 1, -1, dtype=np.int64)
         self.row_of[index] = np.arange(len(index))
         self.tasks = dataset.meta.tasks
+        self.repo_id = dataset.repo_id
         self.task_of_index = {int(i): t for t, i in zip(self.tasks.index, self.tasks["task_index"], strict=True)}
 
     def __len__(self) -> int:
@@ -62,6 +64,24 @@ class EpisodeWindows:
         out["episode_index"] = torch.from_numpy(ep)
         return out
 
+    def task_frames(self, task: str, key: str = OBS_STATE) -> np.ndarray:
+        """Every frame of ``key`` whose task is ``task``; a clear error when the data has none."""
+        if task not in self.tasks.index:
+            raise ValueError(f"dataset {self.repo_id} has no demos of task {task!r}; its tasks are "
+                             f"{list(self.tasks.index)}")
+        rows = np.flatnonzero(self.arrays["task_index"] == int(self.tasks.loc[task, "task_index"]))
+        return self.arrays[key][rows]
+
     def sample(self, batch_size: int, generator: np.random.Generator) -> dict[str, Any]:
         """Frames drawn uniformly with replacement, as LeRobot's shuffled sampler does over an epoch."""
         return self.batch(generator.integers(0, len(self), size=batch_size))
+
+
+def fit_input_maps(policy: Any, pre: Any, windows: EpisodeWindows) -> None:
+    """Fit the input map of each task a pretrained policy gains (``policy.added_tasks``) from all of that task's frames
+    in ``windows``, normalized by the checkpoint's own preprocessor (the space its belief was trained in)."""
+    frames = {}
+    for name in policy.added_tasks:
+        states = torch.from_numpy(windows.task_frames(name))
+        frames[name] = pre({OBS_STATE: states, "task": [name] * len(states)})[OBS_STATE].cpu()
+    policy.fit_input_maps(frames)

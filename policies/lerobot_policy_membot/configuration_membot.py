@@ -79,6 +79,14 @@ class MembotConfig(PreTrainedConfig):
     # train only the heads of the tasks in the training data: the encoder, observer and decoder keep their weights,
     # and the other tasks' heads (hence their actions) stay as they were
     freeze_belief: bool = False
+    # a new task's states can lie where the pretraining data never went (MetaWorld puts each object at its own
+    # orientation: a quaternion entry constant over the pretraining tasks sits hundreds of its standard deviations
+    # away on another task). Each new task then gets an input map, x * scale + shift in normalized space, fitted by
+    # `membot train` on its frames: an entry whose mean +- 3 std leaves [-input_map_range, input_map_range] is
+    # re-centred (and shrunk to unit spread when wider); the others pass unchanged. 0: no maps.
+    input_map_range: float = 10.0
+    # the tasks that have an input map (filled from new_tasks when input_map_range > 0; saved with the checkpoint)
+    mapped_tasks: list[str] = field(default_factory=list)
 
     # --- optimizer (paper: Adam, lr 1e-4) ---
     optimizer_lr: float = 1e-4
@@ -117,6 +125,8 @@ class MembotConfig(PreTrainedConfig):
             raise ValueError(f"policy.mask_dims={self.mask_dims} must be distinct state indices >= 0")
         if len(set(self.new_tasks)) != len(self.new_tasks):
             raise ValueError(f"policy.new_tasks={self.new_tasks} names a task twice")
+        if self.input_map_range < 0:
+            raise ValueError(f"policy.input_map_range={self.input_map_range} must be >= 0 (0: no input maps)")
         if not self.encoder_dims or not self.head_dims:
             raise ValueError("policy.encoder_dims and policy.head_dims need at least one layer each")
 

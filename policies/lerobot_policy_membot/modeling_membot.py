@@ -68,6 +68,44 @@ class TaskHeads(nn.Module):
         return mean, log_std
 
 
+class AffineMap(nn.Module):
+    """x * scale + shift over the last dim; buffers (fitted from data, not trained), identity until fitted."""
+
+    def __init__(self, dim: int):
+        super().__init__()
+        self.register_buffer("scale", torch.ones(dim))
+        self.register_buffer("shift", torch.zeros(dim))
+
+
+class InputMaps(nn.Module):
+    """Per-task affine maps of the normalized state for the tasks in ``names``; every other task's states pass
+    unchanged. A task added to a pretrained belief gets one, so that its states reach the frozen encoder inside the
+    range the encoder was trained on. One module per task: a checkpoint gains keys as it gains tasks."""
+
+    def __init__(self, names: list[str], dim: int):
+        super().__init__()
+        self.names = list(names)
+        self.maps = nn.ModuleList(AffineMap(dim) for _ in names)
+
+    def fit(self, name: str, frames: Tensor, bound: float) -> None:
+        """Re-centre the entries of ``frames`` (N, D) whose mean +- 3 std leaves [-bound, bound], shrinking those wider
+        than one unit to unit spread; leave the others as they are (their values keep the meaning they had)."""
+        mean, std = frames.mean(0), frames.std(0, unbiased=False)
+        out = mean.abs() + 3 * std > bound
+        scale = torch.where(out, 1.0 / std.clamp_min(1.0), torch.ones_like(std))
+        target = self.maps[self.names.index(name)]
+        target.scale.copy_(scale)
+        target.shift.copy_(torch.where(out, -mean * scale, torch.zeros_like(mean)))
+
+    def table(self, task_names: list[str], like: Tensor) -> tuple[Tensor, Tensor]:
+        """(scale, shift), each (len(task_names), D): identity rows for the tasks without a map."""
+        scale = like.new_ones(len(task_names), like.shape[-1])
+        shift = like.new_zeros(len(task_names), like.shape[-1])
+        for name, m in zip(self.names, self.maps, strict=True):
+            scale[task_names.index(name)], shift[task_names.index(name)] = m.scale, m.shift
+        return scale, shift
+
+
 def tanh_gaussian_log_prob(mean: Tensor, log_std: Tensor, action: Tensor, eps: float) -> Tensor:
     """log pi(a) of a = tanh(u), u ~ N(mean, std), summed over action dims; a clipped to +-(1 - eps)."""
     a = action.clamp(-1 + eps, 1 - eps)
@@ -99,10 +137,6 @@ def _check_dataset(config: MembotConfig, meta: Any, data_tasks: list[str], obs_d
     if shape and shape != (obs_dim,):
         raise ValueError(f"dataset {getattr(meta, 'repo_id', '?')} has {OBS_STATE} of {shape[0]} dims; this policy "
                          f"was trained on {obs_dim}: a checkpoint adapts only to data of its own source")
-    known = sorted(set(config.new_tasks) & set(config.task_names))
-    if known:
-        raise ValueError(f"policy.new_tasks names {', '.join(known)}, which this policy already has a head for "
-                         f"(it knows {config.task_names})")
     absent = [t for t in config.new_tasks if t not in data_tasks]
     if absent:
         raise ValueError(f"dataset {getattr(meta, 'repo_id', '?')} has no demos of policy.new_tasks {absent}; "
@@ -144,9 +178,21 @@ class MembotPolicy(PreTrainedPolicy):
         self.config = config
         self.obs_dim = config.input_features[OBS_STATE].shape[0]
         self.action_dim = config.output_features[ACTION].shape[0]
+        known = sorted(set(config.new_tasks) & set(config.task_names))
+        if known:
+            raise ValueError(f"policy.new_tasks names {', '.join(known)}, which this policy already has a head for "
+                             f"(it knows {config.task_names})")
         if dataset_meta is not None:
             _check_dataset(config, dataset_meta, data_tasks, self.obs_dim)
+        # the tasks this construction adds; `membot train` fits their input maps from their frames
+        self.added_tasks = list(config.new_tasks)
+        if config.input_map_range > 0:
+            config.mapped_tasks = [*config.mapped_tasks, *self.added_tasks]
         config.task_names, config.new_tasks = [*config.task_names, *config.new_tasks], []
+        unknown = sorted(set(config.mapped_tasks) - set(config.task_names))
+        if unknown:
+            raise ValueError(f"policy.mapped_tasks names {unknown}, which are not among its tasks {config.task_names}")
+        self.input_maps = InputMaps(config.mapped_tasks, self.obs_dim)  # no entries (and no weights) when empty
 
         if config.use_encoder:
             self.encoder = mlp(self.obs_dim, config.encoder_dims)
@@ -190,14 +236,18 @@ class MembotPolicy(PreTrainedPolicy):
     def belief_dim(self) -> int:
         return self.observer.belief_dim
 
-    def beliefs(self, obs: Tensor, available: Tensor, prev_action: Tensor, valid: Tensor | None = None) -> Tensor:
+    def beliefs(self, obs: Tensor, available: Tensor, prev_action: Tensor, valid: Tensor | None = None,
+                task: int | Tensor | None = None) -> Tensor:
         """Beliefs (B, T, belief_dim) of sequences that start at an episode's first step, from the zero state.
 
         ``obs`` (B, T, D) is normalized (the preprocessor's output), ``available`` (B, T) the availability bit,
         ``prev_action`` (B, T, A) a_{t-1} (zeros at the first step). With ``valid`` (B, T) each row's valid steps
         must come first (``right_align``); steps after a row's end give junk beliefs. The belief at step t is
-        the one ``select_action`` has after t + 1 steps from ``reset()``.
+        the one ``select_action`` has after t + 1 steps from ``reset()``. ``task`` (one index, or one per row)
+        applies that task's input map; None: ``obs`` is already mapped (``map_inputs``).
         """
+        if task is not None:
+            obs = self.map_inputs(obs, task)
         lengths = valid.sum(1) if valid is not None else torch.full((obs.shape[0],), obs.shape[1], device=obs.device)
         return self._sequence_beliefs(self.observer_input(obs, available, prev_action, valid), lengths)
 
@@ -207,6 +257,29 @@ class MembotPolicy(PreTrainedPolicy):
         if isinstance(task, int):
             task = torch.full(belief.shape[:1], task, dtype=torch.long, device=belief.device)
         return self.heads(belief, task)
+
+    def map_inputs(self, obs: Tensor, task: int | Tensor) -> Tensor:
+        """``obs`` (B, D) or (B, T, D), normalized, through the input map of each row's task (one index, or one per
+        row); unchanged when the policy has no mapped task."""
+        if not self.config.mapped_tasks:
+            return obs
+        if isinstance(task, int):
+            task = torch.full(obs.shape[:1], task, dtype=torch.long, device=obs.device)
+        scale, shift = self.input_maps.table(self.config.task_names, obs)
+        scale, shift = scale[task], shift[task]
+        if obs.dim() == 3:
+            scale, shift = scale[:, None], shift[:, None]
+        return obs * scale + shift
+
+    def fit_input_maps(self, frames: dict[str, Tensor]) -> None:
+        """Fit the input maps of the named tasks from their normalized frames, (N, D) each (``membot train`` does this
+        for the tasks a pretrained policy gains)."""
+        for name, x in frames.items():
+            if name not in self.config.mapped_tasks:
+                raise ValueError(f"task {name!r} has no input map (mapped: {self.config.mapped_tasks})")
+            if x.ndim != 2 or x.shape[1] != self.obs_dim or len(x) == 0:
+                raise ValueError(f"frames of {name!r} have shape {tuple(x.shape)}; expected (N > 0, {self.obs_dim})")
+            self.input_maps.fit(name, x.to(self.train_steps.device, torch.float32), self.config.input_map_range)
 
     def task_index(self, task: str) -> int:
         """The head index of a task name; a single-task policy answers 0 for any name."""
@@ -257,7 +330,8 @@ class MembotPolicy(PreTrainedPolicy):
                 raise ValueError(f"this policy has no head for task(s) {unknown} (it knows {self.config.task_names}); "
                                  f"to learn them from a pretrained policy, add --policy.new_tasks='"
                                  f"{json.dumps(unknown)}' (JSON, as every --policy.* value after --policy.path)")
-            return torch.tensor([self.config.task_names.index(t) for t in tasks], device=device)
+            index = {name: i for i, name in enumerate(self.config.task_names)}
+            return torch.tensor([index[t] for t in tasks], device=device)
         raise ValueError(f"multi-task policy ({self.config.task_names}) needs 'task_index' or 'task' in the batch")
 
     def _sequence_beliefs(self, inputs: Tensor, lengths: Tensor) -> Tensor:
@@ -281,7 +355,7 @@ class MembotPolicy(PreTrainedPolicy):
     @torch.no_grad()
     def predict_sequence(self, obs: Tensor, available: Tensor, prev_actions: Tensor, task: Tensor) -> Tensor:
         """Deterministic actions for whole episodes (B, T) from their start, teacher-forcing a_{t-1}."""
-        beliefs = self.beliefs(obs, available, prev_actions)
+        beliefs = self.beliefs(obs, available, prev_actions, task=task)
         mean, _ = self.heads(beliefs.flatten(0, 1), task.repeat_interleave(obs.shape[1]))
         return torch.tanh(mean).reshape(obs.shape[0], obs.shape[1], -1)
 
@@ -349,9 +423,11 @@ class MembotPolicy(PreTrainedPolicy):
             sampled = self.sample_availability(batch_size, steps, device)
             available = available * sampled.to(available.dtype)
             self.train_steps += 1
+        task = self._task_index(batch, batch_size, device)
+        obs = self.map_inputs(obs, task)  # the belief's input space: also the reconstruction's target
         beliefs = self.beliefs(obs, available, prev, valid)
 
-        task = self._task_index(batch, batch_size, device)[:, None].expand(batch_size, steps)
+        task = task[:, None].expand(batch_size, steps)
         b, a_true, o_true, m = beliefs[valid], target[valid], obs[valid], available[valid]
         mean, log_std = self.heads(b, task[valid])
         if cfg.bc_likelihood == "bounded_mean":
@@ -396,13 +472,14 @@ class MembotPolicy(PreTrainedPolicy):
             self._prev_action = torch.zeros(batch_size, self.action_dim, device=device)
         available = batch.get(OBS_AVAILABLE, torch.ones(batch_size, device=device))
         available = available.reshape(batch_size, -1)[:, -1]
-        inputs = self.observer_input(obs, available, self._prev_action)
+        task = self._task_index(batch, batch_size, device)
+        inputs = self.observer_input(self.map_inputs(obs, task), available, self._prev_action)
         if self.config.history == "partial" and self.observer.stateful:
             self._window.append(inputs)
             belief = self.observer.forward_sequence(torch.stack(list(self._window), dim=1))[:, -1]
         else:
             belief, self._state = self.observer.step(inputs, self._state)
-        mean, log_std = self.heads(belief, self._task_index(batch, batch_size, device))
+        mean, log_std = self.heads(belief, task)
         action = tanh_gaussian_sample(mean, log_std)[0] if sample else torch.tanh(mean)
         self._prev_action = action
         return action
