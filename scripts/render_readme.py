@@ -291,6 +291,14 @@ def speed(results: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _ratio(r: float | None) -> str:
+    """A sample-efficiency ratio, bold where it meets the 2x target."""
+    if not r:
+        return "n/a"
+    text = f"{r:.1f}x" if r >= 0.1 else f"{r:.2f}x"
+    return f"**{text}**" if r >= 2 else text
+
+
 TRANSFER_BELIEFS = (("transfer", "5 tasks"), ("transfer_wide15", "15 tasks"))  # results folder, pretraining set
 TRANSFER_LABELS = {"transfer": "frozen + map", "transfer_unmapped": "frozen, no map", "transfer_finetune": "finetuned"}
 
@@ -321,7 +329,7 @@ def transfer(results: Path) -> str:
                 continue
             got = [(e["task"], e.get("ratios", {"transfer": e["ratio_scratch_over_transfer"]}).get(v)) for e in ratios]
             met = sum((r or 0) >= 2 for _, r in got)
-            text = ", ".join(f"{t} {f'**{r:.1f}x**' if r else 'n/a'}" for t, r in got)
+            text = ", ".join(f"{t} {_ratio(r)}" for t, r in got)
             summary.append(f"- {TRANSFER_LABELS[v]}, belief of {label}: {text}; >= 2x on {met} of {len(got)}"
                            + (" (the target's variant)" if v == "transfer" else ""))
         summary.append(f"  (`{meta['command']}`, {meta['wall_time_s'] / 60:.1f} min; "

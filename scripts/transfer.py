@@ -199,7 +199,7 @@ def report(records: pd.DataFrame, meta: dict, out: Path) -> None:
     for e in eff:
         need = e["demos_needed"]
         lines.append(f"| {e['task']} | {e['p']:.1f} | {e['scratch_plateau']:.0f}% | {need['scratch'] or 'not reached'}"
-                     " | " + " | ".join(f"{need[v]} ({e['ratios'][v]:.1f}x)" if e["ratios"][v] else
+                     " | " + " | ".join(f"{need[v]} ({e['ratios'][v]:.2g}x)" if e["ratios"][v] else
                                         f"{need[v] or 'not reached'} (n/a)" for v in TRANSFERS) + " |")
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     (out / "summary.json").write_text(json.dumps({**meta, "cells": json.loads(cells.to_json(orient="records")),
