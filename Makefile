@@ -92,19 +92,20 @@ results-transfer: install
 results-transfer-wide15: install
 	$(PY) scripts/transfer.py --belief wide15
 
-# results/eval_dropout/robomimic: robosuite Lift and PickPlaceCan under dropout, each method trained on 200
+# results/eval_dropout/robomimic: robosuite Lift, PickPlaceCan and NutAssemblySquare under dropout, each method trained on 200
 # scripted-expert attempts (successes kept, as robomimic's PH data), the scripted expert beside them;
 # results/eval_dropout/robomimic_object: Lift with only the object state dropping (proprioception stays)
 RM_DATA = outputs/robomimic/data
 RM_ROWS = [expert,membot_lstm_partial10,memoryless_encoder,framestack4]
 results-robomimic: install
-	for env in Lift PickPlaceCan; do \
+	for env in Lift PickPlaceCan NutAssemblySquare; do \
 	  test -f $(RM_DATA)/$$env.hdf5 || $(VENV)/bin/membot record robosuite --env_name=$$env --episodes=200 \
 	    --valid_fraction=0 --output=$(RM_DATA)/$$env.hdf5 || exit 1; \
 	  test -f $(RM_DATA)/$$env/meta/info.json || $(VENV)/bin/membot convert robomimic $(RM_DATA)/$$env.hdf5 \
 	    --repo_id=local/robomimic_$$env --root=$(RM_DATA)/$$env || exit 1; \
 	done
-	$(VENV)/bin/membot eval-dropout --preset=cpu --robomimic='{Lift: $(RM_DATA)/Lift, PickPlaceCan: $(RM_DATA)/PickPlaceCan}' \
+	$(VENV)/bin/membot eval-dropout --preset=cpu \
+	  --robomimic='{Lift: $(RM_DATA)/Lift, PickPlaceCan: $(RM_DATA)/PickPlaceCan, NutAssemblySquare: $(RM_DATA)/NutAssemblySquare}' \
 	  --methods='$(RM_ROWS)' --modes='[iid,burst]' --obs_probs='[0.5,1.0]' --burst_obs_probs='[0.5,1.0]' --seeds='[0]' \
 	  --episodes=30
 	$(VENV)/bin/membot eval-dropout --preset=cpu --robomimic='{Lift: $(RM_DATA)/Lift}' \

@@ -2,8 +2,9 @@
 
     python bench/bench_robomimic.py [--episodes 50] [--demos 200]      (make bench-robomimic)
 
-experts: ``record_robomimic`` runs the Lift and PickPlaceCan experts for --episodes episodes each (seed 0),
-writing genuine robomimic files under outputs/robomimic/. Targets (issue 5): Lift >= 0.9, Can >= 0.8.
+experts: ``record_robomimic`` runs the Lift, PickPlaceCan and NutAssemblySquare experts for --episodes episodes each
+(seed 0), writing genuine robomimic files under outputs/robomimic/. Targets: Lift >= 0.9, Can >= 0.8 (issue 5),
+Square >= 0.8 (issue 17).
 conversion: a file the size of a robomimic PH dataset (--demos demos) is built by repeating the recorded
 Lift demos (every array copied, so the converter reads and checks all of it), then converted end to end
 (validation, LeRobot writes, finalize, metadata); frames per second of wall clock.
@@ -26,7 +27,7 @@ from membot.data.robomimic import (
 )
 from membot.results import machine, write_result
 
-TARGETS = {"Lift": 0.9, "PickPlaceCan": 0.8}
+TARGETS = {"Lift": 0.9, "PickPlaceCan": 0.8, "NutAssemblySquare": 0.8}
 
 
 def big_file(source: Path, out: Path, demos: int) -> int:

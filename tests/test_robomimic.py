@@ -262,3 +262,16 @@ def test_seeded_robosuite_episodes_repeat_in_a_new_process():
     assert runs[0] == runs[1]
     first, second = json.loads(runs[0])
     assert first != second
+
+
+def test_the_scripted_square_expert_puts_the_nut_on_its_peg(tmp_path):
+    """NutAssemblySquare's expert (grasp the handle, turn the nut to a quarter turn that fits, lower it onto the
+    square peg, let go) succeeds on the first seeded placements and writes them as demos; make bench-robomimic
+    measures its rate over 50."""
+    stats = record_robomimic(RecordRobomimicConfig(env_name="NutAssemblySquare", episodes=2,
+                                                   output=str(tmp_path / "sq.hdf5"), progress=False,
+                                                   valid_fraction=0.0))
+    assert stats["success_rate"] == 1.0 and stats["demos_written"] == 2
+    with h5py.File(tmp_path / "sq.hdf5") as f:
+        assert json.loads(f["data"].attrs["env_args"])["env_name"] == "NutAssemblySquare"
+        assert f["data/demo_0/actions"].shape[1] == 7 and np.abs(f["data/demo_0/actions"][:, 5]).max() > 0.1  # turns

@@ -246,7 +246,7 @@ def convert_robomimic(cfg: ConvertRobomimicConfig) -> Path:
 class RecordRobomimicConfig:
     """``membot record robosuite``: scripted-expert demos into a robomimic-format HDF5 file."""
 
-    env_name: str = "Lift"  # Lift | PickPlaceCan
+    env_name: str = "Lift"  # Lift | PickPlaceCan | NutAssemblySquare
     episodes: int = 50
     output: str = "outputs/robomimic/lift_scripted.hdf5"
     seed: int = 0
