@@ -54,9 +54,9 @@ class RobosuiteExpertPolicy:
             raise ValueError(f"robosuite task {task!r} has no scripted expert; there are {sorted(EXPERTS)}")
         scripted = EXPERTS[task]
 
-        class Observed(scripted):  # positions from the frame; offsets located at each reset
+        class Observed(scripted):  # poses from the frame; offsets located at each reset
             frame: np.ndarray
-            offsets: tuple[int, int]
+            offsets: tuple[int, ...]
 
             def eef(self) -> np.ndarray:
                 return self.frame[self.offsets[0]:self.offsets[0] + 3]
@@ -64,24 +64,30 @@ class RobosuiteExpertPolicy:
             def object_pos(self) -> np.ndarray:
                 return self.frame[self.offsets[1]:self.offsets[1] + 3]
 
+            def object_quat(self) -> np.ndarray:  # Square's nut
+                return self.frame[self.offsets[2]:self.offsets[2] + 4]
+
         self.scripted, self.envs = scripted, envs
         self.experts = [Observed(env.unwrapped.sim_env) for env in envs]
         self.action_dim = envs[0].action_space.shape[0]
 
     @staticmethod
     def _offset(frame: np.ndarray, value: np.ndarray, what: str) -> int:
-        """Where a simulator position sits in the flat observation (no layout is assumed: files differ)."""
-        for k in range(len(frame) - 2):
-            if np.allclose(frame[k:k + 3], value, atol=1e-5):
+        """Where a simulator pose sits in the flat observation (no layout is assumed: files differ)."""
+        for k in range(len(frame) - len(value) + 1):
+            if np.allclose(frame[k:k + len(value)], value, atol=1e-5):
                 return k
-        raise ValueError(f"the observation does not contain the {what} position {value}")
+        raise ValueError(f"the observation does not contain the {what} {value}")
 
     def reset(self) -> None:
         for expert, env in zip(self.experts, self.envs, strict=False):
             expert.reset()
             frame = env.unwrapped.observe()
-            expert.offsets = (self._offset(frame, self.scripted.eef(expert), "end-effector"),
-                              self._offset(frame, self.scripted.object_pos(expert), "object"))
+            offsets = [self._offset(frame, self.scripted.eef(expert), "end-effector position"),
+                       self._offset(frame, self.scripted.object_pos(expert), "object position")]
+            if hasattr(self.scripted, "object_quat"):
+                offsets.append(self._offset(frame, self.scripted.object_quat(expert), "object orientation"))
+            expert.offsets = tuple(offsets)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         actions = np.zeros((len(obs), self.action_dim), dtype=np.float32)

@@ -29,17 +29,20 @@ def _wrap(angle: float | np.ndarray, period: float) -> float | np.ndarray:
     return (angle + period / 2) % period - period / 2
 
 
-def _yaw(quat_wxyz: np.ndarray) -> float:
-    w, x, y, z = quat_wxyz
+def _yaw(quat_xyzw: np.ndarray) -> float:
+    x, y, z, w = quat_xyzw
     return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
 
 
-class _PickExpert:
-    """approach above -> descend -> close -> lift, then task-specific phases."""
+def _turn(v: np.ndarray, yaw: float) -> np.ndarray:
+    """``v`` turned by ``yaw`` about the vertical."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]])
 
-    hover = 0.10
-    grasp_depth = 0.0
-    close_steps = 12
+
+class _ScriptedExpert:
+    """A state machine over the simulator. ``eef`` and ``object_pos`` (and Square's ``object_quat``) are the poses
+    it reads, so that the sweep's observed expert can read them from a frame instead."""
 
     def __init__(self, env):
         self.env = env
@@ -48,12 +51,20 @@ class _PickExpert:
     def reset(self) -> None:
         self.phase, self.timer = "approach", 0
 
-    def object_pos(self) -> np.ndarray:
-        raise NotImplementedError
-
     def eef(self) -> np.ndarray:
         robot = self.env.robots[0]
         return np.array(self.env.sim.data.site_xpos[robot.eef_site_id["right"]])
+
+    def object_pos(self) -> np.ndarray:
+        raise NotImplementedError
+
+
+class _PickExpert(_ScriptedExpert):
+    """approach above -> descend -> close -> lift, then task-specific phases."""
+
+    hover = 0.10
+    grasp_depth = 0.0
+    close_steps = 12
 
     def after_lift(self, eef: np.ndarray) -> np.ndarray:
         raise NotImplementedError
@@ -122,7 +133,7 @@ class CanExpert(_PickExpert):
         return _move(eef, eef, -1.0)
 
 
-class SquareExpert:
+class SquareExpert(_ScriptedExpert):
     """NutAssemblySquare: turn the hand to the nut's handle, grasp it, lift, carry the nut's centre over the square
     peg and turn it to a quarter turn that fits, hold just above the peg until centred, lower, release.
 
@@ -136,27 +147,29 @@ class SquareExpert:
     turn_rate = 0.3  # the largest turn action while holding the nut
     fits = np.array([np.pi / 2, np.pi, -np.pi / 2])
 
-    def __init__(self, env):
-        self.env = env
-        self.reset()
-
-    def reset(self) -> None:
-        self.phase, self.timer = "approach", 0
-
-    def eef(self) -> np.ndarray:
-        return np.array(self.env.sim.data.site_xpos[self.env.robots[0].eef_site_id["right"]])
-
     def hand_yaw(self) -> float:
         m = self.env.sim.data.site_xmat[self.env.robots[0].eef_site_id["right"]].reshape(3, 3)
         return float(np.arctan2(m[1, 0], m[0, 0]))
 
+    def _body(self) -> int:
+        return self.env.obj_body_id["SquareNut"]
+
+    def object_pos(self) -> np.ndarray:
+        return np.array(self.env.sim.data.body_xpos[self._body()])
+
+    def object_quat(self) -> np.ndarray:
+        """The nut's orientation, x y z w (robosuite's observation order; MuJoCo's own is w x y z)."""
+        return np.roll(self.env.sim.data.body_xquat[self._body()], -1)
+
     def nut(self) -> tuple[np.ndarray, np.ndarray, float]:
-        """The square nut's centre, its handle and its yaw."""
+        """The nut's centre, its handle and its yaw, from ``object_pos`` and ``object_quat``: the handle is placed
+        by its offset in the nut's own frame (from the simulator), as it lies flat on the table."""
         env = self.env
-        nut = next(n for n in env.nuts if n.name == "SquareNut")
-        body = env.obj_body_id[nut.name]
-        handle = env.sim.data.site_xpos[env.sim.model.site_name2id(nut.important_sites["handle"])]
-        return np.array(env.sim.data.body_xpos[body]), np.array(handle), _yaw(env.sim.data.body_xquat[body])
+        site = env.sim.model.site_name2id(next(n for n in env.nuts if n.name == "SquareNut").important_sites["handle"])
+        true_yaw = _yaw(np.roll(env.sim.data.body_xquat[self._body()], -1))
+        local = _turn(env.sim.data.site_xpos[site] - env.sim.data.body_xpos[self._body()], -true_yaw)
+        centre, yaw = self.object_pos(), _yaw(self.object_quat())
+        return centre, centre + _turn(local, yaw), yaw
 
     def act(self) -> np.ndarray:
         eef = self.eef()
@@ -188,7 +201,8 @@ class SquareExpert:
         turn = float(turns[np.argmin(np.abs(turns))])
         hand_from_nut = eef - centre  # steer the nut's centre onto the peg, not the hand
         off_centre = np.linalg.norm(centre[:2] - peg[:2])
-        if self.phase in ("turn", "carry", "above", "insert") and hand_from_nut[2] > 0.1:  # dropped (or never held): again
+        held = hand_from_nut[2] <= 0.1  # a dropped nut (or one never held) lies far below the hand
+        if self.phase in ("turn", "carry", "above", "insert") and not held:
             self.phase, self.timer = "approach", 0
             return _move(eef, eef, -1.0)
 
