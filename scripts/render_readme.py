@@ -41,7 +41,11 @@ def _wall(meta: dict) -> str:
     seconds = meta.get("wall_time_s")
     if seconds is None:
         return "wall time not recorded by the run that made it"
-    return f"{seconds / 60:.1f} min" if seconds >= 60 else f"{seconds:.0f} s"
+    text = f"{seconds / 60:.1f} min" if seconds >= 60 else f"{seconds:.0f} s"
+    reused, cells = len(meta.get("reused_checkpoints") or []), meta.get("reused_cells") or 0
+    if reused or cells:  # the time covers only what this run did
+        text += f" for what was new; {reused} checkpoints and {cells} cells came from an earlier run"
+    return text
 
 
 def demo(results: Path) -> str:
