@@ -171,13 +171,18 @@ def test_an_adapted_checkpoint_keeps_its_new_head_and_input_map_through_the_hub(
          "--dataset_repo_id=local/push_hub"], hub_env(hub, tmp_path / "pusher"))
     obs = np.random.default_rng(1).normal(size=(5, 2, 39)).astype(np.float32)
     np.save(tmp_path / "obs.npy", obs)
-    code = LOAD_AND_ACT.replace("'reach-v3'", "sys.argv[4]")
+    code = ("import sys, numpy as np; from membot.checkpoints import load_pretrained, act; "
+            "p, pre, post = load_pretrained(sys.argv[1]); obs = np.load(sys.argv[2]); out = {}\n"
+            "for task in ('push-v3', 'reach-v3'):\n"
+            "    p.reset(); out[task] = np.stack([act(p, pre, post, o, task) for o in obs])\n"
+            "np.savez(sys.argv[3], **out)")
+    run([sys.executable, "-c", code, "alice/membot-adapted", tmp_path / "obs.npy", tmp_path / "hub.npz"],
+        hub_env(hub, tmp_path / "reader"))
+    run([sys.executable, "-c", code, ckpt, tmp_path / "obs.npy", tmp_path / "local.npz"], local_env)
+    by_hub, local = np.load(tmp_path / "hub.npz"), np.load(tmp_path / "local.npz")
     for task in ("push-v3", "reach-v3"):
-        run([sys.executable, "-c", code, "alice/membot-adapted", tmp_path / "obs.npy", tmp_path / f"{task}.npy", task],
-            hub_env(hub, tmp_path / "reader"))
-        run([sys.executable, "-c", code, ckpt, tmp_path / "obs.npy", tmp_path / f"{task}_local.npy", task], local_env)
-        np.testing.assert_array_equal(np.load(tmp_path / f"{task}.npy"), np.load(tmp_path / f"{task}_local.npy"))
-    assert not np.allclose(np.load(tmp_path / "push-v3.npy"), np.load(tmp_path / "reach-v3.npy"))  # its own head
+        np.testing.assert_array_equal(by_hub[task], local[task])
+    assert not np.allclose(by_hub["push-v3"], by_hub["reach-v3"])  # the new task acts with its own head
 
 
 @pytest.mark.slow
