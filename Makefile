@@ -82,13 +82,13 @@ results-new-tasks: install
 	  --dataset_repo_id=local/metaworld_standard_new4 --output_dir=results/eval_dropout/new_tasks \
 	  --work_dir=outputs/eval_dropout/new_tasks
 
-# results/transfer: make results-tuned's MEMBOT-LSTM belief, frozen, with a new head trained on N demos of three
+# results/transfer: make results-tuned's MEMBOT-LSTM belief, frozen, with a new head trained on N demos of four
 # held-out tasks (make results-new-tasks' dataset), against the same architecture and a memoryless MLP from scratch
 results-transfer: install
 	$(PY) scripts/transfer.py
 
 # results/transfer_wide15: the same, from a belief pretrained by the same recipe on fifteen tasks (the five and ten
-# more, collected and trained here when missing: about 10 min); the from-scratch rows are make results-transfer's
+# more, collected and trained here when missing: about 7 min); the from-scratch rows are make results-transfer's
 results-transfer-wide15: install
 	$(PY) scripts/transfer.py --belief wide15
 
