@@ -313,16 +313,17 @@ def transfer(results: Path) -> str:
     runs = [(folder, label, json.loads((results / folder / "summary.json").read_text()))
             for folder, label in TRANSFER_BELIEFS if (results / folder / "summary.json").is_file()]
     first = runs[0][2]
-    demos, columns = first["demos"], [(runs[0][2], "scratch", "scratch"), (runs[0][2], "memoryless", "memoryless")]
-    for _, label, meta in runs:
-        columns += [(meta, v, f"{TRANSFER_LABELS[v]} ({label})") for v in TRANSFER_LABELS if v in meta["variants"]]
+    cells = {folder: pd.DataFrame(meta["cells"]).query("p == 0.5") for folder, _, meta in runs}
+    demos, columns = first["demos"], [(runs[0][0], v, v) for v in ("scratch", "memoryless")]
+    for folder, label, meta in runs:
+        columns += [(folder, v, f"{TRANSFER_LABELS[v]} ({label})") for v in TRANSFER_LABELS if v in meta["variants"]]
     lines = ["| task | N | " + " | ".join(c[2] for c in columns) + " |", "|---|---|" + "---|" * len(columns)]
     for task in first["tasks"]:
         for n in demos:
             row = []
-            for meta, variant, _ in columns:
-                cells = pd.DataFrame(meta["cells"])
-                c = cells[(cells.task == task) & (cells.p == 0.5) & (cells.variant == variant) & (cells.demos == n)]
+            for folder, variant, _ in columns:
+                c = cells[folder]
+                c = c[(c.task == task) & (c.variant == variant) & (c.demos == n)]
                 row.append(f"{c.success.iloc[0]:.0f} [{c.low.iloc[0]:.0f}-{c.high.iloc[0]:.0f}]")
             lines.append(f"| {task} | {n} | " + " | ".join(row) + " |")
     summary = []
@@ -331,7 +332,7 @@ def transfer(results: Path) -> str:
         for v in TRANSFER_LABELS:
             if v not in meta["variants"]:
                 continue
-            got = [(e["task"], e.get("ratios", {"transfer": e["ratio_scratch_over_transfer"]}).get(v)) for e in ratios]
+            got = [(e["task"], e["ratios"][v]) for e in ratios]
             met = sum((r or 0) >= 2 for _, r in got)
             text = ", ".join(f"{t} {_ratio(r)}" for t, r in got)
             summary.append(f"- {TRANSFER_LABELS[v]}, belief of {label}: {text}; >= 2x on {met} of {len(got)}"

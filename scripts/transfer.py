@@ -11,16 +11,17 @@ Pretrained belief (--belief):
   wide15  the same recipe (method, candidate settings, steps, seed) on fifteen tasks: the five and ten more, among
           them a sibling of each held-out task (button-press, coffee-push, window-close, faucet-close); collected
           and trained here when missing (make results-transfer-wide15)
- Held-out demos: `make results-new-tasks`' dataset (60 scripted demos
-of each of four MT1 tasks outside the five); a run takes the task's first N episodes (nested: N = 1 is in N = 3).
+
+Held-out demos: `make results-new-tasks`' dataset (60 scripted demos of each of four MT1 tasks outside the five); a
+run takes the task's first N episodes (nested: N = 1 is in N = 3).
 Variants, each trained for --steps steps at batch 64 and lr 3e-4 with the pretrained run's settings:
 
   transfer           --policy.path=PRETRAINED --policy.new_tasks=[task] --policy.freeze_belief=true (the new
                      task's input map fitted on its N demos: --policy.input_map_range's default)
   transfer_finetune  the same without freezing: every part starts from the pretrained weights and trains
   transfer_unmapped  transfer with --policy.input_map_range=0: no input map (the first measurement)
-  scratch          the same architecture and settings, from random initialisation
-  memoryless       the memoryless MLP (memoryless_encoder's config, the same settings), from scratch
+  scratch            the same architecture and settings, from random initialisation
+  memoryless         the memoryless MLP (memoryless_encoder's config, the same settings), from scratch
 
 Each is evaluated on the test split (positions MT1(task, seed 1000 + s), masks by (seed, episode)), iid at p = 0.5
 and 1.0. Nothing here is chosen on these cells: the settings are the pretrained run's. The scratch rows normalise
@@ -241,10 +242,6 @@ def main() -> None:
     if args.report_only:
         meta = {k: v for k, v in json.loads((args.out / "summary.json").read_text()).items()
                 if k not in ("cells", "efficiency")}
-        if "pretraining_tasks" not in meta["settings"]:  # written before the file named them: tuned5's five
-            from membot.evaluation.tuning import TuneDropoutConfig
-
-            meta["settings"]["pretraining_tasks"] = list(TuneDropoutConfig().tasks)
         report(pd.read_csv(args.out / "runs.csv"), {**meta, "variants": list(VARIANTS)}, args.out)
         return
     from tqdm.auto import tqdm

@@ -166,8 +166,9 @@ class SquareExpert(_ScriptedExpert):
         by its offset in the nut's own frame (from the simulator), as it lies flat on the table."""
         env = self.env
         site = env.sim.model.site_name2id(next(n for n in env.nuts if n.name == "SquareNut").important_sites["handle"])
-        true_yaw = _yaw(np.roll(env.sim.data.body_xquat[self._body()], -1))
-        local = _turn(env.sim.data.site_xpos[site] - env.sim.data.body_xpos[self._body()], -true_yaw)
+        # the simulator's pose (SquareExpert's methods, which an observed expert overrides with the frame's)
+        true_centre, true_yaw = SquareExpert.object_pos(self), _yaw(SquareExpert.object_quat(self))
+        local = _turn(env.sim.data.site_xpos[site] - true_centre, -true_yaw)
         centre, yaw = self.object_pos(), _yaw(self.object_quat())
         return centre, centre + _turn(local, yaw), yaw
 

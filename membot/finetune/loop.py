@@ -117,7 +117,7 @@ def finetune(cfg: FinetuneConfig) -> Path:
     env = make_env(cfg)
     _check_compatible(policy, env, cfg.policy.path)
     demos = _demos(cfg, policy)
-    if new_tasks and demos is not None and policy.config.input_map_range > 0:
+    if new_tasks and demos is not None:
         from membot.training.windows import fit_input_maps
 
         fit_input_maps(policy, pre, demos)

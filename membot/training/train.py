@@ -87,7 +87,7 @@ def train(cfg: TrainPipelineConfig, progress: bool = True, on_step: Callable[[in
     config = policy.config
     windows = EpisodeWindows(dataset, {OBS_STATE: config.observation_delta_indices,
                                        ACTION: config.action_delta_indices})
-    if not cfg.resume and policy.added_tasks and config.input_map_range > 0:
+    if not cfg.resume:
         fit_input_maps(policy, pre, windows)
     optimizer, scheduler = make_optimizer_and_scheduler(cfg, policy)
     rng = np.random.default_rng(cfg.seed)

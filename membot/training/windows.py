@@ -78,10 +78,11 @@ class EpisodeWindows:
 
 
 def fit_input_maps(policy: Any, pre: Any, windows: EpisodeWindows) -> None:
-    """Fit the input map of each task a pretrained policy gains (``policy.added_tasks``) from all of that task's frames
-    in ``windows``, normalized by the checkpoint's own preprocessor (the space its belief was trained in)."""
+    """Fit the input map of each task a pretrained policy gains (``policy.added_tasks``, when it maps them) from all
+    of that task's frames in ``windows``, normalized by the checkpoint's own preprocessor (the space its belief was
+    trained in)."""
     frames = {}
-    for name in policy.added_tasks:
+    for name in (t for t in policy.added_tasks if t in policy.config.mapped_tasks):
         states = torch.from_numpy(windows.task_frames(name))
         frames[name] = pre({OBS_STATE: states, "task": [name] * len(states)})[OBS_STATE].cpu()
     policy.fit_input_maps(frames)
