@@ -149,6 +149,15 @@ def test_checkpoint_push_from_lerobot_train_and_membot_push_load_back_identical(
     assert_token_absent(tmp_path / "train", tmp_path / "reader")
 
 
+# load a checkpoint (argv[1]) and act on each task's episodes in obs.npz (argv[2]: task -> (episodes, steps, D)),
+# from reset; the actions per task go to argv[3]
+ACT_PER_TASK = ("import sys, numpy as np; from membot.checkpoints import load_pretrained, act; "
+                "p, pre, post = load_pretrained(sys.argv[1]); obs = np.load(sys.argv[2]); out = {}\n"
+                "for task in obs.files:\n"
+                "    p.reset(); out[task] = np.stack([act(p, pre, post, o, task) for o in obs[task]])\n"
+                "np.savez(sys.argv[3], **out)")
+
+
 def test_an_adapted_checkpoint_keeps_its_new_head_and_input_map_through_the_hub(hub, small_dataset, tmp_path):
     """A pretrained belief adapted to a new task (head + fitted input map) pushes and acts the same by repo id."""
     from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld
@@ -170,19 +179,47 @@ def test_an_adapted_checkpoint_keeps_its_new_head_and_input_map_through_the_hub(
     run([BIN / "membot", "push", "policy", f"--path={ckpt}", "--repo_id=alice/membot-adapted",
          "--dataset_repo_id=local/push_hub"], hub_env(hub, tmp_path / "pusher"))
     obs = np.random.default_rng(1).normal(size=(5, 2, 39)).astype(np.float32)
-    np.save(tmp_path / "obs.npy", obs)
-    code = ("import sys, numpy as np; from membot.checkpoints import load_pretrained, act; "
-            "p, pre, post = load_pretrained(sys.argv[1]); obs = np.load(sys.argv[2]); out = {}\n"
-            "for task in ('push-v3', 'reach-v3'):\n"
-            "    p.reset(); out[task] = np.stack([act(p, pre, post, o, task) for o in obs])\n"
-            "np.savez(sys.argv[3], **out)")
-    run([sys.executable, "-c", code, "alice/membot-adapted", tmp_path / "obs.npy", tmp_path / "hub.npz"],
+    np.savez(tmp_path / "obs.npz", **{"push-v3": obs, "reach-v3": obs})
+    run([sys.executable, "-c", ACT_PER_TASK, "alice/membot-adapted", tmp_path / "obs.npz", tmp_path / "hub.npz"],
         hub_env(hub, tmp_path / "reader"))
-    run([sys.executable, "-c", code, ckpt, tmp_path / "obs.npy", tmp_path / "local.npz"], local_env)
+    run([sys.executable, "-c", ACT_PER_TASK, ckpt, tmp_path / "obs.npz", tmp_path / "local.npz"], local_env)
     by_hub, local = np.load(tmp_path / "hub.npz"), np.load(tmp_path / "local.npz")
     for task in ("push-v3", "reach-v3"):
         np.testing.assert_array_equal(by_hub[task], local[task])
     assert not np.allclose(by_hub["push-v3"], by_hub["reach-v3"])  # the new task acts with its own head
+
+
+def test_a_multi_source_checkpoint_acts_on_each_source_through_the_hub(hub, small_dataset, tmp_path):
+    """A policy trained on a `membot combine` dataset (MetaWorld 39/4 + a 19/7 source) acts the same by repo id."""
+    from synthetic_sources import synthetic_source
+
+    from membot.data.combine import CombineConfig, combine
+    from membot.training.train import main as membot_train
+
+    _, mw = small_dataset
+    robot = synthetic_source(tmp_path / "robot", "stack", (19, 7))
+    mix = combine(CombineConfig(sources={"metaworld": str(mw), "robot": str(robot)}, repo_id="local/mix_hub",
+                                root=str(tmp_path / "mix"), progress=False))
+    ckpt = membot_train(["--dataset.repo_id=local/mix_hub", f"--dataset.root={mix}", "--policy.type=membot",
+                         "--policy.device=cpu", "--policy.history=partial", "--policy.history_steps=4",
+                         "--policy.push_to_hub=false", "--steps=2", "--batch_size=4", "--save_freq=2",
+                         "--num_workers=0", f"--output_dir={tmp_path / 'multi'}"], progress=False)
+    run([BIN / "membot", "push", "policy", f"--path={ckpt}", "--repo_id=alice/membot-multi",
+         "--dataset_repo_id=local/mix_hub"], hub_env(hub, tmp_path / "pusher"))
+    rng = np.random.default_rng(4)
+    np.savez(tmp_path / "obs.npz", **{"reach-v3": rng.normal(size=(4, 2, 39)).astype(np.float32),
+                                      "stack": rng.normal(size=(4, 2, 19)).astype(np.float32)})
+    run([sys.executable, "-c", ACT_PER_TASK, "alice/membot-multi", tmp_path / "obs.npz", tmp_path / "hub.npz"],
+        hub_env(hub, tmp_path / "reader"))
+    from membot.checkpoints import act, load_pretrained
+
+    policy, pre, post = load_pretrained(ckpt)
+    by_hub, obs = np.load(tmp_path / "hub.npz"), np.load(tmp_path / "obs.npz")
+    for task, width in (("reach-v3", 4), ("stack", 7)):
+        policy.reset()
+        local = np.stack([act(policy, pre, post, o, task) for o in obs[task]])
+        assert local.shape == (4, 2, width)
+        np.testing.assert_array_equal(by_hub[task], local)
 
 
 @pytest.mark.slow

@@ -7,6 +7,7 @@ Examples::
     membot info --repo_id=local/metaworld_standard
     membot record robosuite --env_name=Lift --episodes=50 --output=outputs/robomimic/lift.hdf5
     membot convert robomimic outputs/robomimic/lift.hdf5 --repo_id=local/robomimic_lift
+    membot combine --sources='{metaworld: local/metaworld_standard, lift: local/robomimic_lift}' --repo_id=local/mixed
     membot train --config_path=train.yaml --steps=2000
     membot eval-dropout --preset=small
     membot finetune --policy.path=CKPT --env.task=push-v3 --env.dropout.p=0.5 --demo_repo_id=local/metaworld_standard
@@ -146,6 +147,16 @@ def _renamed(args: list[str], aliases: dict[str, str]) -> list[str]:
     return out
 
 
+def _combine(args: list[str]) -> None:
+    from membot.data.combine import CombineConfig, combine
+    from membot.data.summary import describe_dataset
+
+    cfg = _parse(CombineConfig, args)
+    root = combine(cfg)
+    print(describe_dataset(cfg.repo_id, root))
+    print(f"sources: {root / 'meta' / 'sources.json'} (train on it with --dataset.repo_id={cfg.repo_id})")
+
+
 def _finetune(args: list[str]) -> None:
     from membot.finetune import FinetuneConfig, finetune
 
@@ -198,6 +209,7 @@ COMMANDS: dict[tuple[str, ...], tuple[Callable[[list[str]], None], str]] = {
     ("convert", "robomimic"): (_convert_robomimic, "robomimic HDF5 file -> LeRobot dataset"),
     ("record", "robosuite"): (_record_robosuite, "scripted Lift / PickPlaceCan experts -> robomimic HDF5 file"),
     ("download", "robomimic"): (_download_robomimic, "a robomimic v1.5 file from the Hub (amandlek/robomimic)"),
+    ("combine",): (_combine, "several LeRobot datasets (one per source) -> one, padded, for multi-source training"),
     ("finetune",): (_finetune, "online recurrent SAC finetuning of a membot checkpoint under dropout"),
     ("train",): (_train, "lerobot-train's config and checkpoints for membot, fed by in-memory windows (fast)"),
     ("info",): (_info, "summarize a local LeRobot dataset"),

@@ -155,7 +155,9 @@ def check_observation_size(policy, env: gym.Env, source: str, task: str) -> None
     """A checkpoint trained on another observation layout would act on garbage: refuse it, naming both sizes."""
     from lerobot.utils.constants import OBS_STATE
 
-    want = tuple(policy.config.input_features[OBS_STATE].shape)
+    # a multi-source policy takes each task's source's states
+    want = ((policy.state_dim(task),) if getattr(policy.config, "sources", None)
+            else tuple(policy.config.input_features[OBS_STATE].shape))
     got = tuple(env.observation_space.shape)
     if want != got:
         raise ValueError(f"checkpoint {source} takes observation.state of shape {want}, but the {task} env gives "

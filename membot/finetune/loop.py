@@ -73,6 +73,10 @@ def evaluate(sac: RecurrentSAC, cfg: FinetuneConfig, episodes: int, p: float, se
 
 
 def _check_compatible(policy, env: gym.Env, path: str) -> None:
+    if policy.config.sources:
+        raise ValueError(f"checkpoint {path} is multi-source ({sorted(policy.config.sources)}); online finetuning "
+                         "takes single-source checkpoints for now (its replay and critics use one state and action "
+                         "size)")
     obs_dim, act_dim = policy.obs_dim, policy.action_dim
     if env.observation_space.shape != (obs_dim,) or env.action_space.shape != (act_dim,):
         raise ValueError(f"checkpoint {path} takes observations {(obs_dim,)} and actions {(act_dim,)}; the env gives "

@@ -88,6 +88,20 @@ class MembotConfig(PreTrainedConfig):
     # the tasks that have an input map (filled from new_tasks when input_map_range > 0; saved with the checkpoint)
     mapped_tasks: list[str] = field(default_factory=list)
 
+    # --- sources (filled from a `membot combine` dataset's meta/sources.json at first construction, then saved) ---
+    # {source: [state_dim, action_dim]}. Each source has its own state statistics (the policy normalizes its states,
+    # so LeRobot's normalizer passes them through), input adapter (its first encoder layer) and decoder output; the
+    # rest of the belief is shared. Empty: one source, normalized by LeRobot's processor (every earlier checkpoint).
+    sources: dict[str, list[int]] = field(default_factory=dict)
+    task_sources: dict[str, str] = field(default_factory=dict)  # {task: source}
+    # a multi-source policy's heads and a_{t-1} input are this wide; a task acts in its source's first action_dim
+    # entries (padded as pi0 pads to its maximum action size)
+    max_action_dim: int = 8
+    # adapting a multi-source policy: the source of the tasks in new_tasks. A name the policy does not know adds
+    # that source (statistics and sizes from the training dataset; a new adapter and decoder output that train
+    # even with freeze_belief)
+    new_task_source: str = ""
+
     # --- optimizer (paper: Adam, lr 1e-4) ---
     optimizer_lr: float = 1e-4
     optimizer_grad_clip_norm: float = 10.0
@@ -127,6 +141,20 @@ class MembotConfig(PreTrainedConfig):
             raise ValueError(f"policy.new_tasks={self.new_tasks} names a task twice")
         if self.input_map_range < 0:
             raise ValueError(f"policy.input_map_range={self.input_map_range} must be >= 0 (0: no input maps)")
+        if self.max_action_dim < 1:
+            raise ValueError(f"policy.max_action_dim={self.max_action_dim} must be >= 1")
+        for name, dims in self.sources.items():
+            if not name or "." in name or len(dims) != 2 or min(dims) < 1:
+                raise ValueError(f"policy.sources[{name!r}]={dims}: a source needs a name without '.' and "
+                                 "[state_dim, action_dim] >= 1")
+            if dims[1] > self.max_action_dim:
+                raise ValueError(f"policy.sources[{name!r}] has {dims[1]} action dims > policy.max_action_dim="
+                                 f"{self.max_action_dim}")
+        if self.new_task_source and "." in self.new_task_source:
+            raise ValueError(f"policy.new_task_source={self.new_task_source!r} must not contain '.'")
+        if self.sources and self.mask_dims:
+            raise ValueError("policy.mask_dims (one sensor group of one state layout) does not apply to a "
+                             "multi-source policy")
         if not self.encoder_dims or not self.head_dims:
             raise ValueError("policy.encoder_dims and policy.head_dims need at least one layer each")
 

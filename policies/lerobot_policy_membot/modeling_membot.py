@@ -4,6 +4,10 @@ Pretraining loss (``forward``): L = L_BC + lambda * L_recon over every valid ste
 Frames are masked on the fly (iid / burst masks from ``masks``), masked frames are zeroed
 before the encoder, and the decoder reconstructs the true observation at every step, masked ones included.
 
+A multi-source policy (trained on a ``membot combine`` dataset: MetaWorld and robosuite tasks, say) gives each
+source its own state statistics, input adapter and decoder output around the shared encoder and observer; each row
+goes through the parts of its task's source.
+
 Algorithms built on the policy (online finetuning, transfer) use its public belief/actor API: ``beliefs``,
 ``action_distribution``, ``task_index``, ``param_groups`` and ``bc_losses``.
 
@@ -18,12 +22,15 @@ from __future__ import annotations
 
 import collections
 import json
+from pathlib import Path
 from typing import Any
 
 import torch
+from lerobot.configs import NormalizationMode
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor, nn
+from torch.nn import functional as F
 
 from .configuration_membot import MembotConfig
 from .masks import min_mean_outage, sample_mask_torch
@@ -31,6 +38,8 @@ from .observers import make_observer
 from .processor_membot import OBS_AVAILABLE
 
 LOG_2PI = 1.8378770664093453
+SOURCES_META = "meta/sources.json"  # written by `membot combine`: each source's sizes, tasks and state statistics
+STD_EPS = 1e-8  # LeRobot's normalizer: (x - mean) / (std + eps)
 
 
 def mlp(in_dim: int, dims: list[int], out_dim: int | None = None) -> nn.Sequential:
@@ -106,19 +115,27 @@ class InputMaps(nn.Module):
         return scale, shift
 
 
-def tanh_gaussian_log_prob(mean: Tensor, log_std: Tensor, action: Tensor, eps: float) -> Tensor:
-    """log pi(a) of a = tanh(u), u ~ N(mean, std), summed over action dims; a clipped to +-(1 - eps)."""
+def _sum_dims(x: Tensor, dims: Tensor | None) -> Tensor:
+    """Sum over the last (action) dim, over the entries ``dims`` marks when given (a multi-source row's own)."""
+    return (x if dims is None else x * dims).sum(-1)
+
+
+def tanh_gaussian_log_prob(mean: Tensor, log_std: Tensor, action: Tensor, eps: float,
+                           dims: Tensor | None = None) -> Tensor:
+    """log pi(a) of a = tanh(u), u ~ N(mean, std), summed over action dims (those ``dims`` marks); a clipped to
+    +-(1 - eps)."""
     a = action.clamp(-1 + eps, 1 - eps)
     u = torch.atanh(a)
     gauss = -0.5 * (((u - mean) / log_std.exp()) ** 2 + 2 * log_std + LOG_2PI)
-    return (gauss - torch.log1p(-a.pow(2))).sum(-1)
+    return _sum_dims(gauss - torch.log1p(-a.pow(2)), dims)
 
 
-def bounded_mean_log_prob(mean: Tensor, log_std: Tensor, action: Tensor) -> Tensor:
-    """log N(a; tanh(mean), std) summed over action dims, a clipped to [-1, 1]: robomimic's Gaussian-head likelihood.
-    The target never passes through atanh, so a demo action at exactly +-1 costs at most (2 / std)^2 / 2 per dim."""
+def bounded_mean_log_prob(mean: Tensor, log_std: Tensor, action: Tensor, dims: Tensor | None = None) -> Tensor:
+    """log N(a; tanh(mean), std) summed over action dims (those ``dims`` marks), a clipped to [-1, 1]: robomimic's
+    Gaussian-head likelihood. The target never passes through atanh, so a demo action at exactly +-1 costs at most
+    (2 / std)^2 / 2 per dim."""
     z = (action.clamp(-1, 1) - torch.tanh(mean)) / log_std.exp()
-    return (-0.5 * (z.pow(2) + 2 * log_std + LOG_2PI)).sum(-1)
+    return _sum_dims(-0.5 * (z.pow(2) + 2 * log_std + LOG_2PI), dims)
 
 
 def tanh_gaussian_sample(mean: Tensor, log_std: Tensor) -> tuple[Tensor, Tensor]:
@@ -131,16 +148,65 @@ def tanh_gaussian_sample(mean: Tensor, log_std: Tensor) -> tuple[Tensor, Tensor]
 
 
 def _check_dataset(config: MembotConfig, meta: Any, data_tasks: list[str], obs_dim: int) -> None:
-    """A dataset this policy trains on must fit it: its state size, and demos of every new task (a frame of a task
-    without a head is an error when it arrives: ``--dataset.episodes`` may leave such tasks out)."""
+    """A dataset this policy trains on must fit it: its state size (each task's source's, for a multi-source policy),
+    and demos of every new task (a frame of a task without a head is an error when it arrives:
+    ``--dataset.episodes`` may leave such tasks out)."""
     shape = tuple(meta.features.get(OBS_STATE, {}).get("shape", ()))
-    if shape and shape != (obs_dim,):
-        raise ValueError(f"dataset {getattr(meta, 'repo_id', '?')} has {OBS_STATE} of {shape[0]} dims; this policy "
-                         f"was trained on {obs_dim}: a checkpoint adapts only to data of its own source")
+    repo = getattr(meta, "repo_id", "?")
+    if shape and config.sources:
+        for task in data_tasks:
+            source = config.task_sources.get(task)
+            if source is not None and shape[0] < config.sources[source][0]:
+                raise ValueError(f"dataset {repo} has {OBS_STATE} of {shape[0]} dims; task {task!r} belongs to "
+                                 f"source {source!r}, whose states have {config.sources[source][0]}")
+    elif shape and shape != (obs_dim,):
+        raise ValueError(f"dataset {repo} has {OBS_STATE} of {shape[0]} dims; this policy was trained on "
+                         f"{obs_dim}: a single-source checkpoint adapts only to data of its own source (a "
+                         "multi-source one, trained on a `membot combine` dataset, takes a new source with "
+                         "--policy.new_task_source=NAME)")
     absent = [t for t in config.new_tasks if t not in data_tasks]
     if absent:
         raise ValueError(f"dataset {getattr(meta, 'repo_id', '?')} has no demos of policy.new_tasks {absent}; "
                          f"its tasks are {data_tasks}")
+
+
+def _read_sources(meta: Any) -> dict | None:
+    """The ``membot combine`` description of a dataset (``meta/sources.json``), or None for a plain dataset."""
+    root = getattr(meta, "root", None)
+    path = Path(root) / SOURCES_META if root is not None else None
+    return json.loads(path.read_text()) if path is not None and path.is_file() else None
+
+
+def _init_sources(config: MembotConfig, meta: Any, added: list[str]) -> dict[str, tuple[Tensor, Tensor]]:
+    """Fill ``config.sources`` / ``task_sources`` at first construction on a combined dataset, or add the source of
+    the tasks being ``added`` (``new_task_source``); returns the (mean, std) of each source it added, which the
+    policy's normalizers start from. Loading a saved policy adds nothing (its statistics are in its weights)."""
+    stats: dict[str, tuple[Tensor, Tensor]] = {}
+    described = _read_sources(meta) if meta is not None else None
+    if described is not None and not config.sources:
+        for name, src in described["sources"].items():
+            config.sources[name] = [int(src["state_dim"]), int(src["action_dim"])]
+            config.task_sources.update(dict.fromkeys(src["tasks"], name))
+            stats[name] = (torch.tensor(src["stats"]["mean"]), torch.tensor(src["stats"]["std"]))
+    source, config.new_task_source = config.new_task_source, ""
+    if source and not config.sources:
+        raise ValueError(f"policy.new_task_source={source!r} needs a multi-source checkpoint (one trained on a "
+                         "`membot combine` dataset); this one has a single source")
+    if config.sources and added and not source:
+        raise ValueError(f"policy.new_tasks={added} on a multi-source policy needs policy.new_task_source: one of "
+                         f"{sorted(config.sources)}, or a new name for the training dataset's source")
+    if source and source not in config.sources:
+        if meta is None:
+            raise ValueError(f"policy.new_task_source={source!r} is new: its sizes and statistics come from the "
+                             "training dataset, and none was given")
+        feats, state_stats = meta.features, meta.stats[OBS_STATE]
+        config.sources[source] = [int(feats[OBS_STATE]["shape"][0]), int(feats[ACTION]["shape"][0])]
+        stats[source] = (torch.as_tensor(state_stats["mean"]).float(), torch.as_tensor(state_stats["std"]).float())
+    config.task_sources.update(dict.fromkeys(added if source else [], source))
+    missing = [t for t in (*config.task_names, *added) if config.sources and t not in config.task_sources]
+    if missing:
+        raise ValueError(f"tasks {missing} have no source (policy.task_sources knows {config.task_sources})")
+    return stats
 
 
 def right_align(valid: Tensor) -> tuple[Tensor, Tensor]:
@@ -176,25 +242,49 @@ class MembotPolicy(PreTrainedPolicy):
         if not config.task_names:
             config.task_names = data_tasks or ["default"]
         self.config = config
-        self.obs_dim = config.input_features[OBS_STATE].shape[0]
-        self.action_dim = config.output_features[ACTION].shape[0]
         known = sorted(set(config.new_tasks) & set(config.task_names))
         if known:
             raise ValueError(f"policy.new_tasks names {', '.join(known)}, which this policy already has a head for "
                              f"(it knows {config.task_names})")
-        if dataset_meta is not None:
-            _check_dataset(config, dataset_meta, data_tasks, self.obs_dim)
         # the tasks this construction adds; `membot train` fits their input maps from their frames
         self.added_tasks = list(config.new_tasks)
-        if config.input_map_range > 0:
-            config.mapped_tasks = [*config.mapped_tasks, *self.added_tasks]
+        had_sources = set(config.sources)
+        source_stats = _init_sources(config, dataset_meta, self.added_tasks)
+        # the sources this construction adds to a pretrained policy: their adapters train even with freeze_belief
+        self.added_sources = sorted(set(config.sources) - had_sources) if had_sources else []
+        if config.sources:
+            # each source's states are normalized here, by its own statistics: LeRobot's normalizer passes them
+            config.normalization_mapping = {**config.normalization_mapping, "STATE": NormalizationMode.IDENTITY}
+            self.obs_dim = max(d for d, _ in config.sources.values())
+            self.action_dim = config.max_action_dim
+        else:
+            self.obs_dim = config.input_features[OBS_STATE].shape[0]
+            self.action_dim = config.output_features[ACTION].shape[0]
+        if dataset_meta is not None:
+            _check_dataset(config, dataset_meta, data_tasks, self.obs_dim)
+        new_source_tasks = {t for t in self.added_tasks if config.task_sources.get(t) in self.added_sources}
+        if config.input_map_range > 0:  # a new source's adapter learns its inputs: its tasks need no map
+            config.mapped_tasks = [*config.mapped_tasks, *(t for t in self.added_tasks if t not in new_source_tasks)]
         config.task_names, config.new_tasks = [*config.task_names, *config.new_tasks], []
         unknown = sorted(set(config.mapped_tasks) - set(config.task_names))
         if unknown:
             raise ValueError(f"policy.mapped_tasks names {unknown}, which are not among its tasks {config.task_names}")
         self.input_maps = InputMaps(config.mapped_tasks, self.obs_dim)  # no entries (and no weights) when empty
 
-        if config.use_encoder:
+        self.adapters = self.source_norms = self.decoder_outputs = None
+        if config.sources:
+            if not config.use_encoder:
+                raise ValueError("a multi-source policy needs policy.use_encoder=true: each source enters the shared "
+                                 "encoder through its own adapter")
+            first = config.encoder_dims[0]
+            self.source_norms = nn.ModuleDict({n: AffineMap(d) for n, (d, _) in config.sources.items()})
+            self.adapters = nn.ModuleDict({n: nn.Linear(d, first) for n, (d, _) in config.sources.items()})
+            self.encoder = nn.Sequential(nn.LayerNorm(first), nn.ReLU(), *mlp(first, config.encoder_dims[1:]))
+            enc_dim = config.encoder_dims[-1]
+            with torch.no_grad():
+                for name, (mean, std) in source_stats.items():
+                    self._set_source_stats(name, mean, std)
+        elif config.use_encoder:
             self.encoder = mlp(self.obs_dim, config.encoder_dims)
             enc_dim = config.encoder_dims[-1]
         else:
@@ -209,8 +299,22 @@ class MembotPolicy(PreTrainedPolicy):
                 for head in self.heads.heads:
                     head[-1].weight.mul_(config.head_init_scale)
                     head[-1].bias.mul_(config.head_init_scale)
-        self.decoder = mlp(belief_dim, config.decoder_dims, self.obs_dim)
+        if config.sources:  # a shared trunk, one output layer per source
+            self.decoder = mlp(belief_dim, config.decoder_dims)
+            trunk = config.decoder_dims[-1] if config.decoder_dims else belief_dim
+            self.decoder_outputs = nn.ModuleDict({n: nn.Linear(trunk, d) for n, (d, _) in config.sources.items()})
+        else:
+            self.decoder = mlp(belief_dim, config.decoder_dims, self.obs_dim)
         self.register_buffer("train_steps", torch.zeros((), dtype=torch.long))
+        # each task's source (index into config.sources) and the action entries its head acts in
+        order = list(config.sources)
+        self.register_buffer("task_source", torch.tensor(
+            [order.index(config.task_sources[t]) if order else 0 for t in config.task_names]), persistent=False)
+        acts = torch.ones(len(config.task_names), self.action_dim, dtype=torch.bool)
+        for i, t in enumerate(config.task_names):
+            if order:
+                acts[i, config.sources[config.task_sources[t]][1]:] = False
+        self.register_buffer("task_action_dims", acts, persistent=False)
         if config.mask_dims and max(config.mask_dims) >= self.obs_dim:
             raise ValueError(f"policy.mask_dims={config.mask_dims} index past the {self.obs_dim}-dim state")
         # the state entries a missing frame hides: all of them, or the one group of mask_dims
@@ -224,12 +328,77 @@ class MembotPolicy(PreTrainedPolicy):
         self.reset()
 
     def _freeze(self, data_tasks: list[str]) -> None:
-        """Keep the belief (encoder, observer), the decoder and the heads of tasks absent from the training data."""
+        """Keep the belief (encoder, observer, the adapters of known sources), the decoder and the heads of tasks
+        absent from the training data; a source added now trains its adapter and decoder output."""
         training = set(data_tasks) or set(self.config.task_names)
-        for part in (self.encoder, self.observer, self.decoder):
-            part.requires_grad_(False)
+        for part in (self.encoder, self.observer, self.decoder, self.adapters, self.decoder_outputs):
+            if part is not None:
+                part.requires_grad_(False)
+        for name in self.added_sources:
+            self.adapters[name].requires_grad_(True)
+            self.decoder_outputs[name].requires_grad_(True)
         for name, head in zip(self.config.task_names, self.heads.heads, strict=True):
             head.requires_grad_(name in training)
+
+    def _set_source_stats(self, name: str, mean: Tensor, std: Tensor) -> None:
+        """A source's normalizer from its state statistics: (x - mean) / (std + eps), as LeRobot normalizes."""
+        norm = self.source_norms[name]
+        if mean.shape != norm.scale.shape or std.shape != norm.scale.shape:
+            raise ValueError(f"source {name!r}: statistics of shape {tuple(mean.shape)} / {tuple(std.shape)} for "
+                             f"{norm.scale.shape[0]}-dim states")
+        norm.scale.copy_(1.0 / (std + STD_EPS))
+        norm.shift.copy_(-mean * norm.scale)
+
+    def _source_rows(self, task: Tensor):
+        """(index, name, state_dim, rows) for each source present among the rows' tasks (``task``: any shape)."""
+        src = self.task_source[task]
+        for i, (name, (dim, _)) in enumerate(self.config.sources.items()):
+            rows = src == i
+            if rows.any():
+                yield i, name, dim, rows
+
+    def _normalize_sources(self, obs: Tensor, task: Tensor) -> Tensor:
+        """Raw states (B, [T,] W), each row in its source's first entries, -> normalized by each row's source and
+        zero-padded to ``obs_dim``."""
+        out = obs.new_zeros(*obs.shape[:-1], self.obs_dim)
+        for _, name, dim, rows in self._source_rows(task):
+            if obs.shape[-1] < dim:
+                raise ValueError(f"{OBS_STATE} has {obs.shape[-1]} dims, but source {name!r} (of tasks "
+                                 f"{sorted(t for t, s in self.config.task_sources.items() if s == name)}) has {dim}")
+            norm = self.source_norms[name]
+            out[rows, ..., :dim] = obs[rows][..., :dim] * norm.scale + norm.shift
+        return out
+
+    def _encode(self, x: Tensor, task: Tensor | None) -> Tensor:
+        """The shared encoder, each row entering through its source's adapter (``task``: x's leading shape)."""
+        if self.adapters is None:
+            return self.encoder(x)
+        if task is None:
+            raise ValueError("a multi-source policy needs each row's task to pick its source's adapter")
+        h = x.new_empty(*x.shape[:-1], self.config.encoder_dims[0])
+        for _, name, dim, rows in self._source_rows(task):
+            h[rows] = self.adapters[name](x[rows][..., :dim])
+        return self.encoder(h)
+
+    def _recon_error(self, belief: Tensor, target: Tensor, task: Tensor) -> Tensor:
+        """Per-row mean squared reconstruction error of the normalized state (a source's own entries)."""
+        h = self.decoder(belief)
+        if self.decoder_outputs is None:
+            return (h - target).pow(2).mean(-1)
+        err = h.new_empty(h.shape[0])
+        for _, name, dim, rows in self._source_rows(task):
+            err[rows] = (self.decoder_outputs[name](h[rows]) - target[rows, :dim]).pow(2).mean(-1)
+        return err
+
+    def state_dim(self, task: str) -> int:
+        """The state size a task's env gives: its source's, or the policy's one state size."""
+        if self.config.sources:
+            return self.config.sources[self.config.task_sources[self.config.task_names[self.task_index(task)]]][0]
+        return self.obs_dim
+
+    def task_action_dim(self, task: str) -> int:
+        """The action size a task's env takes: its source's, or the policy's one action size."""
+        return int(self.task_action_dims[self.task_index(task)].sum())
 
     # ---------------------------------------------------------------- public belief / actor API
     @property
@@ -244,12 +413,20 @@ class MembotPolicy(PreTrainedPolicy):
         ``prev_action`` (B, T, A) a_{t-1} (zeros at the first step). With ``valid`` (B, T) each row's valid steps
         must come first (``right_align``); steps after a row's end give junk beliefs. The belief at step t is
         the one ``select_action`` has after t + 1 steps from ``reset()``. ``task`` (one index, or one per row)
-        applies that task's input map; None: ``obs`` is already mapped (``map_inputs``).
+        applies that task's input map; None: ``obs`` is already mapped (``map_inputs``). A multi-source policy
+        takes raw states and always needs ``task`` (its source normalizes them and picks the adapter).
         """
         if task is not None:
+            task = self._rows(task, obs)
             obs = self.map_inputs(obs, task)
         lengths = valid.sum(1) if valid is not None else torch.full((obs.shape[0],), obs.shape[1], device=obs.device)
-        return self._sequence_beliefs(self.observer_input(obs, available, prev_action, valid), lengths)
+        return self._sequence_beliefs(self.observer_input(obs, available, prev_action, valid, task), lengths)
+
+    @staticmethod
+    def _rows(task: int | Tensor, like: Tensor) -> Tensor:
+        if isinstance(task, int):
+            return torch.full(like.shape[:1], task, dtype=torch.long, device=like.device)
+        return task
 
     def action_distribution(self, belief: Tensor, task: int | Tensor) -> tuple[Tensor, Tensor]:
         """(mean, log_std) of the tanh-Gaussian over actions, before the tanh, for beliefs (N, belief_dim) and a
@@ -260,11 +437,13 @@ class MembotPolicy(PreTrainedPolicy):
 
     def map_inputs(self, obs: Tensor, task: int | Tensor) -> Tensor:
         """``obs`` (B, D) or (B, T, D), normalized, through the input map of each row's task (one index, or one per
-        row); unchanged when the policy has no mapped task."""
+        row); unchanged when the policy has no mapped task. A multi-source policy's raw states are normalized by
+        their source first."""
+        task = self._rows(task, obs)
+        if self.source_norms is not None:
+            obs = self._normalize_sources(obs, task)
         if not self.config.mapped_tasks:
             return obs
-        if isinstance(task, int):
-            task = torch.full(obs.shape[:1], task, dtype=torch.long, device=obs.device)
         scale, shift = self.input_maps.table(self.config.task_names, obs)
         scale, shift = scale[task], shift[task]
         if obs.dim() == 3:
@@ -277,9 +456,12 @@ class MembotPolicy(PreTrainedPolicy):
         for name, x in frames.items():
             if name not in self.config.mapped_tasks:
                 raise ValueError(f"task {name!r} has no input map (mapped: {self.config.mapped_tasks})")
+            x = x.to(self.train_steps.device, torch.float32)
+            if self.source_norms is not None and x.ndim == 2 and x.shape[1] >= self.state_dim(name) and len(x):
+                x = self._normalize_sources(x, self._rows(self.task_index(name), x))
             if x.ndim != 2 or x.shape[1] != self.obs_dim or len(x) == 0:
                 raise ValueError(f"frames of {name!r} have shape {tuple(x.shape)}; expected (N > 0, {self.obs_dim})")
-            self.input_maps.fit(name, x.to(self.train_steps.device, torch.float32), self.config.input_map_range)
+            self.input_maps.fit(name, x, self.config.input_map_range)
 
     def task_index(self, task: str) -> int:
         """The head index of a task name; a single-task policy answers 0 for any name."""
@@ -290,29 +472,42 @@ class MembotPolicy(PreTrainedPolicy):
         raise ValueError(f"task {task!r} has no head; this policy knows {self.config.task_names}")
 
     def param_groups(self) -> dict[str, list[nn.Parameter]]:
-        """Parameters by part: ``encoder`` and ``observer`` (the belief), ``heads`` (the actor), ``decoder``."""
-        return {name: list(getattr(self, name).parameters()) for name in ("encoder", "observer", "heads", "decoder")}
+        """Parameters by part: ``encoder`` (with the source adapters) and ``observer`` (the belief), ``heads`` (the
+        actor), ``decoder`` (with its source outputs)."""
+        groups = {name: list(getattr(self, name).parameters()) for name in ("encoder", "observer", "heads", "decoder")}
+        if self.adapters is not None:
+            groups["encoder"] += list(self.adapters.parameters())
+            groups["decoder"] += list(self.decoder_outputs.parameters())
+        return groups
 
     def observer_input(
-        self, obs: Tensor, available: Tensor, prev_action: Tensor, valid: Tensor | None = None
+        self, obs: Tensor, available: Tensor, prev_action: Tensor, valid: Tensor | None = None,
+        task: Tensor | None = None,
     ) -> Tensor:
         """Zero the missing frames (normalized space; only the ``mask_dims`` group when set), encode, append m_t and
         a_{t-1} as configured.
 
-        With ``valid`` (B, T) only valid steps go through the encoder; the others get zeros.
+        With ``valid`` (B, T) only valid steps go through the encoder; the others get zeros. ``task`` (B,) picks a
+        multi-source policy's adapters; a_{t-1} is zero-padded to the policy's action size, and zeroed past each
+        row's source's own action entries.
         """
         hide = (available.unsqueeze(-1) < 0.5) & self.group_mask
         x = torch.where(hide, torch.zeros_like(obs), obs)
+        if task is not None and obs.dim() == 3:
+            task = task[:, None].expand(obs.shape[:2])
         if valid is None or bool(valid.all()):
-            encoded = self.encoder(x)
+            encoded = self._encode(x, task)
         else:
-            rows = self.encoder(x[valid])
+            rows = self._encode(x[valid], None if task is None else task[valid])
             encoded = rows.new_zeros(*valid.shape, rows.shape[-1])
             encoded[valid] = rows
         parts = [encoded]
         if self.config.observer_input_mask:
             parts.append(available.unsqueeze(-1).to(obs.dtype))
         if self.config.observer_input_prev_action:
+            prev_action = F.pad(prev_action, (0, self.action_dim - prev_action.shape[-1]))
+            if self.config.sources and task is not None:  # only the entries a row's source acts in
+                prev_action = prev_action * self.task_action_dims[task]
             parts.append(prev_action)
         return torch.cat(parts, dim=-1)
 
@@ -356,8 +551,9 @@ class MembotPolicy(PreTrainedPolicy):
     def predict_sequence(self, obs: Tensor, available: Tensor, prev_actions: Tensor, task: Tensor) -> Tensor:
         """Deterministic actions for whole episodes (B, T) from their start, teacher-forcing a_{t-1}."""
         beliefs = self.beliefs(obs, available, prev_actions, task=task)
-        mean, _ = self.heads(beliefs.flatten(0, 1), task.repeat_interleave(obs.shape[1]))
-        return torch.tanh(mean).reshape(obs.shape[0], obs.shape[1], -1)
+        rows = task.repeat_interleave(obs.shape[1])
+        mean, _ = self.heads(beliefs.flatten(0, 1), rows)
+        return (torch.tanh(mean) * self.task_action_dims[rows]).reshape(obs.shape[0], obs.shape[1], -1)
 
     # ---------------------------------------------------------------- training
     def _mask_probability_max(self) -> float:
@@ -425,19 +621,23 @@ class MembotPolicy(PreTrainedPolicy):
             self.train_steps += 1
         task = self._task_index(batch, batch_size, device)
         obs = self.map_inputs(obs, task)  # the belief's input space: also the reconstruction's target
-        beliefs = self.beliefs(obs, available, prev, valid)
+        beliefs = self._sequence_beliefs(self.observer_input(obs, available, prev, valid, task), lengths)
 
-        task = task[:, None].expand(batch_size, steps)
+        task = task[:, None].expand(batch_size, steps)[valid]
         b, a_true, o_true, m = beliefs[valid], target[valid], obs[valid], available[valid]
-        mean, log_std = self.heads(b, task[valid])
+        mean, log_std = self.heads(b, task)
+        # a multi-source row acts in its source's first action entries (the data pads the rest with zeros)
+        dims = self.task_action_dims[task].to(mean.dtype) if self.config.sources else None
+        a_true = F.pad(a_true, (0, self.action_dim - a_true.shape[-1]))
         if cfg.bc_likelihood == "bounded_mean":
-            bc_nll = -bounded_mean_log_prob(mean, log_std, a_true).mean()
+            bc_nll = -bounded_mean_log_prob(mean, log_std, a_true, dims).mean()
         else:
-            bc_nll = -tanh_gaussian_log_prob(mean, log_std, a_true, cfg.action_clip_eps).mean()
-        recon_err = (self.decoder(b) - o_true).pow(2).mean(-1)
+            bc_nll = -tanh_gaussian_log_prob(mean, log_std, a_true, cfg.action_clip_eps, dims).mean()
+        recon_err = self._recon_error(b, o_true, task)
         recon = recon_err.mean()
         loss = bc_nll + recon_weight * recon
-        action_mse = (torch.tanh(mean) - a_true).pow(2).mean()
+        sq = (torch.tanh(mean) - a_true).pow(2)
+        action_mse = sq.mean() if dims is None else (sq * dims).sum() / dims.sum()
         missing = m < 0.5
         with torch.no_grad():
             info = {
@@ -473,7 +673,7 @@ class MembotPolicy(PreTrainedPolicy):
         available = batch.get(OBS_AVAILABLE, torch.ones(batch_size, device=device))
         available = available.reshape(batch_size, -1)[:, -1]
         task = self._task_index(batch, batch_size, device)
-        inputs = self.observer_input(self.map_inputs(obs, task), available, self._prev_action)
+        inputs = self.observer_input(self.map_inputs(obs, task), available, self._prev_action, task=task)
         if self.config.history == "partial" and self.observer.stateful:
             self._window.append(inputs)
             belief = self.observer.forward_sequence(torch.stack(list(self._window), dim=1))[:, -1]
@@ -481,6 +681,11 @@ class MembotPolicy(PreTrainedPolicy):
             belief, self._state = self.observer.step(inputs, self._state)
         mean, log_std = self.heads(belief, task)
         action = tanh_gaussian_sample(mean, log_std)[0] if sample else torch.tanh(mean)
+        if self.config.sources:  # the entries past a task's source's action size stay zero (as in its data)
+            action = action * self.task_action_dims[task]
+            widths = self.task_action_dims[task].sum(-1)
+            self._prev_action = action
+            return action[:, :int(widths.max())] if bool((widths == widths[0]).all()) else action
         self._prev_action = action
         return action
 
