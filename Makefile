@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-new-tasks results-robomimic results-transfer results-transfer-wide15 readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-new-tasks results-robomimic results-transfer results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -91,6 +91,17 @@ results-transfer: install
 # more, collected and trained here when missing: about 7 min); the from-scratch rows are make results-transfer's
 results-transfer-wide15: install
 	$(PY) scripts/transfer.py --belief wide15
+
+# results/transfer_robomimic3: cross-source. A belief pretrained by the same recipe on robosuite only (Lift,
+# PickPlaceCan, NutAssemblySquare, one source each, through membot combine: make results-robomimic's datasets),
+# adapted to the four MetaWorld held-out tasks as a new source; the from-scratch rows are make results-transfer's
+results-transfer-robomimic3: install
+	$(PY) scripts/transfer.py --belief robomimic3
+
+# results/transfer_metaworld5: cross-source the other way, the five MetaWorld tasks' belief adapted to robosuite Lift
+# (make results-robomimic's Lift demos), 10 test episodes a cell per seed (a robosuite episode costs seconds here)
+results-transfer-metaworld5: install
+	$(PY) scripts/transfer.py --belief metaworld5 --episodes 10
 
 # results/eval_dropout/robomimic: robosuite Lift, PickPlaceCan and NutAssemblySquare under dropout, each method trained on 200
 # scripted-expert attempts (successes kept, as robomimic's PH data), the scripted expert beside them;

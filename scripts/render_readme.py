@@ -349,6 +349,46 @@ def transfer(results: Path) -> str:
             + "\n".join(summary) + "\n")
 
 
+CROSS_BELIEFS = (("transfer_robomimic3", "robosuite -> MetaWorld"), ("transfer_metaworld5", "MetaWorld -> robosuite"))
+CROSS_LABELS = {"transfer": "frozen, new adapter", "transfer_finetune": "finetuned"}
+
+
+def transfer_cross(results: Path) -> str:
+    """Cross-source transfer at p = 0.5: a belief pretrained on one simulator, the held-out tasks of the other as a
+    new source, against the same rows from scratch; both directions, each where its results exist."""
+    lines = ["| direction | task | N | scratch | memoryless | " + " | ".join(CROSS_LABELS.values()) + " |",
+             "|---|---|---|---|---|" + "---|" * len(CROSS_LABELS)]
+    summary, found = [], []
+    for folder, direction in CROSS_BELIEFS:
+        path = results / folder / "summary.json"
+        if not path.is_file():
+            summary.append(f"- {direction}: not measured (`make results-{folder.replace('_', '-')}`)")
+            continue
+        meta = json.loads(path.read_text())
+        found.append(meta)
+        cells = pd.DataFrame(meta["cells"]).query("p == 0.5")
+        for task in meta["tasks"]:
+            for n in meta["demos"]:
+                row = []
+                for v in ("scratch", "memoryless", *CROSS_LABELS):
+                    c = cells[(cells.task == task) & (cells.variant == v) & (cells.demos == n)]
+                    row.append(f"{c.success.iloc[0]:.0f} [{c.low.iloc[0]:.0f}-{c.high.iloc[0]:.0f}]")
+                lines.append(f"| {direction} | {task} | {n} | " + " | ".join(row) + " |")
+        ratios = [e for e in meta["efficiency"] if e["p"] == 0.5]
+        for v, label in CROSS_LABELS.items():
+            text = ", ".join(f"{e['task']} {_ratio(e['ratios'][v])}" for e in ratios)
+            summary.append(f"- {direction}, {label}: {text}")
+        summary.append(f"  (pretrained on {', '.join(meta['settings']['pretraining_tasks'])}; `{meta['command']}`, "
+                       f"{meta['wall_time_s'] / 60:.1f} min; [results/{folder}/](results/{folder}/summary.md))")
+    if not found:
+        return "Not measured yet.\n\n" + "\n".join(summary) + "\n"
+    scale = ", ".join(f"{len(m['seeds'])} seeds x {m['episodes']} test episodes a cell" for m in found)
+    return ("\n".join(lines) + f"\n\nSuccess (%) at iid p = 0.5 [Wilson 95%] ({scale}; "
+            f"{found[0]['steps']} training steps for every variant). Sample-efficiency ratio at p = 0.5, as above "
+            "(demos from scratch / with transfer to reach 90% of the from-scratch plateau; n/a: not reached):\n\n"
+            + "\n".join(summary) + "\n")
+
+
 def _gpu_bench(results: Path) -> dict:
     """``make bench-gpu``'s newest figures, from a CUDA run when one is committed, else from the CPU run."""
     for device in ("cuda", "cpu"):
@@ -407,7 +447,7 @@ worker processes a machine; model only, no start-up):
 
 RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned, "new_tasks": new_tasks, "robomimic": robomimic,
              "robomimic_object": robomimic_object, "paper": paper, "speed": speed, "scaling": scaling,
-             "transfer": transfer}
+             "transfer": transfer, "transfer_cross": transfer_cross}
 DOCUMENTS = ("README.md", "docs/scaling.md")  # the files whose generated blocks this script keeps
 
 

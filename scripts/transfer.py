@@ -2,8 +2,9 @@
 never saw, against the same architecture and a memoryless policy trained from scratch on the same demos
 (make results-transfer).
 
-    python scripts/transfer.py [--belief tuned5|wide15] [--tasks TASK ...] [--demos 1 3 10 30] [--steps 1000]
-                               [--seeds 0 1 2] [--episodes 20] [--out results/transfer]
+    python scripts/transfer.py [--belief tuned5|wide15|robomimic3|metaworld5] [--tasks TASK ...]
+                               [--demos 1 3 10 30] [--steps 1000] [--seeds 0 1 2] [--episodes 20]
+                               [--out results/transfer]
 
 Pretrained belief (--belief):
   tuned5  `make results-tuned`'s MEMBOT-LSTM (Partial-10) at its validation-chosen settings, trained on the five
@@ -11,22 +12,30 @@ Pretrained belief (--belief):
   wide15  the same recipe (method, candidate settings, steps, seed) on fifteen tasks: the five and ten more, among
           them a sibling of each held-out task (button-press, coffee-push, window-close, faucet-close); collected
           and trained here when missing (make results-transfer-wide15)
+  robomimic3  cross-source: the same recipe on robosuite only, Lift, PickPlaceCan and NutAssemblySquare (`make
+          results-robomimic`'s 188-200 scripted demos each), one source each, through `membot combine`; the
+          MetaWorld tasks arrive as a new source (a new input adapter, with MetaWorld's own state statistics)
+          (make results-transfer-robomimic3)
+  metaworld5  cross-source the other way: the same recipe on the five MetaWorld tasks as a one-source combined
+          dataset (so that it can take a new source), adapted to robosuite Lift, held out, from `make
+          results-robomimic`'s Lift demos (make results-transfer-metaworld5)
 
-Held-out demos: `make results-new-tasks`' dataset (60 scripted demos of each of four MT1 tasks outside the five); a
-run takes the task's first N episodes (nested: N = 1 is in N = 3).
+Held-out demos: `make results-new-tasks`' dataset (60 scripted demos of each of four MT1 tasks outside the five), or
+a robosuite task's converted dataset; a run takes the task's first N episodes (nested: N = 1 is in N = 3).
 Variants, each trained for --steps steps at batch 64 and lr 3e-4 with the pretrained run's settings:
 
   transfer           --policy.path=PRETRAINED --policy.new_tasks=[task] --policy.freeze_belief=true (the new
                      task's input map fitted on its N demos: --policy.input_map_range's default)
   transfer_finetune  the same without freezing: every part starts from the pretrained weights and trains
-  transfer_unmapped  transfer with --policy.input_map_range=0: no input map (the first measurement)
+  transfer_unmapped  transfer with --policy.input_map_range=0: no input map (the first measurement); same-source
+                     beliefs only (a new source's adapter is trained, so its tasks have no map)
   scratch            the same architecture and settings, from random initialisation
   memoryless         the memoryless MLP (memoryless_encoder's config, the same settings), from scratch
 
-Each is evaluated on the test split (positions MT1(task, seed 1000 + s), masks by (seed, episode)), iid at p = 0.5
-and 1.0. Nothing here is chosen on these cells: the settings are the pretrained run's. The scratch rows normalise
-with the held-out dataset's statistics (all its demos), the transfer rows with the pretrained checkpoint's (then the
-input map).
+Each is evaluated on the test split (positions MT1(task, seed 1000 + s), or robosuite placements seeded from the same
+number; masks by (seed, episode)), iid at p = 0.5 and 1.0. Nothing here is chosen on these cells: the settings are
+the pretrained run's. The scratch rows normalise with the held-out dataset's statistics (all its demos), the transfer
+rows with the pretrained checkpoint's (then the input map), or, from a new source, with the held-out dataset's too.
 Every run resumes from its checkpoint and every cell from the sweep's cell log under --work-dir.
 Writes {runs.csv, summary.md, summary.json, fig_transfer.png} to --out.
 """
@@ -37,6 +46,7 @@ import argparse
 import json
 import shutil
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
@@ -54,6 +64,40 @@ WIDER = ("door-close-v3", "drawer-open-v3", "window-close-v3", "button-press-v3"
 WIDE_DATASET = "local/metaworld_standard_wide15"
 TRANSFERS = ("transfer", "transfer_finetune", "transfer_unmapped")  # from the pretrained checkpoint
 VARIANTS = (*TRANSFERS, "scratch", "memoryless")
+ROBOMIMIC = ("Lift", "PickPlaceCan", "NutAssemblySquare")
+ROBOMIMIC_DATA = ROOT / "outputs" / "robomimic" / "data"  # make results-robomimic
+MW_PRETRAINING = "local/metaworld_standard"  # the five tasks' demos, make results-tuned's pretraining data
+
+
+@dataclass(frozen=True)
+class CrossSource:
+    """A belief pretrained on one simulator and adapted to tasks of the other, which arrive as a new source."""
+
+    sources: tuple[str, ...]  # pretraining sources: robomimic task names (one source each), or "metaworld"
+    label: str  # the pretraining simulator, as the tables name it
+    new_source: str  # the source name the held-out tasks get
+    held_out: tuple[str, ...]
+
+
+CROSS_SOURCE = {"robomimic3": CrossSource(ROBOMIMIC, "robosuite", "metaworld", HELD_OUT),
+                "metaworld5": CrossSource(("metaworld",), "MetaWorld", "robosuite", ("Lift",))}
+
+
+def held_out_data(task: str) -> tuple[str, Path]:
+    """(repo id, root) of a held-out task's demos: the new-tasks MetaWorld dataset, or a converted robomimic one."""
+    from membot.data.writing import default_root
+
+    if task in ROBOMIMIC:
+        return f"local/{task}", ROBOMIMIC_DATA / task
+    return DATASET, default_root(DATASET)
+
+
+def variants_of(belief: str) -> tuple[str, ...]:
+    return tuple(v for v in VARIANTS if not (belief in CROSS_SOURCE and v == "transfer_unmapped"))
+
+
+def transfers_of(variants) -> tuple[str, ...]:
+    return tuple(v for v in variants if v in TRANSFERS)
 METHOD_OF = {**dict.fromkeys(TRANSFERS, "membot_lstm_partial10"), "scratch": "membot_lstm_partial10",
              "memoryless": "memoryless_encoder"}
 PROBS = (0.5, 1.0)
@@ -76,6 +120,11 @@ def pretrained_checkpoint(belief: str, work: Path) -> tuple[Path, dict]:
         if not (path / "config.json").is_file():
             raise SystemExit(f"{path} is missing: run `make results-tuned` first (it trains it)")
         return path, {**settings, "pretraining_tasks": list(recipe.tasks)}
+    if belief in CROSS_SOURCE:
+        cross = CROSS_SOURCE[belief]
+        path = cross_source_checkpoint(belief, recipe, settings, work)
+        tasks = sorted(json.loads((path / "config.json").read_text())["task_names"])
+        return path, {**settings, "pretraining_tasks": tasks, "pretraining_source": cross.label}
     wide = dataclasses.replace(recipe, tasks=[*recipe.tasks, *WIDER], dataset_repo_id=WIDE_DATASET, dataset_root=None,
                                methods=["membot_lstm_partial10"], work_dir=str(work / "pretrain_wide15"),
                                output_dir=str(work / "pretrain_wide15" / "unused"))
@@ -84,23 +133,55 @@ def pretrained_checkpoint(belief: str, work: Path) -> tuple[Path, dict]:
     return checkpoint_dir(wide, "membot_lstm_partial10"), {**settings, "pretraining_tasks": list(wide.tasks)}
 
 
-def task_episodes(root: Path, task: str) -> list[int]:
+def cross_source_checkpoint(belief: str, recipe, settings: dict, work: Path) -> Path:
+    """A cross-source belief: its sources combined into one multi-source dataset, then pretrained with the tuned
+    recipe (method, candidate settings, steps, batch, seed); both made here when missing, and resumed."""
+    from lerobot_policy_membot import MembotConfig
+
+    from membot.data.combine import CombineConfig, combine
+    from membot.data.writing import default_root
+    from membot.evaluation.methods import get_method
+    from membot.training.pretrain import PretrainConfig, pretrain
+
+    repo_id = f"local/membot_{belief}_combined"
+    if not (default_root(repo_id) / "meta" / "sources.json").is_file():
+        where = {t: (default_root(MW_PRETRAINING) if t == "metaworld" else ROBOMIMIC_DATA / t)
+                 for t in CROSS_SOURCE[belief].sources}
+        missing = [str(w) for w in where.values() if not (w / "meta" / "info.json").is_file()]
+        if missing:
+            raise SystemExit(f"pretraining datasets {missing} are missing: run `make results-robomimic` (robosuite) "
+                             "or `make results-tuned` (MetaWorld) first")
+        combine(CombineConfig(sources={t: str(w) for t, w in where.items()}, repo_id=repo_id))
+    policy = MembotConfig(**{**settings["policy"], **get_method("membot_lstm_partial10").policy,
+                             "optimizer_lr": settings["lr"], "device": "cpu"})
+    steps = settings["train_steps"]
+    return pretrain(PretrainConfig(repo_id=repo_id, output_dir=str(work / f"pretrain_{belief}"), policy=policy,
+                                   steps=steps, batch_size=recipe.batch_size, seed=1000, save_freq=max(1, steps // 4),
+                                   log_freq=max(1, steps // 20)), resume=True)
+
+
+def task_episodes(task: str) -> list[int]:
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
-    episodes = LeRobotDatasetMetadata(DATASET, root=root).episodes
+    repo_id, root = held_out_data(task)
+    if not (root / "meta" / "info.json").is_file():
+        raise SystemExit(f"{root} is missing: run `make results-new-tasks` (MetaWorld) or `make results-robomimic` "
+                         "(robosuite) first")
+    episodes = LeRobotDatasetMetadata(repo_id, root=root).episodes
     found = [int(e) for e, tasks in zip(episodes["episode_index"], episodes["tasks"], strict=True) if task in tasks]
     if not found:
-        raise SystemExit(f"dataset {DATASET} has no demos of {task}: run `make results-new-tasks` first")
+        raise SystemExit(f"dataset {repo_id} has no demos of {task}: run `make results-new-tasks` first")
     return found
 
 
 def train(variant: str, task: str, episodes: list[int], seed: int, steps: int, settings: dict, pretrained: Path,
-          root: Path, out: Path) -> Path:
+          out: Path, new_source: str | None = None) -> Path:
     """One adaptation or from-scratch run through `membot train` (resumes from its newest checkpoint)."""
     from membot.training.pretrain import PretrainConfig, pretrain
     from membot.training.train import last_model, last_step
     from membot.training.train import main as membot_train
 
+    repo_id, root = held_out_data(task)
     if last_step(out) == 0 and out.exists():
         shutil.rmtree(out)  # this script's own run folder, stopped before its first checkpoint
     if variant.startswith("transfer"):
@@ -109,8 +190,9 @@ def train(variant: str, task: str, episodes: list[int], seed: int, steps: int, s
         if last_step(out) > 0:
             return membot_train([f"--config_path={last_model(out) / 'train_config.json'}", "--resume=true"],
                                 progress=False)
-        return membot_train([f"--policy.path={pretrained}", f"--dataset.repo_id={DATASET}", f"--dataset.root={root}",
+        return membot_train([f"--policy.path={pretrained}", f"--dataset.repo_id={repo_id}", f"--dataset.root={root}",
                              f"--dataset.episodes={episodes}", f"--policy.new_tasks={json.dumps([task])}",
+                             *([f"--policy.new_task_source={new_source}"] if new_source else []),
                              f"--policy.freeze_belief={str(variant != 'transfer_finetune').lower()}",
                              *(["--policy.input_map_range=0"] if variant == "transfer_unmapped" else []),
                              "--policy.push_to_hub=false",
@@ -123,7 +205,7 @@ def train(variant: str, task: str, episodes: list[int], seed: int, steps: int, s
 
     policy = MembotConfig(**{**settings["policy"], **get_method(METHOD_OF[variant]).policy,
                              "optimizer_lr": settings["lr"], "device": "cpu"})
-    return pretrain(PretrainConfig(repo_id=DATASET, root=str(root), episodes=episodes, output_dir=str(out),
+    return pretrain(PretrainConfig(repo_id=repo_id, root=str(root), episodes=episodes, output_dir=str(out),
                                    policy=policy, steps=steps, batch_size=64, seed=seed, save_freq=steps,
                                    log_freq=max(1, steps // 10), progress=False), resume=True)
 
@@ -134,14 +216,18 @@ def job(args: tuple) -> list[dict]:
 
     from membot.evaluation.sweep import EvalDropoutConfig, run_eval_dropout
 
-    variant, task, n, seed, steps, settings, pretrained, root, work, episodes, belief = args
+    variant, task, n, seed, steps, settings, pretrained, work, episodes, belief = args
     torch.set_num_threads(1)
     # the from-scratch rows do not depend on the belief: every belief's table shares them
     prefix = f"{belief}_" if belief != "tuned5" and variant in TRANSFERS else ""
     run = work / task / f"n{n}" / f"{prefix}{variant}_s{seed}"
-    ckpt = train(variant, task, task_episodes(root, task)[:n], seed, steps, settings, pretrained, root, run / "train")
+    cross = CROSS_SOURCE.get(belief)
+    ckpt = train(variant, task, task_episodes(task)[:n], seed, steps, settings, pretrained, run / "train",
+                 new_source=cross.new_source if cross else None)
     method = METHOD_OF[variant]
+    robomimic = {task: str(held_out_data(task)[1])} if task in ROBOMIMIC else {}
     cfg = EvalDropoutConfig(preset="cpu", tasks=[task], methods=[method], checkpoints={method: str(ckpt)},
+                            robomimic=robomimic,
                             modes=["iid"], obs_probs=list(PROBS), seeds=[seed], episodes=episodes, workers=1,
                             output_dir=str(run / "eval"), work_dir=str(run / "eval_work"), progress=False)
     records = pd.read_csv(run_eval_dropout(cfg) / "episodes.csv")
@@ -149,14 +235,14 @@ def job(args: tuple) -> list[dict]:
              "success": bool(r.success)} for r in records.itertuples()]
 
 
-def efficiency(cells: pd.DataFrame, task: str, p: float) -> dict:
+def efficiency(cells: pd.DataFrame, task: str, p: float, variants=VARIANTS) -> dict:
     """Demos each variant needs to reach 90% of the from-scratch plateau (its best over the N grid), and the
     ratio scratch / transfer per transfer variant; None where a variant never reaches it on the grid."""
     rows = cells[(cells.task == task) & (cells.p == p)]
-    rate = {v: rows[rows.variant == v].set_index("demos")["success"].sort_index() for v in VARIANTS}
+    rate = {v: rows[rows.variant == v].set_index("demos")["success"].sort_index() for v in variants}
     bar = 0.9 * rate["scratch"].max()
     need = {v: next((int(n) for n, s in r.items() if s >= bar and s > 0), None) for v, r in rate.items()}
-    ratios = {v: need["scratch"] / need[v] if need["scratch"] and need[v] else None for v in TRANSFERS}
+    ratios = {v: need["scratch"] / need[v] if need["scratch"] and need[v] else None for v in transfers_of(variants)}
     return {"task": task, "p": p, "scratch_plateau": float(rate["scratch"].max()), "bar": bar, "demos_needed": need,
             "ratio_scratch_over_transfer": ratios["transfer"], "ratios": ratios}
 
@@ -172,14 +258,17 @@ def report(records: pd.DataFrame, meta: dict, out: Path) -> None:
     # the sweep's pooled Wilson intervals, with the variant as its method and N as its mode
     cells = (success_intervals(records.rename(columns={"variant": "method", "demos": "mode"}))
              .rename(columns={"method": "variant", "mode": "demos", "success_low": "low", "success_high": "high"}))
-    eff = [efficiency(cells, t, p) for t in meta["tasks"] for p in PROBS]
+    variants = tuple(meta["variants"])
+    transfers = transfers_of(variants)
+    eff = [efficiency(cells, t, p, variants) for t in meta["tasks"] for p in PROBS]
+    source = meta["settings"].get("pretraining_source", "MetaWorld")
     target = "make results-transfer" + ("" if meta.get("belief", "tuned5") == "tuned5" else f"-{meta['belief']}")
     lines = [f"# Offline transfer to held-out tasks (`{target}`)\n",
              f"Command: `{meta['command']}`. Pretrained: `{meta['pretrained']}` ({meta['settings']['candidate']}: "
-             f"{len(meta['settings']['pretraining_tasks'])} MetaWorld tasks; {meta['settings']}). "
+             f"{len(meta['settings']['pretraining_tasks'])} {source} tasks; {meta['settings']}). "
              f"Held-out tasks: {', '.join(meta['tasks'])} (never in "
              f"pretraining). {meta['steps']} steps at batch 64 for every variant; seeds {meta['seeds']}; "
-             f"{meta['episodes']} test episodes a cell (MT1 seed 1000 + s), iid dropout. Machine: "
+             f"{meta['episodes']} test episodes a cell (the test split: seed 1000 + s), iid dropout. Machine: "
              f"{meta['machine']['cpu']}, {meta['machine']['cores']} cores; wall time {meta['wall_time_s'] / 60:.1f} "
              "min (this run; runs already in the work dir are reused, not retrained). Nothing was chosen on these "
              "cells.\n",
@@ -188,20 +277,20 @@ def report(records: pd.DataFrame, meta: dict, out: Path) -> None:
              "|---|---|---|" + "---|" * len(meta["demos"])]
     for task in meta["tasks"]:
         for p in PROBS:
-            for v in VARIANTS:
+            for v in variants:
                 row = cells[(cells.task == task) & (cells.p == p) & (cells.variant == v)].set_index("demos")
                 lines.append(f"| {task} | {p:.1f} | {v} | " + " | ".join(
                     f"{row.loc[n, 'success']:.0f} [{row.loc[n, 'low']:.0f}-{row.loc[n, 'high']:.0f}]"
                     for n in meta["demos"]) + " |")
     lines += ["", "Sample efficiency: demos to reach 90% of the from-scratch plateau (its best over the N grid); "
               "the target is a ratio scratch / transfer >= 2 at p = 0.5 on at least three held-out tasks.\n",
-              "| task | p | scratch plateau | scratch needs | " + " | ".join(f"{v} needs (ratio)" for v in TRANSFERS)
-              + " |", "|---|---|---|---|" + "---|" * len(TRANSFERS)]
+              "| task | p | scratch plateau | scratch needs | " + " | ".join(f"{v} needs (ratio)" for v in transfers)
+              + " |", "|---|---|---|---|" + "---|" * len(transfers)]
     for e in eff:
         need = e["demos_needed"]
         lines.append(f"| {e['task']} | {e['p']:.1f} | {e['scratch_plateau']:.0f}% | {need['scratch'] or 'not reached'}"
                      " | " + " | ".join(f"{need[v]} ({e['ratios'][v]:.2g}x)" if e["ratios"][v] else
-                                        f"{need[v] or 'not reached'} (n/a)" for v in TRANSFERS) + " |")
+                                        f"{need[v] or 'not reached'} (n/a)" for v in transfers) + " |")
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     (out / "summary.json").write_text(json.dumps({**meta, "cells": json.loads(cells.to_json(orient="records")),
                                                   "efficiency": eff}, indent=1) + "\n")
@@ -210,7 +299,7 @@ def report(records: pd.DataFrame, meta: dict, out: Path) -> None:
     for i, task in enumerate(meta["tasks"]):
         for j, p in enumerate(PROBS):
             ax = axes[i][j]
-            for v in VARIANTS:
+            for v in variants:
                 row = cells[(cells.task == task) & (cells.p == p) & (cells.variant == v)].sort_values("demos")
                 ax.plot(row.demos, row.success, marker="o", label=v)
                 ax.fill_between(row.demos, row.low, row.high, alpha=0.15)
@@ -226,8 +315,8 @@ def report(records: pd.DataFrame, meta: dict, out: Path) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--belief", choices=["tuned5", "wide15"], default="tuned5")
-    parser.add_argument("--tasks", nargs="+", default=list(HELD_OUT))
+    parser.add_argument("--belief", choices=["tuned5", "wide15", *CROSS_SOURCE], default="tuned5")
+    parser.add_argument("--tasks", nargs="+", default=None, help="default: the belief's held-out tasks")
     parser.add_argument("--demos", nargs="+", type=int, default=[1, 3, 10, 30])
     parser.add_argument("--steps", type=int, default=1000)
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="training and evaluation seeds")
@@ -239,21 +328,20 @@ def main() -> None:
     parser.add_argument("--report-only", action="store_true", help="rewrite the tables and plot from runs.csv")
     args = parser.parse_args()
     args.out = args.out or RESULTS / ("transfer" if args.belief == "tuned5" else f"transfer_{args.belief}")
+    args.tasks = args.tasks or list(CROSS_SOURCE[args.belief].held_out if args.belief in CROSS_SOURCE else HELD_OUT)
     if args.report_only:
         meta = {k: v for k, v in json.loads((args.out / "summary.json").read_text()).items()
                 if k not in ("cells", "efficiency")}
-        report(pd.read_csv(args.out / "runs.csv"), {**meta, "variants": list(VARIANTS)}, args.out)
+        report(pd.read_csv(args.out / "runs.csv"), {**meta, "variants": list(variants_of(args.belief))}, args.out)
         return
     from tqdm.auto import tqdm
 
-    from membot.data.writing import default_root
     from membot.parallel import job_runner
 
     start = time.perf_counter()
     pretrained, settings = pretrained_checkpoint(args.belief, args.work_dir)
-    root = default_root(DATASET)
-    jobs = [(v, t, n, s, args.steps, settings, pretrained, root, args.work_dir, args.episodes, args.belief)
-            for t in args.tasks for n in args.demos for s in args.seeds for v in VARIANTS]
+    jobs = [(v, t, n, s, args.steps, settings, pretrained, args.work_dir, args.episodes, args.belief)
+            for t in args.tasks for n in args.demos for s in args.seeds for v in variants_of(args.belief)]
     rows = []
     with job_runner("process", args.workers) as runner:
         for result in tqdm(runner.map(job, jobs), total=len(jobs), desc="transfer runs"):
@@ -268,7 +356,8 @@ def main() -> None:
     ckpt = pretrained.resolve()
     meta = {"command": command, "pretrained": str(ckpt.relative_to(ROOT) if ckpt.is_relative_to(ROOT) else ckpt),
             "settings": settings, "tasks": args.tasks, "demos": args.demos, "steps": args.steps, "seeds": args.seeds,
-            "episodes": args.episodes, "variants": list(VARIANTS), "belief": args.belief, "machine": machine(),
+            "episodes": args.episodes, "variants": list(variants_of(args.belief)), "belief": args.belief,
+            "machine": machine(),
             "wall_time_s": round(time.perf_counter() - start, 1)}
     report(records, meta, args.out)
     print((args.out / "summary.md").read_text())

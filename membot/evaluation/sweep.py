@@ -107,7 +107,8 @@ class EvalDropoutConfig:
     # what an outage hides in robosuite: all (the frame) | object (the object state; proprioception stays). Methods
     # train with the same group masked (policy.mask_dims), so the group's availability bit is theirs
     robosuite_dropout: str = "all"
-    # method -> pretrained_model folder, used instead of training (MetaWorld tasks; robosuite tasks always train)
+    # method -> pretrained_model folder (or Hub repo id), used instead of training on every task of the run (a
+    # multi-source checkpoint acts on MetaWorld and robosuite tasks alike)
     checkpoints: dict[str, str] = field(default_factory=dict)
     # MembotConfig fields set for every trained method (e.g. {p_mask_max: 0.7}); a method's own settings win, so
     # memoryless_clean stays on clean frames
@@ -306,7 +307,7 @@ def checkpoint_dir(cfg: EvalDropoutConfig, method: str, task: str | None = None)
     """The ``pretrained_model`` a method acts with on ``task`` (the MetaWorld checkpoint when ``task`` is None)."""
     from membot.training.train import last_model
 
-    if method in cfg.checkpoints and task not in cfg.robomimic:
+    if method in cfg.checkpoints:
         return Path(cfg.checkpoints[method])
     return last_model(_run_dir(cfg, method, task))
 
@@ -317,7 +318,9 @@ def _train_jobs(cfg: EvalDropoutConfig) -> list[tuple[str, str | None]]:
     for m in cfg.methods:
         if m == EXPERT:
             continue
-        if cfg.metaworld_tasks and m not in cfg.checkpoints:
+        if m in cfg.checkpoints:
+            continue
+        if cfg.metaworld_tasks:
             jobs.append((m, None))
         jobs += [(m, t) for t in cfg.robomimic if t in cfg.tasks]
     return jobs
