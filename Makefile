@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-new-tasks results-robomimic results-transfer results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-new-tasks results-robomimic results-transfer results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -149,11 +149,15 @@ test-slow: install
 lint: install
 	$(VENV)/bin/ruff check .
 
-bench: bench-collect bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train \
+bench: bench-collect bench-render bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train \
 	bench-backends bench-gpu
 
 bench-collect: install
 	$(PY) bench/bench_collect.py
+
+# results/bench_render: camera frames/s per MetaWorld camera and size, and collection with a camera vs states only
+bench-render: install
+	MUJOCO_GL=egl $(PY) bench/bench_render.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

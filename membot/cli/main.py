@@ -249,6 +249,8 @@ def _usage() -> str:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
+        os.environ["MUJOCO_GL"] = "egl"  # offscreen rendering (cameras) on a headless machine; read at MuJoCo's import
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     for n in (2, 1):
         key = tuple(argv[:n])

@@ -1,5 +1,8 @@
 """Scripted MetaWorld experts -> one multi-task LeRobot v3.0 dataset.
 
+With ``--cameras`` each frame also carries camera images (``observation.images.<camera>``, LeRobot image
+features), rendered once here from the state the expert acted on.
+
 Expert episodes are simulated in worker processes while the main process writes the previous ones,
 so on two cores writing overlaps simulation. ``imap`` keeps episode order fixed, so the same config
 gives byte-identical arrays whatever the worker count.
@@ -47,6 +50,14 @@ FEATURES: dict[str, dict] = {
     "next.success": {"dtype": "bool", "shape": (1,), "names": None},
     "next.done": {"dtype": "bool", "shape": (1,), "names": None},
 }
+IMAGE_KEY = "observation.images.{}"
+
+
+def dataset_features(cameras: list[str], image_size: int) -> dict[str, dict]:
+    """The dataset's features: the state ones, and one image feature per camera."""
+    images = {IMAGE_KEY.format(c): {"dtype": "image", "shape": (image_size, image_size, 3),
+                                    "names": ["height", "width", "channels"]} for c in cameras}
+    return {**FEATURES, **images}
 
 
 @dataclass
@@ -63,6 +74,9 @@ class CollectMetaWorldConfig:
     progress: bool = True
     push: bool = False  # push to the Hub as repo_id (user/name) once complete (LeRobotDataset.push_to_hub)
     private: bool = False  # with push: a private Hub repo
+    # MetaWorld cameras to render into each frame (e.g. [corner2, gripperPOV]); empty: states only
+    cameras: list[str] = field(default_factory=list)
+    image_size: int = 84  # square images, pixels a side
 
     def __post_init__(self) -> None:
         if not self.tasks:
@@ -76,6 +90,8 @@ class CollectMetaWorldConfig:
             raise ValueError(f"episodes={self.episodes} must be >= 1")
         if self.workers < 0:
             raise ValueError(f"workers={self.workers} must be >= 0")
+        if self.cameras and self.image_size < 8:
+            raise ValueError(f"image_size={self.image_size} must be >= 8 pixels")
         if self.repo_id is None:
             self.repo_id = default_repo_id(self.protocol)
 
@@ -98,6 +114,7 @@ class ExpertEpisode:
     rewards: np.ndarray  # (T,) float32: reward after each action
     successes: np.ndarray  # (T,) bool: info['success'] after each action
     fps: int  # the env's control rate, 1 / (timestep * frame_skip)
+    images: dict[str, np.ndarray] = field(default_factory=dict)  # camera -> (T, H, W, 3) uint8, with observations
 
     @property
     def success(self) -> bool:
@@ -116,22 +133,33 @@ def demo_env_config(task: str, protocol: Protocol) -> MetaWorldEnvConfig:
     )
 
 
-_WORKER_CACHE: dict[tuple[str, str], tuple] = {}
+_WORKER_CACHE: dict[tuple, tuple] = {}
 
 
-def run_expert_episode(task: str, protocol_name: str, episode_index: int) -> ExpertEpisode:
-    """Roll out the scripted expert for one demo episode; envs are cached per process."""
-    key = (task, protocol_name)
+def run_expert_episode(task: str, protocol_name: str, episode_index: int, cameras: tuple[str, ...] = (),
+                       image_size: int = 84) -> ExpertEpisode:
+    """Roll out the scripted expert for one demo episode; envs (and camera renderers) are cached per process."""
+    key = (task, protocol_name, tuple(cameras), image_size)
     if key not in _WORKER_CACHE:
         protocol = get_protocol(protocol_name)
-        _WORKER_CACHE[key] = (make_metaworld_env(demo_env_config(task, protocol)), MetaWorldExpert(task))
-    env, expert = _WORKER_CACHE[key]
+        env = make_metaworld_env(demo_env_config(task, protocol))
+        renderer = None
+        if cameras:
+            from membot.envs.cameras import CameraRenderer
+
+            renderer = CameraRenderer(env.unwrapped.model, list(cameras), image_size, where=f"MetaWorld {task}")
+        _WORKER_CACHE[key] = (env, MetaWorldExpert(task), renderer)
+    env, expert, renderer = _WORKER_CACHE[key]
     obs, info = env.reset(options={"episode_index": episode_index})
     position_index = info["position_index"]
     observations, actions, rewards, successes = [], [], [], []
+    images: dict[str, list] = {c: [] for c in cameras}
     done = False
     while not done:
         action = expert.act(obs)
+        if renderer is not None:
+            for camera, image in renderer.render(env.unwrapped.data).items():
+                images[camera].append(image)
         observations.append(obs)
         actions.append(action)
         obs, reward, terminated, truncated, info = env.step(action)
@@ -147,10 +175,11 @@ def run_expert_episode(task: str, protocol_name: str, episode_index: int) -> Exp
         rewards=np.asarray(rewards, dtype=np.float32),
         successes=np.asarray(successes, dtype=bool),
         fps=control_fps(env.unwrapped),
+        images={c: np.stack(v) for c, v in images.items()},
     )
 
 
-def _job(args: tuple[str, str, int]) -> ExpertEpisode:
+def _job(args: tuple) -> ExpertEpisode:
     return run_expert_episode(*args)
 
 
@@ -170,6 +199,7 @@ def add_episode(dataset: LeRobotDataset, ep: ExpertEpisode) -> None:
                 "next.success": ep.successes[t : t + 1],
                 "next.done": np.array([t == last]),
                 "task": ep.task,
+                **{IMAGE_KEY.format(c): frames[t] for c, frames in ep.images.items()},
             }
         )
     dataset.save_episode()
@@ -178,21 +208,31 @@ def add_episode(dataset: LeRobotDataset, ep: ExpertEpisode) -> None:
 def collect_metaworld(cfg: CollectMetaWorldConfig) -> Path:
     """Collect the demos of every task into ``cfg.resolved_root``; returns the root."""
     protocol = get_protocol(cfg.protocol)
-    jobs = [(task, protocol.name, e) for task in cfg.tasks for e in range(cfg.episodes_per_task)]
+    jobs = [(task, protocol.name, e, tuple(cfg.cameras), cfg.image_size) for task in cfg.tasks
+            for e in range(cfg.episodes_per_task)]
     root = cfg.resolved_root
+    features = dataset_features(cfg.cameras, cfg.image_size)
+    if cfg.cameras:  # a camera the scene lacks is an error before anything is simulated or written
+        from membot.envs.cameras import check_cameras
+
+        for task in cfg.tasks:
+            check_cameras(make_metaworld_env(MetaWorldEnvConfig(task=task)).unwrapped.model, cfg.cameras,
+                          f"MetaWorld {task}")
 
     per_task: dict[str, dict[str, list]] = {t: {"success": [], "length": []} for t in cfg.tasks}
-    with staged_root(root, overwrite=cfg.overwrite) as build_root, fast_state_writes(FEATURES), \
+    with staged_root(root, overwrite=cfg.overwrite) as build_root, fast_state_writes(features), \
             interrupt_between_episodes() as interrupted:
         dataset = None  # created on the first episode, whose env tells the control rate
-        pool = mp.get_context("fork").Pool(cfg.workers, initializer=_ignore_sigint) if cfg.workers else None
+        # a forked child cannot use an OpenGL context its parent opened (it hangs): renderers start in fresh processes
+        context = mp.get_context("spawn" if cfg.cameras else "fork")
+        pool = context.Pool(cfg.workers, initializer=_ignore_sigint) if cfg.workers else None
         try:
             episodes = pool.imap(_job, jobs, chunksize=1) if pool else map(_job, jobs)
             bar = tqdm(episodes, total=len(jobs), desc="collect metaworld", unit="ep", disable=not cfg.progress)
             for ep in bar:
                 if dataset is None:
                     dataset = LeRobotDataset.create(
-                        repo_id=cfg.repo_id, root=build_root, fps=ep.fps, features=FEATURES,
+                        repo_id=cfg.repo_id, root=build_root, fps=ep.fps, features=features,
                         robot_type="sawyer", use_videos=False, video_backend="pyav",
                     )
                 elif ep.fps != dataset.fps:
@@ -224,6 +264,8 @@ def collect_metaworld(cfg: CollectMetaWorldConfig) -> Path:
             "total_frames": int(sum(sum(v["length"]) for v in per_task.values())),
             "expert_success_rate": {t: float(np.mean(v["success"])) for t, v in per_task.items()},
             "mean_episode_length": {t: float(np.mean(v["length"])) for t, v in per_task.items()},
+            "cameras": list(cfg.cameras),
+            "image_size": cfg.image_size if cfg.cameras else None,
         }
         write_json_atomic(build_root / MEMBOT_META, meta)
         (build_root / "README.md").write_text(dataset_card(cfg.repo_id, meta))
@@ -238,6 +280,9 @@ def dataset_card(repo_id: str, meta: dict) -> str:
         for t in meta["tasks"]
     )
     p = meta["protocol"]
+    cameras = (f"\n- Cameras: {', '.join(meta['cameras'])}, {meta['image_size']}x{meta['image_size']} RGB "
+               "(`observation.images.<camera>`), rendered from the state each action was chosen on."
+               if meta.get("cameras") else "")
     return f"""---
 license: mit
 task_categories: [robotics]
@@ -256,7 +301,7 @@ Scripted-expert demonstrations of MetaWorld v3 MT1 tasks, written by `membot col
   {'ending at the first success' if p['demo_stop_on_success'] else 'fixed length, no success filter'}.
 - Positions: the 50 position sets of `metaworld.MT1(task, seed={meta['position_seed']})`, episode k on set k mod 50.
 - Control rate: {meta['fps']} fps. Observation: `observation.state` (39,) float32; action (4,) float32 in [-1, 1].
-- Frames: {meta['total_frames']} in {meta['total_episodes']} episodes.
+- Frames: {meta['total_frames']} in {meta['total_episodes']} episodes.{cameras}
 
 | task | episodes | mean length | expert success |
 |---|---|---|---|

@@ -1,0 +1,59 @@
+"""Camera frames: the same state renders the same image, and collected images come back through LeRobotDataset."""
+
+import numpy as np
+import pytest
+import torch
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld
+from membot.envs.cameras import CameraRenderer
+from membot.envs.metaworld import MetaWorldEnvConfig, make_metaworld_env
+
+SIZE = 24
+
+
+def frames_of(episode: int, steps: int, cameras=("corner2",)) -> list[dict[str, np.ndarray]]:
+    """Images of a fresh env's episode, before each of ``steps`` fixed actions."""
+    env = make_metaworld_env(MetaWorldEnvConfig(task="reach-v3"))
+    renderer = CameraRenderer(env.unwrapped.model, list(cameras), SIZE)
+    env.reset(options={"episode_index": episode})
+    out = []
+    for t in range(steps):
+        out.append(renderer.render(env.unwrapped.data))
+        env.step(np.array([0.5, -0.3, 0.2, 1.0 if t % 2 else -1.0], np.float32))
+    renderer.close()
+    return out
+
+
+def test_the_same_state_renders_the_same_image():
+    a, b = frames_of(0, 3), frames_of(0, 3)
+    for x, y in zip(a, b, strict=True):
+        assert x["corner2"].shape == (SIZE, SIZE, 3) and x["corner2"].dtype == np.uint8
+        np.testing.assert_array_equal(x["corner2"], y["corner2"])
+    assert not np.array_equal(a[0]["corner2"], a[2]["corner2"])  # the arm moved
+    assert not np.array_equal(a[0]["corner2"], frames_of(1, 1)[0]["corner2"])  # another goal position
+
+
+def test_collected_images_round_trip_through_lerobot_dataset(tmp_path):
+    root = collect_metaworld(CollectMetaWorldConfig(tasks=["reach-v3"], episodes=1, cameras=["corner2", "gripperPOV"],
+                                                    image_size=SIZE, repo_id="local/pix", root=str(tmp_path / "pix"),
+                                                    progress=False))
+    ds = LeRobotDataset("local/pix", root=root)
+    assert ds.features["observation.images.corner2"]["shape"] == (SIZE, SIZE, 3)
+    first = ds[0]
+    # LeRobot gives (C, H, W) floats in [0, 1]; the first frame is the reset state of episode 0
+    want = frames_of(0, 1, ("corner2", "gripperPOV"))[0]
+    for camera in ("corner2", "gripperPOV"):
+        got = (first[f"observation.images.{camera}"] * 255).round().to(torch.uint8).permute(1, 2, 0).numpy()
+        np.testing.assert_array_equal(got, want[camera])
+    last = ds[ds.num_frames - 1]["observation.images.corner2"]
+    assert not torch.equal(first["observation.images.corner2"], last)  # each frame its own image
+
+
+def test_a_camera_the_scene_lacks_is_a_clear_error_and_writes_nothing(tmp_path):
+    with pytest.raises(ValueError, match=r"no camera\(s\) \['front'\]; its cameras are .*corner2"):
+        collect_metaworld(CollectMetaWorldConfig(tasks=["reach-v3"], episodes=1, cameras=["front"],
+                                                 root=str(tmp_path / "bad"), progress=False))
+    assert not (tmp_path / "bad").exists()
+    with pytest.raises(ValueError, match="image_size=4 must be >= 8"):
+        CollectMetaWorldConfig(tasks=["reach-v3"], cameras=["corner2"], image_size=4)
