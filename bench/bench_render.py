@@ -2,17 +2,16 @@
 
     python bench/bench_render.py [--episodes N] [--sizes 64 84]      (make bench-render)
 
-render: ``CameraRenderer`` frames per second for each MetaWorld camera and size, on states of real expert episodes
-(shadows and multisampling off, as the collector renders). collect: ``collect_metaworld`` end to end with one
-camera (its expert worker renders, the writer stores PNG image features) against the same collection without
-cameras. Needs an offscreen context: MUJOCO_GL=egl on a headless machine (the Makefile sets it).
+render: ``CameraRenderer`` frames per second for each MetaWorld camera and size, along an episode whose arm sweeps
+(shadows and multisampling off, as the collector renders). expert loop: the collector's per-episode loop (expert,
+env.step, and rendering one camera) against the same loop without cameras, the raw rate. Needs an offscreen
+context: MUJOCO_GL=egl on a headless machine (the Makefile sets it).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import tempfile
 import time
 
 import numpy as np
@@ -20,7 +19,6 @@ import numpy as np
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from membot.data import metaworld as mw  # noqa: E402
-from membot.data.writing import read_membot_meta  # noqa: E402
 from membot.envs.cameras import CameraRenderer  # noqa: E402
 from membot.envs.metaworld import MetaWorldEnvConfig, make_metaworld_env  # noqa: E402
 from membot.results import machine, write_result  # noqa: E402
@@ -43,15 +41,14 @@ def render_fps(camera: str, size: int, frames: int) -> float:
     return frames / elapsed
 
 
-def collect_fps(episodes: int, cameras: list[str], size: int) -> tuple[float, int]:
-    with tempfile.TemporaryDirectory() as tmp:
-        cfg = mw.CollectMetaWorldConfig(tasks=[TASK], episodes=episodes, root=f"{tmp}/ds", cameras=cameras,
-                                        image_size=size, progress=False)
-        start = time.perf_counter()
-        mw.collect_metaworld(cfg)
-        elapsed = time.perf_counter() - start
-        frames = read_membot_meta(cfg.resolved_root)["total_frames"]
-    return frames / elapsed, frames
+def expert_fps(episodes: int, cameras: tuple[str, ...], size: int) -> tuple[float, int]:
+    """The collector's expert loop (``run_expert_episode``: expert, env.step and, with cameras, rendering), one
+    process, writing nothing."""
+    mw.run_expert_episode(TASK, "standard", 0, cameras, size)  # builds the env and renderer outside the timing
+    start, frames = time.perf_counter(), 0
+    for e in range(episodes):
+        frames += len(mw.run_expert_episode(TASK, "standard", e, cameras, size))
+    return frames / (time.perf_counter() - start), frames
 
 
 def main() -> None:
@@ -63,15 +60,15 @@ def main() -> None:
     rows = [{"camera": c, "size": s, "fps": round(render_fps(c, s, args.frames), 1)} for c in CAMERAS
             for s in args.sizes]
     size = max(args.sizes)
-    state_fps, frames = collect_fps(args.episodes, [], size)
-    camera_fps, camera_frames = collect_fps(args.episodes, ["corner2"], size)
+    state_fps, frames = expert_fps(args.episodes, (), size)
+    camera_fps, camera_frames = expert_fps(args.episodes, ("corner2",), size)
     assert frames == camera_frames
     payload = {
         "benchmark": "render",
         "command": f"python bench/bench_render.py --episodes {args.episodes} --frames {args.frames} --sizes "
                    + " ".join(map(str, args.sizes)),
-        "task": TASK, "render": rows, "collect_frames": frames, "collect_state_fps": round(state_fps, 1),
-        "collect_corner2_fps": round(camera_fps, 1), "collect_image_size": size,
+        "task": TASK, "render": rows, "expert_frames": frames, "expert_state_fps": round(state_fps, 1),
+        "expert_corner2_fps": round(camera_fps, 1), "expert_image_size": size,
         "mujoco_gl": os.environ.get("MUJOCO_GL"), "machine": machine(),
     }
     table = "\n".join(f"| {r['camera']} | {r['size']}x{r['size']} | {r['fps']:.0f} | {1000 / r['fps']:.1f} |"
@@ -86,12 +83,12 @@ MUJOCO_GL={payload['mujoco_gl']}, shadows and multisampling off. Machine: {paylo
 |---|---|---|---|
 {table}
 
-Collection of {args.episodes} expert episodes ({frames} frames), one expert worker + writer:
+The collector's expert loop over {args.episodes} episodes ({frames} frames), one process, writing nothing:
 
-| collection | frames/s | vs state only |
+| loop | frames/s | vs state only |
 |---|---|---|
-| states only | {state_fps:.0f} | 1.00 |
-| + corner2 at {size}x{size} (PNG image features) | {camera_fps:.0f} | {camera_fps / state_fps:.2f} |
+| expert + env.step (states only, the raw rate) | {state_fps:.0f} | 1.00 |
+| + rendering corner2 at {size}x{size} | {camera_fps:.0f} | {camera_fps / state_fps:.2f} |
 """
     write_result("bench_render", payload, md)
 
