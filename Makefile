@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-new-tasks results-robomimic results-transfer results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-new-tasks results-robomimic results-transfer results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -102,6 +102,12 @@ results-transfer-robomimic3: install
 # (make results-robomimic's Lift demos), 10 test episodes a cell per seed (a robosuite episode costs seconds here)
 results-transfer-metaworld5: install
 	$(PY) scripts/transfer.py --belief metaworld5 --episodes 10
+
+# results/transfer_both8: multi-source. The same recipe on the five MetaWorld tasks and the three robosuite ones in one
+# run; the four MetaWorld held-out tasks join its MetaWorld source (frozen + map only; the from-scratch rows are make
+# results-transfer's)
+results-transfer-both8: install
+	$(PY) scripts/transfer.py --belief both8 --variants transfer scratch memoryless
 
 # results/eval_dropout/robomimic: robosuite Lift, PickPlaceCan and NutAssemblySquare under dropout, each method trained on 200
 # scripted-expert attempts (successes kept, as robomimic's PH data), the scripted expert beside them;

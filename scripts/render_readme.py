@@ -349,8 +349,9 @@ def transfer(results: Path) -> str:
             + "\n".join(summary) + "\n")
 
 
-CROSS_BELIEFS = (("transfer_robomimic3", "robosuite -> MetaWorld"), ("transfer_metaworld5", "MetaWorld -> robosuite"))
-CROSS_LABELS = {"transfer": "frozen, new adapter", "transfer_finetune": "finetuned"}
+CROSS_BELIEFS = (("transfer_robomimic3", "robosuite -> MetaWorld"), ("transfer_metaworld5", "MetaWorld -> robosuite"),
+                 ("transfer_both8", "MetaWorld + robosuite -> MetaWorld"))
+CROSS_LABELS = {"transfer": "frozen", "transfer_finetune": "finetuned"}
 
 
 def transfer_cross(results: Path) -> str:
@@ -372,10 +373,11 @@ def transfer_cross(results: Path) -> str:
                 row = []
                 for v in ("scratch", "memoryless", *CROSS_LABELS):
                     c = cells[(cells.task == task) & (cells.variant == v) & (cells.demos == n)]
-                    row.append(f"{c.success.iloc[0]:.0f} [{c.low.iloc[0]:.0f}-{c.high.iloc[0]:.0f}]")
+                    row.append(f"{c.success.iloc[0]:.0f} [{c.low.iloc[0]:.0f}-{c.high.iloc[0]:.0f}]" if len(c)
+                               else "-")
                 lines.append(f"| {direction} | {task} | {n} | " + " | ".join(row) + " |")
         ratios = [e for e in meta["efficiency"] if e["p"] == 0.5]
-        for v, label in CROSS_LABELS.items():
+        for v, label in ((v, label) for v, label in CROSS_LABELS.items() if v in meta["variants"]):
             text = ", ".join(f"{e['task']} {_ratio(e['ratios'][v])}" for e in ratios)
             summary.append(f"- {direction}, {label}: {text}")
         summary.append(f"  (pretrained on {', '.join(meta['settings']['pretraining_tasks'])}; `{meta['command']}`, "
@@ -384,7 +386,8 @@ def transfer_cross(results: Path) -> str:
         return "Not measured yet.\n\n" + "\n".join(summary) + "\n"
     scale = ", ".join(f"{len(m['seeds'])} seeds x {m['episodes']} test episodes a cell" for m in found)
     return ("\n".join(lines) + f"\n\nSuccess (%) at iid p = 0.5 [Wilson 95%] ({scale}; "
-            f"{found[0]['steps']} training steps for every variant). Sample-efficiency ratio at p = 0.5, as above "
+            f"{found[0]['steps']} training steps for every variant; frozen: a new head, and a new adapter for a new "
+            "source or the input map for a known one). Sample-efficiency ratio at p = 0.5, as above "
             "(demos from scratch / with transfer to reach 90% of the from-scratch plateau; n/a: not reached):\n\n"
             + "\n".join(summary) + "\n")
 

@@ -2,7 +2,7 @@
 never saw, against the same architecture and a memoryless policy trained from scratch on the same demos
 (make results-transfer).
 
-    python scripts/transfer.py [--belief tuned5|wide15|robomimic3|metaworld5] [--tasks TASK ...]
+    python scripts/transfer.py [--belief tuned5|wide15|robomimic3|metaworld5|both8] [--tasks TASK ...]
                                [--demos 1 3 10 30] [--steps 1000] [--seeds 0 1 2] [--episodes 20]
                                [--out results/transfer]
 
@@ -19,6 +19,9 @@ Pretrained belief (--belief):
   metaworld5  cross-source the other way: the same recipe on the five MetaWorld tasks as a one-source combined
           dataset (so that it can take a new source), adapted to robosuite Lift, held out, from `make
           results-robomimic`'s Lift demos (make results-transfer-metaworld5)
+  both8   multi-source: the same recipe on the five MetaWorld tasks and the three robosuite ones in one run (four
+          sources); the MetaWorld held-out tasks join its MetaWorld source, input maps and all, so it answers
+          whether robosuite data beside MetaWorld helps MetaWorld transfer (make results-transfer-both8)
 
 Held-out demos: `make results-new-tasks`' dataset (60 scripted demos of each of four MT1 tasks outside the five), or
 a robosuite task's converted dataset; a run takes the task's first N episodes (nested: N = 1 is in N = 3).
@@ -71,16 +74,22 @@ MW_PRETRAINING = "local/metaworld_standard"  # the five tasks' demos, make resul
 
 @dataclass(frozen=True)
 class CrossSource:
-    """A belief pretrained on one simulator and adapted to tasks of the other, which arrive as a new source."""
+    """A belief pretrained on a `membot combine` dataset whose held-out tasks join as ``new_source``: a source it
+    never saw (another simulator), or one of its own."""
 
     sources: tuple[str, ...]  # pretraining sources: robomimic task names (one source each), or "metaworld"
-    label: str  # the pretraining simulator, as the tables name it
+    label: str  # the pretraining simulators, as the tables name them
     new_source: str  # the source name the held-out tasks get
     held_out: tuple[str, ...]
 
+    @property
+    def new(self) -> bool:
+        return self.new_source not in self.sources
+
 
 CROSS_SOURCE = {"robomimic3": CrossSource(ROBOMIMIC, "robosuite", "metaworld", HELD_OUT),
-                "metaworld5": CrossSource(("metaworld",), "MetaWorld", "robosuite", ("Lift",))}
+                "metaworld5": CrossSource(("metaworld",), "MetaWorld", "robosuite", ("Lift",)),
+                "both8": CrossSource(("metaworld", *ROBOMIMIC), "MetaWorld + robosuite", "metaworld", HELD_OUT)}
 
 
 def held_out_data(task: str) -> tuple[str, Path]:
@@ -93,7 +102,9 @@ def held_out_data(task: str) -> tuple[str, Path]:
 
 
 def variants_of(belief: str) -> tuple[str, ...]:
-    return tuple(v for v in VARIANTS if not (belief in CROSS_SOURCE and v == "transfer_unmapped"))
+    """A new source's tasks get no input map (its adapter is trained), so they have no unmapped variant."""
+    new = belief in CROSS_SOURCE and CROSS_SOURCE[belief].new
+    return tuple(v for v in VARIANTS if not (new and v == "transfer_unmapped"))
 
 
 def transfers_of(variants) -> tuple[str, ...]:
@@ -317,6 +328,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--belief", choices=["tuned5", "wide15", *CROSS_SOURCE], default="tuned5")
     parser.add_argument("--tasks", nargs="+", default=None, help="default: the belief's held-out tasks")
+    parser.add_argument("--variants", nargs="+", default=None, help="default: every variant the belief has")
     parser.add_argument("--demos", nargs="+", type=int, default=[1, 3, 10, 30])
     parser.add_argument("--steps", type=int, default=1000)
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="training and evaluation seeds")
@@ -329,10 +341,13 @@ def main() -> None:
     args = parser.parse_args()
     args.out = args.out or RESULTS / ("transfer" if args.belief == "tuned5" else f"transfer_{args.belief}")
     args.tasks = args.tasks or list(CROSS_SOURCE[args.belief].held_out if args.belief in CROSS_SOURCE else HELD_OUT)
+    args.variants = args.variants or list(variants_of(args.belief))
+    if "scratch" not in args.variants or not set(TRANSFERS) & set(args.variants):
+        raise SystemExit(f"--variants {args.variants} needs scratch (the ratio's reference) and a transfer variant")
     if args.report_only:
         meta = {k: v for k, v in json.loads((args.out / "summary.json").read_text()).items()
                 if k not in ("cells", "efficiency")}
-        report(pd.read_csv(args.out / "runs.csv"), {**meta, "variants": list(variants_of(args.belief))}, args.out)
+        report(pd.read_csv(args.out / "runs.csv"), meta, args.out)
         return
     from tqdm.auto import tqdm
 
@@ -341,7 +356,7 @@ def main() -> None:
     start = time.perf_counter()
     pretrained, settings = pretrained_checkpoint(args.belief, args.work_dir)
     jobs = [(v, t, n, s, args.steps, settings, pretrained, args.work_dir, args.episodes, args.belief)
-            for t in args.tasks for n in args.demos for s in args.seeds for v in variants_of(args.belief)]
+            for t in args.tasks for n in args.demos for s in args.seeds for v in args.variants]
     rows = []
     with job_runner("process", args.workers) as runner:
         for result in tqdm(runner.map(job, jobs), total=len(jobs), desc="transfer runs"):
@@ -352,11 +367,11 @@ def main() -> None:
     command = "python scripts/transfer.py" + "".join(
         f" --{k} {' '.join(map(str, v)) if isinstance(v, list) else v}" for k, v in
         (("belief", args.belief), ("tasks", args.tasks), ("demos", args.demos), ("steps", args.steps),
-         ("seeds", args.seeds), ("episodes", args.episodes)))
+         ("seeds", args.seeds), ("episodes", args.episodes), ("variants", args.variants)))
     ckpt = pretrained.resolve()
     meta = {"command": command, "pretrained": str(ckpt.relative_to(ROOT) if ckpt.is_relative_to(ROOT) else ckpt),
             "settings": settings, "tasks": args.tasks, "demos": args.demos, "steps": args.steps, "seeds": args.seeds,
-            "episodes": args.episodes, "variants": list(variants_of(args.belief)), "belief": args.belief,
+            "episodes": args.episodes, "variants": args.variants, "belief": args.belief,
             "machine": machine(),
             "wall_time_s": round(time.perf_counter() - start, 1)}
     report(records, meta, args.out)
