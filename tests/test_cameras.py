@@ -57,3 +57,29 @@ def test_a_camera_the_scene_lacks_is_a_clear_error_and_writes_nothing(tmp_path):
     assert not (tmp_path / "bad").exists()
     with pytest.raises(ValueError, match="image_size=4 must be >= 8"):
         CollectMetaWorldConfig(tasks=["reach-v3"], cameras=["corner2"], image_size=4)
+
+
+def test_robosuite_cameras_record_upright_images_without_changing_the_demo(tmp_path):
+    import h5py
+
+    from membot.data.robomimic import ConvertRobomimicConfig, RecordRobomimicConfig, convert_robomimic, record_robomimic
+
+    files = {}
+    for name, cameras in (("plain", []), ("cams", ["agentview", "robot0_eye_in_hand"])):
+        files[name] = tmp_path / f"{name}.hdf5"
+        record_robomimic(RecordRobomimicConfig(env_name="Lift", episodes=1, output=str(files[name]), progress=False,
+                                               valid_fraction=0.0, cameras=cameras, image_size=16))
+    with h5py.File(files["plain"]) as plain, h5py.File(files["cams"]) as cams:
+        a, b = plain["data/demo_0"], cams["data/demo_0"]
+        np.testing.assert_array_equal(a["actions"][()], b["actions"][()])  # rendering does not touch the simulation
+        np.testing.assert_array_equal(a["states"][()], b["states"][()])
+        image = b["obs/agentview_image"][()]
+        assert image.shape == (len(b["actions"]), 16, 16, 3) and image.dtype == np.uint8
+        assert "agentview_image" not in a["obs"]
+    root = convert_robomimic(ConvertRobomimicConfig(file=str(files["cams"]), root=str(tmp_path / "ds"), progress=False))
+    ds = LeRobotDataset("local/lift_cams", root=root)
+    assert ds.features["observation.images.robot0_eye_in_hand"]["shape"] == (16, 16, 3)
+    got = (ds[0]["observation.images.agentview"] * 255).round().to(torch.uint8).permute(1, 2, 0).numpy()
+    np.testing.assert_array_equal(got, image[0])
+    # upright: the table (bright) fills the lower half of the front view, the scene above it is darker
+    assert image[0, 8:].mean() > image[0, :4].mean()

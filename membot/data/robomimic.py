@@ -16,6 +16,7 @@ output root after a failure (``staged_root``).
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import tempfile
@@ -255,6 +256,10 @@ class RecordRobomimicConfig:
     keep_failures: bool = False  # robomimic PH data holds successes only
     progress: bool = True
     extra_obs_keys: list[str] = field(default_factory=list)
+    # robosuite cameras to render into each step (e.g. [agentview, robot0_eye_in_hand]) as robomimic's
+    # obs/<camera>_image keys (upright, uint8); empty: low-dim only
+    cameras: list[str] = field(default_factory=list)
+    image_size: int = 84  # square images, pixels a side
 
 
 def record_robomimic(cfg: RecordRobomimicConfig) -> dict[str, Any]:
@@ -271,7 +276,21 @@ def record_robomimic(cfg: RecordRobomimicConfig) -> dict[str, Any]:
     env_args = {"env_name": cfg.env_name, "env_version": robosuite.__version__, "type": 1,
                 "env_kwargs": {"robots": ["Panda"], "controller_configs": controller, "control_freq": FPS,
                                "reward_shaping": False, "use_object_obs": True, "horizon": cfg.max_steps}}
-    env = robosuite.make(cfg.env_name, **robosuite_kwargs(env_args, seed=cfg.seed))
+    if cfg.cameras:
+        if cfg.image_size < 8:
+            raise ValueError(f"image_size={cfg.image_size} must be >= 8 pixels")
+        env_args["env_kwargs"].update(camera_names=list(cfg.cameras), camera_heights=cfg.image_size,
+                                      camera_widths=cfg.image_size)
+    kwargs = robosuite_kwargs(env_args, seed=cfg.seed)  # the state env an evaluation rebuilds: no rendering
+    if cfg.cameras:
+        kwargs.update(has_offscreen_renderer=True, use_camera_obs=True, camera_names=list(cfg.cameras),
+                      camera_heights=cfg.image_size, camera_widths=cfg.image_size)
+    try:
+        env = robosuite.make(cfg.env_name, **kwargs)
+    except Exception as e:
+        if cfg.cameras and "camera" in str(e).lower():  # robosuite names the missing camera
+            raise ValueError(f"{cfg.env_name}: cameras {cfg.cameras}: {e}") from e
+        raise
     out = Path(cfg.output)
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent)
@@ -336,10 +355,22 @@ def record_robomimic(cfg: RecordRobomimicConfig) -> dict[str, Any]:
 
 
 def _robomimic_obs(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """robosuite's observation dict under robomimic's key names (object-state -> object)."""
-    out = {k: np.asarray(v) for k, v in obs.items() if k.startswith("robot") and not k.endswith("proprio-state")}
+    """robosuite's observation dict under robomimic's key names (object-state -> object), camera images upright
+    (robosuite renders them bottom-up, OpenGL's convention)."""
+    out = {k: np.asarray(v) for k, v in obs.items() if k.startswith("robot") and not k.endswith(("proprio-state",
+                                                                                                   "_image"))}
     out["object"] = np.asarray(obs["object-state"])
+    for key, image in obs.items():
+        if key.endswith("_image"):
+            out[key] = np.ascontiguousarray(np.asarray(image)[::-1] if _opengl_images() else image, dtype=np.uint8)
     return out
+
+
+@functools.lru_cache(maxsize=1)
+def _opengl_images() -> bool:
+    import robosuite.macros as macros
+
+    return macros.IMAGE_CONVENTION == "opengl"
 
 
 # ------------------------------------------------------------------------------------------ download
