@@ -176,7 +176,7 @@ def test_a_new_source_joins_a_frozen_belief_and_the_old_tasks_act_the_same(multi
     assert act(policy, pre, post, np.ones((2, 12), np.float32), "pour").shape == (2, 3)
 
 
-def test_bad_sources_are_clear_errors(small_dataset, multi, tmp_path):
+def test_bad_sources_are_clear_errors(small_dataset, combined, multi, tmp_path):
     cfg, mw = small_dataset
     new = synthetic_source(tmp_path / "arm", "pour", (12, 3), seed=5)
     with pytest.raises(ValueError, match="needs policy.new_task_source"):
@@ -191,6 +191,9 @@ def test_bad_sources_are_clear_errors(small_dataset, multi, tmp_path):
     with pytest.raises(ValueError, match="needs a multi-source checkpoint"):
         train_here(tmp_path / "c", f"--policy.path={single}", "--dataset.repo_id=local/arm", f"--dataset.root={new}",
                    '--policy.new_tasks=["pour"]', "--policy.new_task_source=arm")
+    with pytest.raises(ValueError, match="is a `membot combine` dataset of sources.*single source"):
+        train_here(tmp_path / "e", f"--policy.path={single}", "--dataset.repo_id=local/mix",
+                   f"--dataset.root={combined[0]}")
     with pytest.raises(ValueError, match="12 dims; this policy was trained on 39"):
         train_here(tmp_path / "d", f"--policy.path={single}", "--dataset.repo_id=local/arm", f"--dataset.root={new}",
                    '--policy.new_tasks=["pour"]')

@@ -183,6 +183,10 @@ def _init_sources(config: MembotConfig, meta: Any, added: list[str]) -> dict[str
     policy's normalizers start from. Loading a saved policy adds nothing (its statistics are in its weights)."""
     stats: dict[str, tuple[Tensor, Tensor]] = {}
     described = _read_sources(meta) if meta is not None else None
+    if described is not None and not config.sources and config.pretrained_path:
+        raise ValueError(f"dataset {getattr(meta, 'repo_id', '?')} is a `membot combine` dataset of sources "
+                         f"{sorted(described['sources'])}, and this checkpoint has a single source: train a "
+                         "multi-source policy on it from scratch, or adapt this one on a dataset of its own source")
     if described is not None and not config.sources:
         for name, src in described["sources"].items():
             config.sources[name] = [int(src["state_dim"]), int(src["action_dim"])]
