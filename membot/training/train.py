@@ -85,8 +85,9 @@ def train(cfg: TrainPipelineConfig, progress: bool = True, on_step: Callable[[in
         **({"preprocessor_overrides": {"device_processor": {"device": accelerator.device.type}}} if cfg.resume
            else {"dataset_stats": dataset.meta.stats}))
     config = policy.config
+    cameras = {key: config.observation_delta_indices for key in getattr(policy, "image_keys", [])}
     windows = EpisodeWindows(dataset, {OBS_STATE: config.observation_delta_indices,
-                                       ACTION: config.action_delta_indices})
+                                       ACTION: config.action_delta_indices, **cameras})
     if not cfg.resume:
         fit_input_maps(policy, pre, windows)
     optimizer, scheduler = make_optimizer_and_scheduler(cfg, policy)

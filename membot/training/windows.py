@@ -26,7 +26,13 @@ class EpisodeWindows:
             raise KeyError(f"dataset {dataset.repo_id} has no feature(s) {missing}; it has {sorted(dataset.features)}")
         table = dataset.hf_dataset.with_format(None).with_format("numpy")
         columns = set(delta_indices) | {"episode_index", "index", "task_index"}
-        self.arrays = {key: np.asarray(table[key]) for key in columns}
+        # camera frames are decoded once, kept as uint8 (N, 3, H, W), and given as LeRobot gives them: floats in [0, 1]
+        self.images = {k for k in columns if dataset.features[k]["dtype"] in ("image", "video")}
+        if any(dataset.features[k]["dtype"] == "video" for k in self.images):
+            raise ValueError(f"dataset {dataset.repo_id} stores cameras as video; in-memory windows read image "
+                             "features (collect with image features, or train with lerobot-train)")
+        self.arrays = {key: np.stack([np.asarray(x) for x in table[key]]).transpose(0, 3, 1, 2)
+                       if key in self.images else np.asarray(table[key]) for key in columns}
         self.deltas = {key: np.asarray(d, dtype=np.int64) for key, d in delta_indices.items()}
         episodes = dataset.meta.episodes
         ep_from = np.asarray(episodes["dataset_from_index"], dtype=np.int64)
@@ -56,6 +62,8 @@ class EpisodeWindows:
         for key, delta in self.deltas.items():
             want = abs_idx[:, None] + delta[None]
             out[key] = torch.from_numpy(self.arrays[key][self.row_of[np.clip(want, first, last)]])
+            if key in self.images:
+                out[key] = out[key].float() / 255
             out[f"{key}_is_pad"] = torch.from_numpy((want < first) | (want > last))
         task_index = self.arrays["task_index"][rows].astype(np.int64)
         out["task_index"] = torch.from_numpy(task_index)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from lerobot.configs import NormalizationMode, PreTrainedConfig
+from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
@@ -102,6 +102,10 @@ class MembotConfig(PreTrainedConfig):
     # even with freeze_belief)
     new_task_source: str = ""
 
+    # --- cameras (input features of type VISUAL, e.g. observation.images.corner2: one conv encoder each) ---
+    image_channels: list[int] = field(default_factory=lambda: [32, 32, 32])  # conv trunk, the first with stride 2
+    image_embedding_dim: int = 64  # per camera, after spatial-softmax keypoints; joins the state encoding
+
     # --- optimizer (paper: Adam, lr 1e-4) ---
     optimizer_lr: float = 1e-4
     optimizer_grad_clip_norm: float = 10.0
@@ -155,6 +159,8 @@ class MembotConfig(PreTrainedConfig):
         if self.sources and self.mask_dims:
             raise ValueError("policy.mask_dims (one sensor group of one state layout) does not apply to a "
                              "multi-source policy")
+        if not self.image_channels or self.image_embedding_dim < 1:
+            raise ValueError("policy.image_channels needs at least one layer and policy.image_embedding_dim >= 1")
         if not self.encoder_dims or not self.head_dims:
             raise ValueError("policy.encoder_dims and policy.head_dims need at least one layer each")
 
@@ -190,6 +196,9 @@ class MembotConfig(PreTrainedConfig):
             raise ValueError(
                 f"membot needs an '{ACTION}' output feature; the dataset provides {sorted(self.output_features)}"
             )
+        for key, ft in self.input_features.items():
+            if ft.type is FeatureType.VISUAL and (len(ft.shape) != 3 or ft.shape[0] != 3):
+                raise ValueError(f"camera feature {key!r} has shape {tuple(ft.shape)}; membot takes (3, H, W) RGB")
         if len(self.input_features[OBS_STATE].shape) != 1 or len(self.output_features[ACTION].shape) != 1:
             raise ValueError(
                 f"membot takes flat vectors: '{OBS_STATE}' {self.input_features[OBS_STATE].shape}, "

@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from lerobot.configs import NormalizationMode
+from lerobot.configs import FeatureType, NormalizationMode
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor, nn
@@ -36,6 +36,7 @@ from .configuration_membot import MembotConfig
 from .masks import min_mean_outage, sample_mask_torch
 from .observers import make_observer
 from .processor_membot import OBS_AVAILABLE
+from .vision import ConvEncoder
 
 LOG_2PI = 1.8378770664093453
 SOURCES_META = "meta/sources.json"  # written by `membot combine`: each source's sizes, tasks and state statistics
@@ -213,6 +214,11 @@ def _init_sources(config: MembotConfig, meta: Any, added: list[str]) -> dict[str
     return stats
 
 
+def _module_name(key: str) -> str:
+    """A feature key as a module name (no dots): observation.images.corner2 -> corner2."""
+    return key.removeprefix("observation.images.").replace(".", "_")
+
+
 def right_align(valid: Tensor) -> tuple[Tensor, Tensor]:
     """Gather indices that move each row's contiguous valid block to the front, and its lengths: the layout
     ``MembotPolicy.beliefs`` takes (use with ``take``)."""
@@ -293,6 +299,17 @@ class MembotPolicy(PreTrainedPolicy):
             enc_dim = config.encoder_dims[-1]
         else:
             self.encoder, enc_dim = nn.Identity(), self.obs_dim
+        # cameras: one conv encoder each, its embedding beside the state's; images arrive in [0, 1] (no normalizer)
+        self.image_keys = sorted(k for k, ft in config.input_features.items() if ft.type is FeatureType.VISUAL)
+        self.image_encoders = None
+        if self.image_keys:
+            if config.sources:
+                raise ValueError("a multi-source policy takes states only (cameras are not built for it yet)")
+            config.normalization_mapping = {**config.normalization_mapping, "VISUAL": NormalizationMode.IDENTITY}
+            self.image_encoders = nn.ModuleDict({
+                _module_name(k): ConvEncoder(tuple(config.input_features[k].shape), config.image_channels,
+                                             config.image_embedding_dim) for k in self.image_keys})
+            enc_dim += len(self.image_keys) * config.image_embedding_dim
         obs_in = enc_dim + int(config.observer_input_mask) + self.action_dim * int(config.observer_input_prev_action)
         self.observer = make_observer(config.observer, obs_in, config.observer_dim, config.belief_dim)
         belief_dim = self.observer.belief_dim
@@ -335,7 +352,8 @@ class MembotPolicy(PreTrainedPolicy):
         """Keep the belief (encoder, observer, the adapters of known sources), the decoder and the heads of tasks
         absent from the training data; a source added now trains its adapter and decoder output."""
         training = set(data_tasks) or set(self.config.task_names)
-        for part in (self.encoder, self.observer, self.decoder, self.adapters, self.decoder_outputs):
+        for part in (self.encoder, self.observer, self.decoder, self.adapters, self.decoder_outputs,
+                     self.image_encoders):
             if part is not None:
                 part.requires_grad_(False)
         for name in self.added_sources:
@@ -373,8 +391,33 @@ class MembotPolicy(PreTrainedPolicy):
             out[rows, ..., :dim] = obs[rows][..., :dim] * norm.scale + norm.shift
         return out
 
-    def _encode(self, x: Tensor, task: Tensor | None) -> Tensor:
-        """The shared encoder, each row entering through its source's adapter (``task``: x's leading shape)."""
+    def _hide_images(self, images: dict[str, Tensor] | None, available: Tensor) -> dict[str, Tensor] | None:
+        """The policy's cameras from ``images``, zeroed where the frame is missing; a missing or misshapen camera is a
+        clear error."""
+        if not self.image_keys:
+            return None
+        images = images or {}
+        out = {}
+        for key in self.image_keys:
+            if key not in images:
+                raise ValueError(f"this policy reads camera {key!r}; the batch has {sorted(images)}")
+            x = images[key]
+            want = tuple(self.config.input_features[key].shape)
+            if tuple(x.shape[-3:]) != want or x.dim() != available.dim() + 3:
+                raise ValueError(f"camera {key!r} gives images of shape {tuple(x.shape)}; this policy was trained on "
+                                 f"{want} (C, H, W) per frame")
+            gone = (available < 0.5).reshape(*available.shape, 1, 1, 1)
+            out[key] = torch.where(gone, torch.zeros_like(x), x)
+        return out
+
+    def _encode(self, x: Tensor, task: Tensor | None, images: dict[str, Tensor] | None = None) -> Tensor:
+        """The state encoder (each row entering through its source's adapter; ``task``: x's leading shape), and each
+        camera's encoder beside it."""
+        if images:
+            lead = x.shape[:-1]
+            views = [self.image_encoders[_module_name(k)](v.reshape(-1, *v.shape[-3:])).reshape(*lead, -1)
+                     for k, v in images.items()]
+            return torch.cat([self._encode(x, task), *views], dim=-1)
         if self.adapters is None:
             return self.encoder(x)
         if task is None:
@@ -410,7 +453,7 @@ class MembotPolicy(PreTrainedPolicy):
         return self.observer.belief_dim
 
     def beliefs(self, obs: Tensor, available: Tensor, prev_action: Tensor, valid: Tensor | None = None,
-                task: int | Tensor | None = None) -> Tensor:
+                task: int | Tensor | None = None, images: dict[str, Tensor] | None = None) -> Tensor:
         """Beliefs (B, T, belief_dim) of sequences that start at an episode's first step, from the zero state.
 
         ``obs`` (B, T, D) is normalized (the preprocessor's output), ``available`` (B, T) the availability bit,
@@ -418,13 +461,14 @@ class MembotPolicy(PreTrainedPolicy):
         must come first (``right_align``); steps after a row's end give junk beliefs. The belief at step t is
         the one ``select_action`` has after t + 1 steps from ``reset()``. ``task`` (one index, or one per row)
         applies that task's input map; None: ``obs`` is already mapped (``map_inputs``). A multi-source policy
-        takes raw states and always needs ``task`` (its source normalizes them and picks the adapter).
+        takes raw states and always needs ``task`` (its source normalizes them and picks the adapter). A policy with
+        cameras takes their ``images`` (key -> (B, T, 3, H, W)).
         """
         if task is not None:
             task = self._rows(task, obs)
             obs = self.map_inputs(obs, task)
         lengths = valid.sum(1) if valid is not None else torch.full((obs.shape[0],), obs.shape[1], device=obs.device)
-        return self._sequence_beliefs(self.observer_input(obs, available, prev_action, valid, task), lengths)
+        return self._sequence_beliefs(self.observer_input(obs, available, prev_action, valid, task, images), lengths)
 
     @staticmethod
     def _rows(task: int | Tensor, like: Tensor) -> Tensor:
@@ -482,27 +526,32 @@ class MembotPolicy(PreTrainedPolicy):
         if self.adapters is not None:
             groups["encoder"] += list(self.adapters.parameters())
             groups["decoder"] += list(self.decoder_outputs.parameters())
+        if self.image_encoders is not None:
+            groups["encoder"] += list(self.image_encoders.parameters())
         return groups
 
     def observer_input(
         self, obs: Tensor, available: Tensor, prev_action: Tensor, valid: Tensor | None = None,
-        task: Tensor | None = None,
+        task: Tensor | None = None, images: dict[str, Tensor] | None = None,
     ) -> Tensor:
         """Zero the missing frames (normalized space; only the ``mask_dims`` group when set), encode, append m_t and
         a_{t-1} as configured.
 
         With ``valid`` (B, T) only valid steps go through the encoder; the others get zeros. ``task`` (B,) picks a
         multi-source policy's adapters; a_{t-1} is zero-padded to the policy's action size, and zeroed past each
-        row's source's own action entries.
+        row's source's own action entries. ``images`` (camera key -> (B, [T,] 3, H, W) in [0, 1]) go through their
+        conv encoders, black where the frame is missing.
         """
         hide = (available.unsqueeze(-1) < 0.5) & self.group_mask
         x = torch.where(hide, torch.zeros_like(obs), obs)
         if task is not None and obs.dim() == 3:
             task = task[:, None].expand(obs.shape[:2])
         if valid is None or bool(valid.all()):
-            encoded = self._encode(x, task)
+            encoded = self._encode(x, task, self._hide_images(images, available))
         else:
-            rows = self._encode(x[valid], None if task is None else task[valid])
+            shown = self._hide_images(images, available)
+            rows = self._encode(x[valid], None if task is None else task[valid],
+                                None if shown is None else {k: v[valid] for k, v in shown.items()})
             encoded = rows.new_zeros(*valid.shape, rows.shape[-1])
             encoded[valid] = rows
         parts = [encoded]
@@ -552,9 +601,10 @@ class MembotPolicy(PreTrainedPolicy):
         return out[torch.arange(batch * steps, device=inputs.device), last].reshape(batch, steps, -1)
 
     @torch.no_grad()
-    def predict_sequence(self, obs: Tensor, available: Tensor, prev_actions: Tensor, task: Tensor) -> Tensor:
+    def predict_sequence(self, obs: Tensor, available: Tensor, prev_actions: Tensor, task: Tensor,
+                         images: dict[str, Tensor] | None = None) -> Tensor:
         """Deterministic actions for whole episodes (B, T) from their start, teacher-forcing a_{t-1}."""
-        beliefs = self.beliefs(obs, available, prev_actions, task=task)
+        beliefs = self.beliefs(obs, available, prev_actions, task=task, images=images)
         rows = task.repeat_interleave(obs.shape[1])
         mean, _ = self.heads(beliefs.flatten(0, 1), rows)
         return (torch.tanh(mean) * self.task_action_dims[rows]).reshape(obs.shape[0], obs.shape[1], -1)
@@ -597,8 +647,10 @@ class MembotPolicy(PreTrainedPolicy):
         recon_weight = cfg.recon_weight if recon_weight is None else recon_weight
         obs = batch[OBS_STATE]
         actions = batch[ACTION]
+        images = {k: batch[k] for k in self.image_keys if k in batch}
         if obs.dim() == 2:  # no window configured: treat each frame as a one-step sequence
             obs, actions = obs.unsqueeze(1), actions.unsqueeze(1)
+            images = {k: v.unsqueeze(1) for k, v in images.items()}
         batch_size, steps = obs.shape[:2]
         device = obs.device
         obs_pad = batch.get(f"{OBS_STATE}_is_pad", torch.zeros(batch_size, steps, dtype=torch.bool, device=device))
@@ -617,6 +669,7 @@ class MembotPolicy(PreTrainedPolicy):
         steps = max(1, int(lengths.max()))
         index = index[:, :steps]
         obs, target, prev, available = (take(x, index) for x in (obs, target, prev, available))
+        images = {k: take(v, index) for k, v in images.items()}
         valid = torch.arange(steps, device=device)[None] < lengths[:, None]
 
         if self.training:
@@ -625,7 +678,7 @@ class MembotPolicy(PreTrainedPolicy):
             self.train_steps += 1
         task = self._task_index(batch, batch_size, device)
         obs = self.map_inputs(obs, task)  # the belief's input space: also the reconstruction's target
-        beliefs = self._sequence_beliefs(self.observer_input(obs, available, prev, valid, task), lengths)
+        beliefs = self._sequence_beliefs(self.observer_input(obs, available, prev, valid, task, images), lengths)
 
         task = task[:, None].expand(batch_size, steps)[valid]
         b, a_true, o_true, m = beliefs[valid], target[valid], obs[valid], available[valid]
@@ -677,7 +730,9 @@ class MembotPolicy(PreTrainedPolicy):
         available = batch.get(OBS_AVAILABLE, torch.ones(batch_size, device=device))
         available = available.reshape(batch_size, -1)[:, -1]
         task = self._task_index(batch, batch_size, device)
-        inputs = self.observer_input(self.map_inputs(obs, task), available, self._prev_action, task=task)
+        images = {k: batch[k][:, -1] if batch[k].dim() == 5 else batch[k] for k in self.image_keys if k in batch}
+        inputs = self.observer_input(self.map_inputs(obs, task), available, self._prev_action, task=task,
+                                     images=images)
         if self.config.history == "partial" and self.observer.stateful:
             self._window.append(inputs)
             belief = self.observer.forward_sequence(torch.stack(list(self._window), dim=1))[:, -1]
