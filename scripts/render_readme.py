@@ -250,8 +250,7 @@ def speed(results: Path) -> str:
     mt = b["membot_train"]
     backends = json.loads((results / "bench_backends.json").read_text())
     gpu = _gpu_bench(results)
-    render_path = results / "bench_render.json"
-    render = json.loads(render_path.read_text()) if render_path.is_file() else None
+    render = json.loads((results / "bench_render.json").read_text())
     gpu_steps = {(r["observer"], r["window"]): r["steps_per_s"] for r in gpu["train_steps_per_s"]}
     rows = [
         ("`bench-collect`: collection vs raw expert + `env.step`",
@@ -279,10 +278,10 @@ def speed(results: Path) -> str:
         (f"`bench-membot-train`: `membot train` vs `lerobot-train`, same config, {mt['window']} history, batch "
          f"{mt['batch_size']}", f"{mt['runs']['membot']['steps_per_s']:.2f} vs "
          f"{mt['runs']['lerobot-train']['steps_per_s']:.2f} steps/s = {mt['speedup']:.1f}x", ""),
-        *([("`bench-render`: MetaWorld camera frames/s (" + ", ".join(f"{r['camera']} {r['size']}" for r in
-            render["render"]) + "); expert loop with corner2 vs states only",
-            ", ".join(f"{r['fps']:.0f}" for r in render["render"]) + f"; {render['expert_corner2_fps']:.0f} vs "
-            f"{render['expert_state_fps']:.0f} frames/s", "")] if render else []),
+        ("`bench-render`: MetaWorld camera frames/s (" + ", ".join(f"{r['camera']} {r['size']}" for r in
+         render["render"]) + "); expert loop with corner2 vs states only",
+         ", ".join(f"{r['fps']:.0f}" for r in render["render"]) + f"; {render['expert_corner2_fps']:.0f} vs "
+         f"{render['expert_state_fps']:.0f} frames/s", ""),
         ("`bench-robomimic`: scripted experts over 50 episodes",
          ", ".join(f"{k} {100 * v['success_rate']:.0f}%" for k, v in b["robomimic"]["experts"].items()),
          " / ".join(f">= {100 * v['target']:.0f}%" for v in b["robomimic"]["experts"].values())),
