@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 from lerobot.utils.constants import ACTION, OBS_STATE
+from lerobot_policy_membot.sources import SOURCES_META
 
 from membot.data.writing import (
     default_root,
@@ -26,7 +27,6 @@ from membot.data.writing import (
 )
 
 log = logging.getLogger(__name__)
-SOURCES_META = "meta/sources.json"  # the policy plugin reads the same path (modeling_membot.SOURCES_META)
 # per-frame features kept when every source has them (the others are dropped, as LeRobot's multi-dataset does)
 EXTRA_FEATURES = ("next.reward", "next.success", "next.done")
 

@@ -36,11 +36,10 @@ from .configuration_membot import MembotConfig
 from .masks import min_mean_outage, sample_mask_torch
 from .observers import make_observer
 from .processor_membot import OBS_AVAILABLE
+from .sources import STD_EPS, init_sources
 from .vision import ConvEncoder
 
 LOG_2PI = 1.8378770664093453
-SOURCES_META = "meta/sources.json"  # written by `membot combine`: each source's sizes, tasks and state statistics
-STD_EPS = 1e-8  # LeRobot's normalizer: (x - mean) / (std + eps)
 
 
 def mlp(in_dim: int, dims: list[int], out_dim: int | None = None) -> nn.Sequential:
@@ -171,49 +170,6 @@ def _check_dataset(config: MembotConfig, meta: Any, data_tasks: list[str], obs_d
                          f"its tasks are {data_tasks}")
 
 
-def _read_sources(meta: Any) -> dict | None:
-    """The ``membot combine`` description of a dataset (``meta/sources.json``), or None for a plain dataset."""
-    root = getattr(meta, "root", None)
-    path = Path(root) / SOURCES_META if root is not None else None
-    return json.loads(path.read_text()) if path is not None and path.is_file() else None
-
-
-def _init_sources(config: MembotConfig, meta: Any, added: list[str]) -> dict[str, tuple[Tensor, Tensor]]:
-    """Fill ``config.sources`` / ``task_sources`` at first construction on a combined dataset, or add the source of
-    the tasks being ``added`` (``new_task_source``); returns the (mean, std) of each source it added, which the
-    policy's normalizers start from. Loading a saved policy adds nothing (its statistics are in its weights)."""
-    stats: dict[str, tuple[Tensor, Tensor]] = {}
-    described = _read_sources(meta) if meta is not None else None
-    if described is not None and not config.sources and config.pretrained_path:
-        raise ValueError(f"dataset {getattr(meta, 'repo_id', '?')} is a `membot combine` dataset of sources "
-                         f"{sorted(described['sources'])}, and this checkpoint has a single source: train a "
-                         "multi-source policy on it from scratch, or adapt this one on a dataset of its own source")
-    if described is not None and not config.sources:
-        for name, src in described["sources"].items():
-            config.sources[name] = [int(src["state_dim"]), int(src["action_dim"])]
-            config.task_sources.update(dict.fromkeys(src["tasks"], name))
-            stats[name] = (torch.tensor(src["stats"]["mean"]), torch.tensor(src["stats"]["std"]))
-    source, config.new_task_source = config.new_task_source, ""
-    if source and not config.sources:
-        raise ValueError(f"policy.new_task_source={source!r} needs a multi-source checkpoint (one trained on a "
-                         "`membot combine` dataset); this one has a single source")
-    if config.sources and added and not source:
-        raise ValueError(f"policy.new_tasks={added} on a multi-source policy needs policy.new_task_source: one of "
-                         f"{sorted(config.sources)}, or a new name for the training dataset's source")
-    if source and source not in config.sources:
-        if meta is None:
-            raise ValueError(f"policy.new_task_source={source!r} is new: its sizes and statistics come from the "
-                             "training dataset, and none was given")
-        feats, state_stats = meta.features, meta.stats[OBS_STATE]
-        config.sources[source] = [int(feats[OBS_STATE]["shape"][0]), int(feats[ACTION]["shape"][0])]
-        stats[source] = (torch.as_tensor(state_stats["mean"]).float(), torch.as_tensor(state_stats["std"]).float())
-    config.task_sources.update(dict.fromkeys(added if source else [], source))
-    missing = [t for t in (*config.task_names, *added) if config.sources and t not in config.task_sources]
-    if missing:
-        raise ValueError(f"tasks {missing} have no source (policy.task_sources knows {config.task_sources})")
-    return stats
-
-
 def _module_name(key: str) -> str:
     """A feature key as a module name (no dots): observation.images.corner2 -> corner2."""
     return key.removeprefix("observation.images.").replace(".", "_")
@@ -259,7 +215,7 @@ class MembotPolicy(PreTrainedPolicy):
         # the tasks this construction adds; `membot train` fits their input maps from their frames
         self.added_tasks = list(config.new_tasks)
         had_sources = set(config.sources)
-        source_stats = _init_sources(config, dataset_meta, self.added_tasks)
+        source_stats = init_sources(config, dataset_meta, self.added_tasks)
         # the sources this construction adds to a pretrained policy: their adapters train even with freeze_belief
         self.added_sources = sorted(set(config.sources) - had_sources) if had_sources else []
         if config.sources:
@@ -761,7 +717,6 @@ class MembotPolicy(PreTrainedPolicy):
         checkpoint's eval-dropout table when one sits beside the weights (``eval_dropout.md``)."""
         import dataclasses
         import json
-        from pathlib import Path
 
         from .hub_card import card_validation_at_endpoint
 
