@@ -98,3 +98,34 @@ def test_a_dataset_with_other_image_sizes_is_a_clear_error(pixel_policy, tmp_pat
         membot_train([f"--policy.path={pixel_policy}", "--dataset.repo_id=local/pix12", f"--dataset.root={other}",
                       "--policy.device=cpu", "--steps=1", "--batch_size=2", "--num_workers=0",
                       f"--output_dir={tmp_path / 'o'}"], progress=False)
+
+
+def test_random_shift_moves_each_window_by_one_offset_and_only_in_training(pixels, pixel_policy):
+    import itertools
+
+    from lerobot_policy_membot.vision import random_shift
+
+    x = torch.rand(3, 4, 3, 8, 8, generator=torch.Generator().manual_seed(0))
+    y = random_shift(x, 2, torch.Generator().manual_seed(1))
+    padded = torch.nn.functional.pad(x.reshape(3, 12, 8, 8), (2, 2, 2, 2), mode="replicate").reshape(3, 4, 3, 12, 12)
+    for b in range(3):  # every frame and channel of a window moved by the same (dy, dx)
+        found = [(dy, dx) for dy, dx in itertools.product(range(5), range(5))
+                 if torch.equal(padded[b, :, :, dy:dy + 8, dx:dx + 8], y[b])]
+        assert len(found) == 1
+    policy, pre, _ = load_pretrained(pixel_policy)
+    windows = EpisodeWindows(LeRobotDataset("local/pix", root=pixels),
+                             {OBS_STATE: policy.config.observation_delta_indices,
+                              ACTION: policy.config.action_delta_indices, CAM: policy.config.observation_delta_indices})
+    batch = pre(windows.sample(8, np.random.default_rng(0)))
+
+    policy.config.p_mask_max = 0.0  # every frame kept: only the shift can differ between the calls below
+
+    def loss(shift: int, training: bool) -> float:
+        policy.config.image_shift = shift
+        policy.train(training)
+        torch.manual_seed(0)
+        return policy.bc_losses(batch)["loss"].item()
+
+    assert loss(2, training=False) == loss(0, training=False)  # evaluation never shifts
+    assert loss(0, training=True) == loss(0, training=True)  # no other randomness left
+    assert loss(2, training=True) != loss(0, training=True)

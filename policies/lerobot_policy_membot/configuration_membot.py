@@ -105,6 +105,8 @@ class MembotConfig(PreTrainedConfig):
     # --- cameras (input features of type VISUAL, e.g. observation.images.corner2: one conv encoder each) ---
     image_channels: list[int] = field(default_factory=lambda: [32, 32, 32])  # conv trunk, the first with stride 2
     image_embedding_dim: int = 64  # per camera, after spatial-softmax keypoints; joins the state encoding
+    # training only: each window's images shift by up to this many pixels (one random shift per window); 0: off
+    image_shift: int = 0
 
     # --- optimizer (paper: Adam, lr 1e-4) ---
     optimizer_lr: float = 1e-4
@@ -159,6 +161,8 @@ class MembotConfig(PreTrainedConfig):
         if self.sources and self.mask_dims:
             raise ValueError("policy.mask_dims (one sensor group of one state layout) does not apply to a "
                              "multi-source policy")
+        if self.image_shift < 0:
+            raise ValueError(f"policy.image_shift={self.image_shift} must be >= 0 pixels")
         if not self.image_channels or self.image_embedding_dim < 1:
             raise ValueError("policy.image_channels needs at least one layer and policy.image_embedding_dim >= 1")
         if not self.encoder_dims or not self.head_dims:

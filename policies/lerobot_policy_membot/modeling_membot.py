@@ -37,7 +37,7 @@ from .masks import min_mean_outage, sample_mask_torch
 from .observers import make_observer
 from .processor_membot import OBS_AVAILABLE
 from .sources import STD_EPS, init_sources
-from .vision import ConvEncoder
+from .vision import ConvEncoder, random_shift
 
 LOG_2PI = 1.8378770664093453
 
@@ -628,6 +628,8 @@ class MembotPolicy(PreTrainedPolicy):
         images = {k: take(v, index) for k, v in images.items()}
         valid = torch.arange(steps, device=device)[None] < lengths[:, None]
 
+        if self.training and cfg.image_shift > 0:
+            images = {k: random_shift(v, cfg.image_shift) for k, v in images.items()}
         if self.training:
             sampled = self.sample_availability(batch_size, steps, device)
             available = available * sampled.to(available.dtype)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import torch
 from torch import Tensor, nn
+from torch.nn import functional as F
 
 
 class SpatialSoftmax(nn.Module):
@@ -46,3 +47,16 @@ class ConvEncoder(nn.Module):
 
     def forward(self, images: Tensor) -> Tensor:
         return self.project(self.keypoints(self.trunk(images * 2 - 1)))
+
+
+def random_shift(images: Tensor, pad: int, generator: torch.Generator | None = None) -> Tensor:
+    """Random-shift augmentation (as DrQ; robomimic's random crop keeps a smaller image instead): each sequence of
+    ``images`` (B, T, 3, H, W) is padded by ``pad`` pixels (edges repeated) and cropped back to H x W at one random
+    offset, the same for all its frames, so the motion between frames is what it was."""
+    b, t, c, h, w = images.shape
+    padded = F.pad(images.reshape(b, t * c, h, w), (pad, pad, pad, pad), mode="replicate")
+    dy, dx = torch.randint(0, 2 * pad + 1, (2, b), generator=generator, device=images.device)
+    rows = (dy[:, None] + torch.arange(h, device=images.device)[None])  # (B, H)
+    cols = (dx[:, None] + torch.arange(w, device=images.device)[None])  # (B, W)
+    out = padded[torch.arange(b, device=images.device)[:, None, None], :, rows[:, :, None], cols[:, None, :]]
+    return out.permute(0, 3, 1, 2).reshape(b, t, c, h, w)  # (B, H, W, T*C) -> (B, T, C, H, W)
