@@ -10,6 +10,7 @@ gives byte-identical arrays whatever the worker count.
 
 from __future__ import annotations
 
+import atexit
 import logging
 import multiprocessing as mp
 import signal
@@ -148,6 +149,7 @@ def run_expert_episode(task: str, protocol_name: str, episode_index: int, camera
             from membot.envs.cameras import CameraRenderer
 
             renderer = CameraRenderer(env.unwrapped.model, list(cameras), image_size, where=f"MetaWorld {task}")
+            atexit.register(renderer.close)  # before interpreter teardown, when freeing the GL context still works
         _WORKER_CACHE[key] = (env, MetaWorldExpert(task), renderer)
     env, expert, renderer = _WORKER_CACHE[key]
     obs, info = env.reset(options={"episode_index": episode_index})
