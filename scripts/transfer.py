@@ -148,6 +148,7 @@ def cross_source_checkpoint(belief: str, recipe, settings: dict, work: Path) -> 
     """A cross-source belief: its sources combined into one multi-source dataset, then pretrained with the tuned
     recipe (method, candidate settings, steps, batch, seed); both made here when missing, and resumed."""
     from lerobot_policy_membot import MembotConfig
+    from lerobot_policy_membot.sources import SOURCES_META
 
     from membot.data.combine import CombineConfig, combine
     from membot.data.writing import default_root
@@ -155,7 +156,7 @@ def cross_source_checkpoint(belief: str, recipe, settings: dict, work: Path) -> 
     from membot.training.pretrain import PretrainConfig, pretrain
 
     repo_id = f"local/membot_{belief}_combined"
-    if not (default_root(repo_id) / "meta" / "sources.json").is_file():
+    if not (default_root(repo_id) / SOURCES_META).is_file():
         where = {t: (default_root(MW_PRETRAINING) if t == "metaworld" else ROBOMIMIC_DATA / t)
                  for t in CROSS_SOURCE[belief].sources}
         missing = [str(w) for w in where.values() if not (w / "meta" / "info.json").is_file()]

@@ -328,18 +328,18 @@ class MembotPolicy(PreTrainedPolicy):
         norm.shift.copy_(-mean * norm.scale)
 
     def _source_rows(self, task: Tensor):
-        """(index, name, state_dim, rows) for each source present among the rows' tasks (``task``: any shape)."""
+        """(name, state_dim, rows) for each source present among the rows' tasks (``task``: any shape)."""
         src = self.task_source[task]
         for i, (name, (dim, _)) in enumerate(self.config.sources.items()):
             rows = src == i
             if rows.any():
-                yield i, name, dim, rows
+                yield name, dim, rows
 
     def _normalize_sources(self, obs: Tensor, task: Tensor) -> Tensor:
         """Raw states (B, [T,] W), each row in its source's first entries, -> normalized by each row's source and
         zero-padded to ``obs_dim``."""
         out = obs.new_zeros(*obs.shape[:-1], self.obs_dim)
-        for _, name, dim, rows in self._source_rows(task):
+        for name, dim, rows in self._source_rows(task):
             if obs.shape[-1] < dim:
                 raise ValueError(f"{OBS_STATE} has {obs.shape[-1]} dims, but source {name!r} (of tasks "
                                  f"{sorted(t for t, s in self.config.task_sources.items() if s == name)}) has {dim}")
@@ -379,7 +379,7 @@ class MembotPolicy(PreTrainedPolicy):
         if task is None:
             raise ValueError("a multi-source policy needs each row's task to pick its source's adapter")
         h = x.new_empty(*x.shape[:-1], self.config.encoder_dims[0])
-        for _, name, dim, rows in self._source_rows(task):
+        for name, dim, rows in self._source_rows(task):
             h[rows] = self.adapters[name](x[rows][..., :dim])
         return self.encoder(h)
 
@@ -389,7 +389,7 @@ class MembotPolicy(PreTrainedPolicy):
         if self.decoder_outputs is None:
             return (h - target).pow(2).mean(-1)
         err = h.new_empty(h.shape[0])
-        for _, name, dim, rows in self._source_rows(task):
+        for name, dim, rows in self._source_rows(task):
             err[rows] = (self.decoder_outputs[name](h[rows]) - target[rows, :dim]).pow(2).mean(-1)
         return err
 
@@ -398,10 +398,6 @@ class MembotPolicy(PreTrainedPolicy):
         if self.config.sources:
             return self.config.sources[self.config.task_sources[self.config.task_names[self.task_index(task)]]][0]
         return self.obs_dim
-
-    def task_action_dim(self, task: str) -> int:
-        """The action size a task's env takes: its source's, or the policy's one action size."""
-        return int(self.task_action_dims[self.task_index(task)].sum())
 
     # ---------------------------------------------------------------- public belief / actor API
     @property
@@ -461,7 +457,7 @@ class MembotPolicy(PreTrainedPolicy):
             if name not in self.config.mapped_tasks:
                 raise ValueError(f"task {name!r} has no input map (mapped: {self.config.mapped_tasks})")
             x = x.to(self.train_steps.device, torch.float32)
-            if self.source_norms is not None and x.ndim == 2 and x.shape[1] >= self.state_dim(name) and len(x):
+            if self.source_norms is not None and x.ndim == 2:  # raw states: normalized by their source first
                 x = self._normalize_sources(x, self._rows(self.task_index(name), x))
             if x.ndim != 2 or x.shape[1] != self.obs_dim or len(x) == 0:
                 raise ValueError(f"frames of {name!r} have shape {tuple(x.shape)}; expected (N > 0, {self.obs_dim})")
