@@ -107,6 +107,11 @@ class MembotConfig(PreTrainedConfig):
     image_embedding_dim: int = 64  # per camera, after spatial-softmax keypoints; joins the state encoding
     # training only: each window's images shift by up to this many pixels (one random shift per window); 0: off
     image_shift: int = 0
+    # per-sensor outages: the state and each camera have their own availability mask and bit (state first, then the
+    # cameras in key order), so one camera can drop while proprioception stays and the observer knows which sensor is
+    # missing. Training draws each sensor's mask on its own, or one mask for all of them in half the windows.
+    # False: one bit for the whole frame (every camera goes black with the state)
+    sensor_masks: bool = False
 
     # --- optimizer (paper: Adam, lr 1e-4) ---
     optimizer_lr: float = 1e-4
@@ -161,6 +166,9 @@ class MembotConfig(PreTrainedConfig):
         if self.sources and self.mask_dims:
             raise ValueError("policy.mask_dims (one sensor group of one state layout) does not apply to a "
                              "multi-source policy")
+        if self.sensor_masks and self.mask_dims:
+            raise ValueError("policy.sensor_masks (a mask per camera and the state) and policy.mask_dims (one group "
+                             "of the state) do not combine")
         if self.image_shift < 0:
             raise ValueError(f"policy.image_shift={self.image_shift} must be >= 0 pixels")
         if not self.image_channels or self.image_embedding_dim < 1:

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import collections
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -266,7 +267,13 @@ class MembotPolicy(PreTrainedPolicy):
                 _module_name(k): ConvEncoder(tuple(config.input_features[k].shape), config.image_channels,
                                              config.image_embedding_dim) for k in self.image_keys})
             enc_dim += len(self.image_keys) * config.image_embedding_dim
-        obs_in = enc_dim + int(config.observer_input_mask) + self.action_dim * int(config.observer_input_prev_action)
+        if config.sensor_masks and not self.image_keys:
+            raise ValueError("policy.sensor_masks=true gives each camera its own mask: the input features "
+                             f"{sorted(config.input_features)} have no camera (observation.images.*)")
+        # availability bits per step: one for the frame, or the state's and each camera's
+        self.sensors = ["state", *self.image_keys] if config.sensor_masks else ["frame"]
+        obs_in = (enc_dim + len(self.sensors) * int(config.observer_input_mask)
+                  + self.action_dim * int(config.observer_input_prev_action))
         self.observer = make_observer(config.observer, obs_in, config.observer_dim, config.belief_dim)
         belief_dim = self.observer.belief_dim
         self.heads = TaskHeads(len(config.task_names), belief_dim, config.head_dims, self.action_dim,
@@ -347,14 +354,26 @@ class MembotPolicy(PreTrainedPolicy):
             out[rows, ..., :dim] = obs[rows][..., :dim] * norm.scale + norm.shift
         return out
 
-    def _hide_images(self, images: dict[str, Tensor] | None, available: Tensor) -> dict[str, Tensor] | None:
-        """The policy's cameras from ``images``, zeroed where the frame is missing; a missing or misshapen camera is a
-        clear error."""
+    def sensor_bits(self, available: Tensor, lead: tuple[int, ...]) -> Tensor:
+        """``available`` as (*lead, S) bits, one per sensor of ``self.sensors``: a single bit per step is every
+        sensor's (an env or dataset that drops whole frames)."""
+        count = len(self.sensors)
+        if available.numel() == math.prod(lead):
+            return available.reshape(*lead, 1).expand(*lead, count)
+        if available.numel() != math.prod(lead) * count:
+            raise ValueError(f"observation.available has shape {tuple(available.shape)}; this policy takes one bit per "
+                             f"step or one per sensor {self.sensors} for a batch of shape {lead}")
+        return available.reshape(*lead, count)
+
+    def _hide_images(self, images: dict[str, Tensor] | None, bits: Tensor) -> dict[str, Tensor] | None:
+        """The policy's cameras from ``images``, zeroed where that camera is missing (``bits``: (..., S), see
+        ``sensor_bits``); a missing or misshapen camera is a clear error."""
         if not self.image_keys:
             return None
         images = images or {}
         out = {}
-        for key in self.image_keys:
+        for i, key in enumerate(self.image_keys):
+            available = bits[..., i + 1 if self.config.sensor_masks else 0]
             if key not in images:
                 raise ValueError(f"this policy reads camera {key!r}; the batch has {sorted(images)}")
             x = images[key]
@@ -408,7 +427,8 @@ class MembotPolicy(PreTrainedPolicy):
                 task: int | Tensor | None = None, images: dict[str, Tensor] | None = None) -> Tensor:
         """Beliefs (B, T, belief_dim) of sequences that start at an episode's first step, from the zero state.
 
-        ``obs`` (B, T, D) is normalized (the preprocessor's output), ``available`` (B, T) the availability bit,
+        ``obs`` (B, T, D) is normalized (the preprocessor's output), ``available`` (B, T) the availability bit
+        (with ``sensor_masks``, (B, T, S): one per sensor),
         ``prev_action`` (B, T, A) a_{t-1} (zeros at the first step). With ``valid`` (B, T) each row's valid steps
         must come first (``right_align``); steps after a row's end give junk beliefs. The belief at step t is
         the one ``select_action`` has after t + 1 steps from ``reset()``. ``task`` (one index, or one per row)
@@ -487,28 +507,29 @@ class MembotPolicy(PreTrainedPolicy):
         task: Tensor | None = None, images: dict[str, Tensor] | None = None,
     ) -> Tensor:
         """Zero the missing frames (normalized space; only the ``mask_dims`` group when set), encode, append m_t and
-        a_{t-1} as configured.
+        a_{t-1} as configured. ``available`` is one bit per step, or with ``sensor_masks`` one per sensor (B, [T,] S).
 
         With ``valid`` (B, T) only valid steps go through the encoder; the others get zeros. ``task`` (B,) picks a
         multi-source policy's adapters; a_{t-1} is zero-padded to the policy's action size, and zeroed past each
         row's source's own action entries. ``images`` (camera key -> (B, [T,] 3, H, W) in [0, 1]) go through their
         conv encoders, black where the frame is missing.
         """
-        hide = (available.unsqueeze(-1) < 0.5) & self.group_mask
+        bits = self.sensor_bits(available, tuple(obs.shape[:-1]))
+        hide = (bits[..., :1] < 0.5) & self.group_mask
         x = torch.where(hide, torch.zeros_like(obs), obs)
         if task is not None and obs.dim() == 3:
             task = task[:, None].expand(obs.shape[:2])
         if valid is None or bool(valid.all()):
-            encoded = self._encode(x, task, self._hide_images(images, available))
+            encoded = self._encode(x, task, self._hide_images(images, bits))
         else:
-            shown = self._hide_images(images, available)
+            shown = self._hide_images(images, bits)
             rows = self._encode(x[valid], None if task is None else task[valid],
                                 None if shown is None else {k: v[valid] for k, v in shown.items()})
             encoded = rows.new_zeros(*valid.shape, rows.shape[-1])
             encoded[valid] = rows
         parts = [encoded]
         if self.config.observer_input_mask:
-            parts.append(available.unsqueeze(-1).to(obs.dtype))
+            parts.append(bits.to(obs.dtype))
         if self.config.observer_input_prev_action:
             prev_action = F.pad(prev_action, (0, self.action_dim - prev_action.shape[-1]))
             if self.config.sources and task is not None:  # only the entries a row's source acts in
@@ -570,6 +591,15 @@ class MembotPolicy(PreTrainedPolicy):
         return cfg.p_mask_min + frac * (cfg.p_mask_max - cfg.p_mask_min)
 
     def sample_availability(self, batch_size: int, steps: int, device: torch.device) -> Tensor:
+        """Training masks (B, T), or (B, T, S) with ``sensor_masks``: each sensor its own draw from the same process,
+        and in half the windows one draw shared by all sensors (whole-frame outages)."""
+        if len(self.sensors) == 1:
+            return self._sample_mask(batch_size, steps, device)
+        masks = torch.stack([self._sample_mask(batch_size, steps, device) for _ in self.sensors], dim=-1)
+        together = torch.rand(batch_size, 1, 1, device=device) < 0.5
+        return torch.where(together, masks[..., :1].expand_as(masks), masks)
+
+    def _sample_mask(self, batch_size: int, steps: int, device: torch.device) -> Tensor:
         cfg = self.config
         spread = self._mask_probability_max() - cfg.p_mask_min
         p_mask = cfg.p_mask_min + torch.rand(batch_size, device=device) * spread
@@ -614,7 +644,8 @@ class MembotPolicy(PreTrainedPolicy):
             target, target_pad = actions, batch.get(f"{ACTION}_is_pad", torch.zeros_like(obs_pad))
             prev = torch.cat([torch.zeros_like(target[:, :1]), target[:, :-1]], dim=1)
         valid = ~obs_pad & ~target_pad
-        available = batch.get(OBS_AVAILABLE, torch.ones(batch_size, steps, device=device)).reshape(batch_size, steps)
+        available = batch.get(OBS_AVAILABLE, torch.ones(batch_size, steps, device=device))
+        available = self.sensor_bits(available, (batch_size, steps)).clone()
 
         index, lengths = right_align(valid)
         # after the shift every row's valid steps come first: drop the columns that are padding in every row
@@ -628,14 +659,15 @@ class MembotPolicy(PreTrainedPolicy):
             images = {k: random_shift(v, cfg.image_shift) for k, v in images.items()}
         if self.training:
             sampled = self.sample_availability(batch_size, steps, device)
-            available = available * sampled.to(available.dtype)
+            available = available * self.sensor_bits(sampled.to(available.dtype), (batch_size, steps))
             self.train_steps += 1
         task = self._task_index(batch, batch_size, device)
         obs = self.map_inputs(obs, task)  # the belief's input space: also the reconstruction's target
         beliefs = self._sequence_beliefs(self.observer_input(obs, available, prev, valid, task, images), lengths)
 
         task = task[:, None].expand(batch_size, steps)[valid]
-        b, a_true, o_true, m = beliefs[valid], target[valid], obs[valid], available[valid]
+        # the state's bit: what the reconstruction of a missing frame is scored on
+        b, a_true, o_true, m = beliefs[valid], target[valid], obs[valid], available[valid][:, 0]
         mean, log_std = self.heads(b, task)
         # a multi-source row acts in its source's first action entries (the data pads the rest with zeros)
         dims = self.task_action_dims[task].to(mean.dtype) if self.config.sources else None
@@ -682,7 +714,8 @@ class MembotPolicy(PreTrainedPolicy):
             self._state = self.observer.initial_state(batch_size, device)
             self._prev_action = torch.zeros(batch_size, self.action_dim, device=device)
         available = batch.get(OBS_AVAILABLE, torch.ones(batch_size, device=device))
-        available = available.reshape(batch_size, -1)[:, -1]
+        if available.dim() == 3 or (available.dim() == 2 and available.shape[1] != len(self.sensors)):
+            available = available[:, -1]  # a window of bits: the last step's
         task = self._task_index(batch, batch_size, device)
         images = {k: batch[k][:, -1] if batch[k].dim() == 5 else batch[k] for k in self.image_keys if k in batch}
         inputs = self.observer_input(self.map_inputs(obs, task), available, self._prev_action, task=task,
