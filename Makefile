@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-new-tasks results-robomimic results-transfer results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-new-tasks results-robomimic results-transfer results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -130,6 +130,19 @@ results-robomimic: install
 	  --obs_probs='[0.5,1.0]' --burst_obs_probs='[0.5,1.0]' --seeds='[0]' --episodes=30 \
 	  --output_dir=results/eval_dropout/robomimic_object --work_dir=outputs/eval_dropout/robomimic_object/cpu
 
+# results/eval_dropout/pixels and pixels_cameras: MEMBOT on a 64x64 corner camera with proprioception only (objects
+# and goals are seen by the camera), beside a memoryless pixel policy trained the same way; outages hide every sensor
+# (pixels) or the camera alone (pixels_cameras). Both runs share their checkpoints (one work_dir). Not tuned: the state
+# demo recipe at batch 32, with the conv width chosen for CPU time
+PIXEL_ARGS = --preset=cpu --tasks='[plate-slide-v3,drawer-close-v3]' --methods='[membot_lstm_partial10,memoryless_encoder]' \
+  --modes='[iid]' --obs_probs='[0.5,0.75,1.0]' --seeds='[0,1,2]' --episodes=10 --demo_episodes=60 --train_steps=3000 \
+  --batch_size=32 --lr=3e-4 --cameras='[corner]' --image_size=64 --state=proprio \
+  --dataset_repo_id=local/membot_pixels_corner64 --policy_overrides='{image_channels: [16,16,16], image_shift: 4}' \
+  --selection_note='not tuned on a validation split: the state demo preset recipe (lr 3e-4) at batch 32 and 3000 steps, conv channels [16,16,16] chosen for CPU time, not success'
+results-pixels: install
+	MUJOCO_GL=egl $(VENV)/bin/membot eval-dropout $(PIXEL_ARGS) --camera_dropout=all
+	MUJOCO_GL=egl $(VENV)/bin/membot eval-dropout $(PIXEL_ARGS) --camera_dropout=cameras
+
 # README.md's result tables, rendered from results/ (a test checks they agree)
 readme: install
 	$(PY) scripts/render_readme.py
@@ -156,7 +169,7 @@ lint: install
 	$(VENV)/bin/ruff check .
 
 bench: bench-collect bench-render bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train \
-	bench-backends bench-gpu
+	bench-backends bench-gpu bench-pixels
 
 bench-collect: install
 	$(PY) bench/bench_collect.py
@@ -164,6 +177,9 @@ bench-collect: install
 # results/bench_render: camera frames/s per MetaWorld camera and size, and collection with a camera vs states only
 bench-render: install
 	MUJOCO_GL=egl $(PY) bench/bench_render.py
+
+bench-pixels: install
+	MUJOCO_GL=egl $(PY) bench/bench_pixels.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -95,9 +95,16 @@ def load_pretrained(path: str | Path, device: str = "cpu", new_tasks: list[str] 
 
 
 @torch.inference_mode()
-def act(policy: Any, pre: Any, post: Any, obs: np.ndarray, task: str | list[str]) -> np.ndarray:
-    """One batched, stateful policy step on raw env observations (N, D) -> actions (N, A)."""
-    obs = np.atleast_2d(obs)
-    tasks = [task] * len(obs) if isinstance(task, str) else list(task)
-    batch = pre({OBS_STATE: torch.as_tensor(obs, dtype=torch.float32), "task": tasks})
+def act(policy: Any, pre: Any, post: Any, obs: np.ndarray | dict, task: str | list[str]) -> np.ndarray:
+    """One batched, stateful policy step on raw env observations -> actions (N, A): states (N, D), or a pixel env's
+    ``{'agent_pos': (N, D), 'pixels': {camera: (N, H, W, 3) uint8}}`` (converted as LeRobot converts env frames)."""
+    if isinstance(obs, dict):
+        from lerobot.envs.utils import preprocess_observation
+
+        frame = preprocess_observation(obs)
+    else:
+        frame = {OBS_STATE: torch.as_tensor(np.atleast_2d(obs), dtype=torch.float32)}
+    n = len(frame[OBS_STATE])
+    tasks = [task] * n if isinstance(task, str) else list(task)
+    batch = pre({**frame, "task": tasks})
     return post(policy.select_action(batch)).cpu().numpy()

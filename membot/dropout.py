@@ -20,9 +20,14 @@ import gymnasium as gym
 import numpy as np
 from lerobot_policy_membot.masks import MASK_MODES, burst_transition_probs
 
-__all__ = ["INFO_KEY", "MASK_MODES", "DropoutConfig", "MaskStream", "ObservationDropout", "burst_transition_probs",
-           "episode_rng", "sample_mask", "take_deprecated_dropout_fields"]
+__all__ = ["GROUPS_INFO_KEY", "INFO_KEY", "MASK_MODES", "SENSOR_GROUPS", "DropoutConfig", "MaskStream",
+           "ObservationDropout", "burst_transition_probs", "episode_rng", "group_rng", "sample_mask",
+           "take_deprecated_dropout_fields"]
 INFO_KEY = "obs_available"
+GROUPS_INFO_KEY = "obs_available_groups"  # {sensor: bool} of a pixel env, one entry per camera and the state
+# what an outage hides in a pixel env ({'agent_pos', 'pixels': {camera: image}}): all (every sensor together, one
+# mask) | cameras (each camera its own mask; the state, proprioception, always stays)
+SENSOR_GROUPS = ("all", "cameras")
 
 
 @dataclass(frozen=True)
@@ -63,6 +68,14 @@ def take_deprecated_dropout_fields(cfg: Any, prefix: str) -> None:
 def episode_rng(seed: int, episode_index: int) -> np.random.Generator:
     """The generator for one episode's mask: a function of (seed, episode) only."""
     return np.random.default_rng([int(seed), int(episode_index)])
+
+
+def group_rng(seed: int, episode_index: int, group: int) -> np.random.Generator:
+    """The mask generator of sensor group ``group`` in one episode. Group 0 draws the episode's own mask (so a camera
+    alone drops exactly when the whole frame would); the others are independent streams of (seed, episode, group)."""
+    if group == 0:
+        return episode_rng(seed, episode_index)
+    return np.random.default_rng([int(seed), int(episode_index), int(group)])
 
 
 class MaskStream:
@@ -114,6 +127,9 @@ def _zero_like(obs: Any) -> Any:
 class ObservationDropout(gym.Wrapper):
     """Zeroes the whole observation when m_t = 0 and reports m_t in ``info['obs_available']``. With ``dims`` only
     those entries of a flat observation drop (one sensor group, e.g. robosuite's object state, while the rest stays).
+    With ``group='cameras'`` (pixel envs) each camera image drops on its own mask and the state never does;
+    ``info['obs_available']`` is then True when every camera is seen, and ``info['obs_available_groups']`` gives
+    each sensor's bit.
 
     The episode index that seeds the mask is read from ``info['episode_index']`` when the inner env
     publishes one (our MetaWorld schedule does, so sub-envs of a vector env stay aligned with the
@@ -122,14 +138,26 @@ class ObservationDropout(gym.Wrapper):
     """
 
     def __init__(self, env: gym.Env, cfg: DropoutConfig | None = None, seed: int = 0, expose_mask: bool = False,
-                 dims: list[int] | None = None):
+                 dims: list[int] | None = None, group: str = "all"):
         super().__init__(env)
+        if group not in SENSOR_GROUPS:
+            raise ValueError(f"dropout group {group!r} must be one of {SENSOR_GROUPS}")
+        space = env.observation_space
+        self.cameras = list(space["pixels"].spaces) if isinstance(space, gym.spaces.Dict) and "pixels" in space.spaces \
+            else []
+        if group == "cameras" and not self.cameras:
+            raise ValueError("dropout group 'cameras' needs a pixel env (an observation with 'pixels'); this env's "
+                             f"observation space is {space}")
+        if group == "cameras" and dims is not None:
+            raise ValueError("dims (a group of a flat state) and group='cameras' do not combine")
+        self.group = group
         self.cfg = cfg or DropoutConfig()
         self.dims = None if dims is None else np.asarray(dims, dtype=np.int64)
         self.mask_seed = seed
         self.expose_mask = expose_mask
         self._resets = 0
         self._stream: MaskStream | None = None
+        self._camera_streams: list[MaskStream] = []
         inner = _space_with_zero(env.observation_space)
         self.observation_space = inner
         if expose_mask:
@@ -141,7 +169,11 @@ class ObservationDropout(gym.Wrapper):
 
     def _apply(self, obs: Any, info: dict) -> tuple[Any, dict]:
         assert self._stream is not None, "reset() must be called before step()"
+        if self.group == "cameras":
+            return self._apply_cameras(obs, info)
         available = self._stream.next()
+        if self.cameras:
+            info = {**info, GROUPS_INFO_KEY: {"state": available, **{c: available for c in self.cameras}}}
         if not available:
             if self.dims is None:
                 obs = _zero_like(obs)
@@ -154,6 +186,15 @@ class ObservationDropout(gym.Wrapper):
             obs = {**obs, "available": bit} if isinstance(obs, dict) else {"state": obs, "available": bit}
         return obs, info
 
+    def _apply_cameras(self, obs: dict, info: dict) -> tuple[Any, dict]:
+        seen = {c: stream.next() for c, stream in zip(self.cameras, self._camera_streams, strict=True)}
+        pixels = {c: image if seen[c] else np.zeros_like(image) for c, image in obs["pixels"].items()}
+        info = {**info, INFO_KEY: all(seen.values()), GROUPS_INFO_KEY: {"state": True, **seen}}
+        obs = {**obs, "pixels": pixels}
+        if self.expose_mask:
+            obs["available"] = np.array([float(all(seen.values()))], dtype=np.float32)
+        return obs, info
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """``options`` may set this episode's ``dropout`` (a DropoutConfig) and ``mask_seed``; without them the
         episode uses the settings the wrapper was built with."""
@@ -163,6 +204,7 @@ class ObservationDropout(gym.Wrapper):
         options = options or {}
         cfg, mask_seed = options.get("dropout", self.cfg), options.get("mask_seed", self.mask_seed)
         self._stream = MaskStream(cfg, episode_rng(mask_seed, episode))
+        self._camera_streams = [MaskStream(cfg, group_rng(mask_seed, episode, g)) for g in range(len(self.cameras))]
         return self._apply(obs, info)
 
     def step(self, action):

@@ -83,3 +83,19 @@ def test_robosuite_cameras_record_upright_images_without_changing_the_demo(tmp_p
     np.testing.assert_array_equal(got, image[0])
     # upright: the table (bright) fills the lower half of the front view, the scene above it is darker
     assert image[0, 8:].mean() > image[0, :4].mean()
+
+
+def test_a_proprioceptive_pixel_dataset_keeps_the_hand_and_gripper_entries(tmp_path):
+    from membot.envs.metaworld import STATE_DIMS
+
+    with pytest.raises(ValueError, match="state='proprio' keeps part of the frame for a pixel dataset"):
+        CollectMetaWorldConfig(tasks=["reach-v3"], state="proprio")
+    common = {"tasks": ["reach-v3"], "episodes": 1, "progress": False}
+    proprio = collect_metaworld(CollectMetaWorldConfig(**common, cameras=["corner2"], image_size=SIZE, state="proprio",
+                                                       repo_id="local/pp", root=str(tmp_path / "pp")))
+    full = collect_metaworld(CollectMetaWorldConfig(**common, repo_id="local/full", root=str(tmp_path / "full")))
+    states = {name: np.stack([np.asarray(x) for x in LeRobotDataset(f"local/{name}", root=root).hf_dataset
+                              .with_format("numpy")["observation.state"]]) for name, root in
+              (("pp", proprio), ("full", full))}
+    assert states["pp"].shape[1] == len(STATE_DIMS["proprio"]) == 8
+    np.testing.assert_array_equal(states["pp"], states["full"][:, list(STATE_DIMS["proprio"])])

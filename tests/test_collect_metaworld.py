@@ -153,11 +153,11 @@ def test_crash_mid_collection_leaves_nothing(tmp_path, monkeypatch):
     calls = {"n": 0}
     real_add = mw.add_episode
 
-    def add_then_crash(dataset, ep):
+    def add_then_crash(dataset, ep, *args):
         calls["n"] += 1
         if calls["n"] == 3:
             raise RuntimeError("simulated crash while writing episode 3")
-        real_add(dataset, ep)
+        real_add(dataset, ep, *args)
 
     monkeypatch.setattr(mw, "add_episode", add_then_crash)
     cfg = CollectMetaWorldConfig(tasks=["reach-v3"], episodes=5, root=str(tmp_path / "crash"), progress=False)

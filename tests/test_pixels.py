@@ -129,3 +129,128 @@ def test_random_shift_moves_each_window_by_one_offset_and_only_in_training(pixel
     assert loss(2, training=False) == loss(0, training=False)  # evaluation never shifts
     assert loss(0, training=True) == loss(0, training=True)  # no other randomness left
     assert loss(2, training=True) != loss(0, training=True)
+
+
+@pytest.fixture(scope="module")
+def sensor_policy(pixels, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("sensorrun") / "run"
+    return membot_train(["--dataset.repo_id=local/pix", f"--dataset.root={pixels}", "--policy.type=membot",
+                         "--policy.history=partial", "--policy.history_steps=4", "--policy.device=cpu",
+                         "--policy.push_to_hub=false", "--policy.image_channels=[8,8]", "--policy.sensor_masks=true",
+                         "--policy.image_embedding_dim=16", "--steps=3", "--batch_size=4", "--save_freq=3",
+                         "--num_workers=0", f"--output_dir={out}"], progress=False)
+
+
+def test_per_sensor_bits_step_by_step_equal_the_sequence_pass(sensor_policy):
+    from lerobot_policy_membot import OBS_AVAILABLE
+
+    policy, pre, _ = load_pretrained(sensor_policy)
+    assert policy.sensors == ["state", CAM]
+    gen = torch.Generator().manual_seed(2)
+    n = 8
+    state_seen = (torch.rand(2, n, generator=gen) > 0.4).float()
+    camera_seen = (torch.rand(2, n, generator=gen) > 0.4).float()
+    state_seen[0, 2], camera_seen[0, 2] = 0.0, 1.0  # the state gone, the camera seen
+    camera_seen[1, 3] = 0.0
+    obs = torch.randn(2, n, 39, generator=gen) * state_seen[..., None]
+    images = torch.rand(2, n, 3, SIZE, SIZE, generator=gen) * camera_seen[..., None, None, None]
+    bits = torch.stack([state_seen, camera_seen], -1)
+    policy.reset()
+    steps = []
+    for t in range(n):
+        batch = pre({OBS_STATE: obs[:, t], CAM: images[:, t], "task": ["reach-v3"] * 2})
+        torch.testing.assert_close(batch[OBS_AVAILABLE], bits[:, t])  # zeros say which sensor is missing
+        steps.append(policy.select_action(batch))
+    steps = torch.stack(steps, 1)
+    prev = torch.cat([torch.zeros_like(steps[:, :1]), steps[:, :-1]], 1)
+    normalized = pre({OBS_STATE: obs.reshape(-1, 39), CAM: images.reshape(-1, 3, SIZE, SIZE),
+                      "task": ["reach-v3"] * 2 * n})[OBS_STATE].reshape(2, n, 39)
+    task = torch.zeros(2, dtype=torch.long)
+    seq = policy.predict_sequence(normalized, bits, prev, task, images={CAM: images})
+    torch.testing.assert_close(seq, steps, atol=1e-5, rtol=1e-5)
+    # a missing camera's image never reaches the action; a seen one does, even while the state is missing
+    other = images.clone()
+    other[camera_seen < 0.5] = 0.7
+    torch.testing.assert_close(policy.predict_sequence(normalized, bits, prev, task, images={CAM: other}), seq)
+    other = images.clone()
+    other[0, 2] = 1 - other[0, 2]
+    assert not torch.allclose(policy.predict_sequence(normalized, bits, prev, task, images={CAM: other})[0, 2],
+                              seq[0, 2])
+
+
+def test_a_pixel_policy_in_an_env_without_its_camera_is_a_clear_error(sensor_policy):
+    from membot.envs.metaworld import MetaWorldEnvConfig, make_metaworld_env
+    from membot.evaluation.rollout import check_observation_size
+
+    policy, _, _ = load_pretrained(sensor_policy)
+    env = make_metaworld_env(MetaWorldEnvConfig(task="reach-v3"))
+    with pytest.raises(ValueError, match=r"reads camera observation.images.corner2 at 16x16, but the reach-v3 env"):
+        check_observation_size(policy, env, "ckpt", "reach-v3")
+    env = make_metaworld_env(MetaWorldEnvConfig(task="reach-v3", cameras=["corner2"], image_size=SIZE))
+    check_observation_size(policy, env, "ckpt", "reach-v3")  # the camera at its size: accepted
+
+
+def test_the_sweep_runs_pixel_envs_with_camera_outages(pixels, sensor_policy, tmp_path):
+    """Two settings of one pixel run share their checkpoints and keep their own cells; the camera-only setting drops
+    the camera at p while the state stays, and its episodes differ from the whole-frame setting's."""
+    import json
+
+    import pandas as pd
+
+    from membot.evaluation.sweep import EvalDropoutConfig, run_eval_dropout
+
+    def run(setting: str) -> pd.DataFrame:
+        cfg = EvalDropoutConfig(
+            preset="small", tasks=["reach-v3"], methods=["membot_lstm_partial10"],
+            obs_probs=[0.5, 1.0], seeds=[0], episodes=1, train_steps=2, batch_size=4, cameras=["corner2"],
+            image_size=SIZE, camera_dropout=setting, dataset_repo_id="local/pix", dataset_root=str(pixels),
+            work_dir=str(tmp_path / "work"), output_dir=str(tmp_path / setting), workers=1, num_envs=2,
+            progress=False, policy_overrides={"image_channels": [8], "image_embedding_dim": 8})
+        out = run_eval_dropout(cfg)
+        meta = json.loads((out / "summary.json").read_text())
+        assert meta["scale"]["cameras"] == ["corner2"] and meta["scale"]["camera_dropout"] == setting
+        assert "Pixels: cameras ['corner2'] at 16x16" in (out / "table_absolute.md").read_text()
+        return pd.read_csv(out / "episodes.csv"), meta
+
+    whole, _ = run("all")
+    camera, meta = run("cameras")
+    assert meta["reused_checkpoints"] == ["membot_lstm_partial10"]
+    cells = [json.loads(line) for line in (tmp_path / "work" / "cells.jsonl").read_text().splitlines()]
+    assert sorted({c["camera_dropout"] for c in cells}) == ["all", "cameras"] and len(cells) == 4
+    half = camera[camera.p == 0.5]
+    assert (half.available_fraction < 1).any() and (camera[camera.p == 1.0].available_fraction == 1).all()
+    # the same masks (the camera's is the frame's), so the seen fraction agrees; what they hide differs
+    merged = whole.merge(camera, on=["method", "task", "mode", "p", "seed", "episode"], suffixes=("_all", "_cam"))
+    assert len(merged) == 2
+    half = merged[merged.p == 0.5]
+    np.testing.assert_array_equal(half.available_fraction_all, half.available_fraction_cam)
+    assert (half.episode_return_all != half.episode_return_cam).all()
+    full = merged[merged.p == 1.0]  # nothing drops: the same episode in both settings
+    np.testing.assert_array_equal(full.episode_return_all, full.episode_return_cam)
+
+
+def test_lerobot_eval_runs_a_pixel_checkpoint_and_agrees_with_the_sweep_harness(sensor_policy, tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    from membot.dropout import DropoutConfig
+    from membot.evaluation.rollout import CheckpointPolicy, EnvCache, eval_options, run_episodes
+    from membot.protocols import get_protocol
+
+    out = tmp_path / "eval"
+    lerobot_eval = str(Path(sys.executable).parent / "lerobot-eval")
+    proc = subprocess.run(
+        [lerobot_eval, f"--policy.path={sensor_policy}", "--env.type=membot_metaworld", "--env.task=reach-v3",
+         "--env.cameras=[corner2]", f"--env.image_size={SIZE}", "--env.dropout.p=0.5", "--env.dropout_group=cameras",
+         "--env.episode_length=30", "--eval.n_episodes=2", "--eval.batch_size=2", "--eval.use_async_envs=false",
+         "--policy.device=cpu", f"--output_dir={out}"],
+        capture_output=True, text=True, timeout=600, env={**__import__("os").environ, "MUJOCO_GL": "egl"})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    per_task = json.loads((out / "eval_info.json").read_text())["per_task"][0]["metrics"]
+    # the same two episodes (positions and camera masks of episodes 0 and 1) in the sweep's harness
+    policy = CheckpointPolicy.load(str(sensor_policy), "reach-v3")
+    envs = EnvCache(30, cameras=["corner2"], image_size=SIZE, dropout_group="cameras").get("reach-v3", 2)
+    ours = run_episodes(policy, envs, [0, 1], eval_options(get_protocol("standard"), 0, DropoutConfig("iid", 0.5)))
+    np.testing.assert_allclose([r.episode_return for r in ours], per_task["sum_rewards"], rtol=1e-5)
+    assert all(0 < r.available_fraction < 1 for r in ours)

@@ -11,7 +11,14 @@ from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 from membot.dropout import DropoutConfig, take_deprecated_dropout_fields
-from membot.envs.metaworld import ACTION_DIM, OBS_DIM, MetaWorldEnvConfig, make_metaworld_env, validate_task
+from membot.envs.metaworld import (
+    ACTION_DIM,
+    OBS_DIM,
+    STATE_DIMS,
+    MetaWorldEnvConfig,
+    make_metaworld_env,
+    validate_task,
+)
 from membot.protocols import get_protocol
 
 from .wrappers import LeRobotEnvView
@@ -32,6 +39,13 @@ class MembotMetaWorldEnv(EnvConfig):
         "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(OBS_DIM,)),
     })
     features_map: dict[str, str] = field(default_factory=lambda: {"action": ACTION, "agent_pos": OBS_STATE})
+    # a pixel env: these cameras at image_size (observation.images.<camera>), the state reduced to `state`
+    # (full | proprio), and outages hiding every sensor (dropout_group=all) or each camera alone (cameras), as the
+    # sweep's --cameras, --image_size, --state and --camera_dropout
+    cameras: list[str] = field(default_factory=list)
+    image_size: int = 84
+    state: str = "full"
+    dropout_group: str = "all"
     # deprecated spellings, accepted for one release: --env.dropout.p / .mode / .mean_outage
     obs_prob: float | None = None
     dropout_mode: str | None = None
@@ -47,11 +61,19 @@ class MembotMetaWorldEnv(EnvConfig):
             raise ValueError(f"env.dropout.p={self.dropout.p} is outside (0, 1]")
         if self.render_backend not in ("schematic", "mujoco"):
             raise ValueError(f"env.render_backend={self.render_backend!r} must be schematic or mujoco")
+        self.env_config()  # its checks name the pixel fields at fault
+        if self.cameras:
+            self.features["agent_pos"] = PolicyFeature(type=FeatureType.STATE, shape=(len(STATE_DIMS[self.state]),))
+            for camera in self.cameras:
+                self.features[f"pixels/{camera}"] = PolicyFeature(
+                    type=FeatureType.VISUAL, shape=(self.image_size, self.image_size, 3))
+                self.features_map[f"pixels/{camera}"] = f"observation.images.{camera}"
 
     def env_config(self) -> MetaWorldEnvConfig:
         seed = get_protocol(self.protocol).eval_position_seed(self.eval_seed)
         return MetaWorldEnvConfig(task=self.task, position_seed=seed, max_steps=self.episode_length,
-                                  dropout=self.dropout, mask_seed=seed)
+                                  dropout=self.dropout, mask_seed=seed, cameras=list(self.cameras),
+                                  image_size=self.image_size, state=self.state, dropout_group=self.dropout_group)
 
     @property
     def gym_kwargs(self) -> dict:

@@ -11,7 +11,8 @@ FRAME = 96  # schematic frame size, pixels
 
 
 class LeRobotEnvView(gym.Wrapper):
-    """Dict observation ``{'agent_pos': state}``, ``info['is_success']``, ``task``/``task_description``.
+    """Dict observation ``{'agent_pos': state}`` (a pixel env's ``{'agent_pos', 'pixels'}`` as it is),
+    ``info['is_success']``, ``task``/``task_description``.
 
     ``render()`` draws a schematic top-down frame from the true state (hand blue, object green, goal red;
     grey border while the observation is dropped): MuJoCo's offscreen renderer needs an OpenGL context
@@ -24,7 +25,9 @@ class LeRobotEnvView(gym.Wrapper):
         self.task = task
         self.task_description = task
         self.render_backend = render_backend
-        self.observation_space = gym.spaces.Dict({"agent_pos": env.observation_space})
+        self.pixels = isinstance(env.observation_space, gym.spaces.Dict)
+        self.observation_space = env.observation_space if self.pixels else gym.spaces.Dict(
+            {"agent_pos": env.observation_space})
         self.metadata = {**env.metadata, "render_fps": fps}
         self._true_state: np.ndarray | None = None
         self._available = True
@@ -34,7 +37,7 @@ class LeRobotEnvView(gym.Wrapper):
         sim = self.env.unwrapped  # the true scene, also during an outage (read-only accessors)
         self._true_state = np.concatenate([sim._get_curr_obs_combined_no_goal(), np.zeros(18), sim._get_pos_goal()])
         info = {**info, "is_success": bool(info.get("success", 0.0) >= 1.0)}
-        return {"agent_pos": obs}, info
+        return (obs if self.pixels else {"agent_pos": obs}), info
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)

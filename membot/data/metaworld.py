@@ -10,7 +10,6 @@ gives byte-identical arrays whatever the worker count.
 
 from __future__ import annotations
 
-import atexit
 import logging
 import multiprocessing as mp
 import signal
@@ -33,6 +32,7 @@ from membot.data.writing import (
 from membot.envs.metaworld import (
     ACTION_DIM,
     OBS_DIM,
+    STATE_DIMS,
     MetaWorldEnvConfig,
     control_fps,
     make_metaworld_env,
@@ -54,11 +54,13 @@ FEATURES: dict[str, dict] = {
 IMAGE_KEY = "observation.images.{}"
 
 
-def dataset_features(cameras: list[str], image_size: int) -> dict[str, dict]:
-    """The dataset's features: the state ones, and one image feature per camera."""
+def dataset_features(cameras: list[str], image_size: int, state: str = "full") -> dict[str, dict]:
+    """The dataset's features: the state ones (``state``: which entries of the frame, ``STATE_DIMS``), and one image
+    feature per camera."""
     images = {IMAGE_KEY.format(c): {"dtype": "image", "shape": (image_size, image_size, 3),
                                     "names": ["height", "width", "channels"]} for c in cameras}
-    return {**FEATURES, **images}
+    states = {"observation.state": {**FEATURES["observation.state"], "shape": (len(STATE_DIMS[state]),)}}
+    return {**FEATURES, **states, **images}
 
 
 @dataclass
@@ -78,6 +80,9 @@ class CollectMetaWorldConfig:
     # MetaWorld cameras to render into each frame (e.g. [corner2, gripperPOV]); empty: states only
     cameras: list[str] = field(default_factory=list)
     image_size: int = 84  # square images, pixels a side
+    # with cameras, the state a frame keeps: full (39 entries) | proprio (hand and gripper, now and one frame before:
+    # objects and goals are then seen only by the cameras)
+    state: str = "full"
 
     def __post_init__(self) -> None:
         if not self.tasks:
@@ -93,6 +98,10 @@ class CollectMetaWorldConfig:
             raise ValueError(f"workers={self.workers} must be >= 0")
         if self.cameras and self.image_size < 8:
             raise ValueError(f"image_size={self.image_size} must be >= 8 pixels")
+        if self.state not in STATE_DIMS:
+            raise ValueError(f"state={self.state!r} must be one of {sorted(STATE_DIMS)}")
+        if self.state != "full" and not self.cameras:
+            raise ValueError(f"state={self.state!r} keeps part of the frame for a pixel dataset: name --cameras")
         if self.repo_id is None:
             self.repo_id = default_repo_id(self.protocol)
 
@@ -149,7 +158,6 @@ def run_expert_episode(task: str, protocol_name: str, episode_index: int, camera
             from membot.envs.cameras import CameraRenderer
 
             renderer = CameraRenderer(env.unwrapped.model, list(cameras), image_size, where=f"MetaWorld {task}")
-            atexit.register(renderer.close)  # before interpreter teardown, when freeing the GL context still works
         _WORKER_CACHE[key] = (env, MetaWorldExpert(task), renderer)
     env, expert, renderer = _WORKER_CACHE[key]
     obs, info = env.reset(options={"episode_index": episode_index})
@@ -190,12 +198,13 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def add_episode(dataset: LeRobotDataset, ep: ExpertEpisode) -> None:
+def add_episode(dataset: LeRobotDataset, ep: ExpertEpisode, state: str = "full") -> None:
     last = len(ep) - 1
+    dims = list(STATE_DIMS[state])
     for t in range(len(ep)):
         dataset.add_frame(
             {
-                "observation.state": ep.observations[t],
+                "observation.state": ep.observations[t][dims],
                 "action": ep.actions[t],
                 "next.reward": ep.rewards[t : t + 1],
                 "next.success": ep.successes[t : t + 1],
@@ -213,7 +222,7 @@ def collect_metaworld(cfg: CollectMetaWorldConfig) -> Path:
     jobs = [(task, protocol.name, e, tuple(cfg.cameras), cfg.image_size) for task in cfg.tasks
             for e in range(cfg.episodes_per_task)]
     root = cfg.resolved_root
-    features = dataset_features(cfg.cameras, cfg.image_size)
+    features = dataset_features(cfg.cameras, cfg.image_size, cfg.state)
     if cfg.cameras:  # a camera the scene lacks is an error before anything is simulated or written
         from membot.envs.cameras import check_cameras
 
@@ -240,7 +249,7 @@ def collect_metaworld(cfg: CollectMetaWorldConfig) -> Path:
                 elif ep.fps != dataset.fps:
                     raise ValueError(f"{ep.task} runs at {ep.fps} fps but the dataset at {dataset.fps}: "
                                      "tasks with different control rates cannot share a dataset")
-                add_episode(dataset, ep)
+                add_episode(dataset, ep, cfg.state)
                 if interrupted.is_set():
                     raise KeyboardInterrupt("collection interrupted")
                 per_task[ep.task]["success"].append(ep.success)
@@ -268,6 +277,8 @@ def collect_metaworld(cfg: CollectMetaWorldConfig) -> Path:
             "mean_episode_length": {t: float(np.mean(v["length"])) for t, v in per_task.items()},
             "cameras": list(cfg.cameras),
             "image_size": cfg.image_size if cfg.cameras else None,
+            "state": cfg.state,
+            "state_dims": list(STATE_DIMS[cfg.state]),
         }
         write_json_atomic(build_root / MEMBOT_META, meta)
         (build_root / "README.md").write_text(dataset_card(cfg.repo_id, meta))
@@ -284,6 +295,8 @@ def dataset_card(repo_id: str, meta: dict) -> str:
     p = meta["protocol"]
     cameras = (f"\n- Cameras: {', '.join(meta['cameras'])}, {meta['image_size']}x{meta['image_size']} RGB "
                "(`observation.images.<camera>`), rendered from the state each action was chosen on."
+               + (f" `observation.state` keeps entries {meta['state_dims']} of the 39-dim frame ({meta['state']})."
+                  if meta.get("state", "full") != "full" else "")
                if meta.get("cameras") else "")
     return f"""---
 license: mit

@@ -8,6 +8,8 @@ needs an offscreen OpenGL context: ``MUJOCO_GL=egl`` on a headless machine, set 
 
 from __future__ import annotations
 
+import atexit
+
 import numpy as np
 
 # MetaWorld's cameras come out rotated by 180 degrees from mujoco.Renderer; LeRobot's own MetaWorld env flips both axes
@@ -55,6 +57,8 @@ class CameraRenderer:
             raise RuntimeError(f"MuJoCo could not open an offscreen context ({e}); on a machine without a display "
                                "set MUJOCO_GL=egl before starting Python") from e
         self.cameras, self.size, self.flip = list(cameras), size, flip
+        # closed before interpreter teardown, while freeing its GL context still works (no EGL traceback at exit)
+        atexit.register(self.close)
 
     def render(self, data) -> dict[str, np.ndarray]:
         frames = {}
@@ -65,4 +69,7 @@ class CameraRenderer:
         return frames
 
     def close(self) -> None:
-        self.renderer.close()
+        if self.renderer is not None:
+            self.renderer.close()
+            self.renderer = None
+            atexit.unregister(self.close)

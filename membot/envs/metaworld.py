@@ -19,11 +19,14 @@ import numpy as np
 from metaworld.env_dict import ALL_V3_ENVIRONMENTS
 from metaworld.wrappers import AutoTerminateOnSuccessWrapper
 
-from membot.dropout import DropoutConfig, ObservationDropout
+from membot.dropout import SENSOR_GROUPS, DropoutConfig, ObservationDropout
 
 TASK_NAMES: tuple[str, ...] = tuple(sorted(ALL_V3_ENVIRONMENTS))
 OBS_DIM = 39
 ACTION_DIM = 4
+# which entries of the 39-dim frame a pixel dataset keeps as observation.state: all of them, or proprioception only
+# (hand position and gripper opening, now and one frame before), so that objects and goals are seen by the cameras
+STATE_DIMS: dict[str, tuple[int, ...]] = {"full": tuple(range(OBS_DIM)), "proprio": (0, 1, 2, 3, 18, 19, 20, 21)}
 
 
 def validate_task(name: str) -> str:
@@ -59,11 +62,24 @@ class MetaWorldEnvConfig:
     dropout: DropoutConfig = field(default_factory=DropoutConfig)
     mask_seed: int = 0
     expose_mask: bool = False
+    # pixel env: these cameras rendered at image_size into {'agent_pos': state, 'pixels': {camera: (H, W, 3)}},
+    # LeRobot's layout for camera envs; empty: the flat 39-dim state
+    cameras: list[str] = field(default_factory=list)
+    image_size: int = 84
+    state: str = "full"  # full | proprio (STATE_DIMS; pixel envs only)
+    dropout_group: str = "all"  # all | cameras (pixel envs: each camera drops on its own, the state stays)
 
     def __post_init__(self) -> None:
         validate_task(self.task)
         if self.max_steps < 1:
             raise ValueError(f"max_steps={self.max_steps} must be >= 1")
+        if self.state not in STATE_DIMS:
+            raise ValueError(f"state={self.state!r} must be one of {sorted(STATE_DIMS)}")
+        if not self.cameras and (self.state != "full" or self.dropout_group != "all"):
+            raise ValueError(f"state={self.state!r} and dropout_group={self.dropout_group!r} need cameras "
+                             "(a pixel env)")
+        if self.dropout_group not in SENSOR_GROUPS:
+            raise ValueError(f"dropout_group={self.dropout_group!r} must be one of {SENSOR_GROUPS}")
 
 
 class PositionSchedule(gym.Wrapper):
@@ -107,8 +123,33 @@ class Float32Observation(gym.ObservationWrapper):
         return observation.astype(np.float32)
 
 
+class PixelObservation(gym.ObservationWrapper):
+    """Camera frames of the simulator beside the state: ``{'agent_pos': state[dims], 'pixels': {camera: image}}``,
+    rendered from the state the observation reports (as the collector renders its demos)."""
+
+    def __init__(self, env: gym.Env, cameras: list[str], image_size: int, dims: tuple[int, ...], where: str):
+        from membot.envs.cameras import CameraRenderer
+
+        super().__init__(env)
+        self.renderer = CameraRenderer(env.unwrapped.model, list(cameras), image_size, where=where)
+        self.dims = np.asarray(dims, dtype=np.int64)
+        state = env.observation_space
+        image = gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
+        self.observation_space = gym.spaces.Dict({
+            "agent_pos": gym.spaces.Box(state.low[self.dims], state.high[self.dims], (len(dims),), np.float32),
+            "pixels": gym.spaces.Dict({c: image for c in cameras})})
+
+    def observation(self, observation: np.ndarray) -> dict:
+        return {"agent_pos": observation[self.dims], "pixels": self.renderer.render(self.env.unwrapped.data)}
+
+    def close(self) -> None:
+        self.renderer.close()
+        super().close()
+
+
 def make_metaworld_env(cfg: MetaWorldEnvConfig, offset: int = 0, stride: int = 1) -> gym.Env:
-    """One MT1 state env: time limit, optional termination at success, float32 obs, dropout outermost."""
+    """One MT1 env: time limit, optional termination at success, float32 obs, cameras when named, dropout
+    outermost."""
     env = ALL_V3_ENVIRONMENTS[cfg.task]()
     env.seed(cfg.position_seed)
     env.max_path_length = max(env.max_path_length, cfg.max_steps)
@@ -117,7 +158,10 @@ def make_metaworld_env(cfg: MetaWorldEnvConfig, offset: int = 0, stride: int = 1
     env.toggle_terminate_on_success(cfg.terminate_on_success)
     env = PositionSchedule(env, cfg.task, cfg.position_seed, offset, stride)
     env = Float32Observation(env)
-    return ObservationDropout(env, cfg.dropout, seed=cfg.mask_seed, expose_mask=cfg.expose_mask)
+    if cfg.cameras:
+        env = PixelObservation(env, cfg.cameras, cfg.image_size, STATE_DIMS[cfg.state], f"MetaWorld {cfg.task}")
+    return ObservationDropout(env, cfg.dropout, seed=cfg.mask_seed, expose_mask=cfg.expose_mask,
+                              group=cfg.dropout_group)
 
 
 def make_metaworld_vec_env(

@@ -10,6 +10,7 @@ Built envs are reused across cells: each reset names its episode, position seed 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 from typing import Protocol as Interface
 
 import gymnasium as gym
@@ -120,16 +121,17 @@ class CheckpointPolicy:
 
 class EnvCache:
     """Built MetaWorld eval envs per task (building one costs about 0.25 s), reused across cells: each episode's
-    positions and dropout come in through ``reset(options=...)`` (see ``eval_options``)."""
+    positions and dropout come in through ``reset(options=...)`` (see ``eval_options``). With ``cameras`` they are
+    pixel envs (``MetaWorldEnvConfig``'s cameras, image_size, state and dropout_group)."""
 
-    def __init__(self, max_steps: int):
-        self.max_steps = max_steps
+    def __init__(self, max_steps: int, **pixels: Any):
+        self.max_steps, self.pixels = max_steps, pixels
         self.envs: dict[str, list[gym.Env]] = {}
 
     def get(self, task: str, n: int) -> list[gym.Env]:
         envs = self.envs.setdefault(task, [])
         while len(envs) < n:
-            envs.append(make_metaworld_env(MetaWorldEnvConfig(task=task, max_steps=self.max_steps)))
+            envs.append(make_metaworld_env(MetaWorldEnvConfig(task=task, max_steps=self.max_steps, **self.pixels)))
         return envs[:n]
 
 
@@ -158,10 +160,18 @@ def check_observation_size(policy, env: gym.Env, source: str, task: str) -> None
     # a multi-source policy takes each task's source's states
     want = ((policy.state_dim(task),) if getattr(policy.config, "sources", None)
             else tuple(policy.config.input_features[OBS_STATE].shape))
-    got = tuple(env.observation_space.shape)
+    space = env.observation_space
+    pixels = isinstance(space, gym.spaces.Dict)
+    got = tuple((space["agent_pos"] if pixels else space).shape)
     if want != got:
         raise ValueError(f"checkpoint {source} takes observation.state of shape {want}, but the {task} env gives "
                          f"{got}: it was trained on another observation layout")
+    cameras = {f"observation.images.{c}": tuple(s.shape) for c, s in space["pixels"].spaces.items()} if pixels else {}
+    for key in getattr(policy, "image_keys", []):
+        c, h, w = policy.config.input_features[key].shape
+        if cameras.get(key) != (h, w, c):
+            raise ValueError(f"checkpoint {source} reads camera {key} at {h}x{w}, but the {task} env renders "
+                             f"{cameras or 'no cameras'}: evaluate it in a pixel env with that camera and size")
 
 
 def eval_options(protocol: Protocol, eval_seed: int, dropout: DropoutConfig, robosuite: bool = False,
@@ -183,6 +193,13 @@ class EpisodeRecord:
     available_fraction: float
 
 
+def stack_observations(frames: list[Any]) -> Any:
+    """One batch of the envs' observations: states stacked (N, D), or a pixel env's dicts key by key."""
+    if isinstance(frames[0], dict):
+        return {k: stack_observations([f[k] for f in frames]) for k in frames[0]}
+    return np.stack(frames)
+
+
 def run_episodes(policy: EvalPolicy, envs: list[gym.Env], episodes: list[int],
                  options: dict | None = None) -> list[EpisodeRecord]:
     """Run the given episode indices in waves, each env reset with ``options`` and the episode's index;
@@ -192,8 +209,8 @@ def run_episodes(policy: EvalPolicy, envs: list[gym.Env], episodes: list[int],
         wave = episodes[start : start + len(envs)]
         active = envs[: len(wave)]
         n = len(wave)
-        obs = np.stack([env.reset(options={**(options or {}), "episode_index": k})[0]
-                        for env, k in zip(active, wave, strict=True)])
+        obs = [env.reset(options={**(options or {}), "episode_index": k})[0]
+               for env, k in zip(active, wave, strict=True)]
         policy.reset()
         done = np.zeros(n, dtype=bool)
         success = np.zeros(n, dtype=bool)
@@ -201,7 +218,7 @@ def run_episodes(policy: EvalPolicy, envs: list[gym.Env], episodes: list[int],
         length = np.zeros(n, dtype=np.int64)
         seen = np.zeros(n)
         while not done.all():
-            actions = policy.act(obs)
+            actions = policy.act(stack_observations(obs))
             for i in np.flatnonzero(~done):
                 o, r, terminated, truncated, info = active[i].step(actions[i])
                 obs[i] = o

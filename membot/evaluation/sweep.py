@@ -107,6 +107,14 @@ class EvalDropoutConfig:
     # what an outage hides in robosuite: all (the frame) | object (the object state; proprioception stays). Methods
     # train with the same group masked (policy.mask_dims), so the group's availability bit is theirs
     robosuite_dropout: str = "all"
+    # pixels (MetaWorld tasks): these cameras are rendered into the demos and the eval envs at image_size, the state
+    # keeps `state` (full | proprio: hand and gripper only, objects seen by the cameras), and every method trains
+    # with a mask per sensor (policy.sensor_masks). camera_dropout says what an outage hides: all (every sensor
+    # together) | cameras (each camera on its own; proprioception always stays)
+    cameras: list[str] = field(default_factory=list)
+    image_size: int = 84
+    state: str = "full"
+    camera_dropout: str = "all"
     # method -> pretrained_model folder (or Hub repo id), used instead of training on every task of the run (a
     # multi-source checkpoint acts on MetaWorld and robosuite tasks alike)
     checkpoints: dict[str, str] = field(default_factory=dict)
@@ -139,6 +147,7 @@ class EvalDropoutConfig:
             self.tasks = list(PAPER_TASKS if self.protocol == "paper" and self.preset in ("cpu", "full")
                               else preset.tasks)
         self._check_robomimic()
+        self._check_pixels()
         self.methods = list(self.methods if self.methods is not None else preset.methods)
         self.modes = list(self.modes if self.modes is not None else (MASK_MODES if preset.burst_probs else ("iid",)))
         self.obs_probs = [float(p) for p in (self.obs_probs if self.obs_probs is not None else preset.iid_probs)]
@@ -194,9 +203,10 @@ class EvalDropoutConfig:
         small = self.preset in ("demo", "small")
         self.dataset_repo_id = self.dataset_repo_id or default_repo_id(self.protocol, self.preset if small else None)
         suffix = "" if self.split == "test" else f"_{self.split}"  # validation runs never land in results/
-        benchmark = "robomimic" if not self.metaworld_tasks else self.protocol
+        benchmark = "robomimic" if not self.metaworld_tasks else "pixels" if self.cameras else self.protocol
+        setting = f"_{self.camera_dropout}" if self.camera_dropout != "all" else ""  # pixel runs: one folder each
         self.output_dir = self.output_dir or str(
-            Path("outputs" if small or suffix else "results") / "eval_dropout" / f"{benchmark}{suffix}")
+            Path("outputs" if small or suffix else "results") / "eval_dropout" / f"{benchmark}{setting}{suffix}")
         self.work_dir = self.work_dir or str(Path("outputs") / "eval_dropout" / benchmark / self.preset)
 
     @property
@@ -223,6 +233,29 @@ class EvalDropoutConfig:
             if task not in self.robomimic and task[:1].isupper():
                 raise ValueError(f"task {task!r} looks like a robosuite env: name its dataset with "
                                  f"--robomimic='{{{task}: ROOT}}' (a `membot convert robomimic` output)")
+
+    def _check_pixels(self) -> None:
+        from membot.dropout import SENSOR_GROUPS
+        from membot.envs.metaworld import STATE_DIMS
+
+        if self.state not in STATE_DIMS:
+            raise ValueError(f"state={self.state!r} must be one of {sorted(STATE_DIMS)}")
+        if self.camera_dropout not in SENSOR_GROUPS:
+            raise ValueError(f"camera_dropout={self.camera_dropout!r} must be one of {SENSOR_GROUPS}")
+        if not self.cameras and (self.state != "full" or self.camera_dropout != "all"):
+            raise ValueError(f"state={self.state!r} and camera_dropout={self.camera_dropout!r} need --cameras")
+        if self.cameras and self.robomimic:
+            raise ValueError("cameras are rendered for MetaWorld tasks only: the robosuite sweep takes states")
+        if self.cameras and self.image_size < 8:
+            raise ValueError(f"image_size={self.image_size} must be >= 8 pixels")
+
+    @property
+    def pixel_env(self) -> dict[str, Any]:
+        """The MetaWorldEnvConfig fields of this run's eval envs (none for a state run)."""
+        if not self.cameras:
+            return {}
+        return {"cameras": list(self.cameras), "image_size": self.image_size, "state": self.state,
+                "dropout_group": self.camera_dropout}
 
     def cells(self) -> list[tuple[str, str, str, float, int]]:
         """(method, task, mode, p, seed) of every reported cell, in run order (grouped so workers reuse policies
@@ -251,7 +284,7 @@ class EvalDropoutConfig:
         keys = ("preset", "protocol", "split", "methods", "tasks", "modes", "obs_probs", "burst_obs_probs",
                 "burst_mean_outage", "seeds", "episodes", "train_steps", "batch_size", "lr", "demo_episodes",
                 "dataset_repo_id", "checkpoints", "policy_overrides", "robomimic", "robosuite_horizon",
-                "robosuite_dropout")
+                "robosuite_dropout", "cameras", "image_size", "state", "camera_dropout")
         out = {k: getattr(self, k) for k in keys}
         out["full_history_batch_size"] = self._full_history_batch_size()
         return out
@@ -282,11 +315,27 @@ def ensure_dataset(cfg: EvalDropoutConfig) -> Path:
         if missing:
             raise ValueError(f"dataset {cfg.dataset_repo_id} at {root} has no demos of {missing}: name another "
                              "--dataset_repo_id (missing datasets are collected) or collect these tasks into it")
+        _check_dataset_sensors(cfg, root)
         return root
     log.info("dataset %s is missing: collecting it", cfg.dataset_repo_id)
     return collect_metaworld(CollectMetaWorldConfig(
         protocol=cfg.protocol, tasks=list(cfg.metaworld_tasks), episodes=cfg.demo_episodes, repo_id=cfg.dataset_repo_id,
-        root=str(root), progress=cfg.progress))
+        root=str(root), progress=cfg.progress, cameras=list(cfg.cameras), image_size=cfg.image_size,
+        state=cfg.state))
+
+
+def _check_dataset_sensors(cfg: EvalDropoutConfig, root: Path) -> None:
+    """An existing dataset must have the run's cameras at its image size and its state entries."""
+    from membot.data.metaworld import dataset_features
+
+    features = json.loads((root / "meta" / "info.json").read_text())["features"]
+    want = {k: v["shape"] for k, v in dataset_features(cfg.cameras, cfg.image_size, cfg.state).items()
+            if k == "observation.state" or k.startswith("observation.images.")}
+    got = {k: tuple(v["shape"]) for k, v in features.items() if k in want}
+    if got != {k: tuple(v) for k, v in want.items()}:
+        raise ValueError(f"dataset {cfg.dataset_repo_id} at {root} has {got}, but this run (cameras={cfg.cameras}, "
+                         f"image_size={cfg.image_size}, state={cfg.state}) needs {want}: name another "
+                         "--dataset_repo_id (missing datasets are collected)")
 
 
 def _dataset_tasks(repo_id: str, root: Path) -> list[str]:
@@ -341,6 +390,8 @@ def _train_one(args: tuple[EvalDropoutConfig, tuple[str, str | None], int, Any])
     bounds = BOUNDED_LIKELIHOOD if robomimic else {}
     policy = MembotConfig(**{**bounds, **cfg.policy_overrides, **get_method(method).policy, "optimizer_lr": cfg.lr,
                              "device": resolve_device(cfg.device)})
+    if cfg.cameras:  # the state and each camera drop on their own masks
+        policy.sensor_masks = True
     if robomimic and policy.history == "full":
         policy.full_history_steps = _robomimic_window(cfg.robomimic[task])
     if robomimic and cfg.robosuite_dropout != "all":
@@ -430,7 +481,8 @@ def _eval_cell(args: tuple[EvalDropoutConfig, tuple]) -> dict:
     cache = (_WORKER.setdefault(("robosuite", cfg.robomimic[task], cfg.robosuite_horizon, cfg.robosuite_dropout),
                                 RobosuiteEnvCache({task: cfg.robomimic[task]}, cfg.robosuite_horizon,
                                                   cfg.robosuite_dropout)) if robosuite
-             else _WORKER.setdefault(("metaworld", protocol.eval_max_steps), EnvCache(protocol.eval_max_steps)))
+             else _WORKER.setdefault(("metaworld", protocol.eval_max_steps, json.dumps(cfg.pixel_env)),
+                                     EnvCache(protocol.eval_max_steps, **cfg.pixel_env)))
     envs = cache.get(task, min(cfg.num_envs, cfg.episodes))
     policies = _WORKER.setdefault("policies", {})
     path = None if method == EXPERT else str(checkpoint_dir(cfg, method, task if robosuite else None))
@@ -446,17 +498,20 @@ def _eval_cell(args: tuple[EvalDropoutConfig, tuple]) -> dict:
     records = run_episodes(policies[key], envs, list(range(cfg.episodes)),
                            eval_options(protocol, seed, dropout, robosuite=robosuite, split=cfg.split))
     return {"method": method, "task": task, "mode": mode, "p": p, "seed": seed, "split": cfg.split,
+            **({"camera_dropout": cfg.camera_dropout} if cfg.cameras else {}),
             "episodes": [dataclasses.asdict(r) for r in records]}
 
 
 def _cell_key(row: dict) -> tuple:
-    # cells logged before splits existed were all on the test split
+    # cells logged before splits existed were all on the test split; a pixel run's two camera_dropout settings share
+    # one work_dir (its checkpoints), so a cell names its setting
     return (row["method"], row["task"], row["mode"], round(float(row["p"]), 4), int(row["seed"]),
-            row.get("split", "test"))
+            row.get("split", "test"), row.get("camera_dropout", "all"))
 
 
-def _cell_dict(cell: tuple, split: str) -> dict:
-    return {**dict(zip(("method", "task", "mode", "p", "seed"), cell, strict=True)), "split": split}
+def _cell_dict(cell: tuple, cfg: EvalDropoutConfig) -> dict:
+    return {**dict(zip(("method", "task", "mode", "p", "seed"), cell, strict=True)), "split": cfg.split,
+            **({"camera_dropout": cfg.camera_dropout} if cfg.cameras else {})}
 
 
 def read_cells(path: Path) -> list[dict]:
@@ -487,7 +542,7 @@ def evaluate(cfg: EvalDropoutConfig) -> pd.DataFrame:
         tmp.write_text("".join(json.dumps(r) + "\n" for r in finished))
         os.replace(tmp, log_path)
     done = _finished_cells(cfg, finished)
-    todo = [c for c in cfg.run_cells() if _cell_key(_cell_dict(c, cfg.split)) not in done]
+    todo = [c for c in cfg.run_cells() if _cell_key(_cell_dict(c, cfg)) not in done]
     if todo:
         with job_runner(cfg.backend, cfg.workers, cfg.ray_address) as runner, open(log_path, "a") as f:
             for row in tqdm(runner.map(_eval_cell, [(cfg, c) for c in todo]), total=len(todo),
@@ -497,7 +552,7 @@ def evaluate(cfg: EvalDropoutConfig) -> pd.DataFrame:
                 done[_cell_key(row)] = row
     rows = []
     for c in cfg.cells():
-        cell = done[_cell_key(_cell_dict(cfg.source_cell(c), cfg.split))]
+        cell = done[_cell_key(_cell_dict(cfg.source_cell(c), cfg))]
         rows += [{"method": cell["method"], "task": cell["task"], "mode": c[2], "p": cell["p"],
                   "seed": cell["seed"], **e} for e in cell["episodes"]]
     return pd.DataFrame(rows)
@@ -544,8 +599,11 @@ def write_outputs(cfg: EvalDropoutConfig, records: pd.DataFrame, machine: dict, 
                   + f"), burst L = {cfg.burst_mean_outage}. "
                   + (f"Given checkpoints (trained elsewhere, not by these settings): {sorted(cfg.checkpoints)}. "
                      if cfg.checkpoints else "")
-                  +
-                  f"Machine: {machine.get('cpu')}, {machine.get('cores')} cores."
+                  + (f"Pixels: cameras {cfg.cameras} at {cfg.image_size}x{cfg.image_size}, state `{cfg.state}`, "
+                     f"outages hide {'each camera on its own (the state stays)' if cfg.camera_dropout == 'cameras'
+                                     else 'every sensor together'}; methods train with a mask per sensor. "
+                     if cfg.cameras else "")
+                  + f"Machine: {machine.get('cpu')}, {machine.get('cores')} cores."
                   + (f" Wall time: {timing['wall_time_s'] / 60:.1f} min." if timing else "") + "\n")
         for name, text in tables_markdown(summary, header).items():
             (stage / name).write_text(text)
@@ -578,7 +636,7 @@ def run_eval_dropout(cfg: EvalDropoutConfig, command: str | None = None) -> Path
     if any(t is None for _, t in jobs):
         ensure_dataset(cfg)  # before Ray starts: collection forks its own pool
     finished = _finished_cells(cfg, read_cells(Path(cfg.work_dir) / "cells.jsonl"))
-    cells_before = sum(_cell_key(_cell_dict(c, cfg.split)) in finished for c in cfg.run_cells())  # this run's, reused
+    cells_before = sum(_cell_key(_cell_dict(c, cfg)) in finished for c in cfg.run_cells())  # this run's, reused
     with backend_session(cfg.backend, cfg.workers, cfg.ray_address):  # one Ray start for training and cells
         if jobs:
             ensure_checkpoints(cfg)
