@@ -132,16 +132,22 @@ results-robomimic: install
 
 # results/eval_dropout/pixels and pixels_cameras: MEMBOT on a 64x64 corner camera with proprioception only (objects
 # and goals are seen by the camera), beside a memoryless pixel policy trained the same way; outages hide every sensor
-# (pixels) or the camera alone (pixels_cameras). Both runs share their checkpoints (one work_dir). Not tuned: the state
-# demo recipe at batch 32, with the conv width chosen for CPU time
+# (pixels) or the camera alone (pixels_cameras; its p = 0, the camera never seen, shows what the camera is used for).
+# Both settings share their checkpoints (one work_dir). The state demo
+# recipe at batch 32, conv channels [16,16,16] for CPU time, nothing tuned; the decoder reconstructs the environment
+# state the dataset keeps (policy.recon_target), so the belief must carry where objects and goals are
 PIXEL_ARGS = --preset=cpu --tasks='[plate-slide-v3,drawer-close-v3]' --methods='[membot_lstm_partial10,memoryless_encoder]' \
-  --modes='[iid]' --obs_probs='[0.5,0.75,1.0]' --seeds='[0,1,2]' --episodes=10 --demo_episodes=60 --train_steps=3000 \
+  --modes='[iid]' --obs_probs='[0.5,0.75,1.0]' --seeds='[0,1,2]' --episodes=10 --demo_episodes=60 \
   --batch_size=32 --lr=3e-4 --cameras='[corner]' --image_size=64 --state=proprio \
-  --dataset_repo_id=local/membot_pixels_corner64 --policy_overrides='{image_channels: [16,16,16], image_shift: 4}' \
-  --selection_note='not tuned on a validation split: the state demo preset recipe (lr 3e-4) at batch 32 and 3000 steps, conv channels [16,16,16] chosen for CPU time, not success'
+  --dataset_repo_id=local/membot_pixels_corner64 --policy_overrides='{image_channels: [16,16,16], image_shift: 4, recon_target: environment_state}'
+PIXEL_STEPS = 3000
+PIXEL_WORK = outputs/eval_dropout/pixels/steps
+PIXEL_NOTE = --selection_note='not tuned on a validation split (the state demo recipe, lr 3e-4, at batch 32 and $(PIXEL_STEPS) steps; conv channels [16,16,16] chosen for CPU time, not success)'
 results-pixels: install
-	MUJOCO_GL=egl $(VENV)/bin/membot eval-dropout $(PIXEL_ARGS) --camera_dropout=all
-	MUJOCO_GL=egl $(VENV)/bin/membot eval-dropout $(PIXEL_ARGS) --camera_dropout=cameras
+	MUJOCO_GL=egl $(VENV)/bin/membot eval-dropout $(PIXEL_ARGS) --train_steps=$(PIXEL_STEPS) \
+	  --camera_dropout=all --work_dir=$(PIXEL_WORK)$(PIXEL_STEPS) $(PIXEL_NOTE)
+	MUJOCO_GL=egl $(VENV)/bin/membot eval-dropout $(PIXEL_ARGS) --train_steps=$(PIXEL_STEPS) \
+	  --camera_dropout=cameras --obs_probs='[0.0,0.5,0.75,1.0]' --work_dir=$(PIXEL_WORK)$(PIXEL_STEPS) $(PIXEL_NOTE)
 
 # README.md's result tables, rendered from results/ (a test checks they agree)
 readme: install

@@ -25,7 +25,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import torch  # noqa: E402
 from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
-from lerobot.utils.constants import ACTION, OBS_STATE  # noqa: E402
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE  # noqa: E402
 
 from membot.checkpoints import load_pretrained  # noqa: E402
 from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld  # noqa: E402
@@ -46,7 +46,8 @@ METHODS = {"membot_lstm_partial10": ["--policy.history=partial", "--policy.histo
 
 def checkpoint(root: Path, repo_id: str, method: str, pixels: bool, out: Path) -> Path:
     """A one-step checkpoint: the policy, processors and windows the timings use."""
-    extra = ["--policy.image_channels=[16,16,16]", "--policy.image_shift=4", "--policy.sensor_masks=true"] \
+    extra = ["--policy.image_channels=[16,16,16]", "--policy.image_shift=4", "--policy.sensor_masks=true",
+             "--policy.recon_target=environment_state"] \
         if pixels else []
     return membot_train([f"--dataset.repo_id={repo_id}", f"--dataset.root={root}", "--policy.type=membot",
                          *METHODS[method], *extra, "--policy.device=cpu", "--policy.push_to_hub=false", "--steps=1",
@@ -58,7 +59,8 @@ def train_samples_per_s(ckpt: Path, root: Path, repo_id: str, steps: int) -> flo
     policy, pre, _ = load_pretrained(ckpt)
     cfg = policy.config
     deltas = {OBS_STATE: cfg.observation_delta_indices, ACTION: cfg.action_delta_indices,
-              **{k: cfg.observation_delta_indices for k in policy.image_keys}}
+              **{k: cfg.observation_delta_indices for k in policy.image_keys},
+              **({OBS_ENV_STATE: cfg.observation_delta_indices} if cfg.recon_target == "environment_state" else {})}
     windows = EpisodeWindows(LeRobotDataset(repo_id, root=root), deltas)
     optimizer = torch.optim.Adam(policy.parameters(), lr=3e-4)
     rng = np.random.default_rng(0)
@@ -133,7 +135,8 @@ def main() -> None:
     md = f"""# What pixels cost (`make bench-pixels`)
 
 Command: `{payload['command']}`. MetaWorld {TASK}; pixels: the {CAMERA} camera at {args.size}x{args.size} with
-proprioception (8 entries), conv channels [16, 16, 16], random shift 4, a mask per sensor; states: the 39-dim frame.
+proprioception (8 entries), conv channels [16, 16, 16], random shift 4, a mask per sensor, the environment state
+reconstructed; states: the 39-dim frame.
 One thread per process, as the sweep's workers. Machine: {payload['machine']['cpu']}, {payload['machine']['cores']}
 cores.
 

@@ -206,6 +206,59 @@ def robomimic_object(results: Path) -> str:
     return _robomimic(results, "robomimic_object", "only the object state dropping (proprioception stays)")
 
 
+def pixels(results: Path) -> str:
+    """Pixel MEMBOT beside the memoryless pixel policy: outages of every sensor, and of the camera alone (the
+    proprioceptive state always seen), with the issue's per-task targets."""
+    from membot.evaluation.report import success_intervals
+
+    folders = {"all": results / "eval_dropout" / "pixels", "cameras": results / "eval_dropout" / "pixels_cameras"}
+    metas = {k: json.loads((f / "summary.json").read_text()) for k, f in folders.items()}
+    cells = {k: success_intervals(pd.read_csv(f / "episodes.csv")).set_index(["method", "task", "mode", "p"])
+             for k, f in folders.items()}
+    scale = metas["cameras"]["scale"]
+    tasks = scale["tasks"]
+    probs = sorted((q for q in metas["all"]["scale"]["obs_probs"]), reverse=True)  # 1.0 first
+    p = min(probs)
+    blind = 0.0 in scale["obs_probs"]  # the camera never seen, proprioception kept
+    lines = ["| method | outage hides | " + " | ".join(t.removesuffix("-v3") for t in tasks)
+             + f" | min p=1.0 | min retention p={p:g} |", "|---|---|" + "---|" * (len(tasks) + 2)]
+    retention: dict[tuple[str, str], float] = {}
+    clean: dict[str, float] = {}
+    for method in _ordered(scale["methods"]):
+        for setting, what in (("all", "every sensor"), ("cameras", "the camera only")):
+            c, row, kept = cells[setting], [], []
+            for t in tasks:
+                full = c.loc[(method, t, "iid", 1.0)]
+                rates = " / ".join(f"{c.loc[(method, t, 'iid', q), 'success']:.0f}" for q in probs[1:])
+                never = (f" (never seen: {c.loc[(method, t, 'iid', 0.0), 'success']:.0f})"
+                         if setting == "cameras" and blind else "")
+                row.append(f"{full['success']:.0f} [{full['success_low']:.0f}-{full['success_high']:.0f}] / {rates}"
+                           + never)
+                kept.append(c.loc[(method, t, "iid", p), "success"] / full["success"] if full["success"] > 0 else 0.0)
+            retention[method, setting] = min(kept)
+            clean[method] = min(c.loc[(method, t, "iid", 1.0), "success"] for t in tasks)
+            lines.append(f"| {_label(method)} | {what} | " + " | ".join(row)
+                         + f" | {clean[method]:.0f} | {retention[method, setting]:.3f} |")
+    membot = next(m for m in scale["methods"] if m.startswith("membot"))
+    kept = _met(retention[membot, "cameras"], 0.8, ".3f")
+    notes = (f"- {_label(membot)}: success at p = 1.0 on both tasks {_met(clean[membot], 90, '.0f')}; retention at "
+             f"p = {p:g} with the camera dropped and proprioception kept {kept} (every sensor dropping: "
+             f"{retention[membot, 'all']:.3f}).")
+    walls = sum(m["wall_time_s"] for m in metas.values()) / 60
+    return (f"Success (%) at p = {' / '.join(f'{q:g}' for q in probs)} (the first with its Wilson 95% interval), iid "
+            f"dropout, test split, {len(scale['seeds'])} seeds x {scale['episodes']} episodes a cell. Pixels: the "
+            f"{', '.join(scale['cameras'])} camera at {scale['image_size']}x{scale['image_size']} and the `"
+            f"{scale['state']}` state (hand and gripper; objects and goals only in the image), "
+            f"{scale['demo_episodes']} demos per task, {scale['train_steps']} steps at batch {scale['batch_size']} "
+            f"(lr {scale['lr']:g}), a mask per sensor in training; {metas['cameras']['selection']}. Retention is "
+            f"success(p = {p:g}) / success(1.0) per task, minimum over tasks"
+            + ("; \"never seen\" is the camera-only setting at p = 0, the camera black throughout" if blind else "")
+            + ":\n\n" + "\n".join(lines)
+            + f"\n\nTargets (issue 21), per task:\n\n{notes}\n\n`make results-pixels` ({walls:.1f} min, both settings; "
+            "[results/eval_dropout/pixels/](results/eval_dropout/pixels/table_intervals.md), "
+            "[results/eval_dropout/pixels_cameras/](results/eval_dropout/pixels_cameras/table_intervals.md))\n")
+
+
 def paper(results: Path) -> str:
     """Ours beside the paper's Table 2 at p = 0.5: under the paper's protocol, and ours under the standard one."""
     from membot.evaluation.report import paper_column

@@ -94,6 +94,8 @@ def test_resume_skips_finished_cells_and_same_seeds_give_same_numbers(tmp_path):
     (["--methods=[membot_transformer]"], "unknown method"),
     (["--checkpoints={membot_lstm_full: /nonexistent/ckpt}"], "checkpoint for 'membot_lstm_full' not found"),
     (["--obs_probs=[0.5,0.9]"], "needs p=1.0"),
+    (["--camera_dropout=cameras"], "need --cameras"),
+    (["--cameras=[corner]", "--image_size=4"], "image_size=4 must be >= 8"),
 ])
 def test_bad_input_is_a_clear_error_and_writes_nothing(tmp_path, args, match):
     out, work = tmp_path / "out", tmp_path / "work"

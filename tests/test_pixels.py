@@ -254,3 +254,41 @@ def test_lerobot_eval_runs_a_pixel_checkpoint_and_agrees_with_the_sweep_harness(
     ours = run_episodes(policy, envs, [0, 1], eval_options(get_protocol("standard"), 0, DropoutConfig("iid", 0.5)))
     np.testing.assert_allclose([r.episode_return for r in ours], per_task["sum_rewards"], rtol=1e-5)
     assert all(0 < r.available_fraction < 1 for r in ours)
+
+
+def test_the_environment_state_is_a_training_only_reconstruction_target(tmp_path):
+    """A proprioceptive pixel dataset keeps the whole frame as observation.environment_state; a policy told to
+    reconstruct it scores its decoder on it (and nothing else), and acts without it."""
+    from lerobot.utils.constants import OBS_ENV_STATE
+    from lerobot_policy_membot import MembotConfig
+
+    root = collect_metaworld(CollectMetaWorldConfig(tasks=["reach-v3"], episodes=2, cameras=["corner2"],
+                                                    image_size=SIZE, state="proprio", repo_id="local/pp",
+                                                    root=str(tmp_path / "pp"), progress=False))
+    with pytest.raises(ValueError, match="recon_target='image' must be one of"):
+        MembotConfig(recon_target="image")
+    common = ["--dataset.repo_id=local/pp", f"--dataset.root={root}", "--policy.type=membot", "--policy.device=cpu",
+              "--policy.history=partial", "--policy.history_steps=4", "--policy.push_to_hub=false",
+              "--policy.image_channels=[8]", "--policy.image_embedding_dim=8", "--policy.sensor_masks=true",
+              "--steps=2", "--batch_size=4", "--save_freq=2", "--num_workers=0"]
+    ckpt = membot_train([*common, "--policy.recon_target=environment_state", f"--output_dir={tmp_path / 'env'}"],
+                        progress=False)
+    policy, pre, _ = load_pretrained(ckpt)
+    assert policy.recon_dim == 39 and policy.obs_dim == 8 and policy.config.recon_target == "environment_state"
+    windows = EpisodeWindows(LeRobotDataset("local/pp", root=root),
+                             {OBS_STATE: policy.config.observation_delta_indices,
+                              ACTION: policy.config.action_delta_indices, CAM: policy.config.observation_delta_indices,
+                              OBS_ENV_STATE: policy.config.observation_delta_indices})
+    batch = pre(windows.sample(4, np.random.default_rng(0)))
+    policy.eval()
+    base = policy.bc_losses(batch)
+    moved = policy.bc_losses({**batch, OBS_ENV_STATE: batch[OBS_ENV_STATE] + 1.0})
+    assert moved["recon"].item() != base["recon"].item() and moved["bc_nll"].item() == base["bc_nll"].item()
+    with pytest.raises(ValueError, match="needs 'observation.environment_state' in the training batch"):
+        policy.bc_losses({k: v for k, v in batch.items() if k != OBS_ENV_STATE})
+    # acting takes what an env gives: proprioception and the camera, never the environment state
+    action = policy.select_action(pre({OBS_STATE: torch.randn(2, 8), CAM: torch.rand(2, 3, SIZE, SIZE),
+                                       "task": ["reach-v3"] * 2}))
+    assert action.shape == (2, 4)
+    state_only = membot_train([*common, f"--output_dir={tmp_path / 'st'}"], progress=False)
+    assert load_pretrained(state_only)[0].recon_dim == 8  # the default reconstructs the observed state

@@ -52,6 +52,7 @@ FEATURES: dict[str, dict] = {
     "next.done": {"dtype": "bool", "shape": (1,), "names": None},
 }
 IMAGE_KEY = "observation.images.{}"
+ENV_STATE_KEY = "observation.environment_state"  # LeRobot's key for the simulator's own state
 
 
 def dataset_features(cameras: list[str], image_size: int, state: str = "full") -> dict[str, dict]:
@@ -60,6 +61,8 @@ def dataset_features(cameras: list[str], image_size: int, state: str = "full") -
     images = {IMAGE_KEY.format(c): {"dtype": "image", "shape": (image_size, image_size, 3),
                                     "names": ["height", "width", "channels"]} for c in cameras}
     states = {"observation.state": {**FEATURES["observation.state"], "shape": (len(STATE_DIMS[state]),)}}
+    if state != "full":  # the whole frame stays in the data as a training-only target (--policy.recon_target)
+        states[ENV_STATE_KEY] = {"dtype": "float32", "shape": (OBS_DIM,), "names": None}
     return {**FEATURES, **states, **images}
 
 
@@ -81,7 +84,8 @@ class CollectMetaWorldConfig:
     cameras: list[str] = field(default_factory=list)
     image_size: int = 84  # square images, pixels a side
     # with cameras, the state a frame keeps: full (39 entries) | proprio (hand and gripper, now and one frame before:
-    # objects and goals are then seen only by the cameras)
+    # objects and goals are then seen only by the cameras; the whole frame is kept as observation.environment_state,
+    # which a policy never takes as input but can reconstruct, --policy.recon_target=environment_state)
     state: str = "full"
 
     def __post_init__(self) -> None:
@@ -205,6 +209,7 @@ def add_episode(dataset: LeRobotDataset, ep: ExpertEpisode, state: str = "full")
         dataset.add_frame(
             {
                 "observation.state": ep.observations[t][dims],
+                **({ENV_STATE_KEY: ep.observations[t]} if state != "full" else {}),
                 "action": ep.actions[t],
                 "next.reward": ep.rewards[t : t + 1],
                 "next.success": ep.successes[t : t + 1],

@@ -121,7 +121,8 @@ class EvalDropoutConfig:
     # MembotConfig fields set for every trained method (e.g. {p_mask_max: 0.7}); a method's own settings win, so
     # memoryless_clean stays on clean frames
     policy_overrides: dict[str, Any] = field(default_factory=dict)
-    # what chose the training settings, stated in every output (membot tune-dropout names its validation run)
+    # what chose the training settings, stated in every output (membot tune-dropout names its validation run). The
+    # command line reads values as YAML: write it without ': ' (which would make it a mapping)
     selection_note: str = "the presets' hyperparameters were not chosen on a validation split"
     output_dir: str | None = None  # default results/eval_dropout/<protocol> (demo, small: outputs/eval_dropout/...)
     work_dir: str | None = None  # checkpoints and cell log; default outputs/eval_dropout/<protocol>/<preset>
@@ -166,8 +167,10 @@ class EvalDropoutConfig:
             if m not in MASK_MODES:
                 raise ValueError(f"dropout mode {m!r} must be one of {MASK_MODES}")
         for p in self.obs_probs + self.burst_obs_probs:
-            if not 0.0 < p <= 1.0:
-                raise ValueError(f"observation probability p={p} is outside (0, 1]")
+            # with only the cameras dropping, p = 0 (never seen; proprioception stays) measures what they are used for
+            if not (0.0 < p <= 1.0 or (p == 0.0 and self.camera_dropout == "cameras")):
+                raise ValueError(f"observation probability p={p} is outside (0, 1] (p = 0 only with "
+                                 "--camera_dropout=cameras)")
         for grid, mode in ((self.obs_probs, "iid"), (self.burst_obs_probs, "burst")):
             if mode in self.modes and 1.0 not in grid:
                 raise ValueError(f"the {mode} grid {grid} needs p=1.0: degradation and retention are relative to it")

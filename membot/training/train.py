@@ -40,6 +40,7 @@ from lerobot.utils.constants import (
     ACTION,
     CHECKPOINTS_DIR,
     LAST_CHECKPOINT_LINK,
+    OBS_ENV_STATE,
     OBS_STATE,
     TRAINING_STATE_DIR,
     TRAINING_STEP,
@@ -86,8 +87,10 @@ def train(cfg: TrainPipelineConfig, progress: bool = True, on_step: Callable[[in
            else {"dataset_stats": dataset.meta.stats}))
     config = policy.config
     cameras = {key: config.observation_delta_indices for key in getattr(policy, "image_keys", [])}
+    # the training-only reconstruction target, when the policy has one
+    target = {OBS_ENV_STATE: config.observation_delta_indices} if config.recon_target == "environment_state" else {}
     windows = EpisodeWindows(dataset, {OBS_STATE: config.observation_delta_indices,
-                                       ACTION: config.action_delta_indices, **cameras})
+                                       ACTION: config.action_delta_indices, **cameras, **target})
     if not cfg.resume:
         fit_input_maps(policy, pre, windows)
     optimizer, scheduler = make_optimizer_and_scheduler(cfg, policy)

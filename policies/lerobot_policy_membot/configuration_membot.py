@@ -14,6 +14,7 @@ from .observers import OBSERVERS
 HISTORY_MODES = ("full", "partial")
 TRAINING_MASK_MODES = (*MASK_MODES, "mixed")  # mixed: half the sequences of a batch each
 BC_LIKELIHOODS = ("tanh_gaussian", "bounded_mean")
+RECON_TARGETS = ("state", "environment_state")
 
 
 @PreTrainedConfig.register_subclass("membot")
@@ -49,6 +50,11 @@ class MembotConfig(PreTrainedConfig):
 
     # --- pretraining loss ---
     recon_weight: float = 1.0  # lambda
+    # what the decoder reconstructs from the belief: the state the policy observes (the paper), or the dataset's
+    # observation.environment_state, a training-only target never given to the policy (a pixel dataset with
+    # proprioception keeps the full simulator state there; reconstructing it makes the belief, and so the cameras'
+    # encoders, carry where objects and goals are)
+    recon_target: str = "state"
     # Training masks are sized by the fraction of frames masked, 1 - p (p, the probability that a frame is
     # observed, is what every env and sweep option names; docs/dropout.md): per sequence ~ U[p_mask_min, p_mask_max]
     p_mask_min: float = 0.0
@@ -142,6 +148,8 @@ class MembotConfig(PreTrainedConfig):
             raise ValueError(f"policy.mask_mode={self.mask_mode!r} must be one of {TRAINING_MASK_MODES}")
         if not 0.0 < self.head_init_scale <= 1.0:
             raise ValueError(f"policy.head_init_scale={self.head_init_scale} must be in (0, 1]")
+        if self.recon_target not in RECON_TARGETS:
+            raise ValueError(f"policy.recon_target={self.recon_target!r} must be one of {RECON_TARGETS}")
         if self.bc_likelihood not in BC_LIKELIHOODS:
             raise ValueError(f"policy.bc_likelihood={self.bc_likelihood!r} must be one of {BC_LIKELIHOODS}")
         if self.mask_mean_outage < 1:

@@ -29,7 +29,7 @@ from typing import Any
 import torch
 from lerobot.configs import FeatureType, NormalizationMode
 from lerobot.policies.pretrained import PreTrainedPolicy
-from lerobot.utils.constants import ACTION, OBS_STATE
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 from torch import Tensor, nn
 from torch.nn import functional as F
 
@@ -267,6 +267,14 @@ class MembotPolicy(PreTrainedPolicy):
                 _module_name(k): ConvEncoder(tuple(config.input_features[k].shape), config.image_channels,
                                              config.image_embedding_dim) for k in self.image_keys})
             enc_dim += len(self.image_keys) * config.image_embedding_dim
+        # the decoder's target: the observed state, or the training-only environment state (never an input)
+        self.recon_dim = self.obs_dim
+        if config.recon_target == "environment_state":
+            if OBS_ENV_STATE not in config.input_features or config.sources:
+                raise ValueError(f"policy.recon_target=environment_state reconstructs '{OBS_ENV_STATE}': the dataset "
+                                 f"gives {sorted(config.input_features)} (and a multi-source policy takes states only)")
+            self.recon_dim = config.input_features[OBS_ENV_STATE].shape[0]
+            config.normalization_mapping = {**config.normalization_mapping, "ENV": NormalizationMode.MEAN_STD}
         if config.sensor_masks and not self.image_keys:
             raise ValueError("policy.sensor_masks=true gives each camera its own mask: the input features "
                              f"{sorted(config.input_features)} have no camera (observation.images.*)")
@@ -288,7 +296,7 @@ class MembotPolicy(PreTrainedPolicy):
             trunk = config.decoder_dims[-1] if config.decoder_dims else belief_dim
             self.decoder_outputs = nn.ModuleDict({n: nn.Linear(trunk, d) for n, (d, _) in config.sources.items()})
         else:
-            self.decoder = mlp(belief_dim, config.decoder_dims, self.obs_dim)
+            self.decoder = mlp(belief_dim, config.decoder_dims, self.recon_dim)
         self.register_buffer("train_steps", torch.zeros((), dtype=torch.long))
         # each task's source (index into config.sources) and the action entries its head acts in
         order = list(config.sources)
@@ -630,9 +638,16 @@ class MembotPolicy(PreTrainedPolicy):
         obs = batch[OBS_STATE]
         actions = batch[ACTION]
         images = {k: batch[k] for k in self.image_keys if k in batch}
+        env_state = None
+        if cfg.recon_target == "environment_state":
+            if OBS_ENV_STATE not in batch:
+                raise ValueError(f"policy.recon_target=environment_state needs '{OBS_ENV_STATE}' in the training "
+                                 f"batch; it has {sorted(k for k in batch if not k.endswith('_is_pad'))}")
+            env_state = batch[OBS_ENV_STATE]
         if obs.dim() == 2:  # no window configured: treat each frame as a one-step sequence
             obs, actions = obs.unsqueeze(1), actions.unsqueeze(1)
             images = {k: v.unsqueeze(1) for k, v in images.items()}
+            env_state = None if env_state is None else env_state.unsqueeze(1)
         batch_size, steps = obs.shape[:2]
         device = obs.device
         obs_pad = batch.get(f"{OBS_STATE}_is_pad", torch.zeros(batch_size, steps, dtype=torch.bool, device=device))
@@ -653,6 +668,7 @@ class MembotPolicy(PreTrainedPolicy):
         index = index[:, :steps]
         obs, target, prev, available = (take(x, index) for x in (obs, target, prev, available))
         images = {k: take(v, index) for k, v in images.items()}
+        env_state = None if env_state is None else take(env_state, index)
         valid = torch.arange(steps, device=device)[None] < lengths[:, None]
 
         if self.training and cfg.image_shift > 0:
@@ -667,7 +683,8 @@ class MembotPolicy(PreTrainedPolicy):
 
         task = task[:, None].expand(batch_size, steps)[valid]
         # the state's bit: what the reconstruction of a missing frame is scored on
-        b, a_true, o_true, m = beliefs[valid], target[valid], obs[valid], available[valid][:, 0]
+        b, a_true, m = beliefs[valid], target[valid], available[valid][:, 0]
+        o_true = (obs if env_state is None else env_state)[valid]
         mean, log_std = self.heads(b, task)
         # a multi-source row acts in its source's first action entries (the data pads the rest with zeros)
         dims = self.task_action_dims[task].to(mean.dtype) if self.config.sources else None

@@ -14,20 +14,27 @@ from torch.nn import functional as F
 
 
 class SpatialSoftmax(nn.Module):
-    """(N, C, H, W) feature maps -> (N, 2C) expected x and y of each channel's softmax over its pixels, in [-1, 1]."""
+    """(N, C, H, W) feature maps -> (N, 2C) expected x and y of each channel's softmax over its pixels, in [-1, 1],
+    with a learned temperature (as robomimic's)."""
 
     def __init__(self, height: int, width: int):
         super().__init__()
         ys, xs = torch.meshgrid(torch.linspace(-1, 1, height), torch.linspace(-1, 1, width), indexing="ij")
         self.register_buffer("grid", torch.stack([xs.reshape(-1), ys.reshape(-1)], 1), persistent=False)
+        self.log_temperature = nn.Parameter(torch.zeros(()))
 
     def forward(self, x: Tensor) -> Tensor:
-        weights = torch.softmax(x.flatten(2), dim=-1)  # (N, C, H*W)
+        weights = torch.softmax(x.flatten(2) / self.log_temperature.exp(), dim=-1)  # (N, C, H*W)
         return (weights @ self.grid).flatten(1)  # (N, C, 2) -> (N, 2C)
 
 
 class ConvEncoder(nn.Module):
-    """One camera's images (N, 3, H, W), floats in [0, 1] as LeRobot gives them, -> (N, out_dim)."""
+    """One camera's images (N, 3, H, W), floats in [0, 1] as LeRobot gives them, -> (N, out_dim).
+
+    Each feature map is normalized over its pixels (GroupNorm with a group per channel), so a map has contrast from
+    the first step and its softmax picks out places: with PyTorch's default initialisation alone the maps come out
+    nearly constant, the softmax flat, every image the same keypoints, and the camera goes unused by BC (measured,
+    docs/evaluation-notes.md). The last map enters the softmax without a ReLU, negative evidence included."""
 
     def __init__(self, shape: tuple[int, int, int], channels: list[int], out_dim: int):
         super().__init__()
@@ -37,7 +44,9 @@ class ConvEncoder(nn.Module):
         layers: list[nn.Module] = []
         in_ch = 3
         for i, ch in enumerate(channels):
-            layers += [nn.Conv2d(in_ch, ch, 3, stride=2 if i == 0 else 1, padding=1), nn.ReLU()]
+            layers += [nn.Conv2d(in_ch, ch, 3, stride=2 if i == 0 else 1, padding=1), nn.GroupNorm(ch, ch)]
+            if i < len(channels) - 1:
+                layers.append(nn.ReLU())
             in_ch = ch
         self.trunk = nn.Sequential(*layers)
         with torch.no_grad():
