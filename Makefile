@@ -139,10 +139,10 @@ results-robomimic: install
 PIXEL_ARGS = --preset=cpu --tasks='[plate-slide-v3,drawer-close-v3]' --methods='[membot_lstm_partial10,memoryless_encoder]' \
   --modes='[iid]' --obs_probs='[0.5,0.75,1.0]' --seeds='[0,1,2]' --episodes=10 --demo_episodes=60 \
   --batch_size=32 --lr=3e-4 --cameras='[corner]' --image_size=64 --state=proprio \
-  --dataset_repo_id=local/membot_pixels_corner64 --policy_overrides='{image_channels: [16,16,16], image_shift: 4, recon_target: environment_state}'
+  --dataset_repo_id=local/membot_pixels_corner64 --policy_overrides='{image_channels: [16,16,16], recon_target: environment_state}'
 PIXEL_STEPS = 3000
 PIXEL_WORK = outputs/eval_dropout/pixels/steps
-PIXEL_NOTE = --selection_note='not tuned on a validation split (the state demo recipe, lr 3e-4, at batch 32 and $(PIXEL_STEPS) steps; conv channels [16,16,16] chosen for CPU time, not success)'
+PIXEL_NOTE = --selection_note='not tuned on a validation split (the state demo recipe, lr 3e-4, at batch 32 and $(PIXEL_STEPS) steps; conv channels [16,16,16] chosen for CPU time; no random shift, chosen by a training-data check of camera use, docs/evaluation-notes.md)'
 results-pixels: install
 	MUJOCO_GL=egl $(VENV)/bin/membot eval-dropout $(PIXEL_ARGS) --train_steps=$(PIXEL_STEPS) \
 	  --camera_dropout=all --work_dir=$(PIXEL_WORK)$(PIXEL_STEPS) $(PIXEL_NOTE)

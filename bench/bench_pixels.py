@@ -46,7 +46,7 @@ METHODS = {"membot_lstm_partial10": ["--policy.history=partial", "--policy.histo
 
 def checkpoint(root: Path, repo_id: str, method: str, pixels: bool, out: Path) -> Path:
     """A one-step checkpoint: the policy, processors and windows the timings use."""
-    extra = ["--policy.image_channels=[16,16,16]", "--policy.image_shift=4", "--policy.sensor_masks=true",
+    extra = ["--policy.image_channels=[16,16,16]", "--policy.sensor_masks=true",
              "--policy.recon_target=environment_state"] \
         if pixels else []
     return membot_train([f"--dataset.repo_id={repo_id}", f"--dataset.root={root}", "--policy.type=membot",
@@ -135,7 +135,7 @@ def main() -> None:
     md = f"""# What pixels cost (`make bench-pixels`)
 
 Command: `{payload['command']}`. MetaWorld {TASK}; pixels: the {CAMERA} camera at {args.size}x{args.size} with
-proprioception (8 entries), conv channels [16, 16, 16], random shift 4, a mask per sensor, the environment state
+proprioception (8 entries), conv channels [16, 16, 16], a mask per sensor, the environment state
 reconstructed; states: the 39-dim frame.
 One thread per process, as the sweep's workers. Machine: {payload['machine']['cpu']}, {payload['machine']['cores']}
 cores.

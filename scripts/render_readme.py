@@ -244,6 +244,17 @@ def pixels(results: Path) -> str:
     notes = (f"- {_label(membot)}: success at p = 1.0 on both tasks {_met(clean[membot], 90, '.0f')}; retention at "
              f"p = {p:g} with the camera dropped and proprioception kept {kept} (every sensor dropping: "
              f"{retention[membot, 'all']:.3f}).")
+    if blind:  # what the camera is used for: success with it black throughout, beside every frame seen
+        c = cells["cameras"]
+        for method in _ordered(scale["methods"]):
+            never = {t: c.loc[(method, t, "iid", 0.0)] for t in tasks}
+            seen = {t: c.loc[(method, t, "iid", 1.0)] for t in tasks}
+            unused = all(never[t]["success"] >= seen[t]["success_low"] for t in tasks)
+            notes += (f"\n- {_label(method)} with the camera never seen (p = 0): "
+                      + ", ".join(f"{t.removesuffix('-v3')} {never[t]['success']:.0f} (every frame: "
+                                  f"{seen[t]['success']:.0f})" for t in tasks)
+                      + ("; inside the every-frame interval on every task, so the camera is not what holds its "
+                         "success and its camera-only retention says nothing about memory." if unused else "."))
     walls = sum(m["wall_time_s"] for m in metas.values()) / 60
     return (f"Success (%) at p = {' / '.join(f'{q:g}' for q in probs)} (the first with its Wilson 95% interval), iid "
             f"dropout, test split, {len(scale['seeds'])} seeds x {scale['episodes']} episodes a cell. Pixels: the "
@@ -304,6 +315,7 @@ def speed(results: Path) -> str:
     backends = json.loads((results / "bench_backends.json").read_text())
     gpu = _gpu_bench(results)
     render = json.loads((results / "bench_render.json").read_text())
+    pix = json.loads((results / "bench_pixels.json").read_text())
     gpu_steps = {(r["observer"], r["window"]): r["steps_per_s"] for r in gpu["train_steps_per_s"]}
     rows = [
         ("`bench-collect`: collection vs raw expert + `env.step`",
@@ -335,6 +347,12 @@ def speed(results: Path) -> str:
          render["render"]) + "); expert loop with corner2 vs states only",
          ", ".join(f"{r['fps']:.0f}" for r in render["render"]) + f"; {render['expert_corner2_fps']:.0f} vs "
          f"{render['expert_state_fps']:.0f} frames/s", ""),
+        (f"`bench-pixels`: pretraining samples/s, pixels ({pix['camera']} {pix['image_size']}, proprioception) vs "
+         "states, " + " / ".join(r["method"] for r in pix["training"]) + "; sweep env steps/s, pixel env vs states",
+         " / ".join(f"{r['pixel_samples_per_s']:.0f} vs {r['state_samples_per_s']:.0f} ({r['ratio']:.2f}x)"
+                    for r in pix["training"]) + f"; {pix['eval_pixel_steps_per_s']:.0f} vs "
+         f"{pix['eval_state_steps_per_s']:.0f} ({pix['eval_pixel_steps_per_s'] / pix['eval_state_steps_per_s']:.2f}x)",
+         ""),
         ("`bench-robomimic`: scripted experts over 50 episodes",
          ", ".join(f"{k} {100 * v['success_rate']:.0f}%" for k, v in b["robomimic"]["experts"].items()),
          " / ".join(f">= {100 * v['target']:.0f}%" for v in b["robomimic"]["experts"].values())),
@@ -508,7 +526,7 @@ worker processes a machine; model only, no start-up):
 
 RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned, "new_tasks": new_tasks, "robomimic": robomimic,
              "robomimic_object": robomimic_object, "paper": paper, "speed": speed, "scaling": scaling,
-             "transfer": transfer, "transfer_cross": transfer_cross}
+             "transfer": transfer, "transfer_cross": transfer_cross, "pixels": pixels}
 DOCUMENTS = ("README.md", "docs/scaling.md")  # the files whose generated blocks this script keeps
 
 
