@@ -68,6 +68,7 @@ def local_ray():
     ray.shutdown()
 
 
+@pytest.mark.slow  # keeps make test well under CI's 20 minutes; the Ray sweep test below stays in it (make test-slow)
 def test_ray_runner_yields_every_result_and_counts_steps(local_ray):
     import time
 
