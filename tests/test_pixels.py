@@ -210,6 +210,7 @@ def test_the_sweep_runs_pixel_envs_with_camera_outages(pixels, sensor_policy, tm
         meta = json.loads((out / "summary.json").read_text())
         assert meta["scale"]["cameras"] == ["corner2"] and meta["scale"]["camera_dropout"] == setting
         assert "Pixels: cameras ['corner2'] at 16x16" in (out / "table_absolute.md").read_text()
+        assert not (out / "comparison_paper.md").exists()  # the paper's rows are state policies
         return pd.read_csv(out / "episodes.csv"), meta
 
     whole, _ = run("all")

@@ -611,7 +611,8 @@ def write_outputs(cfg: EvalDropoutConfig, records: pd.DataFrame, machine: dict, 
         for name, text in tables_markdown(summary, header).items():
             (stage / name).write_text(text)
         (stage / "table_intervals.md").write_text(f"{header}\n{intervals_markdown(records)}")
-        comparison = paper_comparison(summary, header)
+        # the paper's rows are state policies: a pixel run is another protocol and gets no comparison
+        comparison = None if cfg.cameras else paper_comparison(summary, header)
         if comparison:
             (stage / "comparison_paper.md").write_text(comparison)
         plot_sweep(summary, stage, f"{cfg.protocol} protocol ({cfg.preset})")
