@@ -158,6 +158,7 @@ ACT_PER_TASK = ("import sys, numpy as np; from membot.checkpoints import load_pr
                 "np.savez(sys.argv[3], **out)")
 
 
+@pytest.mark.slow  # adapting (test_adapt.py) and the checkpoint round trip through the Hub stay in make test
 def test_an_adapted_checkpoint_keeps_its_new_head_and_input_map_through_the_hub(hub, small_dataset, tmp_path):
     """A pretrained belief adapted to a new task (head + fitted input map) pushes and acts the same by repo id."""
     from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld

@@ -230,6 +230,7 @@ def test_the_sweep_runs_pixel_envs_with_camera_outages(pixels, sensor_policy, tm
     np.testing.assert_array_equal(full.episode_return_all, full.episode_return_cam)
 
 
+@pytest.mark.slow  # lerobot-eval on state envs and the pixel sweep harness stay in make test
 def test_lerobot_eval_runs_a_pixel_checkpoint_and_agrees_with_the_sweep_harness(sensor_policy, tmp_path):
     import json
     import subprocess
@@ -293,3 +294,12 @@ def test_the_environment_state_is_a_training_only_reconstruction_target(tmp_path
     assert action.shape == (2, 4)
     state_only = membot_train([*common, f"--output_dir={tmp_path / 'st'}"], progress=False)
     assert load_pretrained(state_only)[0].recon_dim == 8  # the default reconstructs the observed state
+
+
+def test_online_finetuning_refuses_a_pixel_checkpoint_clearly(sensor_policy):
+    from membot.envs.metaworld import MetaWorldEnvConfig, make_metaworld_env
+    from membot.finetune.loop import _check_compatible
+
+    policy, _, _ = load_pretrained(sensor_policy)
+    with pytest.raises(ValueError, match=r"reads cameras \['observation.images.corner2'\]; online finetuning takes"):
+        _check_compatible(policy, make_metaworld_env(MetaWorldEnvConfig(task="reach-v3")), "ckpt")

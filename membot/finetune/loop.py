@@ -77,6 +77,9 @@ def _check_compatible(policy, env: gym.Env, path: str) -> None:
         raise ValueError(f"checkpoint {path} is multi-source ({sorted(policy.config.sources)}); online finetuning "
                          "takes single-source checkpoints for now (its replay and critics use one state and action "
                          "size)")
+    if getattr(policy, "image_keys", None):
+        raise ValueError(f"checkpoint {path} reads cameras {policy.image_keys}; online finetuning takes state "
+                         "policies for now (its replay stores state vectors, its envs render nothing)")
     obs_dim, act_dim = policy.obs_dim, policy.action_dim
     if env.observation_space.shape != (obs_dim,) or env.action_space.shape != (act_dim,):
         raise ValueError(f"checkpoint {path} takes observations {(obs_dim,)} and actions {(act_dim,)}; the env gives "
