@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import pandas as pd
+import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 RENDER = [sys.executable, str(ROOT / "scripts" / "render_readme.py")]
@@ -18,6 +19,7 @@ def test_readme_tables_agree_with_the_results():
     assert "<!-- generated:headline -->\n|" not in (ROOT / "README.md").read_text()  # blocks are filled, not empty
 
 
+@pytest.mark.slow  # the README-agrees-with-results check stays in make test
 def test_a_changed_result_makes_the_readme_stale(tmp_path):
     results = tmp_path / "results"
     shutil.copytree(ROOT / "results", results, ignore=shutil.ignore_patterns("*.png"))

@@ -251,6 +251,7 @@ def test_download_is_real_code_and_offline_says_so(tmp_path):
     assert RobomimicFormatError.__mro__[1] is ValueError
 
 
+@pytest.mark.slow  # deterministic robosuite evaluation in one process stays in make test (test_eval_dropout_robosuite)
 def test_seeded_robosuite_episodes_repeat_in_a_new_process():
     """Placements (and Lift's cube size) come from robosuite's own generator: seeded, an episode is the same in
     every process, and episodes differ from each other."""
