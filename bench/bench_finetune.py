@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from lerobot.utils.constants import ACTION, OBS_STATE
 
 from membot.checkpoints import load_pretrained
 from membot.dropout import DropoutConfig
@@ -27,7 +26,7 @@ from membot.finetune import EpisodeReplay, FinetuneConfig, FinetuneEnv, PolicySo
 from membot.hub import open_dataset
 from membot.paths import default_repo_id
 from membot.results import benchmark_checkpoint, machine, write_result
-from membot.training.windows import EpisodeWindows
+from membot.training.windows import EpisodeWindows, window_deltas
 
 
 def hours(row: dict) -> str:
@@ -77,9 +76,7 @@ def main() -> None:
 
     demos = None
     try:
-        demos = EpisodeWindows(open_dataset(default_repo_id()),
-                               {OBS_STATE: policy.config.observation_delta_indices,
-                                ACTION: policy.config.action_delta_indices})
+        demos = EpisodeWindows(open_dataset(default_repo_id()), window_deltas(policy))
     except FileNotFoundError:
         pass
     bc_rate = None

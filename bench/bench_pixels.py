@@ -25,7 +25,6 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import torch  # noqa: E402
 from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
-from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE  # noqa: E402
 
 from membot.checkpoints import load_pretrained  # noqa: E402
 from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld  # noqa: E402
@@ -34,7 +33,7 @@ from membot.evaluation.rollout import CheckpointPolicy, EnvCache, eval_options, 
 from membot.protocols import get_protocol  # noqa: E402
 from membot.results import machine, write_result  # noqa: E402
 from membot.training.train import main as membot_train  # noqa: E402
-from membot.training.windows import EpisodeWindows  # noqa: E402
+from membot.training.windows import EpisodeWindows, window_deltas  # noqa: E402
 
 TASK = "plate-slide-v3"
 CAMERA = "corner"
@@ -57,11 +56,7 @@ def checkpoint(root: Path, repo_id: str, method: str, pixels: bool, out: Path) -
 
 def train_samples_per_s(ckpt: Path, root: Path, repo_id: str, steps: int) -> float:
     policy, pre, _ = load_pretrained(ckpt)
-    cfg = policy.config
-    deltas = {OBS_STATE: cfg.observation_delta_indices, ACTION: cfg.action_delta_indices,
-              **{k: cfg.observation_delta_indices for k in policy.image_keys},
-              **({OBS_ENV_STATE: cfg.observation_delta_indices} if cfg.recon_target == "environment_state" else {})}
-    windows = EpisodeWindows(LeRobotDataset(repo_id, root=root), deltas)
+    windows = EpisodeWindows(LeRobotDataset(repo_id, root=root), window_deltas(policy))
     optimizer = torch.optim.Adam(policy.parameters(), lr=3e-4)
     rng = np.random.default_rng(0)
     policy.train()

@@ -71,10 +71,8 @@ def episode_rng(seed: int, episode_index: int) -> np.random.Generator:
 
 
 def group_rng(seed: int, episode_index: int, group: int) -> np.random.Generator:
-    """The mask generator of sensor group ``group`` in one episode. Group 0 draws the episode's own mask (so a camera
-    alone drops exactly when the whole frame would); the others are independent streams of (seed, episode, group)."""
-    if group == 0:
-        return episode_rng(seed, episode_index)
+    """The mask generator of camera ``group`` >= 1 in one episode, independent of the others. Camera 0 draws the
+    episode's own mask (``episode_rng``), so a camera alone drops exactly when the whole frame would."""
     return np.random.default_rng([int(seed), int(episode_index), int(group)])
 
 
@@ -204,7 +202,9 @@ class ObservationDropout(gym.Wrapper):
         options = options or {}
         cfg, mask_seed = options.get("dropout", self.cfg), options.get("mask_seed", self.mask_seed)
         self._stream = MaskStream(cfg, episode_rng(mask_seed, episode))
-        self._camera_streams = [MaskStream(cfg, group_rng(mask_seed, episode, g)) for g in range(len(self.cameras))]
+        if self.group == "cameras":  # the first camera drops on the frame's own mask
+            self._camera_streams = [self._stream, *(MaskStream(cfg, group_rng(mask_seed, episode, g))
+                                                    for g in range(1, len(self.cameras)))]
         return self._apply(obs, info)
 
     def step(self, action):

@@ -217,13 +217,13 @@ def pixels(results: Path) -> str:
              for k, f in folders.items()}
     scale = metas["cameras"]["scale"]
     tasks = scale["tasks"]
-    probs = sorted((q for q in metas["all"]["scale"]["obs_probs"]), reverse=True)  # 1.0 first
+    probs = sorted(metas["all"]["scale"]["obs_probs"], reverse=True)  # 1.0 first
     p = min(probs)
     blind = 0.0 in scale["obs_probs"]  # the camera never seen, proprioception kept
     lines = ["| method | outage hides | " + " | ".join(t.removesuffix("-v3") for t in tasks)
              + f" | min p=1.0 | min retention p={p:g} |", "|---|---|" + "---|" * (len(tasks) + 2)]
     retention: dict[tuple[str, str], float] = {}
-    clean: dict[str, float] = {}
+    clean: dict[tuple[str, str], float] = {}
     for method in _ordered(scale["methods"]):
         for setting, what in (("all", "every sensor"), ("cameras", "the camera only")):
             c, row, kept = cells[setting], [], []
@@ -236,13 +236,13 @@ def pixels(results: Path) -> str:
                            + never)
                 kept.append(c.loc[(method, t, "iid", p), "success"] / full["success"] if full["success"] > 0 else 0.0)
             retention[method, setting] = min(kept)
-            clean[method] = min(c.loc[(method, t, "iid", 1.0), "success"] for t in tasks)
+            clean[method, setting] = min(c.loc[(method, t, "iid", 1.0), "success"] for t in tasks)
             lines.append(f"| {_label(method)} | {what} | " + " | ".join(row)
-                         + f" | {clean[method]:.0f} | {retention[method, setting]:.3f} |")
+                         + f" | {clean[method, setting]:.0f} | {retention[method, setting]:.3f} |")
     membot = next(m for m in scale["methods"] if m.startswith("membot"))
-    kept = _met(retention[membot, "cameras"], 0.8, ".3f")
-    notes = (f"- {_label(membot)}: success at p = 1.0 on both tasks {_met(clean[membot], 90, '.0f')}; retention at "
-             f"p = {p:g} with the camera dropped and proprioception kept {kept} (every sensor dropping: "
+    held, floor = _met(retention[membot, "cameras"], 0.8, ".3f"), _met(clean[membot, "all"], 90, ".0f")
+    notes = (f"- {_label(membot)}: success at p = 1.0 on both tasks {floor}; retention at "
+             f"p = {p:g} with the camera dropped and proprioception kept {held} (every sensor dropping: "
              f"{retention[membot, 'all']:.3f}).")
     if blind:  # what the camera is used for: success with it black throughout, beside every frame seen
         c = cells["cameras"]

@@ -500,9 +500,7 @@ def _eval_cell(args: tuple[EvalDropoutConfig, tuple]) -> dict:
     dropout = DropoutConfig(mode=mode, p=p, mean_outage=cfg.burst_mean_outage)
     records = run_episodes(policies[key], envs, list(range(cfg.episodes)),
                            eval_options(protocol, seed, dropout, robosuite=robosuite, split=cfg.split))
-    return {"method": method, "task": task, "mode": mode, "p": p, "seed": seed, "split": cfg.split,
-            **({"camera_dropout": cfg.camera_dropout} if cfg.cameras else {}),
-            "episodes": [dataclasses.asdict(r) for r in records]}
+    return {**_cell_dict((method, task, mode, p, seed), cfg), "episodes": [dataclasses.asdict(r) for r in records]}
 
 
 def _cell_key(row: dict) -> tuple:

@@ -18,7 +18,6 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch
-from lerobot.utils.constants import ACTION, OBS_STATE
 from tqdm.auto import tqdm
 
 from membot.envs.metaworld import MetaWorldEnvConfig, make_metaworld_env
@@ -101,11 +100,9 @@ def _demos(cfg: FinetuneConfig, policy):
     if not (cfg.demo_repo_id and cfg.bc_every):
         return None
     from membot.hub import open_dataset
-    from membot.training.windows import EpisodeWindows
+    from membot.training.windows import EpisodeWindows, window_deltas
 
-    return EpisodeWindows(open_dataset(cfg.demo_repo_id, root=cfg.demo_root),
-                          {OBS_STATE: policy.config.observation_delta_indices,
-                           ACTION: policy.config.action_delta_indices})
+    return EpisodeWindows(open_dataset(cfg.demo_repo_id, root=cfg.demo_root), window_deltas(policy))
 
 
 def finetune(cfg: FinetuneConfig) -> Path:

@@ -37,11 +37,8 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.optim.factory import make_optimizer_and_scheduler
 from lerobot.policies.factory import make_policy, make_pre_post_processors
 from lerobot.utils.constants import (
-    ACTION,
     CHECKPOINTS_DIR,
     LAST_CHECKPOINT_LINK,
-    OBS_ENV_STATE,
-    OBS_STATE,
     TRAINING_STATE_DIR,
     TRAINING_STEP,
 )
@@ -50,7 +47,7 @@ from lerobot.utils.random_utils import set_seed
 from tqdm.auto import tqdm
 
 from membot.paths import MODEL_DIR
-from membot.training.windows import EpisodeWindows, fit_input_maps
+from membot.training.windows import EpisodeWindows, fit_input_maps, window_deltas
 
 log = logging.getLogger(__name__)
 BATCH_RNG = "batch_rng.json"  # in training_state/: the state of the generator that draws the windows
@@ -86,11 +83,7 @@ def train(cfg: TrainPipelineConfig, progress: bool = True, on_step: Callable[[in
         **({"preprocessor_overrides": {"device_processor": {"device": accelerator.device.type}}} if cfg.resume
            else {"dataset_stats": dataset.meta.stats}))
     config = policy.config
-    cameras = {key: config.observation_delta_indices for key in getattr(policy, "image_keys", [])}
-    # the training-only reconstruction target, when the policy has one
-    target = {OBS_ENV_STATE: config.observation_delta_indices} if config.recon_target == "environment_state" else {}
-    windows = EpisodeWindows(dataset, {OBS_STATE: config.observation_delta_indices,
-                                       ACTION: config.action_delta_indices, **cameras, **target})
+    windows = EpisodeWindows(dataset, window_deltas(policy))
     if not cfg.resume:
         fit_input_maps(policy, pre, windows)
     optimizer, scheduler = make_optimizer_and_scheduler(cfg, policy)

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
-from lerobot.utils.constants import OBS_STATE
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 
 
 class EpisodeWindows:
@@ -83,6 +83,16 @@ class EpisodeWindows:
     def sample(self, batch_size: int, generator: np.random.Generator) -> dict[str, Any]:
         """Frames drawn uniformly with replacement, as LeRobot's shuffled sampler does over an epoch."""
         return self.batch(generator.integers(0, len(self), size=batch_size))
+
+
+def window_deltas(policy: Any) -> dict[str, list[int]]:
+    """The keys a membot policy trains on and their delta indices: its state, cameras and, when the decoder
+    reconstructs it, the environment state at the observation window; actions one step further back."""
+    config = policy.config
+    keys = [OBS_STATE, *getattr(policy, "image_keys", [])]
+    if getattr(config, "recon_target", "state") == "environment_state":
+        keys.append(OBS_ENV_STATE)
+    return {**dict.fromkeys(keys, config.observation_delta_indices), ACTION: config.action_delta_indices}
 
 
 def fit_input_maps(policy: Any, pre: Any, windows: EpisodeWindows) -> None:

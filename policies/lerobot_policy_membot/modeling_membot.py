@@ -660,7 +660,7 @@ class MembotPolicy(PreTrainedPolicy):
             prev = torch.cat([torch.zeros_like(target[:, :1]), target[:, :-1]], dim=1)
         valid = ~obs_pad & ~target_pad
         available = batch.get(OBS_AVAILABLE, torch.ones(batch_size, steps, device=device))
-        available = self.sensor_bits(available, (batch_size, steps)).clone()
+        available = self.sensor_bits(available, (batch_size, steps))
 
         index, lengths = right_align(valid)
         # after the shift every row's valid steps come first: drop the columns that are padding in every row
