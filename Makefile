@@ -165,8 +165,11 @@ finetune: install
 collect-metaworld: install
 	$(VENV)/bin/membot collect metaworld --protocol=$${PROTOCOL:-standard} $(ARGS)
 
+# two pytest workers (CI has two cores), one test file each at a time: a file's fixtures and its fixed ports stay in
+# one process. TEST_WORKERS=1 runs them in this process.
+TEST_WORKERS ?= 2
 test: install
-	$(PY) -m pytest -q --durations=15
+	$(PY) -m pytest -q --durations=15 $(if $(filter-out 1,$(TEST_WORKERS)),-n $(TEST_WORKERS) --dist loadfile)
 
 test-slow: install
 	$(PY) -m pytest -q -m slow

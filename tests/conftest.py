@@ -7,6 +7,11 @@ import tempfile
 os.environ["HF_HUB_OFFLINE"] = "1"
 os.environ.setdefault("HF_LEROBOT_HOME", tempfile.mkdtemp(prefix="membot-test-lerobot-home-"))
 os.environ.setdefault("MUJOCO_GL", "egl")
+# One BLAS/OpenMP thread per process: `make test` runs two pytest workers on CI's two cores, and the tests' models are
+# small, where a second thread per process costs more in contention than it gains (it slowed one finetuning test 5x).
+# Subprocesses the tests start inherit it.
+for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 import pytest  # noqa: E402
 
