@@ -8,12 +8,15 @@ Each run is the whole pipeline (pretraining and evaluation) from an empty work f
 dataset (collected first, outside the timing), so the runs differ only in where jobs execute. The Ray run starts
 and stops its own local instance inside its wall time: that start-up, and its workers importing the stack (they
 are spawned, where the pool's are forked), is what the backend costs. All runs of a preset must give the same
-episodes; the script checks it before writing ``results/bench_backends``.
+episodes; the script checks it before writing ``results/bench_backends``. It also times Ray's fixed costs alone in
+the same run (start, the workers' first import of the jobs' module, stop), which say how much of the overhead no
+change to our jobs can remove.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import shutil
 import tempfile
 import time
@@ -25,6 +28,32 @@ from membot.evaluation.sweep import EvalDropoutConfig, ensure_dataset, run_eval_
 from membot.results import machine, write_result
 
 RUNS = (("process", 1), ("process", 2), ("ray", 2))
+JOBS_MODULE = "membot.evaluation.sweep"  # where the sweep's job functions live: a Ray worker imports it first
+
+
+def ray_fixed_costs(workers: int = 2) -> dict:
+    """Seconds to start a local Ray instance as the sweep does, for ``workers`` fresh worker processes to import
+    the jobs' module at once (a fork pool's workers inherit it loaded), and to stop the instance."""
+    import ray
+
+    from membot.parallel import _init_ray
+
+    def import_seconds(module: str) -> float:  # nested, so Ray ships it by value to workers that lack this script
+        begin = time.perf_counter()
+        importlib.import_module(module)
+        return time.perf_counter() - begin
+
+    start = time.perf_counter()
+    _init_ray(ray, workers, None)
+    started = time.perf_counter()
+    remote = ray.remote(num_cpus=1)(import_seconds)
+    each = ray.get([remote.remote(JOBS_MODULE) for _ in range(workers)])
+    imported = time.perf_counter()
+    ray.shutdown()
+    stopped = time.perf_counter()
+    return {"start_s": round(started - start, 1), "workers_import_s": round(imported - started, 1),
+            "import_s_per_worker": [round(t, 1) for t in each], "stop_s": round(stopped - imported, 1),
+            "total_s": round(stopped - start, 1), "workers": workers, "module": JOBS_MODULE}
 
 
 def time_preset(preset: str, tmp: str) -> dict:
@@ -59,11 +88,13 @@ def main() -> None:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         presets = [time_preset(p, tmp) for p in args.presets]
+    fixed = ray_fixed_costs()
+    print("ray fixed costs", fixed, flush=True)
     m = machine()
     command = "python bench/bench_backends.py" + (
         f" --presets {' '.join(args.presets)}" if args.presets != ["small", "demo"] else "")
     payload = {"benchmark": "backends", "command": command, "presets": presets, "target_ray_over_pool": 1.2,
-               "machine": m}
+               "ray_fixed_costs": fixed, "machine": m}
     sections = []
     for p in presets:
         sc = p["scale"]
@@ -79,12 +110,20 @@ backend (checked).
 {table}
 
 - Ray over the process pool, 2 workers each: **{p['ray_over_pool']:.2f}x** the wall time, {p['ray_overhead_s']:.0f} s
-  more (target <= 1.2x: **{'met' if p['ray_over_pool'] <= 1.2 else 'missed'}**).
+  more (target <= 1.2x: **{'met' if p['ray_over_pool'] <= 1.2 else 'missed'}**); Ray's fixed costs alone (below) are
+  {fixed['total_s']:.0f} s.
 - Process pool, 1 -> 2 workers: **{p['pool_speedup_1_to_2']:.2f}x** faster on {m['cores']} cores.
 """)
     md = (f"# Job backends (`make bench-backends`)\n\nCommand: `{command}`. Machine: {m['cpu']}, {m['cores']} "
           "cores. Each run trains and evaluates from an empty work folder; the Ray run starts and stops its own "
-          "local instance inside its wall time.\n\n" + "\n".join(sections))
+          "local instance inside its wall time.\n\n" + "\n".join(sections) + f"""
+## Ray's fixed costs, timed alone
+
+Starting the local instance {fixed['start_s']:.1f} s; {fixed['workers']} fresh workers importing `{fixed['module']}`
+at once {fixed['workers_import_s']:.1f} s (each {fixed['import_s_per_worker']} s; LeRobot, torchvision and torch make
+most of it, and a fork pool's workers inherit them loaded); stopping {fixed['stop_s']:.1f} s:
+**{fixed['total_s']:.1f} s** in all, paid once per run whatever its size.
+""")
     write_result("bench_backends", payload, md)
     print(md)
 

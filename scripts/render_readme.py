@@ -480,6 +480,7 @@ def _gpu_bench(results: Path) -> dict:
 def scaling(results: Path) -> str:
     """docs/scaling.md: the backends' wall times, pretraining and rollout throughput, the full preset's estimate."""
     b = json.loads((results / "bench_backends.json").read_text())
+    f = b["ray_fixed_costs"]
     g = _gpu_bench(results)
     runs = "\n".join(f"| `{p['preset']}` ({p['episodes']} episodes) | {r['backend']} | {r['workers']} | "
                      f"{r['wall_s']:.1f} |" for p in b["presets"] for r in p["runs"])
@@ -502,6 +503,9 @@ trains and evaluates from an empty work folder, the same episodes on every backe
 
 Ray (its own local instance, started inside the run) over the process pool at 2 workers, target <=
 {b['target_ray_over_pool']}x: {ratios}. The pool from 1 to 2 workers: {speedups} faster.
+Ray's fixed costs, timed alone in the same run: start {f['start_s']:.1f} s, {f['workers']} fresh workers importing
+the jobs' module (LeRobot, torchvision, torch; a fork pool's workers inherit them) {f['workers_import_s']:.1f} s,
+stop {f['stop_s']:.1f} s: {f['total_s']:.1f} s a run, whatever its size, so the ratio falls as runs grow.
 
 **Pretraining steps/s, batch {g['batch']}, on {g['device']}** ({g['card']}; `make bench-gpu`):
 
