@@ -1,6 +1,7 @@
 """eval-dropout: the harness on the scripted expert, metrics by hand, resume, determinism, bad input,
 and the whole pipeline (train -> sweep -> tables and plots) on a tiny collected dataset."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -12,7 +13,7 @@ import pytest
 import torch
 
 from membot.evaluation.report import paper_column, per_seed, summarize
-from membot.evaluation.sweep import EvalDropoutConfig, checkpoint_dir, read_cells, run_eval_dropout
+from membot.evaluation.sweep import EvalDropoutConfig, checkpoint_dir, checkpoint_id, read_cells, run_eval_dropout
 
 
 def expert_cfg(tmp_path: Path, **kw) -> EvalDropoutConfig:
@@ -133,6 +134,35 @@ def test_pipeline_trains_missing_checkpoints_then_writes_tables_and_plots(small_
     # rerun: nothing to train, nothing to evaluate, same numbers
     again = run_eval_dropout(cfg)
     pd.testing.assert_frame_equal(episodes, pd.read_csv(again / "episodes.csv"))
+
+
+def test_a_work_folder_never_passes_off_a_run_or_cells_for_other_settings(small_dataset, tmp_path):
+    cfg_ds, root = small_dataset
+    cfg = EvalDropoutConfig(
+        preset="small", methods=["memoryless"], tasks=["reach-v3"], obs_probs=[0.5, 1.0], modes=["iid"], seeds=[0],
+        episodes=2, train_steps=20, batch_size=16, dataset_repo_id=cfg_ds.repo_id, dataset_root=str(root),
+        workers=1, num_envs=2, output_dir=str(tmp_path / "out"), work_dir=str(tmp_path / "work"), progress=False)
+    run_eval_dropout(cfg)
+    log = tmp_path / "work" / "cells.jsonl"
+    first = read_cells(log)
+    weights = checkpoint_id(checkpoint_dir(cfg, "memoryless"))
+    assert len(first) == 2 and all(c["checkpoint"] == weights for c in first)
+    # other training settings, or fewer steps than the run has, are refused before anything runs
+    for change, match in (({"lr": 3e-4}, r"policy.optimizer_lr: trained with 0.001, asked 0.0003"),
+                          ({"batch_size": 8}, r"batch_size: trained with 16, asked 8"),
+                          ({"train_steps": 10}, r"trained to step 20, past the 10 steps")):
+        with pytest.raises(ValueError, match=match):
+            run_eval_dropout(dataclasses.replace(cfg, **change))
+        assert read_cells(log) == first
+    # more steps continue the run, and the cells of the old weights run again with the new ones
+    longer = dataclasses.replace(cfg, train_steps=30)
+    run_eval_dropout(longer)
+    cells = read_cells(log)
+    new_id = checkpoint_id(checkpoint_dir(longer, "memoryless"))
+    assert len(cells) == 4 and new_id != first[0]["checkpoint"]
+    assert {c["checkpoint"] for c in cells[2:]} == {new_id}
+    run_eval_dropout(dataclasses.replace(cfg, train_steps=40))  # a run resumed once is still the same run
+    assert len(read_cells(log)) == 6
 
 
 def test_a_dataset_without_a_requested_task_is_a_clear_error(small_dataset, tmp_path):

@@ -22,6 +22,7 @@ policies act with their mean action.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import logging
 import os
@@ -378,16 +379,12 @@ def _train_jobs(cfg: EvalDropoutConfig) -> list[tuple[str, str | None]]:
     return jobs
 
 
-def _train_one(args: tuple[EvalDropoutConfig, tuple[str, str | None], int, Any]) -> str:
-    import functools
-
-    import torch
+def _pretrain_config(cfg: EvalDropoutConfig, method: str, task: str | None) -> Any:
+    """The ``PretrainConfig`` that trains ``method`` (on the robosuite ``task``, or on the MetaWorld dataset)."""
     from lerobot_policy_membot import MembotConfig
 
-    from membot.training.pretrain import PretrainConfig, pretrain
+    from membot.training.pretrain import PretrainConfig
 
-    cfg, (method, task), slot, steps_seen = args
-    torch.set_num_threads(1)
     robomimic = task in cfg.robomimic
     # robomimic grippers sit exactly at +-1: its datasets train with the likelihood that stays bounded there
     bounds = BOUNDED_LIKELIHOOD if robomimic else {}
@@ -405,10 +402,22 @@ def _train_one(args: tuple[EvalDropoutConfig, tuple[str, str | None], int, Any])
     steps = cfg.train_steps
     repo_id, root = ((f"local/{Path(cfg.robomimic[task]).name}", cfg.robomimic[task]) if robomimic
                      else (cfg.dataset_repo_id, cfg.dataset_root))
-    train = PretrainConfig(
+    return PretrainConfig(
         repo_id=repo_id, root=root, output_dir=str(_run_dir(cfg, method, task)),
         policy=policy, steps=steps, batch_size=cfg._full_history_batch_size() if full else cfg.batch_size,
         save_freq=max(1, steps // 4), log_freq=max(1, steps // 20), progress=False)
+
+
+def _train_one(args: tuple[EvalDropoutConfig, tuple[str, str | None], int, Any]) -> str:
+    import functools
+
+    import torch
+
+    from membot.training.pretrain import pretrain
+
+    cfg, (method, task), slot, steps_seen = args
+    torch.set_num_threads(1)
+    train = _pretrain_config(cfg, method, task)
     return str(pretrain(train, resume=True, on_step=functools.partial(steps_seen.set, slot)))
 
 
@@ -453,9 +462,15 @@ def ensure_checkpoints(cfg: EvalDropoutConfig) -> None:
 
 
 def _training_finished(cfg: EvalDropoutConfig, method: str, task: str | None = None) -> bool:
+    """Whether the work folder holds this method's run at ``train_steps``; a run there with other settings, or
+    trained further, is an error rather than a result to reuse."""
+    from membot.training.pretrain import check_same_run
     from membot.training.train import last_step
 
-    return last_step(_run_dir(cfg, method, task)) >= cfg.train_steps
+    reached = last_step(_run_dir(cfg, method, task))
+    if reached:
+        check_same_run(_pretrain_config(cfg, method, task))
+    return reached >= cfg.train_steps
 
 
 # ------------------------------------------------------------------------------------------ evaluation
@@ -500,7 +515,33 @@ def _eval_cell(args: tuple[EvalDropoutConfig, tuple]) -> dict:
     dropout = DropoutConfig(mode=mode, p=p, mean_outage=cfg.burst_mean_outage)
     records = run_episodes(policies[key], envs, list(range(cfg.episodes)),
                            eval_options(protocol, seed, dropout, robosuite=robosuite, split=cfg.split))
-    return {**_cell_dict((method, task, mode, p, seed), cfg), "episodes": [dataclasses.asdict(r) for r in records]}
+    return {**_cell_dict((method, task, mode, p, seed), cfg), "checkpoint": checkpoint_id(path),
+            "episodes": [dataclasses.asdict(r) for r in records]}
+
+
+_CHECKPOINT_IDS: dict[tuple, str | None] = {}
+
+
+def checkpoint_id(path: str | Path | None) -> str | None:
+    """The first 16 hex digits of the sha256 of a checkpoint's weights (None for the expert or a missing one): a
+    logged cell counts as finished only for the weights it was evaluated with."""
+    if path is None:
+        return None
+    weights = Path(path) / "model.safetensors"
+    if not weights.is_file():
+        return None
+    stat = weights.stat()
+    key = (str(weights.resolve()), stat.st_size, stat.st_mtime_ns)
+    if key not in _CHECKPOINT_IDS:
+        with open(weights, "rb") as f:
+            _CHECKPOINT_IDS[key] = hashlib.file_digest(f, "sha256").hexdigest()[:16]
+    return _CHECKPOINT_IDS[key]
+
+
+def _cell_checkpoint(cfg: EvalDropoutConfig, method: str, task: str) -> str | None:
+    if method == EXPERT:
+        return None
+    return checkpoint_id(checkpoint_dir(cfg, method, task if task in cfg.robomimic else None))
 
 
 def _cell_key(row: dict) -> tuple:
@@ -528,8 +569,10 @@ def read_cells(path: Path) -> list[dict]:
 
 
 def _finished_cells(cfg: EvalDropoutConfig, rows: list[dict]) -> dict[tuple, dict]:
-    """The logged cells that count as finished for this config (its episode count), by cell key."""
-    return {_cell_key(r): r for r in rows if len(r["episodes"]) == cfg.episodes}
+    """The logged cells that count as finished for this config, by cell key: its episode count, and evaluated with
+    the weights its method's checkpoint holds now (a cell logged before a checkpoint was retrained runs again)."""
+    return {_cell_key(r): r for r in rows if len(r["episodes"]) == cfg.episodes
+            and r.get("checkpoint") == _cell_checkpoint(cfg, r["method"], r["task"])}
 
 
 def evaluate(cfg: EvalDropoutConfig) -> pd.DataFrame:

@@ -9,6 +9,7 @@ public command and lands in ``lerobot-train``'s checkpoint layout.
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 import shutil
 import tempfile
@@ -23,6 +24,14 @@ from lerobot_policy_membot import MembotConfig
 from membot.training.train import last_model, last_step, main
 
 log = logging.getLogger(__name__)
+
+# A run continues from its checkpoint only when it is the same run: these fields, and the policy's, equal the saved
+# ones (steps may grow: there is no lr schedule over them). The policy fields below are filled from the dataset or
+# say where the result is pushed, so they do not tell runs apart.
+RUN_FIELDS = ("seed", "batch_size", "dataset.repo_id", "dataset.root", "dataset.episodes")
+FILLED_POLICY_FIELDS = frozenset({"input_features", "output_features", "task_names", "new_tasks", "mapped_tasks",
+                                  "sources", "task_sources", "device", "push_to_hub", "repo_id", "private", "tags",
+                                  "license"})
 
 
 @dataclass
@@ -60,6 +69,7 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, on_step: Callable[[int],
     out = Path(cfg.output_dir)
     reached = last_step(out) if resume else 0
     if reached > 0:
+        check_same_run(cfg)
         if reached >= cfg.steps:
             return last_model(out)
         args = [f"--config_path={last_model(out) / 'train_config.json'}", "--resume=true", f"--steps={cfg.steps}"]
@@ -76,3 +86,43 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, on_step: Callable[[int],
         cfg.train_config()._save_pretrained(Path(tmp))
         return main([f"--config_path={Path(tmp) / 'train_config.json'}"], progress=cfg.progress, on_step=on_step)
 
+
+
+def _saved_config(cfg: PretrainConfig) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg.train_config()._save_pretrained(Path(tmp))
+        return json.loads((Path(tmp) / "train_config.json").read_text())
+
+
+def _get(config: dict, dotted: str) -> object:
+    for part in dotted.split("."):
+        config = config.get(part) if isinstance(config, dict) else None
+    return config
+
+
+def check_same_run(cfg: PretrainConfig) -> None:
+    """Refuse to reuse or continue a run in ``cfg.output_dir`` that was trained with other settings, or further than
+    ``cfg.steps``: its checkpoints would stand for settings they were not trained with."""
+    out = Path(cfg.output_dir)
+    reached = last_step(out)
+    if reached == 0:
+        return
+    saved_path = last_model(out) / "train_config.json"
+    saved, fresh = json.loads(saved_path.read_text()), _saved_config(cfg)
+    differ = [(f, _get(saved, f), _get(fresh, f)) for f in RUN_FIELDS if _get(saved, f) != _get(fresh, f)]
+    for name, value in fresh["policy"].items():
+        old = saved["policy"].get(name)
+        if name == "normalization_mapping":  # the saved one also names the feature types the data brought
+            old = {k: v for k, v in (old or {}).items() if k in value}
+        if name == "pretrained_path" and old and Path(old).resolve().is_relative_to(out.resolve()):
+            continue  # a resumed run saves its own checkpoint as its start
+        if name not in FILLED_POLICY_FIELDS and old != value:
+            differ.append((f"policy.{name}", old, value))
+    if differ:
+        shown = "; ".join(f"{name}: trained with {old!r}, asked {new!r}" for name, old, new in differ[:6])
+        raise ValueError(f"{out} holds a run with other settings ({saved_path}): {shown}"
+                         f"{f' (and {len(differ) - 6} more)' if len(differ) > 6 else ''}. Use another output or "
+                         "work folder, or remove that run")
+    if reached > cfg.steps:
+        raise ValueError(f"{out} holds a run trained to step {reached}, past the {cfg.steps} steps asked: use "
+                         "another output or work folder, or ask for its steps")
