@@ -220,14 +220,32 @@ COMMANDS: dict[tuple[str, ...], tuple[Callable[[list[str]], None], str]] = {
 }
 
 
+def _text_fields(cls) -> set[str]:
+    """Top-level fields typed ``str`` (or ``str | None``)."""
+    import dataclasses
+    import typing
+
+    if not dataclasses.is_dataclass(cls):
+        return set()
+    hints = typing.get_type_hints(cls)
+    return {f.name for f in dataclasses.fields(cls) if hints.get(f.name) in (str, str | None)}
+
+
 def _parse(cls, args: list[str]):
+    import json
+
     config_path = None
     rest = []
+    text = _text_fields(cls)
     for arg in args:
         if arg.startswith("--config_path="):
             config_path = arg.split("=", 1)[1]
-        else:
-            rest.append(arg)
+            continue
+        name, eq, value = arg[2:].partition("=")
+        if (arg.startswith("--") and eq and name in text and value and value[0] not in "'\""
+                and value not in ("null", "~", "None")):
+            arg = f"--{name}={json.dumps(value)}"  # draccus reads values as YAML: a note with ": " is text, not a map
+        rest.append(arg)
     parser = draccus.argparsing.ArgumentParser(cls, config_path=config_path)
     for action in parser.parser._actions:  # help comes from the configs' comments; argparse reads "%" as a format
         if action.help:
