@@ -154,6 +154,12 @@ def test_a_work_folder_never_passes_off_a_run_or_cells_for_other_settings(small_
         with pytest.raises(ValueError, match=match):
             run_eval_dropout(dataclasses.replace(cfg, **change))
         assert read_cells(log) == first
+    # a run saved before a setting existed ran with its default: still the same run
+    saved = checkpoint_dir(cfg, "memoryless") / "train_config.json"
+    config = json.loads(saved.read_text())
+    del config["policy"]["observer_skip"]
+    saved.write_text(json.dumps(config))
+    assert run_eval_dropout(cfg) and read_cells(log) == first
     # more steps continue the run, and the cells of the old weights run again with the new ones
     longer = dataclasses.replace(cfg, train_steps=30)
     run_eval_dropout(longer)

@@ -21,6 +21,8 @@ VARIANTS = [
     dict(observer="ssm", observer_input_mask=False, observer_input_prev_action=False),  # paper-faithful inputs
     dict(observer="framestack", use_encoder=False, observer_input_mask=False, observer_input_prev_action=False),
     dict(observer="framestack"),
+    dict(observer="lstm", observer_skip=True),
+    dict(observer="lstm", history="partial", history_steps=10, observer_skip=True),
 ]
 
 

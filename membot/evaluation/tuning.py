@@ -41,12 +41,15 @@ class Candidate:
 
 # the cpu preset first (ties go to the earlier candidate), then one change at a time where MEMBOT falls short: the
 # likelihood that stays bounded for actions at +-1 (with the small head init it needs), a wider training-mask range,
-# twice the steps (docs/evaluation-notes.md says what each bought)
+# twice the steps, the observer without a_{t-1} as an input (a memoryless row takes none already: the same run
+# again); docs/evaluation-notes.md says what each bought
 CANDIDATES: dict[str, Candidate] = {
     "base": Candidate(5000, 3e-4),
     "bounded": Candidate(5000, 3e-4, BOUNDED_LIKELIHOOD),
     "bounded_wide_mask": Candidate(5000, 3e-4, {**BOUNDED_LIKELIHOOD, "p_mask_max": 0.7}),
     "bounded_long": Candidate(10_000, 3e-4, BOUNDED_LIKELIHOOD),
+    "bounded_wide_mask_no_prev": Candidate(5000, 3e-4, {**BOUNDED_LIKELIHOOD, "p_mask_max": 0.7,
+                                                        "observer_input_prev_action": False}),
 }
 # MEMBOT-LSTM (Partial-10) and every baseline row; full-history observers cost ~5x a step here (docs/evaluation-notes)
 TUNE_METHODS = ("membot_lstm_partial10", "memoryless", "memoryless_clean", "memoryless_encoder", "framestack4")

@@ -110,8 +110,13 @@ def check_same_run(cfg: PretrainConfig) -> None:
     saved_path = last_model(out) / "train_config.json"
     saved, fresh = json.loads(saved_path.read_text()), _saved_config(cfg)
     differ = [(f, _get(saved, f), _get(fresh, f)) for f in RUN_FIELDS if _get(saved, f) != _get(fresh, f)]
+    defaults = None
     for name, value in fresh["policy"].items():
-        old = saved["policy"].get(name)
+        if name not in saved["policy"]:  # a setting added since that run was saved: it ran with the default
+            defaults = defaults or _saved_config(PretrainConfig(repo_id=cfg.repo_id))["policy"]
+            old = defaults.get(name)
+        else:
+            old = saved["policy"][name]
         if name == "normalization_mapping":  # the saved one also names the feature types the data brought
             old = {k: v for k, v in (old or {}).items() if k in value}
         if name == "pretrained_path" and old and Path(old).resolve().is_relative_to(out.resolve()):

@@ -32,6 +32,7 @@ class MembotConfig(PreTrainedConfig):
 
     # --- architecture ---
     observer: str = "lstm"  # lstm | gru | ssm | diag_ssm | none | framestack (see observers.OBSERVERS)
+    observer_skip: bool = False  # belief += a linear map of the observer's input (observers.SkipObserver)
     use_encoder: bool = True  # False with observer=none: the paper's plain "Memoryless Policy" (MLP on o_t)
     encoder_dims: list[int] = field(default_factory=lambda: [256, 256, 128])  # 3 layers, ReLU + LayerNorm
     observer_dim: int = 128  # LSTM/GRU hidden size, SSM state size

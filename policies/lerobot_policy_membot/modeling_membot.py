@@ -282,7 +282,8 @@ class MembotPolicy(PreTrainedPolicy):
         self.sensors = ["state", *self.image_keys] if config.sensor_masks else ["frame"]
         obs_in = (enc_dim + len(self.sensors) * int(config.observer_input_mask)
                   + self.action_dim * int(config.observer_input_prev_action))
-        self.observer = make_observer(config.observer, obs_in, config.observer_dim, config.belief_dim)
+        self.observer = make_observer(config.observer, obs_in, config.observer_dim, config.belief_dim,
+                                     skip=config.observer_skip)
         belief_dim = self.observer.belief_dim
         self.heads = TaskHeads(len(config.task_names), belief_dim, config.head_dims, self.action_dim,
                                (config.log_std_min, config.log_std_max))

@@ -30,10 +30,11 @@ def register_observer(name: str):
     return deco
 
 
-def make_observer(name: str, input_dim: int, hidden_dim: int, belief_dim: int) -> Observer:
+def make_observer(name: str, input_dim: int, hidden_dim: int, belief_dim: int, skip: bool = False) -> Observer:
     if name not in OBSERVERS:
         raise ValueError(f"unknown observer {name!r}; registered observers: {sorted(OBSERVERS)}")
-    return OBSERVERS[name](input_dim, hidden_dim, belief_dim)
+    observer = OBSERVERS[name](input_dim, hidden_dim, belief_dim)
+    return SkipObserver(observer) if skip else observer
 
 
 class Observer(nn.Module, ABC):
@@ -293,3 +294,23 @@ class FrameStack(Observer):
         padded = F.pad(x, (0, 0, self.frames - 1, 0))
         steps = x.shape[1]
         return torch.cat([padded[:, i : i + steps] for i in range(self.frames)], dim=-1)
+
+
+class SkipObserver(Observer):
+    """b_t = g(x_t, h_{t-1}) + W x_t: the current input reaches the belief past the recurrence, so a frame that is
+    present can steer the action without being squeezed through the memory's bounded state."""
+
+    def __init__(self, inner: Observer):
+        super().__init__(inner.input_dim, inner.hidden_dim, inner.belief_dim)
+        self.inner, self.stateful, self.name = inner, inner.stateful, inner.name
+        self.skip = nn.Linear(inner.input_dim, inner.belief_dim)
+
+    def initial_state(self, batch_size: int, device: torch.device) -> Any:
+        return self.inner.initial_state(batch_size, device)
+
+    def step(self, x: Tensor, state: Any) -> tuple[Tensor, Any]:
+        belief, state = self.inner.step(x, state)
+        return belief + self.skip(x), state
+
+    def forward_sequence(self, x: Tensor, lengths: Tensor | None = None) -> Tensor:
+        return self.inner.forward_sequence(x, lengths) + self.skip(x)
