@@ -461,6 +461,13 @@ def ensure_checkpoints(cfg: EvalDropoutConfig) -> None:
             bar.close()
 
 
+def finished_training(cfg: EvalDropoutConfig) -> tuple[int, int]:
+    """(runs already trained to ``train_steps`` in the work folder, runs this config trains): what a resumed
+    invocation's wall time does not cover."""
+    jobs = _train_jobs(cfg)
+    return sum(_training_finished(cfg, m, t) for m, t in jobs), len(jobs)
+
+
 def _training_finished(cfg: EvalDropoutConfig, method: str, task: str | None = None) -> bool:
     """Whether the work folder holds this method's run at ``train_steps``; a run there with other settings, or
     trained further, is an error rather than a result to reuse."""

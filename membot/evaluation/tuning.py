@@ -20,7 +20,7 @@ import pandas as pd
 
 from membot.evaluation.methods import BOUNDED_LIKELIHOOD, get_method
 from membot.evaluation.report import label, success_intervals
-from membot.evaluation.sweep import EvalDropoutConfig, checkpoint_dir, run_eval_dropout
+from membot.evaluation.sweep import EvalDropoutConfig, checkpoint_dir, finished_training, run_eval_dropout
 from membot.protocols import METAWORLD_TASKS
 
 log = logging.getLogger(__name__)
@@ -217,6 +217,7 @@ def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -
     from membot.data.writing import write_text_atomic
 
     start = time.perf_counter()
+    trained = [finished_training(cfg.validation_sweep(name)) for name in cfg.candidates]
     scores = {}
     for name in cfg.candidates:
         val = cfg.validation_sweep(name)
@@ -243,6 +244,9 @@ def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -
     selection = {"command": command, "chosen": chosen, "candidates": {n: vars(cfg.grid[n]) for n in cfg.candidates},
                  "validation_scores": {n: json.loads(s.to_json(orient="records")) for n, s in scores.items()},
                  "targets": result, "test_episodes_per_cell": episodes,
-                 "wall_time_s": round(time.perf_counter() - start, 1)}
+                 "wall_time_s": round(time.perf_counter() - start, 1),
+                 # runs trained by earlier invocations, which this one's wall time does not cover
+                 "reused_checkpoints": sum(done for done, _ in trained),
+                 "checkpoints": sum(total for _, total in trained)}
     write_text_atomic(out / "selection.json", json.dumps(selection, indent=1) + "\n")
     return out
