@@ -82,32 +82,37 @@ results-new-tasks: install
 	  --dataset_repo_id=local/metaworld_standard_new4 --output_dir=results/eval_dropout/new_tasks \
 	  --work_dir=outputs/eval_dropout/new_tasks
 
+# the tuning candidate the committed transfer results were made with (make results-tuned chose it before the
+# candidate without a_{t-1} existed); TRANSFER_CANDIDATE= takes make results-tuned's current choice
+TRANSFER_CANDIDATE ?= bounded_wide_mask
+TRANSFER := $(PY) scripts/transfer.py $(if $(TRANSFER_CANDIDATE),--candidate $(TRANSFER_CANDIDATE))
+
 # results/transfer: make results-tuned's MEMBOT-LSTM belief, frozen, with a new head trained on N demos of four
 # held-out tasks (make results-new-tasks' dataset), against the same architecture and a memoryless MLP from scratch
 results-transfer: install
-	$(PY) scripts/transfer.py
+	$(TRANSFER)
 
 # results/transfer_wide15: the same, from a belief pretrained by the same recipe on fifteen tasks (the five and ten
 # more, collected and trained here when missing: about 7 min); the from-scratch rows are make results-transfer's
 results-transfer-wide15: install
-	$(PY) scripts/transfer.py --belief wide15
+	$(TRANSFER) --belief wide15
 
 # results/transfer_robomimic3: cross-source. A belief pretrained by the same recipe on robosuite only (Lift,
 # PickPlaceCan, NutAssemblySquare, one source each, through membot combine: make results-robomimic's datasets),
 # adapted to the four MetaWorld held-out tasks as a new source; the from-scratch rows are make results-transfer's
 results-transfer-robomimic3: install
-	$(PY) scripts/transfer.py --belief robomimic3
+	$(TRANSFER) --belief robomimic3
 
 # results/transfer_metaworld5: cross-source the other way, the five MetaWorld tasks' belief adapted to robosuite Lift
 # (make results-robomimic's Lift demos), 10 test episodes a cell per seed (a robosuite episode costs seconds here)
 results-transfer-metaworld5: install
-	$(PY) scripts/transfer.py --belief metaworld5 --episodes 10
+	$(TRANSFER) --belief metaworld5 --episodes 10
 
 # results/transfer_both8: multi-source. The same recipe on the five MetaWorld tasks and the three robosuite ones in one
 # run; the four MetaWorld held-out tasks join its MetaWorld source (frozen + map only; the from-scratch rows are make
 # results-transfer's)
 results-transfer-both8: install
-	$(PY) scripts/transfer.py --belief both8 --variants transfer scratch memoryless
+	$(TRANSFER) --belief both8 --variants transfer scratch memoryless
 
 # results/eval_dropout/robomimic: robosuite Lift, PickPlaceCan and NutAssemblySquare under dropout, each method trained on 200
 # scripted-expert attempts (successes kept, as robomimic's PH data), the scripted expert beside them;

@@ -7,8 +7,9 @@ never saw, against the same architecture and a memoryless policy trained from sc
                                [--out results/transfer]
 
 Pretrained belief (--belief):
-  tuned5  `make results-tuned`'s MEMBOT-LSTM (Partial-10) at its validation-chosen settings, trained on the five
-          MetaWorld tasks of the standard protocol (make results-transfer)
+  tuned5  `make results-tuned`'s MEMBOT-LSTM (Partial-10) at its validation-chosen settings (or --candidate's; the
+          make targets pin the one their committed results used), trained on the five MetaWorld tasks of the
+          standard protocol (make results-transfer)
   wide15  the same recipe (method, candidate settings, steps, seed) on fifteen tasks: the five and ten more, among
           them a sibling of each held-out task (button-press, coffee-push, window-close, faucet-close); collected
           and trained here when missing (make results-transfer-wide15)
@@ -114,18 +115,21 @@ METHOD_OF = {**dict.fromkeys(TRANSFERS, "membot_lstm_partial10"), "scratch": "me
 PROBS = (0.5, 1.0)
 
 
-def pretrained_checkpoint(belief: str, work: Path) -> tuple[Path, dict]:
-    """The belief's MEMBOT-LSTM (Partial-10) checkpoint, its pretraining tasks and the candidate settings that
-    make results-tuned chose for it on the validation split; wide15 is trained (and its dataset collected) here."""
+def pretrained_checkpoint(belief: str, work: Path, candidate: str | None = None) -> tuple[Path, dict]:
+    """The belief's MEMBOT-LSTM (Partial-10) checkpoint, its pretraining tasks and its candidate settings: the ones
+    make results-tuned chose for it on the validation split, or ``candidate``; wide15 is trained (and its dataset
+    collected) here."""
     import dataclasses
 
     from membot.evaluation.sweep import checkpoint_dir, ensure_checkpoints, ensure_dataset
-    from membot.evaluation.tuning import TuneDropoutConfig
+    from membot.evaluation.tuning import CANDIDATES, TuneDropoutConfig
 
     selection = json.loads((RESULTS / "eval_dropout" / "tuned" / "selection.json").read_text())
-    name = selection["chosen"]["membot_lstm_partial10"]
+    name = candidate or selection["chosen"]["membot_lstm_partial10"]
+    if name not in CANDIDATES:
+        raise SystemExit(f"--candidate {name} is not a tuning candidate; choose one of {sorted(CANDIDATES)}")
     recipe = TuneDropoutConfig().validation_sweep(name)
-    settings = {"candidate": name, **selection["candidates"][name]}
+    settings = {"candidate": name, **vars(CANDIDATES[name])}
     if belief == "tuned5":
         path = checkpoint_dir(recipe, "membot_lstm_partial10")
         if not (path / "config.json").is_file():
@@ -338,6 +342,8 @@ def main() -> None:
     parser.add_argument("--work-dir", type=Path, default=ROOT / "outputs" / "transfer")
     parser.add_argument("--out", type=Path, default=None, help="default results/transfer (tuned5), "
                         "results/transfer_wide15 (wide15)")
+    parser.add_argument("--candidate", default=None, help="the belief's tuning candidate (membot.evaluation.tuning): "
+                        "default, the one make results-tuned chose for MEMBOT-LSTM (Partial-10)")
     parser.add_argument("--report-only", action="store_true", help="rewrite the tables and plot from runs.csv")
     args = parser.parse_args()
     args.out = args.out or RESULTS / ("transfer" if args.belief == "tuned5" else f"transfer_{args.belief}")
@@ -355,7 +361,7 @@ def main() -> None:
     from membot.parallel import job_runner
 
     start = time.perf_counter()
-    pretrained, settings = pretrained_checkpoint(args.belief, args.work_dir)
+    pretrained, settings = pretrained_checkpoint(args.belief, args.work_dir, args.candidate)
     jobs = [(v, t, n, s, args.steps, settings, pretrained, args.work_dir, args.episodes, args.belief)
             for t in args.tasks for n in args.demos for s in args.seeds for v in args.variants]
     rows = []
@@ -367,8 +373,8 @@ def main() -> None:
     records.to_csv(args.out / "runs.csv", index=False)
     command = "python scripts/transfer.py" + "".join(
         f" --{k} {' '.join(map(str, v)) if isinstance(v, list) else v}" for k, v in
-        (("belief", args.belief), ("tasks", args.tasks), ("demos", args.demos), ("steps", args.steps),
-         ("seeds", args.seeds), ("episodes", args.episodes), ("variants", args.variants)))
+        (("belief", args.belief), ("candidate", settings["candidate"]), ("tasks", args.tasks), ("demos", args.demos),
+         ("steps", args.steps), ("seeds", args.seeds), ("episodes", args.episodes), ("variants", args.variants)))
     ckpt = pretrained.resolve()
     meta = {"command": command, "pretrained": str(ckpt.relative_to(ROOT) if ckpt.is_relative_to(ROOT) else ckpt),
             "settings": settings, "tasks": args.tasks, "demos": args.demos, "steps": args.steps, "seeds": args.seeds,
