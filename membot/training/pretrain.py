@@ -87,7 +87,6 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, on_step: Callable[[int],
         return main([f"--config_path={Path(tmp) / 'train_config.json'}"], progress=cfg.progress, on_step=on_step)
 
 
-
 def _saved_config(cfg: PretrainConfig) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         cfg.train_config()._save_pretrained(Path(tmp))
