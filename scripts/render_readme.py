@@ -146,23 +146,10 @@ def tuned(results: Path) -> str:
             f"([selection.md](results/eval_dropout/tuned/selection.md)); retention is success(p) / success(1.0) per "
             f"task, and each column gives its minimum over tasks, not a mean. Memoryless rows: "
             f"{', '.join(_label(m) for m in baselines)}.\n\n" + "\n".join(lines)
-            + f"\n\n`{meta['command']}` ({_tuning_wall(sel)}; "
+            + f"\n\n`{meta['command']}` ({_wall(sel)}, validation runs included; "
             "[results/eval_dropout/tuned/](results/eval_dropout/tuned/targets.md), Wilson intervals in "
             "[table_intervals.md](results/eval_dropout/tuned/table_intervals.md))\n\nTargets, per task:\n\n"
             + "\n".join(notes) + "\n")
-
-
-def _tuning_wall(sel: dict) -> str:
-    text = f"{sel['wall_time_s'] / 60:.1f} min with the validation runs"
-    if "reused_checkpoints" not in sel:
-        return text
-    if sel["reused_checkpoints"] == sel["checkpoints"]:  # the time covers only what this invocation did
-        return (f"{sel['wall_time_s'] / 60:.1f} min for the invocation that wrote it, which found all "
-                f"{sel['checkpoints']} validation checkpoints, and finished cells, from earlier invocations")
-    if sel["reused_checkpoints"]:
-        text += (f", of which {sel['reused_checkpoints']} of the {sel['checkpoints']} validation checkpoints were "
-                 "trained by an earlier invocation")
-    return text
 
 
 def _success_grid(folder: Path) -> tuple[str, dict, float]:

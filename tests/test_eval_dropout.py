@@ -159,7 +159,8 @@ def test_a_work_folder_never_passes_off_a_run_or_cells_for_other_settings(small_
     config = json.loads(saved.read_text())
     del config["policy"]["observer_skip"]
     saved.write_text(json.dumps(config))
-    assert run_eval_dropout(cfg) and read_cells(log) == first
+    run_eval_dropout(cfg)
+    assert read_cells(log) == first
     # more steps continue the run, and the cells of the old weights run again with the new ones
     longer = dataclasses.replace(cfg, train_steps=30)
     run_eval_dropout(longer)

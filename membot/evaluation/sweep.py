@@ -461,11 +461,10 @@ def ensure_checkpoints(cfg: EvalDropoutConfig) -> None:
             bar.close()
 
 
-def finished_training(cfg: EvalDropoutConfig) -> tuple[int, int]:
-    """(runs already trained to ``train_steps`` in the work folder, runs this config trains): what a resumed
-    invocation's wall time does not cover."""
-    jobs = _train_jobs(cfg)
-    return sum(_training_finished(cfg, m, t) for m, t in jobs), len(jobs)
+def finished_training(cfg: EvalDropoutConfig) -> list[str]:
+    """The runs of this config that the work folder already holds at ``train_steps`` (``method``, or
+    ``method@task`` for a robosuite task): what a resumed invocation's wall time does not cover."""
+    return [m if t is None else f"{m}@{t}" for m, t in _train_jobs(cfg) if _training_finished(cfg, m, t)]
 
 
 def _training_finished(cfg: EvalDropoutConfig, method: str, task: str | None = None) -> bool:
@@ -684,7 +683,7 @@ def run_eval_dropout(cfg: EvalDropoutConfig, command: str | None = None) -> Path
     command = command or f"membot eval-dropout --preset={cfg.preset} --protocol={cfg.protocol}"
     start = time.perf_counter()
     jobs = _train_jobs(cfg)
-    reused = [m if t is None else f"{m}@{t}" for m, t in jobs if _training_finished(cfg, m, t)]
+    reused = finished_training(cfg)
     if any(t is None for _, t in jobs):
         ensure_dataset(cfg)  # before Ray starts: collection forks its own pool
     finished = _finished_cells(cfg, read_cells(Path(cfg.work_dir) / "cells.jsonl"))

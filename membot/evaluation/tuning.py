@@ -217,13 +217,16 @@ def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -
     from membot.data.writing import write_text_atomic
 
     start = time.perf_counter()
-    trained = [finished_training(cfg.validation_sweep(name)) for name in cfg.candidates]
+    # runs and cells made by earlier invocations, which this one's wall time does not cover
+    reused = [f"{name}/{run}" for name in cfg.candidates for run in finished_training(cfg.validation_sweep(name))]
+    reused_cells = 0
     scores = {}
     for name in cfg.candidates:
         val = cfg.validation_sweep(name)
         log.info("validation: candidate %s (%s)", name, cfg.grid[name].describe())
         folder = run_eval_dropout(val, command=f"{command} (validation, candidate {name})")
         scores[name] = task_scores(pd.read_csv(folder / "episodes.csv"), cfg.p)
+        reused_cells += json.loads((folder / "summary.json").read_text())["reused_cells"]
     chosen = choose(scores, list(cfg.candidates))
     note = ("training settings chosen per method on the validation split (MT1 seed 2000 + s) among the candidates "
             + ", ".join(f"{n} ({cfg.grid[n].describe()})" for n in cfg.candidates) + ": "
@@ -235,6 +238,7 @@ def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -
                      work_dir=str(Path(cfg.work_dir) / "test" / choice), output_dir=cfg.output_dir,
                      selection_note=note)
     out = run_eval_dropout(test, command=command)
+    reused_cells += json.loads((out / "summary.json").read_text())["reused_cells"]
     records = pd.read_csv(out / "episodes.csv")
     membot = [m for m in cfg.methods if m not in MEMORYLESS]
     result = targets(records, cfg.p, membot)
@@ -244,9 +248,7 @@ def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -
     selection = {"command": command, "chosen": chosen, "candidates": {n: vars(cfg.grid[n]) for n in cfg.candidates},
                  "validation_scores": {n: json.loads(s.to_json(orient="records")) for n, s in scores.items()},
                  "targets": result, "test_episodes_per_cell": episodes,
-                 "wall_time_s": round(time.perf_counter() - start, 1),
-                 # runs trained by earlier invocations, which this one's wall time does not cover
-                 "reused_checkpoints": sum(done for done, _ in trained),
-                 "checkpoints": sum(total for _, total in trained)}
+                 "wall_time_s": round(time.perf_counter() - start, 1), "reused_checkpoints": reused,
+                 "reused_cells": reused_cells}
     write_text_atomic(out / "selection.json", json.dumps(selection, indent=1) + "\n")
     return out
