@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-new-tasks results-robomimic results-transfer results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks results-robomimic results-transfer results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -71,6 +71,16 @@ results-memoryless-validation: install
 # candidates, then 100 test episodes a cell at p = 0.5 (iid, burst) and 1.0, with the per-task targets (targets.md)
 results-tuned: install
 	$(VENV)/bin/membot tune-dropout
+
+# results/eval_dropout/tuned_tcp: the same tuning on demos whose reach expert steers the TCP (what reach's success
+# measures) onto the goal instead of the hand 4.5 cm above it (membot/experts/metaworld.py); every other task's demos
+# are the same as results-tuned's
+results-tuned-tcp: install
+	$(VENV)/bin/membot tune-dropout --expert_aim=tcp --output_dir=results/eval_dropout/tuned_tcp
+
+# results/expert_margins.{json,md}: how far inside reach's success radius the experts finish, per aim (seconds)
+results-expert-margins: install
+	$(PY) scripts/expert_margins.py --episodes 50
 
 # results/eval_dropout/new_tasks: the same pipeline, untuned (the cpu preset's settings), on four MT1 tasks outside
 # the five: 2 seeds x 25 test episodes a cell at p = 0.5 (iid, burst) and 1.0

@@ -17,7 +17,8 @@ def model_dir(output_dir: str | Path) -> Path:
     return Path(output_dir) / MODEL_DIR
 
 
-def default_repo_id(protocol: str = "standard", preset: str | None = None) -> str:
+def default_repo_id(protocol: str = "standard", preset: str | None = None, expert_aim: str = "hand") -> str:
     """The local dataset a protocol's commands read by default (the 60-demo one), or the smaller one a sweep preset
-    (``demo``, ``small``) collects for itself."""
-    return f"local/membot_{preset}_{protocol}" if preset else f"local/metaworld_{protocol}"
+    (``demo``, ``small``) collects for itself; demos of TCP-aimed reach experts get their own (``_tcp``)."""
+    name = f"local/membot_{preset}_{protocol}" if preset else f"local/metaworld_{protocol}"
+    return name + ("_tcp" if expert_aim == "tcp" else "")

@@ -11,6 +11,7 @@ renderer below. Text outside the blocks is left alone.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import re
 import sys
@@ -100,13 +101,14 @@ def _met(value: float, target: float, fmt: str) -> str:
             else f"missed by {-gap:{fmt}} ({value:{fmt}} against {target:g})")
 
 
-def tuned(results: Path) -> str:
-    """The tuned test-split run: per task success at p = 1.0 / 0.5 iid / 0.5 burst with each method's chosen
-    settings, the per-task minima, and the issue's targets met or missed."""
+def tuned(results: Path, name: str = "tuned") -> str:
+    """The tuned test-split run in ``results/eval_dropout/<name>``: per task success at p = 1.0 / 0.5 iid / 0.5 burst
+    with each method's chosen settings, the per-task minima, and the issue's targets met or missed."""
     from membot.evaluation.report import success_intervals
     from membot.evaluation.tuning import MEMORYLESS, task_scores
 
-    folder = results / "eval_dropout" / "tuned"
+    folder = results / "eval_dropout" / name
+    link = f"results/eval_dropout/{name}"
     meta = json.loads((folder / "summary.json").read_text())
     sel = json.loads((folder / "selection.json").read_text())
     records = pd.read_csv(folder / "episodes.csv")
@@ -143,12 +145,12 @@ def tuned(results: Path) -> str:
             f"split** (MT1 seed 1000 + s; {len(scale['seeds'])} seeds x {scale['episodes']} = {episodes} episodes a "
             "cell), standard protocol (150-step episodes). Each method's settings were chosen on the validation "
             f"split (seed 2000 + s) among the same {len(sel['candidates'])} candidates "
-            f"([selection.md](results/eval_dropout/tuned/selection.md)); retention is success(p) / success(1.0) per "
+            f"([selection.md]({link}/selection.md)); retention is success(p) / success(1.0) per "
             f"task, and each column gives its minimum over tasks, not a mean. Memoryless rows: "
             f"{', '.join(_label(m) for m in baselines)}.\n\n" + "\n".join(lines)
             + f"\n\n`{meta['command']}` ({_wall(sel)}, validation runs included; "
-            "[results/eval_dropout/tuned/](results/eval_dropout/tuned/targets.md), Wilson intervals in "
-            "[table_intervals.md](results/eval_dropout/tuned/table_intervals.md))\n\nTargets, per task:\n\n"
+            f"[{link}/]({link}/targets.md), Wilson intervals in "
+            f"[table_intervals.md]({link}/table_intervals.md))\n\nTargets, per task:\n\n"
             + "\n".join(notes) + "\n")
 
 
@@ -528,7 +530,8 @@ worker processes a machine; model only, no start-up):
 """
 
 
-RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned, "new_tasks": new_tasks, "robomimic": robomimic,
+RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
+             "tuned_tcp": functools.partial(tuned, name="tuned_tcp"), "new_tasks": new_tasks, "robomimic": robomimic,
              "robomimic_object": robomimic_object, "paper": paper, "speed": speed, "scaling": scaling,
              "transfer": transfer, "transfer_cross": transfer_cross, "pixels": pixels}
 DOCUMENTS = ("README.md", "docs/scaling.md")  # the files whose generated blocks this script keeps

@@ -5,6 +5,9 @@ The env is rebuilt from the dataset's ``env_args`` with its observation layout, 
 (1000 + s, k), so ``lerobot-eval`` episodes equal the sweep's::
 
     lerobot-eval --policy.path=CKPT --env.type=membot_robosuite --env.dataset=ROOT --env.dropout.p=0.5
+
+A dataset with camera images gives a pixel env: its cameras rendered at its size as ``pixels/<camera>``
+(``observation.images.<camera>``), and ``--env.dropout_group=cameras`` drops each camera on its own mask.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from membot.dropout import INFO_KEY, DropoutConfig
 from membot.envs.robosuite import (
     CONTROL_FPS,
     HORIZONS,
+    dataset_cameras,
     dataset_env_name,
     env_from_dataset,
     group_dims,
@@ -35,20 +39,26 @@ FRAME = 96
 
 
 class RobosuiteEnvView(gym.Wrapper):
-    """Dict observation ``{'agent_pos': state}``, ``info['is_success']``, ``task`` attributes, and ``render()``: a
-    plain frame (grey border while the observation is dropped), since these envs are built without a renderer."""
+    """Dict observation ``{'agent_pos': state}`` (a pixel env's ``{'agent_pos', 'pixels'}`` as it is),
+    ``info['is_success']``, ``task`` attributes, and ``render()``: the first camera's image of a pixel env, else a
+    plain frame (grey border while the observation is dropped), since state envs are built without a renderer."""
 
     def __init__(self, env: gym.Env, task: str, fps: int, max_steps: int):
         super().__init__(env)
         self.task = self.task_description = task
         self._max_episode_steps = max_steps  # what lerobot-eval reads (a TimeLimit's attribute on other envs)
-        self.observation_space = gym.spaces.Dict({"agent_pos": env.observation_space})
+        self.pixels = isinstance(env.observation_space, gym.spaces.Dict)
+        self.observation_space = (env.observation_space if self.pixels
+                                  else gym.spaces.Dict({"agent_pos": env.observation_space}))
         self.metadata = {**env.metadata, "render_fps": fps}
         self._available = True
+        self._frame: np.ndarray | None = None
 
-    def _view(self, obs: np.ndarray, info: dict) -> tuple[dict, dict]:
+    def _view(self, obs, info: dict) -> tuple[dict, dict]:
         self._available = bool(info.get(INFO_KEY, True))
-        return {"agent_pos": obs}, {**info, "is_success": bool(info.get("success", False))}
+        if self.pixels:
+            self._frame = next(iter(obs["pixels"].values()))
+        return (obs if self.pixels else {"agent_pos": obs}), {**info, "is_success": bool(info.get("success", False))}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         return self._view(*self.env.reset(seed=seed, options=options))
@@ -59,6 +69,8 @@ class RobosuiteEnvView(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
     def render(self) -> np.ndarray:
+        if self._frame is not None:
+            return self._frame
         img = np.full((FRAME, FRAME, 3), 255, dtype=np.uint8)
         if not self._available:
             img[:3], img[-3:], img[:, :3], img[:, -3:] = 160, 160, 160, 160
@@ -75,7 +87,9 @@ class MembotRobosuiteEnv(EnvConfig):
     dropout: DropoutConfig = field(default_factory=DropoutConfig)  # --env.dropout.p (probability a frame is seen)
     eval_seed: int = 0
     split: str = "test"  # test: placements (1000 + s) x 1000 + k; validation: (2000 + s) x 1000 + k
-    dropout_group: str = "all"  # what an outage hides: all (the frame) | object (the object state only)
+    # what an outage hides: all (the frame) | object (the object state only) | cameras (camera datasets: each camera
+    # on its own mask, the state stays)
+    dropout_group: str = "all"
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=lambda: {"action": ACTION, "agent_pos": OBS_STATE})
 
@@ -98,6 +112,12 @@ class MembotRobosuiteEnv(EnvConfig):
             "action": PolicyFeature(type=FeatureType.ACTION, shape=tuple(info[ACTION]["shape"])),
             "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=tuple(info[OBS_STATE]["shape"])),
         }
+        cameras, size = dataset_cameras(self.dataset)
+        if self.dropout_group == "cameras" and not cameras:
+            raise ValueError(f"env.dropout_group='cameras': {self.dataset} has no camera images")
+        for camera in cameras:
+            self.features[f"pixels/{camera}"] = PolicyFeature(type=FeatureType.VISUAL, shape=(size, size, 3))
+            self.features_map[f"pixels/{camera}"] = f"observation.images.{camera}"
 
     @property
     def gym_kwargs(self) -> dict:

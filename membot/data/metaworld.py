@@ -38,7 +38,7 @@ from membot.envs.metaworld import (
     make_metaworld_env,
     validate_task,
 )
-from membot.experts.metaworld import MetaWorldExpert
+from membot.experts.metaworld import MetaWorldExpert, check_aim
 from membot.paths import default_repo_id
 from membot.protocols import METAWORLD_TASKS, Protocol, get_protocol
 
@@ -87,6 +87,9 @@ class CollectMetaWorldConfig:
     # objects and goals are then seen only by the cameras; the whole frame is kept as observation.environment_state,
     # which a policy never takes as input but can reconstruct, --policy.recon_target=environment_state)
     state: str = "full"
+    # what reach experts steer onto the goal: hand (MetaWorld's policies as shipped; they converge a few mm inside
+    # the success radius) | tcp (the tool centre point that success measures; membot.experts.metaworld)
+    expert_aim: str = "hand"
 
     def __post_init__(self) -> None:
         if not self.tasks:
@@ -106,8 +109,9 @@ class CollectMetaWorldConfig:
             raise ValueError(f"state={self.state!r} must be one of {sorted(STATE_DIMS)}")
         if self.state != "full" and not self.cameras:
             raise ValueError(f"state={self.state!r} keeps part of the frame for a pixel dataset: name --cameras")
+        check_aim(self.expert_aim)
         if self.repo_id is None:
-            self.repo_id = default_repo_id(self.protocol)
+            self.repo_id = default_repo_id(self.protocol, expert_aim=self.expert_aim)
 
     @property
     def episodes_per_task(self) -> int:
@@ -151,9 +155,9 @@ _WORKER_CACHE: dict[tuple, tuple] = {}
 
 
 def run_expert_episode(task: str, protocol_name: str, episode_index: int, cameras: tuple[str, ...] = (),
-                       image_size: int = 84) -> ExpertEpisode:
+                       image_size: int = 84, expert_aim: str = "hand") -> ExpertEpisode:
     """Roll out the scripted expert for one demo episode; envs (and camera renderers) are cached per process."""
-    key = (task, protocol_name, tuple(cameras), image_size)
+    key = (task, protocol_name, tuple(cameras), image_size, expert_aim)
     if key not in _WORKER_CACHE:
         protocol = get_protocol(protocol_name)
         env = make_metaworld_env(demo_env_config(task, protocol))
@@ -162,7 +166,7 @@ def run_expert_episode(task: str, protocol_name: str, episode_index: int, camera
             from membot.envs.cameras import CameraRenderer
 
             renderer = CameraRenderer(env.unwrapped.model, list(cameras), image_size, where=f"MetaWorld {task}")
-        _WORKER_CACHE[key] = (env, MetaWorldExpert(task), renderer)
+        _WORKER_CACHE[key] = (env, MetaWorldExpert(task, expert_aim), renderer)
     env, expert, renderer = _WORKER_CACHE[key]
     obs, info = env.reset(options={"episode_index": episode_index})
     position_index = info["position_index"]
@@ -224,7 +228,7 @@ def add_episode(dataset: LeRobotDataset, ep: ExpertEpisode, state: str = "full")
 def collect_metaworld(cfg: CollectMetaWorldConfig) -> Path:
     """Collect the demos of every task into ``cfg.resolved_root``; returns the root."""
     protocol = get_protocol(cfg.protocol)
-    jobs = [(task, protocol.name, e, tuple(cfg.cameras), cfg.image_size) for task in cfg.tasks
+    jobs = [(task, protocol.name, e, tuple(cfg.cameras), cfg.image_size, cfg.expert_aim) for task in cfg.tasks
             for e in range(cfg.episodes_per_task)]
     root = cfg.resolved_root
     features = dataset_features(cfg.cameras, cfg.image_size, cfg.state)
@@ -284,6 +288,7 @@ def collect_metaworld(cfg: CollectMetaWorldConfig) -> Path:
             "image_size": cfg.image_size if cfg.cameras else None,
             "state": cfg.state,
             "state_dims": list(STATE_DIMS[cfg.state]),
+            "expert_aim": cfg.expert_aim,
         }
         write_json_atomic(build_root / MEMBOT_META, meta)
         (build_root / "README.md").write_text(dataset_card(cfg.repo_id, meta))

@@ -16,7 +16,6 @@ output root after a failure (``staged_root``).
 
 from __future__ import annotations
 
-import functools
 import json
 import os
 import tempfile
@@ -33,7 +32,7 @@ from membot.data.writing import (
     staged_root,
     write_json_atomic,
 )
-from membot.envs.robosuite import ROBOMIMIC_META, reseed, robosuite_kwargs
+from membot.envs.robosuite import ROBOMIMIC_META, reseed, robosuite_kwargs, upright
 
 FPS = 20
 DEFAULT_LOW_DIM_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object")
@@ -362,15 +361,8 @@ def _robomimic_obs(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     out["object"] = np.asarray(obs["object-state"])
     for key, image in obs.items():
         if key.endswith("_image"):
-            out[key] = np.ascontiguousarray(np.asarray(image)[::-1] if _opengl_images() else image, dtype=np.uint8)
+            out[key] = upright(image)
     return out
-
-
-@functools.lru_cache(maxsize=1)
-def _opengl_images() -> bool:
-    import robosuite.macros as macros
-
-    return macros.IMAGE_CONVENTION == "opengl"
 
 
 # ------------------------------------------------------------------------------------------ download

@@ -5,12 +5,15 @@ name the env and its kwargs. Files written with robosuite 1.4 carry flat control
 (``{"type": "OSC_POSE", ...}``); robosuite 1.5 wants composite ones, so they are converted with robosuite's
 own ``refactor_composite_controller_config``. The observation is the concatenation of the dataset's
 low-dim keys in the dataset's order (robomimic's ``object`` is robosuite's ``object-state``), so a policy
-trained on converted data sees in simulation exactly the vector it was trained on.
+trained on converted data sees in simulation exactly the vector it was trained on. A dataset with camera images
+gives a pixel env: robosuite renders the same cameras at the same size, upright as the recorder stores them, into
+LeRobot's camera layout ``{'agent_pos': state, 'pixels': {camera: image}}``.
 """
 
 from __future__ import annotations
 
 import copy
+import functools
 import json
 from pathlib import Path
 from typing import Any
@@ -64,6 +67,19 @@ def robosuite_kwargs(env_args: dict, seed: int = 0) -> dict:
     return kwargs
 
 
+@functools.lru_cache(maxsize=1)
+def _opengl_images() -> bool:
+    import robosuite.macros as macros
+
+    return macros.IMAGE_CONVENTION == "opengl"
+
+
+def upright(image: np.ndarray) -> np.ndarray:
+    """A robosuite camera image with its first row at the top (robosuite renders bottom-up, OpenGL's convention,
+    unless its macros say otherwise), as uint8."""
+    return np.ascontiguousarray(np.asarray(image)[::-1] if _opengl_images() else image, dtype=np.uint8)
+
+
 def reseed(sim_env: Any, seed: int) -> None:
     """Seed what a robosuite reset draws: placements and robot joint noise come from ``sim_env.rng`` (a Generator
     made at construction and shared with the placement sampler, so it is reseeded in place), the rest from numpy's
@@ -83,17 +99,39 @@ def flat_observation(obs: dict[str, np.ndarray], keys: list[str]) -> np.ndarray:
 
 
 class RobosuiteLowDim(gym.Env):
-    """A robosuite env as a Gymnasium env: flat float32 low-dim observations, success in ``info``."""
+    """A robosuite env as a Gymnasium env: flat float32 low-dim observations, success in ``info``. With ``cameras``
+    it renders them at ``image_size`` and observes ``{'agent_pos': state, 'pixels': {camera: (H, W, 3) uint8}}``."""
 
     metadata = {"render_modes": [], "render_fps": CONTROL_FPS}
 
     def __init__(self, env_args: dict, obs_keys: list[str], horizon: int | None = None,
-                 terminate_on_success: bool = True, seed_base: int | None = None, offset: int = 0, stride: int = 1):
+                 terminate_on_success: bool = True, seed_base: int | None = None, offset: int = 0, stride: int = 1,
+                 cameras: list[str] | None = None, image_size: int = 84):
         import robosuite
 
         self.env_args, self.obs_keys = env_args, list(obs_keys)
         self.env_name = env_args["env_name"]
-        self.sim_env = robosuite.make(self.env_name, **robosuite_kwargs(env_args))
+        self.cameras = list(cameras or [])
+        kwargs = robosuite_kwargs(env_args)
+        if self.cameras:
+            if image_size < 8:
+                raise ValueError(f"image_size={image_size} must be >= 8 pixels")
+            kwargs.update(has_offscreen_renderer=True, use_camera_obs=True, camera_names=self.cameras,
+                          camera_heights=image_size, camera_widths=image_size)
+        try:
+            self.sim_env = robosuite.make(self.env_name, **kwargs)
+        except Exception as e:
+            if self.cameras:  # robosuite's message on a camera its model lacks names a sensor: name the cameras
+                from membot.envs.cameras import camera_names
+
+                plain = robosuite.make(self.env_name, **robosuite_kwargs(env_args))
+                known = camera_names(plain.sim.model._model)
+                plain.close()
+                if set(self.cameras) - set(known):
+                    raise ValueError(f"robosuite {self.env_name} has no camera(s) "
+                                     f"{sorted(set(self.cameras) - set(known))} of cameras {self.cameras}; its "
+                                     f"cameras are {known}") from e
+            raise
         self.horizon = horizon or HORIZONS.get(self.env_name, 400)
         self.terminate_on_success = terminate_on_success
         self.seed_base = seed_base  # with it, episode k's placement is drawn from numpy seed seed_base + k
@@ -103,11 +141,20 @@ class RobosuiteLowDim(gym.Env):
         low, high = self.sim_env.action_spec
         self.action_space = gym.spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
         dim = flat_observation(self.sim_env._get_observations(force_update=True), self.obs_keys).shape[0]
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (dim,), np.float32)
+        state = gym.spaces.Box(-np.inf, np.inf, (dim,), np.float32)
+        image = gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
+        self.observation_space = (gym.spaces.Dict({"agent_pos": state, "pixels": gym.spaces.Dict(
+            {c: image for c in self.cameras})}) if self.cameras else state)
         self._t = 0
 
-    def observe(self) -> np.ndarray:
-        return flat_observation(self.sim_env._get_observations(force_update=True), self.obs_keys)
+    def _observation(self, obs: dict[str, np.ndarray]) -> np.ndarray | dict:
+        state = flat_observation(obs, self.obs_keys)
+        if not self.cameras:
+            return state
+        return {"agent_pos": state, "pixels": {c: upright(obs[f"{c}_image"]) for c in self.cameras}}
+
+    def observe(self) -> np.ndarray | dict:
+        return self._observation(self.sim_env._get_observations(force_update=True))
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Episode k (``options['episode_index']``, else the next of this env's schedule) places the objects from seed
@@ -126,7 +173,7 @@ class RobosuiteLowDim(gym.Env):
         self._t = 0
         return self.observe(), {"episode_index": episode}
 
-    def reset_to(self, state: np.ndarray, model_file: str | None = None) -> np.ndarray:
+    def reset_to(self, state: np.ndarray, model_file: str | None = None) -> np.ndarray | dict:
         """Reset to a recorded simulator state (and its model XML), as robomimic's playback does."""
         if model_file is not None:
             self.sim_env.reset_from_xml_string(model_file)
@@ -142,13 +189,15 @@ class RobosuiteLowDim(gym.Env):
         success = bool(self.sim_env._check_success())
         terminated = success and self.terminate_on_success
         truncated = self._t >= self.horizon
-        return flat_observation(obs, self.obs_keys), float(reward), terminated, truncated, {**info, "success": success}
+        return self._observation(obs), float(reward), terminated, truncated, {**info, "success": success}
 
     def close(self) -> None:
         self.sim_env.close()
 
 
-DROPOUT_GROUPS = ("all", "object")  # what an outage hides: the whole frame, or the object state only
+# what an outage hides: the whole frame, the object state only, or (pixel envs) each camera on its own mask while
+# the state stays
+DROPOUT_GROUPS = ("all", "object", "cameras")
 
 
 def group_dims(meta: dict, group: str) -> list[int] | None:
@@ -156,7 +205,7 @@ def group_dims(meta: dict, group: str) -> list[int] | None:
     ``object`` is robomimic's object key: the object state drops while proprioception (robot*) stays."""
     if group not in DROPOUT_GROUPS:
         raise ValueError(f"dropout group {group!r} must be one of {DROPOUT_GROUPS}")
-    if group == "all":
+    if group in ("all", "cameras"):
         return None
     dims = [i for part in meta["layout"] if part["key"] == "object" for i in range(part["start"], part["end"])]
     if not dims:
@@ -168,10 +217,16 @@ def group_dims(meta: dict, group: str) -> list[int] | None:
 def make_robosuite_env(env_args: dict, obs_keys: list[str], dropout: DropoutConfig | None = None,
                        mask_seed: int = 0, horizon: int | None = None, seed_base: int | None = None,
                        terminate_on_success: bool = True, dropout_dims: list[int] | None = None, offset: int = 0,
-                       stride: int = 1) -> gym.Env:
+                       stride: int = 1, cameras: list[str] | None = None, image_size: int = 84,
+                       sensor_group: str = "all") -> gym.Env:
+    """The env with observation dropout: of the whole frame, of ``dropout_dims`` only (a state env), or with
+    ``sensor_group='cameras'`` of each camera on its own mask (a pixel env)."""
+    if cameras and dropout_dims is not None:
+        raise ValueError("dropout of part of the state (the object group) is for state envs; a pixel env drops "
+                         "whole frames (all) or each camera (cameras)")
     env = RobosuiteLowDim(env_args, obs_keys, horizon, terminate_on_success=terminate_on_success, seed_base=seed_base,
-                          offset=offset, stride=stride)
-    return ObservationDropout(env, dropout or DropoutConfig(), seed=mask_seed, dims=dropout_dims)
+                          offset=offset, stride=stride, cameras=cameras, image_size=image_size)
+    return ObservationDropout(env, dropout or DropoutConfig(), seed=mask_seed, dims=dropout_dims, group=sensor_group)
 
 
 ROBOMIMIC_META = "meta/robomimic.json"  # written by `membot convert robomimic` beside LeRobot's own meta files
@@ -185,12 +240,29 @@ def read_robomimic_meta(root: str | Path) -> dict:
     return json.loads(path.read_text())
 
 
+def dataset_cameras(root: str | Path) -> tuple[list[str], int | None]:
+    """The cameras of a converted dataset (``observation.images.<camera>`` features) and their square size."""
+    features = json.loads((Path(root) / "meta" / "info.json").read_text())["features"]
+    shapes = {k.removeprefix("observation.images."): tuple(v["shape"]) for k, v in features.items()
+              if k.startswith("observation.images.")}
+    sizes = {s[0] for s in shapes.values()} | {s[1] for s in shapes.values()}
+    if len(sizes) > 1:
+        raise ValueError(f"{root}: camera images of several sizes {shapes}; a pixel env renders one square size")
+    return sorted(shapes), (sizes.pop() if sizes else None)
+
+
 def env_from_dataset(root: str | Path, task: str | None = None, dropout_group: str = "all", **kwargs: Any) -> gym.Env:
     """The env of a converted robomimic dataset, from its ``meta/robomimic.json`` alone; ``task``, when given, must
-    be the dataset's env name; ``dropout_group`` what an outage hides. ``kwargs`` go to ``make_robosuite_env``."""
+    be the dataset's env name; ``dropout_group`` what an outage hides. A dataset with camera images gives a pixel env
+    rendering them at their size. ``kwargs`` go to ``make_robosuite_env``."""
     meta = read_robomimic_meta(root)
     env_name = dataset_env_name(meta, root)
     if task is not None and env_name != task:
         raise ValueError(f"--env.task={task!r} but {root} holds {env_name!r}")
+    cameras, size = dataset_cameras(root)
+    if dropout_group == "cameras" and not cameras:
+        raise ValueError(f"dropout group 'cameras': {root} has no camera images (convert a file recorded with "
+                         "cameras, e.g. `membot record robosuite --cameras=[agentview]`)")
+    pixels = {"cameras": cameras, "image_size": size} if cameras else {}
     return make_robosuite_env(meta["env_args"], meta["obs_keys"], dropout_dims=group_dims(meta, dropout_group),
-                              **kwargs)
+                              sensor_group="cameras" if dropout_group == "cameras" else "all", **pixels, **kwargs)

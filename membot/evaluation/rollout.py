@@ -33,8 +33,8 @@ class EvalPolicy(Interface):
 class ExpertPolicy:
     """The scripted expert acting on what it is given: memoryless, so an outage hands it a zero vector."""
 
-    def __init__(self, task: str):
-        self.expert = MetaWorldExpert(task)
+    def __init__(self, task: str, aim: str = "hand"):
+        self.expert = MetaWorldExpert(task, aim)
 
     def reset(self) -> None:
         pass

@@ -38,6 +38,7 @@ from tqdm.auto import tqdm
 from membot.dropout import MASK_MODES, DropoutConfig
 from membot.envs.metaworld import validate_task
 from membot.evaluation.methods import BOUNDED_LIKELIHOOD, EXPERT, get_method
+from membot.experts.metaworld import check_aim
 from membot.parallel import backend_session, check_backend, job_runner
 from membot.paths import default_repo_id
 from membot.protocols import METAWORLD_TASKS, OBS_PROB_GRID, PAPER_TASKS, SPLITS, get_protocol
@@ -100,13 +101,18 @@ class EvalDropoutConfig:
     demo_episodes: int | None = None
     dataset_repo_id: str | None = None  # default local/metaworld_<protocol> (demo, small: local/membot_<preset>_...)
     dataset_root: str | None = None  # default $HF_LEROBOT_HOME/<dataset_repo_id>
+    # MetaWorld demos (and the expert row): what reach experts steer onto the goal, hand (MetaWorld's policies as
+    # shipped) | tcp (the tool centre point success measures; its datasets are named ..._tcp)
+    expert_aim: str = "hand"
     # robosuite tasks: env name -> a dataset converted by `membot convert robomimic`. Each is trained on its own
     # dataset (one checkpoint per method and task) and evaluated in the env rebuilt from its env_args; with no
     # --tasks, only these tasks run
     robomimic: dict[str, str] = field(default_factory=dict)
     robosuite_horizon: int | None = None  # episode length in robosuite; None: robomimic's rollout horizon per task
-    # what an outage hides in robosuite: all (the frame) | object (the object state; proprioception stays). Methods
-    # train with the same group masked (policy.mask_dims), so the group's availability bit is theirs
+    # what an outage hides in robosuite: all (the frame) | object (the object state; proprioception stays) | cameras
+    # (datasets with camera images: each camera on its own mask, the state stays). Methods train with the same group
+    # masked (policy.mask_dims; per-sensor masks for camera datasets), so the group's availability bit is theirs.
+    # A dataset with camera images is evaluated in a pixel env rendering its cameras at its size
     robosuite_dropout: str = "all"
     # pixels (MetaWorld tasks): these cameras are rendered into the demos and the eval envs at image_size, the state
     # keeps `state` (full | proprio: hand and gripper only, objects seen by the cameras), and every method trains
@@ -205,7 +211,9 @@ class EvalDropoutConfig:
                 raise FileNotFoundError(f"checkpoint for {m!r} not found: {e}") from e
         DropoutConfig(mode="burst", p=min(self.burst_obs_probs), mean_outage=self.burst_mean_outage)
         small = self.preset in ("demo", "small")
-        self.dataset_repo_id = self.dataset_repo_id or default_repo_id(self.protocol, self.preset if small else None)
+        check_aim(self.expert_aim)
+        self.dataset_repo_id = self.dataset_repo_id or default_repo_id(self.protocol, self.preset if small else None,
+                                                                       self.expert_aim)
         suffix = "" if self.split == "test" else f"_{self.split}"  # validation runs never land in results/
         benchmark = "robomimic" if not self.metaworld_tasks else "pixels" if self.cameras else self.protocol
         setting = f"_{self.camera_dropout}" if self.camera_dropout != "all" else ""  # pixel runs: one folder each
@@ -219,7 +227,7 @@ class EvalDropoutConfig:
 
     def _check_robomimic(self) -> None:
         """Every robosuite task names a converted dataset whose env_args robosuite 1.5 knows."""
-        from membot.envs.robosuite import DROPOUT_GROUPS, dataset_env_name, read_robomimic_meta
+        from membot.envs.robosuite import DROPOUT_GROUPS, dataset_cameras, dataset_env_name, read_robomimic_meta
 
         if self.robosuite_dropout not in DROPOUT_GROUPS:
             raise ValueError(f"robosuite_dropout={self.robosuite_dropout!r} must be one of {DROPOUT_GROUPS}")
@@ -227,6 +235,15 @@ class EvalDropoutConfig:
             env_name = dataset_env_name(read_robomimic_meta(root), root)
             if env_name != task:
                 raise ValueError(f"robomimic.{task} points at {root}, a dataset of {env_name!r}")
+            cameras = dataset_cameras(root)[0]
+            if self.robosuite_dropout == "cameras" and not cameras:
+                raise ValueError(f"robosuite_dropout='cameras': robomimic.{task} ({root}) has no camera images")
+            if self.robosuite_dropout == "object" and cameras:
+                raise ValueError(f"robosuite_dropout='object' drops part of the state; robomimic.{task} ({root}) "
+                                 f"has cameras {cameras}: choose all or cameras")
+            if EXPERT in self.methods and cameras:
+                raise ValueError(f"method {EXPERT!r} reads poses from the state: run it on a state dataset, not on "
+                                 f"robomimic.{task} ({root}, cameras {cameras})")
             if EXPERT in self.methods:
                 from membot.experts.robosuite import EXPERTS
 
@@ -287,7 +304,7 @@ class EvalDropoutConfig:
     def scale(self) -> dict[str, Any]:
         keys = ("preset", "protocol", "split", "methods", "tasks", "modes", "obs_probs", "burst_obs_probs",
                 "burst_mean_outage", "seeds", "episodes", "train_steps", "batch_size", "lr", "demo_episodes",
-                "dataset_repo_id", "checkpoints", "policy_overrides", "robomimic", "robosuite_horizon",
+                "dataset_repo_id", "expert_aim", "checkpoints", "policy_overrides", "robomimic", "robosuite_horizon",
                 "robosuite_dropout", "cameras", "image_size", "state", "camera_dropout")
         out = {k: getattr(self, k) for k in keys}
         out["full_history_batch_size"] = self._full_history_batch_size()
@@ -320,12 +337,27 @@ def ensure_dataset(cfg: EvalDropoutConfig) -> Path:
             raise ValueError(f"dataset {cfg.dataset_repo_id} at {root} has no demos of {missing}: name another "
                              "--dataset_repo_id (missing datasets are collected) or collect these tasks into it")
         _check_dataset_sensors(cfg, root)
+        _check_dataset_expert(cfg, root)
         return root
     log.info("dataset %s is missing: collecting it", cfg.dataset_repo_id)
     return collect_metaworld(CollectMetaWorldConfig(
         protocol=cfg.protocol, tasks=list(cfg.metaworld_tasks), episodes=cfg.demo_episodes, repo_id=cfg.dataset_repo_id,
         root=str(root), progress=cfg.progress, cameras=list(cfg.cameras), image_size=cfg.image_size,
-        state=cfg.state))
+        state=cfg.state, expert_aim=cfg.expert_aim))
+
+
+def _check_dataset_expert(cfg: EvalDropoutConfig, root: Path) -> None:
+    """An existing dataset of ours must come from the run's expert aim (datasets made before the option: hand)."""
+    from membot.data.writing import MEMBOT_META
+
+    meta_file = root / MEMBOT_META
+    if not meta_file.is_file():  # a LeRobot dataset made elsewhere: its expert is its own
+        return
+    aim = json.loads(meta_file.read_text()).get("expert_aim", "hand")
+    if aim != cfg.expert_aim:
+        raise ValueError(f"dataset {cfg.dataset_repo_id} at {root} holds demos of experts aiming the {aim}, but this "
+                         f"run asks for expert_aim={cfg.expert_aim!r}: name another --dataset_repo_id (missing "
+                         "datasets are collected)")
 
 
 def _check_dataset_sensors(cfg: EvalDropoutConfig, root: Path) -> None:
@@ -394,10 +426,14 @@ def _pretrain_config(cfg: EvalDropoutConfig, method: str, task: str | None) -> A
         policy.sensor_masks = True
     if robomimic and policy.history == "full":
         policy.full_history_steps = _robomimic_window(cfg.robomimic[task])
-    if robomimic and cfg.robosuite_dropout != "all":
-        from membot.envs.robosuite import group_dims, read_robomimic_meta
+    if robomimic:
+        from membot.envs.robosuite import dataset_cameras, group_dims, read_robomimic_meta
 
-        policy.mask_dims = group_dims(read_robomimic_meta(cfg.robomimic[task]), cfg.robosuite_dropout)
+        if dataset_cameras(cfg.robomimic[task])[0]:  # a pixel dataset: the state and each camera drop on their own
+            policy.sensor_masks = True
+        dims = group_dims(read_robomimic_meta(cfg.robomimic[task]), cfg.robosuite_dropout)
+        if dims is not None:
+            policy.mask_dims = dims
     full = policy.history == "full" and policy.observer != "none"
     steps = cfg.train_steps
     repo_id, root = ((f"local/{Path(cfg.robomimic[task]).name}", cfg.robomimic[task]) if robomimic
@@ -514,7 +550,7 @@ def _eval_cell(args: tuple[EvalDropoutConfig, tuple]) -> dict:
     if key not in policies:
         policies.clear()  # cells arrive grouped by method and task: keep one policy per worker
         if method == EXPERT:
-            policies[key] = RobosuiteExpertPolicy(task, envs) if robosuite else ExpertPolicy(task)
+            policies[key] = RobosuiteExpertPolicy(task, envs) if robosuite else ExpertPolicy(task, cfg.expert_aim)
         else:
             policies[key] = CheckpointPolicy.load(path, task, resolve_device(cfg.device))
             check_observation_size(policies[key].policy, envs[0], path, task)
@@ -653,6 +689,7 @@ def write_outputs(cfg: EvalDropoutConfig, records: pd.DataFrame, machine: dict, 
                      f"outages hide {'each camera on its own (the state stays)' if cfg.camera_dropout == 'cameras'
                                      else 'every sensor together'}; methods train with a mask per sensor. "
                      if cfg.cameras else "")
+                  + _robosuite_pixels_note(cfg)
                   + f"Machine: {machine.get('cpu')}, {machine.get('cores')} cores."
                   + (f" Wall time: {timing['wall_time_s'] / 60:.1f} min." if timing else "") + "\n")
         for name, text in tables_markdown(summary, header).items():
@@ -674,6 +711,22 @@ def write_outputs(cfg: EvalDropoutConfig, records: pd.DataFrame, machine: dict, 
     finally:
         shutil.rmtree(stage, ignore_errors=True)
     return out
+
+
+def _robosuite_pixels_note(cfg: EvalDropoutConfig) -> str:
+    """What a robosuite run's pixel envs render, for the result files' header ('' for state datasets)."""
+    from membot.envs.robosuite import dataset_cameras
+
+    parts = []
+    for task, root in cfg.robomimic.items():
+        cameras, size = dataset_cameras(root)
+        if cameras:
+            parts.append(f"{task} cameras {cameras} at {size}x{size}")
+    if not parts:
+        return ""
+    hides = {"cameras": "each camera on its own (the state stays)"}.get(cfg.robosuite_dropout, "every sensor together")
+    return (f"Pixels (robosuite): {'; '.join(parts)}, rendered by robosuite as recorded; outages hide {hides}; "
+            "methods train with a mask per sensor. ")
 
 
 def run_eval_dropout(cfg: EvalDropoutConfig, command: str | None = None) -> Path:

@@ -21,6 +21,7 @@ import pandas as pd
 from membot.evaluation.methods import BOUNDED_LIKELIHOOD, get_method
 from membot.evaluation.report import label, success_intervals
 from membot.evaluation.sweep import EvalDropoutConfig, checkpoint_dir, finished_training, run_eval_dropout
+from membot.experts.metaworld import check_aim
 from membot.protocols import METAWORLD_TASKS
 
 log = logging.getLogger(__name__)
@@ -71,10 +72,12 @@ class TuneDropoutConfig:
     test_episodes: int = 25  # per seed: 100 a cell with four seeds
     batch_size: int = 64
     demo_episodes: int = 60
-    dataset_repo_id: str | None = None  # default local/metaworld_standard
+    dataset_repo_id: str | None = None  # default local/metaworld_standard (expert_aim=tcp: ..._tcp)
     dataset_root: str | None = None
+    # what the demos' reach experts steer onto the goal: hand (MetaWorld's as shipped) | tcp (what success measures)
+    expert_aim: str = "hand"
     output_dir: str = "results/eval_dropout/tuned"
-    work_dir: str = "outputs/tune_dropout"
+    work_dir: str | None = None  # default outputs/tune_dropout (expert_aim=tcp: outputs/tune_dropout_tcp)
     workers: int = 2
     backend: str = "process"  # process | ray (membot.parallel); the sweeps' jobs run there
     ray_address: str | None = None
@@ -95,6 +98,9 @@ class TuneDropoutConfig:
         for name in ("validation_seeds", "test_seeds"):
             if not getattr(self, name):
                 raise ValueError(f"{name} is empty")
+        check_aim(self.expert_aim)
+        if self.work_dir is None:
+            self.work_dir = "outputs/tune_dropout" + ("_tcp" if self.expert_aim == "tcp" else "")
 
     def sweep(self, split: str, **kw: Any) -> EvalDropoutConfig:
         """The eval-dropout run both stages share: standard protocol, iid and burst at p and 1.0."""
@@ -102,7 +108,7 @@ class TuneDropoutConfig:
             preset="cpu", split=split, methods=list(self.methods), tasks=list(self.tasks), modes=["iid", "burst"],
             obs_probs=[self.p, 1.0], burst_obs_probs=[self.p, 1.0], burst_mean_outage=self.burst_mean_outage,
             batch_size=self.batch_size, demo_episodes=self.demo_episodes, dataset_repo_id=self.dataset_repo_id,
-            dataset_root=self.dataset_root,
+            dataset_root=self.dataset_root, expert_aim=self.expert_aim,
             workers=self.workers, backend=self.backend, ray_address=self.ray_address, num_envs=self.num_envs,
             progress=self.progress, **kw)
 
@@ -230,7 +236,9 @@ def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -
     chosen = choose(scores, list(cfg.candidates))
     note = ("training settings chosen per method on the validation split (MT1 seed 2000 + s) among the candidates "
             + ", ".join(f"{n} ({cfg.grid[n].describe()})" for n in cfg.candidates) + ": "
-            + ", ".join(f"{m} -> {chosen[m]}" for m in cfg.methods) + " (selection.md)")
+            + ", ".join(f"{m} -> {chosen[m]}" for m in cfg.methods) + " (selection.md)"
+            + ("; demos of MetaWorld's experts with the reach experts steering the TCP onto the goal (expert_aim=tcp)"
+               if cfg.expert_aim == "tcp" else ""))
     checkpoints = {m: str(checkpoint_dir(cfg.validation_sweep(chosen[m]), m)) for m in cfg.methods}
     # test cells are logged per choice: a later choice never reuses cells of other checkpoints
     choice = hashlib.sha256(json.dumps(checkpoints, sort_keys=True).encode()).hexdigest()[:10]

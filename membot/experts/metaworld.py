@@ -1,4 +1,10 @@
-"""MetaWorld's scripted experts (``metaworld.policies``) behind a batch-friendly interface."""
+"""MetaWorld's scripted experts (``metaworld.policies``) behind a batch-friendly interface.
+
+MetaWorld's reach experts steer the hand body (the observation's first three entries) onto the goal, while success
+is judged on the tool centre point (TCP) between the finger pads, 4.5 cm below the hand. They therefore converge a
+few millimetres inside the 5 cm success radius (results/expert_margins.md), and a policy that imitates them has to
+be as precise to succeed. ``aim="tcp"`` steers the TCP onto the goal instead; nothing else changes.
+"""
 
 from __future__ import annotations
 
@@ -9,24 +15,46 @@ from metaworld.policies import ENV_POLICY_MAP
 
 from membot.envs.metaworld import validate_task
 
+# what a reach expert steers onto the goal: hand (MetaWorld's policies as shipped) | tcp (the point success measures)
+EXPERT_AIMS = ("hand", "tcp")
+# tasks whose expert moves the hand to the goal and whose success is the TCP's distance to it
+TCP_GOAL_TASKS = ("reach-v3", "reach-wall-v3")
+# the hand body minus the TCP in the observation's frame (MetaWorld's gripper keeps its orientation); measured in the
+# simulator by tests/test_experts_metaworld.py
+HAND_ABOVE_TCP = np.array([0.0, 0.0, 0.045])
+GOAL = slice(36, 39)
+
 
 class MetaWorldExpert:
-    """The hand-written policy of one task; actions clipped to the env's [-1, 1] box as float32."""
+    """The hand-written policy of one task; actions clipped to the env's [-1, 1] box as float32. With
+    ``aim="tcp"`` a reach task's expert sees its goal raised by the hand's height above the TCP, so it brings the
+    TCP, not the hand, onto the goal (other tasks are unchanged)."""
 
-    def __init__(self, task: str):
+    def __init__(self, task: str, aim: str = "hand"):
         validate_task(task)
         if task not in ENV_POLICY_MAP:
             raise ValueError(f"metaworld ships no scripted expert for {task!r}")
-        self.task = task
+        check_aim(aim)
+        self.task, self.aim = task, aim
         self._policy = ENV_POLICY_MAP[task]()
+        self._goal_shift = HAND_ABOVE_TCP if aim == "tcp" and task in TCP_GOAL_TASKS else None
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Action for one (39,) observation or a (N, 39) batch."""
         obs = np.asarray(obs, dtype=np.float64)
         if obs.ndim == 2:
             return np.stack([self.act(o) for o in obs])
+        if self._goal_shift is not None and obs[GOAL].any():  # an outage's zero frame stays zero
+            obs = obs.copy()
+            obs[GOAL] += self._goal_shift
         with warnings.catch_warnings():
             # the experts' gains saturate on purpose; metaworld warns about it on every call
             warnings.filterwarnings("ignore", message="Constant\\(s\\) may be too high")
             action = self._policy.get_action(obs)
         return np.clip(action, -1.0, 1.0).astype(np.float32)
+
+
+def check_aim(aim: str) -> None:
+    if aim not in EXPERT_AIMS:
+        raise ValueError(f"expert aim {aim!r} must be one of {EXPERT_AIMS}: hand (MetaWorld's reach experts as "
+                         "shipped) or tcp (they steer the tool centre point, which success measures)")
