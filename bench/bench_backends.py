@@ -36,7 +36,7 @@ def ray_fixed_costs(workers: int = 2) -> dict:
     the jobs' module at once (a fork pool's workers inherit it loaded), and to stop the instance."""
     import ray
 
-    from membot.parallel import _init_ray
+    from membot.parallel import init_ray
 
     def import_seconds(module: str) -> float:  # nested, so Ray ships it by value to workers that lack this script
         begin = time.perf_counter()
@@ -44,7 +44,7 @@ def ray_fixed_costs(workers: int = 2) -> dict:
         return time.perf_counter() - begin
 
     start = time.perf_counter()
-    _init_ray(ray, workers, None)
+    init_ray(ray, workers, None)
     started = time.perf_counter()
     remote = ray.remote(num_cpus=1)(import_seconds)
     each = ray.get([remote.remote(JOBS_MODULE) for _ in range(workers)])

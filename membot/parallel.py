@@ -89,7 +89,7 @@ class _RayRunner:
         self.ray = ray
         self.started = not ray.is_initialized()
         if self.started:
-            _init_ray(ray, workers, address)
+            init_ray(ray, workers, address)
 
         @ray.remote(num_cpus=0)
         class Counts:
@@ -159,7 +159,9 @@ def _import_ray() -> Any:
     return ray
 
 
-def _init_ray(ray: Any, workers: int, address: str | None) -> None:
+def init_ray(ray: Any, workers: int, address: str | None) -> None:
+    """Join the cluster at ``address``, or start a private local instance of ``workers`` CPUs (what the sweep's Ray
+    backend and the backend benchmark both use)."""
     if address:
         ray.init(address=address, log_to_driver=False)
     else:  # a private local instance on the loopback interface, sized like the process pool
@@ -191,7 +193,7 @@ def backend_session(backend: str = "process", workers: int = 2, address: str | N
     ray = _import_ray()
     started = not ray.is_initialized()
     if started:
-        _init_ray(ray, workers, address)
+        init_ray(ray, workers, address)
     try:
         yield
     finally:

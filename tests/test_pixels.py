@@ -191,8 +191,9 @@ def test_a_pixel_policy_in_an_env_without_its_camera_is_a_clear_error(sensor_pol
 
 
 def test_the_sweep_runs_pixel_envs_with_camera_outages(pixels, sensor_policy, tmp_path):
-    """Two settings of one pixel run share their checkpoints and keep their own cells; the camera-only setting drops
-    the camera at p while the state stays, and its episodes differ from the whole-frame setting's."""
+    """Two settings of one pixel run share their checkpoints and keep their own cells below p = 1.0 (at p = 1.0, where
+    nothing drops, one cell serves both); the camera-only setting drops the camera at p while the state stays, and
+    its episodes differ from the whole-frame setting's."""
     import json
 
     import pandas as pd
@@ -215,9 +216,9 @@ def test_the_sweep_runs_pixel_envs_with_camera_outages(pixels, sensor_policy, tm
 
     whole, _ = run("all")
     camera, meta = run("cameras")
-    assert meta["reused_checkpoints"] == ["membot_lstm_partial10"]
+    assert meta["reused_checkpoints"] == ["membot_lstm_partial10"] and meta["reused_cells"] == 1
     cells = [json.loads(line) for line in (tmp_path / "work" / "cells.jsonl").read_text().splitlines()]
-    assert sorted({c["camera_dropout"] for c in cells}) == ["all", "cameras"] and len(cells) == 4
+    assert sorted((c["p"], c["camera_dropout"]) for c in cells) == [(0.5, "all"), (0.5, "cameras"), (1.0, "all")]
     half = camera[camera.p == 0.5]
     assert (half.available_fraction < 1).any() and (camera[camera.p == 1.0].available_fraction == 1).all()
     # the same masks (the camera's is the frame's), so the seen fraction agrees; what they hide differs
@@ -228,6 +229,19 @@ def test_the_sweep_runs_pixel_envs_with_camera_outages(pixels, sensor_policy, tm
     assert (half.episode_return_all != half.episode_return_cam).all()
     full = merged[merged.p == 1.0]  # nothing drops: the same episode in both settings
     np.testing.assert_array_equal(full.episode_return_all, full.episode_return_cam)
+    # why one p = 1.0 cell may serve both settings: with every frame seen, the two envs observe the same
+    from membot.dropout import DropoutConfig
+    from membot.envs.metaworld import MetaWorldEnvConfig, make_metaworld_env
+
+    envs = [make_metaworld_env(MetaWorldEnvConfig(task="reach-v3", cameras=["corner2"], image_size=SIZE,
+                                                  state="proprio", dropout_group=g, dropout=DropoutConfig("iid", 1.0)))
+            for g in ("all", "cameras")]
+    obs = [env.reset(options={"episode_index": 2})[0] for env in envs]
+    for step in range(6):
+        np.testing.assert_array_equal(obs[0]["agent_pos"], obs[1]["agent_pos"])
+        np.testing.assert_array_equal(obs[0]["pixels"]["corner2"], obs[1]["pixels"]["corner2"])
+        action = np.full(4, 0.3 * (-1) ** step, dtype=np.float32)
+        obs = [env.step(action)[0] for env in envs]
 
 
 @pytest.mark.slow  # lerobot-eval on state envs and the pixel sweep harness stay in make test

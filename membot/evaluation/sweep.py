@@ -588,9 +588,11 @@ def _cell_checkpoint(cfg: EvalDropoutConfig, method: str, task: str) -> str | No
 
 def _cell_key(row: dict) -> tuple:
     # cells logged before splits existed were all on the test split; a pixel run's two camera_dropout settings share
-    # one work_dir (its checkpoints), so a cell names its setting
-    return (row["method"], row["task"], row["mode"], round(float(row["p"]), 4), int(row["seed"]),
-            row.get("split", "test"), row.get("camera_dropout", "all"))
+    # one work_dir (its checkpoints), so a cell names its setting, except at p = 1.0, where nothing drops in either
+    # setting and one cell serves both
+    p = round(float(row["p"]), 4)
+    return (row["method"], row["task"], row["mode"], p, int(row["seed"]), row.get("split", "test"),
+            row.get("camera_dropout", "all") if p < 1.0 else "all")
 
 
 def _cell_dict(cell: tuple, cfg: EvalDropoutConfig) -> dict:
