@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks results-robomimic results-transfer results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks results-robomimic results-transfer results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-robomimic-pixels readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -163,6 +163,26 @@ results-pixels: install
 	  --camera_dropout=all --work_dir=$(PIXEL_WORK)$(PIXEL_STEPS) $(PIXEL_NOTE)
 	MUJOCO_GL=egl $(VENV)/bin/membot eval-dropout $(PIXEL_ARGS) --train_steps=$(PIXEL_STEPS) \
 	  --camera_dropout=cameras --obs_probs='[0.0,0.5,0.75,1.0]' --work_dir=$(PIXEL_WORK)$(PIXEL_STEPS) $(PIXEL_NOTE)
+
+# results/eval_dropout/robomimic_pixels: robosuite Lift from a 64x64 agentview camera and proprioception only (the
+# cube is seen by the camera alone): 100 scripted attempts recorded with the camera (successes kept), the MetaWorld
+# pixel recipe (batch 32, 3,000 steps, conv channels [16,16,16]), nothing tuned, 200-step episodes for CPU time
+# (robomimic rolls Lift out for 400); outages hide the camera while the state stays, and p = 0 (the camera never
+# seen) shows what it is used for
+RM_PIXELS = outputs/robomimic/pixels
+results-robomimic-pixels: install
+	test -f $(RM_PIXELS)/Lift.hdf5 || MUJOCO_GL=egl $(VENV)/bin/membot record robosuite --env_name=Lift --episodes=100 \
+	  --valid_fraction=0 --cameras='[agentview]' --image_size=64 --output=$(RM_PIXELS)/Lift.hdf5
+	test -f $(RM_PIXELS)/Lift/meta/info.json || $(VENV)/bin/membot convert robomimic $(RM_PIXELS)/Lift.hdf5 \
+	  --obs_keys='[robot0_eef_pos,robot0_eef_quat,robot0_gripper_qpos]' --repo_id=local/robomimic_lift_agentview64 \
+	  --root=$(RM_PIXELS)/Lift
+	MUJOCO_GL=egl $(VENV)/bin/membot eval-dropout --preset=cpu --robomimic='{Lift: $(RM_PIXELS)/Lift}' \
+	  --robosuite_dropout=cameras --methods='[membot_lstm_partial10,memoryless_encoder]' --modes='[iid]' \
+	  --obs_probs='[0.0,0.5,1.0]' --seeds='[0,1]' --episodes=10 --robosuite_horizon=200 --batch_size=32 \
+  --train_steps=3000 \
+	  --policy_overrides='{image_channels: [16,16,16]}' --output_dir=results/eval_dropout/robomimic_pixels \
+	  --work_dir=outputs/eval_dropout/robomimic_pixels/cpu \
+	  --selection_note='not tuned on a validation split (the MetaWorld pixel recipe at 3000 steps)'
 
 # README.md's result tables, rendered from results/ (a test checks they agree)
 readme: install

@@ -91,6 +91,10 @@ def test_bad_pixel_input_is_refused_naming_it(pixel_lift, tmp_path):
     file, root = pixel_lift
     with pytest.raises(ValueError, match=r"Lift has no camera\(s\) \['frontview_nope'\].*its cameras are .*agentview"):
         RobosuiteLowDim(read_robomimic_meta(root)["env_args"], PROPRIO, cameras=["frontview_nope"], image_size=SIZE)
+    with pytest.raises(ValueError, match=r"Lift has no camera\(s\) \['frontview_nope'\]"):  # the recorder too
+        record_robomimic(RecordRobomimicConfig(env_name="Lift", episodes=1, output=str(tmp_path / "bad.hdf5"),
+                                               progress=False, cameras=["frontview_nope"], image_size=SIZE))
+    assert not list(tmp_path.iterdir())  # nothing written
     state_root = convert_robomimic(ConvertRobomimicConfig(file=str(file), root=str(tmp_path / "state"),
                                                           image_keys=[], progress=False))
     with pytest.raises(ValueError, match="dropout group 'cameras': .* has no camera images"):
@@ -110,7 +114,7 @@ def test_the_sweep_and_lerobot_eval_run_pixel_policies_in_the_same_episodes(pixe
     root = pixel_lift[1]
     cfg = EvalDropoutConfig(
         preset="small", methods=["membot_lstm_partial10"], robomimic={"Lift": str(root)}, modes=["iid"],
-        obs_probs=[0.5, 1.0], seeds=[0], episodes=2, train_steps=3, batch_size=4, workers=1, num_envs=2,
+        obs_probs=[0.0, 0.5, 1.0], seeds=[0], episodes=2, train_steps=3, batch_size=4, workers=1, num_envs=2,
         robosuite_horizon=10, robosuite_dropout="cameras", policy_overrides={"image_channels": [8, 8]},
         output_dir=str(tmp_path / "out"), work_dir=str(tmp_path / "work"), progress=False)
     out = run_eval_dropout(cfg)
@@ -119,7 +123,9 @@ def test_the_sweep_and_lerobot_eval_run_pixel_policies_in_the_same_episodes(pixe
     assert config["sensor_masks"] and set(config["input_features"]) == {
         "observation.state", *(f"observation.images.{c}" for c in CAMERAS)}
     episodes = pd.read_csv(out / "episodes.csv")
-    assert len(episodes) == 4 and (episodes["length"] <= 10).all()
+    assert len(episodes) == 6 and (episodes["length"] <= 10).all()
+    seen = episodes.groupby("p")["available_fraction"].mean()  # the camera's share of frames; the state never drops
+    assert seen.loc[0.0] == 0.0 and 0.0 < seen.loc[0.5] < 1.0 and seen.loc[1.0] == 1.0
     assert "Pixels (robosuite): Lift cameras ['agentview', 'robot0_eye_in_hand'] at 16x16" in (
         out / "table_intervals.md").read_text()
 

@@ -32,7 +32,7 @@ from membot.data.writing import (
     staged_root,
     write_json_atomic,
 )
-from membot.envs.robosuite import ROBOMIMIC_META, reseed, robosuite_kwargs, upright
+from membot.envs.robosuite import ROBOMIMIC_META, make_with_cameras, reseed, robosuite_kwargs, upright
 
 FPS = 20
 DEFAULT_LOW_DIM_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object")
@@ -284,12 +284,7 @@ def record_robomimic(cfg: RecordRobomimicConfig) -> dict[str, Any]:
     if cfg.cameras:
         kwargs.update(has_offscreen_renderer=True, use_camera_obs=True, camera_names=list(cfg.cameras),
                       camera_heights=cfg.image_size, camera_widths=cfg.image_size)
-    try:
-        env = robosuite.make(cfg.env_name, **kwargs)
-    except Exception as e:
-        if cfg.cameras and "camera" in str(e).lower():  # robosuite names the missing camera
-            raise ValueError(f"{cfg.env_name}: cameras {cfg.cameras}: {e}") from e
-        raise
+    env = make_with_cameras(cfg.env_name, kwargs, env_args)
     out = Path(cfg.output)
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent)

@@ -98,6 +98,27 @@ def flat_observation(obs: dict[str, np.ndarray], keys: list[str]) -> np.ndarray:
     return np.concatenate(parts)
 
 
+def make_with_cameras(env_name: str, kwargs: dict, env_args: dict) -> Any:
+    """``robosuite.make``; a camera the model lacks is a clear error naming the model's cameras (robosuite's own
+    message names an invalid sensor)."""
+    import robosuite
+
+    cameras = list(kwargs.get("camera_names") or []) if kwargs.get("use_camera_obs") else []
+    try:
+        return robosuite.make(env_name, **kwargs)
+    except Exception as e:
+        if cameras:
+            from membot.envs.cameras import camera_names
+
+            plain = robosuite.make(env_name, **robosuite_kwargs(env_args))
+            known = camera_names(plain.sim.model._model)
+            plain.close()
+            if set(cameras) - set(known):
+                raise ValueError(f"robosuite {env_name} has no camera(s) {sorted(set(cameras) - set(known))} of "
+                                 f"cameras {cameras}; its cameras are {known}") from e
+        raise
+
+
 class RobosuiteLowDim(gym.Env):
     """A robosuite env as a Gymnasium env: flat float32 low-dim observations, success in ``info``. With ``cameras``
     it renders them at ``image_size`` and observes ``{'agent_pos': state, 'pixels': {camera: (H, W, 3) uint8}}``."""
@@ -107,8 +128,6 @@ class RobosuiteLowDim(gym.Env):
     def __init__(self, env_args: dict, obs_keys: list[str], horizon: int | None = None,
                  terminate_on_success: bool = True, seed_base: int | None = None, offset: int = 0, stride: int = 1,
                  cameras: list[str] | None = None, image_size: int = 84):
-        import robosuite
-
         self.env_args, self.obs_keys = env_args, list(obs_keys)
         self.env_name = env_args["env_name"]
         self.cameras = list(cameras or [])
@@ -118,20 +137,7 @@ class RobosuiteLowDim(gym.Env):
                 raise ValueError(f"image_size={image_size} must be >= 8 pixels")
             kwargs.update(has_offscreen_renderer=True, use_camera_obs=True, camera_names=self.cameras,
                           camera_heights=image_size, camera_widths=image_size)
-        try:
-            self.sim_env = robosuite.make(self.env_name, **kwargs)
-        except Exception as e:
-            if self.cameras:  # robosuite's message on a camera its model lacks names a sensor: name the cameras
-                from membot.envs.cameras import camera_names
-
-                plain = robosuite.make(self.env_name, **robosuite_kwargs(env_args))
-                known = camera_names(plain.sim.model._model)
-                plain.close()
-                if set(self.cameras) - set(known):
-                    raise ValueError(f"robosuite {self.env_name} has no camera(s) "
-                                     f"{sorted(set(self.cameras) - set(known))} of cameras {self.cameras}; its "
-                                     f"cameras are {known}") from e
-            raise
+        self.sim_env = make_with_cameras(self.env_name, kwargs, env_args)
         self.horizon = horizon or HORIZONS.get(self.env_name, 400)
         self.terminate_on_success = terminate_on_success
         self.seed_base = seed_base  # with it, episode k's placement is drawn from numpy seed seed_base + k

@@ -173,11 +173,12 @@ class EvalDropoutConfig:
         for m in self.modes:
             if m not in MASK_MODES:
                 raise ValueError(f"dropout mode {m!r} must be one of {MASK_MODES}")
+        cameras_only = self.camera_dropout == "cameras" or self.robosuite_dropout == "cameras"
         for p in self.obs_probs + self.burst_obs_probs:
             # with only the cameras dropping, p = 0 (never seen; proprioception stays) measures what they are used for
-            if not (0.0 < p <= 1.0 or (p == 0.0 and self.camera_dropout == "cameras")):
+            if not (0.0 < p <= 1.0 or (p == 0.0 and cameras_only)):
                 raise ValueError(f"observation probability p={p} is outside (0, 1] (p = 0 only with "
-                                 "--camera_dropout=cameras)")
+                                 "--camera_dropout=cameras or --robosuite_dropout=cameras)")
         for grid, mode in ((self.obs_probs, "iid"), (self.burst_obs_probs, "burst")):
             if mode in self.modes and 1.0 not in grid:
                 raise ValueError(f"the {mode} grid {grid} needs p=1.0: degradation and retention are relative to it")
