@@ -208,6 +208,31 @@ def robomimic_object(results: Path) -> str:
     return _robomimic(results, "robomimic_object", "only the object state dropping (proprioception stays)")
 
 
+def robomimic_pixels(results: Path) -> str:
+    """robosuite from a camera and proprioception, the camera dropping on its own (p = 0: never seen)."""
+    from membot.evaluation.report import success_intervals
+
+    folder = results / "eval_dropout" / "robomimic_pixels"
+    meta = json.loads((folder / "summary.json").read_text())
+    cells = success_intervals(pd.read_csv(folder / "episodes.csv")).set_index(["method", "task", "mode", "p"])
+    scale = meta["scale"]
+    probs = sorted(scale["obs_probs"], reverse=True)
+    lines = ["| method | task | " + " | ".join(f"camera p = {q:g}" for q in probs) + " |",
+             "|---|---|" + "---|" * len(probs)]
+    for method in _ordered(scale["methods"]):
+        for task in scale["tasks"]:
+            row = [cells.loc[(method, task, "iid", q)] for q in probs]
+            lines.append(f"| {_label(method)} | {task} | " + " | ".join(
+                f"{c['success']:.0f} [{c['success_low']:.0f}-{c['success_high']:.0f}]" for c in row) + " |")
+    episodes = len(scale["seeds"]) * scale["episodes"]
+    return (f"Success (%) [Wilson 95%] in robosuite from a camera and proprioception, the camera dropping on its own "
+            f"(the state always seen; p = 0: the camera never seen), test placements, {episodes} episodes a cell, "
+            f"{scale['robosuite_horizon']}-step episodes, {scale['train_steps']} training steps (batch "
+            f"{scale['batch_size']}, lr {scale['lr']:g}):\n\n" + "\n".join(lines)
+            + f"\n\n`{meta['command']}` ({_wall(meta)}; `make results-robomimic-pixels`; "
+            "[results/eval_dropout/robomimic_pixels/](results/eval_dropout/robomimic_pixels/table_intervals.md))\n")
+
+
 def pixels(results: Path) -> str:
     """Pixel MEMBOT beside the memoryless pixel policy: outages of every sensor, and of the camera alone (the
     proprioceptive state always seen), with the issue's per-task targets."""
@@ -532,8 +557,8 @@ worker processes a machine; model only, no start-up):
 
 RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              "tuned_tcp": functools.partial(tuned, name="tuned_tcp"), "new_tasks": new_tasks, "robomimic": robomimic,
-             "robomimic_object": robomimic_object, "paper": paper, "speed": speed, "scaling": scaling,
-             "transfer": transfer, "transfer_cross": transfer_cross, "pixels": pixels}
+             "robomimic_object": robomimic_object, "robomimic_pixels": robomimic_pixels, "paper": paper, "speed": speed,
+             "scaling": scaling, "transfer": transfer, "transfer_cross": transfer_cross, "pixels": pixels}
 DOCUMENTS = ("README.md", "docs/scaling.md")  # the files whose generated blocks this script keeps
 
 
