@@ -15,31 +15,16 @@ import argparse
 
 import numpy as np
 
-from membot.dropout import DropoutConfig
-from membot.envs.metaworld import MetaWorldEnvConfig, make_metaworld_env
-from membot.experts.metaworld import EXPERT_AIMS, TCP_GOAL_TASKS, MetaWorldExpert
+from membot.experts.metaworld import EXPERT_AIMS, TCP_GOAL_TASKS, success_margins
 from membot.protocols import get_protocol
 from membot.results import machine, write_result
-
-SUCCESS_RADIUS = 0.05  # metaworld's reach tasks: the TCP within 5 cm of the goal
 
 
 def margins(task: str, aim: str, episodes: int) -> dict:
     protocol = get_protocol("standard")
-    env = make_metaworld_env(MetaWorldEnvConfig(task=task, position_seed=protocol.demo_position_seed,
-                                                max_steps=protocol.demo_max_steps))
-    expert, sim = MetaWorldExpert(task, aim), env.unwrapped
-    first_success, final = [], []
-    for k in range(episodes):
-        obs, _ = env.reset(options={"episode_index": k, "dropout": DropoutConfig("iid", 1.0)})
-        first = None
-        for t in range(protocol.demo_max_steps):
-            obs, _, _, _, info = env.step(expert.act(obs))
-            if first is None and info["success"] >= 1.0:
-                first = t + 1
-        first_success.append(first)
-        final.append(SUCCESS_RADIUS - float(np.linalg.norm(sim.tcp_center - sim._target_pos)))
-    reached = [s for s in first_success if s is not None]
+    rows = success_margins(task, aim, episodes, protocol.demo_max_steps, protocol.demo_position_seed)
+    reached = [first for first, _ in rows if first is not None]
+    final = [margin for _, margin in rows]
     return {"task": task, "aim": aim, "episodes": episodes, "success": len(reached) / episodes,
             "steps_to_success_mean": float(np.mean(reached)) if reached else None,
             "steps_to_success_max": max(reached) if reached else None,

@@ -10,24 +10,11 @@ from membot.data.writing import MEMBOT_META
 from membot.dropout import DropoutConfig
 from membot.envs.metaworld import MetaWorldEnvConfig, make_metaworld_env
 from membot.evaluation.sweep import EvalDropoutConfig, ensure_dataset
-from membot.experts.metaworld import HAND_ABOVE_TCP, TCP_GOAL_TASKS, MetaWorldExpert
-
-SUCCESS_RADIUS = 0.05  # metaworld's reach tasks: success when the TCP is within 5 cm of the goal
+from membot.experts.metaworld import HAND_ABOVE_TCP, TCP_GOAL_TASKS, MetaWorldExpert, success_margins
 
 
-def converged_margins(task: str, aim: str, episodes: int = 10, steps: int = 150) -> list[float]:
-    """Success radius minus the TCP's distance to the goal after the expert has run ``steps`` steps (it has
-    converged by then), per episode; negative means outside."""
-    env = make_metaworld_env(MetaWorldEnvConfig(task=task, max_steps=steps))
-    expert, u = MetaWorldExpert(task, aim), env.unwrapped
-    margins = []
-    for k in range(episodes):
-        obs, _ = env.reset(options={"position_seed": 0, "episode_index": k, "dropout": DropoutConfig("iid", 1.0),
-                                    "mask_seed": 0})
-        for _ in range(steps):
-            obs, *_ = env.step(expert.act(obs))
-        margins.append(SUCCESS_RADIUS - float(np.linalg.norm(u.tcp_center - u._target_pos)))
-    return margins
+def converged_margins(task: str, aim: str, episodes: int = 10) -> list[float]:
+    return [margin for _, margin in success_margins(task, aim, episodes)]
 
 
 def test_the_hand_sits_above_the_tcp_by_the_offset_the_tcp_aim_uses():

@@ -23,6 +23,7 @@ TCP_GOAL_TASKS = ("reach-v3", "reach-wall-v3")
 # simulator by tests/test_experts_metaworld.py
 HAND_ABOVE_TCP = np.array([0.0, 0.0, 0.045])
 GOAL = slice(36, 39)
+SUCCESS_RADIUS = 0.05  # metaworld's reach tasks: success when the TCP is within 5 cm of the goal
 
 
 class MetaWorldExpert:
@@ -58,3 +59,26 @@ def check_aim(aim: str) -> None:
     if aim not in EXPERT_AIMS:
         raise ValueError(f"expert aim {aim!r} must be one of {EXPERT_AIMS}: hand (MetaWorld's reach experts as "
                          "shipped) or tcp (they steer the tool centre point, which success measures)")
+
+
+def success_margins(task: str, aim: str, episodes: int, steps: int = 150,
+                    position_seed: int = 0) -> list[tuple[int | None, float]]:
+    """Per episode on MT1(task, seed=position_seed) with every frame seen: the step of first success (None if never)
+    and the margin at step ``steps``, the success radius minus the TCP's distance to the goal (m; negative outside).
+    By then the expert has converged, so the margin is how far off an imitating policy may end and still succeed."""
+    from membot.dropout import DropoutConfig
+    from membot.envs.metaworld import MetaWorldEnvConfig, make_metaworld_env
+
+    env = make_metaworld_env(MetaWorldEnvConfig(task=task, position_seed=position_seed, max_steps=steps))
+    expert, sim = MetaWorldExpert(task, aim), env.unwrapped
+    out = []
+    for k in range(episodes):
+        obs, _ = env.reset(options={"episode_index": k, "dropout": DropoutConfig("iid", 1.0)})
+        first = None
+        for t in range(steps):
+            obs, _, _, _, info = env.step(expert.act(obs))
+            if first is None and info["success"] >= 1.0:
+                first = t + 1
+        out.append((first, SUCCESS_RADIUS - float(np.linalg.norm(sim.tcp_center - sim._target_pos))))
+    env.close()
+    return out
