@@ -12,6 +12,7 @@ METAWORLD_TASKS = ("drawer-close-v3", "handle-press-v3", "plate-slide-v3", "push
 PAPER_TASKS = ("drawer-close-v3", "handle-press-v3", "plate-slide-v3")
 OBS_PROB_GRID = tuple(round(0.5 + 0.05 * i, 2) for i in range(11))
 SPLITS = ("test", "validation")  # validation chooses hyperparameters; test is what results report
+TRAIN_SEED = 1000  # the training seed of every run not told otherwise (lerobot-train's default is 1000 too)
 
 
 @dataclass(frozen=True)

@@ -52,7 +52,8 @@ def test_tune_dropout_chooses_on_validation_and_reports_the_chosen_checkpoints_o
     cfg = TuneDropoutConfig(
         methods=["membot_lstm_partial10", "memoryless_clean"], tasks=["reach-v3"],
         grid={"a": Candidate(6, 1e-3), "b": Candidate(12, 1e-3, {"p_mask_max": 0.7})},
-        validation_episodes=2, test_seeds=[0], test_episodes=3, batch_size=8, dataset_repo_id=cfg_ds.repo_id,
+        validation_episodes=2, test_seeds=[0], test_episodes=3, train_seeds=[1000, 1001], batch_size=8,
+        dataset_repo_id=cfg_ds.repo_id,
         dataset_root=str(root), output_dir=str(tmp_path / "out"), work_dir=str(tmp_path / "work"), workers=1,
         num_envs=2, progress=False)
     out = tune_dropout(cfg)
@@ -61,13 +62,16 @@ def test_tune_dropout_chooses_on_validation_and_reports_the_chosen_checkpoints_o
     # the candidates ran on validation positions only, the test run on test positions only
     for name in ("a", "b"):
         assert {c["split"] for c in read_cells(tmp_path / "work" / name / "cells.jsonl")} == {"validation"}
-    (test_log,) = (tmp_path / "work" / "test").glob("*/cells.jsonl")  # one folder per choice
-    test_cells = read_cells(test_log)
+    test_logs = sorted((tmp_path / "work" / "test").glob("*/cells.jsonl"))  # one folder per choice and seed
+    test_cells = [c for log in test_logs for c in read_cells(log)]
     assert {c["split"] for c in test_cells} == {"test"}
     assert not [c for c in test_cells if c["mode"] == "burst" and c["p"] == 1.0]  # reported from the iid cell
     episodes = pd.read_csv(out / "episodes.csv")
-    clean = episodes[episodes["p"] == 1.0].set_index(["method", "mode", "episode"])["success"]
-    assert len(episodes) == 2 * 4 * 3 and clean.xs("burst", level="mode").equals(clean.xs("iid", level="mode"))
+    clean = episodes[episodes["p"] == 1.0].set_index(["method", "train_seed", "mode", "episode"])["success"]
+    # two training seeds: every cell pools both runs' episodes, on the same positions and masks
+    assert len(episodes) == 2 * 2 * 4 * 3 and sorted(episodes["train_seed"].unique()) == [1000, 1001]
+    clean = clean.xs(1000, level="train_seed") if "train_seed" in clean.index.names else clean
+    assert clean.xs("burst", level="mode").equals(clean.xs("iid", level="mode"))
     # the test run evaluated the chosen candidate's checkpoints, and the overrides reached only the masked method
     summary = json.loads((out / "summary.json").read_text())
     for method, name in selection["chosen"].items():
@@ -77,9 +81,41 @@ def test_tune_dropout_chooses_on_validation_and_reports_the_chosen_checkpoints_o
     clean_b = json.loads((tmp_path / "work/b/checkpoints/memoryless_clean/checkpoints/last/pretrained_model"
                           "/config.json").read_text())
     assert lstm_b["p_mask_max"] == 0.7 and clean_b["p_mask_max"] == 0.0
+    # the second training seed's runs of the chosen settings: trained with that seed, other weights, own test cells
+    from safetensors.torch import load_file
+
+    for method, name in selection["chosen"].items():
+        runs = {k: tmp_path / "work" / name / "checkpoints" / sub / method / "checkpoints/last/pretrained_model"
+                for k, sub in ((1000, ""), (1001, "train_seed_1001"))}
+        train = json.loads((runs[1001] / "train_config.json").read_text())
+        assert train["seed"] == 1001
+        w0, w1 = (load_file(runs[k] / "model.safetensors") for k in (1000, 1001))
+        assert any(not (w0[k] == w1[k]).all() for k in w0)
+        assert summary["test_checkpoints"]["1001"][method] == str(runs[1001])
+    assert len(list((tmp_path / "work" / "test").glob("*/cells.jsonl"))) == 2
+    assert set(selection["targets"]["membot_lstm_partial10"]["per_train_seed"]) == {"1000", "1001"}
+    assert "seed 1001" in (out / "targets.md").read_text()
+    assert "training seeds 1000, 1001" in summary["selection"]
     assert "validation split" in summary["selection"] and "selection.md" in summary["selection"]
     assert "| reach-v3 |" in (out / "targets.md").read_text()
     assert "**" in (out / "selection.md").read_text()
+
+
+def test_targets_pool_training_seeds_and_report_each():
+    one = records(cells_of("membot_lstm_partial10", "t1", 10, 9, 6) + cells_of("memoryless", "t1", 10, 0, 0))
+    two = records(cells_of("membot_lstm_partial10", "t1", 10, 9, 8) + cells_of("memoryless", "t1", 10, 0, 0))
+    recs = pd.concat([one.assign(train_seed=1000), two.assign(train_seed=1001)], ignore_index=True)
+    r = targets(recs, 0.5, ["membot_lstm_partial10"])["membot_lstm_partial10"]
+    assert r["min_retention_burst"] == pytest.approx(0.7)  # 14 of 20 pooled
+    row = r["tasks"]["t1"]
+    assert row["train_seeds"][1000]["retention_burst"] == pytest.approx(0.6)
+    assert row["retention_burst_std"] == pytest.approx(0.1)
+    assert r["per_train_seed"][1001]["min_retention_burst"] == pytest.approx(0.8)
+    # runs are (training seed, evaluation seed) pairs: two per cell, std over them
+    from membot.evaluation.report import summarize
+
+    s = summarize(recs).set_index(["method", "mode", "p"]).loc[("membot_lstm_partial10", "burst", 0.5)]
+    assert s["seeds"] == 2 and s["success_mean"] == pytest.approx(70.0) and s["success_std"] == pytest.approx(10.0)
 
 
 def test_bad_tuning_config_names_the_field():
@@ -87,6 +123,10 @@ def test_bad_tuning_config_names_the_field():
         TuneDropoutConfig(candidates=["zz"])
     with pytest.raises(ValueError, match="p=1.0 must be in"):
         TuneDropoutConfig(p=1.0)
+    with pytest.raises(ValueError, match="repeats a seed"):
+        TuneDropoutConfig(train_seeds=[1000, 1000])
+    with pytest.raises(ValueError, match="must start with 1000"):
+        TuneDropoutConfig(train_seeds=[7])
 
 
 def test_policy_overrides_must_be_membot_fields():

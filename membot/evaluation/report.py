@@ -23,14 +23,22 @@ def label(method: str) -> str:
     return METHODS[method].label if method in METHODS else ("Scripted expert" if method == EXPERT else method)
 
 
+def run_keys(records: pd.DataFrame) -> list[str]:
+    """The columns naming one run of a cell: its evaluation seed, and its training seed where records pool several
+    trainings of each method (``membot tune-dropout --train_seeds``)."""
+    return ["train_seed", "seed"] if "train_seed" in records.columns else ["seed"]
+
+
 def per_seed(records: pd.DataFrame) -> pd.DataFrame:
-    """One row per (method, task, mode, p, seed): success (%), return, and both relative to p = 1.0."""
-    g = records.groupby(KEYS + ["seed"], as_index=False).agg(
+    """One row per (method, task, mode, p) and run (seed, or training and evaluation seed): success (%), return, and
+    both relative to the same run's p = 1.0 cell."""
+    runs = run_keys(records)
+    g = records.groupby(KEYS + runs, as_index=False).agg(
         success=("success", lambda s: 100.0 * s.mean()), ret=("episode_return", "mean"),
         episodes=("episode", "size"))
-    ref = g[np.isclose(g["p"], 1.0)][["method", "task", "mode", "seed", "success", "ret"]]
+    ref = g[np.isclose(g["p"], 1.0)][["method", "task", "mode", *runs, "success", "ret"]]
     g = g.merge(ref.rename(columns={"success": "success_ref", "ret": "ret_ref"}),
-                on=["method", "task", "mode", "seed"], how="left")
+                on=["method", "task", "mode", *runs], how="left")
     for metric in ("success", "ret"):
         base = g[f"{metric}_ref"].where(g[f"{metric}_ref"] > 0)
         g[f"{metric}_retention"] = g[metric] / base
@@ -39,11 +47,12 @@ def per_seed(records: pd.DataFrame) -> pd.DataFrame:
 
 
 def summarize(records: pd.DataFrame) -> pd.DataFrame:
-    """Mean and std over seeds of every per-seed metric, one row per (method, task, mode, p)."""
+    """Mean and std over runs of every per-run metric, one row per (method, task, mode, p); ``seeds`` counts the
+    runs (evaluation seeds, times training seeds where records pool several)."""
     g = per_seed(records)
     metrics = ["success", "ret", "success_retention", "success_degradation", "ret_retention", "ret_degradation"]
     agg = g.groupby(KEYS, as_index=False).agg(
-        seeds=("seed", "nunique"), episodes=("episodes", "sum"),
+        seeds=("episodes", "size"), episodes=("episodes", "sum"),
         **{f"{m}_mean": (m, "mean") for m in metrics}, **{f"{m}_std": (m, lambda x: float(np.std(x))) for m in metrics})
     return agg.sort_values(KEYS).reset_index(drop=True)
 

@@ -41,7 +41,7 @@ from membot.evaluation.methods import BOUNDED_LIKELIHOOD, EXPERT, get_method
 from membot.experts.metaworld import check_aim
 from membot.parallel import backend_session, check_backend, job_runner
 from membot.paths import default_repo_id
-from membot.protocols import METAWORLD_TASKS, OBS_PROB_GRID, PAPER_TASKS, SPLITS, get_protocol
+from membot.protocols import METAWORLD_TASKS, OBS_PROB_GRID, PAPER_TASKS, SPLITS, TRAIN_SEED, get_protocol
 
 log = logging.getLogger(__name__)
 BURST_GRID = (0.5, 0.7, 0.9, 1.0)
@@ -98,6 +98,9 @@ class EvalDropoutConfig:
     train_steps: int | None = None
     batch_size: int | None = None
     lr: float | None = None
+    # the seed every method here trains with (weights' init, windows and masks drawn); runs of other seeds live in
+    # checkpoints/train_seed_<k>/, so several seeds of one setting share a work folder
+    train_seed: int = TRAIN_SEED
     demo_episodes: int | None = None
     dataset_repo_id: str | None = None  # default local/metaworld_<protocol> (demo, small: local/membot_<preset>_...)
     dataset_root: str | None = None  # default $HF_LEROBOT_HOME/<dataset_repo_id>
@@ -304,7 +307,8 @@ class EvalDropoutConfig:
 
     def scale(self) -> dict[str, Any]:
         keys = ("preset", "protocol", "split", "methods", "tasks", "modes", "obs_probs", "burst_obs_probs",
-                "burst_mean_outage", "seeds", "episodes", "train_steps", "batch_size", "lr", "demo_episodes",
+                "burst_mean_outage", "seeds", "episodes", "train_steps", "train_seed", "batch_size", "lr",
+                "demo_episodes",
                 "dataset_repo_id", "expert_aim", "checkpoints", "policy_overrides", "robomimic", "robosuite_horizon",
                 "robosuite_dropout", "cameras", "image_size", "state", "camera_dropout")
         out = {k: getattr(self, k) for k in keys}
@@ -383,10 +387,14 @@ def _dataset_tasks(repo_id: str, root: Path) -> list[str]:
 
 
 def _run_dir(cfg: EvalDropoutConfig, method: str, task: str | None = None) -> Path:
-    """Where a method is trained: one multi-task run on the MetaWorld dataset, one run per robosuite dataset."""
+    """Where a method is trained: one multi-task run on the MetaWorld dataset, one run per robosuite dataset (the
+    default training seed's directly under ``checkpoints/``, another seed's under ``checkpoints/train_seed_<k>/``)."""
+    root = Path(cfg.work_dir) / "checkpoints"
+    if cfg.train_seed != TRAIN_SEED:
+        root = root / f"train_seed_{cfg.train_seed}"
     if task in cfg.robomimic:
-        return Path(cfg.work_dir) / "checkpoints" / "robomimic" / task / method
-    return Path(cfg.work_dir) / "checkpoints" / method
+        return root / "robomimic" / task / method
+    return root / method
 
 
 def checkpoint_dir(cfg: EvalDropoutConfig, method: str, task: str | None = None) -> Path:
@@ -441,7 +449,8 @@ def _pretrain_config(cfg: EvalDropoutConfig, method: str, task: str | None) -> A
                      else (cfg.dataset_repo_id, cfg.dataset_root))
     return PretrainConfig(
         repo_id=repo_id, root=root, output_dir=str(_run_dir(cfg, method, task)),
-        policy=policy, steps=steps, batch_size=cfg._full_history_batch_size() if full else cfg.batch_size,
+        policy=policy, steps=steps, seed=cfg.train_seed,
+        batch_size=cfg._full_history_batch_size() if full else cfg.batch_size,
         save_freq=max(1, steps // 4), log_freq=max(1, steps // 20), progress=False)
 
 
@@ -467,16 +476,25 @@ def _robomimic_window(root: str) -> int:
 
 
 def ensure_checkpoints(cfg: EvalDropoutConfig) -> None:
-    todo = [job for job in _train_jobs(cfg) if not _training_finished(cfg, *job)]
+    """Train every checkpoint of this config that its work folder lacks (resuming cut runs)."""
+    train_runs([(cfg, job) for job in _train_jobs(cfg)], cfg.backend, cfg.workers, cfg.ray_address, cfg.progress)
+
+
+def train_runs(runs: list[tuple[EvalDropoutConfig, tuple[str, str | None]]], backend: str, workers: int,
+               ray_address: str | None = None, progress: bool = True) -> None:
+    """Train the unfinished ones of ``runs`` ((config, (method, robosuite task or None))) together on one pool, so
+    runs of different configs (settings, training seeds) share the workers."""
+    todo = [(c, job) for c, job in runs if not _training_finished(c, *job)]
     if not todo:
         return
     # recurrent full-history methods cost the most: start them first so the pool ends together
-    todo.sort(key=lambda job: get_method(job[0]).policy.get("history") != "full"
-              or get_method(job[0]).policy["observer"] in ("none", "framestack"))
-    log.info("pretraining %s (%d steps each, %s backend)", todo, cfg.train_steps, cfg.backend)
-    bar = tqdm(total=len(todo) * cfg.train_steps, desc=f"pretrain {len(todo)} methods", unit="step",
-               disable=not cfg.progress)
-    with job_runner(cfg.backend, cfg.workers, cfg.ray_address, slots=len(todo)) as runner:
+    todo.sort(key=lambda run: get_method(run[1][0]).policy.get("history") != "full"
+              or get_method(run[1][0]).policy["observer"] in ("none", "framestack"))
+    log.info("pretraining %s (%s backend)",
+             [f"{m} ({c.train_steps} steps, seed {c.train_seed})" for c, (m, _) in todo], backend)
+    bar = tqdm(total=sum(c.train_steps for c, _ in todo), desc=f"pretrain {len(todo)} runs", unit="step",
+               disable=not progress)
+    with job_runner(backend, workers, ray_address, slots=len(todo)) as runner:
         done = threading.Event()
 
         def show_steps() -> None:  # the jobs' step counts, summed, twice a second
@@ -487,7 +505,7 @@ def ensure_checkpoints(cfg: EvalDropoutConfig) -> None:
         watcher.start()
         finished = False
         try:
-            for _ in runner.map(_train_one, [(cfg, m, i, runner.steps) for i, m in enumerate(todo)]):
+            for _ in runner.map(_train_one, [(c, job, i, runner.steps) for i, (c, job) in enumerate(todo)]):
                 pass
             finished = True
         finally:
@@ -620,6 +638,12 @@ def _finished_cells(cfg: EvalDropoutConfig, rows: list[dict]) -> dict[tuple, dic
             and r.get("checkpoint") == _cell_checkpoint(cfg, r["method"], r["task"])}
 
 
+def reused_cells(cfg: EvalDropoutConfig) -> int:
+    """How many of this config's cells its work folder's log already holds (what an invocation does not run)."""
+    finished = _finished_cells(cfg, read_cells(Path(cfg.work_dir) / "cells.jsonl"))
+    return sum(_cell_key(_cell_dict(c, cfg)) in finished for c in cfg.run_cells())
+
+
 def evaluate(cfg: EvalDropoutConfig) -> pd.DataFrame:
     """Run every unfinished cell, return all per-episode records of this config's cells."""
     log_path = Path(cfg.work_dir) / "cells.jsonl"
@@ -742,8 +766,7 @@ def run_eval_dropout(cfg: EvalDropoutConfig, command: str | None = None) -> Path
     reused = finished_training(cfg)
     if any(t is None for _, t in jobs):
         ensure_dataset(cfg)  # before Ray starts: collection forks its own pool
-    finished = _finished_cells(cfg, read_cells(Path(cfg.work_dir) / "cells.jsonl"))
-    cells_before = sum(_cell_key(_cell_dict(c, cfg)) in finished for c in cfg.run_cells())  # this run's, reused
+    cells_before = reused_cells(cfg)
     with backend_session(cfg.backend, cfg.workers, cfg.ray_address):  # one Ray start for training and cells
         if jobs:
             ensure_checkpoints(cfg)

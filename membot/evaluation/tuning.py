@@ -2,8 +2,9 @@
 
 Every method gets the same budget: the same candidate settings (pretraining steps, learning rate, training-mask
 range), each trained once and scored on validation positions and masks (MT1 seed 2000 + s). The best candidate per
-method is then evaluated on the test split (seed 1000 + s) with many more episodes, so no test episode informs a
-choice. The folder holds the validation scores, the choice, the test sweep, and the issue's targets checked per task.
+method is then trained with each of several training seeds and evaluated on the test split (seed 1000 + s) with many
+more episodes, so no test episode informs a choice and no result hangs on one training run. The folder holds the
+validation scores, the choice, the test sweep pooled over training seeds, and the issue's targets checked per task.
 """
 
 from __future__ import annotations
@@ -16,13 +17,26 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from membot.evaluation.methods import BOUNDED_LIKELIHOOD, get_method
 from membot.evaluation.report import label, success_intervals
-from membot.evaluation.sweep import EvalDropoutConfig, checkpoint_dir, finished_training, run_eval_dropout
+from membot.evaluation.sweep import (
+    EvalDropoutConfig,
+    checkpoint_dir,
+    ensure_dataset,
+    evaluate,
+    finished_training,
+    resolve_device,
+    reused_cells,
+    run_eval_dropout,
+    train_runs,
+    write_outputs,
+)
 from membot.experts.metaworld import check_aim
-from membot.protocols import METAWORLD_TASKS
+from membot.parallel import backend_session
+from membot.protocols import METAWORLD_TASKS, TRAIN_SEED
 
 log = logging.getLogger(__name__)
 
@@ -69,7 +83,10 @@ class TuneDropoutConfig:
     validation_seeds: list[int] = field(default_factory=lambda: [0])
     validation_episodes: int = 20  # per seed
     test_seeds: list[int] = field(default_factory=lambda: [0, 1, 2, 3])
-    test_episodes: int = 25  # per seed: 100 a cell with four seeds
+    test_episodes: int = 25  # per seed: 100 a cell with four seeds, per training seed
+    # each chosen setting is trained once per training seed for the test split, whose cells pool their episodes
+    # (candidates are scored on validation at the first seed only, the default training seed)
+    train_seeds: list[int] = field(default_factory=lambda: [TRAIN_SEED, TRAIN_SEED + 1, TRAIN_SEED + 2])
     batch_size: int = 64
     demo_episodes: int = 60
     dataset_repo_id: str | None = None  # default local/metaworld_standard (expert_aim=tcp: ..._tcp)
@@ -95,9 +112,14 @@ class TuneDropoutConfig:
             get_method(m)
         if not 0.0 < self.p < 1.0:
             raise ValueError(f"p={self.p} must be in (0, 1): it is compared with p = 1.0")
-        for name in ("validation_seeds", "test_seeds"):
+        for name in ("validation_seeds", "test_seeds", "train_seeds"):
             if not getattr(self, name):
                 raise ValueError(f"{name} is empty")
+        if len(set(self.train_seeds)) != len(self.train_seeds):
+            raise ValueError(f"train_seeds={self.train_seeds} repeats a seed")
+        if self.train_seeds[0] != TRAIN_SEED:
+            raise ValueError(f"train_seeds={self.train_seeds} must start with {TRAIN_SEED}, the training seed the "
+                             "validation split scored the candidates with")
         check_aim(self.expert_aim)
         if self.work_dir is None:
             self.work_dir = "outputs/tune_dropout" + ("_tcp" if self.expert_aim == "tcp" else "")
@@ -112,12 +134,15 @@ class TuneDropoutConfig:
             workers=self.workers, backend=self.backend, ray_address=self.ray_address, num_envs=self.num_envs,
             progress=self.progress, **kw)
 
-    def validation_sweep(self, name: str) -> EvalDropoutConfig:
+    def validation_sweep(self, name: str, train_seed: int = TRAIN_SEED) -> EvalDropoutConfig:
+        """Candidate ``name``'s validation run; with another ``train_seed``, the same setting's run of that seed
+        (trained for the test split, in the candidate's work folder)."""
         c = self.grid[name]
         work = Path(self.work_dir) / name
         return self.sweep("validation", seeds=list(self.validation_seeds), episodes=self.validation_episodes,
                           train_steps=c.train_steps, lr=c.lr, policy_overrides=dict(c.policy), work_dir=str(work),
-                          output_dir=str(work / "validation"), selection_note=f"candidate `{name}` ({c.describe()})")
+                          train_seed=train_seed, output_dir=str(work / "validation"),
+                          selection_note=f"candidate `{name}` ({c.describe()})")
 
 
 def task_scores(records: pd.DataFrame, p: float) -> pd.DataFrame:
@@ -164,11 +189,13 @@ def validation_markdown(scores: dict[str, pd.DataFrame], chosen: dict[str, str],
 
 def targets(records: pd.DataFrame, p: float, membot: list[str]) -> dict[str, Any]:
     """The issue's per-task targets on the test records: for each MEMBOT row, the minimum over tasks of success at
-    p = 1.0 and of retention success(p)/success(1.0) (pooled episodes) under iid and burst dropout, and per task
-    whether its p = 1.0 interval reaches the best memoryless row's success."""
+    p = 1.0 and of retention success(p)/success(1.0) (episodes pooled over seeds and training seeds) under iid and
+    burst dropout, and per task whether its p = 1.0 interval reaches the best memoryless row's success. Where the
+    records pool several training seeds, each task also gets its figures per training seed and their std."""
     cells = success_intervals(records).set_index(["method", "task", "mode", "p"])
     tasks = sorted(records["task"].unique())
     baselines = [m for m in MEMORYLESS if m in set(records["method"])]
+    by_seed = (success_intervals_by_train_seed(records) if "train_seed" in records.columns else None)
     out: dict[str, Any] = {}
     for m in membot:
         per_task = {}
@@ -179,6 +206,10 @@ def targets(records: pd.DataFrame, p: float, membot: list[str]) -> dict[str, Any
                 s = cells.loc[(m, t, mode, p), "success"]
                 row[f"success_{mode}"] = s
                 row[f"retention_{mode}"] = s / clean["success"] if clean["success"] > 0 else 0.0
+            if by_seed is not None:
+                row["train_seeds"] = _per_train_seed(by_seed.loc[(m, t)], p)
+                for key in ("success_1", "success_iid", "success_burst", "retention_iid", "retention_burst"):
+                    row[f"{key}_std"] = float(np.std([r[key] for r in row["train_seeds"].values()]))
             if baselines:
                 best = max(baselines, key=lambda b: cells.loc[(b, t, "iid", 1.0), "success"])
                 row["best_memoryless"] = best
@@ -191,11 +222,38 @@ def targets(records: pd.DataFrame, p: float, membot: list[str]) -> dict[str, Any
                   "min_retention_burst": min(r["retention_burst"] for r in per_task.values()),
                   "not_worse_than_memoryless_every_task": all(r.get("not_worse_than_memoryless", True)
                                                               for r in per_task.values())}
+        if by_seed is not None:  # the same minima for each training run alone
+            seeds = list(next(iter(per_task.values()))["train_seeds"])
+            out[m]["per_train_seed"] = {
+                k: {f"min_{key}": min(r["train_seeds"][k][key] for r in per_task.values())
+                    for key in ("success_1", "retention_iid", "retention_burst")} for k in seeds}
     return out
 
 
-def targets_markdown(result: dict[str, Any], p: float, episodes: int) -> str:
-    lines = [f"# Targets on the test split (per task, {episodes} episodes a cell, minimum over tasks)", "",
+def success_intervals_by_train_seed(records: pd.DataFrame) -> pd.DataFrame:
+    """``success_intervals`` of each training seed's episodes, indexed by (method, task, train_seed, mode, p)."""
+    parts = [success_intervals(part).assign(train_seed=k) for k, part in records.groupby("train_seed")]
+    return pd.concat(parts).set_index(["method", "task", "train_seed", "mode", "p"]).sort_index()
+
+
+def _per_train_seed(cells: pd.DataFrame, p: float) -> dict[int, dict[str, float]]:
+    """Success at p = 1.0 and at p (iid, burst), and retention, of each training seed of one (method, task)."""
+    out = {}
+    for k in sorted(cells.index.get_level_values("train_seed").unique()):
+        clean = cells.loc[(k, "iid", 1.0), "success"]
+        row = {"success_1": float(clean)}
+        for mode in ("iid", "burst"):
+            s = float(cells.loc[(k, mode, p), "success"])
+            row[f"success_{mode}"] = s
+            row[f"retention_{mode}"] = s / clean if clean > 0 else 0.0
+        out[int(k)] = row
+    return out
+
+
+def targets_markdown(result: dict[str, Any], p: float, episodes: int, train_seeds: list[int] | None = None) -> str:
+    seeds = train_seeds or []
+    pooled = (f", pooled over {len(seeds)} training seeds ({', '.join(map(str, seeds))})" if len(seeds) > 1 else "")
+    lines = [f"# Targets on the test split (per task, {episodes} episodes a cell{pooled}, minimum over tasks)", "",
              f"Retention: success(p = {p}) / success(p = 1.0), episodes pooled over seeds. Not worse than memoryless: "
              "the upper end of the row's Wilson 95% interval at p = 1.0 reaches the best memoryless row's success.",
              "", "| method | min success p=1.0 (target 95) | min retention iid (0.9) | min retention burst (0.7) | "
@@ -208,13 +266,31 @@ def targets_markdown(result: dict[str, Any], p: float, episodes: int) -> str:
         lines += ["", f"## {label(m)}, per task", "",
                   "| task | p=1.0 [95% CI] | iid p | burst p | retention iid | retention burst | best memoryless "
                   "p=1.0 |", "|---|---|---|---|---|---|---|"]
+        spread = "per_train_seed" in r
         for t, row in r["tasks"].items():
             best = (f"{row['best_memoryless_1']:.0f} ({label(row['best_memoryless'])})"
                     if "best_memoryless" in row else "")
             lines.append(f"| {t} | {row['success_1']:.0f} [{row['low_1']:.0f}-{row['high_1']:.0f}] | "
-                         f"{row['success_iid']:.0f} | {row['success_burst']:.0f} | {row['retention_iid']:.3f} | "
-                         f"{row['retention_burst']:.3f} | {best} |")
+                         f"{row['success_iid']:.0f} | {row['success_burst']:.0f} | "
+                         f"{_with_std(row, 'retention_iid', spread)} | {_with_std(row, 'retention_burst', spread)} | "
+                         f"{best} |")
+        if spread:
+            lines += ["", "Retention: pooled ± std over training seeds. Each training seed alone (success at p = 1.0 "
+                      f"/ iid p / burst p, {episodes // len(r['per_train_seed'])} episodes each):", "",
+                      "| task | " + " | ".join(f"seed {k}" for k in r["per_train_seed"]) + " |",
+                      "|---|" + "---|" * len(r["per_train_seed"])]
+            for t, row in r["tasks"].items():
+                lines.append(f"| {t} | " + " | ".join(
+                    f"{v['success_1']:.0f} / {v['success_iid']:.0f} / {v['success_burst']:.0f}"
+                    for v in row["train_seeds"].values()) + " |")
+            lines.append("| min retention iid / burst | " + " | ".join(
+                f"{v['min_retention_iid']:.3f} / {v['min_retention_burst']:.3f}"
+                for v in r["per_train_seed"].values()) + " |")
     return "\n".join(lines) + "\n"
+
+
+def _with_std(row: dict, key: str, spread: bool) -> str:
+    return f"{row[key]:.3f}" + (f" ± {row[key + '_std']:.3f}" if spread else "")
 
 
 def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -> Path:
@@ -225,38 +301,66 @@ def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -
     start = time.perf_counter()
     # runs and cells made by earlier invocations, which this one's wall time does not cover
     reused = [f"{name}/{run}" for name in cfg.candidates for run in finished_training(cfg.validation_sweep(name))]
-    reused_cells = 0
+    cells_reused = 0
     scores = {}
     for name in cfg.candidates:
         val = cfg.validation_sweep(name)
         log.info("validation: candidate %s (%s)", name, cfg.grid[name].describe())
         folder = run_eval_dropout(val, command=f"{command} (validation, candidate {name})")
         scores[name] = task_scores(pd.read_csv(folder / "episodes.csv"), cfg.p)
-        reused_cells += json.loads((folder / "summary.json").read_text())["reused_cells"]
+        cells_reused += json.loads((folder / "summary.json").read_text())["reused_cells"]
     chosen = choose(scores, list(cfg.candidates))
     note = ("training settings chosen per method on the validation split (MT1 seed 2000 + s) among the candidates "
             + ", ".join(f"{n} ({cfg.grid[n].describe()})" for n in cfg.candidates) + ": "
             + ", ".join(f"{m} -> {chosen[m]}" for m in cfg.methods) + " (selection.md)"
             + ("; demos of MetaWorld's experts with the reach experts steering the TCP onto the goal (expert_aim=tcp)"
                if cfg.expert_aim == "tcp" else ""))
-    checkpoints = {m: str(checkpoint_dir(cfg.validation_sweep(chosen[m]), m)) for m in cfg.methods}
-    # test cells are logged per choice: a later choice never reuses cells of other checkpoints
-    choice = hashlib.sha256(json.dumps(checkpoints, sort_keys=True).encode()).hexdigest()[:10]
-    test = cfg.sweep("test", seeds=list(cfg.test_seeds), episodes=cfg.test_episodes, checkpoints=checkpoints,
-                     work_dir=str(Path(cfg.work_dir) / "test" / choice), output_dir=cfg.output_dir,
-                     selection_note=note)
-    out = run_eval_dropout(test, command=command)
-    reused_cells += json.loads((out / "summary.json").read_text())["reused_cells"]
-    records = pd.read_csv(out / "episodes.csv")
+    seeds = list(cfg.train_seeds)
+    if len(seeds) > 1:
+        note += (f"; each chosen setting trained with training seeds {', '.join(map(str, seeds))} (candidates were "
+                 f"scored at {seeds[0]}), and every test cell pools their episodes")
+    # the chosen settings' runs at the other training seeds live beside the candidates' own
+    runs = [(cfg.validation_sweep(chosen[m], train_seed=k), (m, None)) for k in seeds[1:] for m in cfg.methods]
+    reused += [f"{chosen[m]}/train_seed_{run.train_seed}/{m}" for run, (m, _) in runs
+               if m in finished_training(run)]
+    tests = []
+    for k in seeds:
+        checkpoints = {m: str(checkpoint_dir(cfg.validation_sweep(chosen[m], train_seed=k), m)) for m in cfg.methods}
+        # test cells are logged per choice: a later choice never reuses cells of other checkpoints
+        choice = hashlib.sha256(json.dumps(checkpoints, sort_keys=True).encode()).hexdigest()[:10]
+        tests.append((k, dict(checkpoints=checkpoints, work_dir=str(Path(cfg.work_dir) / "test" / choice))))
+    test_start = time.perf_counter()
+    with backend_session(cfg.backend, cfg.workers, cfg.ray_address):
+        if runs:
+            ensure_dataset(runs[0][0])
+        train_runs(runs, cfg.backend, cfg.workers, cfg.ray_address, cfg.progress)
+        parts = []
+        for k, where in tests:
+            test = cfg.sweep("test", seeds=list(cfg.test_seeds), episodes=cfg.test_episodes,
+                             output_dir=cfg.output_dir, selection_note=note, **where)
+            cells_reused += reused_cells(test)
+            log.info("test split: training seed %d", k)
+            parts.append(evaluate(test).assign(train_seed=k))
+    records = pd.concat(parts, ignore_index=True)
+    if len(seeds) == 1:
+        records = records.drop(columns="train_seed")
+    from membot.machine import machine
+
+    first = cfg.sweep("test", seeds=list(cfg.test_seeds), episodes=cfg.test_episodes, output_dir=cfg.output_dir,
+                      selection_note=note, **tests[0][1])
+    timing = {"wall_time_s": round(time.perf_counter() - test_start, 1), "reused_cells": cells_reused,
+              "backend": cfg.backend, "workers": cfg.workers, "device": resolve_device(None), "train_seeds": seeds,
+              "test_checkpoints": {str(k): where["checkpoints"] for k, where in tests}}
+    out = write_outputs(first, records, machine(), command, timing)
     membot = [m for m in cfg.methods if m not in MEMORYLESS]
     result = targets(records, cfg.p, membot)
-    episodes = len(cfg.test_seeds) * cfg.test_episodes
+    episodes = len(cfg.test_seeds) * cfg.test_episodes * len(seeds)
     write_text_atomic(out / "selection.md", validation_markdown(scores, chosen, cfg))
-    write_text_atomic(out / "targets.md", targets_markdown(result, cfg.p, episodes))
+    write_text_atomic(out / "targets.md", targets_markdown(result, cfg.p, episodes, seeds))
     selection = {"command": command, "chosen": chosen, "candidates": {n: vars(cfg.grid[n]) for n in cfg.candidates},
                  "validation_scores": {n: json.loads(s.to_json(orient="records")) for n, s in scores.items()},
-                 "targets": result, "test_episodes_per_cell": episodes,
+                 "targets": result, "test_episodes_per_cell": episodes, "train_seeds": seeds,
                  "wall_time_s": round(time.perf_counter() - start, 1), "reused_checkpoints": reused,
-                 "reused_cells": reused_cells}
+                 "reused_cells": cells_reused}
     write_text_atomic(out / "selection.json", json.dumps(selection, indent=1) + "\n")
     return out

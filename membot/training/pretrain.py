@@ -21,6 +21,7 @@ from lerobot.configs.default import DatasetConfig
 from lerobot.configs.train import TrainPipelineConfig
 from lerobot_policy_membot import MembotConfig
 
+from membot.protocols import TRAIN_SEED
 from membot.training.train import last_model, last_step, main
 
 log = logging.getLogger(__name__)
@@ -43,7 +44,7 @@ class PretrainConfig:
     policy: MembotConfig = field(default_factory=MembotConfig)
     steps: int = 10_000
     batch_size: int = 256
-    seed: int = 1000
+    seed: int = TRAIN_SEED
     save_freq: int = 1000
     log_freq: int = 100
     progress: bool = True
