@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks results-robomimic results-transfer results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-robomimic-pixels readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks results-robomimic results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-robomimic-pixels readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -101,6 +101,11 @@ TRANSFER := $(PY) scripts/transfer.py $(if $(TRANSFER_CANDIDATE),--candidate $(T
 # held-out tasks (make results-new-tasks' dataset), against the same architecture and a memoryless MLP from scratch
 results-transfer: install
 	$(TRANSFER)
+
+# results/transfer_tcp5: the same, from make results-tuned-tcp's MEMBOT-LSTM belief at the settings its validation
+# split chose (five tasks, reach demos steering the TCP); its from-scratch rows take those settings too
+results-transfer-tcp5: install
+	$(PY) scripts/transfer.py --belief tcp5
 
 # results/transfer_wide15: the same, from a belief pretrained by the same recipe on fifteen tasks (the five and ten
 # more, collected and trained here when missing: about 7 min); the from-scratch rows are make results-transfer's

@@ -21,4 +21,9 @@ def default_repo_id(protocol: str = "standard", preset: str | None = None, exper
     """The local dataset a protocol's commands read by default (the 60-demo one), or the smaller one a sweep preset
     (``demo``, ``small``) collects for itself; demos of TCP-aimed reach experts get their own (``_tcp``)."""
     name = f"local/membot_{preset}_{protocol}" if preset else f"local/metaworld_{protocol}"
-    return name + ("_tcp" if expert_aim == "tcp" else "")
+    return name + aim_suffix(expert_aim)
+
+
+def aim_suffix(expert_aim: str) -> str:
+    """What names of TCP-aimed reach demos, and of the folders made from them, end with ('' for MetaWorld's own)."""
+    return "_tcp" if expert_aim == "tcp" else ""

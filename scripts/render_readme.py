@@ -133,7 +133,8 @@ def tuned(results: Path, name: str = "tuned") -> str:
             f"- {_label(method)}: success at p = 1.0 on every task {_met(r['min_success_1'], 95, '.0f')}; "
             f"iid retention {_met(r['min_retention_iid'], 0.9, '.3f')}; burst retention "
             f"{_met(r['min_retention_burst'], 0.7, '.3f')}; at p = 1.0 no worse than the best memoryless row "
-            + ("on every task (within the interval)" if not worse else f"missed on {', '.join(worse)}") + ".")
+            + ("on every task (within the interval)" if not worse else f"missed on {', '.join(worse)}") + "."
+            + _per_train_seed(r))
     if "memoryless" in sel["chosen"] and "drawer-close-v3" in tasks:
         dc = cells.loc[("memoryless", "drawer-close-v3", "iid", 1.0)]
         notes.append(f"- Plain memoryless on drawer-close at p = 1.0: {dc['success']:.0f}% "
@@ -141,9 +142,12 @@ def tuned(results: Path, name: str = "tuned") -> str:
                      "[docs/evaluation-notes.md](docs/evaluation-notes.md)).")
     baselines = [m for m in MEMORYLESS if m in sel["chosen"]]
     episodes = sel["test_episodes_per_cell"]
+    train_seeds = sel.get("train_seeds", [1000])
+    runs = (f"{len(train_seeds)} training seeds x " if len(train_seeds) > 1 else "")
     return (f"Success (%) at p = 1.0 / iid p = {p} / burst p = {p} (L = {scale['burst_mean_outage']:g}) on the **test "
-            f"split** (MT1 seed 1000 + s; {len(scale['seeds'])} seeds x {scale['episodes']} = {episodes} episodes a "
-            "cell), standard protocol (150-step episodes). Each method's settings were chosen on the validation "
+            f"split** (MT1 seed 1000 + s; {runs}{len(scale['seeds'])} seeds x {scale['episodes']} = {episodes} "
+            f"episodes a cell{', pooled' if runs else ''}), standard protocol (150-step episodes). Each method's "
+            "settings were chosen on the validation "
             f"split (seed 2000 + s) among the same {len(sel['candidates'])} candidates "
             f"([selection.md]({link}/selection.md)); retention is success(p) / success(1.0) per "
             f"task, and each column gives its minimum over tasks, not a mean. Memoryless rows: "
@@ -152,6 +156,17 @@ def tuned(results: Path, name: str = "tuned") -> str:
             f"[{link}/]({link}/targets.md), Wilson intervals in "
             f"[table_intervals.md]({link}/table_intervals.md))\n\nTargets, per task:\n\n"
             + "\n".join(notes) + "\n")
+
+
+def _per_train_seed(target: dict) -> str:
+    """Each training seed's own per-task minima, where a tuned run pooled several (empty otherwise)."""
+    seeds = target.get("per_train_seed")
+    if not seeds:
+        return ""
+    return (" Each training seed alone (" + ", ".join(seeds) + "): success at p = 1.0 "
+            + " / ".join(f"{v['min_success_1']:.0f}" for v in seeds.values()) + ", iid retention "
+            + " / ".join(f"{v['min_retention_iid']:.3f}" for v in seeds.values()) + ", burst retention "
+            + " / ".join(f"{v['min_retention_burst']:.3f}" for v in seeds.values()) + " (minima over tasks).")
 
 
 def _success_grid(folder: Path) -> tuple[str, dict, float]:

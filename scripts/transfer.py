@@ -2,7 +2,7 @@
 never saw, against the same architecture and a memoryless policy trained from scratch on the same demos
 (make results-transfer).
 
-    python scripts/transfer.py [--belief tuned5|wide15|robomimic3|metaworld5|both8] [--tasks TASK ...]
+    python scripts/transfer.py [--belief tuned5|tcp5|wide15|robomimic3|metaworld5|both8] [--tasks TASK ...]
                                [--demos 1 3 10 30] [--steps 1000] [--seeds 0 1 2] [--episodes 20]
                                [--out results/transfer]
 
@@ -10,6 +10,10 @@ Pretrained belief (--belief):
   tuned5  `make results-tuned`'s MEMBOT-LSTM (Partial-10) at its validation-chosen settings (or --candidate's; the
           make targets pin the one their committed results used), trained on the five MetaWorld tasks of the
           standard protocol (make results-transfer)
+  tcp5    `make results-tuned-tcp`'s MEMBOT-LSTM (Partial-10) at the settings its validation split chose, trained on
+          the same five tasks with the reach demos steering the TCP onto the goal (--expert_aim=tcp). Its
+          from-scratch rows use the same settings, so they are trained here too, in their own work folder
+          (make results-transfer-tcp5)
   wide15  the same recipe (method, candidate settings, steps, seed) on fifteen tasks: the five and ten more, among
           them a sibling of each held-out task (button-press, coffee-push, window-close, faucet-close); collected
           and trained here when missing (make results-transfer-wide15)
@@ -71,6 +75,8 @@ VARIANTS = (*TRANSFERS, "scratch", "memoryless")
 ROBOMIMIC = ("Lift", "PickPlaceCan", "NutAssemblySquare")
 ROBOMIMIC_DATA = ROOT / "outputs" / "robomimic" / "data"  # make results-robomimic
 MW_PRETRAINING = "local/metaworld_standard"  # the five tasks' demos, make results-tuned's pretraining data
+# beliefs a tuning run trained: its results folder (whose selection names the candidate) and its demos' reach aim
+TUNED_BELIEFS = {"tuned5": ("tuned", "hand"), "tcp5": ("tuned_tcp", "tcp")}
 
 
 @dataclass(frozen=True)
@@ -124,17 +130,19 @@ def pretrained_checkpoint(belief: str, work: Path, candidate: str | None = None)
     from membot.evaluation.sweep import checkpoint_dir, ensure_checkpoints, ensure_dataset
     from membot.evaluation.tuning import CANDIDATES, TuneDropoutConfig
 
-    selection = json.loads((RESULTS / "eval_dropout" / "tuned" / "selection.json").read_text())
+    folder, aim = TUNED_BELIEFS.get(belief, TUNED_BELIEFS["tuned5"])
+    selection = json.loads((RESULTS / "eval_dropout" / folder / "selection.json").read_text())
     name = candidate or selection["chosen"]["membot_lstm_partial10"]
     if name not in CANDIDATES:
         raise SystemExit(f"--candidate {name} is not a tuning candidate; choose one of {sorted(CANDIDATES)}")
-    recipe = TuneDropoutConfig().validation_sweep(name)
+    recipe = TuneDropoutConfig(expert_aim=aim).validation_sweep(name)
     settings = {"candidate": name, **vars(CANDIDATES[name])}
-    if belief == "tuned5":
+    if belief in TUNED_BELIEFS:
         path = checkpoint_dir(recipe, "membot_lstm_partial10")
         if not (path / "config.json").is_file():
-            raise SystemExit(f"{path} is missing: run `make results-tuned` first (it trains it)")
-        return path, {**settings, "pretraining_tasks": list(recipe.tasks)}
+            target = "make results-tuned" + ("-tcp" if aim == "tcp" else "")
+            raise SystemExit(f"{path} is missing: run `{target}` first (it trains it)")
+        return path, {**settings, "pretraining_tasks": list(recipe.tasks), "expert_aim": aim}
     if belief in CROSS_SOURCE:
         cross = CROSS_SOURCE[belief]
         path = cross_source_checkpoint(belief, recipe, settings, work)
@@ -331,7 +339,7 @@ def report(records: pd.DataFrame, meta: dict, out: Path) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--belief", choices=["tuned5", "wide15", *CROSS_SOURCE], default="tuned5")
+    parser.add_argument("--belief", choices=[*TUNED_BELIEFS, "wide15", *CROSS_SOURCE], default="tuned5")
     parser.add_argument("--tasks", nargs="+", default=None, help="default: the belief's held-out tasks")
     parser.add_argument("--variants", nargs="+", default=None, help="default: every variant the belief has")
     parser.add_argument("--demos", nargs="+", type=int, default=[1, 3, 10, 30])
@@ -339,7 +347,8 @@ def main() -> None:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="training and evaluation seeds")
     parser.add_argument("--episodes", type=int, default=20, help="test episodes per cell and seed")
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--work-dir", type=Path, default=ROOT / "outputs" / "transfer")
+    parser.add_argument("--work-dir", type=Path, default=None, help="default outputs/transfer (every belief trained "
+                        "with make results-tuned's settings shares its from-scratch runs), outputs/transfer_tcp5")
     parser.add_argument("--out", type=Path, default=None, help="default results/transfer (tuned5), "
                         "results/transfer_wide15 (wide15)")
     parser.add_argument("--candidate", default=None, help="the belief's tuning candidate (membot.evaluation.tuning): "
@@ -347,6 +356,8 @@ def main() -> None:
     parser.add_argument("--report-only", action="store_true", help="rewrite the tables and plot from runs.csv")
     args = parser.parse_args()
     args.out = args.out or RESULTS / ("transfer" if args.belief == "tuned5" else f"transfer_{args.belief}")
+    # the from-scratch rows take the belief's settings: a belief of another tuning run gets its own
+    args.work_dir = args.work_dir or ROOT / "outputs" / ("transfer_tcp5" if args.belief == "tcp5" else "transfer")
     args.tasks = args.tasks or list(CROSS_SOURCE[args.belief].held_out if args.belief in CROSS_SOURCE else HELD_OUT)
     args.variants = args.variants or list(variants_of(args.belief))
     if "scratch" not in args.variants or not set(TRANSFERS) & set(args.variants):

@@ -188,9 +188,49 @@ def test_object_state_dropout_hides_one_group_with_its_own_bit(lift_root, tmp_pa
     cfg = sweep(lift_root, tmp_path, "g", robosuite_dropout="object", methods=["membot_lstm_partial10"])
     out = run_eval_dropout(cfg)
     assert json.loads((out / "summary.json").read_text())["scale"]["robosuite_dropout"] == "object"
+    # a cell names its group, so a given checkpoint evaluated under two groups in one work folder keeps both apart
+    from membot.evaluation.sweep import _cell_key, read_cells
+
+    logged = read_cells(tmp_path / "g" / "work" / "cells.jsonl")
+    assert {c["robosuite_dropout"] for c in logged} == {"object"}
+    half = next(c for c in logged if c["p"] == 0.5)
+    assert _cell_key(half) != _cell_key({**half, "robosuite_dropout": "all"})
+    whole = next(c for c in logged if c["p"] == 1.0)
+    assert _cell_key(whole) == _cell_key({**whole, "robosuite_dropout": "all"})  # nothing drops at p = 1.0
     policy, pre, _ = load_pretrained(checkpoint_dir(cfg, "membot_lstm_partial10", "Lift"))
     assert policy.config.mask_dims == list(range(9, 19))
     batch = pre({OBS_STATE: torch.as_tensor(frames[:2], dtype=torch.float32), "task": ["Lift", "Lift"]})
     assert batch["observation.available"].tolist() == [float(b) for b in bits[:2]]
     with pytest.raises(ValueError, match="robosuite_dropout='camera' must be one of"):
         EvalDropoutConfig(robomimic={"Lift": str(lift_root)}, robosuite_dropout="camera")
+
+
+def test_tune_dropout_on_a_robosuite_task_chooses_on_validation_and_tests_each_training_seed(lift_root, tmp_path):
+    """tune-dropout on robomimic datasets: candidates scored on validation placements, the chosen settings trained
+    per task and training seed, and the test sweep acting with those per-task checkpoints."""
+    from membot.evaluation.sweep import read_cells
+    from membot.evaluation.tuning import Candidate, TuneDropoutConfig, tune_dropout
+
+    cfg = TuneDropoutConfig(
+        methods=["membot_lstm_partial10", "memoryless_encoder"], robomimic={"Lift": str(lift_root)},
+        grid={"a": Candidate(4, 1e-3), "b": Candidate(6, 1e-3, {"p_mask_max": 0.7})}, validation_episodes=2,
+        test_seeds=[0], test_episodes=2, train_seeds=[1000, 1001], batch_size=8, robosuite_horizon=12,
+        output_dir=str(tmp_path / "out"), work_dir=str(tmp_path / "work"), workers=1, num_envs=2, progress=False)
+    assert cfg.tasks == ["Lift"]
+    out = tune_dropout(cfg)
+    selection = json.loads((out / "selection.json").read_text())
+    summary = json.loads((out / "summary.json").read_text())
+    for name in ("a", "b"):
+        assert {c["split"] for c in read_cells(tmp_path / "work" / name / "cells.jsonl")} == {"validation"}
+    for k, sub in ((1000, ""), (1001, "train_seed_1001/")):
+        for method, name in selection["chosen"].items():
+            run = tmp_path / "work" / name / f"checkpoints/{sub}robomimic/Lift/{method}"
+            assert summary["test_checkpoints"][str(k)][f"{method}@Lift"] == str(
+                run / "checkpoints/last/pretrained_model")
+            assert json.loads((run / "checkpoints/last/pretrained_model/train_config.json").read_text())["seed"] == k
+    episodes = pd.read_csv(out / "episodes.csv")
+    assert set(episodes["task"]) == {"Lift"} and sorted(episodes["train_seed"].unique()) == [1000, 1001]
+    assert (episodes["length"] <= 12).all() and len(episodes) == 2 * 2 * 4 * 2
+    assert "| Lift |" in (out / "targets.md").read_text()
+    with pytest.raises(ValueError, match="'memoryless@Can' names 'Can', which is not a robomimic task"):
+        EvalDropoutConfig(robomimic={"Lift": str(lift_root)}, checkpoints={"memoryless@Can": str(lift_root)})

@@ -126,7 +126,8 @@ class EvalDropoutConfig:
     state: str = "full"
     camera_dropout: str = "all"
     # method -> pretrained_model folder (or Hub repo id), used instead of training on every task of the run (a
-    # multi-source checkpoint acts on MetaWorld and robosuite tasks alike)
+    # multi-source checkpoint acts on MetaWorld and robosuite tasks alike); method@task names one for a robosuite
+    # task alone (each is trained on its own dataset), and wins over the method's
     checkpoints: dict[str, str] = field(default_factory=dict)
     # MembotConfig fields set for every trained method (e.g. {p_mask_max: 0.7}); a method's own settings win, so
     # memoryless_clean stays on clean frames
@@ -157,9 +158,9 @@ class EvalDropoutConfig:
         if self.tasks is None:
             self.tasks = list(PAPER_TASKS if self.protocol == "paper" and self.preset in ("cpu", "full")
                               else preset.tasks)
+        self.methods = list(self.methods if self.methods is not None else preset.methods)
         self._check_robomimic()
         self._check_pixels()
-        self.methods = list(self.methods if self.methods is not None else preset.methods)
         self.modes = list(self.modes if self.modes is not None else (MASK_MODES if preset.burst_probs else ("iid",)))
         self.obs_probs = [float(p) for p in (self.obs_probs if self.obs_probs is not None else preset.iid_probs)]
         self.burst_obs_probs = [float(p) for p in (self.burst_obs_probs if self.burst_obs_probs is not None
@@ -206,7 +207,11 @@ class EvalDropoutConfig:
                 raise ValueError(f"policy_overrides names {unknown}, which are not MembotConfig fields")
             MembotConfig(**self.policy_overrides)  # its own range checks name the field at fault
         for m, path in self.checkpoints.items():
-            get_method(m)
+            method, _, task = m.partition("@")
+            get_method(method)
+            if task and task not in self.robomimic:
+                raise ValueError(f"checkpoints key {m!r} names {task!r}, which is not a robomimic task of this run "
+                                 f"({sorted(self.robomimic)}): method@task keys are for robosuite tasks")
             from membot.checkpoints import resolve_checkpoint
 
             try:  # a local folder, or a Hub repo id (downloaded once here)
@@ -401,12 +406,13 @@ def checkpoint_dir(cfg: EvalDropoutConfig, method: str, task: str | None = None)
     """The ``pretrained_model`` a method acts with on ``task`` (the MetaWorld checkpoint when ``task`` is None)."""
     from membot.training.train import last_model
 
-    if method in cfg.checkpoints:
-        return Path(cfg.checkpoints[method])
+    for key in ((f"{method}@{task}",) if task in cfg.robomimic else ()) + (method,):
+        if key in cfg.checkpoints:
+            return Path(cfg.checkpoints[key])
     return last_model(_run_dir(cfg, method, task))
 
 
-def _train_jobs(cfg: EvalDropoutConfig) -> list[tuple[str, str | None]]:
+def train_jobs(cfg: EvalDropoutConfig) -> list[tuple[str, str | None]]:
     """(method, robosuite task or None for the MetaWorld run) of every checkpoint this config trains."""
     jobs = []
     for m in cfg.methods:
@@ -416,7 +422,7 @@ def _train_jobs(cfg: EvalDropoutConfig) -> list[tuple[str, str | None]]:
             continue
         if cfg.metaworld_tasks:
             jobs.append((m, None))
-        jobs += [(m, t) for t in cfg.robomimic if t in cfg.tasks]
+        jobs += [(m, t) for t in cfg.robomimic if t in cfg.tasks and f"{m}@{t}" not in cfg.checkpoints]
     return jobs
 
 
@@ -477,7 +483,7 @@ def _robomimic_window(root: str) -> int:
 
 def ensure_checkpoints(cfg: EvalDropoutConfig) -> None:
     """Train every checkpoint of this config that its work folder lacks (resuming cut runs)."""
-    train_runs([(cfg, job) for job in _train_jobs(cfg)], cfg.backend, cfg.workers, cfg.ray_address, cfg.progress)
+    train_runs([(cfg, job) for job in train_jobs(cfg)], cfg.backend, cfg.workers, cfg.ray_address, cfg.progress)
 
 
 def train_runs(runs: list[tuple[EvalDropoutConfig, tuple[str, str | None]]], backend: str, workers: int,
@@ -519,7 +525,7 @@ def train_runs(runs: list[tuple[EvalDropoutConfig, tuple[str, str | None]]], bac
 def finished_training(cfg: EvalDropoutConfig) -> list[str]:
     """The runs of this config that the work folder already holds at ``train_steps`` (``method``, or
     ``method@task`` for a robosuite task): what a resumed invocation's wall time does not cover."""
-    return [m if t is None else f"{m}@{t}" for m, t in _train_jobs(cfg) if _training_finished(cfg, m, t)]
+    return [m if t is None else f"{m}@{t}" for m, t in train_jobs(cfg) if _training_finished(cfg, m, t)]
 
 
 def _training_finished(cfg: EvalDropoutConfig, method: str, task: str | None = None) -> bool:
@@ -607,16 +613,18 @@ def _cell_checkpoint(cfg: EvalDropoutConfig, method: str, task: str) -> str | No
 
 def _cell_key(row: dict) -> tuple:
     # cells logged before splits existed were all on the test split; a pixel run's two camera_dropout settings share
-    # one work_dir (its checkpoints), so a cell names its setting, except at p = 1.0, where nothing drops in either
-    # setting and one cell serves both
+    # one work_dir (its checkpoints), so a cell names its setting, and a robosuite cell its dropout group, except at
+    # p = 1.0, where nothing drops in any setting and one cell serves all
     p = round(float(row["p"]), 4)
     return (row["method"], row["task"], row["mode"], p, int(row["seed"]), row.get("split", "test"),
-            row.get("camera_dropout", "all") if p < 1.0 else "all")
+            row.get("camera_dropout", "all") if p < 1.0 else "all",
+            row.get("robosuite_dropout", "all") if p < 1.0 else "all")
 
 
 def _cell_dict(cell: tuple, cfg: EvalDropoutConfig) -> dict:
     return {**dict(zip(("method", "task", "mode", "p", "seed"), cell, strict=True)), "split": cfg.split,
-            **({"camera_dropout": cfg.camera_dropout} if cfg.cameras else {})}
+            **({"camera_dropout": cfg.camera_dropout} if cfg.cameras else {}),
+            **({"robosuite_dropout": cfg.robosuite_dropout} if cell[1] in cfg.robomimic else {})}
 
 
 def read_cells(path: Path) -> list[dict]:
@@ -728,7 +736,7 @@ def write_outputs(cfg: EvalDropoutConfig, records: pd.DataFrame, machine: dict, 
             (stage / "comparison_paper.md").write_text(comparison)
         plot_sweep(summary, stage, f"{cfg.protocol} protocol ({cfg.preset})")
         plot_success(records, stage, f"{cfg.protocol} protocol ({cfg.preset})")
-        for method, task in _train_jobs(cfg):  # checkpoints trained here carry their table (model cards show it)
+        for method, task in train_jobs(cfg):  # checkpoints trained here carry their table (model cards show it)
             ckpt = checkpoint_dir(cfg, method, task)
             if ckpt.is_dir():
                 write_text_atomic(ckpt / "eval_dropout.md", method_table(summary, method, header))
@@ -762,7 +770,7 @@ def run_eval_dropout(cfg: EvalDropoutConfig, command: str | None = None) -> Path
 
     command = command or f"membot eval-dropout --preset={cfg.preset} --protocol={cfg.protocol}"
     start = time.perf_counter()
-    jobs = _train_jobs(cfg)
+    jobs = train_jobs(cfg)
     reused = finished_training(cfg)
     if any(t is None for _, t in jobs):
         ensure_dataset(cfg)  # before Ray starts: collection forks its own pool

@@ -31,11 +31,13 @@ from membot.evaluation.sweep import (
     resolve_device,
     reused_cells,
     run_eval_dropout,
+    train_jobs,
     train_runs,
     write_outputs,
 )
 from membot.experts.metaworld import check_aim
 from membot.parallel import backend_session
+from membot.paths import aim_suffix
 from membot.protocols import METAWORLD_TASKS, TRAIN_SEED
 
 log = logging.getLogger(__name__)
@@ -74,7 +76,11 @@ MEMORYLESS = ("memoryless", "memoryless_clean", "memoryless_encoder", "framestac
 @dataclass
 class TuneDropoutConfig:
     methods: list[str] = field(default_factory=lambda: list(TUNE_METHODS))
-    tasks: list[str] = field(default_factory=lambda: list(METAWORLD_TASKS))
+    tasks: list[str] | None = None  # default: the five MetaWorld tasks, or the robomimic tasks when given
+    # robosuite tasks: env name -> a dataset converted by `membot convert robomimic` (eval-dropout's --robomimic);
+    # each method is trained per task, on validation placements chosen, on test placements reported
+    robomimic: dict[str, str] = field(default_factory=dict)
+    robosuite_horizon: int | None = None  # None: robomimic's rollout horizon per task
     # the settings every method is tried with (a config file can name others), and which of them to run
     grid: dict[str, Candidate] = field(default_factory=lambda: dict(CANDIDATES))
     candidates: list[str] | None = None  # None: the whole grid, in its order
@@ -102,6 +108,8 @@ class TuneDropoutConfig:
     progress: bool = True
 
     def __post_init__(self) -> None:
+        if self.tasks is None:
+            self.tasks = list(self.robomimic) if self.robomimic else list(METAWORLD_TASKS)
         self.candidates = list(self.grid) if self.candidates is None else list(self.candidates)
         unknown = sorted(set(self.candidates) - set(self.grid))
         if unknown:
@@ -122,7 +130,7 @@ class TuneDropoutConfig:
                              "validation split scored the candidates with")
         check_aim(self.expert_aim)
         if self.work_dir is None:
-            self.work_dir = "outputs/tune_dropout" + ("_tcp" if self.expert_aim == "tcp" else "")
+            self.work_dir = "outputs/tune_dropout" + aim_suffix(self.expert_aim)
 
     def sweep(self, split: str, **kw: Any) -> EvalDropoutConfig:
         """The eval-dropout run both stages share: standard protocol, iid and burst at p and 1.0."""
@@ -130,9 +138,9 @@ class TuneDropoutConfig:
             preset="cpu", split=split, methods=list(self.methods), tasks=list(self.tasks), modes=["iid", "burst"],
             obs_probs=[self.p, 1.0], burst_obs_probs=[self.p, 1.0], burst_mean_outage=self.burst_mean_outage,
             batch_size=self.batch_size, demo_episodes=self.demo_episodes, dataset_repo_id=self.dataset_repo_id,
-            dataset_root=self.dataset_root, expert_aim=self.expert_aim,
-            workers=self.workers, backend=self.backend, ray_address=self.ray_address, num_envs=self.num_envs,
-            progress=self.progress, **kw)
+            dataset_root=self.dataset_root, expert_aim=self.expert_aim, robomimic=dict(self.robomimic),
+            robosuite_horizon=self.robosuite_horizon, workers=self.workers, backend=self.backend,
+            ray_address=self.ray_address, num_envs=self.num_envs, progress=self.progress, **kw)
 
     def validation_sweep(self, name: str, train_seed: int = TRAIN_SEED) -> EvalDropoutConfig:
         """Candidate ``name``'s validation run; with another ``train_seed``, the same setting's run of that seed
@@ -289,6 +297,16 @@ def targets_markdown(result: dict[str, Any], p: float, episodes: int, train_seed
     return "\n".join(lines) + "\n"
 
 
+def chosen_runs(cfg: TuneDropoutConfig, chosen: dict[str, str], train_seed: int) -> list[tuple[EvalDropoutConfig,
+                                                                                               tuple[str, str | None]]]:
+    """Every training run of the chosen settings at ``train_seed``: (its config, (method, robosuite task or None))."""
+    out = []
+    for m in cfg.methods:
+        run = cfg.validation_sweep(chosen[m], train_seed=train_seed)
+        out += [(run, job) for job in train_jobs(run) if job[0] == m]
+    return out
+
+
 def _with_std(row: dict, key: str, spread: bool) -> str:
     return f"{row[key]:.3f}" + (f" ± {row[key + '_std']:.3f}" if spread else "")
 
@@ -320,18 +338,21 @@ def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -
         note += (f"; each chosen setting trained with training seeds {', '.join(map(str, seeds))} (candidates were "
                  f"scored at {seeds[0]}), and every test cell pools their episodes")
     # the chosen settings' runs at the other training seeds live beside the candidates' own
-    runs = [(cfg.validation_sweep(chosen[m], train_seed=k), (m, None)) for k in seeds[1:] for m in cfg.methods]
-    reused += [f"{chosen[m]}/train_seed_{run.train_seed}/{m}" for run, (m, _) in runs
-               if m in finished_training(run)]
+    runs = [(run, job) for k in seeds[1:] for run, job in chosen_runs(cfg, chosen, k)]
+    done = {(run.train_seed, name) for run, _ in runs for name in finished_training(run)}
+    reused += [f"{chosen[m]}/train_seed_{run.train_seed}/{m if t is None else f'{m}@{t}'}" for run, (m, t) in runs
+               if (run.train_seed, m if t is None else f"{m}@{t}") in done]
     tests = []
     for k in seeds:
-        checkpoints = {m: str(checkpoint_dir(cfg.validation_sweep(chosen[m], train_seed=k), m)) for m in cfg.methods}
+        # the checkpoint each method acts with (method@task for a robosuite task: one is trained per task)
+        checkpoints = {m if t is None else f"{m}@{t}": str(checkpoint_dir(run, m, t))
+                       for run, (m, t) in chosen_runs(cfg, chosen, k)}
         # test cells are logged per choice: a later choice never reuses cells of other checkpoints
         choice = hashlib.sha256(json.dumps(checkpoints, sort_keys=True).encode()).hexdigest()[:10]
         tests.append((k, dict(checkpoints=checkpoints, work_dir=str(Path(cfg.work_dir) / "test" / choice))))
     test_start = time.perf_counter()
     with backend_session(cfg.backend, cfg.workers, cfg.ray_address):
-        if runs:
+        if any(t is None for _, (_, t) in runs):  # the MetaWorld demos (robosuite datasets are given)
             ensure_dataset(runs[0][0])
         train_runs(runs, cfg.backend, cfg.workers, cfg.ray_address, cfg.progress)
         parts = []
