@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks results-robomimic results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-robomimic-pixels readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-robomimic-pixels readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -68,13 +68,15 @@ results-memoryless-validation: install
 	  --episodes=20 --output_dir=results/memoryless_validation --work_dir=outputs/exp_memoryless/work
 
 # results/eval_dropout/tuned: every method's training settings chosen on the validation split among the same
-# candidates, then 100 test episodes a cell at p = 0.5 (iid, burst) and 1.0, with the per-task targets (targets.md)
+# candidates, then 100 test episodes a cell at p = 0.5 (iid, burst) and 1.0, with the per-task targets (targets.md);
+# one training seed, as committed (the tuning's default now trains three: results-tuned-tcp)
 results-tuned: install
-	$(VENV)/bin/membot tune-dropout
+	$(VENV)/bin/membot tune-dropout --train_seeds=[1000]
 
 # results/eval_dropout/tuned_tcp: the same tuning on demos whose reach expert steers the TCP (what reach's success
 # measures) onto the goal instead of the hand 4.5 cm above it (membot/experts/metaworld.py); every other task's demos
-# are the same as results-tuned's
+# are the same as results-tuned's. Each chosen setting is trained with training seeds 1000, 1001 and 1002 for the test
+# split, whose cells pool the three (300 episodes a cell)
 results-tuned-tcp: install
 	$(VENV)/bin/membot tune-dropout --expert_aim=tcp --output_dir=results/eval_dropout/tuned_tcp
 
@@ -134,13 +136,15 @@ results-transfer-both8: install
 # results/eval_dropout/robomimic_object: Lift with only the object state dropping (proprioception stays)
 RM_DATA = outputs/robomimic/data
 RM_ROWS = [expert,membot_lstm_partial10,memoryless_encoder,framestack4]
-results-robomimic: install
+robomimic-data: install
 	for env in Lift PickPlaceCan NutAssemblySquare; do \
 	  test -f $(RM_DATA)/$$env.hdf5 || $(VENV)/bin/membot record robosuite --env_name=$$env --episodes=200 \
 	    --valid_fraction=0 --output=$(RM_DATA)/$$env.hdf5 || exit 1; \
 	  test -f $(RM_DATA)/$$env/meta/info.json || $(VENV)/bin/membot convert robomimic $(RM_DATA)/$$env.hdf5 \
 	    --repo_id=local/robomimic_$$env --root=$(RM_DATA)/$$env || exit 1; \
 	done
+
+results-robomimic: robomimic-data
 	$(VENV)/bin/membot eval-dropout --preset=cpu \
 	  --robomimic='{Lift: $(RM_DATA)/Lift, PickPlaceCan: $(RM_DATA)/PickPlaceCan, NutAssemblySquare: $(RM_DATA)/NutAssemblySquare}' \
 	  --methods='$(RM_ROWS)' --modes='[iid,burst]' --obs_probs='[0.5,1.0]' --burst_obs_probs='[0.5,1.0]' --seeds='[0]' \
@@ -149,6 +153,16 @@ results-robomimic: install
 	  --robosuite_dropout=object --methods='[expert,membot_lstm_partial10,memoryless_encoder]' --modes='[iid,burst]' \
 	  --obs_probs='[0.5,1.0]' --burst_obs_probs='[0.5,1.0]' --seeds='[0]' --episodes=30 \
 	  --output_dir=results/eval_dropout/robomimic_object --work_dir=outputs/eval_dropout/robomimic_object/cpu
+
+# results/eval_dropout/tuned_robomimic: membot tune-dropout on the two robosuite tasks every row fails on above
+# (PickPlaceCan, NutAssemblySquare; the same datasets): the state rows chosen on validation placements between the
+# MetaWorld choice and four times its steps, then 30 test placements a cell with one training seed, for CPU time
+results-tuned-robomimic: robomimic-data
+	$(VENV)/bin/membot tune-dropout --robomimic='{PickPlaceCan: $(RM_DATA)/PickPlaceCan, NutAssemblySquare: $(RM_DATA)/NutAssemblySquare}' \
+	  --methods='[membot_lstm_partial10,memoryless_encoder,framestack4]' \
+	  --candidates='[bounded_wide_mask_no_prev,bounded_wide_mask_no_prev_x4]' --validation_episodes=20 \
+	  --train_seeds='[1000]' --test_seeds='[0]' --test_episodes=30 \
+	  --output_dir=results/eval_dropout/tuned_robomimic --work_dir=outputs/tune_robomimic
 
 # results/eval_dropout/pixels and pixels_cameras: MEMBOT on a 64x64 corner camera with proprioception only (objects
 # and goals are seen by the camera), beside a memoryless pixel policy trained the same way; outages hide every sensor

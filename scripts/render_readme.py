@@ -421,7 +421,11 @@ def _ratio(r: float | None) -> str:
     return f"**{text}**" if r >= 2 else text
 
 
-TRANSFER_BELIEFS = (("transfer", "5 tasks"), ("transfer_wide15", "15 tasks"))  # results folder, pretraining set
+# results folder, pretraining set; the first's from-scratch rows serve every belief trained at its settings, and a
+# belief of another tuning run (tcp5) brings its own
+TRANSFER_BELIEFS = (("transfer", "5 tasks"), ("transfer_wide15", "15 tasks"),
+                    ("transfer_tcp5", "5 tasks, TCP reach demos"))
+OWN_SCRATCH = ("transfer_tcp5",)
 TRANSFER_LABELS = {"transfer": "frozen + map", "transfer_unmapped": "frozen, no map", "transfer_finetune": "finetuned"}
 
 
@@ -434,6 +438,8 @@ def transfer(results: Path) -> str:
     cells = {folder: pd.DataFrame(meta["cells"]).query("p == 0.5") for folder, _, meta in runs}
     demos, columns = first["demos"], [(runs[0][0], v, v) for v in ("scratch", "memoryless")]
     for folder, label, meta in runs:
+        if folder in OWN_SCRATCH:
+            columns += [(folder, v, f"{v} ({label} settings)") for v in ("scratch", "memoryless")]
         columns += [(folder, v, f"{TRANSFER_LABELS[v]} ({label})") for v in TRANSFER_LABELS if v in meta["variants"]]
     lines = ["| task | N | " + " | ".join(c[2] for c in columns) + " |", "|---|---|" + "---|" * len(columns)]
     for task in first["tasks"]:

@@ -67,7 +67,12 @@ CANDIDATES: dict[str, Candidate] = {
     "bounded_long": Candidate(10_000, 3e-4, BOUNDED_LIKELIHOOD),
     "bounded_wide_mask_no_prev": Candidate(5000, 3e-4, {**BOUNDED_LIKELIHOOD, "p_mask_max": 0.7,
                                                         "observer_input_prev_action": False}),
+    # four times the steps: robomimic's harder tasks see ~10 passes over their demos in 5,000 steps at batch 64
+    "bounded_wide_mask_no_prev_x4": Candidate(20_000, 3e-4, {**BOUNDED_LIKELIHOOD, "p_mask_max": 0.7,
+                                                             "observer_input_prev_action": False}),
 }
+# the candidates a run tries unless told (the MetaWorld runs' five; --candidates names others of the grid)
+DEFAULT_CANDIDATES = ("base", "bounded", "bounded_wide_mask", "bounded_long", "bounded_wide_mask_no_prev")
 # MEMBOT-LSTM (Partial-10) and every baseline row; full-history observers cost ~5x a step here (docs/evaluation-notes)
 TUNE_METHODS = ("membot_lstm_partial10", "memoryless", "memoryless_clean", "memoryless_encoder", "framestack4")
 MEMORYLESS = ("memoryless", "memoryless_clean", "memoryless_encoder", "framestack4")
@@ -83,7 +88,7 @@ class TuneDropoutConfig:
     robosuite_horizon: int | None = None  # None: robomimic's rollout horizon per task
     # the settings every method is tried with (a config file can name others), and which of them to run
     grid: dict[str, Candidate] = field(default_factory=lambda: dict(CANDIDATES))
-    candidates: list[str] | None = None  # None: the whole grid, in its order
+    candidates: list[str] | None = None  # None: DEFAULT_CANDIDATES (of a custom grid: all of it), in order
     p: float = 0.5  # the dropout level that is scored and reported (iid and burst), beside p = 1.0
     burst_mean_outage: float = 5.0
     validation_seeds: list[int] = field(default_factory=lambda: [0])
@@ -110,7 +115,9 @@ class TuneDropoutConfig:
     def __post_init__(self) -> None:
         if self.tasks is None:
             self.tasks = list(self.robomimic) if self.robomimic else list(METAWORLD_TASKS)
-        self.candidates = list(self.grid) if self.candidates is None else list(self.candidates)
+        if self.candidates is None:
+            default = [n for n in DEFAULT_CANDIDATES if n in self.grid]
+            self.candidates = default if set(self.grid) >= set(DEFAULT_CANDIDATES) else list(self.grid)
         unknown = sorted(set(self.candidates) - set(self.grid))
         if unknown:
             raise ValueError(f"candidates {unknown} are unknown; choose from {list(self.grid)}")
@@ -313,7 +320,7 @@ def _with_std(row: dict, key: str, spread: bool) -> str:
 
 def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -> Path:
     """Validation runs of every candidate (resumable: finished checkpoints and cells are reused), the choice, the
-    test run of the chosen checkpoints, and the targets; returns the output folder."""
+    test run of the chosen settings at every training seed, and the targets; returns the output folder."""
     from membot.data.writing import write_text_atomic
 
     start = time.perf_counter()
@@ -328,6 +335,25 @@ def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -
         scores[name] = task_scores(pd.read_csv(folder / "episodes.csv"), cfg.p)
         cells_reused += json.loads((folder / "summary.json").read_text())["reused_cells"]
     chosen = choose(scores, list(cfg.candidates))
+    out, test_reused, test_cells = run_test_split(cfg, chosen, command)
+    records = pd.read_csv(out / "episodes.csv")
+    membot = [m for m in cfg.methods if m not in MEMORYLESS]
+    result = targets(records, cfg.p, membot)
+    seeds = list(cfg.train_seeds)
+    episodes = len(cfg.test_seeds) * cfg.test_episodes * len(seeds)
+    write_text_atomic(out / "selection.md", validation_markdown(scores, chosen, cfg))
+    write_text_atomic(out / "targets.md", targets_markdown(result, cfg.p, episodes, seeds))
+    selection = {"command": command, "chosen": chosen, "candidates": {n: vars(cfg.grid[n]) for n in cfg.candidates},
+                 "validation_scores": {n: json.loads(s.to_json(orient="records")) for n, s in scores.items()},
+                 "targets": result, "test_episodes_per_cell": episodes, "train_seeds": seeds,
+                 "wall_time_s": round(time.perf_counter() - start, 1), "reused_checkpoints": reused + test_reused,
+                 "reused_cells": cells_reused + test_cells}
+    write_text_atomic(out / "selection.json", json.dumps(selection, indent=1) + "\n")
+    return out
+
+
+def selection_note(cfg: TuneDropoutConfig, chosen: dict[str, str]) -> str:
+    """What chose the test run's settings, as every result file states it."""
     note = ("training settings chosen per method on the validation split (MT1 seed 2000 + s) among the candidates "
             + ", ".join(f"{n} ({cfg.grid[n].describe()})" for n in cfg.candidates) + ": "
             + ", ".join(f"{m} -> {chosen[m]}" for m in cfg.methods) + " (selection.md)"
@@ -337,51 +363,45 @@ def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -
     if len(seeds) > 1:
         note += (f"; each chosen setting trained with training seeds {', '.join(map(str, seeds))} (candidates were "
                  f"scored at {seeds[0]}), and every test cell pools their episodes")
+    return note
+
+
+def run_test_split(cfg: TuneDropoutConfig, chosen: dict[str, str], command: str) -> tuple[Path, list[str], int]:
+    """Train the chosen settings at the training seeds validation did not use, evaluate every seed's checkpoints
+    on the test split, and write the pooled sweep to ``cfg.output_dir``; returns it, the training runs an earlier
+    invocation had finished, and the cells it had logged."""
+    from membot.machine import machine
+
+    note = selection_note(cfg, chosen)
+    seeds = list(cfg.train_seeds)
     # the chosen settings' runs at the other training seeds live beside the candidates' own
     runs = [(run, job) for k in seeds[1:] for run, job in chosen_runs(cfg, chosen, k)]
     done = {(run.train_seed, name) for run, _ in runs for name in finished_training(run)}
-    reused += [f"{chosen[m]}/train_seed_{run.train_seed}/{m if t is None else f'{m}@{t}'}" for run, (m, t) in runs
-               if (run.train_seed, m if t is None else f"{m}@{t}") in done]
-    tests = []
-    for k in seeds:
-        # the checkpoint each method acts with (method@task for a robosuite task: one is trained per task)
-        checkpoints = {m if t is None else f"{m}@{t}": str(checkpoint_dir(run, m, t))
-                       for run, (m, t) in chosen_runs(cfg, chosen, k)}
-        # test cells are logged per choice: a later choice never reuses cells of other checkpoints
-        choice = hashlib.sha256(json.dumps(checkpoints, sort_keys=True).encode()).hexdigest()[:10]
-        tests.append((k, dict(checkpoints=checkpoints, work_dir=str(Path(cfg.work_dir) / "test" / choice))))
-    test_start = time.perf_counter()
+    reused = [f"{chosen[m]}/train_seed_{run.train_seed}/{m if t is None else f'{m}@{t}'}" for run, (m, t) in runs
+              if (run.train_seed, m if t is None else f"{m}@{t}") in done]
+    start = time.perf_counter()
     with backend_session(cfg.backend, cfg.workers, cfg.ray_address):
         if any(t is None for _, (_, t) in runs):  # the MetaWorld demos (robosuite datasets are given)
             ensure_dataset(runs[0][0])
         train_runs(runs, cfg.backend, cfg.workers, cfg.ray_address, cfg.progress)
-        parts = []
-        for k, where in tests:
-            test = cfg.sweep("test", seeds=list(cfg.test_seeds), episodes=cfg.test_episodes,
-                             output_dir=cfg.output_dir, selection_note=note, **where)
-            cells_reused += reused_cells(test)
+        tests, parts, cells = [], [], 0
+        for k in seeds:
+            # the checkpoint each method acts with (method@task for a robosuite task: one is trained per task)
+            checkpoints = {m if t is None else f"{m}@{t}": str(checkpoint_dir(run, m, t))
+                           for run, (m, t) in chosen_runs(cfg, chosen, k)}
+            # test cells are logged per choice: a later choice never reuses cells of other checkpoints
+            choice = hashlib.sha256(json.dumps(checkpoints, sort_keys=True).encode()).hexdigest()[:10]
+            test = cfg.sweep("test", seeds=list(cfg.test_seeds), episodes=cfg.test_episodes, checkpoints=checkpoints,
+                             work_dir=str(Path(cfg.work_dir) / "test" / choice), output_dir=cfg.output_dir,
+                             selection_note=note)
+            cells += reused_cells(test)
             log.info("test split: training seed %d", k)
             parts.append(evaluate(test).assign(train_seed=k))
+            tests.append((k, test, checkpoints))
     records = pd.concat(parts, ignore_index=True)
     if len(seeds) == 1:
         records = records.drop(columns="train_seed")
-    from membot.machine import machine
-
-    first = cfg.sweep("test", seeds=list(cfg.test_seeds), episodes=cfg.test_episodes, output_dir=cfg.output_dir,
-                      selection_note=note, **tests[0][1])
-    timing = {"wall_time_s": round(time.perf_counter() - test_start, 1), "reused_cells": cells_reused,
+    timing = {"wall_time_s": round(time.perf_counter() - start, 1), "reused_cells": cells,
               "backend": cfg.backend, "workers": cfg.workers, "device": resolve_device(None), "train_seeds": seeds,
-              "test_checkpoints": {str(k): where["checkpoints"] for k, where in tests}}
-    out = write_outputs(first, records, machine(), command, timing)
-    membot = [m for m in cfg.methods if m not in MEMORYLESS]
-    result = targets(records, cfg.p, membot)
-    episodes = len(cfg.test_seeds) * cfg.test_episodes * len(seeds)
-    write_text_atomic(out / "selection.md", validation_markdown(scores, chosen, cfg))
-    write_text_atomic(out / "targets.md", targets_markdown(result, cfg.p, episodes, seeds))
-    selection = {"command": command, "chosen": chosen, "candidates": {n: vars(cfg.grid[n]) for n in cfg.candidates},
-                 "validation_scores": {n: json.loads(s.to_json(orient="records")) for n, s in scores.items()},
-                 "targets": result, "test_episodes_per_cell": episodes, "train_seeds": seeds,
-                 "wall_time_s": round(time.perf_counter() - start, 1), "reused_checkpoints": reused,
-                 "reused_cells": cells_reused}
-    write_text_atomic(out / "selection.json", json.dumps(selection, indent=1) + "\n")
-    return out
+              "test_checkpoints": {str(k): checkpoints for k, _, checkpoints in tests}}
+    return write_outputs(tests[0][1], records, machine(), command, timing), reused, cells
