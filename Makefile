@@ -154,11 +154,12 @@ results-robomimic: robomimic-data
 	  --obs_probs='[0.5,1.0]' --burst_obs_probs='[0.5,1.0]' --seeds='[0]' --episodes=30 \
 	  --output_dir=results/eval_dropout/robomimic_object --work_dir=outputs/eval_dropout/robomimic_object/cpu
 
-# results/eval_dropout/tuned_robomimic: membot tune-dropout on the two robosuite tasks every row fails on above
-# (PickPlaceCan, NutAssemblySquare; the same datasets): the state rows chosen on validation placements between the
-# MetaWorld choice and four times its steps, then 30 test placements a cell with one training seed, for CPU time
+# results/eval_dropout/tuned_robomimic: membot tune-dropout on robosuite's PickPlaceCan (make results-robomimic's
+# dataset), where every row falls short above: the state rows chosen on validation placements between the MetaWorld
+# choice and four times its steps, then 30 test placements a cell with one training seed. One task, for CPU time
+# (NutAssemblySquare: add it to --robomimic)
 results-tuned-robomimic: robomimic-data
-	$(VENV)/bin/membot tune-dropout --robomimic='{PickPlaceCan: $(RM_DATA)/PickPlaceCan, NutAssemblySquare: $(RM_DATA)/NutAssemblySquare}' \
+	$(VENV)/bin/membot tune-dropout --robomimic='{PickPlaceCan: $(RM_DATA)/PickPlaceCan}' \
 	  --methods='[membot_lstm_partial10,memoryless_encoder,framestack4]' \
 	  --candidates='[bounded_wide_mask_no_prev,bounded_wide_mask_no_prev_x4]' --validation_episodes=20 \
 	  --train_seeds='[1000]' --test_seeds='[0]' --test_episodes=30 \
