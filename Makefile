@@ -105,9 +105,10 @@ results-transfer: install
 	$(TRANSFER)
 
 # results/transfer_tcp5: the same, from make results-tuned-tcp's MEMBOT-LSTM belief at the settings its validation
-# split chose (five tasks, reach demos steering the TCP); its from-scratch rows take those settings too
+# split chose (five tasks, reach demos steering the TCP); its from-scratch rows take those settings too. The target's
+# variant only, beside the two from-scratch rows, for CPU time
 results-transfer-tcp5: install
-	$(PY) scripts/transfer.py --belief tcp5
+	$(PY) scripts/transfer.py --belief tcp5 --variants transfer scratch memoryless
 
 # results/transfer_wide15: the same, from a belief pretrained by the same recipe on fifteen tasks (the five and ten
 # more, collected and trained here when missing: about 7 min); the from-scratch rows are make results-transfer's

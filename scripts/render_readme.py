@@ -439,7 +439,8 @@ def transfer(results: Path) -> str:
     demos, columns = first["demos"], [(runs[0][0], v, v) for v in ("scratch", "memoryless")]
     for folder, label, meta in runs:
         if folder in OWN_SCRATCH:
-            columns += [(folder, v, f"{v} ({label} settings)") for v in ("scratch", "memoryless")]
+            columns += [(folder, v, f"{v} ({folder.removeprefix('transfer_')} settings)")
+                        for v in ("scratch", "memoryless")]
         columns += [(folder, v, f"{TRANSFER_LABELS[v]} ({label})") for v in TRANSFER_LABELS if v in meta["variants"]]
     lines = ["| task | N | " + " | ".join(c[2] for c in columns) + " |", "|---|---|" + "---|" * len(columns)]
     for task in first["tasks"]:
