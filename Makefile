@@ -156,13 +156,14 @@ results-robomimic: robomimic-data
 	  --output_dir=results/eval_dropout/robomimic_object --work_dir=outputs/eval_dropout/robomimic_object/cpu
 
 # results/eval_dropout/tuned_robomimic: membot tune-dropout on robosuite's PickPlaceCan (make results-robomimic's
-# dataset), where every row falls short above: the state rows chosen on validation placements between the MetaWorld
-# choice and four times its steps, then 30 test placements a cell with one training seed. One task, for CPU time
-# (NutAssemblySquare: add it to --robomimic)
+# dataset), where every row falls short above, with the one candidate the MetaWorld tuning's validation split chose
+# for MEMBOT (no a_{t-1}; the validation placements are scored and reported, not used to choose), then 30 test
+# placements a cell with one training seed. One task and one candidate, for CPU time (a grid: add
+# bounded_wide_mask_no_prev_x4 to --candidates; NutAssemblySquare: add it to --robomimic)
 results-tuned-robomimic: robomimic-data
 	$(VENV)/bin/membot tune-dropout --robomimic='{PickPlaceCan: $(RM_DATA)/PickPlaceCan}' \
 	  --methods='[membot_lstm_partial10,memoryless_encoder,framestack4]' \
-	  --candidates='[bounded_wide_mask_no_prev,bounded_wide_mask_no_prev_x4]' --validation_episodes=20 \
+	  --candidates='[bounded_wide_mask_no_prev]' --validation_episodes=20 \
 	  --train_seeds='[1000]' --test_seeds='[0]' --test_episodes=30 \
 	  --output_dir=results/eval_dropout/tuned_robomimic --work_dir=outputs/tune_robomimic
 

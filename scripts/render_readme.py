@@ -223,6 +223,33 @@ def robomimic_object(results: Path) -> str:
     return _robomimic(results, "robomimic_object", "only the object state dropping (proprioception stays)")
 
 
+ROBOMIMIC_SUCCESS_TARGETS = {"Lift": 95, "PickPlaceCan": 95, "NutAssemblySquare": 80}  # robomimic issue, p = 1.0
+
+
+def tuned_robomimic(results: Path) -> str:
+    """membot tune-dropout on robosuite tasks: the test grid of the chosen settings, the validation scores beside it,
+    and the robomimic targets per task (success at p = 1.0, retention under iid and burst dropout)."""
+    folder = results / "eval_dropout" / "tuned_robomimic"
+    link = "results/eval_dropout/tuned_robomimic"
+    table, meta, p = _success_grid(folder)
+    sel = json.loads((folder / "selection.json").read_text())
+    scale = meta["scale"]
+    candidates = ", ".join(f"`{n}` ({c['train_steps']} steps, lr {c['lr']:g})" for n, c in sel["candidates"].items())
+    notes = []
+    for method, r in sel["targets"].items():
+        for task, row in r["tasks"].items():
+            target = ROBOMIMIC_SUCCESS_TARGETS.get(task, 95)
+            notes.append(f"- {_label(method)} on {task}: success at p = 1.0 {_met(row['success_1'], target, '.0f')}; "
+                         f"iid retention {_met(row['retention_iid'], 0.9, '.3f')}; burst retention "
+                         f"{_met(row['retention_burst'], 0.7, '.3f')}.")
+    return (f"Success (%) at p = 1.0 [Wilson 95%] / iid p = {p} / burst p = {p} (L = {scale['burst_mean_outage']:g}) "
+            f"in robosuite, whole frames dropping, **test placements**, {len(scale['seeds']) * scale['episodes']} "
+            f"episodes a cell, one training seed; candidates: {candidates}, bounded likelihood "
+            f"([selection.md]({link}/selection.md) has the validation scores):\n\n{table}\n\n"
+            f"`{sel['command']}` ({_wall(sel)}, validation runs included; `make results-tuned-robomimic`; "
+            f"[{link}/]({link}/targets.md))\n\nTargets, per task:\n\n" + "\n".join(notes) + "\n")
+
+
 def robomimic_pixels(results: Path) -> str:
     """robosuite from a camera and proprioception, the camera dropping on its own (p = 0: never seen)."""
     from membot.evaluation.report import success_intervals
@@ -580,7 +607,8 @@ worker processes a machine; model only, no start-up):
 RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              "tuned_tcp": functools.partial(tuned, name="tuned_tcp"), "new_tasks": new_tasks, "robomimic": robomimic,
              "robomimic_object": robomimic_object, "robomimic_pixels": robomimic_pixels, "paper": paper, "speed": speed,
-             "scaling": scaling, "transfer": transfer, "transfer_cross": transfer_cross, "pixels": pixels}
+             "scaling": scaling, "transfer": transfer, "transfer_cross": transfer_cross, "pixels": pixels,
+             "tuned_robomimic": tuned_robomimic}
 DOCUMENTS = ("README.md", "docs/scaling.md")  # the files whose generated blocks this script keeps
 
 
