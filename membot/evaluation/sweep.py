@@ -313,9 +313,8 @@ class EvalDropoutConfig:
     def scale(self) -> dict[str, Any]:
         keys = ("preset", "protocol", "split", "methods", "tasks", "modes", "obs_probs", "burst_obs_probs",
                 "burst_mean_outage", "seeds", "episodes", "train_steps", "train_seed", "batch_size", "lr",
-                "demo_episodes",
-                "dataset_repo_id", "expert_aim", "checkpoints", "policy_overrides", "robomimic", "robosuite_horizon",
-                "robosuite_dropout", "cameras", "image_size", "state", "camera_dropout")
+                "demo_episodes", "dataset_repo_id", "expert_aim", "checkpoints", "policy_overrides", "robomimic",
+                "robosuite_horizon", "robosuite_dropout", "cameras", "image_size", "state", "camera_dropout")
         out = {k: getattr(self, k) for k in keys}
         out["full_history_batch_size"] = self._full_history_batch_size()
         return out
@@ -525,7 +524,13 @@ def train_runs(runs: list[tuple[EvalDropoutConfig, tuple[str, str | None]]], bac
 def finished_training(cfg: EvalDropoutConfig) -> list[str]:
     """The runs of this config that the work folder already holds at ``train_steps`` (``method``, or
     ``method@task`` for a robosuite task): what a resumed invocation's wall time does not cover."""
-    return [m if t is None else f"{m}@{t}" for m, t in train_jobs(cfg) if _training_finished(cfg, m, t)]
+    return [run_name(m, t) for m, t in train_jobs(cfg) if _training_finished(cfg, m, t)]
+
+
+def run_name(method: str, task: str | None = None) -> str:
+    """A training run's name: ``method`` for the MetaWorld run, ``method@task`` for a robosuite task's (the
+    ``checkpoints`` key that names it)."""
+    return method if task is None else f"{method}@{task}"
 
 
 def _training_finished(cfg: EvalDropoutConfig, method: str, task: str | None = None) -> bool:

@@ -31,6 +31,7 @@ from membot.evaluation.sweep import (
     resolve_device,
     reused_cells,
     run_eval_dropout,
+    run_name,
     train_jobs,
     train_runs,
     write_outputs,
@@ -376,9 +377,8 @@ def run_test_split(cfg: TuneDropoutConfig, chosen: dict[str, str], command: str)
     seeds = list(cfg.train_seeds)
     # the chosen settings' runs at the other training seeds live beside the candidates' own
     runs = [(run, job) for k in seeds[1:] for run, job in chosen_runs(cfg, chosen, k)]
-    done = {(run.train_seed, name) for run, _ in runs for name in finished_training(run)}
-    reused = [f"{chosen[m]}/train_seed_{run.train_seed}/{m if t is None else f'{m}@{t}'}" for run, (m, t) in runs
-              if (run.train_seed, m if t is None else f"{m}@{t}") in done]
+    reused = [f"{chosen[m]}/train_seed_{run.train_seed}/{run_name(m, t)}" for run, (m, t) in runs
+              if run_name(m, t) in finished_training(run)]
     start = time.perf_counter()
     with backend_session(cfg.backend, cfg.workers, cfg.ray_address):
         if any(t is None for _, (_, t) in runs):  # the MetaWorld demos (robosuite datasets are given)
@@ -387,7 +387,7 @@ def run_test_split(cfg: TuneDropoutConfig, chosen: dict[str, str], command: str)
         tests, parts, cells = [], [], 0
         for k in seeds:
             # the checkpoint each method acts with (method@task for a robosuite task: one is trained per task)
-            checkpoints = {m if t is None else f"{m}@{t}": str(checkpoint_dir(run, m, t))
+            checkpoints = {run_name(m, t): str(checkpoint_dir(run, m, t))
                            for run, (m, t) in chosen_runs(cfg, chosen, k)}
             # test cells are logged per choice: a later choice never reuses cells of other checkpoints
             choice = hashlib.sha256(json.dumps(checkpoints, sort_keys=True).encode()).hexdigest()[:10]
