@@ -127,14 +127,11 @@ def tuned(results: Path, name: str = "tuned") -> str:
                      + f" | {part['clean'].min():.0f} | {retention['iid'].min():.3f} | "
                      f"{retention['burst'].min():.3f} |")
     notes = []
-    for method, r in sel["targets"].items():
-        worse = [t for t, row in r["tasks"].items() if not row.get("not_worse_than_memoryless", True)]
+    for method, r in _targets(records, p, sel).items():
         notes.append(
             f"- {_label(method)}: success at p = 1.0 on every task {_met(r['min_success_1'], 95, '.0f')}; "
             f"iid retention {_met(r['min_retention_iid'], 0.9, '.3f')}; burst retention "
-            f"{_met(r['min_retention_burst'], 0.7, '.3f')}; at p = 1.0 no worse than the best memoryless row "
-            + ("on every task (within the interval)" if not worse else f"missed on {', '.join(worse)}") + "."
-            + _per_train_seed(r))
+            f"{_met(r['min_retention_burst'], 0.7, '.3f')}; " + _no_worse(r) + _per_train_seed(r))
     if "memoryless" in sel["chosen"] and "drawer-close-v3" in tasks:
         dc = cells.loc[("memoryless", "drawer-close-v3", "iid", 1.0)]
         notes.append(f"- Plain memoryless on drawer-close at p = 1.0: {dc['success']:.0f}% "
@@ -158,12 +155,36 @@ def tuned(results: Path, name: str = "tuned") -> str:
             + "\n".join(notes) + "\n")
 
 
+def _targets(records: pd.DataFrame, p: float, sel: dict) -> dict:
+    """The targets of a tuned run, computed from its episodes by the current rules (the MEMBOT rows its
+    selection.json reports)."""
+    from membot.evaluation.tuning import targets
+
+    return targets(records, p, list(sel["targets"]))
+
+
+def _no_worse(target: dict) -> str:
+    """The "no worse than the best memoryless row at p = 1.0" target under both rules: the difference interval
+    (binding from 2026-12-15) and the row's own interval reaching the other's point (the rule before it)."""
+    rows = target["tasks"]
+    worse = [t for t, row in rows.items() if not row.get("not_worse_than_memoryless", True)]
+    short = [t for t, row in rows.items() if not row.get("high_reaches_memoryless", True)]
+    spans = "; ".join(f"{t} {row['success_1'] - row['best_memoryless_1']:+.1f} [{row['difference_1'][0]:+.1f} to "
+                      f"{row['difference_1'][1]:+.1f}]" for t, row in rows.items() if t in worse or t in short)
+    return ("at p = 1.0 no worse than the best memoryless row (the 95% interval of the difference reaches 0, the "
+            "rule since 2026-12-15): " + ("met on every task" if not worse else f"missed on {', '.join(worse)}")
+            + "; by the rule before it, under which runs committed earlier were made (the row's own interval reaches "
+            "the other's success): "
+            + ("met on every task" if not short else f"missed on {', '.join(short)}")
+            + (f" (difference, points [95% CI]: {spans})" if spans else "") + ".")
+
+
 def _per_train_seed(target: dict) -> str:
     """Each training seed's own per-task minima, where a tuned run pooled several (empty otherwise)."""
     seeds = target.get("per_train_seed")
     if not seeds:
         return ""
-    return (" Each training seed alone (" + ", ".join(seeds) + "): success at p = 1.0 "
+    return (" Each training seed alone (" + ", ".join(map(str, seeds)) + "): success at p = 1.0 "
             + " / ".join(f"{v['min_success_1']:.0f}" for v in seeds.values()) + ", iid retention "
             + " / ".join(f"{v['min_retention_iid']:.3f}" for v in seeds.values()) + ", burst retention "
             + " / ".join(f"{v['min_retention_burst']:.3f}" for v in seeds.values()) + " (minima over tasks).")
@@ -226,11 +247,11 @@ def robomimic_object(results: Path) -> str:
 ROBOMIMIC_SUCCESS_TARGETS = {"Lift": 95, "PickPlaceCan": 95, "NutAssemblySquare": 80}  # robomimic issue, p = 1.0
 
 
-def tuned_robomimic(results: Path) -> str:
+def tuned_robomimic(results: Path, name: str = "tuned_robomimic", target: str = "results-tuned-robomimic") -> str:
     """membot tune-dropout on robosuite tasks: the test grid of the chosen settings, the validation scores beside it,
     and the robomimic targets per task (success at p = 1.0, retention under iid and burst dropout)."""
-    folder = results / "eval_dropout" / "tuned_robomimic"
-    link = "results/eval_dropout/tuned_robomimic"
+    folder = results / "eval_dropout" / name
+    link = f"results/eval_dropout/{name}"
     table, meta, p = _success_grid(folder)
     sel = json.loads((folder / "selection.json").read_text())
     scale = meta["scale"]
@@ -238,15 +259,15 @@ def tuned_robomimic(results: Path) -> str:
     notes = []
     for method, r in sel["targets"].items():
         for task, row in r["tasks"].items():
-            target = ROBOMIMIC_SUCCESS_TARGETS.get(task, 95)
-            notes.append(f"- {_label(method)} on {task}: success at p = 1.0 {_met(row['success_1'], target, '.0f')}; "
+            goal = ROBOMIMIC_SUCCESS_TARGETS.get(task, 95)
+            notes.append(f"- {_label(method)} on {task}: success at p = 1.0 {_met(row['success_1'], goal, '.0f')}; "
                          f"iid retention {_met(row['retention_iid'], 0.9, '.3f')}; burst retention "
                          f"{_met(row['retention_burst'], 0.7, '.3f')}.")
     return (f"Success (%) at p = 1.0 [Wilson 95%] / iid p = {p} / burst p = {p} (L = {scale['burst_mean_outage']:g}) "
             f"in robosuite, whole frames dropping, **test placements**, {len(scale['seeds']) * scale['episodes']} "
             f"episodes a cell, one training seed; candidates: {candidates}, bounded likelihood "
             f"([selection.md]({link}/selection.md) has the validation scores):\n\n{table}\n\n"
-            f"`{sel['command']}` ({_wall(sel)}, validation runs included; `make results-tuned-robomimic`; "
+            f"`{sel['command']}` ({_wall(sel)}, validation runs included; `make {target}`; "
             f"[{link}/]({link}/targets.md))\n\nTargets, per task:\n\n" + "\n".join(notes) + "\n")
 
 
@@ -608,7 +629,8 @@ RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              "tuned_tcp": functools.partial(tuned, name="tuned_tcp"), "new_tasks": new_tasks, "robomimic": robomimic,
              "robomimic_object": robomimic_object, "robomimic_pixels": robomimic_pixels, "paper": paper, "speed": speed,
              "scaling": scaling, "transfer": transfer, "transfer_cross": transfer_cross, "pixels": pixels,
-             "tuned_robomimic": tuned_robomimic}
+             "tuned_robomimic": tuned_robomimic,
+             "tuned_square": functools.partial(tuned_robomimic, name="tuned_square", target="results-tuned-square")}
 DOCUMENTS = ("README.md", "docs/scaling.md")  # the files whose generated blocks this script keeps
 
 

@@ -6,6 +6,7 @@ import json
 import pandas as pd
 import pytest
 
+from membot.evaluation.report import difference_interval
 from membot.evaluation.sweep import read_cells
 from membot.evaluation.tuning import Candidate, TuneDropoutConfig, choose, targets, task_scores, tune_dropout
 
@@ -33,18 +34,38 @@ def test_choice_maximises_the_worst_task_then_the_mean_then_the_earlier_candidat
     assert choose({"a": a, "c": c, "b": b}, ["a", "c", "b"]) == {"m": "c"}
 
 
+def test_newcombe_difference_interval_matches_the_published_examples():
+    # Newcombe (1998), Statistics in Medicine 17:873, Table II, method 10 (hybrid score)
+    for (k1, n1, k2, n2), (low, high) in {(56, 70, 48, 80): (0.0524, 0.3339), (9, 10, 3, 10): (0.1705, 0.8090),
+                                          (5, 56, 0, 29): (-0.0381, 0.1926), (0, 10, 0, 20): (-0.1611, 0.2775),
+                                          (10, 10, 0, 20): (0.6791, 1.0000)}.items():
+        assert difference_interval(k1, n1, k2, n2) == pytest.approx((low, high), abs=1e-4)
+    with pytest.raises(ValueError, match="11/10"):
+        difference_interval(11, 10, 3, 10)
+
+
 def test_targets_are_per_task_minima_with_the_memoryless_comparison():
     recs = records(cells_of("membot_lstm_partial10", "t1", 10, 9, 7) + cells_of("membot_lstm_partial10", "t2", 8, 8, 8)
+                   + cells_of("membot_lstm_partial10", "t3", 3, 3, 3)
                    + cells_of("memoryless", "t1", 10, 0, 0) + cells_of("memoryless", "t2", 10, 1, 1)
-                   + cells_of("memoryless_encoder", "t1", 9, 0, 0) + cells_of("memoryless_encoder", "t2", 7, 0, 0))
+                   + cells_of("memoryless", "t3", 10, 0, 0)
+                   + cells_of("memoryless_encoder", "t1", 9, 0, 0) + cells_of("memoryless_encoder", "t2", 7, 0, 0)
+                   + cells_of("memoryless_encoder", "t3", 0, 0, 0))
     r = targets(recs, 0.5, ["membot_lstm_partial10"])["membot_lstm_partial10"]
-    assert r["min_success_1"] == pytest.approx(80.0)
+    assert r["min_success_1"] == pytest.approx(30.0)
     assert r["min_retention_iid"] == pytest.approx(0.9)  # t1: 90 / 100
     assert r["min_retention_burst"] == pytest.approx(0.7)
     assert r["tasks"]["t2"]["best_memoryless"] == "memoryless" and r["tasks"]["t2"]["best_memoryless_1"] == 100.0
-    # 8/10: Wilson upper end 94.3 < 100, so t2 is worse than the best memoryless row; t1 (10/10) is not
-    assert r["tasks"]["t1"]["not_worse_than_memoryless"] and not r["tasks"]["t2"]["not_worse_than_memoryless"]
-    assert r["not_worse_than_memoryless_every_task"] is False
+    # 8/10 against 10/10: the difference's interval reaches 0 (-20 [-49.0, +11.0]), so t2 is not worse; its own
+    # Wilson upper end (94.3) stays below 100, which the earlier rule counted as worse
+    t1, t2, t3 = (r["tasks"][t] for t in ("t1", "t2", "t3"))
+    assert t2["difference_1"] == pytest.approx([100 * x for x in difference_interval(8, 10, 10, 10)])
+    assert t2["difference_1"][0] < 0 < t2["difference_1"][1]
+    assert t2["not_worse_than_memoryless"] and not t2["high_reaches_memoryless"]
+    # 3/10 against 10/10 is worse by both rules; 10/10 against 10/10 by neither
+    assert not t3["not_worse_than_memoryless"] and not t3["high_reaches_memoryless"] and t3["difference_1"][1] < 0
+    assert t1["not_worse_than_memoryless"] and t1["high_reaches_memoryless"]
+    assert r["not_worse_than_memoryless_every_task"] is False and r["high_reaches_memoryless_every_task"] is False
 
 
 def test_tune_dropout_chooses_on_validation_and_reports_the_chosen_checkpoints_on_test(small_dataset, tmp_path):

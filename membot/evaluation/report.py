@@ -71,6 +71,22 @@ def success_intervals(records: pd.DataFrame) -> pd.DataFrame:
     return g.sort_values(KEYS).reset_index(drop=True)
 
 
+def difference_interval(k1: int, n1: int, k2: int, n2: int) -> tuple[float, float]:
+    """Newcombe's hybrid score 95% interval for the difference of two success rates, k1/n1 - k2/n2 (Newcombe 1998,
+    method 10), in proportion units. Built from each rate's Wilson interval, so it agrees with the tables' intervals
+    and stays inside [-1, 1] at rates of 0 or 1, where the normal approximation fails."""
+    from scipy.stats import binomtest
+
+    if min(n1, n2) < 1 or not (0 <= k1 <= n1 and 0 <= k2 <= n2):
+        raise ValueError(f"difference_interval needs 0 <= k <= n and n >= 1, got {k1}/{n1} and {k2}/{n2}")
+    p1, p2 = k1 / n1, k2 / n2
+    c1 = binomtest(k1, n1).proportion_ci(confidence_level=0.95, method="wilson")
+    c2 = binomtest(k2, n2).proportion_ci(confidence_level=0.95, method="wilson")
+    low = p1 - p2 - float(np.hypot(p1 - c1.low, c2.high - p2))
+    high = p1 - p2 + float(np.hypot(c1.high - p1, p2 - c2.low))
+    return low, high
+
+
 def intervals_markdown(records: pd.DataFrame) -> str:
     """Success (%) [Wilson 95% interval] per task, method and p, pooled over seeds: one table per dropout mode."""
     cells = success_intervals(records)

@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from membot.evaluation.methods import BOUNDED_LIKELIHOOD, get_method
-from membot.evaluation.report import label, success_intervals
+from membot.evaluation.report import difference_interval, label, success_intervals
 from membot.evaluation.sweep import (
     EvalDropoutConfig,
     checkpoint_dir,
@@ -206,7 +206,9 @@ def validation_markdown(scores: dict[str, pd.DataFrame], chosen: dict[str, str],
 def targets(records: pd.DataFrame, p: float, membot: list[str]) -> dict[str, Any]:
     """The issue's per-task targets on the test records: for each MEMBOT row, the minimum over tasks of success at
     p = 1.0 and of retention success(p)/success(1.0) (episodes pooled over seeds and training seeds) under iid and
-    burst dropout, and per task whether its p = 1.0 interval reaches the best memoryless row's success. Where the
+    burst dropout, and per task whether it is worse at p = 1.0 than the best memoryless row: worse when the 95%
+    interval of the difference (Newcombe's, from the two Wilson intervals) lies below 0. The rule before it (the
+    row's own interval reaches the other's point estimate) is kept beside it as ``high_reaches_memoryless``. Where the
     records pool several training seeds, each task also gets its figures per training seed and their std."""
     cells = success_intervals(records).set_index(["method", "task", "mode", "p"])
     tasks = sorted(records["task"].unique())
@@ -229,15 +231,22 @@ def targets(records: pd.DataFrame, p: float, membot: list[str]) -> dict[str, Any
             if baselines:
                 best = max(baselines, key=lambda b: cells.loc[(b, t, "iid", 1.0), "success"])
                 row["best_memoryless"] = best
-                row["best_memoryless_1"] = cells.loc[(best, t, "iid", 1.0), "success"]
-                row["not_worse_than_memoryless"] = bool(row["high_1"] >= row["best_memoryless_1"])
+                other = cells.loc[(best, t, "iid", 1.0)]
+                row["best_memoryless_1"] = other["success"]
+                low, high = difference_interval(int(clean["successes"]), int(clean["episodes"]),
+                                                int(other["successes"]), int(other["episodes"]))
+                row["difference_1"] = [100.0 * low, 100.0 * high]
+                row["not_worse_than_memoryless"] = bool(high >= 0.0)
+                row["high_reaches_memoryless"] = bool(row["high_1"] >= row["best_memoryless_1"])
             per_task[t] = row
         out[m] = {"tasks": per_task,
                   "min_success_1": min(r["success_1"] for r in per_task.values()),
                   "min_retention_iid": min(r["retention_iid"] for r in per_task.values()),
                   "min_retention_burst": min(r["retention_burst"] for r in per_task.values()),
                   "not_worse_than_memoryless_every_task": all(r.get("not_worse_than_memoryless", True)
-                                                              for r in per_task.values())}
+                                                              for r in per_task.values()),
+                  "high_reaches_memoryless_every_task": all(r.get("high_reaches_memoryless", True)
+                                                            for r in per_task.values())}
         if by_seed is not None:  # the same minima for each training run alone
             seeds = list(next(iter(per_task.values()))["train_seeds"])
             out[m]["per_train_seed"] = {
@@ -270,26 +279,33 @@ def targets_markdown(result: dict[str, Any], p: float, episodes: int, train_seed
     seeds = train_seeds or []
     pooled = (f", pooled over {len(seeds)} training seeds ({', '.join(map(str, seeds))})" if len(seeds) > 1 else "")
     lines = [f"# Targets on the test split (per task, {episodes} episodes a cell{pooled}, minimum over tasks)", "",
-             f"Retention: success(p = {p}) / success(p = 1.0), episodes pooled over seeds. Not worse than memoryless: "
-             "the upper end of the row's Wilson 95% interval at p = 1.0 reaches the best memoryless row's success.",
+             f"Retention: success(p = {p}) / success(p = 1.0), episodes pooled over seeds. Not worse than memoryless "
+             "at p = 1.0: the 95% interval of the difference from the best memoryless row (Newcombe's hybrid score "
+             "interval, from the two Wilson intervals) reaches 0. Beside it, the rule used before 2026-12-15: the "
+             "upper end of the row's own Wilson interval reaches the best memoryless row's success.",
              "", "| method | min success p=1.0 (target 95) | min retention iid (0.9) | min retention burst (0.7) | "
-             "not worse than best memoryless on every task |", "|---|---|---|---|---|"]
+             "not worse than best memoryless on every task | own interval reaches it on every task |",
+             "|---|---|---|---|---|---|"]
     for m, r in result.items():
         every = "yes" if r["not_worse_than_memoryless_every_task"] else "no"
+        reaches = "yes" if r.get("high_reaches_memoryless_every_task", r["not_worse_than_memoryless_every_task"]) \
+            else "no"
         lines.append(f"| {label(m)} | {r['min_success_1']:.0f} | {r['min_retention_iid']:.3f} | "
-                     f"{r['min_retention_burst']:.3f} | {every} |")
+                     f"{r['min_retention_burst']:.3f} | {every} | {reaches} |")
     for m, r in result.items():
         lines += ["", f"## {label(m)}, per task", "",
                   "| task | p=1.0 [95% CI] | iid p | burst p | retention iid | retention burst | best memoryless "
-                  "p=1.0 |", "|---|---|---|---|---|---|---|"]
+                  "p=1.0 | difference p=1.0 [95% CI] |", "|---|---|---|---|---|---|---|---|"]
         spread = "per_train_seed" in r
         for t, row in r["tasks"].items():
             best = (f"{row['best_memoryless_1']:.0f} ({label(row['best_memoryless'])})"
                     if "best_memoryless" in row else "")
+            diff = (f"{row['success_1'] - row['best_memoryless_1']:+.1f} [{row['difference_1'][0]:+.1f} to "
+                    f"{row['difference_1'][1]:+.1f}]" if "difference_1" in row else "")
             lines.append(f"| {t} | {row['success_1']:.0f} [{row['low_1']:.0f}-{row['high_1']:.0f}] | "
                          f"{row['success_iid']:.0f} | {row['success_burst']:.0f} | "
                          f"{_with_std(row, 'retention_iid', spread)} | {_with_std(row, 'retention_burst', spread)} | "
-                         f"{best} |")
+                         f"{best} | {diff} |")
         if spread:
             lines += ["", "Retention: pooled ± std over training seeds. Each training seed alone (success at p = 1.0 "
                       f"/ iid p / burst p, {episodes // len(r['per_train_seed'])} episodes each):", "",
@@ -337,13 +353,11 @@ def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -
         cells_reused += json.loads((folder / "summary.json").read_text())["reused_cells"]
     chosen = choose(scores, list(cfg.candidates))
     out, test_reused, test_cells = run_test_split(cfg, chosen, command)
-    records = pd.read_csv(out / "episodes.csv")
     membot = [m for m in cfg.methods if m not in MEMORYLESS]
-    result = targets(records, cfg.p, membot)
     seeds = list(cfg.train_seeds)
     episodes = len(cfg.test_seeds) * cfg.test_episodes * len(seeds)
     write_text_atomic(out / "selection.md", validation_markdown(scores, chosen, cfg))
-    write_text_atomic(out / "targets.md", targets_markdown(result, cfg.p, episodes, seeds))
+    result = write_targets(out, cfg.p, membot, episodes, seeds)
     selection = {"command": command, "chosen": chosen, "candidates": {n: vars(cfg.grid[n]) for n in cfg.candidates},
                  "validation_scores": {n: json.loads(s.to_json(orient="records")) for n, s in scores.items()},
                  "targets": result, "test_episodes_per_cell": episodes, "train_seeds": seeds,
@@ -351,6 +365,16 @@ def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -
                  "reused_cells": cells_reused + test_cells}
     write_text_atomic(out / "selection.json", json.dumps(selection, indent=1) + "\n")
     return out
+
+
+def write_targets(out: Path, p: float, membot: list[str], episodes: int, train_seeds: list[int]) -> dict[str, Any]:
+    """The targets of the test records in ``out/episodes.csv``, written to ``out/targets.md``; returns them. Kept
+    apart from the runs so that a rule's change re-renders a committed folder from its own episodes."""
+    from membot.data.writing import write_text_atomic
+
+    result = targets(pd.read_csv(out / "episodes.csv"), p, membot)
+    write_text_atomic(out / "targets.md", targets_markdown(result, p, episodes, train_seeds))
+    return result
 
 
 def selection_note(cfg: TuneDropoutConfig, chosen: dict[str, str]) -> str:
