@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-robomimic-pixels readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -139,7 +139,7 @@ RM_DATA = outputs/robomimic/data
 RM_ROWS = [expert,membot_lstm_partial10,memoryless_encoder,framestack4]
 robomimic-data: install
 	for env in Lift PickPlaceCan NutAssemblySquare; do \
-	  test -f $(RM_DATA)/$$env.hdf5 || $(VENV)/bin/membot record robosuite --env_name=$$env --episodes=200 \
+	  test -f $(RM_DATA)/$$env.hdf5 || $(VENV)/bin/membot record robosuite --env_name=$$env --episodes=200 --workers=2 \
 	    --valid_fraction=0 --output=$(RM_DATA)/$$env.hdf5 || exit 1; \
 	  test -f $(RM_DATA)/$$env/meta/info.json || $(VENV)/bin/membot convert robomimic $(RM_DATA)/$$env.hdf5 \
 	    --repo_id=local/robomimic_$$env --root=$(RM_DATA)/$$env || exit 1; \
@@ -160,12 +160,18 @@ results-robomimic: robomimic-data
 # for MEMBOT (no a_{t-1}; the validation placements are scored and reported, not used to choose), then 30 test
 # placements a cell with one training seed. One task and one candidate, for CPU time (a grid: add
 # bounded_wide_mask_no_prev_x4 to --candidates; NutAssemblySquare: add it to --robomimic)
+RM_TUNE = --methods='[membot_lstm_partial10,memoryless_encoder,framestack4]' --candidates='[bounded_wide_mask_no_prev]' \
+  --train_seeds='[1000]' --test_seeds='[0]' --test_episodes=30
 results-tuned-robomimic: robomimic-data
-	$(VENV)/bin/membot tune-dropout --robomimic='{PickPlaceCan: $(RM_DATA)/PickPlaceCan}' \
-	  --methods='[membot_lstm_partial10,memoryless_encoder,framestack4]' \
-	  --candidates='[bounded_wide_mask_no_prev]' --validation_episodes=20 \
-	  --train_seeds='[1000]' --test_seeds='[0]' --test_episodes=30 \
-	  --output_dir=results/eval_dropout/tuned_robomimic --work_dir=outputs/tune_robomimic
+	$(VENV)/bin/membot tune-dropout --robomimic='{PickPlaceCan: $(RM_DATA)/PickPlaceCan}' $(RM_TUNE) \
+	  --validation_episodes=20 --output_dir=results/eval_dropout/tuned_robomimic --work_dir=outputs/tune_robomimic
+
+# results/eval_dropout/tuned_square: the same on NutAssemblySquare, where every row trained with a_{t-1} got 0-3%
+# (results/eval_dropout/robomimic); the same single candidate, its own work dir so the Can run is untouched, 10
+# validation placements (with one candidate they choose nothing; Square's 400-step failures dominate the CPU time)
+results-tuned-square: robomimic-data
+	$(VENV)/bin/membot tune-dropout --robomimic='{NutAssemblySquare: $(RM_DATA)/NutAssemblySquare}' $(RM_TUNE) \
+	  --validation_episodes=10 --output_dir=results/eval_dropout/tuned_square --work_dir=outputs/tune_square
 
 # results/eval_dropout/pixels and pixels_cameras: MEMBOT on a 64x64 corner camera with proprioception only (objects
 # and goals are seen by the camera), beside a memoryless pixel policy trained the same way; outages hide every sensor
@@ -173,10 +179,11 @@ results-tuned-robomimic: robomimic-data
 # Both settings share their checkpoints (one work_dir). The state demo
 # recipe at batch 32, conv channels [16,16,16] for CPU time, nothing tuned; the decoder reconstructs the environment
 # state the dataset keeps (policy.recon_target), so the belief must carry where objects and goals are
-PIXEL_ARGS = --preset=cpu --tasks='[plate-slide-v3,drawer-close-v3]' --methods='[membot_lstm_partial10,memoryless_encoder]' \
+PIXEL_COMMON = --preset=cpu --tasks='[plate-slide-v3,drawer-close-v3]' --methods='[membot_lstm_partial10,memoryless_encoder]' \
   --modes='[iid]' --obs_probs='[0.5,0.75,1.0]' --seeds='[0,1,2]' --episodes=10 --demo_episodes=60 \
   --batch_size=32 --lr=3e-4 --cameras='[corner]' --image_size=64 --state=proprio \
-  --dataset_repo_id=local/membot_pixels_corner64 --policy_overrides='{image_channels: [16,16,16], recon_target: environment_state}'
+  --dataset_repo_id=local/membot_pixels_corner64
+PIXEL_ARGS = $(PIXEL_COMMON) --policy_overrides='{image_channels: [16,16,16], recon_target: environment_state}'
 PIXEL_STEPS = 3000
 PIXEL_WORK = outputs/eval_dropout/pixels/steps
 PIXEL_NOTE = --selection_note='not tuned on a validation split (the state demo recipe, lr 3e-4, at batch 32 and $(PIXEL_STEPS) steps; conv channels [16,16,16] chosen for CPU time; no random shift, chosen by a training-data check of camera use, docs/evaluation-notes.md)'
@@ -185,6 +192,18 @@ results-pixels: install
 	  --camera_dropout=all --work_dir=$(PIXEL_WORK)$(PIXEL_STEPS) $(PIXEL_NOTE)
 	MUJOCO_GL=egl $(VENV)/bin/membot eval-dropout $(PIXEL_ARGS) --train_steps=$(PIXEL_STEPS) \
 	  --camera_dropout=cameras --obs_probs='[0.0,0.5,0.75,1.0]' --work_dir=$(PIXEL_WORK)$(PIXEL_STEPS) $(PIXEL_NOTE)
+
+# results/eval_dropout/pixels_no_prev and pixels_no_prev_cameras: the same dataset, steps and encoder, with the
+# training settings the state tuning's validation split chose for MEMBOT (bounded likelihood, masks up to 0.7, no
+# a_{t-1} into the observer; results/eval_dropout/tuned/selection.md), given to both rows
+PIXEL_NO_PREV = --policy_overrides='{image_channels: [16,16,16], recon_target: environment_state, bc_likelihood: bounded_mean, head_init_scale: 0.01, p_mask_max: 0.7, observer_input_prev_action: false}' \
+  --work_dir=outputs/eval_dropout/pixels_no_prev/steps$(PIXEL_STEPS) \
+  --selection_note='not tuned on pixels: the MEMBOT settings the state tuning chose on its validation split (results/eval_dropout/tuned/selection.md), at batch 32 and $(PIXEL_STEPS) steps, for both rows; conv channels [16,16,16] for CPU time'
+results-pixels-no-prev: install
+	MUJOCO_GL=egl $(VENV)/bin/membot eval-dropout $(PIXEL_COMMON) --train_steps=$(PIXEL_STEPS) $(PIXEL_NO_PREV) \
+	  --camera_dropout=all --output_dir=results/eval_dropout/pixels_no_prev
+	MUJOCO_GL=egl $(VENV)/bin/membot eval-dropout $(PIXEL_COMMON) --train_steps=$(PIXEL_STEPS) $(PIXEL_NO_PREV) \
+	  --camera_dropout=cameras --obs_probs='[0.0,0.5,0.75,1.0]' --output_dir=results/eval_dropout/pixels_no_prev_cameras
 
 # results/eval_dropout/robomimic_pixels: robosuite Lift from a 64x64 agentview camera and proprioception only (the
 # cube is seen by the camera alone): 100 scripted attempts recorded with the camera (successes kept), the MetaWorld

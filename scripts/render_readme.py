@@ -296,12 +296,13 @@ def robomimic_pixels(results: Path) -> str:
             "[results/eval_dropout/robomimic_pixels/](results/eval_dropout/robomimic_pixels/table_intervals.md))\n")
 
 
-def pixels(results: Path) -> str:
-    """Pixel MEMBOT beside the memoryless pixel policy: outages of every sensor, and of the camera alone (the
-    proprioceptive state always seen), with the issue's per-task targets."""
+def pixels(results: Path, name: str = "pixels", target: str = "results-pixels") -> str:
+    """Pixel MEMBOT beside the memoryless pixel policy: outages of every sensor (``results/eval_dropout/<name>``),
+    and of the camera alone, the proprioceptive state always seen (``<name>_cameras``), with the issue's per-task
+    targets."""
     from membot.evaluation.report import success_intervals
 
-    folders = {"all": results / "eval_dropout" / "pixels", "cameras": results / "eval_dropout" / "pixels_cameras"}
+    folders = {"all": results / "eval_dropout" / name, "cameras": results / "eval_dropout" / f"{name}_cameras"}
     metas = {k: json.loads((f / "summary.json").read_text()) for k, f in folders.items()}
     cells = {k: success_intervals(pd.read_csv(f / "episodes.csv")).set_index(["method", "task", "mode", "p"])
              for k, f in folders.items()}
@@ -355,9 +356,9 @@ def pixels(results: Path) -> str:
             f"success(p = {p:g}) / success(1.0) per task, minimum over tasks"
             + ("; \"never seen\" is the camera-only setting at p = 0, the camera black throughout" if blind else "")
             + ":\n\n" + "\n".join(lines)
-            + f"\n\nTargets (issue 21), per task:\n\n{notes}\n\n`make results-pixels` ({walls:.1f} min, both settings; "
-            "[results/eval_dropout/pixels/](results/eval_dropout/pixels/table_intervals.md), "
-            "[results/eval_dropout/pixels_cameras/](results/eval_dropout/pixels_cameras/table_intervals.md))\n")
+            + f"\n\nTargets (issue 21), per task:\n\n{notes}\n\n`make {target}` ({walls:.1f} min, both settings; "
+            f"[results/eval_dropout/{name}/](results/eval_dropout/{name}/table_intervals.md), "
+            f"[results/eval_dropout/{name}_cameras/](results/eval_dropout/{name}_cameras/table_intervals.md))\n")
 
 
 def paper(results: Path) -> str:
@@ -630,7 +631,8 @@ RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              "robomimic_object": robomimic_object, "robomimic_pixels": robomimic_pixels, "paper": paper, "speed": speed,
              "scaling": scaling, "transfer": transfer, "transfer_cross": transfer_cross, "pixels": pixels,
              "tuned_robomimic": tuned_robomimic,
-             "tuned_square": functools.partial(tuned_robomimic, name="tuned_square", target="results-tuned-square")}
+             "tuned_square": functools.partial(tuned_robomimic, name="tuned_square", target="results-tuned-square"),
+             "pixels_no_prev": functools.partial(pixels, name="pixels_no_prev", target="results-pixels-no-prev")}
 DOCUMENTS = ("README.md", "docs/scaling.md")  # the files whose generated blocks this script keeps
 
 

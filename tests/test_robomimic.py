@@ -58,6 +58,32 @@ def test_recorded_file_has_robomimics_schema(lift_file):
         assert [x.decode() for x in f["mask/train"][()]] == ["demo_0", "demo_1"]
 
 
+def test_recording_in_two_processes_writes_the_same_file(lift_file, tmp_path):
+    out = tmp_path / "lift_2.hdf5"
+    record_robomimic(RecordRobomimicConfig(env_name="Lift", episodes=3, output=str(out), progress=False,
+                                           valid_fraction=0.34, workers=2))
+
+    def contents(path):
+        items = {}
+        with h5py.File(path) as f:
+            f.visititems(lambda name, x: items.__setitem__(name, x[()] if isinstance(x, h5py.Dataset) else None))
+            for name in ("data", *(f"data/{d}" for d in f["data"])):
+                items[f"{name}@attrs"] = dict(f[name].attrs)
+        return items
+
+    one, two = contents(lift_file), contents(out)
+    assert one.keys() == two.keys() and len(one) > 20
+    for key, value in one.items():
+        if isinstance(value, np.ndarray):
+            np.testing.assert_array_equal(two[key], value, err_msg=key)
+        else:
+            assert two[key] == value, key
+    with pytest.raises(ValueError, match="workers=0"):
+        record_robomimic(RecordRobomimicConfig(env_name="Lift", episodes=1, output=str(tmp_path / "x.hdf5"),
+                                               progress=False, workers=0))
+    assert not (tmp_path / "x.hdf5").exists()
+
+
 def test_conversion_is_exact_and_keeps_env_args(lift_file, tmp_path):
     root = convert_robomimic(ConvertRobomimicConfig(file=str(lift_file), root=str(tmp_path / "ds"), progress=False))
     t = table(root)

@@ -259,32 +259,26 @@ class RecordRobomimicConfig:
     # obs/<camera>_image keys (upright, uint8); empty: low-dim only
     cameras: list[str] = field(default_factory=list)
     image_size: int = 84  # square images, pixels a side
+    workers: int = 1  # processes recording episodes side by side; the file does not depend on it
 
 
 def record_robomimic(cfg: RecordRobomimicConfig) -> dict[str, Any]:
-    """Run the scripted expert, write the file atomically; returns success statistics."""
+    """Run the scripted expert, write the file atomically; returns success statistics. Episodes run in
+    ``cfg.workers`` processes, each with its own env; they are written in episode order, so the file is the same for
+    any number of workers."""
     import h5py
-    import robosuite
     from tqdm.auto import tqdm
 
     from membot.experts.robosuite import EXPERTS
+    from membot.parallel import job_runner
 
     if cfg.env_name not in EXPERTS:
         raise ValueError(f"no scripted expert for {cfg.env_name!r}; there are {sorted(EXPERTS)}")
-    controller = robosuite.load_composite_controller_config(robot="Panda")
-    env_args = {"env_name": cfg.env_name, "env_version": robosuite.__version__, "type": 1,
-                "env_kwargs": {"robots": ["Panda"], "controller_configs": controller, "control_freq": FPS,
-                               "reward_shaping": False, "use_object_obs": True, "horizon": cfg.max_steps}}
-    if cfg.cameras:
-        if cfg.image_size < 8:
-            raise ValueError(f"image_size={cfg.image_size} must be >= 8 pixels")
-        env_args["env_kwargs"].update(camera_names=list(cfg.cameras), camera_heights=cfg.image_size,
-                                      camera_widths=cfg.image_size)
-    kwargs = robosuite_kwargs(env_args, seed=cfg.seed)  # the state env an evaluation rebuilds: no rendering
-    if cfg.cameras:
-        kwargs.update(has_offscreen_renderer=True, use_camera_obs=True, camera_names=list(cfg.cameras),
-                      camera_heights=cfg.image_size, camera_widths=cfg.image_size)
-    env = make_with_cameras(cfg.env_name, kwargs, env_args)
+    if cfg.cameras and cfg.image_size < 8:
+        raise ValueError(f"image_size={cfg.image_size} must be >= 8 pixels")
+    if cfg.workers < 1:
+        raise ValueError(f"workers={cfg.workers} must be >= 1")
+    env_args = recording_env_args(cfg)
     out = Path(cfg.output)
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent)
@@ -292,47 +286,26 @@ def record_robomimic(cfg: RecordRobomimicConfig) -> dict[str, Any]:
     tmp = Path(tmp_name)
     kept, successes, lengths = [], 0, []
     try:
-        with h5py.File(tmp, "w") as f:
+        with h5py.File(tmp, "w") as f, job_runner("process", min(cfg.workers, cfg.episodes)) as runner:
             data = f.create_group("data")
             total = 0
-            for ep in tqdm(range(cfg.episodes), desc=f"record {cfg.env_name}", disable=not cfg.progress):
-                reseed(env, cfg.seed * 100_003 + ep)
-                obs = env.reset()
-                expert = EXPERTS[cfg.env_name](env)
-                rec: dict[str, list] = {"states": [], "actions": [], "rewards": [], "dones": [], "obs": [],
-                                        "next_obs": []}
-                model_file = env.sim.model.get_xml()
-                success = False
-                for _ in range(cfg.max_steps):
-                    rec["states"].append(env.sim.get_state().flatten())
-                    rec["obs"].append(_robomimic_obs(obs))
-                    action = expert.act()
-                    obs, reward, _, _ = env.step(action)
-                    success = bool(env._check_success())
-                    rec["actions"].append(action)
-                    rec["rewards"].append(float(success))
-                    rec["dones"].append(int(success))
-                    rec["next_obs"].append(_robomimic_obs(obs))
-                    if success:
-                        break
-                successes += success
-                lengths.append(len(rec["actions"]))
-                if not success and not cfg.keep_failures:
-                    continue
-                name = f"demo_{len(kept)}"
-                g = data.create_group(name)
-                g.attrs["num_samples"] = len(rec["actions"])
-                g.attrs["model_file"] = model_file
-                g.create_dataset("states", data=np.asarray(rec["states"]))
-                g.create_dataset("actions", data=np.asarray(rec["actions"], dtype=np.float64))
-                g.create_dataset("rewards", data=np.asarray(rec["rewards"], dtype=np.float64))
-                g.create_dataset("dones", data=np.asarray(rec["dones"], dtype=np.int64))
-                for group in ("obs", "next_obs"):
-                    og = g.create_group(group)
-                    for key in rec[group][0]:
-                        og.create_dataset(key, data=np.stack([o[key] for o in rec[group]]))
-                kept.append(name)
-                total += len(rec["actions"])
+            finished: dict[int, tuple[dict[str, list] | None, bool, int]] = {}  # episodes waiting for their turn
+            turn = 0
+            jobs = runner.map(_record_episode, [(cfg, ep) for ep in range(cfg.episodes)])
+            for ep, rec, success, length in tqdm(jobs, total=cfg.episodes, desc=f"record {cfg.env_name}",
+                                                 disable=not cfg.progress):
+                finished[ep] = (rec, success, length)
+                while turn in finished:
+                    rec, success, length = finished.pop(turn)
+                    turn += 1
+                    successes += success
+                    lengths.append(length)
+                    if rec is None:
+                        continue
+                    name = f"demo_{len(kept)}"
+                    _write_demo(data.create_group(name), rec)
+                    kept.append(name)
+                    total += length
             data.attrs["total"] = total
             data.attrs["env_args"] = json.dumps(env_args)
             n_valid = int(round(cfg.valid_fraction * len(kept)))
@@ -342,10 +315,87 @@ def record_robomimic(cfg: RecordRobomimicConfig) -> dict[str, Any]:
         os.replace(tmp, out)
     finally:
         tmp.unlink(missing_ok=True)
-        env.close()
+        close_recording_envs()
     return {"env_name": cfg.env_name, "episodes": cfg.episodes, "successes": successes,
             "success_rate": successes / cfg.episodes, "mean_length": float(np.mean(lengths)),
             "demos_written": len(kept), "file": str(out)}
+
+
+def recording_env_args(cfg: RecordRobomimicConfig) -> dict[str, Any]:
+    """The ``env_args`` a recording writes (robomimic's layout): what an evaluation rebuilds the env from."""
+    import robosuite
+
+    controller = robosuite.load_composite_controller_config(robot="Panda")
+    env_args = {"env_name": cfg.env_name, "env_version": robosuite.__version__, "type": 1,
+                "env_kwargs": {"robots": ["Panda"], "controller_configs": controller, "control_freq": FPS,
+                               "reward_shaping": False, "use_object_obs": True, "horizon": cfg.max_steps}}
+    if cfg.cameras:
+        env_args["env_kwargs"].update(camera_names=list(cfg.cameras), camera_heights=cfg.image_size,
+                                      camera_widths=cfg.image_size)
+    return env_args
+
+
+_RECORDING_ENVS: dict[tuple, Any] = {}  # one env per process and recording setting, built on its first episode
+
+
+def _recording_env(cfg: RecordRobomimicConfig) -> Any:
+    key = (cfg.env_name, cfg.seed, cfg.max_steps, tuple(cfg.cameras), cfg.image_size)
+    if key not in _RECORDING_ENVS:
+        env_args = recording_env_args(cfg)
+        kwargs = robosuite_kwargs(env_args, seed=cfg.seed)  # the state env an evaluation rebuilds: no rendering
+        if cfg.cameras:
+            kwargs.update(has_offscreen_renderer=True, use_camera_obs=True, camera_names=list(cfg.cameras),
+                          camera_heights=cfg.image_size, camera_widths=cfg.image_size)
+        _RECORDING_ENVS[key] = make_with_cameras(cfg.env_name, kwargs, env_args)
+    return _RECORDING_ENVS[key]
+
+
+def close_recording_envs() -> None:
+    """Close the envs this process built for recording (pool workers' envs go with their processes)."""
+    while _RECORDING_ENVS:
+        _RECORDING_ENVS.popitem()[1].close()
+
+
+def _record_episode(job: tuple[RecordRobomimicConfig, int]) -> tuple[int, dict[str, Any] | None, bool, int]:
+    """One expert episode, seeded by its index: (index, its record or None for a failure not kept, success, steps)."""
+    from membot.experts.robosuite import EXPERTS
+
+    cfg, ep = job
+    env = _recording_env(cfg)
+    reseed(env, cfg.seed * 100_003 + ep)
+    obs = env.reset()
+    expert = EXPERTS[cfg.env_name](env)
+    rec: dict[str, Any] = {"states": [], "actions": [], "rewards": [], "dones": [], "obs": [], "next_obs": [],
+                           "model_file": env.sim.model.get_xml()}
+    success = False
+    for _ in range(cfg.max_steps):
+        rec["states"].append(env.sim.get_state().flatten())
+        rec["obs"].append(_robomimic_obs(obs))
+        action = expert.act()
+        obs, _, _, _ = env.step(action)
+        success = bool(env._check_success())
+        rec["actions"].append(action)
+        rec["rewards"].append(float(success))
+        rec["dones"].append(int(success))
+        rec["next_obs"].append(_robomimic_obs(obs))
+        if success:
+            break
+    length = len(rec["actions"])
+    return ep, (rec if success or cfg.keep_failures else None), success, length
+
+
+def _write_demo(g: Any, rec: dict[str, Any]) -> None:
+    """One episode's record as a robomimic ``data/demo_<i>`` group."""
+    g.attrs["num_samples"] = len(rec["actions"])
+    g.attrs["model_file"] = rec["model_file"]
+    g.create_dataset("states", data=np.asarray(rec["states"]))
+    g.create_dataset("actions", data=np.asarray(rec["actions"], dtype=np.float64))
+    g.create_dataset("rewards", data=np.asarray(rec["rewards"], dtype=np.float64))
+    g.create_dataset("dones", data=np.asarray(rec["dones"], dtype=np.int64))
+    for group in ("obs", "next_obs"):
+        og = g.create_group(group)
+        for key in rec[group][0]:
+            og.create_dataset(key, data=np.stack([o[key] for o in rec[group]]))
 
 
 def _robomimic_obs(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

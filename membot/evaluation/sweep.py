@@ -405,7 +405,7 @@ def checkpoint_dir(cfg: EvalDropoutConfig, method: str, task: str | None = None)
     """The ``pretrained_model`` a method acts with on ``task`` (the MetaWorld checkpoint when ``task`` is None)."""
     from membot.training.train import last_model
 
-    for key in ((f"{method}@{task}",) if task in cfg.robomimic else ()) + (method,):
+    for key in ((run_name(method, task),) if task in cfg.robomimic else ()) + (method,):
         if key in cfg.checkpoints:
             return Path(cfg.checkpoints[key])
     return last_model(_run_dir(cfg, method, task))
@@ -421,7 +421,7 @@ def train_jobs(cfg: EvalDropoutConfig) -> list[tuple[str, str | None]]:
             continue
         if cfg.metaworld_tasks:
             jobs.append((m, None))
-        jobs += [(m, t) for t in cfg.robomimic if t in cfg.tasks and f"{m}@{t}" not in cfg.checkpoints]
+        jobs += [(m, t) for t in cfg.robomimic if t in cfg.tasks and run_name(m, t) not in cfg.checkpoints]
     return jobs
 
 
