@@ -183,7 +183,8 @@ PIXEL_COMMON = --preset=cpu --tasks='[plate-slide-v3,drawer-close-v3]' --methods
   --modes='[iid]' --obs_probs='[0.5,0.75,1.0]' --seeds='[0,1,2]' --episodes=10 --demo_episodes=60 \
   --batch_size=32 --lr=3e-4 --cameras='[corner]' --image_size=64 --state=proprio \
   --dataset_repo_id=local/membot_pixels_corner64
-PIXEL_ARGS = $(PIXEL_COMMON) --policy_overrides='{image_channels: [16,16,16], recon_target: environment_state}'
+PIXEL_POLICY = image_channels: [16,16,16], recon_target: environment_state
+PIXEL_ARGS = $(PIXEL_COMMON) --policy_overrides='{$(PIXEL_POLICY)}'
 PIXEL_STEPS = 3000
 PIXEL_WORK = outputs/eval_dropout/pixels/steps
 PIXEL_NOTE = --selection_note='not tuned on a validation split (the state demo recipe, lr 3e-4, at batch 32 and $(PIXEL_STEPS) steps; conv channels [16,16,16] chosen for CPU time; no random shift, chosen by a training-data check of camera use, docs/evaluation-notes.md)'
@@ -196,7 +197,7 @@ results-pixels: install
 # results/eval_dropout/pixels_no_prev and pixels_no_prev_cameras: the same dataset, steps and encoder, with the
 # training settings the state tuning's validation split chose for MEMBOT (bounded likelihood, masks up to 0.7, no
 # a_{t-1} into the observer; results/eval_dropout/tuned/selection.md), given to both rows
-PIXEL_NO_PREV = --policy_overrides='{image_channels: [16,16,16], recon_target: environment_state, bc_likelihood: bounded_mean, head_init_scale: 0.01, p_mask_max: 0.7, observer_input_prev_action: false}' \
+PIXEL_NO_PREV = --policy_overrides='{$(PIXEL_POLICY), bc_likelihood: bounded_mean, head_init_scale: 0.01, p_mask_max: 0.7, observer_input_prev_action: false}' \
   --work_dir=outputs/eval_dropout/pixels_no_prev/steps$(PIXEL_STEPS) \
   --selection_note='not tuned on pixels: the MEMBOT settings the state tuning chose on its validation split (results/eval_dropout/tuned/selection.md), at batch 32 and $(PIXEL_STEPS) steps, for both rows; conv channels [16,16,16] for CPU time'
 results-pixels-no-prev: install

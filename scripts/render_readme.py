@@ -265,10 +265,15 @@ def tuned_robomimic(results: Path, name: str = "tuned_robomimic", target: str = 
                          f"{_met(row['retention_burst'], 0.7, '.3f')}.")
     return (f"Success (%) at p = 1.0 [Wilson 95%] / iid p = {p} / burst p = {p} (L = {scale['burst_mean_outage']:g}) "
             f"in robosuite, whole frames dropping, **test placements**, {len(scale['seeds']) * scale['episodes']} "
-            f"episodes a cell, one training seed; candidates: {candidates}, bounded likelihood "
+            f"episodes a cell, {_training_seeds(sel)}; candidates: {candidates}, bounded likelihood "
             f"([selection.md]({link}/selection.md) has the validation scores):\n\n{table}\n\n"
             f"`{sel['command']}` ({_wall(sel)}, validation runs included; `make {target}`; "
             f"[{link}/]({link}/targets.md))\n\nTargets, per task:\n\n" + "\n".join(notes) + "\n")
+
+
+def _training_seeds(sel: dict) -> str:
+    seeds = sel.get("train_seeds", [1000])
+    return "one training seed" if len(seeds) == 1 else f"{len(seeds)} training seeds, pooled"
 
 
 def robomimic_pixels(results: Path) -> str:

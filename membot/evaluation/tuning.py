@@ -288,8 +288,7 @@ def targets_markdown(result: dict[str, Any], p: float, episodes: int, train_seed
              "|---|---|---|---|---|---|"]
     for m, r in result.items():
         every = "yes" if r["not_worse_than_memoryless_every_task"] else "no"
-        reaches = "yes" if r.get("high_reaches_memoryless_every_task", r["not_worse_than_memoryless_every_task"]) \
-            else "no"
+        reaches = "yes" if r["high_reaches_memoryless_every_task"] else "no"
         lines.append(f"| {label(m)} | {r['min_success_1']:.0f} | {r['min_retention_iid']:.3f} | "
                      f"{r['min_retention_burst']:.3f} | {every} | {reaches} |")
     for m, r in result.items():
