@@ -3,12 +3,16 @@ MetaWorld and robosuite finetuning runs, from data collected here.
 
 ``tests/test_behaviour_unchanged.py`` recomputes it and compares it with ``tests/data/behaviour_reference.json``, so a
 refactoring that changes what a sweep or a finetune run does fails the suite. Regenerate the reference only for a
-change that is meant to alter behaviour, and say so in the commit::
+change that is meant to alter behaviour, and say so in the commit (this drops every other CPU's reference)::
 
     .venv/bin/python tests/behaviour_fingerprint.py tests/data/behaviour_reference.json
 
-Parameters are compared by SHA-256 of their bytes: CPU kernels give identical results for the same inputs, build
-and thread count, and the fingerprint runs on one thread.
+Parameters are compared by SHA-256 of their bytes: CPU kernels give identical results for the same inputs, build,
+thread count and CPU model, and the fingerprint runs on one thread. Another CPU (an AMD EPYC against an Intel Xeon)
+takes other kernel paths and its parameters differ in the last bits, so the file keeps one reference per CPU model.
+Add this machine's from a commit whose behaviour equals the reference (the test passes there on a known CPU)::
+
+    .venv/bin/python tests/behaviour_fingerprint.py --add tests/data/behaviour_reference.json
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import sys
 import tempfile
 from pathlib import Path
@@ -116,14 +121,27 @@ def fingerprint(work: Path) -> dict:
     return out
 
 
+def cpu_model() -> str:
+    """This machine's CPU model, the key of its reference (the clock suffix dropped: the same kernels)."""
+    from membot.machine import machine
+
+    return re.sub(r"\s*@.*$", "", machine()["cpu"])
+
+
 def main(argv: list[str]) -> None:
-    target = Path(argv[0]) if argv else None
+    add = "--add" in argv
+    paths = [a for a in argv if a != "--add"]
+    target = Path(paths[0]) if paths else None
+    if add and target is None:
+        raise SystemExit("--add needs the reference file to add this CPU's fingerprint to")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     os.environ.setdefault("MUJOCO_GL", "egl")
     with tempfile.TemporaryDirectory(prefix="membot-fingerprint-") as tmp:
         os.environ.setdefault("HF_LEROBOT_HOME", str(Path(tmp) / "home"))
         result = fingerprint(Path(tmp))
-    text = json.dumps(result, indent=1, sort_keys=True) + "\n"
+    by_cpu = json.loads(target.read_text())["by_cpu"] if add and target.exists() else {}
+    by_cpu[cpu_model()] = result
+    text = json.dumps({"by_cpu": by_cpu}, indent=1, sort_keys=True) + "\n"
     if target is None:
         sys.stdout.write(text)
     else:
