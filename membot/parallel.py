@@ -18,6 +18,10 @@ from typing import Any, Protocol
 
 BACKENDS = ("process", "ray")
 RAY_MAX_RETRIES = 3  # a task whose worker process or node is lost runs again, up to this many times
+# Ray renices its workers to 15 by default, so on a machine with anything else running (a second pytest worker, another
+# job) its tasks get a few percent of a core: a task that re-imports the stack after its worker died took 386 s with
+# the default and 14 s at 0 under the same load. The local instance's workers run at the pool's priority instead.
+LOCAL_RAY_SYSTEM_CONFIG = {"worker_niceness": 0}
 
 
 class StepCounts(Protocol):
@@ -165,7 +169,8 @@ def init_ray(ray: Any, workers: int, address: str | None) -> None:
     if address:
         ray.init(address=address, log_to_driver=False)
     else:  # a private local instance on the loopback interface, sized like the process pool
-        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, _node_ip_address="127.0.0.1")
+        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, _node_ip_address="127.0.0.1",
+                 _system_config=LOCAL_RAY_SYSTEM_CONFIG)
 
 
 def _ray_counts(actor: Any) -> _RayCounts:

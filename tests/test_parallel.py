@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from membot.evaluation.sweep import EvalDropoutConfig, checkpoint_dir, read_cells, run_eval_dropout
-from membot.parallel import job_runner
+from membot.parallel import LOCAL_RAY_SYSTEM_CONFIG, job_runner
 
 
 def _square(x: int) -> int:
@@ -63,12 +63,22 @@ def local_ray():
     """One local Ray instance (2 CPUs, loopback) for the module's tests; runners join it instead of starting one.
     Its workers import this module's jobs from the tests folder."""
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, _node_ip_address="127.0.0.1",
+             _system_config=LOCAL_RAY_SYSTEM_CONFIG,
              runtime_env={"env_vars": {"PYTHONPATH": str(Path(__file__).parent)}})
     yield
     ray.shutdown()
 
 
-@pytest.mark.slow  # keeps make test well under CI's 20 minutes; the Ray sweep test below stays in it (make test-slow)
+def test_the_local_ray_instances_workers_run_at_normal_priority():
+    """Ray's default renices workers to 15, which starves its tasks beside any other busy process."""
+    code = ("import os, ray; from membot.parallel import init_ray; init_ray(ray, 1, None)\n"
+            "def niceness(): return os.nice(0)\n"
+            "print('nice', ray.get(ray.remote(num_cpus=1)(niceness).remote())); ray.shutdown()")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "nice 0" in proc.stdout.splitlines(), proc.stdout
+
+
 def test_ray_runner_yields_every_result_and_counts_steps(local_ray):
     import time
 
