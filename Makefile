@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-can-long results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -137,8 +137,10 @@ results-transfer-both8: install
 # results/eval_dropout/robomimic_object: Lift with only the object state dropping (proprioception stays)
 RM_DATA = outputs/robomimic/data
 RM_ROWS = [expert,membot_lstm_partial10,memoryless_encoder,framestack4]
+# the datasets the robosuite targets train on; make robomimic-data RM_ENVS=PickPlaceCan records only that one
+RM_ENVS = Lift PickPlaceCan NutAssemblySquare
 robomimic-data: install
-	for env in Lift PickPlaceCan NutAssemblySquare; do \
+	for env in $(RM_ENVS); do \
 	  test -f $(RM_DATA)/$$env.hdf5 || $(VENV)/bin/membot record robosuite --env_name=$$env --episodes=200 --workers=2 \
 	    --valid_fraction=0 --output=$(RM_DATA)/$$env.hdf5 || exit 1; \
 	  test -f $(RM_DATA)/$$env/meta/info.json || $(VENV)/bin/membot convert robomimic $(RM_DATA)/$$env.hdf5 \
@@ -160,18 +162,30 @@ results-robomimic: robomimic-data
 # for MEMBOT (no a_{t-1}; the validation placements are scored and reported, not used to choose), then 30 test
 # placements a cell with one training seed. One task and one candidate, for CPU time (a grid: add
 # bounded_wide_mask_no_prev_x4 to --candidates; NutAssemblySquare: add it to --robomimic)
-RM_TUNE = --methods='[membot_lstm_partial10,memoryless_encoder,framestack4]' --candidates='[bounded_wide_mask_no_prev]' \
-  --train_seeds='[1000]' --test_seeds='[0]' --test_episodes=30
-results-tuned-robomimic: robomimic-data
+RM_TUNE_ROWS = --methods='[membot_lstm_partial10,memoryless_encoder,framestack4]'
+RM_TUNE_SEEDS = --train_seeds='[1000]' --test_seeds='[0]' --test_episodes=30
+RM_TUNE = $(RM_TUNE_ROWS) --candidates='[bounded_wide_mask_no_prev]' $(RM_TUNE_SEEDS)
+results-tuned-robomimic: install
+	$(MAKE) robomimic-data RM_ENVS=PickPlaceCan
 	$(VENV)/bin/membot tune-dropout --robomimic='{PickPlaceCan: $(RM_DATA)/PickPlaceCan}' $(RM_TUNE) \
 	  --validation_episodes=20 --output_dir=results/eval_dropout/tuned_robomimic --work_dir=outputs/tune_robomimic
 
 # results/eval_dropout/tuned_square: the same on NutAssemblySquare, where every row trained with a_{t-1} got 0-3%
 # (results/eval_dropout/robomimic); the same single candidate, its own work dir so the Can run is untouched, 10
 # validation placements (with one candidate they choose nothing; Square's 400-step failures dominate the CPU time)
-results-tuned-square: robomimic-data
+results-tuned-square: install
+	$(MAKE) robomimic-data RM_ENVS=NutAssemblySquare
 	$(VENV)/bin/membot tune-dropout --robomimic='{NutAssemblySquare: $(RM_DATA)/NutAssemblySquare}' $(RM_TUNE) \
 	  --validation_episodes=10 --output_dir=results/eval_dropout/tuned_square --work_dir=outputs/tune_square
+
+# results/eval_dropout/tuned_can_long: PickPlaceCan again with a second candidate, the same settings at four times the
+# steps (20,000; ~40 passes over the demos at batch 64), for every row; the validation placements choose between the
+# two per row. Its work dir is the Can run's, so a folder that holds that run trains only the longer candidate
+results-tuned-can-long: install
+	$(MAKE) robomimic-data RM_ENVS=PickPlaceCan
+	$(VENV)/bin/membot tune-dropout --robomimic='{PickPlaceCan: $(RM_DATA)/PickPlaceCan}' $(RM_TUNE_ROWS) \
+	  --candidates='[bounded_wide_mask_no_prev,bounded_wide_mask_no_prev_x4]' $(RM_TUNE_SEEDS) \
+	  --validation_episodes=20 --output_dir=results/eval_dropout/tuned_can_long --work_dir=outputs/tune_robomimic
 
 # results/eval_dropout/pixels and pixels_cameras: MEMBOT on a 64x64 corner camera with proprioception only (objects
 # and goals are seen by the camera), beside a memoryless pixel policy trained the same way; outages hide every sensor

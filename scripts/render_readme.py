@@ -266,9 +266,16 @@ def tuned_robomimic(results: Path, name: str = "tuned_robomimic", target: str = 
     return (f"Success (%) at p = 1.0 [Wilson 95%] / iid p = {p} / burst p = {p} (L = {scale['burst_mean_outage']:g}) "
             f"in robosuite, whole frames dropping, **test placements**, {len(scale['seeds']) * scale['episodes']} "
             f"episodes a cell, {_training_seeds(sel)}; candidates: {candidates}, bounded likelihood "
-            f"([selection.md]({link}/selection.md) has the validation scores):\n\n{table}\n\n"
-            f"`{sel['command']}` ({_wall(sel)}, validation runs included; `make {target}`; "
+            f"([selection.md]({link}/selection.md) has the validation scores){_choices(sel)}:\n\n{table}\n\n"
+            f"`{sel['command']}` ({_wall(sel)}, validation runs included; {meta['machine']['cpu']}; `make {target}`; "
             f"[{link}/]({link}/targets.md))\n\nTargets, per task:\n\n" + "\n".join(notes) + "\n")
+
+
+def _choices(sel: dict) -> str:
+    """What the validation split chose per row, where it had more than one candidate to choose from."""
+    if len(sel["candidates"]) < 2:
+        return ""
+    return "; chosen on validation: " + ", ".join(f"{_label(m)} `{c}`" for m, c in sel["chosen"].items())
 
 
 def _training_seeds(sel: dict) -> str:
