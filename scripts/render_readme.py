@@ -644,6 +644,8 @@ RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              "scaling": scaling, "transfer": transfer, "transfer_cross": transfer_cross, "pixels": pixels,
              "tuned_robomimic": tuned_robomimic,
              "tuned_square": functools.partial(tuned_robomimic, name="tuned_square", target="results-tuned-square"),
+             "tuned_can_long": functools.partial(tuned_robomimic, name="tuned_can_long",
+                                                 target="results-tuned-can-long"),
              "pixels_no_prev": functools.partial(pixels, name="pixels_no_prev", target="results-pixels-no-prev")}
 DOCUMENTS = ("README.md", "docs/scaling.md")  # the files whose generated blocks this script keeps
 
