@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-can-long results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-can-long results-can-p-curve results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -186,6 +186,15 @@ results-tuned-can-long: install
 	$(VENV)/bin/membot tune-dropout --robomimic='{PickPlaceCan: $(RM_DATA)/PickPlaceCan}' $(RM_TUNE_ROWS) \
 	  --candidates='[bounded_wide_mask_no_prev,bounded_wide_mask_no_prev_x4]' $(RM_TUNE_SEEDS) \
 	  --validation_episodes=20 --output_dir=results/eval_dropout/tuned_can_long --work_dir=outputs/tune_robomimic
+
+# results/eval_dropout/can_p_curve: the Can MEMBOT checkpoint results-tuned-can-long chose (5,000 steps), on the
+# validation placements it was chosen on, at five iid levels between half the frames and all of them
+CAN_CHOSEN = outputs/tune_robomimic/bounded_wide_mask_no_prev/checkpoints/robomimic/PickPlaceCan/membot_lstm_partial10/checkpoints/last/pretrained_model
+results-can-p-curve: results-tuned-can-long
+	$(VENV)/bin/membot eval-dropout --robomimic='{PickPlaceCan: $(RM_DATA)/PickPlaceCan}' --methods='[membot_lstm_partial10]' \
+	  --checkpoints='{membot_lstm_partial10@PickPlaceCan: $(CAN_CHOSEN)}' --split=validation --modes='[iid]' \
+	  --obs_probs='[0.5,0.7,0.85,0.95,1.0]' --seeds='[0]' --episodes=20 \
+	  --output_dir=results/eval_dropout/can_p_curve --work_dir=outputs/eval_dropout/can_p_curve
 
 # results/eval_dropout/pixels and pixels_cameras: MEMBOT on a 64x64 corner camera with proprioception only (objects
 # and goals are seen by the camera), beside a memoryless pixel policy trained the same way; outages hide every sensor
