@@ -160,8 +160,8 @@ results-robomimic: robomimic-data
 # results/eval_dropout/tuned_robomimic: membot tune-dropout on robosuite's PickPlaceCan (make results-robomimic's
 # dataset), where every row falls short above, with the one candidate the MetaWorld tuning's validation split chose
 # for MEMBOT (no a_{t-1}; the validation placements are scored and reported, not used to choose), then 30 test
-# placements a cell with one training seed. One task and one candidate, for CPU time (a grid: add
-# bounded_wide_mask_no_prev_x4 to --candidates; NutAssemblySquare: add it to --robomimic)
+# placements a cell with one training seed. One task and one candidate, for CPU time (the grid with the 20,000-step
+# candidate is results-tuned-can-long below)
 RM_TUNE_ROWS = --methods='[membot_lstm_partial10,memoryless_encoder,framestack4]'
 RM_TUNE_SEEDS = --train_seeds='[1000]' --test_seeds='[0]' --test_episodes=30
 RM_TUNE = $(RM_TUNE_ROWS) --candidates='[bounded_wide_mask_no_prev]' $(RM_TUNE_SEEDS)
@@ -187,9 +187,10 @@ results-tuned-can-long: install
 	  --candidates='[bounded_wide_mask_no_prev,bounded_wide_mask_no_prev_x4]' $(RM_TUNE_SEEDS) \
 	  --validation_episodes=20 --output_dir=results/eval_dropout/tuned_can_long --work_dir=outputs/tune_robomimic
 
-# results/eval_dropout/can_p_curve: the Can MEMBOT checkpoint results-tuned-can-long chose (5,000 steps), on the
-# validation placements it was chosen on, at five iid levels between half the frames and all of them
-CAN_CHOSEN = outputs/tune_robomimic/bounded_wide_mask_no_prev/checkpoints/robomimic/PickPlaceCan/membot_lstm_partial10/checkpoints/last/pretrained_model
+# results/eval_dropout/can_p_curve: the Can MEMBOT checkpoint results-tuned-can-long chose (its selection.json names
+# the candidate), on the validation placements it was chosen on, at five iid levels between half the frames and all
+CAN_CANDIDATE = $(shell $(PY) -c "import json; print(json.load(open('results/eval_dropout/tuned_can_long/selection.json'))['chosen']['membot_lstm_partial10'])")
+CAN_CHOSEN = outputs/tune_robomimic/$(CAN_CANDIDATE)/checkpoints/robomimic/PickPlaceCan/membot_lstm_partial10/checkpoints/last/pretrained_model
 results-can-p-curve: results-tuned-can-long
 	$(VENV)/bin/membot eval-dropout --robomimic='{PickPlaceCan: $(RM_DATA)/PickPlaceCan}' --methods='[membot_lstm_partial10]' \
 	  --checkpoints='{membot_lstm_partial10@PickPlaceCan: $(CAN_CHOSEN)}' --split=validation --modes='[iid]' \

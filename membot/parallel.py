@@ -18,9 +18,8 @@ from typing import Any, Protocol
 
 BACKENDS = ("process", "ray")
 RAY_MAX_RETRIES = 3  # a task whose worker process or node is lost runs again, up to this many times
-# Ray renices its workers to 15 by default, so on a machine with anything else running (a second pytest worker, another
-# job) its tasks get a few percent of a core: a task that re-imports the stack after its worker died took 386 s with
-# the default and 14 s at 0 under the same load. The local instance's workers run at the pool's priority instead.
+# Ray renices its workers to 15 by default, so beside any other busy process (a second pytest worker, another job)
+# its tasks get a few percent of a core; the local instance's workers run at the pool's priority (docs/scaling.md)
 LOCAL_RAY_SYSTEM_CONFIG = {"worker_niceness": 0}
 
 
