@@ -172,6 +172,27 @@ def test_a_work_folder_never_passes_off_a_run_or_cells_for_other_settings(small_
     assert len(read_cells(log)) == 6
 
 
+def test_a_policy_that_samples_its_actions_gives_each_cell_the_same_draws_every_run(small_dataset, tmp_path):
+    from membot.evaluation.sweep import _eval_cell
+
+    cfg_ds, root = small_dataset
+    cfg = EvalDropoutConfig(
+        preset="small", methods=["memoryless"], tasks=["reach-v3"], obs_probs=[0.5, 1.0], modes=["iid"], seeds=[0],
+        episodes=2, train_steps=20, batch_size=16, dataset_repo_id=cfg_ds.repo_id, dataset_root=str(root),
+        policy_overrides={"action_selection": "sample"}, workers=1, num_envs=2, output_dir=str(tmp_path / "out"),
+        work_dir=str(tmp_path / "work"), progress=False)
+    run_eval_dropout(cfg)
+    saved = json.loads((checkpoint_dir(cfg, "memoryless") / "config.json").read_text())
+    assert saved["action_selection"] == "sample"  # the checkpoint acts as it was configured, wherever it loads
+    cell = ("memoryless", "reach-v3", "iid", 1.0, 0)
+    torch.manual_seed(1)
+    first = _eval_cell((cfg, cell))["episodes"]
+    torch.manual_seed(2)  # whatever ran before in the worker
+    assert _eval_cell((cfg, cell))["episodes"] == first
+    other_seed = _eval_cell((cfg, ("memoryless", "reach-v3", "iid", 1.0, 1)))["episodes"]
+    assert [e["episode_return"] for e in other_seed] != [e["episode_return"] for e in first]
+
+
 def test_a_dataset_without_a_requested_task_is_a_clear_error(small_dataset, tmp_path):
     cfg_ds, root = small_dataset  # reach-v3 and drawer-close-v3 only
     cfg = EvalDropoutConfig(preset="small", methods=["memoryless"], tasks=["push-v3"], obs_probs=[1.0],

@@ -320,3 +320,30 @@ def test_a_masked_group_hides_only_its_entries():
         make_policy(mask_dims=[39])
     with pytest.raises(ValueError, match="must be distinct state indices"):
         MembotConfig(device="cpu", mask_dims=[1, 1])
+
+
+def test_action_selection_says_how_the_policy_acts_when_the_caller_does_not():
+    obs = torch.randn(64, 39, generator=torch.Generator().manual_seed(3))
+    batch = {OBS_STATE: obs, OBS_AVAILABLE: torch.ones(64), "task_index": torch.zeros(64, dtype=torch.long)}
+
+    def first_action(policy, seed, **kw):
+        policy.reset()
+        torch.manual_seed(seed)
+        return policy.select_action(dict(batch), **kw)
+
+    mean_policy = make_policy(observer="lstm")
+    task = batch["task_index"]
+    inputs = mean_policy.observer_input(obs, torch.ones(64, 1), torch.zeros(64, 4), task=task)
+    belief = mean_policy.observer.step(inputs, mean_policy.observer.initial_state(64, "cpu"))[0]
+    torch.testing.assert_close(first_action(mean_policy, 0), torch.tanh(mean_policy.heads(belief, task)[0]))
+    assert torch.equal(first_action(mean_policy, 0), first_action(mean_policy, 1))  # the mean draws nothing
+
+    sampler = make_policy(observer="lstm", action_selection="sample")
+    a, b, c = first_action(sampler, 0), first_action(sampler, 0), first_action(sampler, 1)
+    assert torch.equal(a, b)  # torch's generator, seeded: the same draw
+    assert (a - c).abs().mean() > 0.05  # another seed, another draw
+    assert (a - first_action(mean_policy, 0)).abs().mean() > 0.05  # same weights (seed 0), not the mean
+    assert a.abs().max() < 1  # tanh-squashed
+    torch.testing.assert_close(first_action(sampler, 0, sample=False), first_action(mean_policy, 0))  # caller wins
+    with pytest.raises(ValueError, match="policy.action_selection='mode' must be one of"):
+        MembotConfig(action_selection="mode")

@@ -585,6 +585,8 @@ def _eval_cell(args: tuple[EvalDropoutConfig, tuple]) -> dict:
             policies[key] = CheckpointPolicy.load(path, task, resolve_device(cfg.device))
             check_observation_size(policies[key].policy, envs[0], path, task)
     dropout = DropoutConfig(mode=mode, p=p, mean_outage=cfg.burst_mean_outage)
+    # a policy that samples its actions draws them from the cell's own stream, as its masks are: same cell, same run
+    torch.manual_seed(protocol.eval_position_seed(seed, cfg.split))
     records = run_episodes(policies[key], envs, list(range(cfg.episodes)),
                            eval_options(protocol, seed, dropout, robosuite=robosuite, split=cfg.split))
     return {**_cell_dict((method, task, mode, p, seed), cfg), "checkpoint": checkpoint_id(path),

@@ -71,6 +71,10 @@ CANDIDATES: dict[str, Candidate] = {
     # four times the steps: robomimic's harder tasks see ~10 passes over their demos in 5,000 steps at batch 64
     "bounded_wide_mask_no_prev_x4": Candidate(20_000, 3e-4, {**BOUNDED_LIKELIHOOD, "p_mask_max": 0.7,
                                                              "observer_input_prev_action": False}),
+    # the same training, acting by a draw from the heads instead of their mean (policy.action_selection)
+    "bounded_wide_mask_no_prev_sample": Candidate(5000, 3e-4, {**BOUNDED_LIKELIHOOD, "p_mask_max": 0.7,
+                                                               "observer_input_prev_action": False,
+                                                               "action_selection": "sample"}),
 }
 # the candidates a run tries unless told (the MetaWorld runs' five; --candidates names others of the grid)
 DEFAULT_CANDIDATES = ("base", "bounded", "bounded_wide_mask", "bounded_long", "bounded_wide_mask_no_prev")

@@ -14,6 +14,7 @@ from .observers import OBSERVERS
 HISTORY_MODES = ("full", "partial")
 TRAINING_MASK_MODES = (*MASK_MODES, "mixed")  # mixed: half the sequences of a batch each
 BC_LIKELIHOODS = ("tanh_gaussian", "bounded_mean")
+ACTION_SELECTIONS = ("mean", "sample")
 RECON_TARGETS = ("state", "environment_state")
 
 
@@ -75,6 +76,11 @@ class MembotConfig(PreTrainedConfig):
     # of the log_std range (SAC implementations' small output init); 1.0 keeps PyTorch's default, where some action
     # dims start at a tiny std and the first BC gradients are thousands of times larger than later ones
     head_init_scale: float = 1.0
+    # how the policy acts when its caller does not say (evaluation, lerobot-eval): mean is tanh of the head's mean;
+    # sample draws from its tanh-Gaussian (as SAC's exploration does). Demonstrators wait a varying time before a
+    # discrete act (closing a gripper): the mean of such a choice can sit between its two modes and, with the robot
+    # still and its input unchanged, stay there; a draw crosses over at the rate the demos did
+    action_selection: str = "mean"
 
     # --- tasks (filled from the dataset at first construction, then saved with the checkpoint) ---
     task_names: list[str] = field(default_factory=list)
@@ -153,6 +159,8 @@ class MembotConfig(PreTrainedConfig):
             raise ValueError(f"policy.recon_target={self.recon_target!r} must be one of {RECON_TARGETS}")
         if self.bc_likelihood not in BC_LIKELIHOODS:
             raise ValueError(f"policy.bc_likelihood={self.bc_likelihood!r} must be one of {BC_LIKELIHOODS}")
+        if self.action_selection not in ACTION_SELECTIONS:
+            raise ValueError(f"policy.action_selection={self.action_selection!r} must be one of {ACTION_SELECTIONS}")
         if self.mask_mean_outage < 1:
             raise ValueError(f"policy.mask_mean_outage={self.mask_mean_outage} must be >= 1 frame")
         if any(d < 0 for d in self.mask_dims) or len(set(self.mask_dims)) != len(self.mask_dims):

@@ -720,8 +720,11 @@ class MembotPolicy(PreTrainedPolicy):
         self._batch_size: int | None = None
 
     @torch.no_grad()
-    def select_action(self, batch: dict[str, Tensor], sample: bool = False, **kwargs: Any) -> Tensor:
-        """tanh of the head's mean (evaluation), or with ``sample`` a draw from the tanh-Gaussian (exploration)."""
+    def select_action(self, batch: dict[str, Tensor], sample: bool | None = None, **kwargs: Any) -> Tensor:
+        """tanh of the head's mean, or with ``sample`` a draw from the tanh-Gaussian (exploration); None: as
+        ``config.action_selection`` says. A draw takes torch's global generator: seed it for repeatable rollouts."""
+        if sample is None:
+            sample = self.config.action_selection == "sample"
         obs = batch[OBS_STATE]
         if obs.dim() == 3:  # a window was given: act on its last frame
             obs = obs[:, -1]
