@@ -162,14 +162,14 @@ def _import_ray() -> Any:
     return ray
 
 
-def init_ray(ray: Any, workers: int, address: str | None) -> None:
+def init_ray(ray: Any, workers: int, address: str | None, runtime_env: dict | None = None) -> None:
     """Join the cluster at ``address``, or start a private local instance of ``workers`` CPUs (what the sweep's Ray
-    backend and the backend benchmark both use)."""
+    backend and the backend benchmark both use); ``runtime_env`` goes to ``ray.init`` as given."""
     if address:
-        ray.init(address=address, log_to_driver=False)
+        ray.init(address=address, log_to_driver=False, runtime_env=runtime_env)
     else:  # a private local instance on the loopback interface, sized like the process pool
         ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, _node_ip_address="127.0.0.1",
-                 _system_config=LOCAL_RAY_SYSTEM_CONFIG)
+                 _system_config=LOCAL_RAY_SYSTEM_CONFIG, runtime_env=runtime_env)
 
 
 def _ray_counts(actor: Any) -> _RayCounts:

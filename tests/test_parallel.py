@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from membot.evaluation.sweep import EvalDropoutConfig, checkpoint_dir, read_cells, run_eval_dropout
-from membot.parallel import LOCAL_RAY_SYSTEM_CONFIG, job_runner
+from membot.parallel import init_ray, job_runner
 
 
 def _square(x: int) -> int:
@@ -62,9 +62,7 @@ ray = pytest.importorskip("ray")
 def local_ray():
     """One local Ray instance (2 CPUs, loopback) for the module's tests; runners join it instead of starting one.
     Its workers import this module's jobs from the tests folder."""
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, _node_ip_address="127.0.0.1",
-             _system_config=LOCAL_RAY_SYSTEM_CONFIG,
-             runtime_env={"env_vars": {"PYTHONPATH": str(Path(__file__).parent)}})
+    init_ray(ray, 2, None, runtime_env={"env_vars": {"PYTHONPATH": str(Path(__file__).parent)}})
     yield
     ray.shutdown()
 
