@@ -178,6 +178,22 @@ def _ray_counts(actor: Any) -> _RayCounts:
     return _RayCounts(actor, ray)
 
 
+def in_index_order(results: Iterable[tuple[int, Any]], start: int = 0) -> Iterator[tuple[int, Any]]:
+    """(index, value) pairs that arrive in any order (a runner's ``map`` finishes jobs as they end), yielded in index
+    order from ``start``: each waits until those before it have come. A gap left at the end is an error naming it."""
+    waiting: dict[int, Any] = {}
+    turn = start
+    for index, value in results:
+        if index < turn or index in waiting:
+            raise ValueError(f"result {index} arrived twice")
+        waiting[index] = value
+        while turn in waiting:
+            yield turn, waiting.pop(turn)
+            turn += 1
+    if waiting:
+        raise ValueError(f"results {sorted(waiting)} arrived, but result {turn} never did")
+
+
 # ------------------------------------------------------------------------------------------ the one entry point
 def check_backend(backend: str, workers: int) -> None:
     if backend not in BACKENDS:

@@ -55,6 +55,21 @@ def test_a_bad_backend_is_a_clear_error(tmp_path):
         EvalDropoutConfig(ray_address="auto", output_dir=str(tmp_path / "o"))
 
 
+def test_results_finishing_in_any_order_come_back_in_index_order():
+    from membot.parallel import in_index_order
+
+    arrivals = [(2, "c"), (0, "a"), (3, "d"), (1, "b")]
+    seen = []
+    order = in_index_order(iter(arrivals))
+    seen.append(next(order))  # index 0 arrived second: it goes out as soon as it has come, before 1 has
+    assert seen == [(0, "a")]
+    assert seen + list(order) == [(0, "a"), (1, "b"), (2, "c"), (3, "d")]
+    with pytest.raises(ValueError, match=r"results \[2\] arrived, but result 1 never did"):
+        list(in_index_order([(0, "a"), (2, "c")]))
+    with pytest.raises(ValueError, match="result 0 arrived twice"):
+        list(in_index_order([(0, "a"), (0, "a")]))
+
+
 ray = pytest.importorskip("ray")
 
 
@@ -124,3 +139,4 @@ def test_ray_backend_gives_the_process_pools_sweep_and_resumes_from_its_log(smal
     assert json.loads((again / "summary.json").read_text())["reused_cells"] == len(rows) // 2
     assert len(read_cells(log)) == len(rows)
     pd.testing.assert_frame_equal(expected, pd.read_csv(again / "episodes.csv"))
+

@@ -270,7 +270,7 @@ def record_robomimic(cfg: RecordRobomimicConfig) -> dict[str, Any]:
     from tqdm.auto import tqdm
 
     from membot.experts.robosuite import EXPERTS
-    from membot.parallel import job_runner
+    from membot.parallel import in_index_order, job_runner
 
     if cfg.env_name not in EXPERTS:
         raise ValueError(f"no scripted expert for {cfg.env_name!r}; there are {sorted(EXPERTS)}")
@@ -289,23 +289,18 @@ def record_robomimic(cfg: RecordRobomimicConfig) -> dict[str, Any]:
         with h5py.File(tmp, "w") as f, job_runner("process", min(cfg.workers, cfg.episodes)) as runner:
             data = f.create_group("data")
             total = 0
-            finished: dict[int, tuple[dict[str, list] | None, bool, int]] = {}  # episodes waiting for their turn
-            turn = 0
             jobs = runner.map(_record_episode, [(cfg, ep) for ep in range(cfg.episodes)])
-            for ep, rec, success, length in tqdm(jobs, total=cfg.episodes, desc=f"record {cfg.env_name}",
-                                                 disable=not cfg.progress):
-                finished[ep] = (rec, success, length)
-                while turn in finished:
-                    rec, success, length = finished.pop(turn)
-                    turn += 1
-                    successes += success
-                    lengths.append(length)
-                    if rec is None:
-                        continue
-                    name = f"demo_{len(kept)}"
-                    _write_demo(data.create_group(name), rec)
-                    kept.append(name)
-                    total += length
+            finished = ((ep, (rec, success, length)) for ep, rec, success, length in
+                        tqdm(jobs, total=cfg.episodes, desc=f"record {cfg.env_name}", disable=not cfg.progress))
+            for _, (rec, success, length) in in_index_order(finished):
+                successes += success
+                lengths.append(length)
+                if rec is None:
+                    continue
+                name = f"demo_{len(kept)}"
+                _write_demo(data.create_group(name), rec)
+                kept.append(name)
+                total += length
             data.attrs["total"] = total
             data.attrs["env_args"] = json.dumps(env_args)
             n_valid = int(round(cfg.valid_fraction * len(kept)))
