@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-can-long results-can-p-curve results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-can-long results-tuned-can-sample results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -164,6 +164,7 @@ results-robomimic: robomimic-data
 # candidate is results-tuned-can-long below)
 RM_TUNE_ROWS = --methods='[membot_lstm_partial10,memoryless_encoder,framestack4]'
 RM_TUNE_SEEDS = --train_seeds='[1000]' --test_seeds='[0]' --test_episodes=30
+RM_TUNE_SEEDS3 = --train_seeds='[1000,1001,1002]' --test_seeds='[0]' --test_episodes=30
 RM_TUNE = $(RM_TUNE_ROWS) --candidates='[bounded_wide_mask_no_prev]' $(RM_TUNE_SEEDS)
 results-tuned-robomimic: install
 	$(MAKE) robomimic-data RM_ENVS=PickPlaceCan
@@ -187,15 +188,30 @@ results-tuned-can-long: install
 	  --candidates='[bounded_wide_mask_no_prev,bounded_wide_mask_no_prev_x4]' $(RM_TUNE_SEEDS) \
 	  --validation_episodes=20 --output_dir=results/eval_dropout/tuned_can_long --work_dir=outputs/tune_robomimic
 
+# results/eval_dropout/tuned_can_sample: the same two candidates and a third, the 5,000-step training acting by a draw
+# from its heads instead of their mean (policy.action_selection=sample; can_p_curve's failures stall open-handed
+# over the can). Every row gets all three; the validation placements choose per row (training seed 1000), and each
+# chosen setting is trained with three seeds for the test placements. Same work dir: a folder that holds the two runs
+# above trains only the third candidate and the two extra seeds
+results-tuned-can-sample: install
+	$(MAKE) robomimic-data RM_ENVS=PickPlaceCan
+	$(VENV)/bin/membot tune-dropout --robomimic='{PickPlaceCan: $(RM_DATA)/PickPlaceCan}' $(RM_TUNE_ROWS) \
+	  --candidates='[bounded_wide_mask_no_prev,bounded_wide_mask_no_prev_x4,bounded_wide_mask_no_prev_sample]' \
+	  $(RM_TUNE_SEEDS3) --validation_episodes=20 --output_dir=results/eval_dropout/tuned_can_sample \
+	  --work_dir=outputs/tune_robomimic
+
 # results/eval_dropout/can_p_curve: the Can MEMBOT checkpoint results-tuned-can-long chose (its selection.json names
-# the candidate), on the validation placements it was chosen on, at five iid levels between half the frames and all
-CAN_CANDIDATE = $(shell $(PY) -c "import json; print(json.load(open('results/eval_dropout/tuned_can_long/selection.json'))['chosen']['membot_lstm_partial10'])")
-CAN_CHOSEN = outputs/tune_robomimic/$(CAN_CANDIDATE)/checkpoints/robomimic/PickPlaceCan/membot_lstm_partial10/checkpoints/last/pretrained_model
+# the candidate), on the validation placements it was chosen on, at five iid levels between half the frames and all;
+# can_p_curve_sample: the same for the checkpoint results-tuned-can-sample chose (training seed 1000's)
+can_chosen = outputs/tune_robomimic/$(shell $(PY) -c "import json; print(json.load(open('results/eval_dropout/$(1)/selection.json'))['chosen']['membot_lstm_partial10'])")/checkpoints/robomimic/PickPlaceCan/membot_lstm_partial10/checkpoints/last/pretrained_model
+can_p_curve = $(VENV)/bin/membot eval-dropout --robomimic='{PickPlaceCan: $(RM_DATA)/PickPlaceCan}' \
+	  --methods='[membot_lstm_partial10]' --checkpoints='{membot_lstm_partial10@PickPlaceCan: $(call can_chosen,$(1))}' \
+	  --split=validation --modes='[iid]' --obs_probs='[0.5,0.7,0.85,0.95,1.0]' --seeds='[0]' --episodes=20 \
+	  --output_dir=results/eval_dropout/$(2) --work_dir=outputs/eval_dropout/$(2)
 results-can-p-curve: results-tuned-can-long
-	$(VENV)/bin/membot eval-dropout --robomimic='{PickPlaceCan: $(RM_DATA)/PickPlaceCan}' --methods='[membot_lstm_partial10]' \
-	  --checkpoints='{membot_lstm_partial10@PickPlaceCan: $(CAN_CHOSEN)}' --split=validation --modes='[iid]' \
-	  --obs_probs='[0.5,0.7,0.85,0.95,1.0]' --seeds='[0]' --episodes=20 \
-	  --output_dir=results/eval_dropout/can_p_curve --work_dir=outputs/eval_dropout/can_p_curve
+	$(call can_p_curve,tuned_can_long,can_p_curve)
+results-can-p-curve-sample: results-tuned-can-sample
+	$(call can_p_curve,tuned_can_sample,can_p_curve_sample)
 
 # results/eval_dropout/pixels and pixels_cameras: MEMBOT on a 64x64 corner camera with proprioception only (objects
 # and goals are seen by the camera), beside a memoryless pixel policy trained the same way; outages hide every sensor

@@ -191,21 +191,31 @@ def _per_train_seed(target: dict) -> str:
 
 
 def _success_grid(folder: Path) -> tuple[str, dict, float]:
-    """Methods x tasks of a sweep at p = 1.0 [Wilson 95%] / iid p / burst p, its summary.json, and p."""
-    from membot.evaluation.report import success_intervals
+    """Methods x tasks of a sweep at p = 1.0 [Wilson 95%] / iid p / burst p, its summary.json, and p. Where the
+    episodes pool several training seeds, each figure carries its std over those runs (+-)."""
+    from membot.evaluation.report import success_intervals, summarize
 
     meta = json.loads((folder / "summary.json").read_text())
-    cells = success_intervals(pd.read_csv(folder / "episodes.csv")).set_index(["method", "task", "mode", "p"])
+    records = pd.read_csv(folder / "episodes.csv")
+    cells = success_intervals(records).set_index(["method", "task", "mode", "p"])
+    several = "train_seed" in records.columns and records["train_seed"].nunique() > 1
+    spread = summarize(records).set_index(["method", "task", "mode", "p"])["success_std"] if several else None
     scale = meta["scale"]
     p = min(scale["obs_probs"])
     tasks = scale["tasks"]
     lines = ["| method | " + " | ".join(t.removesuffix("-v3") for t in tasks) + " |", "|---|" + "---|" * len(tasks)]
+
+    def sd(key: tuple) -> str:
+        return f" ±{spread.loc[key]:.0f}" if several else ""
+
     for method in _ordered(scale["methods"]):
         row = []
         for t in tasks:
             clean = cells.loc[(method, t, "iid", 1.0)]
-            row.append(f"{clean['success']:.0f} [{clean['success_low']:.0f}-{clean['success_high']:.0f}] / "
-                       + " / ".join(f"{cells.loc[(method, t, mode, p), 'success']:.0f}" for mode in ("iid", "burst")))
+            row.append(f"{clean['success']:.0f} [{clean['success_low']:.0f}-{clean['success_high']:.0f}]"
+                       f"{sd((method, t, 'iid', 1.0))} / " + " / ".join(
+                           f"{cells.loc[(method, t, mode, p), 'success']:.0f}{sd((method, t, mode, p))}"
+                           for mode in ("iid", "burst")))
         lines.append(f"| {_label(method)} | " + " | ".join(row) + " |")
     return "\n".join(lines), meta, p
 
@@ -255,7 +265,8 @@ def tuned_robomimic(results: Path, name: str = "tuned_robomimic", target: str = 
     table, meta, p = _success_grid(folder)
     sel = json.loads((folder / "selection.json").read_text())
     scale = meta["scale"]
-    candidates = ", ".join(f"`{n}` ({c['train_steps']} steps, lr {c['lr']:g})" for n, c in sel["candidates"].items())
+    candidates = ", ".join(f"`{n}` ({c['train_steps']} steps, lr {c['lr']:g}{_acting(c)})"
+                           for n, c in sel["candidates"].items())
     notes = []
     for method, r in sel["targets"].items():
         for task, row in r["tasks"].items():
@@ -264,11 +275,15 @@ def tuned_robomimic(results: Path, name: str = "tuned_robomimic", target: str = 
                          f"iid retention {_met(row['retention_iid'], 0.9, '.3f')}; burst retention "
                          f"{_met(row['retention_burst'], 0.7, '.3f')}.")
     return (f"Success (%) at p = 1.0 [Wilson 95%] / iid p = {p} / burst p = {p} (L = {scale['burst_mean_outage']:g}) "
-            f"in robosuite, whole frames dropping, **test placements**, {len(scale['seeds']) * scale['episodes']} "
-            f"episodes a cell, {_training_seeds(sel)}; candidates: {candidates}, bounded likelihood "
+            f"in robosuite, whole frames dropping, **test placements**, {_cell_episodes(scale, sel)}, "
+            f"{_training_seeds(sel)}; candidates: {candidates}, bounded likelihood "
             f"([selection.md]({link}/selection.md) has the validation scores){_choices(sel)}:\n\n{table}\n\n"
             f"`{sel['command']}` ({_wall(sel)}, validation runs included; {meta['machine']['cpu']}; `make {target}`; "
             f"[{link}/]({link}/targets.md))\n\nTargets, per task:\n\n" + "\n".join(notes) + "\n")
+
+
+def _acting(candidate: dict) -> str:
+    return ", actions drawn from the heads" if candidate["policy"].get("action_selection") == "sample" else ""
 
 
 def _choices(sel: dict) -> str:
@@ -278,9 +293,15 @@ def _choices(sel: dict) -> str:
     return "; chosen on validation: " + ", ".join(f"{_label(m)} `{c}`" for m, c in sel["chosen"].items())
 
 
+def _cell_episodes(scale: dict, sel: dict) -> str:
+    per_seed = len(scale["seeds"]) * scale["episodes"]
+    n = len(sel.get("train_seeds", [1000]))
+    return f"{per_seed} episodes a cell" if n == 1 else f"{n * per_seed} episodes a cell ({per_seed} per training seed)"
+
+
 def _training_seeds(sel: dict) -> str:
     seeds = sel.get("train_seeds", [1000])
-    return "one training seed" if len(seeds) == 1 else f"{len(seeds)} training seeds, pooled"
+    return "one training seed" if len(seeds) == 1 else f"{len(seeds)} training seeds, pooled (± std over them)"
 
 
 def robomimic_pixels(results: Path) -> str:
@@ -646,6 +667,8 @@ RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              "tuned_square": functools.partial(tuned_robomimic, name="tuned_square", target="results-tuned-square"),
              "tuned_can_long": functools.partial(tuned_robomimic, name="tuned_can_long",
                                                  target="results-tuned-can-long"),
+             "tuned_can_sample": functools.partial(tuned_robomimic, name="tuned_can_sample",
+                                                   target="results-tuned-can-sample"),
              "pixels_no_prev": functools.partial(pixels, name="pixels_no_prev", target="results-pixels-no-prev")}
 DOCUMENTS = ("README.md", "docs/scaling.md")  # the files whose generated blocks this script keeps
 
