@@ -157,3 +157,35 @@ def test_policy_overrides_must_be_membot_fields():
         EvalDropoutConfig(policy_overrides={"nope": 1})
     with pytest.raises(ValueError, match="p_mask_max"):
         EvalDropoutConfig(policy_overrides={"p_mask_max": 2.0})
+
+
+def test_several_training_seeds_can_score_the_candidates_on_validation(small_dataset, tmp_path):
+    from membot.evaluation.tuning import task_scores
+
+    cfg_ds, root = small_dataset
+    cfg = TuneDropoutConfig(
+        methods=["membot_lstm_partial10"], tasks=["reach-v3"],
+        grid={"a": Candidate(6, 1e-3), "b": Candidate(8, 1e-3, {"p_mask_max": 0.7})}, validation_episodes=2,
+        test_seeds=[0], test_episodes=2, train_seeds=[1000, 1001, 1002], validation_train_seeds=2, batch_size=8,
+        dataset_repo_id=cfg_ds.repo_id, dataset_root=str(root), output_dir=str(tmp_path / "out"),
+        work_dir=str(tmp_path / "work"), workers=1, num_envs=2, progress=False)
+    out = tune_dropout(cfg)
+    selection = json.loads((out / "selection.json").read_text())
+    assert selection["validation_train_seeds"] == [1000, 1001]
+    for name in ("a", "b"):  # every candidate trained and scored at both seeds, on validation positions
+        folders = [tmp_path / "work" / name / sub for sub in ("validation", "validation_train_seed_1001")]
+        pooled = pd.concat([pd.read_csv(f / "episodes.csv") for f in folders], ignore_index=True)
+        assert len(pooled) == 2 * 4 * 2  # seeds x cells x episodes
+        expected = task_scores(pooled, cfg.p)
+        got = pd.DataFrame(selection["validation_scores"][name])
+        assert got["score"].tolist() == pytest.approx(expected["score"].tolist())
+        assert not (tmp_path / "work" / name / "checkpoints" / "train_seed_1002").exists() or \
+            selection["chosen"]["membot_lstm_partial10"] == name  # only the chosen setting trains the third seed
+    assert "4 episodes a cell, pooled over training seeds 1000, 1001" in (out / "selection.md").read_text()
+    # the test split pools all three seeds; the chosen setting's first two runs are validation's, not trained again
+    episodes = pd.read_csv(out / "episodes.csv")
+    assert sorted(episodes["train_seed"].unique()) == [1000, 1001, 1002]
+    assert selection["reused_checkpoints"] == []
+    assert "scored at 1000, 1001" in json.loads((out / "summary.json").read_text())["selection"]
+    with pytest.raises(ValueError, match="validation_train_seeds=4 must be between 1 and len"):
+        TuneDropoutConfig(validation_train_seeds=4)

@@ -103,6 +103,10 @@ class TuneDropoutConfig:
     # each chosen setting is trained once per training seed for the test split, whose cells pool their episodes
     # (candidates are scored on validation at the first seed only, the default training seed)
     train_seeds: list[int] = field(default_factory=lambda: [TRAIN_SEED, TRAIN_SEED + 1, TRAIN_SEED + 2])
+    # how many of train_seeds (the first ones) train every candidate for the validation split, whose cells pool
+    # their episodes: on a task where one training seed says little, several choose the setting. The chosen
+    # setting's runs at those seeds serve the test split as they are
+    validation_train_seeds: int = 1
     batch_size: int = 64
     demo_episodes: int = 60
     dataset_repo_id: str | None = None  # default local/metaworld_standard (expert_aim=tcp: ..._tcp)
@@ -137,6 +141,9 @@ class TuneDropoutConfig:
                 raise ValueError(f"{name} is empty")
         if len(set(self.train_seeds)) != len(self.train_seeds):
             raise ValueError(f"train_seeds={self.train_seeds} repeats a seed")
+        if not 1 <= self.validation_train_seeds <= len(self.train_seeds):
+            raise ValueError(f"validation_train_seeds={self.validation_train_seeds} must be between 1 and "
+                             f"len(train_seeds)={len(self.train_seeds)}")
         if self.train_seeds[0] != TRAIN_SEED:
             raise ValueError(f"train_seeds={self.train_seeds} must start with {TRAIN_SEED}, the training seed the "
                              "validation split scored the candidates with")
@@ -159,10 +166,16 @@ class TuneDropoutConfig:
         (trained for the test split, in the candidate's work folder)."""
         c = self.grid[name]
         work = Path(self.work_dir) / name
+        out = work / ("validation" if train_seed == TRAIN_SEED else f"validation_train_seed_{train_seed}")
         return self.sweep("validation", seeds=list(self.validation_seeds), episodes=self.validation_episodes,
                           train_steps=c.train_steps, lr=c.lr, policy_overrides=dict(c.policy), work_dir=str(work),
-                          train_seed=train_seed, output_dir=str(work / "validation"),
+                          train_seed=train_seed, output_dir=str(out),
                           selection_note=f"candidate `{name}` ({c.describe()})")
+
+    @property
+    def scoring_seeds(self) -> list[int]:
+        """The training seeds whose validation runs score every candidate."""
+        return list(self.train_seeds[: self.validation_train_seeds])
 
 
 def task_scores(records: pd.DataFrame, p: float) -> pd.DataFrame:
@@ -189,8 +202,10 @@ def choose(scores: dict[str, pd.DataFrame], order: list[str]) -> dict[str, str]:
 
 
 def validation_markdown(scores: dict[str, pd.DataFrame], chosen: dict[str, str], cfg: TuneDropoutConfig) -> str:
-    episodes = len(cfg.validation_seeds) * cfg.validation_episodes
-    lines = [f"# Validation split: the candidates, per method and task ({episodes} episodes a cell)", "",
+    seeds = cfg.scoring_seeds
+    episodes = len(cfg.validation_seeds) * cfg.validation_episodes * len(seeds)
+    pooled = f", pooled over training seeds {', '.join(map(str, seeds))}" if len(seeds) > 1 else ""
+    lines = [f"# Validation split: the candidates, per method and task ({episodes} episodes a cell{pooled})", "",
              f"Cell: success (%) at p = 1.0 / iid p = {cfg.p} / burst p = {cfg.p} (L = {cfg.burst_mean_outage}). "
              "Score: the minimum over tasks of their mean; the chosen candidate per method is in bold. Validation "
              "positions and masks: MT1(task, seed = 2000 + s); the test split (1000 + s) chose nothing.", "",
@@ -345,15 +360,20 @@ def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -
 
     start = time.perf_counter()
     # runs and cells made by earlier invocations, which this one's wall time does not cover
-    reused = [f"{name}/{run}" for name in cfg.candidates for run in finished_training(cfg.validation_sweep(name))]
+    reused = [f"{name}/{'' if k == TRAIN_SEED else f'train_seed_{k}/'}{run}" for name in cfg.candidates
+              for k in cfg.scoring_seeds for run in finished_training(cfg.validation_sweep(name, train_seed=k))]
     cells_reused = 0
     scores = {}
     for name in cfg.candidates:
-        val = cfg.validation_sweep(name)
-        log.info("validation: candidate %s (%s)", name, cfg.grid[name].describe())
-        folder = run_eval_dropout(val, command=f"{command} (validation, candidate {name})")
-        scores[name] = task_scores(pd.read_csv(folder / "episodes.csv"), cfg.p)
-        cells_reused += json.loads((folder / "summary.json").read_text())["reused_cells"]
+        parts = []
+        for k in cfg.scoring_seeds:
+            val = cfg.validation_sweep(name, train_seed=k)
+            log.info("validation: candidate %s (%s), training seed %d", name, cfg.grid[name].describe(), k)
+            seed_note = f", training seed {k}" if len(cfg.scoring_seeds) > 1 else ""
+            folder = run_eval_dropout(val, command=f"{command} (validation, candidate {name}{seed_note})")
+            parts.append(pd.read_csv(folder / "episodes.csv"))
+            cells_reused += json.loads((folder / "summary.json").read_text())["reused_cells"]
+        scores[name] = task_scores(pd.concat(parts, ignore_index=True), cfg.p)
     chosen = choose(scores, list(cfg.candidates))
     out, test_reused, test_cells = run_test_split(cfg, chosen, command)
     membot = [m for m in cfg.methods if m not in MEMORYLESS]
@@ -364,6 +384,7 @@ def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -
     selection = {"command": command, "chosen": chosen, "candidates": {n: vars(cfg.grid[n]) for n in cfg.candidates},
                  "validation_scores": {n: json.loads(s.to_json(orient="records")) for n, s in scores.items()},
                  "targets": result, "test_episodes_per_cell": episodes, "train_seeds": seeds,
+                 "validation_train_seeds": cfg.scoring_seeds,
                  "wall_time_s": round(time.perf_counter() - start, 1), "reused_checkpoints": reused + test_reused,
                  "reused_cells": cells_reused + test_cells}
     write_text_atomic(out / "selection.json", json.dumps(selection, indent=1) + "\n")
@@ -390,7 +411,7 @@ def selection_note(cfg: TuneDropoutConfig, chosen: dict[str, str]) -> str:
     seeds = list(cfg.train_seeds)
     if len(seeds) > 1:
         note += (f"; each chosen setting trained with training seeds {', '.join(map(str, seeds))} (candidates were "
-                 f"scored at {seeds[0]}), and every test cell pools their episodes")
+                 f"scored at {', '.join(map(str, cfg.scoring_seeds))}), and every test cell pools their episodes")
     return note
 
 
@@ -402,8 +423,8 @@ def run_test_split(cfg: TuneDropoutConfig, chosen: dict[str, str], command: str)
 
     note = selection_note(cfg, chosen)
     seeds = list(cfg.train_seeds)
-    # the chosen settings' runs at the other training seeds live beside the candidates' own
-    runs = [(run, job) for k in seeds[1:] for run, job in chosen_runs(cfg, chosen, k)]
+    # the chosen settings' runs at the training seeds validation did not use live beside the candidates' own
+    runs = [(run, job) for k in seeds[len(cfg.scoring_seeds):] for run, job in chosen_runs(cfg, chosen, k)]
     reused = [f"{chosen[m]}/train_seed_{run.train_seed}/{run_name(m, t)}" for run, (m, t) in runs
               if run_name(m, t) in finished_training(run)]
     start = time.perf_counter()
