@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-can-long results-tuned-can-sample results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -199,6 +199,16 @@ results-tuned-can-sample: install
 	  --candidates='[bounded_wide_mask_no_prev,bounded_wide_mask_no_prev_x4,bounded_wide_mask_no_prev_sample]' \
 	  $(RM_TUNE_SEEDS3) --validation_episodes=20 --output_dir=results/eval_dropout/tuned_can_sample \
 	  --work_dir=outputs/tune_robomimic
+
+# results/eval_dropout/tuned_can_val2: whether acting by draws is chosen when two training seeds score the candidates
+# on the validation placements (1000 and 1001, pooled), the mean and the sampled 5,000-step candidates for every row;
+# the same three test seeds. Same work dir: what results-tuned-can-sample trained is reused
+results-tuned-can-val2: install
+	$(MAKE) robomimic-data RM_ENVS=PickPlaceCan
+	$(VENV)/bin/membot tune-dropout --robomimic='{PickPlaceCan: $(RM_DATA)/PickPlaceCan}' $(RM_TUNE_ROWS) \
+	  --candidates='[bounded_wide_mask_no_prev,bounded_wide_mask_no_prev_sample]' \
+	  --train_seeds='[1000,1001,1002]' --validation_train_seeds=2 --test_seeds='[0]' --test_episodes=30 \
+	  --validation_episodes=20 --output_dir=results/eval_dropout/tuned_can_val2 --work_dir=outputs/tune_robomimic
 
 # results/eval_dropout/can_p_curve: the Can MEMBOT checkpoint results-tuned-can-long chose (its selection.json names
 # the candidate), on the validation placements it was chosen on, at five iid levels between half the frames and all;

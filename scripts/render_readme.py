@@ -290,7 +290,9 @@ def _choices(sel: dict) -> str:
     """What the validation split chose per row, where it had more than one candidate to choose from."""
     if len(sel["candidates"]) < 2:
         return ""
-    return "; chosen on validation: " + ", ".join(f"{_label(m)} `{c}`" for m, c in sel["chosen"].items())
+    seeds = sel.get("validation_train_seeds", [1000])
+    pooled = f" (training seeds {', '.join(map(str, seeds))} pooled)" if len(seeds) > 1 else ""
+    return f"; chosen on validation{pooled}: " + ", ".join(f"{_label(m)} `{c}`" for m, c in sel["chosen"].items())
 
 
 def _cell_episodes(scale: dict, sel: dict) -> str:
@@ -669,6 +671,8 @@ RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
                                                  target="results-tuned-can-long"),
              "tuned_can_sample": functools.partial(tuned_robomimic, name="tuned_can_sample",
                                                    target="results-tuned-can-sample"),
+             "tuned_can_val2": functools.partial(tuned_robomimic, name="tuned_can_val2",
+                                                 target="results-tuned-can-val2"),
              "pixels_no_prev": functools.partial(pixels, name="pixels_no_prev", target="results-pixels-no-prev")}
 DOCUMENTS = ("README.md", "docs/scaling.md")  # the files whose generated blocks this script keeps
 
