@@ -139,4 +139,3 @@ def test_ray_backend_gives_the_process_pools_sweep_and_resumes_from_its_log(smal
     assert json.loads((again / "summary.json").read_text())["reused_cells"] == len(rows) // 2
     assert len(read_cells(log)) == len(rows)
     pd.testing.assert_frame_equal(expected, pd.read_csv(again / "episodes.csv"))
-

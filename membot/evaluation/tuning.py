@@ -101,7 +101,7 @@ class TuneDropoutConfig:
     test_seeds: list[int] = field(default_factory=lambda: [0, 1, 2, 3])
     test_episodes: int = 25  # per seed: 100 a cell with four seeds, per training seed
     # each chosen setting is trained once per training seed for the test split, whose cells pool their episodes
-    # (candidates are scored on validation at the first seed only, the default training seed)
+    # (candidates are scored on validation at the first validation_train_seeds of them; the first is the default)
     train_seeds: list[int] = field(default_factory=lambda: [TRAIN_SEED, TRAIN_SEED + 1, TRAIN_SEED + 2])
     # how many of train_seeds (the first ones) train every candidate for the validation split, whose cells pool
     # their episodes: on a task where one training seed says little, several choose the setting. The chosen
@@ -162,8 +162,8 @@ class TuneDropoutConfig:
             ray_address=self.ray_address, num_envs=self.num_envs, progress=self.progress, **kw)
 
     def validation_sweep(self, name: str, train_seed: int = TRAIN_SEED) -> EvalDropoutConfig:
-        """Candidate ``name``'s validation run; with another ``train_seed``, the same setting's run of that seed
-        (trained for the test split, in the candidate's work folder)."""
+        """Candidate ``name``'s validation run at ``train_seed`` (its checkpoints in the candidate's work folder, which
+        the test split reuses; its cells in ``validation/``, or ``validation_train_seed_<k>/`` for another seed)."""
         c = self.grid[name]
         work = Path(self.work_dir) / name
         out = work / ("validation" if train_seed == TRAIN_SEED else f"validation_train_seed_{train_seed}")
