@@ -262,6 +262,14 @@ def test_other_policy_types_and_mismatched_envs_are_refused(weak_policy, tmp_pat
                                    save_freq=2, progress=False))
     with pytest.raises(ValueError, match=r"takes observations \(19,\) and actions \(7,\)"):
         finetune(small_cfg(lift, tmp_path, small_dataset, demo_repo_id=None))
+    # mixture heads have no reparameterized tanh-Gaussian for SAC's actor
+    cfg_ds, root = small_dataset
+    gmm = pretrain(PretrainConfig(repo_id=cfg_ds.repo_id, root=str(root), output_dir=str(tmp_path / "gmm"),
+                                  policy=MembotConfig(observer="gru", bc_likelihood="gmm", **SMALL), steps=2,
+                                  batch_size=4, save_freq=2, progress=False))
+    with pytest.raises(ValueError, match="has Gaussian-mixture heads .policy.bc_likelihood=gmm.: recurrent SAC"):
+        finetune(small_cfg(gmm, tmp_path, small_dataset, output_dir=str(tmp_path / "ft_gmm")))
+    assert not (tmp_path / "ft_gmm").exists()
 
 
 def test_training_episodes_run_past_success_to_the_horizon_and_evaluation_stops_there(weak_policy, tmp_path):

@@ -268,8 +268,10 @@ def test_bc_losses_take_their_own_reconstruction_weight_without_touching_the_con
 
 
 def test_bad_likelihood_and_head_init_name_the_field():
-    with pytest.raises(ValueError, match="policy.bc_likelihood='gmm' must be one of"):
-        MembotConfig(device="cpu", bc_likelihood="gmm")
+    with pytest.raises(ValueError, match="policy.bc_likelihood='mdn' must be one of"):
+        MembotConfig(device="cpu", bc_likelihood="mdn")
+    with pytest.raises(ValueError, match="policy.gmm_modes=0 must be >= 1"):
+        MembotConfig(device="cpu", bc_likelihood="gmm", gmm_modes=0)
     with pytest.raises(ValueError, match=r"policy.head_init_scale=0.0 must be in \(0, 1\]"):
         MembotConfig(device="cpu", head_init_scale=0.0)
 
@@ -347,3 +349,72 @@ def test_action_selection_says_how_the_policy_acts_when_the_caller_does_not():
     torch.testing.assert_close(first_action(sampler, 0, sample=False), first_action(mean_policy, 0))  # caller wins
     with pytest.raises(ValueError, match="policy.action_selection='mode' must be one of"):
         MembotConfig(action_selection="mode")
+
+
+def test_the_mixture_likelihood_is_torchs_gaussian_mixture():
+    from lerobot_policy_membot import gmm_log_prob
+    from torch import distributions as D
+
+    gen = torch.Generator().manual_seed(5)
+    means = torch.rand(6, 3, 4, generator=gen) * 2 - 1
+    stds = torch.rand(6, 3, 4, generator=gen) + 0.05
+    logits = torch.randn(6, 3, generator=gen)
+    action = torch.rand(6, 4, generator=gen) * 2 - 1
+    action[:, 3] = 1.0  # a gripper at the bound is an ordinary point: no atanh
+    ref = D.MixtureSameFamily(D.Categorical(logits=logits), D.Independent(D.Normal(means, stds), 1))
+    torch.testing.assert_close(gmm_log_prob(means, stds, logits, action), ref.log_prob(action))
+    # a multi-source row scores only its own action entries
+    dims = torch.tensor([[1.0, 1.0, 0.0, 0.0]]).expand(6, 4)
+    part = D.MixtureSameFamily(D.Categorical(logits=logits), D.Independent(D.Normal(means[..., :2], stds[..., :2]), 1))
+    torch.testing.assert_close(gmm_log_prob(means, stds, logits, action, dims), part.log_prob(action[:, :2]))
+
+
+def test_a_mixture_head_keeps_the_first_bc_step_well_conditioned():
+    nll, grad = first_step(bc_likelihood="gmm")
+    paper_nll, paper_grad = first_step()
+    assert torch.isfinite(torch.tensor([nll, grad])).all()
+    assert nll < 20 and grad < 200 and grad < paper_grad / 100  # softplus stds start near 0.7, means inside (-1, 1)
+
+
+def test_a_mixture_head_acts_with_its_most_probable_mode_or_a_drawn_mode_whole():
+    from lerobot_policy_membot import gmm_action
+
+    means = torch.tensor([[[0.1, 0.2], [-0.5, 0.9], [0.7, -0.3]]]).expand(20_000, 3, 2)
+    logits = torch.log(torch.tensor([[0.2, 0.5, 0.3]])).expand(20_000, 3)
+    torch.testing.assert_close(gmm_action(means, logits, sample=False), means[:, 1])
+    torch.manual_seed(0)
+    drawn = gmm_action(means, logits, sample=True)
+    hits = torch.stack([(drawn == means[0, k]).all(-1) for k in range(3)])
+    assert hits.any(0).all()  # every draw is one mode's mean exactly: no noise on any dim
+    assert torch.allclose(hits.float().mean(1), torch.tensor([0.2, 0.5, 0.3]), atol=0.015)
+
+    obs = torch.randn(64, 39, generator=torch.Generator().manual_seed(3))
+    batch = {OBS_STATE: obs, OBS_AVAILABLE: torch.ones(64), "task_index": torch.zeros(64, dtype=torch.long)}
+    policy = make_policy(observer="lstm", bc_likelihood="gmm", gmm_modes=4)
+    assert policy.heads.heads[0][-1].out_features == 4 * (2 * 4 + 1)
+    task = batch["task_index"]
+    inputs = policy.observer_input(obs, torch.ones(64, 1), torch.zeros(64, 4), task=task)
+    belief = policy.observer.step(inputs, policy.observer.initial_state(64, "cpu"))[0]
+    modes, _, mode_logits = policy.heads.mixture(belief, task, policy.config.gmm_min_std)
+    policy.reset()
+    torch.testing.assert_close(policy.select_action(dict(batch)), gmm_action(modes, mode_logits, sample=False))
+    policy.reset()
+    torch.manual_seed(1)
+    sampled = policy.select_action(dict(batch), sample=True)
+    assert ((sampled[:, None] - modes).abs().amax(-1) < 1e-6).any(-1).all()
+    with pytest.raises(ValueError, match="SAC finetuning needs the tanh-Gaussian heads"):
+        policy.action_distribution(belief, 0)
+
+
+def test_a_mixture_policy_saves_and_loads_with_its_heads(tmp_path):
+    policy = make_policy(observer="gru", bc_likelihood="gmm", gmm_modes=3, action_selection="sample")
+    policy.save_pretrained(tmp_path)
+    loaded = MembotPolicy.from_pretrained(tmp_path).eval()
+    assert (loaded.config.bc_likelihood, loaded.config.gmm_modes) == ("gmm", 3)
+    batch = {OBS_STATE: torch.randn(8, 39), OBS_AVAILABLE: torch.ones(8), "task_index": torch.ones(8, dtype=torch.long)}
+    actions = []
+    for p in (policy, loaded):
+        p.reset()
+        torch.manual_seed(4)
+        actions.append(p.select_action(dict(batch)))
+    torch.testing.assert_close(actions[0], actions[1], rtol=0, atol=0)

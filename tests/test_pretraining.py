@@ -50,8 +50,9 @@ def test_overfitting_a_tiny_dataset(tmp_path):
 
 
 def test_the_bounded_likelihood_fits_metaworld_actions_as_well_as_the_papers(small_dataset):
-    """The robomimic-safe loss (bounded_mean + small head init) loses no accuracy on MetaWorld demos: after the same
-    steps on the same batches, its mean action is as close to the expert's as the paper's tanh-Gaussian's."""
+    """The robomimic-safe losses (bounded_mean + small head init; the Gaussian mixture) lose no accuracy on MetaWorld
+    demos: after the same steps on the same batches, the action each acts with (without a draw) is as close to the
+    expert's as the paper's tanh-Gaussian's."""
     import numpy as np
     import torch
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -64,7 +65,8 @@ def test_the_bounded_likelihood_fits_metaworld_actions_as_well_as_the_papers(sma
     cfg_ds, root = small_dataset
     dataset = LeRobotDataset(cfg_ds.repo_id, root=root)
     mse = {}
-    for name, kw in {"paper": {}, "bounded": dict(bc_likelihood="bounded_mean", head_init_scale=0.01)}.items():
+    for name, kw in {"paper": {}, "bounded": dict(bc_likelihood="bounded_mean", head_init_scale=0.01),
+                     "gmm": dict(bc_likelihood="gmm")}.items():
         torch.manual_seed(0)
         policy = make_policy(MembotConfig(device="cpu", history="partial", history_steps=4, encoder_dims=[64, 64],
                                           head_dims=[64], decoder_dims=[64], observer_dim=64, optimizer_lr=1e-3, **kw),
@@ -84,6 +86,7 @@ def test_the_bounded_likelihood_fits_metaworld_actions_as_well_as_the_papers(sma
             mse[name] = policy.eval().forward(pre(windows.sample(512, np.random.default_rng(1))))[1]["action_mse"]
     assert mse["paper"] < 0.1  # both learned the demos
     assert mse["bounded"] <= 1.1 * mse["paper"] + 0.005, mse
+    assert mse["gmm"] <= 1.1 * mse["paper"] + 0.005, mse
 
 
 def test_resuming_into_a_folder_that_is_not_a_run_removes_nothing(small_dataset, tmp_path):

@@ -75,6 +75,10 @@ CANDIDATES: dict[str, Candidate] = {
     "bounded_wide_mask_no_prev_sample": Candidate(5000, 3e-4, {**BOUNDED_LIKELIHOOD, "p_mask_max": 0.7,
                                                                "observer_input_prev_action": False,
                                                                "action_selection": "sample"}),
+    # robomimic's BC-RNN head: a 5-mode Gaussian mixture, acting by a drawn mode's mean (policy.bc_likelihood=gmm)
+    "gmm_wide_mask_no_prev_sample": Candidate(5000, 3e-4, {"bc_likelihood": "gmm", "p_mask_max": 0.7,
+                                                           "observer_input_prev_action": False,
+                                                           "action_selection": "sample"}),
 }
 # the candidates a run tries unless told (the MetaWorld runs' five; --candidates names others of the grid)
 DEFAULT_CANDIDATES = ("base", "bounded", "bounded_wide_mask", "bounded_long", "bounded_wide_mask_no_prev")
@@ -353,6 +357,12 @@ def _with_std(row: dict, key: str, spread: bool) -> str:
     return f"{row[key]:.3f}" + (f" ± {row[key + '_std']:.3f}" if spread else "")
 
 
+def reuse_label(candidate: str, train_seed: int, run: str) -> str:
+    """How selection.json names a training run an earlier invocation finished: its candidate, the seed folder the
+    sweep keeps it in (none for the default training seed) and the run."""
+    return f"{candidate}/{'' if train_seed == TRAIN_SEED else f'train_seed_{train_seed}/'}{run}"
+
+
 def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -> Path:
     """Validation runs of every candidate (resumable: finished checkpoints and cells are reused), the choice, the
     test run of the chosen settings at every training seed, and the targets; returns the output folder."""
@@ -360,7 +370,7 @@ def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -
 
     start = time.perf_counter()
     # runs and cells made by earlier invocations, which this one's wall time does not cover
-    reused = [f"{name}/{'' if k == TRAIN_SEED else f'train_seed_{k}/'}{run}" for name in cfg.candidates
+    reused = [reuse_label(name, k, run) for name in cfg.candidates
               for k in cfg.scoring_seeds for run in finished_training(cfg.validation_sweep(name, train_seed=k))]
     cells_reused = 0
     scores = {}
@@ -425,7 +435,7 @@ def run_test_split(cfg: TuneDropoutConfig, chosen: dict[str, str], command: str)
     seeds = list(cfg.train_seeds)
     # the chosen settings' runs at the training seeds validation did not use live beside the candidates' own
     runs = [(run, job) for k in seeds[len(cfg.scoring_seeds):] for run, job in chosen_runs(cfg, chosen, k)]
-    reused = [f"{chosen[m]}/train_seed_{run.train_seed}/{run_name(m, t)}" for run, (m, t) in runs
+    reused = [reuse_label(chosen[m], run.train_seed, run_name(m, t)) for run, (m, t) in runs
               if run_name(m, t) in finished_training(run)]
     start = time.perf_counter()
     with backend_session(cfg.backend, cfg.workers, cfg.ray_address):

@@ -114,6 +114,9 @@ def finetune(cfg: FinetuneConfig) -> Path:
     new_tasks = [cfg.env.task] if cfg.policy.new_task and not resume else None
     policy, pre, post = load_pretrained(require_membot(model_dir(out) if resume else cfg.policy.path),
                                         new_tasks=new_tasks)
+    if policy.config.bc_likelihood == "gmm":
+        raise ValueError(f"{cfg.policy.path} has Gaussian-mixture heads (policy.bc_likelihood=gmm): recurrent SAC "
+                         "needs tanh-Gaussian ones; pretrain with bc_likelihood=bounded_mean or tanh_gaussian")
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     sac = RecurrentSAC(cfg, policy, pre, post, cfg.env.task)

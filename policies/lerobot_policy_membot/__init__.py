@@ -9,6 +9,8 @@ from .configuration_membot import MembotConfig
 from .modeling_membot import (
     MembotPolicy,
     bounded_mean_log_prob,
+    gmm_action,
+    gmm_log_prob,
     right_align,
     take,
     tanh_gaussian_log_prob,
@@ -18,5 +20,5 @@ from .observers import OBSERVERS, Observer, register_observer
 from .processor_membot import OBS_AVAILABLE, make_membot_pre_post_processors
 
 __all__ = ["OBSERVERS", "OBS_AVAILABLE", "MembotConfig", "MembotPolicy", "Observer", "bounded_mean_log_prob",
-           "make_membot_pre_post_processors", "register_observer", "right_align", "take", "tanh_gaussian_log_prob",
-           "tanh_gaussian_sample"]
+           "gmm_action", "gmm_log_prob", "make_membot_pre_post_processors", "register_observer", "right_align", "take",
+           "tanh_gaussian_log_prob", "tanh_gaussian_sample"]

@@ -13,7 +13,7 @@ from .observers import OBSERVERS
 
 HISTORY_MODES = ("full", "partial")
 TRAINING_MASK_MODES = (*MASK_MODES, "mixed")  # mixed: half the sequences of a batch each
-BC_LIKELIHOODS = ("tanh_gaussian", "bounded_mean")
+BC_LIKELIHOODS = ("tanh_gaussian", "bounded_mean", "gmm")
 ACTION_SELECTIONS = ("mean", "sample")
 RECON_TARGETS = ("state", "environment_state")
 
@@ -70,16 +70,22 @@ class MembotConfig(PreTrainedConfig):
     action_clip_eps: float = 1e-3  # BC targets clipped to +-(1 - eps) before atanh
     # the BC likelihood of a demo action. tanh_gaussian (the paper): a = tanh(u), u ~ N(mean, std), whose atanh makes
     # the loss and its gradient huge for actions at +-1 (robomimic's gripper). bounded_mean (robomimic's Gaussian
-    # heads): a ~ N(tanh(mean), std), no atanh, bounded for any a in [-1, 1]. Both act with tanh(mean).
+    # heads): a ~ N(tanh(mean), std), no atanh, bounded for any a in [-1, 1]. Both act with tanh(mean). gmm (robomimic's
+    # BC-RNN heads): a mixture of gmm_modes diagonal Gaussians with tanh'd means, softplus stds + gmm_min_std and
+    # mixture weights, also without atanh; it acts with the mean of its most probable mode (action_selection=mean) or
+    # of a mode drawn by weight (sample), so a draw picks one of the demos' choices whole, with no noise on the arm.
+    # SAC finetuning needs a tanh-Gaussian head, so a gmm policy is for behaviour cloning and evaluation
     bc_likelihood: str = "tanh_gaussian"
+    gmm_modes: int = 5
+    gmm_min_std: float = 1e-4
     # the heads' output layer is scaled by this at construction: 0.01 starts every head near mean 0 and the middle
     # of the log_std range (SAC implementations' small output init); 1.0 keeps PyTorch's default, where some action
     # dims start at a tiny std and the first BC gradients are thousands of times larger than later ones
     head_init_scale: float = 1.0
     # how the policy acts when its caller does not say (evaluation, lerobot-eval): mean is tanh of the head's mean;
-    # sample draws from its tanh-Gaussian (as SAC's exploration does). Demonstrators wait a varying time before a
-    # discrete act (closing a gripper): the mean of such a choice can sit between its two modes and, with the robot
-    # still and its input unchanged, stay there; a draw crosses over at the rate the demos did
+    # sample draws from its tanh-Gaussian (as SAC's exploration does; a gmm head: see bc_likelihood). Demonstrators
+    # wait a varying time before a discrete act (closing a gripper): the mean of such a choice can sit between its two
+    # modes and, with the robot still and its input unchanged, stay there; a draw crosses over sooner or later
     action_selection: str = "mean"
 
     # --- tasks (filled from the dataset at first construction, then saved with the checkpoint) ---
@@ -159,6 +165,9 @@ class MembotConfig(PreTrainedConfig):
             raise ValueError(f"policy.recon_target={self.recon_target!r} must be one of {RECON_TARGETS}")
         if self.bc_likelihood not in BC_LIKELIHOODS:
             raise ValueError(f"policy.bc_likelihood={self.bc_likelihood!r} must be one of {BC_LIKELIHOODS}")
+        if self.gmm_modes < 1 or self.gmm_min_std <= 0:
+            raise ValueError(f"policy.gmm_modes={self.gmm_modes} must be >= 1 and policy.gmm_min_std="
+                             f"{self.gmm_min_std} > 0")
         if self.action_selection not in ACTION_SELECTIONS:
             raise ValueError(f"policy.action_selection={self.action_selection!r} must be one of {ACTION_SELECTIONS}")
         if self.mask_mean_outage < 1:

@@ -9,7 +9,8 @@ source its own state statistics, input adapter and decoder output around the sha
 goes through the parts of its task's source.
 
 Algorithms built on the policy (online finetuning, transfer) use its public belief/actor API: ``beliefs``,
-``action_distribution``, ``task_index``, ``param_groups`` and ``bc_losses``.
+``action_distribution`` (tanh-Gaussian heads only), ``head_action``, ``task_index``, ``param_groups`` and
+``bc_losses``.
 
 Window layout: LeRobot windows end at frame t and are padded (``*_is_pad``) before the episode start.
 Each sequence is shifted so its valid steps come first and the batch is cut to its longest valid length;
@@ -55,27 +56,43 @@ def mlp(in_dim: int, dims: list[int], out_dim: int | None = None) -> nn.Sequenti
 
 
 class TaskHeads(nn.Module):
-    """One tanh-Gaussian head per task on the shared belief; returns (mean, log_std) before the tanh."""
+    """One head per task on the shared belief: a tanh-Gaussian's (mean, log_std) before the tanh, or with ``modes``
+    a Gaussian mixture's (``mixture``)."""
 
-    def __init__(self, num_tasks: int, in_dim: int, dims: list[int], action_dim: int, log_std_range: tuple):
+    def __init__(self, num_tasks: int, in_dim: int, dims: list[int], action_dim: int, log_std_range: tuple,
+                 modes: int = 0):
         super().__init__()
-        self.heads = nn.ModuleList(mlp(in_dim, dims, 2 * action_dim) for _ in range(num_tasks))
-        self.action_dim = action_dim
+        self.out_dim = 2 * action_dim if modes == 0 else modes * (2 * action_dim + 1)
+        self.heads = nn.ModuleList(mlp(in_dim, dims, self.out_dim) for _ in range(num_tasks))
+        self.action_dim, self.modes = action_dim, modes
         self.log_std_min, self.log_std_max = log_std_range
 
-    def forward(self, belief: Tensor, task: Tensor) -> tuple[Tensor, Tensor]:
+    def raw(self, belief: Tensor, task: Tensor) -> Tensor:
+        """Each row's output through its task's head."""
         present = [0] if len(self.heads) == 1 else torch.unique(task).tolist()
         if len(present) == 1:  # one task in the batch (always, in a single-task eval): no scatter
-            out = self.heads[present[0]](belief)
-        else:
-            out = belief.new_empty(belief.shape[0], 2 * self.action_dim)
-            for k in present:
-                rows = task == k
-                out[rows] = self.heads[k](belief[rows])
-        mean, raw_log_std = out.chunk(2, dim=-1)
+            return self.heads[present[0]](belief)
+        out = belief.new_empty(belief.shape[0], self.out_dim)
+        for k in present:
+            rows = task == k
+            out[rows] = self.heads[k](belief[rows])
+        return out
+
+    def forward(self, belief: Tensor, task: Tensor) -> tuple[Tensor, Tensor]:
+        if self.modes:
+            raise ValueError("a mixture head (policy.bc_likelihood=gmm) has no single (mean, log_std): use mixture()")
+        mean, raw_log_std = self.raw(belief, task).chunk(2, dim=-1)
         # squash log_std smoothly into [min, max] (as in SAC implementations), keeping gradients alive
         log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (torch.tanh(raw_log_std) + 1)
         return mean, log_std
+
+    def mixture(self, belief: Tensor, task: Tensor, min_std: float) -> tuple[Tensor, Tensor, Tensor]:
+        """(means (N, K, A) in (-1, 1), stds (N, K, A) >= min_std, logits (N, K)) of a mixture head."""
+        out = self.raw(belief, task)
+        k, a = self.modes, self.action_dim
+        means = torch.tanh(out[:, : k * a].reshape(-1, k, a))
+        stds = F.softplus(out[:, k * a: 2 * k * a].reshape(-1, k, a)) + min_std
+        return means, stds, out[:, 2 * k * a:]
 
 
 class AffineMap(nn.Module):
@@ -146,6 +163,21 @@ def tanh_gaussian_sample(mean: Tensor, log_std: Tensor) -> tuple[Tensor, Tensor]
     a = torch.tanh(mean + std * noise)
     gauss = -0.5 * (noise.pow(2) + LOG_2PI) - log_std
     return a, (gauss - torch.log1p(-a.pow(2) + 1e-6)).sum(-1)
+
+
+def gmm_log_prob(means: Tensor, stds: Tensor, logits: Tensor, action: Tensor, dims: Tensor | None = None) -> Tensor:
+    """log p(a) under the mixture sum_k w_k N(a; means_k, stds_k) (diagonal, over the action dims ``dims`` marks), a
+    clipped to [-1, 1]: robomimic's GMM likelihood, which like bounded_mean never takes atanh of a demo action."""
+    z = (action.clamp(-1, 1)[:, None] - means) / stds
+    per_mode = _sum_dims(-0.5 * (z.pow(2) + LOG_2PI) - stds.log(), None if dims is None else dims[:, None])
+    return torch.logsumexp(F.log_softmax(logits, dim=-1) + per_mode, dim=-1)
+
+
+def gmm_action(means: Tensor, logits: Tensor, sample: bool) -> Tensor:
+    """The mean of the most probable mode, or of a mode drawn by the mixture weights (torch's global generator).
+    robomimic's evaluation draws from the mixture with every std set to 1e-4; this takes the drawn mode's mean."""
+    mode = torch.multinomial(F.softmax(logits, dim=-1), 1)[:, 0] if sample else logits.argmax(-1)
+    return means[torch.arange(means.shape[0], device=means.device), mode]
 
 
 def _check_dataset(config: MembotConfig, meta: Any, data_tasks: list[str], obs_dim: int) -> None:
@@ -286,7 +318,8 @@ class MembotPolicy(PreTrainedPolicy):
                                      skip=config.observer_skip)
         belief_dim = self.observer.belief_dim
         self.heads = TaskHeads(len(config.task_names), belief_dim, config.head_dims, self.action_dim,
-                               (config.log_std_min, config.log_std_max))
+                               (config.log_std_min, config.log_std_max),
+                               config.gmm_modes if config.bc_likelihood == "gmm" else 0)
         if config.head_init_scale != 1.0:
             with torch.no_grad():  # in place: the modules built after the heads draw the same initial weights
                 for head in self.heads.heads:
@@ -460,6 +493,9 @@ class MembotPolicy(PreTrainedPolicy):
     def action_distribution(self, belief: Tensor, task: int | Tensor) -> tuple[Tensor, Tensor]:
         """(mean, log_std) of the tanh-Gaussian over actions, before the tanh, for beliefs (N, belief_dim) and a
         task index (one int, or one per row); ``tanh_gaussian_sample`` / ``tanh_gaussian_log_prob`` use them."""
+        if self.config.bc_likelihood == "gmm":
+            raise ValueError("this policy's heads are Gaussian mixtures (policy.bc_likelihood=gmm): SAC finetuning "
+                             "needs the tanh-Gaussian heads of bc_likelihood=tanh_gaussian or bounded_mean")
         if isinstance(task, int):
             task = torch.full(belief.shape[:1], task, dtype=torch.long, device=belief.device)
         return self.heads(belief, task)
@@ -588,8 +624,17 @@ class MembotPolicy(PreTrainedPolicy):
         """Deterministic actions for whole episodes (B, T) from their start, teacher-forcing a_{t-1}."""
         beliefs = self.beliefs(obs, available, prev_actions, task=task, images=images)
         rows = task.repeat_interleave(obs.shape[1])
-        mean, _ = self.heads(beliefs.flatten(0, 1), rows)
-        return (torch.tanh(mean) * self.task_action_dims[rows]).reshape(obs.shape[0], obs.shape[1], -1)
+        action = self.head_action(beliefs.flatten(0, 1), rows, sample=False)
+        return (action * self.task_action_dims[rows]).reshape(obs.shape[0], obs.shape[1], -1)
+
+    def head_action(self, belief: Tensor, task: Tensor, sample: bool) -> Tensor:
+        """The heads' action for beliefs (N, belief_dim), one task index per row: tanh of the mean, or a draw from
+        the tanh-Gaussian; a mixture head's most probable mode's mean, or a drawn mode's (config.bc_likelihood)."""
+        if self.config.bc_likelihood == "gmm":
+            means, _, logits = self.heads.mixture(belief, task, self.config.gmm_min_std)
+            return gmm_action(means, logits, sample)
+        mean, log_std = self.heads(belief, task)
+        return tanh_gaussian_sample(mean, log_std)[0] if sample else torch.tanh(mean)
 
     # ---------------------------------------------------------------- training
     def _mask_probability_max(self) -> float:
@@ -686,18 +731,24 @@ class MembotPolicy(PreTrainedPolicy):
         # the state's bit: what the reconstruction of a missing frame is scored on
         b, a_true, m = beliefs[valid], target[valid], available[valid][:, 0]
         o_true = (obs if env_state is None else env_state)[valid]
-        mean, log_std = self.heads(b, task)
         # a multi-source row acts in its source's first action entries (the data pads the rest with zeros)
-        dims = self.task_action_dims[task].to(mean.dtype) if self.config.sources else None
+        dims = self.task_action_dims[task].to(b.dtype) if self.config.sources else None
         a_true = F.pad(a_true, (0, self.action_dim - a_true.shape[-1]))
-        if cfg.bc_likelihood == "bounded_mean":
-            bc_nll = -bounded_mean_log_prob(mean, log_std, a_true, dims).mean()
+        if cfg.bc_likelihood == "gmm":
+            means, stds, logits = self.heads.mixture(b, task, cfg.gmm_min_std)
+            bc_nll = -gmm_log_prob(means, stds, logits, a_true, dims).mean()
+            acted = gmm_action(means, logits, sample=False)
         else:
-            bc_nll = -tanh_gaussian_log_prob(mean, log_std, a_true, cfg.action_clip_eps, dims).mean()
+            mean, log_std = self.heads(b, task)
+            if cfg.bc_likelihood == "bounded_mean":
+                bc_nll = -bounded_mean_log_prob(mean, log_std, a_true, dims).mean()
+            else:
+                bc_nll = -tanh_gaussian_log_prob(mean, log_std, a_true, cfg.action_clip_eps, dims).mean()
+            acted = torch.tanh(mean)
         recon_err = self._recon_error(b, o_true, task)
         recon = recon_err.mean()
         loss = bc_nll + recon_weight * recon
-        sq = (torch.tanh(mean) - a_true).pow(2)
+        sq = (acted - a_true).pow(2)
         action_mse = sq.mean() if dims is None else (sq * dims).sum() / dims.sum()
         missing = m < 0.5
         with torch.no_grad():
@@ -721,7 +772,7 @@ class MembotPolicy(PreTrainedPolicy):
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], sample: bool | None = None, **kwargs: Any) -> Tensor:
-        """tanh of the head's mean, or with ``sample`` a draw from the tanh-Gaussian (exploration); None: as
+        """The head's action (``head_action``): its mean, or with ``sample`` a draw (exploration); None: as
         ``config.action_selection`` says. A draw takes torch's global generator: seed it for repeatable rollouts."""
         if sample is None:
             sample = self.config.action_selection == "sample"
@@ -746,8 +797,7 @@ class MembotPolicy(PreTrainedPolicy):
             belief = self.observer.forward_sequence(torch.stack(list(self._window), dim=1))[:, -1]
         else:
             belief, self._state = self.observer.step(inputs, self._state)
-        mean, log_std = self.heads(belief, task)
-        action = tanh_gaussian_sample(mean, log_std)[0] if sample else torch.tanh(mean)
+        action = self.head_action(belief, task, sample)
         if self.config.sources:  # the entries past a task's source's action size stay zero (as in its data)
             action = action * self.task_action_dims[task]
             widths = self.task_action_dims[task].sum(-1)
