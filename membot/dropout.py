@@ -167,6 +167,7 @@ class ObservationDropout(gym.Wrapper):
 
     def _apply(self, obs: Any, info: dict) -> tuple[Any, dict]:
         assert self._stream is not None, "reset() must be called before step()"
+        self.observed = obs  # what the sensors saw, before this step's mask: for traces, never for the policy
         if self.group == "cameras":
             return self._apply_cameras(obs, info)
         available = self._stream.next()

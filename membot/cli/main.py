@@ -13,6 +13,7 @@ Examples::
     membot finetune --policy.path=CKPT --env.task=push-v3 --env.dropout.p=0.5 --demo_repo_id=local/metaworld_standard
     membot eval-dropout --preset=cpu --methods='[membot_lstm_full,memoryless]' --tasks='[push-v3]'
     membot tune-dropout --candidates='[base,long]' --test_episodes=25
+    membot trace --preset=small --methods='[memoryless]' --tasks='[reach-v3]' --obs_probs='[0.5]' --episodes=2
 """
 
 from __future__ import annotations
@@ -204,6 +205,13 @@ def _tune_dropout(args: list[str]) -> None:
     print(f"tune-dropout results: {out} (selection.md: the validation scores and the choice)")
 
 
+def _trace(args: list[str]) -> None:
+    from membot.evaluation.trace import TraceConfig, trace
+
+    out = trace(_parse(TraceConfig, args))
+    print(f"trace: every step of the cells' episodes in {out}")
+
+
 COMMANDS: dict[tuple[str, ...], tuple[Callable[[list[str]], None], str]] = {
     ("collect", "metaworld"): (_collect_metaworld, "scripted MetaWorld experts -> LeRobot dataset"),
     ("convert", "robomimic"): (_convert_robomimic, "robomimic HDF5 file -> LeRobot dataset"),
@@ -217,6 +225,7 @@ COMMANDS: dict[tuple[str, ...], tuple[Callable[[list[str]], None], str]] = {
     ("push", "policy"): (_push("policy"), "push a membot checkpoint (pretrained_model folder) to the Hub"),
     ("eval-dropout",): (_eval_dropout, "success and return vs observation probability p (trains what is missing)"),
     ("tune-dropout",): (_tune_dropout, "choose each method's training settings on the validation split, report test"),
+    ("trace",): (_trace, "every step of a sweep's episodes (eval-dropout's options; trains nothing) -> CSV"),
 }
 
 

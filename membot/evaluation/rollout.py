@@ -200,17 +200,31 @@ def stack_observations(frames: list[Any]) -> Any:
     return np.stack(frames)
 
 
+def trace_row(episode: int, step: int, env: gym.Env, available: bool, action: np.ndarray) -> dict[str, Any]:
+    """One step of a trace: whether the policy saw this frame, the true state the env's sensors gave before the mask
+    (a pixel env's state part) and the action taken; ``run_episodes`` adds what followed."""
+    observed = getattr(env, "observed", None)
+    if isinstance(observed, dict):
+        observed = observed.get("state")
+    state = {} if observed is None else {f"state_{j}": float(v) for j, v in enumerate(np.ravel(observed))}
+    return {"episode": episode, "step": step, "available": available, **state,
+            **{f"action_{j}": float(v) for j, v in enumerate(action)}}
+
+
 def run_episodes(policy: EvalPolicy, envs: list[gym.Env], episodes: list[int],
-                 options: dict | None = None) -> list[EpisodeRecord]:
+                 options: dict | None = None, trace: list[dict] | None = None) -> list[EpisodeRecord]:
     """Run the given episode indices in waves, each env reset with ``options`` and the episode's index;
-    success = ``info['success']`` at any step."""
+    success = ``info['success']`` at any step. With ``trace`` every step is appended to it as a row: the episode,
+    the step, whether the policy saw that frame, the true state, the action, the reward and success so far."""
     records: list[EpisodeRecord] = []
     for start in range(0, len(episodes), len(envs)):
         wave = episodes[start : start + len(envs)]
         active = envs[: len(wave)]
         n = len(wave)
-        obs = [env.reset(options={**(options or {}), "episode_index": k})[0]
-               for env, k in zip(active, wave, strict=True)]
+        resets = [env.reset(options={**(options or {}), "episode_index": k})
+                  for env, k in zip(active, wave, strict=True)]
+        obs = [o for o, _ in resets]
+        acted_on = [bool(info[INFO_KEY]) for _, info in resets]  # whether the frame each env's policy acts on was seen
         policy.reset()
         done = np.zeros(n, dtype=bool)
         success = np.zeros(n, dtype=bool)
@@ -220,6 +234,8 @@ def run_episodes(policy: EvalPolicy, envs: list[gym.Env], episodes: list[int],
         while not done.all():
             actions = policy.act(stack_observations(obs))
             for i in np.flatnonzero(~done):
+                row = None if trace is None else trace_row(wave[i], int(length[i]), active[i], acted_on[i],
+                                                           actions[i])
                 o, r, terminated, truncated, info = active[i].step(actions[i])
                 obs[i] = o
                 ret[i] += float(r)
@@ -227,6 +243,9 @@ def run_episodes(policy: EvalPolicy, envs: list[gym.Env], episodes: list[int],
                 seen[i] += float(info[INFO_KEY])
                 success[i] |= bool(info.get("success", 0.0) >= 1.0)
                 done[i] = terminated or truncated
+                acted_on[i] = bool(info[INFO_KEY])
+                if row is not None:
+                    trace.append({**row, "reward": float(r), "success": bool(success[i])})
         records += [EpisodeRecord(int(k), bool(success[i]), float(ret[i]), int(length[i]),
                                   float(seen[i] / length[i])) for i, k in enumerate(wave)]
     return records

@@ -550,6 +550,12 @@ _WORKER: dict[str, Any] = {}
 
 
 def _eval_cell(args: tuple[EvalDropoutConfig, tuple]) -> dict:
+    return eval_cell(*args)
+
+
+def eval_cell(cfg: EvalDropoutConfig, cell: tuple, trace: list[dict] | None = None) -> dict:
+    """One cell's episodes (its row of the cell log); with ``trace``, every step of them is appended there
+    (``run_episodes``). Envs and the policy are kept per worker, keyed by what they hold."""
     import torch
 
     from membot.evaluation.rollout import (
@@ -563,7 +569,7 @@ def _eval_cell(args: tuple[EvalDropoutConfig, tuple]) -> dict:
         run_episodes,
     )
 
-    cfg, (method, task, mode, p, seed) = args
+    method, task, mode, p, seed = cell
     torch.set_num_threads(1)
     protocol = get_protocol(cfg.protocol)
     robosuite = task in cfg.robomimic
@@ -588,7 +594,7 @@ def _eval_cell(args: tuple[EvalDropoutConfig, tuple]) -> dict:
     # a policy that samples its actions draws them from the cell's own stream, as its masks are: same cell, same run
     torch.manual_seed(protocol.eval_position_seed(seed, cfg.split))
     records = run_episodes(policies[key], envs, list(range(cfg.episodes)),
-                           eval_options(protocol, seed, dropout, robosuite=robosuite, split=cfg.split))
+                           eval_options(protocol, seed, dropout, robosuite=robosuite, split=cfg.split), trace)
     return {**_cell_dict((method, task, mode, p, seed), cfg), "checkpoint": checkpoint_id(path),
             "episodes": [dataclasses.asdict(r) for r in records]}
 
