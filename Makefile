@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -193,12 +193,14 @@ results-tuned-can-long: install
 # over the can). Every row gets all three; the validation placements choose per row (training seed 1000), and each
 # chosen setting is trained with three seeds for the test placements. Same work dir: a folder that holds the two runs
 # above trains only the third candidate and the two extra seeds
+comma := ,
+# $(call can_tune,CANDIDATES,FOLDER): every row tries CANDIDATES on Can, validation at training seed 1000, three seeds
+can_tune = $(VENV)/bin/membot tune-dropout --robomimic='{PickPlaceCan: $(RM_DATA)/PickPlaceCan}' $(RM_TUNE_ROWS) \
+	  --candidates='[$(1)]' $(RM_TUNE_SEEDS3) --validation_episodes=20 --output_dir=results/eval_dropout/$(2) \
+	  --work_dir=outputs/tune_robomimic
 results-tuned-can-sample: install
 	$(MAKE) robomimic-data RM_ENVS=PickPlaceCan
-	$(VENV)/bin/membot tune-dropout --robomimic='{PickPlaceCan: $(RM_DATA)/PickPlaceCan}' $(RM_TUNE_ROWS) \
-	  --candidates='[bounded_wide_mask_no_prev,bounded_wide_mask_no_prev_x4,bounded_wide_mask_no_prev_sample]' \
-	  $(RM_TUNE_SEEDS3) --validation_episodes=20 --output_dir=results/eval_dropout/tuned_can_sample \
-	  --work_dir=outputs/tune_robomimic
+	$(call can_tune,bounded_wide_mask_no_prev$(comma)bounded_wide_mask_no_prev_x4$(comma)bounded_wide_mask_no_prev_sample,tuned_can_sample)
 
 # results/eval_dropout/tuned_can_val2: whether acting by draws is chosen when two training seeds score the candidates
 # on the validation placements (1000 and 1001, pooled), the mean and the sampled 5,000-step candidates for every row;
@@ -210,6 +212,13 @@ results-tuned-can-val2: install
 	  --train_seeds='[1000,1001,1002]' --validation_train_seeds=2 --test_seeds='[0]' --test_episodes=30 \
 	  --validation_episodes=20 --output_dir=results/eval_dropout/tuned_can_val2 --work_dir=outputs/tune_robomimic
 
+# results/eval_dropout/tuned_can_gmm: robomimic's mixture head (gmm_wide_mask_no_prev_sample: five modes, acting by
+# a drawn mode's mean) beside the sampled Gaussian head that results-tuned-can-sample chose, for every row; validation
+# at training seed 1000, three training seeds on the test placements. Same work dir: what is trained there is reused
+results-tuned-can-gmm: install
+	$(MAKE) robomimic-data RM_ENVS=PickPlaceCan
+	$(call can_tune,bounded_wide_mask_no_prev_sample$(comma)gmm_wide_mask_no_prev_sample,tuned_can_gmm)
+
 # results/eval_dropout/can_p_curve: the Can MEMBOT checkpoint results-tuned-can-long chose (its selection.json names
 # the candidate), on the validation placements it was chosen on, at five iid levels between half the frames and all;
 # can_p_curve_sample: the same for the checkpoint results-tuned-can-sample chose (training seed 1000's)
@@ -218,9 +227,12 @@ can_p_curve = $(VENV)/bin/membot eval-dropout --robomimic='{PickPlaceCan: $(RM_D
 	  --methods='[membot_lstm_partial10]' --checkpoints='{membot_lstm_partial10@PickPlaceCan: $(call can_chosen,$(1))}' \
 	  --split=validation --modes='[iid]' --obs_probs='[0.5,0.7,0.85,0.95,1.0]' --seeds='[0]' --episodes=20 \
 	  --output_dir=results/eval_dropout/$(2) --work_dir=outputs/eval_dropout/$(2)
-results-can-p-curve: results-tuned-can-long
+# the tuning runs only when its chosen checkpoint is missing (a fresh clone), so a rerun keeps its folder's record
+results-can-p-curve: install
+	test -d $(call can_chosen,tuned_can_long) || $(MAKE) results-tuned-can-long
 	$(call can_p_curve,tuned_can_long,can_p_curve)
-results-can-p-curve-sample: results-tuned-can-sample
+results-can-p-curve-sample: install
+	test -d $(call can_chosen,tuned_can_sample) || $(MAKE) results-tuned-can-sample
 	$(call can_p_curve,tuned_can_sample,can_p_curve_sample)
 
 # results/eval_dropout/pixels and pixels_cameras: MEMBOT on a 64x64 corner camera with proprioception only (objects

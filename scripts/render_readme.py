@@ -265,7 +265,9 @@ def tuned_robomimic(results: Path, name: str = "tuned_robomimic", target: str = 
     table, meta, p = _success_grid(folder)
     sel = json.loads((folder / "selection.json").read_text())
     scale = meta["scale"]
-    candidates = ", ".join(f"`{n}` ({c['train_steps']} steps, lr {c['lr']:g}{_acting(c)})"
+    likelihoods = {c["policy"].get("bc_likelihood", "tanh_gaussian") for c in sel["candidates"].values()}
+    shared = likelihoods == {"bounded_mean"}  # one likelihood for all: said once, after the list
+    candidates = ", ".join(f"`{n}` ({c['train_steps']} steps, lr {c['lr']:g}{_acting(c, not shared)})"
                            for n, c in sel["candidates"].items())
     notes = []
     for method, r in sel["targets"].items():
@@ -276,14 +278,22 @@ def tuned_robomimic(results: Path, name: str = "tuned_robomimic", target: str = 
                          f"{_met(row['retention_burst'], 0.7, '.3f')}.")
     return (f"Success (%) at p = 1.0 [Wilson 95%] / iid p = {p} / burst p = {p} (L = {scale['burst_mean_outage']:g}) "
             f"in robosuite, whole frames dropping, **test placements**, {_cell_episodes(scale, sel)}, "
-            f"{_training_seeds(sel)}; candidates: {candidates}, bounded likelihood "
+            f"{_training_seeds(sel)}; candidates: {candidates}{', bounded likelihood' if shared else ''} "
             f"([selection.md]({link}/selection.md) has the validation scores){_choices(sel)}:\n\n{table}\n\n"
             f"`{sel['command']}` ({_wall(sel)}, validation runs included; {meta['machine']['cpu']}; `make {target}`; "
             f"[{link}/]({link}/targets.md))\n\nTargets, per task:\n\n" + "\n".join(notes) + "\n")
 
 
-def _acting(candidate: dict) -> str:
-    return ", actions drawn from the heads" if candidate["policy"].get("action_selection") == "sample" else ""
+def _acting(candidate: dict, likelihood: bool = False) -> str:
+    """How a candidate's heads act (and, with ``likelihood``, what they are)."""
+    policy = candidate["policy"]
+    gmm = policy.get("bc_likelihood") == "gmm"
+    out = ""
+    if likelihood:
+        out += f", Gaussian-mixture heads ({policy.get('gmm_modes', 5)} modes)" if gmm else ", bounded likelihood"
+    if policy.get("action_selection") == "sample":
+        out += ", acting by a drawn mode's mean" if gmm else ", actions drawn from the heads"
+    return out
 
 
 def _choices(sel: dict) -> str:
@@ -673,6 +683,7 @@ RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
                                                    target="results-tuned-can-sample"),
              "tuned_can_val2": functools.partial(tuned_robomimic, name="tuned_can_val2",
                                                  target="results-tuned-can-val2"),
+             "tuned_can_gmm": functools.partial(tuned_robomimic, name="tuned_can_gmm", target="results-tuned-can-gmm"),
              "pixels_no_prev": functools.partial(pixels, name="pixels_no_prev", target="results-pixels-no-prev")}
 DOCUMENTS = ("README.md", "docs/scaling.md")  # the files whose generated blocks this script keeps
 
