@@ -395,7 +395,7 @@ def test_a_mixture_head_acts_with_its_most_probable_mode_or_a_drawn_mode_whole()
     task = batch["task_index"]
     inputs = policy.observer_input(obs, torch.ones(64, 1), torch.zeros(64, 4), task=task)
     belief = policy.observer.step(inputs, policy.observer.initial_state(64, "cpu"))[0]
-    modes, _, mode_logits = policy.heads.mixture(belief, task, policy.config.gmm_min_std)
+    modes, _, mode_logits = policy.heads.mixture(belief, task)
     policy.reset()
     torch.testing.assert_close(policy.select_action(dict(batch)), gmm_action(modes, mode_logits, sample=False))
     policy.reset()

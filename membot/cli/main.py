@@ -13,7 +13,7 @@ Examples::
     membot finetune --policy.path=CKPT --env.task=push-v3 --env.dropout.p=0.5 --demo_repo_id=local/metaworld_standard
     membot eval-dropout --preset=cpu --methods='[membot_lstm_full,memoryless]' --tasks='[push-v3]'
     membot tune-dropout --candidates='[base,long]' --test_episodes=25
-    membot trace --preset=small --methods='[memoryless]' --tasks='[reach-v3]' --obs_probs='[0.5]' --episodes=2
+    membot trace --preset=small --methods='[memoryless]' --tasks='[reach-v3]' --obs_probs='[0.5,1.0]' --episodes=2
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from membot.evaluation.sweep import EXPERT, EvalDropoutConfig, checkpoint_dir, eval_cell, run_name
+from membot.evaluation.sweep import EXPERT, EvalDropoutConfig, checkpoint_dir, eval_cell
 
 CELL_COLUMNS = ("method", "task", "mode", "p", "seed")
 
@@ -38,13 +38,13 @@ class TraceConfig(EvalDropoutConfig):
 def missing_checkpoints(cfg: EvalDropoutConfig) -> list[str]:
     """The checkpoints of the sweep's work folder that the cells act with and that are not there (one named by
     --checkpoints is loaded as given: a folder or a Hub repo id)."""
+    named = {Path(v) for v in cfg.checkpoints.values()}
     out = set()
     for method, task, *_ in cfg.run_cells():
-        robosuite = task in cfg.robomimic
-        if method == EXPERT or method in cfg.checkpoints or (robosuite and run_name(method, task) in cfg.checkpoints):
+        if method == EXPERT:
             continue
-        path = checkpoint_dir(cfg, method, task if robosuite else None)
-        if not path.is_dir():
+        path = checkpoint_dir(cfg, method, task if task in cfg.robomimic else None)
+        if path not in named and not path.is_dir():
             out.add(f"{method} on {task}: {path}")
     return sorted(out)
 
@@ -63,9 +63,8 @@ def trace(cfg: TraceConfig) -> Path:
     for cell in cfg.run_cells():
         steps: list[dict] = []
         eval_cell(cfg, cell, trace=steps)
-        rows = pd.DataFrame([r for r in steps if keep is None or r["episode"] in keep])
-        for name, value in reversed(list(zip(CELL_COLUMNS, cell, strict=True))):
-            rows.insert(0, name, value)
+        where = dict(zip(CELL_COLUMNS, cell, strict=True))
+        rows = pd.DataFrame([{**where, **r} for r in steps if keep is None or r["episode"] in keep])
         frames.append(rows.sort_values(["episode", "step"], kind="stable"))
     out = Path(cfg.trace_output)
     write_text_atomic(out, pd.concat(frames, ignore_index=True).to_csv(index=False))

@@ -60,11 +60,11 @@ class TaskHeads(nn.Module):
     a Gaussian mixture's (``mixture``)."""
 
     def __init__(self, num_tasks: int, in_dim: int, dims: list[int], action_dim: int, log_std_range: tuple,
-                 modes: int = 0):
+                 modes: int = 0, min_std: float = 1e-4):
         super().__init__()
         self.out_dim = 2 * action_dim if modes == 0 else modes * (2 * action_dim + 1)
         self.heads = nn.ModuleList(mlp(in_dim, dims, self.out_dim) for _ in range(num_tasks))
-        self.action_dim, self.modes = action_dim, modes
+        self.action_dim, self.modes, self.min_std = action_dim, modes, min_std
         self.log_std_min, self.log_std_max = log_std_range
 
     def raw(self, belief: Tensor, task: Tensor) -> Tensor:
@@ -86,12 +86,12 @@ class TaskHeads(nn.Module):
         log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (torch.tanh(raw_log_std) + 1)
         return mean, log_std
 
-    def mixture(self, belief: Tensor, task: Tensor, min_std: float) -> tuple[Tensor, Tensor, Tensor]:
+    def mixture(self, belief: Tensor, task: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """(means (N, K, A) in (-1, 1), stds (N, K, A) >= min_std, logits (N, K)) of a mixture head."""
         out = self.raw(belief, task)
         k, a = self.modes, self.action_dim
         means = torch.tanh(out[:, : k * a].reshape(-1, k, a))
-        stds = F.softplus(out[:, k * a: 2 * k * a].reshape(-1, k, a)) + min_std
+        stds = F.softplus(out[:, k * a: 2 * k * a].reshape(-1, k, a)) + self.min_std
         return means, stds, out[:, 2 * k * a:]
 
 
@@ -319,7 +319,7 @@ class MembotPolicy(PreTrainedPolicy):
         belief_dim = self.observer.belief_dim
         self.heads = TaskHeads(len(config.task_names), belief_dim, config.head_dims, self.action_dim,
                                (config.log_std_min, config.log_std_max),
-                               config.gmm_modes if config.bc_likelihood == "gmm" else 0)
+                               config.gmm_modes if config.bc_likelihood == "gmm" else 0, config.gmm_min_std)
         if config.head_init_scale != 1.0:
             with torch.no_grad():  # in place: the modules built after the heads draw the same initial weights
                 for head in self.heads.heads:
@@ -631,7 +631,7 @@ class MembotPolicy(PreTrainedPolicy):
         """The heads' action for beliefs (N, belief_dim), one task index per row: tanh of the mean, or a draw from
         the tanh-Gaussian; a mixture head's most probable mode's mean, or a drawn mode's (config.bc_likelihood)."""
         if self.config.bc_likelihood == "gmm":
-            means, _, logits = self.heads.mixture(belief, task, self.config.gmm_min_std)
+            means, _, logits = self.heads.mixture(belief, task)
             return gmm_action(means, logits, sample)
         mean, log_std = self.heads(belief, task)
         return tanh_gaussian_sample(mean, log_std)[0] if sample else torch.tanh(mean)
@@ -735,7 +735,7 @@ class MembotPolicy(PreTrainedPolicy):
         dims = self.task_action_dims[task].to(b.dtype) if self.config.sources else None
         a_true = F.pad(a_true, (0, self.action_dim - a_true.shape[-1]))
         if cfg.bc_likelihood == "gmm":
-            means, stds, logits = self.heads.mixture(b, task, cfg.gmm_min_std)
+            means, stds, logits = self.heads.mixture(b, task)
             bc_nll = -gmm_log_prob(means, stds, logits, a_true, dims).mean()
             acted = gmm_action(means, logits, sample=False)
         else:
