@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -139,10 +139,12 @@ RM_DATA = outputs/robomimic/data
 RM_ROWS = [expert,membot_lstm_partial10,memoryless_encoder,framestack4]
 # the datasets the robosuite targets train on; make robomimic-data RM_ENVS=PickPlaceCan records only that one
 RM_ENVS = Lift PickPlaceCan NutAssemblySquare
+# the recorder's action_noise: demos where the env runs the command plus noise and the file keeps the clean command
+RM_NOISE = 0
 robomimic-data: install
 	for env in $(RM_ENVS); do \
 	  test -f $(RM_DATA)/$$env.hdf5 || $(VENV)/bin/membot record robosuite --env_name=$$env --episodes=200 --workers=2 \
-	    --valid_fraction=0 --output=$(RM_DATA)/$$env.hdf5 || exit 1; \
+	    --valid_fraction=0 --action_noise=$(RM_NOISE) --output=$(RM_DATA)/$$env.hdf5 || exit 1; \
 	  test -f $(RM_DATA)/$$env/meta/info.json || $(VENV)/bin/membot convert robomimic $(RM_DATA)/$$env.hdf5 \
 	    --repo_id=local/robomimic_$$env --root=$(RM_DATA)/$$env || exit 1; \
 	done
@@ -178,6 +180,16 @@ results-tuned-square: install
 	$(MAKE) robomimic-data RM_ENVS=NutAssemblySquare
 	$(VENV)/bin/membot tune-dropout --robomimic='{NutAssemblySquare: $(RM_DATA)/NutAssemblySquare}' $(RM_TUNE) \
 	  --validation_episodes=10 --output_dir=results/eval_dropout/tuned_square --work_dir=outputs/tune_square
+
+# results/eval_dropout/tuned_square_dart: NutAssemblySquare again, from 200 DART-style attempts (the recorder's
+# action_noise 0.1 on the arm, clean commands as labels), since the rows above close the gripper before the hand is
+# on the handle; every row tries the mean and the sampled candidates, the 10 validation placements choose per row
+RM_DART = outputs/robomimic/data_noise
+results-tuned-square-dart: install
+	$(MAKE) robomimic-data RM_ENVS=NutAssemblySquare RM_DATA=$(RM_DART) RM_NOISE=0.1
+	$(VENV)/bin/membot tune-dropout --robomimic='{NutAssemblySquare: $(RM_DART)/NutAssemblySquare}' $(RM_TUNE_ROWS) \
+	  --candidates='[bounded_wide_mask_no_prev,bounded_wide_mask_no_prev_sample]' $(RM_TUNE_SEEDS) \
+	  --validation_episodes=10 --output_dir=results/eval_dropout/tuned_square_dart --work_dir=outputs/tune_square_dart
 
 # results/eval_dropout/tuned_can_long: PickPlaceCan again with a second candidate, the same settings at four times the
 # steps (20,000; ~40 passes over the demos at batch 64), for every row; the validation placements choose between the

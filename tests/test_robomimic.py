@@ -84,6 +84,26 @@ def test_recording_in_two_processes_writes_the_same_file(lift_file, tmp_path):
     assert not (tmp_path / "x.hdf5").exists()
 
 
+def test_noisy_recording_labels_the_experts_clean_command(lift_file, tmp_path):
+    """DART-style demos: the env runs the command plus noise, so the path leaves the noiseless one, while every
+    recorded action is still the expert's own command at the recorded state (Lift's approach: 10 x the error)."""
+    out = tmp_path / "noisy.hdf5"
+    record_robomimic(RecordRobomimicConfig(env_name="Lift", episodes=1, output=str(out), progress=False,
+                                           max_steps=4, keep_failures=True, action_noise=0.1))
+    with h5py.File(out) as f, h5py.File(lift_file) as clean:
+        assert f["data"].attrs["action_noise"] == 0.1
+        d, c = f["data/demo_0"], clean["data/demo_0"]
+        eef, cube, actions = d["obs/robot0_eef_pos"][()], d["obs/object"][:, :3], d["actions"][()]
+        np.testing.assert_allclose(actions[:, :3], np.clip((cube + [0, 0, 0.10] - eef) * 10.0, -1, 1), atol=1e-5)
+        np.testing.assert_array_equal(actions[:, 3:], np.tile([0, 0, 0, -1.0], (4, 1)))  # no tilt, turn, or grip
+        np.testing.assert_array_equal(d["obs/robot0_eef_pos"][0], c["obs/robot0_eef_pos"][0])  # same start
+        assert np.abs(d["next_obs/robot0_eef_pos"][()] - c["next_obs/robot0_eef_pos"][:4]).max() > 1e-3
+    with pytest.raises(ValueError, match="action_noise=1.5"):
+        record_robomimic(RecordRobomimicConfig(env_name="Lift", episodes=1, output=str(tmp_path / "x.hdf5"),
+                                               progress=False, action_noise=1.5))
+    assert not (tmp_path / "x.hdf5").exists()
+
+
 def test_conversion_is_exact_and_keeps_env_args(lift_file, tmp_path):
     root = convert_robomimic(ConvertRobomimicConfig(file=str(lift_file), root=str(tmp_path / "ds"), progress=False))
     t = table(root)

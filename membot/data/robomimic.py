@@ -260,6 +260,10 @@ class RecordRobomimicConfig:
     cameras: list[str] = field(default_factory=list)
     image_size: int = 84  # square images, pixels a side
     workers: int = 1  # processes recording episodes side by side; the file does not depend on it
+    # DART-style demos: the env executes the expert's command plus Gaussian noise of this std on the dims the expert
+    # steers (position and yaw; not tilt, which it never corrects, nor the gripper), the file keeps the clean command
+    # as the action, so the demos show the expert recovering from the drift a learned policy makes; 0: none
+    action_noise: float = 0.0
 
 
 def record_robomimic(cfg: RecordRobomimicConfig) -> dict[str, Any]:
@@ -278,6 +282,8 @@ def record_robomimic(cfg: RecordRobomimicConfig) -> dict[str, Any]:
         raise ValueError(f"image_size={cfg.image_size} must be >= 8 pixels")
     if cfg.workers < 1:
         raise ValueError(f"workers={cfg.workers} must be >= 1")
+    if not 0.0 <= cfg.action_noise <= 1.0:
+        raise ValueError(f"action_noise={cfg.action_noise} must be in [0, 1] (the controller's input box)")
     env_args = recording_env_args(cfg)
     out = Path(cfg.output)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -303,6 +309,7 @@ def record_robomimic(cfg: RecordRobomimicConfig) -> dict[str, Any]:
                 total += length
             data.attrs["total"] = total
             data.attrs["env_args"] = json.dumps(env_args)
+            data.attrs["action_noise"] = cfg.action_noise
             n_valid = int(round(cfg.valid_fraction * len(kept)))
             mask = f.create_group("mask")
             mask.create_dataset("valid", data=np.array(kept[len(kept) - n_valid:], dtype="S"))
@@ -330,6 +337,7 @@ def recording_env_args(cfg: RecordRobomimicConfig) -> dict[str, Any]:
     return env_args
 
 
+NOISY_DIMS = [0, 1, 2, 5]  # OSC_POSE inputs the scripted experts steer: x, y, z and the turn about the vertical
 _RECORDING_ENVS: dict[tuple, Any] = {}  # one env per process and recording setting, built on its first episode
 
 
@@ -360,6 +368,7 @@ def _record_episode(job: tuple[RecordRobomimicConfig, int]) -> tuple[int, dict[s
     reseed(env, cfg.seed * 100_003 + ep)
     obs = env.reset()
     expert = EXPERTS[cfg.env_name](env)
+    noise = np.random.default_rng([cfg.seed, ep])
     rec: dict[str, Any] = {"states": [], "actions": [], "rewards": [], "dones": [], "obs": [], "next_obs": [],
                            "model_file": env.sim.model.get_xml()}
     success = False
@@ -367,7 +376,11 @@ def _record_episode(job: tuple[RecordRobomimicConfig, int]) -> tuple[int, dict[s
         rec["states"].append(env.sim.get_state().flatten())
         rec["obs"].append(_robomimic_obs(obs))
         action = expert.act()
-        obs, _, _, _ = env.step(action)
+        executed = action.copy()
+        if cfg.action_noise > 0:
+            executed[NOISY_DIMS] = np.clip(executed[NOISY_DIMS] + noise.normal(0.0, cfg.action_noise, len(NOISY_DIMS)),
+                                           -1.0, 1.0)
+        obs, _, _, _ = env.step(executed)
         success = bool(env._check_success())
         rec["actions"].append(action)
         rec["rewards"].append(float(success))
