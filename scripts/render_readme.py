@@ -284,6 +284,24 @@ def tuned_robomimic(results: Path, name: str = "tuned_robomimic", target: str = 
             f"[{link}/]({link}/targets.md))\n\nTargets, per task:\n\n" + "\n".join(notes) + "\n")
 
 
+def square_grasp(results: Path) -> str:
+    """Where Square policies first close the gripper against the demos' grasps (scripts/square_grasp.py)."""
+    folder = results / "square_grasp"
+    table = "\n".join(line for line in (folder / "grasp.md").read_text().splitlines() if line.startswith("|"))
+    run = json.loads((folder / "run.json").read_text())
+    return (f"MEMBOT-LSTM (Partial-10), the sampled candidate's settings, 10 validation placements at p = 1.0, "
+            f"traced with `membot trace`. Per episode: whether the hand started more than 1 rad from its grasp turn "
+            f"(*wide turn*, successes in brackets) or turned away from it at first (*long way*); whether it ever "
+            f"stood within the scripted expert's own tolerances of the demos' grasp on the handle (8 mm, 50 mrad; "
+            f"*reached*) and closed there; whether it lifted the nut or left it on the peg's top (*jammed*). Then "
+            f"the first close: the hand in the nut's frame (x along the handle from the nut's centre) and its turn "
+            f"from the demos' grasp, mean ± std ([grasp.md](results/square_grasp/grasp.md) defines each "
+            f"column):\n\n{table}\n\n"
+            f"`make results-square-grasp` ({run['wall_s'] / 60:.1f} min; {run['machine']['cpu']}; "
+            f"[results/square_grasp/](results/square_grasp/grasp.md), one row per episode in "
+            f"[episodes.csv](results/square_grasp/episodes.csv))\n")
+
+
 def _acting(candidate: dict, likelihood: bool = False) -> str:
     """How a candidate's heads act (and, with ``likelihood``, what they are)."""
     policy = candidate["policy"]
@@ -677,6 +695,9 @@ RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              "scaling": scaling, "transfer": transfer, "transfer_cross": transfer_cross, "pixels": pixels,
              "tuned_robomimic": tuned_robomimic,
              "tuned_square": functools.partial(tuned_robomimic, name="tuned_square", target="results-tuned-square"),
+             "tuned_square_dart": functools.partial(tuned_robomimic, name="tuned_square_dart",
+                                                    target="results-tuned-square-dart"),
+             "square_grasp": square_grasp,
              "tuned_can_long": functools.partial(tuned_robomimic, name="tuned_can_long",
                                                  target="results-tuned-can-long"),
              "tuned_can_sample": functools.partial(tuned_robomimic, name="tuned_can_sample",
