@@ -182,8 +182,9 @@ results-tuned-square: install
 	  --validation_episodes=10 --output_dir=results/eval_dropout/tuned_square --work_dir=outputs/tune_square
 
 # results/eval_dropout/tuned_square_dart: NutAssemblySquare again, from 200 DART-style attempts (the recorder's
-# action_noise 0.1 on the arm, clean commands as labels), since the rows above close the gripper before the hand is
-# on the handle; every row tries the mean and the sampled candidates, the 10 validation placements choose per row
+# action_noise 0.1 on the arm, clean commands as labels), since traced policies trained on the clean demos close the
+# gripper off the handle (results/square_grasp); every row tries the mean and the sampled candidates, the 10
+# validation placements choose per row
 RM_DART = outputs/robomimic/data_noise
 results-tuned-square-dart: install
 	$(MAKE) robomimic-data RM_ENVS=NutAssemblySquare RM_DATA=$(RM_DART) RM_NOISE=0.1
@@ -191,10 +192,11 @@ results-tuned-square-dart: install
 	  --candidates='[bounded_wide_mask_no_prev,bounded_wide_mask_no_prev_sample]' $(RM_TUNE_SEEDS) \
 	  --validation_episodes=10 --output_dir=results/eval_dropout/tuned_square_dart --work_dir=outputs/tune_square_dart
 
-# results/square_grasp: where MEMBOT first closes the gripper on Square, in the nut's frame, beside the demos'
-# own grasps (scripts/square_grasp.py), trained on the clean demos and on the DART-style ones: the validation cell at
-# p = 1.0 (10 placements) with the sampled candidate's settings, then membot trace of that cell. The DART checkpoint is
-# results-tuned-square-dart's sampled candidate (run when missing), so its cell is that run's validation cell
+# results/square_grasp: whether MEMBOT reaches Square's handle as the expert does, closes there, lifts the nut or
+# jams it on the peg (scripts/square_grasp.py, against the demos' own grasps), trained on the clean demos and on the
+# DART-style ones: the validation cell at p = 1.0 (10 placements) with the sampled candidate's settings, then membot
+# trace of that cell. The DART checkpoint is results-tuned-square-dart's sampled candidate (run when missing), so its
+# cell is that run's validation cell
 SQ_GRASP = --methods='[membot_lstm_partial10]' --split=validation --modes='[iid]' --obs_probs='[1.0]' --seeds='[0]' \
 	  --episodes=10 --train_steps=5000 --lr=3e-4 --policy_overrides='{bc_likelihood: bounded_mean, head_init_scale: 0.01, \
 	  p_mask_max: 0.7, observer_input_prev_action: false, action_selection: sample}'

@@ -1,5 +1,6 @@
-"""Where NutAssemblySquare policies close the gripper, beside where the scripted demos do: the hand's position in the
-nut's frame and its turn away from the demos' grasp at each episode's first close, read from ``membot trace`` CSVs.
+"""How far NutAssemblySquare policies get, read from ``membot trace`` CSVs against the scripted demos: whether the hand
+turns the short way, reaches the expert's grasp on the handle and closes there, lifts the nut or jams it on the peg,
+and where (in the nut's frame) it first closes.
 
 Why: a Square policy can fail long before the peg. This reads off whether it grasps the handle as the demos do, so a
 change to the data or the training can be judged on the step that fails, not only on the final success rate.
