@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-square-grasp results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -197,9 +197,10 @@ results-tuned-square-dart: install
 # DART-style ones: the validation cell at p = 1.0 (10 placements) with the sampled candidate's settings, then membot
 # trace of that cell. The DART checkpoint is results-tuned-square-dart's sampled candidate (run when missing), so its
 # cell is that run's validation cell
-SQ_GRASP = --methods='[membot_lstm_partial10]' --split=validation --modes='[iid]' --obs_probs='[1.0]' --seeds='[0]' \
-	  --episodes=10 --train_steps=5000 --lr=3e-4 --policy_overrides='{bc_likelihood: bounded_mean, head_init_scale: 0.01, \
-	  p_mask_max: 0.7, observer_input_prev_action: false, action_selection: sample}'
+# the sampled candidate (bounded_wide_mask_no_prev_sample) as eval-dropout options, for MEMBOT alone
+SQ_SAMPLE = --methods='[membot_lstm_partial10]' --train_steps=5000 --lr=3e-4 --policy_overrides='{bc_likelihood: \
+	  bounded_mean, head_init_scale: 0.01, p_mask_max: 0.7, observer_input_prev_action: false, action_selection: sample}'
+SQ_GRASP = $(SQ_SAMPLE) --split=validation --modes='[iid]' --obs_probs='[1.0]' --seeds='[0]' --episodes=10
 SQ_DART_CKPT = outputs/tune_square_dart/bounded_wide_mask_no_prev_sample/checkpoints/robomimic/NutAssemblySquare/membot_lstm_partial10/checkpoints/last/pretrained_model
 # $(call square_grasp,DATA,NAME,EXTRA): run the cell on DATA's Square dataset (training unless EXTRA names a
 # checkpoint), then trace it to outputs/square_grasp/NAME.csv
@@ -217,6 +218,15 @@ results-square-grasp: install
 	$(PY) scripts/square_grasp.py --dataset=$(RM_DATA)/NutAssemblySquare \
 	  --trace clean=outputs/square_grasp/clean.csv dart=outputs/square_grasp/dart.csv --output=results/square_grasp \
 	  --started=$$(cat outputs/square_grasp/started)
+
+# results/eval_dropout/square_clean_sample: the clean-demo MEMBOT of results-square-grasp (the sampled candidate,
+# training seed 1000) on the test placements of results-tuned-square-dart, so that acting by draws and the noisy demos
+# can be told apart: the same checkpoint folder, so it trains only when that is missing
+results-square-clean-sample: install
+	$(MAKE) robomimic-data RM_ENVS=NutAssemblySquare
+	$(VENV)/bin/membot eval-dropout --robomimic='{NutAssemblySquare: $(RM_DATA)/NutAssemblySquare}' $(SQ_SAMPLE) \
+	  --modes='[iid,burst]' --obs_probs='[0.5,1.0]' --burst_obs_probs='[0.5,1.0]' --seeds='[0]' --episodes=30 \
+	  --output_dir=results/eval_dropout/square_clean_sample --work_dir=outputs/square_grasp/clean_work
 
 # results/eval_dropout/tuned_can_long: PickPlaceCan again with a second candidate, the same settings at four times the
 # steps (20,000; ~40 passes over the demos at batch 64), for every row; the validation placements choose between the

@@ -302,6 +302,33 @@ def square_grasp(results: Path) -> str:
             f"[episodes.csv](results/square_grasp/episodes.csv))\n")
 
 
+# the Square MEMBOT runs on the same test placements and masks (training seed 1000): which demos, how it acts
+SQUARE_RUNS = (("tuned_square", "clean demos, the mean"), ("square_clean_sample", "clean demos, draws"),
+               ("tuned_square_dart", "DART-style demos, draws"))
+
+
+def square_sources(results: Path) -> str:
+    """MEMBOT on Square's test placements with the clean or the noisy demos, acting by the mean or by draws."""
+    from membot.evaluation.report import success_intervals
+
+    lines = ["| demos, acting | p = 1.0 [Wilson 95%] | iid p = 0.5 | burst p = 0.5 | machine | folder |",
+             "|---|---|---|---|---|---|"]
+    for name, what in SQUARE_RUNS:
+        folder = results / "eval_dropout" / name
+        records = pd.read_csv(folder / "episodes.csv")
+        cpu = json.loads((folder / "summary.json").read_text())["machine"]["cpu"]
+        cells = success_intervals(records[records["method"] == "membot_lstm_partial10"]).set_index(["mode", "p"])
+        clean = cells.loc[("iid", 1.0)]
+        lines.append(f"| {what} | {clean['success']:.0f} [{clean['success_low']:.0f}-{clean['success_high']:.0f}] | "
+                     f"{cells.loc[('iid', 0.5), 'success']:.0f} | {cells.loc[('burst', 0.5), 'success']:.0f} | {cpu} | "
+                     f"[`{name}`](results/eval_dropout/{name}/table_intervals.md) |")
+    meta = json.loads((results / "eval_dropout" / "square_clean_sample" / "summary.json").read_text())
+    return ("MEMBOT-LSTM (Partial-10) on NutAssemblySquare's test placements, 30 episodes a cell, training seed 1000, "
+            "the same placements and masks in every row:\n\n" + "\n".join(lines) + "\n\n"
+            f"`{meta['command']}` ({_wall(meta)}; its checkpoint is the clean-demo one of `make results-square-grasp`; "
+            f"{meta['machine']['cpu']}; `make results-square-clean-sample`)\n")
+
+
 def _acting(candidate: dict, likelihood: bool = False) -> str:
     """How a candidate's heads act (and, with ``likelihood``, what they are)."""
     policy = candidate["policy"]
@@ -697,7 +724,7 @@ RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              "tuned_square": functools.partial(tuned_robomimic, name="tuned_square", target="results-tuned-square"),
              "tuned_square_dart": functools.partial(tuned_robomimic, name="tuned_square_dart",
                                                     target="results-tuned-square-dart"),
-             "square_grasp": square_grasp,
+             "square_grasp": square_grasp, "square_sources": square_sources,
              "tuned_can_long": functools.partial(tuned_robomimic, name="tuned_can_long",
                                                  target="results-tuned-can-long"),
              "tuned_can_sample": functools.partial(tuned_robomimic, name="tuned_can_sample",
