@@ -192,14 +192,14 @@ results-tuned-square-dart: install
 	  --candidates='[bounded_wide_mask_no_prev,bounded_wide_mask_no_prev_sample]' $(RM_TUNE_SEEDS) \
 	  --validation_episodes=10 --output_dir=results/eval_dropout/tuned_square_dart --work_dir=outputs/tune_square_dart
 
+# the sampled candidate (bounded_wide_mask_no_prev_sample) as eval-dropout options, for MEMBOT alone
+SQ_SAMPLE = --methods='[membot_lstm_partial10]' --train_steps=5000 --lr=3e-4 --policy_overrides='{bc_likelihood: \
+	  bounded_mean, head_init_scale: 0.01, p_mask_max: 0.7, observer_input_prev_action: false, action_selection: sample}'
 # results/square_grasp: whether MEMBOT reaches Square's handle as the expert does, closes there, lifts the nut or
 # jams it on the peg (scripts/square_grasp.py, against the demos' own grasps), trained on the clean demos and on the
 # DART-style ones: the validation cell at p = 1.0 (10 placements) with the sampled candidate's settings, then membot
 # trace of that cell. The DART checkpoint is results-tuned-square-dart's sampled candidate (run when missing), so its
 # cell is that run's validation cell
-# the sampled candidate (bounded_wide_mask_no_prev_sample) as eval-dropout options, for MEMBOT alone
-SQ_SAMPLE = --methods='[membot_lstm_partial10]' --train_steps=5000 --lr=3e-4 --policy_overrides='{bc_likelihood: \
-	  bounded_mean, head_init_scale: 0.01, p_mask_max: 0.7, observer_input_prev_action: false, action_selection: sample}'
 SQ_GRASP = $(SQ_SAMPLE) --split=validation --modes='[iid]' --obs_probs='[1.0]' --seeds='[0]' --episodes=10
 SQ_DART_CKPT = outputs/tune_square_dart/bounded_wide_mask_no_prev_sample/checkpoints/robomimic/NutAssemblySquare/membot_lstm_partial10/checkpoints/last/pretrained_model
 # $(call square_grasp,DATA,NAME,EXTRA): run the cell on DATA's Square dataset (training unless EXTRA names a

@@ -285,18 +285,14 @@ def tuned_robomimic(results: Path, name: str = "tuned_robomimic", target: str = 
 
 
 def square_grasp(results: Path) -> str:
-    """Where Square policies first close the gripper against the demos' grasps (scripts/square_grasp.py)."""
+    """How far Square policies get against the demos (scripts/square_grasp.py): grasp.md's definitions and table."""
     folder = results / "square_grasp"
-    table = "\n".join(line for line in (folder / "grasp.md").read_text().splitlines() if line.startswith("|"))
+    lines = (folder / "grasp.md").read_text().splitlines()
+    table = "\n".join(line for line in lines if line.startswith("|"))
+    definitions = " ".join(line for line in lines if line and not line.startswith(("#", "|")))
     run = json.loads((folder / "run.json").read_text())
     return (f"MEMBOT-LSTM (Partial-10), the sampled candidate's settings, 10 validation placements at p = 1.0, "
-            f"traced with `membot trace`. Per episode: whether the hand started more than 1 rad from its grasp turn "
-            f"(*wide turn*, successes in brackets) or turned away from it at first (*long way*); whether it ever "
-            f"stood within the scripted expert's own tolerances of the demos' grasp on the handle (8 mm, 50 mrad; "
-            f"*reached*) and closed there; whether it lifted the nut or left it on the peg's top (*jammed*). Then "
-            f"the first close: the hand in the nut's frame (x along the handle from the nut's centre) and its turn "
-            f"from the demos' grasp, mean ± std ([grasp.md](results/square_grasp/grasp.md) defines each "
-            f"column):\n\n{table}\n\n"
+            f"traced with `membot trace`. {definitions}\n\n{table}\n\n"
             f"`make results-square-grasp` ({run['wall_s'] / 60:.1f} min; {run['machine']['cpu']}; "
             f"[results/square_grasp/](results/square_grasp/grasp.md), one row per episode in "
             f"[episodes.csv](results/square_grasp/episodes.csv))\n")

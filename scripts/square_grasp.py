@@ -24,6 +24,7 @@ import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from membot.data.writing import write_json_atomic, write_text_atomic  # noqa: E402
+from membot.experts.robosuite import quat_yaw, wrap_angle  # noqa: E402
 from membot.machine import machine  # noqa: E402
 
 # robosuite's Square state (robomimic's low-dim keys): eef pos 0-2, eef quat 3-6 (x y z w), gripper 7-8, then the
@@ -43,25 +44,15 @@ WIDE_TURN = 1.0  # rad the hand has to turn at the start: a wide turn
 LONG_WAY = 0.1  # rad farther from the grasp turn after SETTLED steps than at the start: turning the long way round
 
 
-def _yaw(quat_xyzw: np.ndarray) -> np.ndarray:
-    x, y, z, w = quat_xyzw.T
-    return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-
-
-def _wrap_half_turn(angle: float) -> float:
-    """``angle`` into [-pi / 2, pi / 2)."""
-    return (angle + np.pi / 2) % np.pi - np.pi / 2
-
-
 def hand_in_nut_frame(state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per step: the hand's position in the nut's frame (m; x along the handle from the nut's centre) and its turn
     from the demos' grasp (rad; the handle is symmetric, so modulo pi)."""
-    nut_yaw, hand_yaw = _yaw(state[:, NUT_QUAT]), _yaw(state[:, EEF_QUAT])
+    nut_yaw, hand_yaw = quat_yaw(state[:, NUT_QUAT]), quat_yaw(state[:, EEF_QUAT])
     d = state[:, EEF] - state[:, NUT]
     c, s = np.cos(-nut_yaw), np.sin(-nut_yaw)
     local = np.stack([c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1], d[:, 2]], axis=1)
     # the eef quaternion's x axis sits a quarter turn from the handle when the hand grasps it as the expert does
-    return local, _wrap_half_turn(hand_yaw - nut_yaw - np.pi / 2)
+    return local, wrap_angle(hand_yaw - nut_yaw - np.pi / 2, np.pi)
 
 
 def first_close(state: np.ndarray, action: np.ndarray) -> dict[str, float] | None:
@@ -87,11 +78,6 @@ def turned_long_way(turn: np.ndarray) -> bool:
     """Whether the hand turned away from its grasp over the first steps (the parallel gripper grasps the handle from
     either side, so the expert takes the shorter of the two turns): farther from it at SETTLED than at the start."""
     return abs(turn[min(SETTLED, len(turn) - 1)]) > abs(turn[0]) + LONG_WAY
-
-
-def start_turns(demos: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
-    """Each demo's turn from its grasp at the first frame: how far the hand has to turn."""
-    return np.array([hand_in_nut_frame(state[:1])[1][0] for state, _ in demos])
 
 
 def load_demos(root: Path) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -144,8 +130,9 @@ def main() -> None:
     episodes = load_demos(Path(args.dataset))
     demos = [g for g in (first_close(s, a) for s, a in episodes) if g]
     demo = pd.DataFrame(demos)
-    demo_wide = int((np.abs(start_turns(episodes)) > WIDE_TURN).sum())
-    demo_long = sum(turned_long_way(hand_in_nut_frame(state)[1]) for state, _ in episodes)
+    turns = [hand_in_nut_frame(state)[1] for state, _ in episodes]  # each demo's turn from its grasp, per step
+    demo_wide = sum(abs(turn[0]) > WIDE_TURN for turn in turns)
+    demo_long = sum(turned_long_way(turn) for turn in turns)
     centre = demo[POS].mean().to_numpy()
     demo_as_expert = int(as_expert(demo, centre).sum())
     rows = []

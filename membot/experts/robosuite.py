@@ -24,14 +24,15 @@ def _move(eef: np.ndarray, target: np.ndarray, gripper: float, gain: float = GAI
     return action
 
 
-def _wrap(angle: float | np.ndarray, period: float) -> float | np.ndarray:
+def wrap_angle(angle: float | np.ndarray, period: float) -> float | np.ndarray:
     """``angle`` into [-period / 2, period / 2)."""
     return (angle + period / 2) % period - period / 2
 
 
-def _yaw(quat_xyzw: np.ndarray) -> float:
-    x, y, z, w = quat_xyzw
-    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+def quat_yaw(quat_xyzw: np.ndarray) -> float | np.ndarray:
+    """The turn about the vertical of an x y z w quaternion, or of each row of an array of them."""
+    x, y, z, w = np.asarray(quat_xyzw).T
+    return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
 def _turn(v: np.ndarray, yaw: float) -> np.ndarray:
@@ -167,16 +168,16 @@ class SquareExpert(_ScriptedExpert):
         env = self.env
         site = env.sim.model.site_name2id(next(n for n in env.nuts if n.name == "SquareNut").important_sites["handle"])
         # the simulator's pose (SquareExpert's methods, which an observed expert overrides with the frame's)
-        true_centre, true_yaw = SquareExpert.object_pos(self), _yaw(SquareExpert.object_quat(self))
+        true_centre, true_yaw = SquareExpert.object_pos(self), quat_yaw(SquareExpert.object_quat(self))
         local = _turn(env.sim.data.site_xpos[site] - true_centre, -true_yaw)
-        centre, yaw = self.object_pos(), _yaw(self.object_quat())
+        centre, yaw = self.object_pos(), quat_yaw(self.object_quat())
         return centre, centre + _turn(local, yaw), yaw
 
     def act(self) -> np.ndarray:
         eef = self.eef()
         centre, handle, nut_yaw = self.nut()
         if self.phase in ("approach", "descend"):
-            grasp_turn = float(_wrap(nut_yaw - self.hand_yaw(), np.pi))  # the hand's x axis along the handle
+            grasp_turn = float(wrap_angle(nut_yaw - self.hand_yaw(), np.pi))  # the hand's x axis along the handle
             toward = (centre - handle) * [1, 1, 0]
             handle = handle + self.grip_inward * toward / max(np.linalg.norm(toward), 1e-6)  # less swing when held
             if self.phase == "approach":
@@ -198,7 +199,7 @@ class SquareExpert(_ScriptedExpert):
                 self.phase = "turn"
             return _move(eef, np.array([eef[0], eef[1], self.carry_height]), 1.0)
         peg = np.array(self.env.sim.data.body_xpos[self.env.peg1_body_id])
-        turns = _wrap(self.fits - nut_yaw, 2 * np.pi)
+        turns = wrap_angle(self.fits - nut_yaw, 2 * np.pi)
         turn = float(turns[np.argmin(np.abs(turns))])
         hand_from_nut = eef - centre  # steer the nut's centre onto the peg, not the hand
         off_centre = np.linalg.norm(centre[:2] - peg[:2])
