@@ -98,6 +98,9 @@ def test_noisy_recording_labels_the_experts_clean_command(lift_file, tmp_path):
         np.testing.assert_array_equal(actions[:, 3:], np.tile([0, 0, 0, -1.0], (4, 1)))  # no tilt, turn, or grip
         np.testing.assert_array_equal(d["obs/robot0_eef_pos"][0], c["obs/robot0_eef_pos"][0])  # same start
         assert np.abs(d["next_obs/robot0_eef_pos"][()] - c["next_obs/robot0_eef_pos"][:4]).max() > 1e-3
+    # the converted dataset says its demos were recorded with noise
+    root = convert_robomimic(ConvertRobomimicConfig(file=str(out), root=str(tmp_path / "ds"), progress=False))
+    assert read_robomimic_meta(root)["action_noise"] == 0.1
     with pytest.raises(ValueError, match="action_noise=1.5"):
         record_robomimic(RecordRobomimicConfig(env_name="Lift", episodes=1, output=str(tmp_path / "x.hdf5"),
                                                progress=False, action_noise=1.5))
@@ -121,6 +124,7 @@ def test_conversion_is_exact_and_keeps_env_args(lift_file, tmp_path):
         meta = read_robomimic_meta(root)
         assert meta["env_args"] == json.loads(f["data"].attrs["env_args"])
         assert meta["model_files"]["1"] == f["data/demo_1"].attrs["model_file"]
+        assert meta["action_noise"] == 0.0  # recorded without noise
     assert state.shape[1] == 19 and set(np.asarray(t["task_index"])) == {0}
     assert meta["layout"][-1] == {"key": "object", "start": 9, "end": 19}
     # a filter key selects episodes

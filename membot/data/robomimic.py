@@ -3,9 +3,10 @@
 * ``convert_robomimic``: a robomimic file (``data/demo_N/{actions, rewards, dones, states, obs/*}``) into a
   LeRobot dataset: ``observation.state`` = the chosen low-dim keys concatenated in order, one
   ``observation.images.<camera>`` per image key, ``action``, ``next.reward``, ``next.done``, ``next.success``
-  (reward >= 1: robomimic's sparse task reward), task = env name, 20 fps. ``env_args``, the key layout and
-  each episode's demo name and ``model_file`` go into ``meta/robomimic.json``, so the env can be rebuilt
-  from the dataset alone (``membot.envs.robosuite.env_from_dataset``).
+  (reward >= 1: robomimic's sparse task reward), task = env name, 20 fps. ``env_args``, the key layout, each
+  episode's demo name and ``model_file``, and the recorder's ``action_noise`` (None for files from elsewhere) go
+  into ``meta/robomimic.json``, so the env can be rebuilt from the dataset alone
+  (``membot.envs.robosuite.env_from_dataset``) and a noisy recording is known as one.
 * ``record_robomimic``: scripted-expert demos written in robomimic's exact schema (states, actions,
   rewards, dones, obs, next_obs, env_args, model_file, mask/train and mask/valid).
 * ``download_robomimic``: the real files from the Hub dataset ``amandlek/robomimic`` (v1.5 paths).
@@ -171,12 +172,15 @@ def inspect_file(path: Path, filter_key: str | None, obs_keys: list[str] | None,
                 raise RobomimicFormatError(f"{path}: data/{d}/actions has dim {data[d]['actions'].shape[1]}, "
                                            f"expected {action_dim}")
         image_shapes = {k: tuple(int(x) for x in first["obs"][k].shape[1:]) for k in images}
+        # the recorder's DART-style noise (membot record robosuite --action_noise); files from elsewhere have none
+        action_noise = float(data.attrs["action_noise"]) if "action_noise" in data.attrs else None
     layout, start = [], 0
     for k in keys:
         layout.append({"key": k, "start": start, "end": start + dims[k]})
         start += dims[k]
     return {"env_args": env_args, "demos": demos, "lengths": lengths, "obs_keys": keys, "layout": layout,
-            "state_dim": start, "action_dim": action_dim, "image_keys": images, "image_shapes": image_shapes}
+            "state_dim": start, "action_dim": action_dim, "image_keys": images, "image_shapes": image_shapes,
+            "action_noise": action_noise}
 
 
 # ------------------------------------------------------------------------------------------ conversion
@@ -237,7 +241,8 @@ def convert_robomimic(cfg: ConvertRobomimicConfig) -> Path:
         write_json_atomic(build / ROBOMIMIC_META, {
             "source_file": path.name, "filter_key": cfg.filter_key, "env_args": info["env_args"],
             "obs_keys": info["obs_keys"], "layout": info["layout"], "image_keys": info["image_keys"],
-            "demos": info["demos"], "model_files": model_files, "fps": FPS})
+            "demos": info["demos"], "model_files": model_files, "fps": FPS,
+            "action_noise": info["action_noise"]})
     return root
 
 
