@@ -189,3 +189,41 @@ def test_several_training_seeds_can_score_the_candidates_on_validation(small_dat
     assert "scored at 1000, 1001" in json.loads((out / "summary.json").read_text())["selection"]
     with pytest.raises(ValueError, match="validation_train_seeds=4 must be between 1 and len"):
         TuneDropoutConfig(validation_train_seeds=4)
+
+
+def test_candidates_that_differ_only_in_how_the_policy_acts_share_one_training(small_dataset, tmp_path):
+    """The sampled twin of a candidate is not trained again: the twin's checkpoints are copies of the one run (the
+    weights training it would give, byte for byte), saying how the twin acts; each acts its own way on validation."""
+    from membot.evaluation.sweep import _pretrain_config
+    from membot.training.pretrain import copy_run, pretrain
+
+    cfg_ds, root = small_dataset
+    cfg = TuneDropoutConfig(
+        methods=["membot_lstm_partial10"], tasks=["reach-v3"],
+        grid={"mean": Candidate(6, 1e-3), "draws": Candidate(6, 1e-3, {"action_selection": "sample"})},
+        validation_episodes=2, test_seeds=[0], test_episodes=2, train_seeds=[1000], batch_size=8,
+        dataset_repo_id=cfg_ds.repo_id, dataset_root=str(root), output_dir=str(tmp_path / "out"),
+        work_dir=str(tmp_path / "work"), workers=1, num_envs=2, progress=False)
+    out = tune_dropout(cfg)
+    selection = json.loads((out / "selection.json").read_text())
+    assert selection["copied_checkpoints"] == ["draws/checkpoints/membot_lstm_partial10"]
+    model = "checkpoints/membot_lstm_partial10/checkpoints/last/pretrained_model"
+    mean, draws = (tmp_path / "work" / name / model for name in ("mean", "draws"))
+    assert (mean / "model.safetensors").read_bytes() == (draws / "model.safetensors").read_bytes()
+    assert json.loads((mean / "config.json").read_text())["action_selection"] == "mean"
+    assert json.loads((draws / "config.json").read_text())["action_selection"] == "sample"
+    saved = json.loads((draws / "train_config.json").read_text())
+    assert saved["policy"]["action_selection"] == "sample" and "/draws/" in saved["output_dir"]
+    # what training the twin itself gives: the same bytes
+    twin = _pretrain_config(cfg.validation_sweep("draws"), "membot_lstm_partial10", None)
+    trained = pretrain(type(twin)(**{**vars(twin), "output_dir": str(tmp_path / "trained")}))
+    assert (trained / "model.safetensors").read_bytes() == (draws / "model.safetensors").read_bytes()
+    # the two act differently on the same validation positions and masks: draws leave the mean's path
+    returns = {name: pd.read_csv(tmp_path / "work" / name / "validation" / "episodes.csv")["episode_return"]
+               for name in ("mean", "draws")}
+    assert not returns["mean"].equals(returns["draws"])
+    # a run only stands for one of the same length
+    longer = type(twin)(**{**vars(twin), "steps": 12, "output_dir": str(tmp_path / "longer")})
+    with pytest.raises(ValueError, match="reached step 6, not the 12 steps"):
+        copy_run(tmp_path / "work" / "mean" / "checkpoints" / "membot_lstm_partial10", longer)
+    assert not (tmp_path / "longer").exists()

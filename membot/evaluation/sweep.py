@@ -486,12 +486,35 @@ def ensure_checkpoints(cfg: EvalDropoutConfig) -> None:
 
 
 def train_runs(runs: list[tuple[EvalDropoutConfig, tuple[str, str | None]]], backend: str, workers: int,
-               ray_address: str | None = None, progress: bool = True) -> None:
+               ray_address: str | None = None, progress: bool = True) -> list[str]:
     """Train the unfinished ones of ``runs`` ((config, (method, robosuite task or None))) together on one pool, so
-    runs of different configs (settings, training seeds) share the workers."""
-    todo = [(c, job) for c, job in runs if not _training_finished(c, *job)]
-    if not todo:
-        return
+    runs of different configs (settings, training seeds) share the workers. A run that would train the same weights
+    as another (settings differing only in how the policy acts, e.g. ``action_selection``) is not trained again: the
+    other's checkpoints are copied to it (``copy_run``). Returns the run folders made by copying."""
+    from membot.training.pretrain import copy_run, training_key
+
+    unique = list({_run_dir(c, *job): (c, job) for c, job in runs}.values())
+    keyed = [(c, job, training_key(_pretrain_config(c, *job)), _training_finished(c, *job)) for c, job in unique]
+    # training key -> the folder of a finished run with those weights, or of the run that will train them here
+    sources = {key: _run_dir(c, *job) for c, job, key, finished in keyed if finished}
+    todo, copies = [], []
+    for c, job, key, finished in keyed:
+        if finished:
+            continue
+        if key in sources:
+            copies.append((c, job, key))
+        else:
+            sources[key] = _run_dir(c, *job)
+            todo.append((c, job))
+    if todo:
+        _train_on_pool(todo, backend, workers, ray_address, progress)
+    for c, job, key in copies:
+        copy_run(sources[key], _pretrain_config(c, *job))
+    return [str(_run_dir(c, *job)) for c, job, _ in copies]
+
+
+def _train_on_pool(todo: list[tuple[EvalDropoutConfig, tuple[str, str | None]]], backend: str, workers: int,
+                   ray_address: str | None, progress: bool) -> None:
     # recurrent full-history methods cost the most: start them first so the pool ends together
     todo.sort(key=lambda run: get_method(run[1][0]).policy.get("history") != "full"
               or get_method(run[1][0]).policy["observer"] in ("none", "framestack"))

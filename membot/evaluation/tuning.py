@@ -372,6 +372,14 @@ def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -
     # runs and cells made by earlier invocations, which this one's wall time does not cover
     reused = [reuse_label(name, k, run) for name in cfg.candidates
               for k in cfg.scoring_seeds for run in finished_training(cfg.validation_sweep(name, train_seed=k))]
+    # every candidate's runs train together first, so candidates that differ only in how the policy acts (e.g. by
+    # the mean or by draws) share one training, and the runs of all candidates share the workers
+    runs = [(val, job) for name in cfg.candidates for k in cfg.scoring_seeds
+            for val in [cfg.validation_sweep(name, train_seed=k)] for job in train_jobs(val)]
+    with backend_session(cfg.backend, cfg.workers, cfg.ray_address):
+        if any(t is None for _, (_, t) in runs):  # the MetaWorld demos (robosuite datasets are given)
+            ensure_dataset(runs[0][0])
+        copied = train_runs(runs, cfg.backend, cfg.workers, cfg.ray_address, cfg.progress)
     cells_reused = 0
     scores = {}
     for name in cfg.candidates:
@@ -385,7 +393,7 @@ def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -
             cells_reused += json.loads((folder / "summary.json").read_text())["reused_cells"]
         scores[name] = task_scores(pd.concat(parts, ignore_index=True), cfg.p)
     chosen = choose(scores, list(cfg.candidates))
-    out, test_reused, test_cells = run_test_split(cfg, chosen, command)
+    out, test_reused, test_cells, test_copied = run_test_split(cfg, chosen, command)
     membot = [m for m in cfg.methods if m not in MEMORYLESS]
     seeds = list(cfg.train_seeds)
     episodes = len(cfg.test_seeds) * cfg.test_episodes * len(seeds)
@@ -396,7 +404,8 @@ def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -
                  "targets": result, "test_episodes_per_cell": episodes, "train_seeds": seeds,
                  "validation_train_seeds": cfg.scoring_seeds,
                  "wall_time_s": round(time.perf_counter() - start, 1), "reused_checkpoints": reused + test_reused,
-                 "reused_cells": cells_reused + test_cells}
+                 "reused_cells": cells_reused + test_cells,
+                 "copied_checkpoints": [str(Path(f).relative_to(cfg.work_dir)) for f in copied + test_copied]}
     write_text_atomic(out / "selection.json", json.dumps(selection, indent=1) + "\n")
     return out
 
@@ -425,10 +434,11 @@ def selection_note(cfg: TuneDropoutConfig, chosen: dict[str, str]) -> str:
     return note
 
 
-def run_test_split(cfg: TuneDropoutConfig, chosen: dict[str, str], command: str) -> tuple[Path, list[str], int]:
+def run_test_split(cfg: TuneDropoutConfig, chosen: dict[str, str],
+                   command: str) -> tuple[Path, list[str], int, list[str]]:
     """Train the chosen settings at the training seeds validation did not use, evaluate every seed's checkpoints
     on the test split, and write the pooled sweep to ``cfg.output_dir``; returns it, the training runs an earlier
-    invocation had finished, and the cells it had logged."""
+    invocation had finished, the cells it had logged, and the run folders copied from a twin (``train_runs``)."""
     from membot.machine import machine
 
     note = selection_note(cfg, chosen)
@@ -441,7 +451,7 @@ def run_test_split(cfg: TuneDropoutConfig, chosen: dict[str, str], command: str)
     with backend_session(cfg.backend, cfg.workers, cfg.ray_address):
         if any(t is None for _, (_, t) in runs):  # the MetaWorld demos (robosuite datasets are given)
             ensure_dataset(runs[0][0])
-        train_runs(runs, cfg.backend, cfg.workers, cfg.ray_address, cfg.progress)
+        copied = train_runs(runs, cfg.backend, cfg.workers, cfg.ray_address, cfg.progress)
         tests, parts, cells = [], [], 0
         for k in seeds:
             # the checkpoint each method acts with (method@task for a robosuite task: one is trained per task)
@@ -462,4 +472,4 @@ def run_test_split(cfg: TuneDropoutConfig, chosen: dict[str, str], command: str)
     timing = {"wall_time_s": round(time.perf_counter() - start, 1), "reused_cells": cells,
               "backend": cfg.backend, "workers": cfg.workers, "device": resolve_device(None), "train_seeds": seeds,
               "test_checkpoints": {str(k): checkpoints for k, _, checkpoints in tests}}
-    return write_outputs(tests[0][1], records, machine(), command, timing), reused, cells
+    return write_outputs(tests[0][1], records, machine(), command, timing), reused, cells, copied

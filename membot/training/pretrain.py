@@ -33,6 +33,9 @@ RUN_FIELDS = ("seed", "batch_size", "dataset.repo_id", "dataset.root", "dataset.
 FILLED_POLICY_FIELDS = frozenset({"input_features", "output_features", "task_names", "new_tasks", "mapped_tasks",
                                   "sources", "task_sources", "device", "push_to_hub", "repo_id", "private", "tags",
                                   "license"})
+# policy settings that say only how a trained policy acts, never read by training: runs that differ in these alone
+# train the same weights, so one run's checkpoints can stand for the other's (``copy_run``)
+ACTING_FIELDS = ("action_selection",)
 
 
 @dataclass
@@ -92,6 +95,46 @@ def _saved_config(cfg: PretrainConfig) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         cfg.train_config()._save_pretrained(Path(tmp))
         return json.loads((Path(tmp) / "train_config.json").read_text())
+
+
+def training_key(cfg: PretrainConfig) -> str:
+    """What a run's weights depend on: its saved settings less its output folder and the ``ACTING_FIELDS``. Seeded
+    training on one machine gives runs with the same key byte-identical weights."""
+    saved = _saved_config(cfg)
+    saved.pop("output_dir", None)
+    for name in ACTING_FIELDS:
+        saved["policy"].pop(name, None)
+    return json.dumps(saved, sort_keys=True)
+
+
+def copy_run(source: str | Path, cfg: PretrainConfig) -> Path:
+    """Make the finished run at ``source`` (same ``training_key``, same steps) into ``cfg``'s run without training:
+    its checkpoints are copied to ``cfg.output_dir`` and their saved configs take ``cfg``'s acting settings and
+    folder. Anything at ``cfg.output_dir`` (an unfinished run) is replaced; returns the newest ``pretrained_model``."""
+    from membot.data.writing import write_json_atomic
+
+    source, out = Path(source), Path(cfg.output_dir)
+    if last_step(source) != cfg.steps:
+        raise ValueError(f"{source} reached step {last_step(source)}, not the {cfg.steps} steps of {out}")
+    acting = {name: getattr(cfg.policy, name) for name in ACTING_FIELDS}
+    staging = out.with_name(out.name + ".copying")
+    shutil.rmtree(staging, ignore_errors=True)
+    # the model card an evaluation wrote beside the weights describes the source's results, not this run's
+    shutil.copytree(source, staging, symlinks=True, ignore=shutil.ignore_patterns("eval_dropout.md"))
+    for model in (staging / "checkpoints").glob("*/pretrained_model"):
+        if model.parent.is_symlink():
+            continue  # `last` points at a step folder, rewritten on its own
+        policy = json.loads((model / "config.json").read_text())
+        write_json_atomic(model / "config.json", {**policy, **acting})
+        train = json.loads((model / "train_config.json").read_text())
+        write_json_atomic(model / "train_config.json",
+                          {**train, "output_dir": str(out), "policy": {**train["policy"], **acting}})
+    if out.exists():
+        shutil.rmtree(out)
+    staging.rename(out)
+    check_same_run(cfg)  # the copy now reads as cfg's own run
+    log.info("%s: copied from %s, which trained the same weights", out, source)
+    return last_model(out)
 
 
 def _get(config: dict, dotted: str) -> object:
