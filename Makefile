@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -191,6 +191,24 @@ results-tuned-square-dart: install
 	$(VENV)/bin/membot tune-dropout --robomimic='{NutAssemblySquare: $(RM_DART)/NutAssemblySquare}' $(RM_TUNE_ROWS) \
 	  --candidates='[bounded_wide_mask_no_prev,bounded_wide_mask_no_prev_sample]' $(RM_TUNE_SEEDS) \
 	  --validation_episodes=10 --output_dir=results/eval_dropout/tuned_square_dart --work_dir=outputs/tune_square_dart
+
+# results/eval_dropout/tuned_square_dart3: the same tuning (candidates, validation placements, training seed 1000
+# choosing), each chosen setting trained at three training seeds and run on the 30 test placements, so Square's
+# figures get a spread over training seeds, as Can's do. Same work dir: seed 1000's runs and test cells are reused
+results-tuned-square-dart3: install
+	$(MAKE) robomimic-data RM_ENVS=NutAssemblySquare RM_DATA=$(RM_DART) RM_NOISE=0.1
+	$(VENV)/bin/membot tune-dropout --robomimic='{NutAssemblySquare: $(RM_DART)/NutAssemblySquare}' $(RM_TUNE_ROWS) \
+	  --candidates='[bounded_wide_mask_no_prev,bounded_wide_mask_no_prev_sample]' $(RM_TUNE_SEEDS3) \
+	  --validation_episodes=10 --output_dir=results/eval_dropout/tuned_square_dart3 --work_dir=outputs/tune_square_dart
+
+# results/eval_dropout/tuned_square_clean3: MEMBOT alone with the sampled candidate on the clean demos, three
+# training seeds on the same 30 test placements, beside tuned_square_dart3's MEMBOT: whether the noisy demos help
+# once the spread over training seeds is known (one candidate: the validation placements are scored, not used to choose)
+results-tuned-square-clean3: install
+	$(MAKE) robomimic-data RM_ENVS=NutAssemblySquare
+	$(VENV)/bin/membot tune-dropout --robomimic='{NutAssemblySquare: $(RM_DATA)/NutAssemblySquare}' \
+	  --methods='[membot_lstm_partial10]' --candidates='[bounded_wide_mask_no_prev_sample]' $(RM_TUNE_SEEDS3) \
+	  --validation_episodes=10 --output_dir=results/eval_dropout/tuned_square_clean3 --work_dir=outputs/tune_square_clean
 
 # the sampled candidate (bounded_wide_mask_no_prev_sample) as eval-dropout options, for MEMBOT alone
 SQ_SAMPLE = --methods='[membot_lstm_partial10]' --train_steps=5000 --lr=3e-4 --policy_overrides='{bc_likelihood: \

@@ -254,12 +254,11 @@ def robomimic_object(results: Path) -> str:
     return _robomimic(results, "robomimic_object", "only the object state dropping (proprioception stays)")
 
 
-ROBOMIMIC_SUCCESS_TARGETS = {"Lift": 95, "PickPlaceCan": 95, "NutAssemblySquare": 80}  # robomimic issue, p = 1.0
-
-
 def tuned_robomimic(results: Path, name: str = "tuned_robomimic", target: str = "results-tuned-robomimic") -> str:
     """membot tune-dropout on robosuite tasks: the test grid of the chosen settings, the validation scores beside it,
     and the robomimic targets per task (success at p = 1.0, retention under iid and burst dropout)."""
+    from membot.evaluation.tuning import success_target
+
     folder = results / "eval_dropout" / name
     link = f"results/eval_dropout/{name}"
     table, meta, p = _success_grid(folder)
@@ -272,7 +271,7 @@ def tuned_robomimic(results: Path, name: str = "tuned_robomimic", target: str = 
     notes = []
     for method, r in sel["targets"].items():
         for task, row in r["tasks"].items():
-            goal = ROBOMIMIC_SUCCESS_TARGETS.get(task, 95)
+            goal = success_target(task)
             notes.append(f"- {_label(method)} on {task}: success at p = 1.0 {_met(row['success_1'], goal, '.0f')}; "
                          f"iid retention {_met(row['retention_iid'], 0.9, '.3f')}; burst retention "
                          f"{_met(row['retention_burst'], 0.7, '.3f')}.")
@@ -323,6 +322,46 @@ def square_sources(results: Path) -> str:
             "the same placements and masks in every row:\n\n" + "\n".join(lines) + "\n\n"
             f"`{meta['command']}` ({_wall(meta)}; its checkpoint is the clean-demo one of `make results-square-grasp`; "
             f"{meta['machine']['cpu']}; `make results-square-clean-sample`)\n")
+
+
+# the Square MEMBOT runs with three training seeds on the same test placements and masks: which demos
+SQUARE_RUNS3 = (("tuned_square_clean3", "clean"), ("tuned_square_dart3", "DART-style"))
+
+
+def square_sources3(results: Path) -> str:
+    """MEMBOT on Square's test placements from the clean or the noisy demos, three training seeds pooled: each
+    cell's rate with its Wilson interval and std over seeds, and the difference of the two with Newcombe's interval."""
+    from membot.evaluation.report import difference_interval, success_intervals
+
+    counts, seeds = {}, set()
+    lines = ["| demos | p = 1.0 [Wilson 95%] ± std | iid p = 0.5 | burst p = 0.5 | episodes a cell | folder |",
+             "|---|---|---|---|---|---|"]
+    for name, what in SQUARE_RUNS3:
+        records = pd.read_csv(results / "eval_dropout" / name / "episodes.csv")
+        records = records[records["method"] == "membot_lstm_partial10"]
+        pooled = success_intervals(records).set_index(["mode", "p"])
+        per_seed = records.groupby(["mode", "p", "train_seed"])["success"].mean().mul(100)
+        by_seed = per_seed.groupby(["mode", "p"]).std(ddof=0)  # over training seeds, as the tables elsewhere
+        counts[name] = records.groupby(["mode", "p"])["success"].agg(["sum", "count"])
+        seeds |= set(records["train_seed"])
+        row = [f"{pooled.loc[c, 'success']:.0f} [{pooled.loc[c, 'success_low']:.0f}-"
+               f"{pooled.loc[c, 'success_high']:.0f}] ± {by_seed.loc[c]:.0f}"
+               for c in (("iid", 1.0), ("iid", 0.5), ("burst", 0.5))]
+        lines.append(f"| {what} | {' | '.join(row)} | {int(counts[name].loc[('iid', 1.0), 'count'])} | "
+                     f"[`{name}`](results/eval_dropout/{name}/targets.md) |")
+    (a, _), (b, _) = SQUARE_RUNS3
+    diffs = []
+    for cell, label in ((("iid", 1.0), "p = 1.0"), (("iid", 0.5), "iid p = 0.5"), (("burst", 0.5), "burst p = 0.5")):
+        (k1, n1), (k2, n2) = (tuple(int(x) for x in counts[n].loc[cell]) for n in (b, a))
+        low, high = (100 * x for x in difference_interval(k1, n1, k2, n2))
+        verdict = "inside the noise" if low < 0 < high else ("DART better" if low > 0 else "clean better")
+        diffs.append(f"{label} {100 * (k1 / n1 - k2 / n2):+.0f} [{low:+.0f}, {high:+.0f}] ({verdict})")
+    meta = json.loads((results / "eval_dropout" / b / "summary.json").read_text())
+    return ("MEMBOT-LSTM (Partial-10) acting by draws on NutAssemblySquare's test placements, training seeds "
+            f"{', '.join(map(str, sorted(seeds)))} pooled (± std over them), the same placements and masks in both "
+            "rows:\n\n"
+            + "\n".join(lines) + "\n\nDART-style minus clean, points [Newcombe 95%]: " + "; ".join(diffs)
+            + f". ({meta['machine']['cpu']}; `make results-tuned-square-clean3`, `make results-tuned-square-dart3`)\n")
 
 
 def _acting(candidate: dict, likelihood: bool = False) -> str:
@@ -720,6 +759,11 @@ RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              "tuned_square": functools.partial(tuned_robomimic, name="tuned_square", target="results-tuned-square"),
              "tuned_square_dart": functools.partial(tuned_robomimic, name="tuned_square_dart",
                                                     target="results-tuned-square-dart"),
+             "tuned_square_dart3": functools.partial(tuned_robomimic, name="tuned_square_dart3",
+                                                     target="results-tuned-square-dart3"),
+             "tuned_square_clean3": functools.partial(tuned_robomimic, name="tuned_square_clean3",
+                                                      target="results-tuned-square-clean3"),
+             "square_sources3": square_sources3,
              "square_grasp": square_grasp, "square_sources": square_sources,
              "tuned_can_long": functools.partial(tuned_robomimic, name="tuned_can_long",
                                                  target="results-tuned-can-long"),

@@ -227,3 +227,15 @@ def test_candidates_that_differ_only_in_how_the_policy_acts_share_one_training(s
     with pytest.raises(ValueError, match="reached step 6, not the 12 steps"):
         copy_run(tmp_path / "work" / "mean" / "checkpoints" / "membot_lstm_partial10", longer)
     assert not (tmp_path / "longer").exists()
+
+
+def test_targets_name_each_tasks_success_target():
+    """Square's success target is 80, every other task's 95: targets.md says which one its minimum is held to."""
+    from membot.evaluation.tuning import targets_markdown
+
+    square = records(cells_of("membot_lstm_partial10", "NutAssemblySquare", 9, 8, 7))
+    md = targets_markdown(targets(square, 0.5, ["membot_lstm_partial10"]), 0.5, 10)
+    assert "min success p=1.0 (target 80)" in md
+    both = pd.concat([square, records(cells_of("membot_lstm_partial10", "Lift", 10, 10, 10))])
+    md = targets_markdown(targets(both, 0.5, ["membot_lstm_partial10"]), 0.5, 10)
+    assert "min success p=1.0 (targets Lift 95, NutAssemblySquare 80)" in md

@@ -226,6 +226,17 @@ def validation_markdown(scores: dict[str, pd.DataFrame], chosen: dict[str, str],
     return "\n".join(lines) + "\n"
 
 
+# the issues' success targets at p = 1.0: 95 on every task, except robomimic's Square, where the issue asks for 80
+# (robomimic's BC-RNN gets ~84 on its PH demos)
+SUCCESS_TARGET = 95
+TASK_SUCCESS_TARGETS = {"NutAssemblySquare": 80}
+
+
+def success_target(task: str) -> int:
+    """The success target at p = 1.0 for ``task``."""
+    return TASK_SUCCESS_TARGETS.get(task, SUCCESS_TARGET)
+
+
 def targets(records: pd.DataFrame, p: float, membot: list[str]) -> dict[str, Any]:
     """The issue's per-task targets on the test records: for each MEMBOT row, the minimum over tasks of success at
     p = 1.0 and of retention success(p)/success(1.0) (episodes pooled over seeds and training seeds) under iid and
@@ -301,12 +312,16 @@ def _per_train_seed(cells: pd.DataFrame, p: float) -> dict[int, dict[str, float]
 def targets_markdown(result: dict[str, Any], p: float, episodes: int, train_seeds: list[int] | None = None) -> str:
     seeds = train_seeds or []
     pooled = (f", pooled over {len(seeds)} training seeds ({', '.join(map(str, seeds))})" if len(seeds) > 1 else "")
+    tasks = sorted({t for r in result.values() for t in r["tasks"]})
+    goals = sorted({success_target(t) for t in tasks})
+    goal = (f"target {goals[0]}" if len(goals) == 1
+            else "targets " + ", ".join(f"{t} {success_target(t)}" for t in tasks))
     lines = [f"# Targets on the test split (per task, {episodes} episodes a cell{pooled}, minimum over tasks)", "",
              f"Retention: success(p = {p}) / success(p = 1.0), episodes pooled over seeds. Not worse than memoryless "
              "at p = 1.0: the 95% interval of the difference from the best memoryless row (Newcombe's hybrid score "
              "interval, from the two Wilson intervals) reaches 0. Beside it, the rule used before 2026-12-15: the "
              "upper end of the row's own Wilson interval reaches the best memoryless row's success.",
-             "", "| method | min success p=1.0 (target 95) | min retention iid (0.9) | min retention burst (0.7) | "
+             "", f"| method | min success p=1.0 ({goal}) | min retention iid (0.9) | min retention burst (0.7) | "
              "not worse than best memoryless on every task | own interval reaches it on every task |",
              "|---|---|---|---|---|---|"]
     for m, r in result.items():
