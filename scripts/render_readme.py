@@ -349,18 +349,18 @@ def square_sources3(results: Path) -> str:
                for c in (("iid", 1.0), ("iid", 0.5), ("burst", 0.5))]
         lines.append(f"| {what} | {' | '.join(row)} | {int(counts[name].loc[('iid', 1.0), 'count'])} | "
                      f"[`{name}`](results/eval_dropout/{name}/targets.md) |")
-    (a, _), (b, _) = SQUARE_RUNS3
+    (a, a_what), (b, b_what) = SQUARE_RUNS3
     diffs = []
     for cell, label in ((("iid", 1.0), "p = 1.0"), (("iid", 0.5), "iid p = 0.5"), (("burst", 0.5), "burst p = 0.5")):
         (k1, n1), (k2, n2) = (tuple(int(x) for x in counts[n].loc[cell]) for n in (b, a))
         low, high = (100 * x for x in difference_interval(k1, n1, k2, n2))
-        verdict = "inside the noise" if low < 0 < high else ("DART better" if low > 0 else "clean better")
+        verdict = "inside the noise" if low < 0 < high else f"{b_what if low > 0 else a_what} better"
         diffs.append(f"{label} {100 * (k1 / n1 - k2 / n2):+.0f} [{low:+.0f}, {high:+.0f}] ({verdict})")
     meta = json.loads((results / "eval_dropout" / b / "summary.json").read_text())
     return ("MEMBOT-LSTM (Partial-10) acting by draws on NutAssemblySquare's test placements, training seeds "
             f"{', '.join(map(str, sorted(seeds)))} pooled (± std over them), the same placements and masks in both "
             "rows:\n\n"
-            + "\n".join(lines) + "\n\nDART-style minus clean, points [Newcombe 95%]: " + "; ".join(diffs)
+            + "\n".join(lines) + f"\n\n{b_what} minus {a_what}, points [Newcombe 95%]: " + "; ".join(diffs)
             + f". ({meta['machine']['cpu']}; `make results-tuned-square-clean3`, `make results-tuned-square-dart3`)\n")
 
 

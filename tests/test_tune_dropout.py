@@ -1,6 +1,7 @@
 """membot tune-dropout: candidates scored on the validation split only, the choice rule, the test run of the chosen
 checkpoints, and the per-task targets computed from episode records."""
 
+import dataclasses
 import json
 
 import pandas as pd
@@ -227,6 +228,11 @@ def test_candidates_that_differ_only_in_how_the_policy_acts_share_one_training(s
     with pytest.raises(ValueError, match="reached step 6, not the 12 steps"):
         copy_run(tmp_path / "work" / "mean" / "checkpoints" / "membot_lstm_partial10", longer)
     assert not (tmp_path / "longer").exists()
+    other = type(twin)(**{**vars(twin), "output_dir": str(tmp_path / "other"),
+                          "policy": dataclasses.replace(twin.policy, p_mask_max=0.7)})
+    with pytest.raises(ValueError, match="p_mask_max"):
+        copy_run(tmp_path / "work" / "mean" / "checkpoints" / "membot_lstm_partial10", other)
+    assert not (tmp_path / "other").exists() and not (tmp_path / "other.copying").exists()
 
 
 def test_targets_name_each_tasks_success_target():

@@ -129,10 +129,14 @@ def copy_run(source: str | Path, cfg: PretrainConfig) -> Path:
         train = json.loads((model / "train_config.json").read_text())
         write_json_atomic(model / "train_config.json",
                           {**train, "output_dir": str(out), "policy": {**train["policy"], **acting}})
+    try:  # the copy must read as cfg's own run before it replaces anything
+        check_same_run(dataclasses.replace(cfg, output_dir=str(staging)))
+    except ValueError:
+        shutil.rmtree(staging)
+        raise
     if out.exists():
         shutil.rmtree(out)
     staging.rename(out)
-    check_same_run(cfg)  # the copy now reads as cfg's own run
     log.info("%s: copied from %s, which trained the same weights", out, source)
     return last_model(out)
 
