@@ -254,13 +254,14 @@ def robomimic_object(results: Path) -> str:
     return _robomimic(results, "robomimic_object", "only the object state dropping (proprioception stays)")
 
 
-def tuned_robomimic(results: Path, name: str = "tuned_robomimic", target: str = "results-tuned-robomimic") -> str:
+def tuned_robomimic(results: Path, name: str = "tuned_robomimic") -> str:
     """membot tune-dropout on robosuite tasks: the test grid of the chosen settings, the validation scores beside it,
     and the robomimic targets per task (success at p = 1.0, retention under iid and burst dropout)."""
     from membot.evaluation.tuning import success_target
 
     folder = results / "eval_dropout" / name
     link = f"results/eval_dropout/{name}"
+    target = "results-" + name.replace("_", "-")  # the Makefile target that writes the folder
     table, meta, p = _success_grid(folder)
     sel = json.loads((folder / "selection.json").read_text())
     scale = meta["scale"]
@@ -333,26 +334,25 @@ def square_sources3(results: Path) -> str:
     cell's rate with its Wilson interval and std over seeds, and the difference of the two with Newcombe's interval."""
     from membot.evaluation.report import difference_interval, success_intervals
 
-    counts, seeds = {}, set()
+    cells = ((("iid", 1.0), "p = 1.0"), (("iid", 0.5), "iid p = 0.5"), (("burst", 0.5), "burst p = 0.5"))
+    pooled, seeds = {}, set()
     lines = ["| demos | p = 1.0 [Wilson 95%] ± std | iid p = 0.5 | burst p = 0.5 | episodes a cell | folder |",
              "|---|---|---|---|---|---|"]
     for name, what in SQUARE_RUNS3:
         records = pd.read_csv(results / "eval_dropout" / name / "episodes.csv")
         records = records[records["method"] == "membot_lstm_partial10"]
-        pooled = success_intervals(records).set_index(["mode", "p"])
+        pooled[name] = rates = success_intervals(records).set_index(["mode", "p"])
         per_seed = records.groupby(["mode", "p", "train_seed"])["success"].mean().mul(100)
         by_seed = per_seed.groupby(["mode", "p"]).std(ddof=0)  # over training seeds, as the tables elsewhere
-        counts[name] = records.groupby(["mode", "p"])["success"].agg(["sum", "count"])
         seeds |= set(records["train_seed"])
-        row = [f"{pooled.loc[c, 'success']:.0f} [{pooled.loc[c, 'success_low']:.0f}-"
-               f"{pooled.loc[c, 'success_high']:.0f}] ± {by_seed.loc[c]:.0f}"
-               for c in (("iid", 1.0), ("iid", 0.5), ("burst", 0.5))]
-        lines.append(f"| {what} | {' | '.join(row)} | {int(counts[name].loc[('iid', 1.0), 'count'])} | "
+        row = [f"{rates.loc[c, 'success']:.0f} [{rates.loc[c, 'success_low']:.0f}-{rates.loc[c, 'success_high']:.0f}]"
+               f" ± {by_seed.loc[c]:.0f}" for c, _ in cells]
+        lines.append(f"| {what} | {' | '.join(row)} | {int(rates.loc[('iid', 1.0), 'episodes'])} | "
                      f"[`{name}`](results/eval_dropout/{name}/targets.md) |")
     (a, a_what), (b, b_what) = SQUARE_RUNS3
     diffs = []
-    for cell, label in ((("iid", 1.0), "p = 1.0"), (("iid", 0.5), "iid p = 0.5"), (("burst", 0.5), "burst p = 0.5")):
-        (k1, n1), (k2, n2) = (tuple(int(x) for x in counts[n].loc[cell]) for n in (b, a))
+    for cell, label in cells:
+        (k1, n1), (k2, n2) = (tuple(int(x) for x in pooled[n].loc[cell, ["successes", "episodes"]]) for n in (b, a))
         low, high = (100 * x for x in difference_interval(k1, n1, k2, n2))
         verdict = "inside the noise" if low < 0 < high else f"{b_what if low > 0 else a_what} better"
         diffs.append(f"{label} {100 * (k1 / n1 - k2 / n2):+.0f} [{low:+.0f}, {high:+.0f}] ({verdict})")
@@ -751,27 +751,15 @@ worker processes a machine; model only, no start-up):
 """
 
 
+# membot tune-dropout folders on robosuite tasks, each written by `make results-<name with dashes>`
+TUNED_ROBOMIMIC = ("tuned_robomimic", "tuned_square", "tuned_square_dart", "tuned_square_dart3", "tuned_square_clean3",
+                   "tuned_can_long", "tuned_can_sample", "tuned_can_val2", "tuned_can_gmm")
 RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              "tuned_tcp": functools.partial(tuned, name="tuned_tcp"), "new_tasks": new_tasks, "robomimic": robomimic,
              "robomimic_object": robomimic_object, "robomimic_pixels": robomimic_pixels, "paper": paper, "speed": speed,
              "scaling": scaling, "transfer": transfer, "transfer_cross": transfer_cross, "pixels": pixels,
-             "tuned_robomimic": tuned_robomimic,
-             "tuned_square": functools.partial(tuned_robomimic, name="tuned_square", target="results-tuned-square"),
-             "tuned_square_dart": functools.partial(tuned_robomimic, name="tuned_square_dart",
-                                                    target="results-tuned-square-dart"),
-             "tuned_square_dart3": functools.partial(tuned_robomimic, name="tuned_square_dart3",
-                                                     target="results-tuned-square-dart3"),
-             "tuned_square_clean3": functools.partial(tuned_robomimic, name="tuned_square_clean3",
-                                                      target="results-tuned-square-clean3"),
-             "square_sources3": square_sources3,
-             "square_grasp": square_grasp, "square_sources": square_sources,
-             "tuned_can_long": functools.partial(tuned_robomimic, name="tuned_can_long",
-                                                 target="results-tuned-can-long"),
-             "tuned_can_sample": functools.partial(tuned_robomimic, name="tuned_can_sample",
-                                                   target="results-tuned-can-sample"),
-             "tuned_can_val2": functools.partial(tuned_robomimic, name="tuned_can_val2",
-                                                 target="results-tuned-can-val2"),
-             "tuned_can_gmm": functools.partial(tuned_robomimic, name="tuned_can_gmm", target="results-tuned-can-gmm"),
+             **{name: functools.partial(tuned_robomimic, name=name) for name in TUNED_ROBOMIMIC},
+             "square_sources3": square_sources3, "square_grasp": square_grasp, "square_sources": square_sources,
              "pixels_no_prev": functools.partial(pixels, name="pixels_no_prev", target="results-pixels-no-prev")}
 DOCUMENTS = ("README.md", "docs/scaling.md")  # the files whose generated blocks this script keeps
 

@@ -493,24 +493,27 @@ def train_runs(runs: list[tuple[EvalDropoutConfig, tuple[str, str | None]]], bac
     other's checkpoints are copied to it (``copy_run``). Returns the run folders made by copying."""
     from membot.training.pretrain import copy_run, training_key
 
-    unique = list({_run_dir(c, *job): (c, job) for c, job in runs}.values())
-    keyed = [(c, job, training_key(_pretrain_config(c, *job)), _training_finished(c, *job)) for c, job in unique]
+    unique = {_run_dir(c, *job): (c, job) for c, job in runs}
+    keyed = []
+    for folder, (c, job) in unique.items():
+        train = _pretrain_config(c, *job)
+        keyed.append((folder, c, job, train, training_key(train), _training_finished(c, *job)))
     # training key -> the folder of a finished run with those weights, or of the run that will train them here
-    sources = {key: _run_dir(c, *job) for c, job, key, finished in keyed if finished}
+    sources = {key: folder for folder, _, _, _, key, finished in keyed if finished}
     todo, copies = [], []
-    for c, job, key, finished in keyed:
+    for folder, c, job, train, key, finished in keyed:
         if finished:
             continue
         if key in sources:
-            copies.append((c, job, key))
+            copies.append((folder, train, key))
         else:
-            sources[key] = _run_dir(c, *job)
+            sources[key] = folder
             todo.append((c, job))
     if todo:
         _train_on_pool(todo, backend, workers, ray_address, progress)
-    for c, job, key in copies:
-        copy_run(sources[key], _pretrain_config(c, *job))
-    return [str(_run_dir(c, *job)) for c, job, _ in copies]
+    for _, train, key in copies:
+        copy_run(sources[key], train)
+    return [str(folder) for folder, _, _ in copies]
 
 
 def _train_on_pool(todo: list[tuple[EvalDropoutConfig, tuple[str, str | None]]], backend: str, workers: int,
