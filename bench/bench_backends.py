@@ -4,10 +4,11 @@
 
     python bench/bench_backends.py [--presets small demo]
 
-Each run is the whole pipeline (pretraining and evaluation) from an empty work folder on the same preset and
-dataset (collected first, outside the timing), so the runs differ only in where jobs execute. The Ray run starts
-and stops its own local instance inside its wall time: that start-up, and its workers importing the stack (they
-are spawned, where the pool's are forked), is what the backend costs. All runs of a preset must give the same
+Each run is a whole ``membot eval-dropout`` command, as a user runs it: its own imports, pretraining and evaluation
+from an empty work folder on the same preset and dataset (collected first, outside the timing), so the runs differ
+only in where jobs execute. The Ray run starts and stops its own local instance inside its wall time: that
+start-up, and its workers importing the stack (they are spawned, where the pool's are forked), is what the backend
+costs. All runs of a preset must give the same
 episodes; the script checks it before writing ``results/bench_backends``. It also times Ray's fixed costs alone in
 the same run (start, the workers' first import of the jobs' module, stop), which say how much of the overhead no
 change to our jobs can remove.
@@ -18,13 +19,15 @@ from __future__ import annotations
 import argparse
 import importlib
 import shutil
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import pandas as pd
 
-from membot.evaluation.sweep import EvalDropoutConfig, ensure_dataset, run_eval_dropout
+from membot.evaluation.sweep import EvalDropoutConfig, ensure_dataset
 from membot.results import machine, write_result
 
 RUNS = (("process", 1), ("process", 2), ("ray", 2))
@@ -56,6 +59,22 @@ def ray_fixed_costs(workers: int = 2) -> dict:
             "total_s": round(stopped - start, 1), "workers": workers, "module": JOBS_MODULE}
 
 
+def run_command(cfg: EvalDropoutConfig, log_file: Path) -> Path:
+    """``membot eval-dropout`` for ``cfg``'s preset, backend, workers and folders, in a fresh process (the venv's
+    console script beside this interpreter); its output goes to ``log_file``, whose tail a failure shows."""
+    exe = Path(sys.executable).with_name("membot")
+    if not exe.is_file():
+        raise FileNotFoundError(f"{exe} is missing: install the project (make install) before make bench-backends")
+    args = [str(exe), "eval-dropout", f"--preset={cfg.preset}", f"--backend={cfg.backend}", f"--workers={cfg.workers}",
+            f"--output_dir={cfg.output_dir}", f"--work_dir={cfg.work_dir}", "--progress=false"]
+    with open(log_file, "w") as log:
+        done = subprocess.run(args, stdout=log, stderr=subprocess.STDOUT)
+    if done.returncode:
+        tail = log_file.read_text()[-3000:]
+        raise RuntimeError(f"{' '.join(args)} exited with {done.returncode}; the end of its output:\n{tail}")
+    return Path(cfg.output_dir)
+
+
 def time_preset(preset: str, tmp: str) -> dict:
     def cfg(backend: str, workers: int) -> EvalDropoutConfig:
         name = f"{preset}_{backend}{workers}"
@@ -66,7 +85,7 @@ def time_preset(preset: str, tmp: str) -> dict:
     runs, episodes = [], {}
     for backend, workers in RUNS:
         start = time.perf_counter()
-        out = run_eval_dropout(cfg(backend, workers))
+        out = run_command(cfg(backend, workers), Path(tmp) / f"{preset}_{backend}{workers}.log")
         runs.append({"backend": backend, "workers": workers, "wall_s": round(time.perf_counter() - start, 1)})
         episodes[(backend, workers)] = pd.read_csv(out / "episodes.csv")
         print(preset, runs[-1], flush=True)
@@ -93,7 +112,8 @@ def main() -> None:
     m = machine()
     command = "python bench/bench_backends.py" + (
         f" --presets {' '.join(args.presets)}" if args.presets != ["small", "demo"] else "")
-    payload = {"benchmark": "backends", "command": command, "presets": presets, "target_ray_over_pool": 1.2,
+    payload = {"benchmark": "backends", "command": command, "timing": "whole membot eval-dropout commands",
+               "presets": presets, "target_ray_over_pool": 1.2,
                "ray_fixed_costs": fixed, "machine": m}
     sections = []
     for p in presets:
@@ -115,8 +135,9 @@ backend (checked).
 - Process pool, 1 -> 2 workers: **{p['pool_speedup_1_to_2']:.2f}x** faster on {m['cores']} cores.
 """)
     md = (f"# Job backends (`make bench-backends`)\n\nCommand: `{command}`. Machine: {m['cpu']}, {m['cores']} "
-          "cores. Each run trains and evaluates from an empty work folder; the Ray run starts and stops its own "
-          "local instance inside its wall time.\n\n" + "\n".join(sections) + f"""
+          "cores. Each run is a whole `membot eval-dropout` command (its own imports included) that trains and "
+          "evaluates from an empty work folder; the Ray run starts and stops its own local instance inside its wall "
+          "time.\n\n" + "\n".join(sections) + f"""
 ## Ray's fixed costs, timed alone
 
 Starting the local instance {fixed['start_s']:.1f} s; {fixed['workers']} fresh workers importing `{fixed['module']}`

@@ -575,7 +575,9 @@ def speed(results: Path) -> str:
         ("`bench-finetune`: acting; SAC updates by batch",
          f"{b['finetune']['acting_env_steps_per_s']:.0f} env steps/s; "
          + ", ".join(f"{k}: {v:.1f}/s" for k, v in ups.items()), ""),
-        ("`bench-backends`: sweep wall time, Ray vs process pool (2 workers), preset "
+        ("`bench-backends`: sweep wall time"
+         + (" (whole commands)" if backends.get("timing", "").startswith("whole") else "")
+         + ", Ray vs process pool (2 workers), preset "
          + " / ".join(f"`{p['preset']}`" for p in backends["presets"]) + "; the pool, 1 -> 2 workers",
          " / ".join(f"{p['ray_over_pool']:.2f}x" for p in backends["presets"]) + "; "
          + " / ".join(f"{p['pool_speedup_1_to_2']:.2f}x faster" for p in backends["presets"]), "<= 1.2x"),
@@ -717,8 +719,10 @@ def scaling(results: Path) -> str:
     e = g["full_preset_estimate"]
     est = "\n".join(f"| {n} | {v['train_h']:.1f} | {v['eval_h']:.1f} | {v['total_h']:.1f} |"
                      for n, v in e["machines"].items())
-    return f"""**Backends** (`make bench-backends`, {b['machine']['cpu']}, {b['machine']['cores']} cores; each run
-trains and evaluates from an empty work folder, the same episodes on every backend):
+    whole = b.get("timing", "").startswith("whole")
+    what = "a whole `membot eval-dropout` command, its imports included, that" if whole else "one warm call that"
+    return f"""**Backends** (`make bench-backends`, {b['machine']['cpu']}, {b['machine']['cores']} cores; each run is
+{what} trains and evaluates from an empty work folder, the same episodes on every backend):
 
 | preset | backend | workers | wall time (s) |
 |---|---|---|---|
