@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-tuned-square-matrix3 results-tuned-can-matrix3 robomimic-data-matrix results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -210,6 +210,25 @@ results-tuned-square-clean3: install
 	  --methods='[membot_lstm_partial10]' --candidates='[bounded_wide_mask_no_prev_sample]' $(RM_TUNE_SEEDS3) \
 	  --validation_episodes=10 --output_dir=results/eval_dropout/tuned_square_clean3 --work_dir=outputs/tune_square_clean
 
+# results/eval_dropout/tuned_square_matrix3: tuned_square_clean3 again on the same recorded demos converted with
+# --rotations=matrix (each quaternion as its rotation matrix's first two columns, which do not flip sign as the
+# nut-to-hand quaternion does in every demo), the same candidate, seeds and placements: what the orientation
+# inputs cost
+RM_MATRIX = outputs/robomimic/data_matrix
+# robomimic-data's recordings of RM_ENVS converted again with --rotations=matrix, into RM_MATRIX
+robomimic-data-matrix: install
+	$(MAKE) robomimic-data
+	for env in $(RM_ENVS); do \
+	  test -f $(RM_MATRIX)/$$env/meta/info.json || $(VENV)/bin/membot convert robomimic $(RM_DATA)/$$env.hdf5 \
+	    --rotations=matrix --repo_id=local/robomimic_$${env}_matrix --root=$(RM_MATRIX)/$$env || exit 1; \
+	done
+
+results-tuned-square-matrix3: install
+	$(MAKE) robomimic-data-matrix RM_ENVS=NutAssemblySquare
+	$(VENV)/bin/membot tune-dropout --robomimic='{NutAssemblySquare: $(RM_MATRIX)/NutAssemblySquare}' \
+	  --methods='[membot_lstm_partial10]' --candidates='[bounded_wide_mask_no_prev_sample]' $(RM_TUNE_SEEDS3) \
+	  --validation_episodes=10 --output_dir=results/eval_dropout/tuned_square_matrix3 --work_dir=outputs/tune_square_matrix
+
 # the sampled candidate (bounded_wide_mask_no_prev_sample) as eval-dropout options, for MEMBOT alone
 SQ_SAMPLE = --methods='[membot_lstm_partial10]' --train_steps=5000 --lr=3e-4 --policy_overrides='{bc_likelihood: \
 	  bounded_mean, head_init_scale: 0.01, p_mask_max: 0.7, observer_input_prev_action: false, action_selection: sample}'
@@ -285,6 +304,14 @@ results-tuned-can-val2: install
 results-tuned-can-gmm: install
 	$(MAKE) robomimic-data RM_ENVS=PickPlaceCan
 	$(call can_tune,bounded_wide_mask_no_prev_sample$(comma)gmm_wide_mask_no_prev_sample,tuned_can_gmm)
+
+# results/eval_dropout/tuned_can_matrix3: tuned_can_gmm's MEMBOT row (the candidate it chose, the same seeds,
+# validation and test placements) on the Can demos converted with --rotations=matrix
+results-tuned-can-matrix3: install
+	$(MAKE) robomimic-data-matrix RM_ENVS=PickPlaceCan
+	$(VENV)/bin/membot tune-dropout --robomimic='{PickPlaceCan: $(RM_MATRIX)/PickPlaceCan}' \
+	  --methods='[membot_lstm_partial10]' --candidates='[bounded_wide_mask_no_prev_sample]' $(RM_TUNE_SEEDS3) \
+	  --validation_episodes=20 --output_dir=results/eval_dropout/tuned_can_matrix3 --work_dir=outputs/tune_can_matrix
 
 # results/eval_dropout/can_p_curve: the Can MEMBOT checkpoint results-tuned-can-long chose (its selection.json names
 # the candidate), on the validation placements it was chosen on, at five iid levels between half the frames and all;

@@ -326,17 +326,20 @@ def square_sources(results: Path) -> str:
 
 
 # the Square MEMBOT runs with three training seeds on the same test placements and masks: which demos
-SQUARE_RUNS3 = (("tuned_square_clean3", "clean"), ("tuned_square_dart3", "DART-style"))
+# the first row is the one the others are compared with
+SQUARE_RUNS3 = (("tuned_square_clean3", "clean demos"), ("tuned_square_dart3", "DART-style demos"),
+                ("tuned_square_matrix3", "clean demos, orientations as matrices"))
 
 
 def square_sources3(results: Path) -> str:
-    """MEMBOT on Square's test placements from the clean or the noisy demos, three training seeds pooled: each
-    cell's rate with its Wilson interval and std over seeds, and the difference of the two with Newcombe's interval."""
+    """MEMBOT on Square's test placements from the clean or the noisy demos, or from the clean demos with their
+    orientations as matrix columns, three training seeds pooled: each cell's rate with its Wilson interval and std
+    over seeds, and each run's difference from the first with Newcombe's interval."""
     from membot.evaluation.report import difference_interval, success_intervals
 
     cells = ((("iid", 1.0), "p = 1.0"), (("iid", 0.5), "iid p = 0.5"), (("burst", 0.5), "burst p = 0.5"))
     pooled, seeds = {}, set()
-    lines = ["| demos | p = 1.0 [Wilson 95%] ± std | iid p = 0.5 | burst p = 0.5 | episodes a cell | folder |",
+    lines = ["| run | p = 1.0 [Wilson 95%] ± std | iid p = 0.5 | burst p = 0.5 | episodes a cell | folder |",
              "|---|---|---|---|---|---|"]
     for name, what in SQUARE_RUNS3:
         records = pd.read_csv(results / "eval_dropout" / name / "episodes.csv")
@@ -349,19 +352,24 @@ def square_sources3(results: Path) -> str:
                f" ± {by_seed.loc[c]:.0f}" for c, _ in cells]
         lines.append(f"| {what} | {' | '.join(row)} | {int(rates.loc[('iid', 1.0), 'episodes'])} | "
                      f"[`{name}`](results/eval_dropout/{name}/targets.md) |")
-    (a, a_what), (b, b_what) = SQUARE_RUNS3
-    diffs = []
-    for cell, label in cells:
-        (k1, n1), (k2, n2) = (tuple(int(x) for x in pooled[n].loc[cell, ["successes", "episodes"]]) for n in (b, a))
-        low, high = (100 * x for x in difference_interval(k1, n1, k2, n2))
-        verdict = "inside the noise" if low < 0 < high else f"{b_what if low > 0 else a_what} better"
-        diffs.append(f"{label} {100 * (k1 / n1 - k2 / n2):+.0f} [{low:+.0f}, {high:+.0f}] ({verdict})")
-    meta = json.loads((results / "eval_dropout" / b / "summary.json").read_text())
+    (a, a_what), *others = SQUARE_RUNS3
+    verdicts = []
+    for b, b_what in others:
+        diffs = []
+        for cell, label in cells:
+            (k1, n1), (k2, n2) = (tuple(int(x) for x in pooled[n].loc[cell, ["successes", "episodes"]])
+                                  for n in (b, a))
+            low, high = (100 * x for x in difference_interval(k1, n1, k2, n2))
+            verdict = "inside the noise" if low < 0 < high else ("better" if low > 0 else "worse")
+            diffs.append(f"{label} {100 * (k1 / n1 - k2 / n2):+.0f} [{low:+.0f}, {high:+.0f}] ({verdict})")
+        verdicts.append(f"{b_what} minus {a_what}, points [Newcombe 95%]: " + "; ".join(diffs) + ".")
+    meta = json.loads((results / "eval_dropout" / a / "summary.json").read_text())
+    targets = ", ".join(f"`make results-{n.replace('_', '-')}`" for n, _ in SQUARE_RUNS3)
     return ("MEMBOT-LSTM (Partial-10) acting by draws on NutAssemblySquare's test placements, training seeds "
-            f"{', '.join(map(str, sorted(seeds)))} pooled (± std over them), the same placements and masks in both "
-            "rows:\n\n"
-            + "\n".join(lines) + f"\n\n{b_what} minus {a_what}, points [Newcombe 95%]: " + "; ".join(diffs)
-            + f". ({meta['machine']['cpu']}; `make results-tuned-square-clean3`, `make results-tuned-square-dart3`)\n")
+            f"{', '.join(map(str, sorted(seeds)))} pooled (± std over them), the same placements and masks in every "
+            "row:\n\n"
+            + "\n".join(lines) + "\n\n" + "\n".join(f"- {v}" for v in verdicts)
+            + f"\n\n({meta['machine']['cpu']}; {targets})\n")
 
 
 def _acting(candidate: dict, likelihood: bool = False) -> str:
@@ -757,7 +765,7 @@ worker processes a machine; model only, no start-up):
 
 # membot tune-dropout folders on robosuite tasks, each written by `make results-<name with dashes>`
 TUNED_ROBOMIMIC = ("tuned_robomimic", "tuned_square", "tuned_square_dart", "tuned_square_dart3", "tuned_square_clean3",
-                   "tuned_can_long", "tuned_can_sample", "tuned_can_val2", "tuned_can_gmm")
+                   "tuned_square_matrix3", "tuned_can_long", "tuned_can_sample", "tuned_can_val2", "tuned_can_gmm")
 RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              "tuned_tcp": functools.partial(tuned, name="tuned_tcp"), "new_tasks": new_tasks, "robomimic": robomimic,
              "robomimic_object": robomimic_object, "robomimic_pixels": robomimic_pixels, "paper": paper, "speed": speed,

@@ -21,6 +21,7 @@ from membot.data.robomimic import (
     record_robomimic,
 )
 from membot.envs.robosuite import read_robomimic_meta
+from membot.rotations import replace_quaternions
 
 MEMBOT = str(Path(sys.executable).with_name("membot"))
 
@@ -326,3 +327,47 @@ def test_the_scripted_square_expert_puts_the_nut_on_its_peg(tmp_path):
     with h5py.File(tmp_path / "sq.hdf5") as f:
         assert json.loads(f["data"].attrs["env_args"])["env_name"] == "NutAssemblySquare"
         assert f["data/demo_0/actions"].shape[1] == 7 and np.abs(f["data/demo_0/actions"][:, 5]).max() > 0.1  # turns
+    # converted with rotations=matrix: its three quaternions (hand, nut-to-hand, nut) as matrix columns, in place
+    quat = convert_robomimic(ConvertRobomimicConfig(file=str(tmp_path / "sq.hdf5"), root=str(tmp_path / "q"),
+                                                    progress=False))
+    root = convert_robomimic(ConvertRobomimicConfig(file=str(tmp_path / "sq.hdf5"), root=str(tmp_path / "m"),
+                                                    progress=False, rotations="matrix"))
+    meta = read_robomimic_meta(root)
+    assert meta["rotations"] == "matrix" and meta["quaternion_starts"] == [3, 12, 19]
+    assert meta["layout"][-1] == {"key": "object", "start": 11, "end": 29}
+    raw, mat = np.asarray(table(quat)["observation.state"]), np.asarray(table(root)["observation.state"])
+    np.testing.assert_allclose(mat, replace_quaternions(raw, [3, 12, 19]), atol=1e-6)
+    # robosuite keeps the nut-to-hand quaternion's w >= 0 and the turn is near a half turn (w near 0), so its other
+    # entries change sign with w's; the matrix columns move smoothly (after each demo's first frame, where
+    # robosuite's relative sensors read zeros in both)
+    assert (raw[1:, 15] >= 0).all() and not mat[0, 11:20].any()
+    ep, step = np.asarray(table(root)["episode_index"]), np.asarray(table(root)["frame_index"])
+    same = (ep[1:] == ep[:-1]) & (step[:-1] > 0)
+    assert np.abs(np.diff(mat[:, 14:20], axis=0))[same].max() < 0.5
+    # the env rebuilt from each dataset writes its vector: the matrix env's is the quaternion env's converted
+    from membot.envs.robosuite import env_from_dataset
+
+    env, quat_env = env_from_dataset(root), env_from_dataset(quat)
+    assert env.observation_space.shape == (29,) and quat_env.observation_space.shape == (23,)
+    with h5py.File(tmp_path / "sq.hdf5") as f:
+        d = f["data/demo_0"]
+        for k in (0, 40):
+            seen = env.unwrapped.reset_to(d["states"][k], d.attrs["model_file"])
+            q = quat_env.unwrapped.reset_to(d["states"][k], d.attrs["model_file"])
+            np.testing.assert_allclose(seen, replace_quaternions(q, [3, 12, 19]), atol=1e-6)
+    quat_env.close()
+    env.close()
+
+
+def test_rotations_option_finds_lifts_quaternions_and_refuses_bad_settings(lift_file, tmp_path):
+    root = convert_robomimic(ConvertRobomimicConfig(file=str(lift_file), root=str(tmp_path / "m"), progress=False,
+                                                    rotations="matrix"))
+    meta = read_robomimic_meta(root)  # the hand's quaternion, and the cube's inside the object key
+    assert meta["quaternion_starts"] == [3, 12] and np.asarray(table(root)["observation.state"]).shape[1] == 23
+    with pytest.raises(ValueError, match="rotations='euler' must be one of"):
+        convert_robomimic(ConvertRobomimicConfig(file=str(lift_file), root=str(tmp_path / "a"), progress=False,
+                                                 rotations="euler"))
+    with pytest.raises(RobomimicFormatError, match=r"keys \['robot0_eef_pos'\] hold no quaternions"):
+        convert_robomimic(ConvertRobomimicConfig(file=str(lift_file), root=str(tmp_path / "b"), progress=False,
+                                                 obs_keys=["robot0_eef_pos"], rotations="matrix"))
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()

@@ -33,7 +33,15 @@ from membot.data.writing import (
     staged_root,
     write_json_atomic,
 )
-from membot.envs.robosuite import ROBOMIMIC_META, make_with_cameras, reseed, robosuite_kwargs, upright
+from membot.envs.robosuite import (
+    ROBOMIMIC_META,
+    make_with_cameras,
+    quaternion_starts,
+    reseed,
+    robosuite_kwargs,
+    upright,
+)
+from membot.rotations import check_rotations, moved_index, replace_quaternions
 
 FPS = 20
 DEFAULT_LOW_DIM_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object")
@@ -69,6 +77,10 @@ class ConvertRobomimicConfig:
     obs_keys: list[str] | None = None  # low-dim keys for observation.state, in order; None: robomimic's default
     image_keys: list[str] | None = None  # None: every uint8 HxWx3 obs key present
     filter_key: str | None = None  # mask/<filter_key> selects demos (e.g. train, valid, 20_percent)
+    # orientations in observation.state: quat (robomimic's x y z w, as the file has them) | matrix (each quaternion
+    # as its rotation matrix's first two columns, the same for q and -q; membot.rotations). The env rebuilt from
+    # the dataset writes them the same way
+    rotations: str = "quat"
     overwrite: bool = False
     progress: bool = True
     push: bool = False  # push to the Hub as repo_id once complete
@@ -206,7 +218,9 @@ def convert_robomimic(cfg: ConvertRobomimicConfig) -> Path:
     from tqdm.auto import tqdm
 
     path = Path(cfg.file).expanduser()
+    check_rotations(cfg.rotations)
     info = inspect_file(path, cfg.filter_key, cfg.obs_keys, cfg.image_keys)
+    quaternions = matrix_rotations(info) if cfg.rotations == "matrix" else []
     env_name = info["env_args"].get("env_name", "robomimic")
     repo_id = cfg.repo_id or f"local/robomimic_{env_name.lower()}"
     root = Path(cfg.root).expanduser() if cfg.root else default_root(repo_id)
@@ -221,6 +235,8 @@ def convert_robomimic(cfg: ConvertRobomimicConfig) -> Path:
                 demo = f["data"][name]
                 state = np.concatenate([demo["obs"][k][()].reshape(len(demo["actions"]), -1)
                                         for k in info["obs_keys"]], axis=1).astype(np.float32)
+                if quaternions:
+                    state = replace_quaternions(state, quaternions)
                 actions = demo["actions"][()].astype(np.float32)
                 rewards = demo["rewards"][()].astype(np.float32)
                 dones = demo["dones"][()].astype(bool)
@@ -242,8 +258,21 @@ def convert_robomimic(cfg: ConvertRobomimicConfig) -> Path:
             "source_file": path.name, "filter_key": cfg.filter_key, "env_args": info["env_args"],
             "obs_keys": info["obs_keys"], "layout": info["layout"], "image_keys": info["image_keys"],
             "demos": info["demos"], "model_files": model_files, "fps": FPS,
-            "action_noise": info["action_noise"]})
+            "action_noise": info["action_noise"], "rotations": cfg.rotations, "quaternion_starts": quaternions})
     return root
+
+
+def matrix_rotations(info: dict[str, Any]) -> list[int]:
+    """For ``rotations=matrix``: the quaternions' starts in the file's flat state (located from its env), with
+    ``info``'s layout and state size moved to the matrix state in place."""
+    dims = {x["key"]: x["end"] - x["start"] for x in info["layout"]}
+    starts = quaternion_starts(info["env_args"], info["obs_keys"], dims)
+    if not starts:
+        raise RobomimicFormatError(f"rotations=matrix: the keys {info['obs_keys']} hold no quaternions")
+    info["layout"] = [{"key": x["key"], "start": moved_index(x["start"], starts),
+                       "end": moved_index(x["end"], starts)} for x in info["layout"]]
+    info["state_dim"] = moved_index(info["state_dim"], starts)
+    return starts
 
 
 # ------------------------------------------------------------------------------------------ recording

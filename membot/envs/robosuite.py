@@ -22,6 +22,7 @@ import gymnasium as gym
 import numpy as np
 
 from membot.dropout import DropoutConfig, ObservationDropout
+from membot.rotations import check_rotations, replace_quaternions
 
 ROBOSUITE_KEY = {"object": "object-state"}  # robomimic obs key -> robosuite obs key
 CONTROL_FPS = 20
@@ -98,6 +99,37 @@ def flat_observation(obs: dict[str, np.ndarray], keys: list[str]) -> np.ndarray:
     return np.concatenate(parts)
 
 
+def quaternion_starts(env_args: dict, obs_keys: list[str], dims: dict[str, int]) -> list[int]:
+    """Where each x y z w quaternion begins in the flat state of ``obs_keys`` (``dims``: each key's size): a key
+    named ``*quat`` of 4 entries, and inside robomimic's ``object`` each object sensor named ``*quat``, located from
+    the env that ``env_args`` builds (robosuite concatenates its object sensors in order)."""
+    starts, offset = [], 0
+    for key in obs_keys:
+        if key == "object":
+            import robosuite
+
+            sim_env = robosuite.make(env_args["env_name"], **robosuite_kwargs(env_args))
+            try:
+                obs = sim_env.reset()
+                parts = [(name, int(np.size(obs[name]))) for name, o in sim_env._observables.items()
+                         if o.modality == "object" and o.is_enabled() and o.is_active() and name in obs]
+                flat = np.concatenate([np.ravel(obs[name]) for name, _ in parts]) if parts else np.zeros(0)
+            finally:
+                sim_env.close()
+            if flat.shape != (dims[key],) or not np.allclose(flat, obs["object-state"]):
+                raise ValueError(f"{env_args['env_name']}: its object sensors {[n for n, _ in parts]} do not make up "
+                                 f"the file's object key of {dims[key]} entries, so its quaternions cannot be found")
+            inner = offset
+            for name, size in parts:
+                if name.endswith("quat") and size == 4:
+                    starts.append(inner)
+                inner += size
+        elif key.endswith("quat") and dims[key] == 4:
+            starts.append(offset)
+        offset += dims[key]
+    return starts
+
+
 def make_with_cameras(env_name: str, kwargs: dict, env_args: dict) -> Any:
     """``robosuite.make``; a camera the model lacks is a clear error naming the model's cameras (robosuite's own
     message names an invalid sensor)."""
@@ -127,8 +159,10 @@ class RobosuiteLowDim(gym.Env):
 
     def __init__(self, env_args: dict, obs_keys: list[str], horizon: int | None = None,
                  terminate_on_success: bool = True, seed_base: int | None = None, offset: int = 0, stride: int = 1,
-                 cameras: list[str] | None = None, image_size: int = 84):
+                 cameras: list[str] | None = None, image_size: int = 84, quaternions: list[int] | None = None):
         self.env_args, self.obs_keys = env_args, list(obs_keys)
+        # a dataset converted with rotations=matrix: these quaternions of the state become matrix columns
+        self.quaternions = list(quaternions or [])
         self.env_name = env_args["env_name"]
         self.cameras = list(cameras or [])
         kwargs = robosuite_kwargs(env_args)
@@ -146,15 +180,19 @@ class RobosuiteLowDim(gym.Env):
         self.offset, self.stride, self._started = offset, stride, 0
         low, high = self.sim_env.action_spec
         self.action_space = gym.spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
-        dim = flat_observation(self.sim_env._get_observations(force_update=True), self.obs_keys).shape[0]
+        dim = self._state(self.sim_env._get_observations(force_update=True)).shape[0]
         state = gym.spaces.Box(-np.inf, np.inf, (dim,), np.float32)
         image = gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
         self.observation_space = (gym.spaces.Dict({"agent_pos": state, "pixels": gym.spaces.Dict(
             {c: image for c in self.cameras})}) if self.cameras else state)
         self._t = 0
 
-    def _observation(self, obs: dict[str, np.ndarray]) -> np.ndarray | dict:
+    def _state(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         state = flat_observation(obs, self.obs_keys)
+        return replace_quaternions(state, self.quaternions) if self.quaternions else state
+
+    def _observation(self, obs: dict[str, np.ndarray]) -> np.ndarray | dict:
+        state = self._state(obs)
         if not self.cameras:
             return state
         return {"agent_pos": state, "pixels": {c: upright(obs[f"{c}_image"]) for c in self.cameras}}
@@ -224,14 +262,14 @@ def make_robosuite_env(env_args: dict, obs_keys: list[str], dropout: DropoutConf
                        mask_seed: int = 0, horizon: int | None = None, seed_base: int | None = None,
                        terminate_on_success: bool = True, dropout_dims: list[int] | None = None, offset: int = 0,
                        stride: int = 1, cameras: list[str] | None = None, image_size: int = 84,
-                       sensor_group: str = "all") -> gym.Env:
+                       sensor_group: str = "all", quaternions: list[int] | None = None) -> gym.Env:
     """The env with observation dropout: of the whole frame, of ``dropout_dims`` only (a state env), or with
     ``sensor_group='cameras'`` of each camera on its own mask (a pixel env)."""
     if cameras and dropout_dims is not None:
         raise ValueError("dropout of part of the state (the object group) is for state envs; a pixel env drops "
                          "whole frames (all) or each camera (cameras)")
     env = RobosuiteLowDim(env_args, obs_keys, horizon, terminate_on_success=terminate_on_success, seed_base=seed_base,
-                          offset=offset, stride=stride, cameras=cameras, image_size=image_size)
+                          offset=offset, stride=stride, cameras=cameras, image_size=image_size, quaternions=quaternions)
     return ObservationDropout(env, dropout or DropoutConfig(), seed=mask_seed, dims=dropout_dims, group=sensor_group)
 
 
@@ -271,4 +309,17 @@ def env_from_dataset(root: str | Path, task: str | None = None, dropout_group: s
                          "cameras, e.g. `membot record robosuite --cameras=[agentview]`)")
     pixels = {"cameras": cameras, "image_size": size} if cameras else {}
     return make_robosuite_env(meta["env_args"], meta["obs_keys"], dropout_dims=group_dims(meta, dropout_group),
-                              sensor_group="cameras" if dropout_group == "cameras" else "all", **pixels, **kwargs)
+                              sensor_group="cameras" if dropout_group == "cameras" else "all", **pixels,
+                              quaternions=dataset_quaternions(meta, root), **kwargs)
+
+
+def dataset_quaternions(meta: dict, root: str | Path) -> list[int]:
+    """The quaternions that a dataset converted with ``rotations=matrix`` wrote as matrix columns (raw state
+    indices), so its env writes them alike; none for ``quat`` (and datasets converted before the option)."""
+    rotations = meta.get("rotations", "quat")
+    check_rotations(rotations)
+    if rotations == "quat":
+        return []
+    if "quaternion_starts" not in meta:
+        raise ValueError(f"{root}/{ROBOMIMIC_META}: rotations=matrix but no quaternion_starts")
+    return list(meta["quaternion_starts"])
