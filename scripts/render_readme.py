@@ -326,46 +326,53 @@ def square_sources(results: Path) -> str:
 
 
 # the Square MEMBOT runs with three training seeds on the same test placements and masks: which demos
-# the first row is the one the others are compared with
+# runs of MEMBOT on one task's test placements, three training seeds each; the first row is the one the others are
+# compared with
 SQUARE_RUNS3 = (("tuned_square_clean3", "clean demos"), ("tuned_square_dart3", "DART-style demos"),
                 ("tuned_square_matrix3", "clean demos, orientations as matrices"))
+CAN_RUNS3 = (("tuned_can_gmm", "orientations as quaternions"), ("tuned_can_matrix3", "orientations as matrices"))
 
 
-def square_sources3(results: Path) -> str:
-    """MEMBOT on Square's test placements from the clean or the noisy demos, or from the clean demos with their
-    orientations as matrix columns, three training seeds pooled: each cell's rate with its Wilson interval and std
-    over seeds, and each run's difference from the first with Newcombe's interval."""
-    from membot.evaluation.report import difference_interval, success_intervals
+def runs3(results: Path, runs: tuple[tuple[str, str], ...], task: str,
+          methods: tuple[str, ...] = ("membot_lstm_partial10",)) -> str:
+    """Methods on a robosuite task's test placements in several runs (other demos, or the same demos with their
+    orientations as matrix columns), three training seeds pooled: each cell's rate with its Wilson interval and std
+    over seeds, and each run's difference from the first with Newcombe's interval, per method."""
+    from membot.evaluation.report import difference_interval, label, success_intervals
 
     cells = ((("iid", 1.0), "p = 1.0"), (("iid", 0.5), "iid p = 0.5"), (("burst", 0.5), "burst p = 0.5"))
     pooled, seeds = {}, set()
-    lines = ["| run | p = 1.0 [Wilson 95%] ± std | iid p = 0.5 | burst p = 0.5 | episodes a cell | folder |",
-             "|---|---|---|---|---|---|"]
-    for name, what in SQUARE_RUNS3:
-        records = pd.read_csv(results / "eval_dropout" / name / "episodes.csv")
-        records = records[records["method"] == "membot_lstm_partial10"]
-        pooled[name] = rates = success_intervals(records).set_index(["mode", "p"])
-        per_seed = records.groupby(["mode", "p", "train_seed"])["success"].mean().mul(100)
-        by_seed = per_seed.groupby(["mode", "p"]).std(ddof=0)  # over training seeds, as the tables elsewhere
-        seeds |= set(records["train_seed"])
-        row = [f"{rates.loc[c, 'success']:.0f} [{rates.loc[c, 'success_low']:.0f}-{rates.loc[c, 'success_high']:.0f}]"
-               f" ± {by_seed.loc[c]:.0f}" for c, _ in cells]
-        lines.append(f"| {what} | {' | '.join(row)} | {int(rates.loc[('iid', 1.0), 'episodes'])} | "
-                     f"[`{name}`](results/eval_dropout/{name}/targets.md) |")
-    (a, a_what), *others = SQUARE_RUNS3
+    lines = ["| method | run | p = 1.0 [Wilson 95%] ± std | iid p = 0.5 | burst p = 0.5 | episodes a cell | folder |",
+             "|---|---|---|---|---|---|---|"]
+    for method in methods:
+        for name, what in runs:
+            records = pd.read_csv(results / "eval_dropout" / name / "episodes.csv")
+            records = records[(records["method"] == method) & (records["task"] == task)]
+            pooled[method, name] = rates = success_intervals(records).set_index(["mode", "p"])
+            per_seed = records.groupby(["mode", "p", "train_seed"])["success"].mean().mul(100)
+            by_seed = per_seed.groupby(["mode", "p"]).std(ddof=0)  # over training seeds, as the tables elsewhere
+            seeds |= set(records["train_seed"])
+            row = [f"{rates.loc[c, 'success']:.0f} [{rates.loc[c, 'success_low']:.0f}-"
+                   f"{rates.loc[c, 'success_high']:.0f}] ± {by_seed.loc[c]:.0f}" for c, _ in cells]
+            lines.append(f"| {label(method)} | {what} | {' | '.join(row)} | "
+                         f"{int(rates.loc[('iid', 1.0), 'episodes'])} | "
+                         f"[`{name}`](results/eval_dropout/{name}/targets.md) |")
+    (a, a_what), *others = runs
     verdicts = []
-    for b, b_what in others:
-        diffs = []
-        for cell, label in cells:
-            (k1, n1), (k2, n2) = (tuple(int(x) for x in pooled[n].loc[cell, ["successes", "episodes"]])
-                                  for n in (b, a))
-            low, high = (100 * x for x in difference_interval(k1, n1, k2, n2))
-            verdict = "inside the noise" if low < 0 < high else ("better" if low > 0 else "worse")
-            diffs.append(f"{label} {100 * (k1 / n1 - k2 / n2):+.0f} [{low:+.0f}, {high:+.0f}] ({verdict})")
-        verdicts.append(f"{b_what} minus {a_what}, points [Newcombe 95%]: " + "; ".join(diffs) + ".")
+    for method in methods:
+        for b, b_what in others:
+            diffs = []
+            for cell, cell_name in cells:
+                (k1, n1), (k2, n2) = (tuple(int(x) for x in pooled[method, n].loc[cell, ["successes", "episodes"]])
+                                      for n in (b, a))
+                low, high = (100 * x for x in difference_interval(k1, n1, k2, n2))
+                verdict = "inside the noise" if low < 0 < high else ("better" if low > 0 else "worse")
+                diffs.append(f"{cell_name} {100 * (k1 / n1 - k2 / n2):+.0f} [{low:+.0f}, {high:+.0f}] ({verdict})")
+            verdicts.append(f"{label(method)}, {b_what} minus {a_what}, points [Newcombe 95%]: "
+                            + "; ".join(diffs) + ".")
     meta = json.loads((results / "eval_dropout" / a / "summary.json").read_text())
-    targets = ", ".join(f"`make results-{n.replace('_', '-')}`" for n, _ in SQUARE_RUNS3)
-    return ("MEMBOT-LSTM (Partial-10) acting by draws on NutAssemblySquare's test placements, training seeds "
+    targets = ", ".join(f"`make results-{n.replace('_', '-')}`" for n, _ in runs)
+    return (f"Acting by draws on {task}'s test placements, training seeds "
             f"{', '.join(map(str, sorted(seeds)))} pooled (± std over them), the same placements and masks in every "
             "row:\n\n"
             + "\n".join(lines) + "\n\n" + "\n".join(f"- {v}" for v in verdicts)
@@ -765,13 +772,17 @@ worker processes a machine; model only, no start-up):
 
 # membot tune-dropout folders on robosuite tasks, each written by `make results-<name with dashes>`
 TUNED_ROBOMIMIC = ("tuned_robomimic", "tuned_square", "tuned_square_dart", "tuned_square_dart3", "tuned_square_clean3",
-                   "tuned_square_matrix3", "tuned_can_long", "tuned_can_sample", "tuned_can_val2", "tuned_can_gmm")
+                   "tuned_square_matrix3", "tuned_can_matrix3", "tuned_can_long", "tuned_can_sample", "tuned_can_val2",
+                   "tuned_can_gmm")
 RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              "tuned_tcp": functools.partial(tuned, name="tuned_tcp"), "new_tasks": new_tasks, "robomimic": robomimic,
              "robomimic_object": robomimic_object, "robomimic_pixels": robomimic_pixels, "paper": paper, "speed": speed,
              "scaling": scaling, "transfer": transfer, "transfer_cross": transfer_cross, "pixels": pixels,
              **{name: functools.partial(tuned_robomimic, name=name) for name in TUNED_ROBOMIMIC},
-             "square_sources3": square_sources3, "square_grasp": square_grasp, "square_sources": square_sources,
+             "square_sources3": functools.partial(runs3, runs=SQUARE_RUNS3, task="NutAssemblySquare"),
+             "can_runs3": functools.partial(runs3, runs=CAN_RUNS3, task="PickPlaceCan",
+                                            methods=("membot_lstm_partial10", "memoryless_encoder")),
+             "square_grasp": square_grasp, "square_sources": square_sources,
              "pixels_no_prev": functools.partial(pixels, name="pixels_no_prev", target="results-pixels-no-prev")}
 DOCUMENTS = ("README.md", "docs/scaling.md")  # the files whose generated blocks this script keeps
 
