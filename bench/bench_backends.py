@@ -8,10 +8,9 @@ Each run is a whole ``membot eval-dropout`` command, as a user runs it: its own 
 from an empty work folder on the same preset and dataset (collected first, outside the timing), so the runs differ
 only in where jobs execute. The Ray run starts and stops its own local instance inside its wall time: that
 start-up, and its workers importing the stack (they are spawned, where the pool's are forked), is what the backend
-costs. All runs of a preset must give the same
-episodes; the script checks it before writing ``results/bench_backends``. It also times Ray's fixed costs alone in
-the same run (start, the workers' first import of the jobs' module, stop), which say how much of the overhead no
-change to our jobs can remove.
+costs. All runs of a preset must give the same episodes; the script checks it before writing
+``results/bench_backends``. It also times Ray's fixed costs alone in the same run (start, the workers' first import
+of the jobs' module, stop), which say how much of the overhead no change to our jobs can remove.
 """
 
 from __future__ import annotations

@@ -1,10 +1,11 @@
 """Orientations in a flat state vector: robosuite's x y z w quaternions, or the first two columns of their rotation
 matrices.
 
-A quaternion and its negative are the same orientation, and robosuite's quaternions change sign within an episode
-(Square's nut-to-hand quaternion does so in every scripted demo): two nearly equal states can sit far apart as
-inputs. The rotation matrix is the same for both signs and continuous in the orientation; its first two columns
-(Zhou et al., "On the Continuity of Rotation Representations in Neural Networks", 2019) determine it.
+A quaternion and its negative are the same orientation. robosuite keeps a relative quaternion's w >= 0, so near a
+half turn its other entries take either sign (Square's nut-to-hand quaternion: each sign in half the demo frames),
+and two nearly equal states sit far apart as inputs. The rotation matrix is the same for both signs and continuous
+in the orientation; its first two columns (Zhou et al., "On the Continuity of Rotation Representations in Neural
+Networks", 2019) determine it.
 """
 
 from __future__ import annotations
