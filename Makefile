@@ -211,9 +211,9 @@ results-tuned-square-clean3: install
 	  --validation_episodes=10 --output_dir=results/eval_dropout/tuned_square_clean3 --work_dir=outputs/tune_square_clean
 
 # results/eval_dropout/tuned_square_matrix3: tuned_square_clean3 again on the same recorded demos converted with
-# --rotations=matrix (each quaternion as its rotation matrix's first two columns, which do not flip sign as the
-# nut-to-hand quaternion does in every demo), the same candidate, seeds and placements: what the orientation
-# inputs cost
+# --rotations=matrix (each quaternion as its rotation matrix's first two columns: the same for q and -q, where
+# the nut-to-hand quaternion, kept at w >= 0 near a half turn, shows each sign in half the demo frames), the same
+# candidate, seeds and placements: what the orientation inputs cost
 RM_MATRIX = outputs/robomimic/data_matrix
 # robomimic-data's recordings of RM_ENVS converted again with --rotations=matrix, into RM_MATRIX
 robomimic-data-matrix: install
