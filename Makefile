@@ -213,7 +213,8 @@ results-tuned-square-clean3: install
 # results/eval_dropout/tuned_square_matrix3: tuned_square_clean3 again on the same recorded demos converted with
 # --rotations=matrix (each quaternion as its rotation matrix's first two columns: the same for q and -q, where
 # the nut-to-hand quaternion, kept at w >= 0 near a half turn, shows each sign in half the demo frames), the same
-# candidate, seeds and placements: what the orientation inputs cost
+# candidate, seeds and placements: what the orientation inputs cost. Memoryless + encoder beside it, trained the
+# same way; frame stack, at a few steps/s on full-history windows here, is left out
 RM_MATRIX = outputs/robomimic/data_matrix
 # robomimic-data's recordings of RM_ENVS converted again with --rotations=matrix, into RM_MATRIX
 robomimic-data-matrix: install
@@ -226,7 +227,7 @@ robomimic-data-matrix: install
 results-tuned-square-matrix3: install
 	$(MAKE) robomimic-data-matrix RM_ENVS=NutAssemblySquare
 	$(VENV)/bin/membot tune-dropout --robomimic='{NutAssemblySquare: $(RM_MATRIX)/NutAssemblySquare}' \
-	  --methods='[membot_lstm_partial10]' --candidates='[bounded_wide_mask_no_prev_sample]' $(RM_TUNE_SEEDS3) \
+	  --methods='[membot_lstm_partial10,memoryless_encoder]' --candidates='[bounded_wide_mask_no_prev_sample]' $(RM_TUNE_SEEDS3) \
 	  --validation_episodes=10 --output_dir=results/eval_dropout/tuned_square_matrix3 --work_dir=outputs/tune_square_matrix
 
 # the sampled candidate (bounded_wide_mask_no_prev_sample) as eval-dropout options, for MEMBOT alone
