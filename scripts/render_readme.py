@@ -254,6 +254,16 @@ def robomimic_object(results: Path) -> str:
     return _robomimic(results, "robomimic_object", "only the object state dropping (proprioception stays)")
 
 
+def make_target(folder: str) -> str:
+    """The Makefile target that writes ``results/eval_dropout/<folder>``: its name with dashes."""
+    return "results-" + folder.replace("_", "-")
+
+
+def _whole_commands(backends: dict) -> bool:
+    """Whether bench_backends timed whole commands (results before that timed calls in one warm process)."""
+    return backends.get("timing", "").startswith("whole")
+
+
 def tuned_robomimic(results: Path, name: str = "tuned_robomimic") -> str:
     """membot tune-dropout on robosuite tasks: the test grid of the chosen settings, the validation scores beside it,
     and the robomimic targets per task (success at p = 1.0, retention under iid and burst dropout)."""
@@ -261,7 +271,7 @@ def tuned_robomimic(results: Path, name: str = "tuned_robomimic") -> str:
 
     folder = results / "eval_dropout" / name
     link = f"results/eval_dropout/{name}"
-    target = "results-" + name.replace("_", "-")  # the Makefile target that writes the folder
+    target = make_target(name)
     table, meta, p = _success_grid(folder)
     sel = json.loads((folder / "selection.json").read_text())
     scale = meta["scale"]
@@ -325,7 +335,6 @@ def square_sources(results: Path) -> str:
             f"{meta['machine']['cpu']}; `make results-square-clean-sample`)\n")
 
 
-# the Square MEMBOT runs with three training seeds on the same test placements and masks: which demos
 # runs of MEMBOT on one task's test placements, three training seeds each; the first row is the one the others are
 # compared with
 SQUARE_RUNS3 = (("tuned_square_clean3", "clean demos"), ("tuned_square_dart3", "DART-style demos"),
@@ -371,7 +380,7 @@ def runs3(results: Path, runs: tuple[tuple[str, str], ...], task: str,
             verdicts.append(f"{label(method)}, {b_what} minus {a_what}, points [Newcombe 95%]: "
                             + "; ".join(diffs) + ".")
     meta = json.loads((results / "eval_dropout" / a / "summary.json").read_text())
-    targets = ", ".join(f"`make results-{n.replace('_', '-')}`" for n, _ in runs)
+    targets = ", ".join(f"`make {make_target(n)}`" for n, _ in runs)
     return (f"Acting by draws on {task}'s test placements, training seeds "
             f"{', '.join(map(str, sorted(seeds)))} pooled (± std over them), the same placements and masks in every "
             "row:\n\n"
@@ -591,7 +600,7 @@ def speed(results: Path) -> str:
          f"{b['finetune']['acting_env_steps_per_s']:.0f} env steps/s; "
          + ", ".join(f"{k}: {v:.1f}/s" for k, v in ups.items()), ""),
         ("`bench-backends`: sweep wall time"
-         + (" (whole commands)" if backends.get("timing", "").startswith("whole") else "")
+         + (" (whole commands)" if _whole_commands(backends) else "")
          + ", Ray vs process pool (2 workers), preset "
          + " / ".join(f"`{p['preset']}`" for p in backends["presets"]) + "; the pool, 1 -> 2 workers",
          " / ".join(f"{p['ray_over_pool']:.2f}x" for p in backends["presets"]) + "; "
@@ -734,8 +743,8 @@ def scaling(results: Path) -> str:
     e = g["full_preset_estimate"]
     est = "\n".join(f"| {n} | {v['train_h']:.1f} | {v['eval_h']:.1f} | {v['total_h']:.1f} |"
                      for n, v in e["machines"].items())
-    whole = b.get("timing", "").startswith("whole")
-    what = "a whole `membot eval-dropout` command, its imports included, that" if whole else "one warm call that"
+    what = ("a whole `membot eval-dropout` command, its imports included, that" if _whole_commands(b)
+            else "one warm call that")
     return f"""**Backends** (`make bench-backends`, {b['machine']['cpu']}, {b['machine']['cores']} cores; each run is
 {what} trains and evaluates from an empty work folder, the same episodes on every backend):
 
