@@ -8,9 +8,10 @@ Each run is a whole ``membot eval-dropout`` command, as a user runs it: its own 
 from an empty work folder on the same preset and dataset (collected first, outside the timing), so the runs differ
 only in where jobs execute. The Ray run starts and stops its own local instance inside its wall time: that
 start-up, and its workers importing the stack (they are spawned, where the pool's are forked), is what the backend
-costs. All runs of a preset must give the same episodes; the script checks it before writing
-``results/bench_backends``. It also times Ray's fixed costs alone in the same run (start, the workers' first import
-of the jobs' module, stop), which say how much of the overhead no change to our jobs can remove.
+costs; the command starts Ray before its own imports and has the workers import the jobs' module meanwhile. All
+runs of a preset must give the same episodes; the script checks it before writing ``results/bench_backends``. It
+also times Ray's fixed costs alone in the same run (start, the workers' first import of the jobs' module, stop),
+which say how much of the overhead no change to our jobs can remove.
 """
 
 from __future__ import annotations
@@ -26,11 +27,11 @@ from pathlib import Path
 
 import pandas as pd
 
+from membot.cli.main import JOBS_MODULE
 from membot.evaluation.sweep import EvalDropoutConfig, ensure_dataset
 from membot.results import machine, write_result
 
 RUNS = (("process", 1), ("process", 2), ("ray", 2))
-JOBS_MODULE = "membot.evaluation.sweep"  # where the sweep's job functions live: a Ray worker imports it first
 
 
 def ray_fixed_costs(workers: int = 2) -> dict:
@@ -142,7 +143,10 @@ backend (checked).
 Starting the local instance {fixed['start_s']:.1f} s; {fixed['workers']} fresh workers importing `{fixed['module']}`
 at once {fixed['workers_import_s']:.1f} s (each {fixed['import_s_per_worker']} s; LeRobot, torchvision and torch make
 most of it, and a fork pool's workers inherit them loaded); stopping {fixed['stop_s']:.1f} s:
-**{fixed['total_s']:.1f} s** in all, paid once per run whatever its size.
+**{fixed['total_s']:.1f} s** in all, paid once per run whatever its size. `membot eval-dropout --backend=ray` starts
+the instance before its own imports and has the workers import the module meanwhile (`membot.parallel.warm_workers`),
+so part of this overlaps the driver's own start; on {m['cores']} cores the workers' imports still take CPU time the
+fork pool does not spend.
 """)
     write_result("bench_backends", payload, md)
     print(md)

@@ -10,6 +10,7 @@ read datasets and write checkpoints under the paths they are given.
 
 from __future__ import annotations
 
+import importlib
 import multiprocessing as mp
 import time
 from collections.abc import Callable, Iterable, Iterator
@@ -17,6 +18,7 @@ from contextlib import contextmanager
 from typing import Any, Protocol
 
 BACKENDS = ("process", "ray")
+DEFAULT_WORKERS = 2  # the sweep's and the tuning's processes (the CPUs of a local Ray instance)
 RAY_MAX_RETRIES = 3  # a task whose worker process or node is lost runs again, up to this many times
 # Ray renices its workers to 15 by default, so beside any other busy process (a second pytest worker, another job)
 # its tasks get a few percent of a core; the local instance's workers run at the pool's priority (docs/scaling.md)
@@ -202,10 +204,24 @@ def check_backend(backend: str, workers: int) -> None:
         raise ValueError(f"workers={workers} must be >= 1")
 
 
+def _import_module(name: str) -> None:
+    importlib.import_module(name)
+
+
+def warm_workers(ray: Any, module: str, count: int) -> list[Any]:
+    """Start ``count`` Ray worker processes importing ``module`` now, without waiting for them. Ray reuses a job's
+    workers, so the jobs that come later find it loaded: a caller that starts Ray before its own imports (the
+    command line does) overlaps the workers' imports with them. Returns the tasks' refs."""
+    remote = ray.remote(num_cpus=1)(_import_module)
+    return [remote.remote(module) for _ in range(count)]
+
+
 @contextmanager
-def backend_session(backend: str = "process", workers: int = 2, address: str | None = None) -> Iterator[None]:
+def backend_session(backend: str = "process", workers: int = DEFAULT_WORKERS, address: str | None = None,
+                    warm: str | None = None) -> Iterator[None]:
     """Keeps one Ray connection (or local instance) up across a pipeline's batches of jobs, since starting one costs
-    seconds; runners inside reuse it. Nothing to do for the process pool."""
+    seconds; runners inside reuse it. ``warm`` names the jobs' module for every CPU's worker to import at once
+    (``warm_workers``). Nothing to do for the process pool."""
     check_backend(backend, workers)
     if backend != "ray":
         yield
@@ -214,6 +230,8 @@ def backend_session(backend: str = "process", workers: int = 2, address: str | N
     started = not ray.is_initialized()
     if started:
         init_ray(ray, workers, address)
+    if warm:
+        warm_workers(ray, warm, int(ray.cluster_resources().get("CPU", workers)) if address else workers)
     try:
         yield
     finally:

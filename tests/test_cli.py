@@ -29,3 +29,41 @@ def test_a_text_option_with_a_colon_stays_text(value, parsed):
 
     cfg = _parse(EvalDropoutConfig, [f"--selection_note={value}", "--device=null", "--tasks=[reach-v3]"])
     assert cfg.selection_note == parsed and cfg.device is None and cfg.tasks == ["reach-v3"]
+
+
+def test_the_command_line_loads_neither_torch_nor_lerobot_until_a_command_needs_them():
+    """`membot --help` and the backend check below take milliseconds: the commands import their stack themselves."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from membot.cli.main import _ray_options, main\n"
+            "assert _ray_options(['--backend=ray']) == (2, None)\n"
+            "heavy = sorted(m for m in ('torch', 'lerobot', 'ray', 'membot.hub') if m in sys.modules)\n"
+            "assert not heavy, heavy")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_a_hub_error_from_a_command_is_one_line_of_text(tmp_path, capsys):
+    # membot.hub is imported by the command, not by the command line: its HubError is still a user's error
+    code = main(["push", "dataset", "--repo_id=local/not_a_hub_id", f"--path={tmp_path}"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.startswith("membot push dataset: error: ") and err.count("\n") == 1, err
+    assert "offline mode is on" in err or "is not a Hub repo id" in err, err
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["--backend=ray"], (2, None)),
+    (["--backend", "ray", "--workers", "3", "--preset=small"], (3, None)),
+    (["--backend=ray", "--workers=4", "--ray_address=auto"], (4, "auto")),
+    (["--backend=ray", "--ray_address=null"], (2, None)),
+    (["--backend=process", "--workers=4"], None),
+    ([], None),
+    (["--backend=ray", "--help"], None),
+    (["--backend=ray", "--config_path=run.yaml"], None),  # the file may set the workers: Ray starts later
+    (["--backend=ray", "--workers=many"], None),  # left to the config's own error
+])
+def test_the_ray_backend_is_read_off_the_command_line_before_the_config(args, expected):
+    from membot.cli.main import _ray_options
+
+    assert _ray_options(args) == expected

@@ -139,3 +139,15 @@ def test_ray_backend_gives_the_process_pools_sweep_and_resumes_from_its_log(smal
     assert json.loads((again / "summary.json").read_text())["reused_cells"] == len(rows) // 2
     assert len(read_cells(log)) == len(rows)
     pd.testing.assert_frame_equal(expected, pd.read_csv(again / "episodes.csv"))
+
+
+def test_warmed_ray_workers_hold_the_jobs_module_when_the_jobs_come():
+    """What the command line's early Ray start relies on: Ray reuses the workers that imported the module."""
+    code = ("import sys, ray; from membot.parallel import init_ray, warm_workers; init_ray(ray, 2, None)\n"
+            "assert 'membot.rotations' not in sys.modules\n"
+            "ray.get(warm_workers(ray, 'membot.rotations', 2))\n"
+            "def loaded(_): return 'membot.rotations' in sys.modules\n"
+            "print('loaded', ray.get([ray.remote(num_cpus=1)(loaded).remote(i) for i in range(4)])); ray.shutdown()")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "loaded [True, True, True, True]" in proc.stdout.splitlines(), proc.stdout

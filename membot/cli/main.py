@@ -23,14 +23,16 @@ import os
 import sys
 import warnings
 from collections.abc import Callable
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 
 import draccus
 import draccus.argparsing
 import draccus.utils
 
-from membot.hub import HubError
 from membot.paths import default_repo_id
+
+JOBS_MODULE = "membot.evaluation.sweep"  # where the sweep's and the tuning's jobs live: Ray workers import it first
 
 
 @dataclass
@@ -181,11 +183,46 @@ def _info(args: list[str]) -> None:
     print(describe_dataset(cfg.repo_id, cfg.root or default_root(cfg.repo_id)))
 
 
-def _eval_dropout(args: list[str]) -> None:
-    from membot.evaluation.sweep import EvalDropoutConfig, run_eval_dropout
+def _ray_options(args: list[str]) -> tuple[int, str | None] | None:
+    """(workers, ray_address) when the command line itself asks for the Ray backend, else None: also None for
+    ``--help`` and with ``--config_path``, whose file may set the backend or the workers. Read by hand, since the
+    config class that draccus parses into is what takes seconds to import."""
+    from membot.parallel import DEFAULT_WORKERS
 
-    cfg = _parse(EvalDropoutConfig, args)
-    out = run_eval_dropout(cfg, command=" ".join(["membot eval-dropout", *args]))
+    options: dict[str, str | None] = {}
+    for i, arg in enumerate(args):  # --key=value or --key value, as draccus reads them
+        if arg.startswith("--"):
+            key, eq, value = arg[2:].partition("=")
+            following = args[i + 1] if i + 1 < len(args) else "-"
+            options[key] = value if eq else (None if following.startswith("-") else following)
+    if options.get("backend") != "ray" or "config_path" in options or "help" in options or "-h" in args:
+        return None
+    try:
+        workers = int(options.get("workers") or DEFAULT_WORKERS)
+    except ValueError:
+        return None  # the config's own parsing reports it
+    address = options.get("ray_address")
+    return max(workers, 1), None if address in (None, "", "null", "None", "~") else address
+
+
+def _early_backend(args: list[str]) -> AbstractContextManager:
+    """With ``--backend=ray`` on the command line, Ray starts before the imports that parsing the config needs
+    (torch, LeRobot: seconds) and its workers import the jobs' module meanwhile, so the two overlap; the pipeline
+    then reuses that instance. Nothing for the process pool."""
+    ray_options = _ray_options(args)
+    if ray_options is None:
+        return nullcontext()
+    from membot.parallel import backend_session
+
+    return backend_session("ray", *ray_options, warm=JOBS_MODULE)
+
+
+def _eval_dropout(args: list[str]) -> None:
+    with _early_backend(args):
+        from membot.evaluation.sweep import EvalDropoutConfig, run_eval_dropout
+
+        cfg = _parse(EvalDropoutConfig, args)
+        out = run_eval_dropout(cfg, command=" ".join(["membot eval-dropout", *args]))
     print()
     intervals = (out / "table_intervals.md").read_text()
     print(intervals[intervals.index("Success (%)"):].strip() + "\n")  # the tables, without the header
@@ -197,10 +234,11 @@ def _eval_dropout(args: list[str]) -> None:
 
 
 def _tune_dropout(args: list[str]) -> None:
-    from membot.evaluation.tuning import TuneDropoutConfig, tune_dropout
+    with _early_backend(args):
+        from membot.evaluation.tuning import TuneDropoutConfig, tune_dropout
 
-    cfg = _parse(TuneDropoutConfig, args)
-    out = tune_dropout(cfg, command=" ".join(["membot tune-dropout", *args]))
+        cfg = _parse(TuneDropoutConfig, args)
+        out = tune_dropout(cfg, command=" ".join(["membot tune-dropout", *args]))
     print((out / "targets.md").read_text())
     print(f"tune-dropout results: {out} (selection.md: the validation scores and the choice)")
 
@@ -269,6 +307,13 @@ def _parse(cls, args: list[str]):
         raise ValueError(str(cause) if cause else str(e)) from e
 
 
+def _user_errors() -> tuple[type[Exception], ...]:
+    """The errors that mean bad input, printed as one line. A ``HubError`` can only come once ``membot.hub`` is
+    imported, which the commands do when they need it: importing it here would load LeRobot for every command."""
+    hub = sys.modules.get("membot.hub")
+    return (ValueError, FileExistsError, FileNotFoundError) + ((hub.HubError,) if hub else ())
+
+
 def _usage() -> str:
     rows = "\n".join(f"  membot {' '.join(k):<20} {doc}" for k, (_, doc) in COMMANDS.items())
     return f"usage: membot <command> [--key=value ...] [--config_path=FILE]\n\ncommands:\n{rows}\n"
@@ -284,7 +329,7 @@ def main(argv: list[str] | None = None) -> int:
         if key in COMMANDS:
             try:
                 COMMANDS[key][0](argv[n:])
-            except (ValueError, FileExistsError, FileNotFoundError, HubError) as e:
+            except _user_errors() as e:
                 sys.stderr.write(f"membot {' '.join(key)}: error: {e}\n")
                 return 2
             return 0

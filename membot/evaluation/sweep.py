@@ -39,7 +39,7 @@ from membot.dropout import MASK_MODES, DropoutConfig
 from membot.envs.metaworld import validate_task
 from membot.evaluation.methods import BOUNDED_LIKELIHOOD, EXPERT, get_method
 from membot.experts.metaworld import check_aim
-from membot.parallel import backend_session, check_backend, job_runner
+from membot.parallel import DEFAULT_WORKERS, backend_session, check_backend, job_runner
 from membot.paths import default_repo_id
 from membot.protocols import METAWORLD_TASKS, OBS_PROB_GRID, PAPER_TASKS, SPLITS, TRAIN_SEED, get_protocol
 
@@ -139,7 +139,7 @@ class EvalDropoutConfig:
     work_dir: str | None = None  # checkpoints and cell log; default outputs/eval_dropout/<protocol>/<preset>
     # where methods train and act: None picks CUDA when present (LeRobot's detection), else the CPU; or name one
     device: str | None = None
-    workers: int = 2  # processes for training and evaluation (CPUs of the local Ray instance)
+    workers: int = DEFAULT_WORKERS  # processes for training and evaluation (CPUs of the local Ray instance)
     # where jobs run: process (a pool on this machine) | ray (Ray tasks; pip install -e ".[ray]"). Same results
     backend: str = "process"
     ray_address: str | None = None  # a running Ray cluster ("auto", "ray://head:10001"); None starts a local one
@@ -469,7 +469,8 @@ def _train_one(args: tuple[EvalDropoutConfig, tuple[str, str | None], int, Any])
     cfg, (method, task), slot, steps_seen = args
     torch.set_num_threads(1)
     train = _pretrain_config(cfg, method, task)
-    return str(pretrain(train, resume=True, on_step=functools.partial(steps_seen.set, slot)))
+    on_step = None if steps_seen is None else functools.partial(steps_seen.set, slot)
+    return str(pretrain(train, resume=True, on_step=on_step))
 
 
 def _robomimic_window(root: str) -> int:
@@ -525,7 +526,8 @@ def _train_on_pool(todo: list[tuple[EvalDropoutConfig, tuple[str, str | None]]],
              [f"{m} ({c.train_steps} steps, seed {c.train_seed})" for c, (m, _) in todo], backend)
     bar = tqdm(total=sum(c.train_steps for c, _ in todo), desc=f"pretrain {len(todo)} runs", unit="step",
                disable=not progress)
-    with job_runner(backend, workers, ray_address, slots=len(todo)) as runner:
+    # without a bar the jobs report nothing (under Ray the counts would take an actor, a worker process of its own)
+    with job_runner(backend, workers, ray_address, slots=len(todo) if progress else 0) as runner:
         done = threading.Event()
 
         def show_steps() -> None:  # the jobs' step counts, summed, twice a second
@@ -535,8 +537,9 @@ def _train_on_pool(todo: list[tuple[EvalDropoutConfig, tuple[str, str | None]]],
         watcher = threading.Thread(target=show_steps, daemon=True)
         watcher.start()
         finished = False
+        counts = runner.steps if progress else None
         try:
-            for _ in runner.map(_train_one, [(c, job, i, runner.steps) for i, (c, job) in enumerate(todo)]):
+            for _ in runner.map(_train_one, [(c, job, i, counts) for i, (c, job) in enumerate(todo)]):
                 pass
             finished = True
         finally:
@@ -812,7 +815,7 @@ def run_eval_dropout(cfg: EvalDropoutConfig, command: str | None = None) -> Path
     jobs = train_jobs(cfg)
     reused = finished_training(cfg)
     if any(t is None for _, t in jobs):
-        ensure_dataset(cfg)  # before Ray starts: collection forks its own pool
+        ensure_dataset(cfg)  # collection forks its own pool: before this call starts Ray (the CLI's may be up)
     cells_before = reused_cells(cfg)
     with backend_session(cfg.backend, cfg.workers, cfg.ray_address):  # one Ray start for training and cells
         if jobs:

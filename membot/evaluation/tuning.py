@@ -37,7 +37,7 @@ from membot.evaluation.sweep import (
     write_outputs,
 )
 from membot.experts.metaworld import check_aim
-from membot.parallel import backend_session
+from membot.parallel import DEFAULT_WORKERS, backend_session
 from membot.paths import aim_suffix
 from membot.protocols import METAWORLD_TASKS, TRAIN_SEED
 
@@ -119,7 +119,7 @@ class TuneDropoutConfig:
     expert_aim: str = "hand"
     output_dir: str = "results/eval_dropout/tuned"
     work_dir: str | None = None  # default outputs/tune_dropout (expert_aim=tcp: outputs/tune_dropout_tcp)
-    workers: int = 2
+    workers: int = DEFAULT_WORKERS
     backend: str = "process"  # process | ray (membot.parallel); the sweeps' jobs run there
     ray_address: str | None = None
     num_envs: int = 10
