@@ -2,7 +2,7 @@
 (make bench-backends), on the `small` preset (seconds of work: Ray's fixed start-up shows) and the `demo` preset
 (minutes).
 
-    python bench/bench_backends.py [--presets small demo]
+    python bench/bench_backends.py [--presets small demo] [--repeats 3 1]
 
 Each run is a whole ``membot eval-dropout`` command, as a user runs it: its own imports, pretraining and evaluation
 from an empty work folder on the same preset and dataset (collected first, outside the timing), so the runs differ
@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -32,6 +33,9 @@ from membot.evaluation.sweep import EvalDropoutConfig, ensure_dataset
 from membot.results import machine, write_result
 
 RUNS = (("process", 1), ("process", 2), ("ray", 2))
+# small's commands take half a minute, so a few seconds of the machine's own variation move its ratio: the median of
+# three runs each; demo's take minutes
+REPEATS = {"small": 3, "demo": 1}
 
 
 def ray_fixed_costs(workers: int = 2) -> dict:
@@ -75,26 +79,33 @@ def run_command(cfg: EvalDropoutConfig, log_file: Path) -> Path:
     return Path(cfg.output_dir)
 
 
-def time_preset(preset: str, tmp: str) -> dict:
+def time_preset(preset: str, tmp: str, repeats: int) -> dict:
+    """Each backend's command ``repeats`` times, interleaved (pool 1, pool 2, Ray, pool 1, ...) so that a slow
+    spell of the machine falls on every backend alike; a backend's wall time is the median of its repeats."""
     def cfg(backend: str, workers: int) -> EvalDropoutConfig:
         name = f"{preset}_{backend}{workers}"
         return EvalDropoutConfig(preset=preset, backend=backend, workers=workers, output_dir=f"{tmp}/{name}/out",
                                  work_dir=f"{tmp}/{name}/work", progress=False)
 
     ensure_dataset(cfg("process", 1))
-    runs, episodes = [], {}
-    for backend, workers in RUNS:
-        start = time.perf_counter()
-        out = run_command(cfg(backend, workers), Path(tmp) / f"{preset}_{backend}{workers}.log")
-        runs.append({"backend": backend, "workers": workers, "wall_s": round(time.perf_counter() - start, 1)})
-        episodes[(backend, workers)] = pd.read_csv(out / "episodes.csv")
-        print(preset, runs[-1], flush=True)
-        shutil.rmtree(Path(tmp) / f"{preset}_{backend}{workers}")
-    for run, frame in episodes.items():  # the same results on every backend
-        pd.testing.assert_frame_equal(episodes[RUNS[0]], frame, obj=f"{preset} episodes of {run}")
+    walls: dict[tuple[str, int], list[float]] = {run: [] for run in RUNS}
+    episodes = {}
+    for repeat in range(repeats):
+        for backend, workers in RUNS:
+            start = time.perf_counter()
+            out = run_command(cfg(backend, workers), Path(tmp) / f"{preset}_{backend}{workers}.log")
+            walls[(backend, workers)].append(round(time.perf_counter() - start, 1))
+            frame = pd.read_csv(out / "episodes.csv")
+            first = episodes.setdefault("first", frame)  # the same results on every backend and repeat
+            pd.testing.assert_frame_equal(first, frame, obj=f"{preset} episodes of {backend} x {workers}, "
+                                                            f"repeat {repeat + 1}")
+            print(preset, backend, workers, walls[(backend, workers)][-1], flush=True)
+            shutil.rmtree(Path(tmp) / f"{preset}_{backend}{workers}")
+    runs = [{"backend": b, "workers": w, "wall_s": round(statistics.median(walls[(b, w)]), 1),
+             "walls_s": walls[(b, w)]} for b, w in RUNS]
     wall = {(r["backend"], r["workers"]): r["wall_s"] for r in runs}
     scale = cfg("process", 1).scale()
-    return {"preset": preset, "runs": runs, "episodes": len(episodes[RUNS[0]]),
+    return {"preset": preset, "runs": runs, "repeats": repeats, "episodes": len(episodes["first"]),
             "ray_over_pool": round(wall[("ray", 2)] / wall[("process", 2)], 3),
             "ray_overhead_s": round(wall[("ray", 2)] - wall[("process", 2)], 1),
             "pool_speedup_1_to_2": round(wall[("process", 1)] / wall[("process", 2)], 3),
@@ -104,29 +115,37 @@ def time_preset(preset: str, tmp: str) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--presets", nargs="+", default=["small", "demo"])
+    parser.add_argument("--repeats", type=int, nargs="+", default=None,
+                        help=f"runs of each command per preset, in --presets order (default {REPEATS})")
     args = parser.parse_args()
+    repeats = args.repeats or [REPEATS.get(p, 1) for p in args.presets]
+    if len(repeats) != len(args.presets) or min(repeats) < 1:
+        raise SystemExit(f"--repeats {repeats}: one count >= 1 per preset of --presets {args.presets}")
     with tempfile.TemporaryDirectory() as tmp:
-        presets = [time_preset(p, tmp) for p in args.presets]
+        presets = [time_preset(p, tmp, r) for p, r in zip(args.presets, repeats, strict=True)]
     fixed = ray_fixed_costs()
     print("ray fixed costs", fixed, flush=True)
     m = machine()
     command = "python bench/bench_backends.py" + (
-        f" --presets {' '.join(args.presets)}" if args.presets != ["small", "demo"] else "")
+        f" --presets {' '.join(args.presets)}" if args.presets != ["small", "demo"] else "") + (
+        f" --repeats {' '.join(map(str, args.repeats))}" if args.repeats else "")
     payload = {"benchmark": "backends", "command": command, "timing": "whole membot eval-dropout commands",
                "presets": presets, "target_ray_over_pool": 1.2,
                "ray_fixed_costs": fixed, "machine": m}
     sections = []
     for p in presets:
         sc = p["scale"]
-        table = "\n".join(f"| {r['backend']} | {r['workers']} | {r['wall_s']:.1f} |" for r in p["runs"])
+        table = "\n".join(f"| {r['backend']} | {r['workers']} | {r['wall_s']:.1f} | "
+                          f"{', '.join(f'{t:.1f}' for t in r['walls_s'])} |" for r in p["runs"])
         sections.append(f"""## Preset `{p['preset']}`
 
 {len(sc['tasks'])} tasks, {len(sc['methods'])} methods, p in {sc['obs_probs']}, {len(sc['seeds'])} seed(s) x
 {sc['episodes']} episodes, {sc['train_steps']} pretraining steps; {p['episodes']} episodes, identical on every
-backend (checked).
+backend and repeat (checked). Each command ran {p['repeats']} time(s), interleaved across backends; the wall time is
+the median.
 
-| backend | workers | wall time (s) |
-|---|---|---|
+| backend | workers | wall time (s) | each run (s) |
+|---|---|---|---|
 {table}
 
 - Ray over the process pool, 2 workers each: **{p['ray_over_pool']:.2f}x** the wall time, {p['ray_overhead_s']:.0f} s

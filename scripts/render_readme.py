@@ -726,13 +726,19 @@ def _gpu_bench(results: Path) -> dict:
     raise FileNotFoundError(f"no results/bench_gpu_*.json under {results}: run make bench-gpu")
 
 
+def _repeats(preset: dict) -> str:
+    """' (median of N runs)' where bench_backends repeated a preset's commands (results before that ran each once)."""
+    n = preset.get("repeats", 1)
+    return f" (median of {n})" if n > 1 else ""
+
+
 def scaling(results: Path) -> str:
     """docs/scaling.md: the backends' wall times, pretraining and rollout throughput, the full preset's estimate."""
     b = json.loads((results / "bench_backends.json").read_text())
     f = b["ray_fixed_costs"]
     g = _gpu_bench(results)
     runs = "\n".join(f"| `{p['preset']}` ({p['episodes']} episodes) | {r['backend']} | {r['workers']} | "
-                     f"{r['wall_s']:.1f} |" for p in b["presets"] for r in p["runs"])
+                     f"{r['wall_s']:.1f}{_repeats(p)} |" for p in b["presets"] for r in p["runs"])
     ratios = "; ".join(f"`{p['preset']}` **{p['ray_over_pool']:.2f}x** ({p['ray_overhead_s']:.0f} s more: "
                        f"{'met' if p['ray_over_pool'] <= b['target_ray_over_pool'] else 'missed'})"
                        for p in b["presets"])
