@@ -355,6 +355,18 @@ def test_the_scripted_square_expert_puts_the_nut_on_its_peg(tmp_path):
             seen = env.unwrapped.reset_to(d["states"][k], d.attrs["model_file"])
             q = quat_env.unwrapped.reset_to(d["states"][k], d.attrs["model_file"])
             np.testing.assert_allclose(seen, replace_quaternions(q, [3, 12, 19]), atol=1e-6)
+        # the sweep's observed expert reads the nut's turn from either frame, and acts the same on both
+        from membot.evaluation.rollout import RobosuiteExpertPolicy
+
+        actions = {}
+        for name, e in (("quat", quat_env), ("matrix", env)):
+            frame = e.unwrapped.reset_to(d["states"][40], d.attrs["model_file"])
+            expert = RobosuiteExpertPolicy("NutAssemblySquare", [e])
+            expert.reset()
+            assert expert.experts[0].quat_as_matrix == (name == "matrix")
+            actions[name] = expert.act(frame[None])
+    np.testing.assert_allclose(actions["matrix"], actions["quat"], atol=1e-6)
+    assert np.abs(actions["quat"]).max() > 0.01
     quat_env.close()
     env.close()
 

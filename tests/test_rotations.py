@@ -4,7 +4,7 @@ of the quaternion in a flat state, and bad starts refused by name."""
 import numpy as np
 import pytest
 
-from membot.rotations import moved_index, quat_to_matrix6, replace_quaternions
+from membot.rotations import matrix6_to_quat, moved_index, quat_to_matrix6, replace_quaternions
 
 
 def yaw_quat(angle: float) -> np.ndarray:
@@ -61,3 +61,18 @@ def test_an_unset_quaternion_stays_zero_and_a_wrong_size_is_refused():
     np.testing.assert_array_equal(out, [[0, 0, 0, 0, 0, 0], [1, 0, 0, 0, 1, 0]])
     with pytest.raises(ValueError, match="vectors of 4"):
         quat_to_matrix6(np.zeros(3))
+
+
+def test_matrix_columns_give_back_the_quaternion_up_to_its_sign():
+    rng = np.random.default_rng(2)
+    q = rng.normal(size=(500, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q[q[:, 3] < 0] *= -1  # the inverse picks w >= 0 of the two signs
+    np.testing.assert_allclose(matrix6_to_quat(quat_to_matrix6(q)), q, atol=1e-9)
+    noisy = quat_to_matrix6(q) + rng.normal(scale=1e-3, size=(500, 6))  # columns a little off orthonormal
+    assert np.abs(matrix6_to_quat(noisy) - q).max() < 1e-2
+    half = np.array([0.0, 0.0, 1.0, 0.0])  # w = 0, where robosuite's entries flip sign
+    np.testing.assert_allclose(np.abs(matrix6_to_quat(quat_to_matrix6(half))), half, atol=1e-12)
+    assert not matrix6_to_quat(np.zeros((3, 6))).any()  # a dropped frame stays the zero quaternion
+    with pytest.raises(ValueError, match="vectors of 6"):
+        matrix6_to_quat(np.zeros(4))

@@ -21,6 +21,7 @@ from membot.dropout import INFO_KEY, DropoutConfig
 from membot.envs.metaworld import MetaWorldEnvConfig, make_metaworld_env
 from membot.experts.metaworld import MetaWorldExpert
 from membot.protocols import Protocol
+from membot.rotations import MATRIX_SIZE, QUAT_SIZE, matrix6_to_quat, quat_to_matrix6
 
 
 class EvalPolicy(Interface):
@@ -58,6 +59,7 @@ class RobosuiteExpertPolicy:
         class Observed(scripted):  # poses from the frame; offsets located at each reset
             frame: np.ndarray
             offsets: tuple[int, ...]
+            quat_as_matrix: bool
 
             def eef(self) -> np.ndarray:
                 return self.frame[self.offsets[0]:self.offsets[0] + 3]
@@ -65,8 +67,10 @@ class RobosuiteExpertPolicy:
             def object_pos(self) -> np.ndarray:
                 return self.frame[self.offsets[1]:self.offsets[1] + 3]
 
-            def object_quat(self) -> np.ndarray:  # Square's nut
-                return self.frame[self.offsets[2]:self.offsets[2] + 4]
+            def object_quat(self) -> np.ndarray:  # Square's nut, written as a quaternion or as matrix columns
+                if self.quat_as_matrix:
+                    return matrix6_to_quat(self.frame[self.offsets[2]:self.offsets[2] + MATRIX_SIZE])
+                return self.frame[self.offsets[2]:self.offsets[2] + QUAT_SIZE]
 
         self.scripted, self.envs = scripted, envs
         self.experts = [Observed(env.unwrapped.sim_env) for env in envs]
@@ -86,8 +90,15 @@ class RobosuiteExpertPolicy:
             frame = env.unwrapped.observe()
             offsets = [self._offset(frame, self.scripted.eef(expert), "end-effector position"),
                        self._offset(frame, self.scripted.object_pos(expert), "object position")]
+            expert.quat_as_matrix = False
             if hasattr(self.scripted, "object_quat"):
-                offsets.append(self._offset(frame, self.scripted.object_quat(expert), "object orientation"))
+                quat = self.scripted.object_quat(expert)
+                try:
+                    offsets.append(self._offset(frame, quat, "object orientation"))
+                except ValueError:  # a dataset converted with rotations=matrix: the quaternion's matrix columns
+                    offsets.append(self._offset(frame, quat_to_matrix6(quat), "object orientation (as a quaternion "
+                                                "or as rotation-matrix columns)"))
+                    expert.quat_as_matrix = True
             expert.offsets = tuple(offsets)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
