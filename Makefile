@@ -307,12 +307,12 @@ results-tuned-can-gmm: install
 	$(call can_tune,bounded_wide_mask_no_prev_sample$(comma)gmm_wide_mask_no_prev_sample,tuned_can_gmm)
 
 # results/eval_dropout/tuned_can_matrix3: tuned_can_gmm's MEMBOT and memoryless + encoder rows (the candidate both
-# chose, the same seeds, validation and test placements) on the Can demos converted with --rotations=matrix. Frame
-# stack, which trains at a few steps/s on full-history windows here, is left out
+# chose, the same seeds, validation and test placements) on the Can demos converted with --rotations=matrix, and
+# frame stack with that candidate too (tuned_can_sample's frame-stack row is its quaternion counterpart)
 results-tuned-can-matrix3: install
 	$(MAKE) robomimic-data-matrix RM_ENVS=PickPlaceCan
 	$(VENV)/bin/membot tune-dropout --robomimic='{PickPlaceCan: $(RM_MATRIX)/PickPlaceCan}' \
-	  --methods='[membot_lstm_partial10,memoryless_encoder]' --candidates='[bounded_wide_mask_no_prev_sample]' $(RM_TUNE_SEEDS3) \
+	  --methods='[membot_lstm_partial10,memoryless_encoder,framestack4]' --candidates='[bounded_wide_mask_no_prev_sample]' $(RM_TUNE_SEEDS3) \
 	  --validation_episodes=20 --output_dir=results/eval_dropout/tuned_can_matrix3 --work_dir=outputs/tune_can_matrix
 
 # results/eval_dropout/can_p_curve: the Can MEMBOT checkpoint results-tuned-can-long chose (its selection.json names

@@ -339,7 +339,9 @@ def square_sources(results: Path) -> str:
 # compared with
 SQUARE_RUNS3 = (("tuned_square_clean3", "clean demos"), ("tuned_square_dart3", "DART-style demos"),
                 ("tuned_square_matrix3", "clean demos, orientations as matrices"))
-CAN_RUNS3 = (("tuned_can_gmm", "orientations as quaternions"), ("tuned_can_matrix3", "orientations as matrices"))
+# tuned_can_sample: every row there acts by the sampled Gaussian head, the candidate of the matrix run's rows
+# (tuned_can_gmm's MEMBOT and memoryless + encoder rows are the same episodes; its frame stack took the mixture)
+CAN_RUNS3 = (("tuned_can_sample", "orientations as quaternions"), ("tuned_can_matrix3", "orientations as matrices"))
 
 
 def runs3(results: Path, runs: tuple[tuple[str, str], ...], task: str,
@@ -796,7 +798,7 @@ RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              **{name: functools.partial(tuned_robomimic, name=name) for name in TUNED_ROBOMIMIC},
              "square_sources3": functools.partial(runs3, runs=SQUARE_RUNS3, task="NutAssemblySquare"),
              "can_runs3": functools.partial(runs3, runs=CAN_RUNS3, task="PickPlaceCan",
-                                            methods=("membot_lstm_partial10", "memoryless_encoder")),
+                                            methods=("membot_lstm_partial10", "memoryless_encoder", "framestack4")),
              "square_grasp": square_grasp, "square_sources": square_sources,
              "pixels_no_prev": functools.partial(pixels, name="pixels_no_prev", target="results-pixels-no-prev")}
 DOCUMENTS = ("README.md", "docs/scaling.md")  # the files whose generated blocks this script keeps
