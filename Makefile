@@ -214,7 +214,8 @@ results-tuned-square-clean3: install
 # --rotations=matrix (each quaternion as its rotation matrix's first two columns: the same for q and -q, where
 # the nut-to-hand quaternion, kept at w >= 0 near a half turn, shows each sign in half the demo frames), the same
 # candidate, seeds and placements: what the orientation inputs cost. Memoryless + encoder beside it, trained the
-# same way; frame stack, at a few steps/s on full-history windows here, is left out
+# same way; frame stack is left out for CPU time (on Can it trained at about 10 steps/s alone here, and on Square
+# its failures run to the 400-step horizon)
 RM_MATRIX = outputs/robomimic/data_matrix
 # robomimic-data's recordings of RM_ENVS converted again with --rotations=matrix, into RM_MATRIX
 robomimic-data-matrix: install
