@@ -89,14 +89,14 @@ def time_preset(preset: str, tmp: str, repeats: int) -> dict:
 
     ensure_dataset(cfg("process", 1))
     walls: dict[tuple[str, int], list[float]] = {run: [] for run in RUNS}
-    episodes = {}
+    first = None  # the first run's episodes: every backend and repeat must give them
     for repeat in range(repeats):
         for backend, workers in RUNS:
             start = time.perf_counter()
             out = run_command(cfg(backend, workers), Path(tmp) / f"{preset}_{backend}{workers}.log")
             walls[(backend, workers)].append(round(time.perf_counter() - start, 1))
             frame = pd.read_csv(out / "episodes.csv")
-            first = episodes.setdefault("first", frame)  # the same results on every backend and repeat
+            first = frame if first is None else first
             pd.testing.assert_frame_equal(first, frame, obj=f"{preset} episodes of {backend} x {workers}, "
                                                             f"repeat {repeat + 1}")
             print(preset, backend, workers, walls[(backend, workers)][-1], flush=True)
@@ -105,7 +105,7 @@ def time_preset(preset: str, tmp: str, repeats: int) -> dict:
              "walls_s": walls[(b, w)]} for b, w in RUNS]
     wall = {(r["backend"], r["workers"]): r["wall_s"] for r in runs}
     scale = cfg("process", 1).scale()
-    return {"preset": preset, "runs": runs, "repeats": repeats, "episodes": len(episodes["first"]),
+    return {"preset": preset, "runs": runs, "repeats": repeats, "episodes": len(first),
             "ray_over_pool": round(wall[("ray", 2)] / wall[("process", 2)], 3),
             "ray_overhead_s": round(wall[("ray", 2)] - wall[("process", 2)], 1),
             "pool_speedup_1_to_2": round(wall[("process", 1)] / wall[("process", 2)], 3),

@@ -39,32 +39,22 @@ def quat_to_matrix6(quat_xyzw: np.ndarray) -> np.ndarray:
 def matrix6_to_quat(matrix6: np.ndarray) -> np.ndarray:
     """(..., 6) first two rotation-matrix columns -> (..., 4) x y z w unit quaternions with w >= 0, the inverse of
     ``quat_to_matrix6`` up to the quaternion's sign: the columns are made orthonormal first (Gram-Schmidt), the third
-    is their cross product. All-zero entries (a dropped frame) give the zero quaternion."""
+    is their cross product, and SciPy turns the matrix into a quaternion. All-zero entries (a dropped frame) give the
+    zero quaternion."""
+    from scipy.spatial.transform import Rotation
+
     m = np.asarray(matrix6, dtype=np.float64)
     if m.shape[-1] != MATRIX_SIZE:
         raise ValueError(f"matrix columns must be vectors of 6 (two columns of 3); got shape {m.shape}")
     a, b = m[..., :3], m[..., 3:]
-    present = np.linalg.norm(a, axis=-1) > 0
-    c1 = a / np.where(present, np.linalg.norm(a, axis=-1), 1.0)[..., None]
+    norm = np.linalg.norm(a, axis=-1, keepdims=True)
+    present = norm[..., 0] > 0
+    c1 = a / np.where(norm > 0, norm, 1.0)
     b = b - (c1 * b).sum(-1, keepdims=True) * c1
-    c2 = b / np.maximum(np.linalg.norm(b, axis=-1), 1e-12)[..., None]
-    c3 = np.cross(c1, c2)
-    r = np.stack([c1, c2, c3], axis=-1)  # columns
-    # Shepperd's method: build from the largest of w, x, y, z, so no branch divides by a small number
-    t = np.stack([1 + r[..., 0, 0] + r[..., 1, 1] + r[..., 2, 2], 1 + r[..., 0, 0] - r[..., 1, 1] - r[..., 2, 2],
-                  1 - r[..., 0, 0] + r[..., 1, 1] - r[..., 2, 2], 1 - r[..., 0, 0] - r[..., 1, 1] + r[..., 2, 2]], -1)
-    k = np.argmax(t, axis=-1)
-    s = np.sqrt(np.maximum(np.take_along_axis(t, k[..., None], -1)[..., 0], 1e-12)) * 2
-    w = np.choose(k, [s / 4, (r[..., 2, 1] - r[..., 1, 2]) / s, (r[..., 0, 2] - r[..., 2, 0]) / s,
-                      (r[..., 1, 0] - r[..., 0, 1]) / s])
-    x = np.choose(k, [(r[..., 2, 1] - r[..., 1, 2]) / s, s / 4, (r[..., 0, 1] + r[..., 1, 0]) / s,
-                      (r[..., 0, 2] + r[..., 2, 0]) / s])
-    y = np.choose(k, [(r[..., 0, 2] - r[..., 2, 0]) / s, (r[..., 0, 1] + r[..., 1, 0]) / s, s / 4,
-                      (r[..., 1, 2] + r[..., 2, 1]) / s])
-    z = np.choose(k, [(r[..., 1, 0] - r[..., 0, 1]) / s, (r[..., 0, 2] + r[..., 2, 0]) / s,
-                      (r[..., 1, 2] + r[..., 2, 1]) / s, s / 4])
-    q = np.stack([x, y, z, w], axis=-1)
-    q = np.where((q[..., 3:] < 0), -q, q)
+    c2 = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-12)
+    r = np.stack([c1, c2, np.cross(c1, c2)], axis=-1)  # the columns
+    r = np.where(present[..., None, None], r, np.eye(3))  # a dropped frame: any rotation, zeroed below
+    q = Rotation.from_matrix(r.reshape(-1, 3, 3)).as_quat(canonical=True).reshape(*r.shape[:-2], QUAT_SIZE)
     return np.where(present[..., None], q, 0.0)
 
 
