@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import importlib
 import multiprocessing as mp
+import os
 import time
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
@@ -164,14 +165,22 @@ def _import_ray() -> Any:
     return ray
 
 
+def cluster_address(address: str | None) -> str | None:
+    """The cluster a Ray backend joins: ``address`` where given, else ``RAY_ADDRESS`` (which ``ray job submit`` sets
+    for the commands it runs), else None: a private local instance."""
+    return address or os.environ.get("RAY_ADDRESS") or None
+
+
 def init_ray(ray: Any, workers: int, address: str | None, runtime_env: dict | None = None) -> None:
-    """Join the cluster at ``address``, or start a private local instance of ``workers`` CPUs (what the sweep's Ray
-    backend and the backend benchmark both use); ``runtime_env`` goes to ``ray.init`` as given."""
+    """Join the cluster at ``cluster_address(address)``, or start a private local instance of ``workers`` CPUs (what
+    the sweep's Ray backend and the backend benchmark both use); ``runtime_env`` goes to ``ray.init`` as given."""
+    address = cluster_address(address)
     if address:
         ray.init(address=address, log_to_driver=False, runtime_env=runtime_env)
-    else:  # a private local instance on the loopback interface, sized like the process pool
-        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, _node_ip_address="127.0.0.1",
-                 _system_config=LOCAL_RAY_SYSTEM_CONFIG, runtime_env=runtime_env)
+    else:  # "local": a new instance on the loopback interface, sized like the process pool, even where `ray start`
+        # left one running (ray.init would otherwise join that one and refuse num_cpus)
+        ray.init(address="local", num_cpus=workers, include_dashboard=False, log_to_driver=False,
+                 _node_ip_address="127.0.0.1", _system_config=LOCAL_RAY_SYSTEM_CONFIG, runtime_env=runtime_env)
 
 
 def _ray_counts(actor: Any) -> _RayCounts:
@@ -231,7 +240,8 @@ def backend_session(backend: str = "process", workers: int = DEFAULT_WORKERS, ad
     if started:
         init_ray(ray, workers, address)
     if warm:
-        warm_workers(ray, warm, int(ray.cluster_resources().get("CPU", workers)) if address else workers)
+        joined = cluster_address(address) is not None
+        warm_workers(ray, warm, int(ray.cluster_resources().get("CPU", workers)) if joined else workers)
     try:
         yield
     finally:

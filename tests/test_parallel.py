@@ -151,3 +151,41 @@ def test_warmed_ray_workers_hold_the_jobs_module_when_the_jobs_come():
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert "loaded [True, True, True, True]" in proc.stdout.splitlines(), proc.stdout
+
+
+def test_a_command_without_an_address_stays_private_beside_ray_start_and_ray_address_joins(tmp_path):
+    """Where `ray start` left a cluster running, ray.init() alone would join it (and refuse num_cpus): a command
+    without --ray_address starts its own instance of its own size; RAY_ADDRESS, as `ray job submit` sets it for
+    the command it runs, joins that cluster. The head's temp dir is the test's, so no other Ray instance sees it."""
+    import os
+    import socket
+    import tempfile
+    import time
+
+    tmp = tempfile.mkdtemp(prefix="mbray", dir="/tmp")  # Ray's socket paths must stay short
+    env = {**os.environ, "RAY_TMPDIR": tmp}
+    env.pop("RAY_ADDRESS", None)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    head = subprocess.Popen([str(Path(sys.executable).with_name("ray")), "start", "--head", "--block", f"--port={port}",
+                             "--num-cpus=3", "--include-dashboard=false", "--disable-usage-stats",
+                             "--node-ip-address=127.0.0.1"],
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+    try:
+        address_file = Path(tmp) / "ray" / "ray_current_cluster"
+        deadline = time.monotonic() + 120
+        while not address_file.exists() and head.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert address_file.exists(), "ray start --head did not come up"
+        code = ("import os, ray; from membot.parallel import init_ray\n"
+                "init_ray(ray, 1, None); print('private', ray.cluster_resources()['CPU']); ray.shutdown()\n"
+                f"os.environ['RAY_ADDRESS'] = '127.0.0.1:{port}'\n"
+                "init_ray(ray, 1, None); print('joined', ray.cluster_resources()['CPU']); ray.shutdown()")
+        proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        lines = proc.stdout.splitlines()
+        assert "private 1.0" in lines and "joined 3.0" in lines, proc.stdout
+    finally:
+        head.terminate()  # ray start --block stops the processes it started
+        head.wait(120)

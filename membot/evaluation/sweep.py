@@ -142,7 +142,8 @@ class EvalDropoutConfig:
     workers: int = DEFAULT_WORKERS  # processes for training and evaluation (CPUs of the local Ray instance)
     # where jobs run: process (a pool on this machine) | ray (Ray tasks; pip install -e ".[ray]"). Same results
     backend: str = "process"
-    ray_address: str | None = None  # a running Ray cluster ("auto", "ray://head:10001"); None starts a local one
+    # a running Ray cluster ("auto", "ray://head:10001"); None: RAY_ADDRESS's where set, else a private local one
+    ray_address: str | None = None
     num_envs: int = 10  # envs stepped together per worker (one batched policy call per step)
     progress: bool = True
 
