@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-tuned-square-matrix3 results-tuned-can-matrix3 robomimic-data-matrix results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-tuned-square-matrix3 results-tuned-square-matrix3-1000 results-tuned-can-matrix3 results-tuned-can-matrix-memoryless robomimic-data-matrix results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -141,9 +141,11 @@ RM_ROWS = [expert,membot_lstm_partial10,memoryless_encoder,framestack4]
 RM_ENVS = Lift PickPlaceCan NutAssemblySquare
 # the recorder's action_noise: demos where the env runs the command plus noise and the file keeps the clean command
 RM_NOISE = 0
+# attempts recorded per task (robomimic's PH datasets hold 200 demos); the first 200 of a longer recording are these
+RM_EPISODES = 200
 robomimic-data: install
 	for env in $(RM_ENVS); do \
-	  test -f $(RM_DATA)/$$env.hdf5 || $(VENV)/bin/membot record robosuite --env_name=$$env --episodes=200 --workers=2 \
+	  test -f $(RM_DATA)/$$env.hdf5 || $(VENV)/bin/membot record robosuite --env_name=$$env --episodes=$(RM_EPISODES) --workers=2 \
 	    --valid_fraction=0 --action_noise=$(RM_NOISE) --output=$(RM_DATA)/$$env.hdf5 || exit 1; \
 	  test -f $(RM_DATA)/$$env/meta/info.json || $(VENV)/bin/membot convert robomimic $(RM_DATA)/$$env.hdf5 \
 	    --repo_id=local/robomimic_$$env --root=$(RM_DATA)/$$env || exit 1; \
@@ -231,6 +233,16 @@ results-tuned-square-matrix3: install
 	  --methods='[membot_lstm_partial10,memoryless_encoder]' --candidates='[bounded_wide_mask_no_prev_sample]' $(RM_TUNE_SEEDS3) \
 	  --validation_episodes=10 --output_dir=results/eval_dropout/tuned_square_matrix3 --work_dir=outputs/tune_square_matrix
 
+# results/eval_dropout/tuned_square_matrix3_1000: MEMBOT as in tuned_square_matrix3 (the same candidate, 5,000 steps,
+# seeds and placements) from 1,000 recorded attempts instead of 200: whether Square is short of demos. The first 200
+# attempts are robomimic-data's (demo k is placed from seed k); the placements it is tested on are never a demo's
+RM_DATA_1000 = outputs/robomimic/data_1000
+results-tuned-square-matrix3-1000: install
+	$(MAKE) robomimic-data-matrix RM_ENVS=NutAssemblySquare RM_EPISODES=1000 RM_DATA=$(RM_DATA_1000) RM_MATRIX=$(RM_DATA_1000)_matrix
+	$(VENV)/bin/membot tune-dropout --robomimic='{NutAssemblySquare: $(RM_DATA_1000)_matrix/NutAssemblySquare}' \
+	  --methods='[membot_lstm_partial10]' --candidates='[bounded_wide_mask_no_prev_sample]' $(RM_TUNE_SEEDS3) \
+	  --validation_episodes=10 --output_dir=results/eval_dropout/tuned_square_matrix3_1000 --work_dir=outputs/tune_square_matrix_1000
+
 # the sampled candidate (bounded_wide_mask_no_prev_sample) as eval-dropout options, for MEMBOT alone
 SQ_SAMPLE = --methods='[membot_lstm_partial10]' --train_steps=5000 --lr=3e-4 --policy_overrides='{bc_likelihood: \
 	  bounded_mean, head_init_scale: 0.01, p_mask_max: 0.7, observer_input_prev_action: false, action_selection: sample}'
@@ -315,6 +327,15 @@ results-tuned-can-matrix3: install
 	$(VENV)/bin/membot tune-dropout --robomimic='{PickPlaceCan: $(RM_MATRIX)/PickPlaceCan}' \
 	  --methods='[membot_lstm_partial10,memoryless_encoder,framestack4]' --candidates='[bounded_wide_mask_no_prev_sample]' $(RM_TUNE_SEEDS3) \
 	  --validation_episodes=20 --output_dir=results/eval_dropout/tuned_can_matrix3 --work_dir=outputs/tune_can_matrix
+
+# results/eval_dropout/tuned_can_matrix_memoryless: the plain memoryless rows beside tuned_can_matrix3's, trained the
+# same way (the candidate, seeds and placements): on masked frames (memoryless) and on whole frames only
+# (memoryless_clean). Same work dir, so a folder that holds both runs shares their checkpoints
+results-tuned-can-matrix-memoryless: install
+	$(MAKE) robomimic-data-matrix RM_ENVS=PickPlaceCan
+	$(VENV)/bin/membot tune-dropout --robomimic='{PickPlaceCan: $(RM_MATRIX)/PickPlaceCan}' \
+	  --methods='[memoryless,memoryless_clean]' --candidates='[bounded_wide_mask_no_prev_sample]' $(RM_TUNE_SEEDS3) \
+	  --validation_episodes=20 --output_dir=results/eval_dropout/tuned_can_matrix_memoryless --work_dir=outputs/tune_can_matrix
 
 # results/eval_dropout/can_p_curve: the Can MEMBOT checkpoint results-tuned-can-long chose (its selection.json names
 # the candidate), on the validation placements it was chosen on, at five iid levels between half the frames and all;

@@ -1,6 +1,7 @@
 """Job backends on one machine: the sweep's wall time with the process pool at 1 and 2 workers and with Ray at 2
 (make bench-backends), on the `small` preset (seconds of work: Ray's fixed start-up shows) and the `demo` preset
-(minutes).
+(minutes). Ray runs twice: starting its own instance, and joining one that `ray start` put up before the command
+(as on a cluster, where the instance outlives every command).
 
     python bench/bench_backends.py [--presets small demo] [--repeats 3 1]
 
@@ -8,7 +9,8 @@ Each run is a whole ``membot eval-dropout`` command, as a user runs it: its own 
 from an empty work folder on the same preset and dataset (collected first, outside the timing), so the runs differ
 only in where jobs execute. The Ray run starts and stops its own local instance inside its wall time: that
 start-up, and its workers importing the stack (they are spawned, where the pool's are forked), is what the backend
-costs; the command starts Ray before its own imports and has the workers import the jobs' module meanwhile. All
+costs; the command starts Ray before its own imports and has the workers import the jobs' module meanwhile. The
+joining run's instance starts and stops outside its wall time, so what is left is the workers' imports. All
 runs of a preset must give the same episodes; the script checks it before writing ``results/bench_backends``. It
 also times Ray's fixed costs alone in the same run (start, the workers' first import of the jobs' module, stop),
 which say how much of the overhead no change to our jobs can remove.
@@ -17,13 +19,17 @@ which say how much of the overhead no change to our jobs can remove.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import os
 import shutil
+import socket
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pandas as pd
@@ -32,7 +38,8 @@ from membot.cli.main import JOBS_MODULE
 from membot.evaluation.sweep import EvalDropoutConfig, ensure_dataset
 from membot.results import machine, write_result
 
-RUNS = (("process", 1), ("process", 2), ("ray", 2))
+# (backend, workers, joins an instance already running)
+RUNS = (("process", 1, False), ("process", 2, False), ("ray", 2, False), ("ray", 2, True))
 # small's commands take half a minute, so a few seconds of the machine's own variation move its ratio: the median of
 # three runs each; demo's take minutes
 REPEATS = {"small": 3, "demo": 1}
@@ -63,14 +70,42 @@ def ray_fixed_costs(workers: int = 2) -> dict:
             "total_s": round(stopped - start, 1), "workers": workers, "module": JOBS_MODULE}
 
 
+@contextlib.contextmanager
+def running_instance(workers: int) -> Iterator[str]:
+    """A Ray head that ``ray start`` runs in the foreground on loopback, with a temp dir of its own (no other
+    instance sees it), until the block ends; yields its address for ``--ray_address``."""
+    with tempfile.TemporaryDirectory(prefix="mbray", dir="/tmp") as tmp:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        head = subprocess.Popen([str(Path(sys.executable).with_name("ray")), "start", "--head", "--block",
+                                 f"--port={port}", f"--num-cpus={workers}", "--include-dashboard=false",
+                                 "--disable-usage-stats", "--node-ip-address=127.0.0.1"],
+                                env={**os.environ, "RAY_TMPDIR": tmp, "RAY_worker_niceness": "0"},
+                                stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+        try:
+            deadline = time.monotonic() + 120
+            while not (Path(tmp) / "ray" / "ray_current_cluster").exists():
+                if head.poll() is not None or time.monotonic() > deadline:
+                    raise RuntimeError("ray start --head did not come up")
+                time.sleep(0.2)
+            time.sleep(2)  # its agents finish starting, as on a cluster that has been up a while
+            yield f"127.0.0.1:{port}"
+        finally:
+            head.terminate()  # ray start --block stops the processes it started
+            head.wait(120)
+
+
 def run_command(cfg: EvalDropoutConfig, log_file: Path) -> Path:
-    """``membot eval-dropout`` for ``cfg``'s preset, backend, workers and folders, in a fresh process (the venv's
-    console script beside this interpreter); its output goes to ``log_file``, whose tail a failure shows."""
+    """``membot eval-dropout`` for ``cfg``'s preset, backend, workers, Ray address and folders, in a fresh process (the
+    venv's console script beside this interpreter); its output goes to ``log_file``, whose tail a failure shows."""
     exe = Path(sys.executable).with_name("membot")
     if not exe.is_file():
         raise FileNotFoundError(f"{exe} is missing: install the project (make install) before make bench-backends")
     args = [str(exe), "eval-dropout", f"--preset={cfg.preset}", f"--backend={cfg.backend}", f"--workers={cfg.workers}",
             f"--output_dir={cfg.output_dir}", f"--work_dir={cfg.work_dir}", "--progress=false"]
+    if cfg.ray_address:
+        args.append(f"--ray_address={cfg.ray_address}")
     with open(log_file, "w") as log:
         done = subprocess.run(args, stdout=log, stderr=subprocess.STDOUT)
     if done.returncode:
@@ -79,36 +114,45 @@ def run_command(cfg: EvalDropoutConfig, log_file: Path) -> Path:
     return Path(cfg.output_dir)
 
 
+def run_name(backend: str, workers: int, joined: bool) -> str:
+    return f"{backend}{workers}" + ("_joined" if joined else "")
+
+
 def time_preset(preset: str, tmp: str, repeats: int) -> dict:
-    """Each backend's command ``repeats`` times, interleaved (pool 1, pool 2, Ray, pool 1, ...) so that a slow
-    spell of the machine falls on every backend alike; a backend's wall time is the median of its repeats."""
-    def cfg(backend: str, workers: int) -> EvalDropoutConfig:
-        name = f"{preset}_{backend}{workers}"
-        return EvalDropoutConfig(preset=preset, backend=backend, workers=workers, output_dir=f"{tmp}/{name}/out",
-                                 work_dir=f"{tmp}/{name}/work", progress=False)
+    """Each backend's command ``repeats`` times, interleaved (pool 1, pool 2, Ray, Ray joining, pool 1, ...) so that
+    a slow spell of the machine falls on every backend alike; a backend's wall time is the median of its repeats.
+    The joining run's instance is started before its clock and stopped after it."""
+    def cfg(backend: str, workers: int, joined: bool = False, address: str | None = None) -> EvalDropoutConfig:
+        name = f"{preset}_{run_name(backend, workers, joined)}"
+        return EvalDropoutConfig(preset=preset, backend=backend, workers=workers, ray_address=address,
+                                 output_dir=f"{tmp}/{name}/out", work_dir=f"{tmp}/{name}/work", progress=False)
 
     ensure_dataset(cfg("process", 1))
-    walls: dict[tuple[str, int], list[float]] = {run: [] for run in RUNS}
+    walls: dict[tuple[str, int, bool], list[float]] = {run: [] for run in RUNS}
     first = None  # the first run's episodes: every backend and repeat must give them
     for repeat in range(repeats):
-        for backend, workers in RUNS:
-            start = time.perf_counter()
-            out = run_command(cfg(backend, workers), Path(tmp) / f"{preset}_{backend}{workers}.log")
-            walls[(backend, workers)].append(round(time.perf_counter() - start, 1))
+        for backend, workers, joined in RUNS:
+            name = run_name(backend, workers, joined)
+            with running_instance(workers) if joined else contextlib.nullcontext() as address:
+                start = time.perf_counter()
+                out = run_command(cfg(backend, workers, joined, address), Path(tmp) / f"{preset}_{name}.log")
+                walls[(backend, workers, joined)].append(round(time.perf_counter() - start, 1))
             frame = pd.read_csv(out / "episodes.csv")
             first = frame if first is None else first
-            pd.testing.assert_frame_equal(first, frame, obj=f"{preset} episodes of {backend} x {workers}, "
-                                                            f"repeat {repeat + 1}")
-            print(preset, backend, workers, walls[(backend, workers)][-1], flush=True)
-            shutil.rmtree(Path(tmp) / f"{preset}_{backend}{workers}")
-    runs = [{"backend": b, "workers": w, "wall_s": round(statistics.median(walls[(b, w)]), 1),
-             "walls_s": walls[(b, w)]} for b, w in RUNS]
-    wall = {(r["backend"], r["workers"]): r["wall_s"] for r in runs}
+            pd.testing.assert_frame_equal(first, frame, obj=f"{preset} episodes of {name}, repeat {repeat + 1}")
+            print(preset, name, walls[(backend, workers, joined)][-1], flush=True)
+            shutil.rmtree(Path(tmp) / f"{preset}_{name}")
+    runs = [{"backend": b, "workers": w, "joined": j, "wall_s": round(statistics.median(walls[(b, w, j)]), 1),
+             "walls_s": walls[(b, w, j)]} for b, w, j in RUNS]
+    wall = {(r["backend"], r["workers"], r["joined"]): r["wall_s"] for r in runs}
     scale = cfg("process", 1).scale()
+    pool = wall[("process", 2, False)]
     return {"preset": preset, "runs": runs, "repeats": repeats, "episodes": len(first),
-            "ray_over_pool": round(wall[("ray", 2)] / wall[("process", 2)], 3),
-            "ray_overhead_s": round(wall[("ray", 2)] - wall[("process", 2)], 1),
-            "pool_speedup_1_to_2": round(wall[("process", 1)] / wall[("process", 2)], 3),
+            "ray_over_pool": round(wall[("ray", 2, False)] / pool, 3),
+            "ray_overhead_s": round(wall[("ray", 2, False)] - pool, 1),
+            "ray_joined_over_pool": round(wall[("ray", 2, True)] / pool, 3),
+            "ray_joined_overhead_s": round(wall[("ray", 2, True)] - pool, 1),
+            "pool_speedup_1_to_2": round(wall[("process", 1, False)] / pool, 3),
             "scale": {k: scale[k] for k in ("tasks", "methods", "obs_probs", "seeds", "episodes", "train_steps")}}
 
 
@@ -135,7 +179,8 @@ def main() -> None:
     sections = []
     for p in presets:
         sc = p["scale"]
-        table = "\n".join(f"| {r['backend']} | {r['workers']} | {r['wall_s']:.1f} | "
+        table = "\n".join(f"| {r['backend']}{' (joins a running instance)' if r['joined'] else ''} | {r['workers']} | "
+                          f"{r['wall_s']:.1f} | "
                           f"{', '.join(f'{t:.1f}' for t in r['walls_s'])} |" for r in p["runs"])
         sections.append(f"""## Preset `{p['preset']}`
 
@@ -151,12 +196,16 @@ the median.
 - Ray over the process pool, 2 workers each: **{p['ray_over_pool']:.2f}x** the wall time, {p['ray_overhead_s']:.0f} s
   more (target <= 1.2x: **{'met' if p['ray_over_pool'] <= 1.2 else 'missed'}**); Ray's fixed costs alone (below) are
   {fixed['total_s']:.0f} s.
+- Ray joining an instance already up: **{p['ray_joined_over_pool']:.2f}x**, {p['ray_joined_overhead_s']:.0f} s more
+  (target <= 1.2x: **{'met' if p['ray_joined_over_pool'] <= 1.2 else 'missed'}**): what is left when the instance
+  outlives the command, as on a cluster.
 - Process pool, 1 -> 2 workers: **{p['pool_speedup_1_to_2']:.2f}x** faster on {m['cores']} cores.
 """)
     md = (f"# Job backends (`make bench-backends`)\n\nCommand: `{command}`. Machine: {m['cpu']}, {m['cores']} "
           "cores. Each run is a whole `membot eval-dropout` command (its own imports included) that trains and "
-          "evaluates from an empty work folder; the Ray run starts and stops its own local instance inside its wall "
-          "time.\n\n" + "\n".join(sections) + f"""
+          "evaluates from an empty work folder; the first Ray run starts and stops its own local instance inside its "
+          "wall time, the second joins one that `ray start --head` put up before the command.\n\n"
+          + "\n".join(sections) + f"""
 ## Ray's fixed costs, timed alone
 
 Starting the local instance {fixed['start_s']:.1f} s; {fixed['workers']} fresh workers importing `{fixed['module']}`

@@ -291,7 +291,8 @@ def tuned_robomimic(results: Path, name: str = "tuned_robomimic") -> str:
             f"{_training_seeds(sel)}; candidates: {candidates}{', bounded likelihood' if shared else ''} "
             f"([selection.md]({link}/selection.md) has the validation scores){_choices(sel)}:\n\n{table}\n\n"
             f"`{sel['command']}` ({_wall(sel)}, validation runs included; {meta['machine']['cpu']}; `make {target}`; "
-            f"[{link}/]({link}/targets.md))\n\nTargets, per task:\n\n" + "\n".join(notes) + "\n")
+            f"[{link}/]({link}/targets.md))\n"
+            + ("\nTargets, per task:\n\n" + "\n".join(notes) + "\n" if notes else ""))
 
 
 def square_grasp(results: Path) -> str:
@@ -388,6 +389,55 @@ def runs3(results: Path, runs: tuple[tuple[str, str], ...], task: str,
             "row:\n\n"
             + "\n".join(lines) + "\n\n" + "\n".join(f"- {v}" for v in verdicts)
             + f"\n\n({meta['machine']['cpu']}; {targets})\n")
+
+
+# one task's rows from several runs with the same candidate, seeds and placements: MEMBOT against every baseline
+CAN_MATRIX_ROWS = ("tuned_can_matrix3", "tuned_can_matrix_memoryless")
+
+
+def rows_against(results: Path, runs: tuple[str, ...], task: str, reference: str = "membot_lstm_partial10") -> str:
+    """Every method of ``runs`` on a robosuite task's test placements, training seeds pooled (each cell's rate, Wilson
+    interval and std over seeds), then ``reference`` minus each other row with Newcombe's interval: the baselines
+    of a run that trained them apart (the same candidate, seeds and placements) set beside its MEMBOT row."""
+    from membot.evaluation.report import difference_interval, label, success_intervals
+
+    cells = ((("iid", 1.0), "p = 1.0"), (("iid", 0.5), "iid p = 0.5"), (("burst", 0.5), "burst p = 0.5"))
+    rows, seeds = {}, set()
+    lines = ["| method | p = 1.0 [Wilson 95%] ± std | iid p = 0.5 | burst p = 0.5 | episodes a cell | folder |",
+             "|---|---|---|---|---|---|"]
+    for name in runs:
+        records = pd.read_csv(results / "eval_dropout" / name / "episodes.csv")
+        records = records[records["task"] == task]
+        for method, own in records.groupby("method", sort=False):
+            if method in rows:
+                raise ValueError(f"{method} on {task} is in two of {runs}")
+            rows[method] = rates = success_intervals(own).set_index(["mode", "p"])
+            by_seed = own.groupby(["mode", "p", "train_seed"])["success"].mean().mul(100).groupby(["mode", "p"]).std(
+                ddof=0)
+            seeds |= set(own["train_seed"])
+            row = [f"{rates.loc[c, 'success']:.0f} [{rates.loc[c, 'success_low']:.0f}-"
+                   f"{rates.loc[c, 'success_high']:.0f}] ± {by_seed.loc[c]:.0f}" for c, _ in cells]
+            lines.append(f"| {label(method)} | {' | '.join(row)} | {int(rates.loc[('iid', 1.0), 'episodes'])} | "
+                         f"[`{name}`](results/eval_dropout/{name}/targets.md) |")
+    if reference not in rows:
+        raise ValueError(f"no {reference} row on {task} in {runs}")
+    verdicts = []
+    for method, rates in rows.items():
+        if method == reference:
+            continue
+        diffs = []
+        for cell, cell_name in cells:
+            k1, n1 = (int(x) for x in rows[reference].loc[cell, ["successes", "episodes"]])
+            k2, n2 = (int(x) for x in rates.loc[cell, ["successes", "episodes"]])
+            low, high = (100 * x for x in difference_interval(k1, n1, k2, n2))
+            verdict = "inside the noise" if low < 0 < high else ("ahead" if low > 0 else "behind")
+            diffs.append(f"{cell_name} {100 * (k1 / n1 - k2 / n2):+.0f} [{low:+.0f}, {high:+.0f}] ({verdict})")
+        verdicts.append(f"{label(reference)} minus {label(method)}, points [Newcombe 95%]: " + "; ".join(diffs) + ".")
+    meta = json.loads((results / "eval_dropout" / runs[0] / "summary.json").read_text())
+    targets = ", ".join(f"`make {make_target(n)}`" for n in runs)
+    return (f"Every row on {task}'s test placements, training seeds {', '.join(map(str, sorted(seeds)))} pooled "
+            "(± std over them), the same candidate, placements and masks:\n\n" + "\n".join(lines) + "\n\n"
+            + "\n".join(f"- {v}" for v in verdicts) + f"\n\n({meta['machine']['cpu']}; {targets})\n")
 
 
 def _acting(candidate: dict, likelihood: bool = False) -> str:
@@ -605,7 +655,10 @@ def speed(results: Path) -> str:
          + (" (whole commands)" if _whole_commands(backends) else "")
          + ", Ray vs process pool (2 workers), preset "
          + " / ".join(f"`{p['preset']}`" for p in backends["presets"]) + "; the pool, 1 -> 2 workers",
-         " / ".join(f"{p['ray_over_pool']:.2f}x" for p in backends["presets"]) + "; "
+         " / ".join(f"{p['ray_over_pool']:.2f}x" for p in backends["presets"])
+         + (" (joining a running instance: " + " / ".join(f"{p['ray_joined_over_pool']:.2f}x" for p in
+                                                            backends["presets"]) + ")"
+            if "ray_joined_over_pool" in backends["presets"][0] else "") + "; "
          + " / ".join(f"{p['pool_speedup_1_to_2']:.2f}x faster" for p in backends["presets"]), "<= 1.2x"),
         (f"`bench-gpu` on {gpu['device']}: LSTM pretraining, batch 256, window 10 / 150; `--preset=full` estimate, "
          "1 machine", f"{gpu_steps[('lstm', 10)]:.2f} / {gpu_steps[('lstm', 150)]:.2f} steps/s; "
@@ -739,11 +792,20 @@ def scaling(results: Path) -> str:
     b = json.loads((results / "bench_backends.json").read_text())
     f = b["ray_fixed_costs"]
     g = _gpu_bench(results)
-    runs = "\n".join(f"| `{p['preset']}` ({p['episodes']} episodes) | {r['backend']} | {r['workers']} | "
+    runs = "\n".join(f"| `{p['preset']}` ({p['episodes']} episodes) | {r['backend']}"
+                     f"{' (joins a running instance)' if r.get('joined') else ''} | {r['workers']} | "
                      f"{r['wall_s']:.1f}{_repeats(p)} |" for p in b["presets"] for r in p["runs"])
-    ratios = "; ".join(f"`{p['preset']}` **{p['ray_over_pool']:.2f}x** ({p['ray_overhead_s']:.0f} s more: "
-                       f"{'met' if p['ray_over_pool'] <= b['target_ray_over_pool'] else 'missed'})"
-                       for p in b["presets"])
+
+    def ratio(p: dict, key: str = "") -> str:
+        r = p[f"ray{key}_over_pool"]
+        extra = p[f"ray{key}_overhead_s"]
+        return (f"`{p['preset']}` **{r:.2f}x** ({abs(extra):.0f} s {'more' if extra >= 0 else 'less'}: "
+                f"{'met' if r <= b['target_ray_over_pool'] else 'missed'})")
+
+    ratios = "; ".join(ratio(p) for p in b["presets"])
+    if "ray_joined_over_pool" in b["presets"][0]:
+        ratios += (". Joining an instance that `ray start --head` put up before the command, as on a cluster: "
+                   + "; ".join(ratio(p, "_joined") for p in b["presets"]))
     speedups = "; ".join(f"`{p['preset']}` **{p['pool_speedup_1_to_2']:.2f}x**" for p in b["presets"])
     steps = {(r["observer"], r["window"]): r["steps_per_s"] for r in g["train_steps_per_s"]}
     observers = list(dict.fromkeys(o for o, _ in steps))
@@ -789,7 +851,8 @@ worker processes a machine; model only, no start-up):
 
 # membot tune-dropout folders on robosuite tasks, each written by `make results-<name with dashes>`
 TUNED_ROBOMIMIC = ("tuned_robomimic", "tuned_square", "tuned_square_dart", "tuned_square_dart3", "tuned_square_clean3",
-                   "tuned_square_matrix3", "tuned_can_matrix3", "tuned_can_long", "tuned_can_sample", "tuned_can_val2",
+                   "tuned_square_matrix3", "tuned_can_matrix3",
+                   "tuned_can_matrix_memoryless", "tuned_can_long", "tuned_can_sample", "tuned_can_val2",
                    "tuned_can_gmm")
 RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              "tuned_tcp": functools.partial(tuned, name="tuned_tcp"), "new_tasks": new_tasks, "robomimic": robomimic,
@@ -799,6 +862,7 @@ RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              "square_sources3": functools.partial(runs3, runs=SQUARE_RUNS3, task="NutAssemblySquare"),
              "can_runs3": functools.partial(runs3, runs=CAN_RUNS3, task="PickPlaceCan",
                                             methods=("membot_lstm_partial10", "memoryless_encoder", "framestack4")),
+             "can_matrix_rows": functools.partial(rows_against, runs=CAN_MATRIX_ROWS, task="PickPlaceCan"),
              "square_grasp": square_grasp, "square_sources": square_sources,
              "pixels_no_prev": functools.partial(pixels, name="pixels_no_prev", target="results-pixels-no-prev")}
 DOCUMENTS = ("README.md", "docs/scaling.md")  # the files whose generated blocks this script keeps
