@@ -9,7 +9,8 @@ change that is meant to alter behaviour, and say so in the commit (this drops ev
 
 Parameters are compared by SHA-256 of their bytes: CPU kernels give identical results for the same inputs, build,
 thread count and CPU model, and the fingerprint runs on one thread. Another CPU (an AMD EPYC against an Intel Xeon)
-takes other kernel paths and its parameters differ in the last bits, so the file keeps one reference per CPU model.
+takes other kernel paths and its parameters differ in the last bits, so the file keeps one reference per CPU model
+and generation (an AMD EPYC of family 26 differs from the one of the first AMD reference, keyed by name alone).
 Add this machine's from a commit whose behaviour equals the reference (the test passes there on a known CPU)::
 
     .venv/bin/python tests/behaviour_fingerprint.py --add tests/data/behaviour_reference.json
@@ -121,11 +122,28 @@ def fingerprint(work: Path) -> dict:
     return out
 
 
-def cpu_model() -> str:
-    """This machine's CPU model, the key of its reference (the clock suffix dropped: the same kernels)."""
+def cpu_keys() -> list[str]:
+    """This machine's reference keys, most specific first: the CPU model (clock suffix dropped) with its family and
+    model numbers, then the model name alone. Virtual machines of different generations share a name ("AMD EPYC" on
+    families 25 and 26) but not kernels; references taken before the numbers were recorded are keyed by name."""
     from membot.machine import machine
 
-    return re.sub(r"\s*@.*$", "", machine()["cpu"])
+    name = re.sub(r"\s*@.*$", "", machine()["cpu"])
+    fields = {}
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            key, _, value = line.partition(":")
+            fields.setdefault(key.strip(), value.strip())
+    except OSError:
+        return [name]
+    if "cpu family" not in fields or "model" not in fields:
+        return [name]
+    return [f"{name} (family {fields['cpu family']}, model {fields['model']})", name]
+
+
+def cpu_model() -> str:
+    """The key this machine's fingerprint is added under."""
+    return cpu_keys()[0]
 
 
 def main(argv: list[str]) -> None:
