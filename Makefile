@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-tuned-square-matrix3 results-tuned-square-matrix3-1000 results-tuned-can-matrix3 results-tuned-can-matrix-memoryless robomimic-data-matrix results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-tuned-square-matrix3 results-tuned-square-matrix3-1000 results-tuned-square-matrix-encoder results-tuned-can-matrix3 results-tuned-can-matrix-memoryless results-tuned-can-matrix-encoder robomimic-data-matrix results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -233,6 +233,20 @@ results-tuned-square-matrix3: install
 	  --methods='[membot_lstm_partial10,memoryless_encoder]' --candidates='[bounded_wide_mask_no_prev_sample]' $(RM_TUNE_SEEDS3) \
 	  --validation_episodes=10 --output_dir=results/eval_dropout/tuned_square_matrix3 --work_dir=outputs/tune_square_matrix
 
+# results/eval_dropout/tuned_square_matrix_encoder: tuned_square_matrix3's rows (MEMBOT, memoryless + encoder) tried
+# with its candidate and the same with a one-layer encoder (as results-tuned-can-matrix-encoder), the validation
+# placements choosing per row; the same seeds and test placements. Same work dir: the first candidate's runs are
+# tuned_square_matrix3's
+# $(call encoder_tune,TASK,VALIDATION_EPISODES,NAME,WORK): the rows with an encoder on TASK's matrix demos, tried with
+# the sampled candidate and with the one-layer encoder, into results/eval_dropout/NAME (work dir outputs/WORK)
+encoder_tune = $(VENV)/bin/membot tune-dropout --robomimic='{$(1): $(RM_MATRIX)/$(1)}' \
+	  --methods='[membot_lstm_partial10,memoryless_encoder]' \
+	  --candidates='[bounded_wide_mask_no_prev_sample,bounded_wide_mask_no_prev_sample_enc1]' $(RM_TUNE_SEEDS3) \
+	  --validation_episodes=$(2) --output_dir=results/eval_dropout/$(3) --work_dir=outputs/$(4)
+results-tuned-square-matrix-encoder: install
+	$(MAKE) robomimic-data-matrix RM_ENVS=NutAssemblySquare
+	$(call encoder_tune,NutAssemblySquare,10,tuned_square_matrix_encoder,tune_square_matrix)
+
 # results/eval_dropout/tuned_square_matrix3_1000: MEMBOT as in tuned_square_matrix3 (the same candidate, 5,000 steps,
 # seeds and placements) from 1,000 recorded attempts instead of 200: whether Square is short of demos. The first 200
 # attempts are robomimic-data's (demo k is placed from seed k); the placements it is tested on are never a demo's
@@ -336,6 +350,15 @@ results-tuned-can-matrix-memoryless: install
 	$(VENV)/bin/membot tune-dropout --robomimic='{PickPlaceCan: $(RM_MATRIX)/PickPlaceCan}' \
 	  --methods='[memoryless,memoryless_clean]' --candidates='[bounded_wide_mask_no_prev_sample]' $(RM_TUNE_SEEDS3) \
 	  --validation_episodes=20 --output_dir=results/eval_dropout/tuned_can_matrix_memoryless --work_dir=outputs/tune_can_matrix
+
+# results/eval_dropout/tuned_can_matrix_encoder: the rows with an encoder (MEMBOT, memoryless + encoder) tried with
+# tuned_can_matrix3's candidate and the same with a one-layer encoder, the validation placements choosing per row;
+# the same seeds and test placements. Memoryless + encoder scored 69 with every frame there against the plain MLP's
+# 96-99 (tuned_can_matrix_memoryless): a baseline below what its inputs allow. Same work dir, so the first
+# candidate's runs are tuned_can_matrix3's
+results-tuned-can-matrix-encoder: install
+	$(MAKE) robomimic-data-matrix RM_ENVS=PickPlaceCan
+	$(call encoder_tune,PickPlaceCan,20,tuned_can_matrix_encoder,tune_can_matrix)
 
 # results/eval_dropout/can_p_curve: the Can MEMBOT checkpoint results-tuned-can-long chose (its selection.json names
 # the candidate), on the validation placements it was chosen on, at five iid levels between half the frames and all;

@@ -343,6 +343,11 @@ SQUARE_RUNS3 = (("tuned_square_clean3", "clean demos"), ("tuned_square_dart3", "
 # tuned_can_sample: every row there acts by the sampled Gaussian head, the candidate of the matrix run's rows
 # (tuned_can_gmm's MEMBOT and memoryless + encoder rows are the same episodes; its frame stack took the mixture)
 CAN_RUNS3 = (("tuned_can_sample", "orientations as quaternions"), ("tuned_can_matrix3", "orientations as matrices"))
+# the rows with an encoder as first trained (three layers) and with the encoder's depth a candidate, per task
+ENCODER_RUNS = {"PickPlaceCan": (("tuned_can_matrix3", "three-layer encoder"),
+                                 ("tuned_can_matrix_encoder", "encoder chosen on validation")),
+                "NutAssemblySquare": (("tuned_square_matrix3", "three-layer encoder"),
+                                      ("tuned_square_matrix_encoder", "encoder chosen on validation"))}
 
 
 def runs3(results: Path, runs: tuple[tuple[str, str], ...], task: str,
@@ -441,7 +446,7 @@ def rows_against(results: Path, runs: tuple[str, ...], task: str, reference: str
 
 
 def _acting(candidate: dict, likelihood: bool = False) -> str:
-    """How a candidate's heads act (and, with ``likelihood``, what they are)."""
+    """How a candidate's heads act (and, with ``likelihood``, what they are), and its encoder where it sets one."""
     policy = candidate["policy"]
     gmm = policy.get("bc_likelihood") == "gmm"
     out = ""
@@ -449,6 +454,9 @@ def _acting(candidate: dict, likelihood: bool = False) -> str:
         out += f", Gaussian-mixture heads ({policy.get('gmm_modes', 5)} modes)" if gmm else ", bounded likelihood"
     if policy.get("action_selection") == "sample":
         out += ", acting by a drawn mode's mean" if gmm else ", actions drawn from the heads"
+    if "encoder_dims" in policy:
+        dims = policy["encoder_dims"]
+        out += f", a {len(dims)}-layer encoder ({'-'.join(map(str, dims))})"
     return out
 
 
@@ -852,7 +860,8 @@ worker processes a machine; model only, no start-up):
 # membot tune-dropout folders on robosuite tasks, each written by `make results-<name with dashes>`
 TUNED_ROBOMIMIC = ("tuned_robomimic", "tuned_square", "tuned_square_dart", "tuned_square_dart3", "tuned_square_clean3",
                    "tuned_square_matrix3", "tuned_can_matrix3",
-                   "tuned_can_matrix_memoryless", "tuned_can_long", "tuned_can_sample", "tuned_can_val2",
+                   "tuned_can_matrix_memoryless", "tuned_can_matrix_encoder", "tuned_square_matrix_encoder",
+                   "tuned_can_long", "tuned_can_sample", "tuned_can_val2",
                    "tuned_can_gmm")
 RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              "tuned_tcp": functools.partial(tuned, name="tuned_tcp"), "new_tasks": new_tasks, "robomimic": robomimic,
@@ -863,6 +872,9 @@ RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              "can_runs3": functools.partial(runs3, runs=CAN_RUNS3, task="PickPlaceCan",
                                             methods=("membot_lstm_partial10", "memoryless_encoder", "framestack4")),
              "can_matrix_rows": functools.partial(rows_against, runs=CAN_MATRIX_ROWS, task="PickPlaceCan"),
+             **{f"encoder_runs_{task}": functools.partial(runs3, runs=runs, task=task,
+                                                          methods=("membot_lstm_partial10", "memoryless_encoder"))
+                for task, runs in ENCODER_RUNS.items()},
              "square_grasp": square_grasp, "square_sources": square_sources,
              "pixels_no_prev": functools.partial(pixels, name="pixels_no_prev", target="results-pixels-no-prev")}
 DOCUMENTS = ("README.md", "docs/scaling.md")  # the files whose generated blocks this script keeps
