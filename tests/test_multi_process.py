@@ -3,6 +3,8 @@
 2 processes of batch B train as 1 process of batch 2B does."""
 
 import json
+import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -17,12 +19,27 @@ BIN = Path(sys.executable).parent
 ROOT = Path(__file__).resolve().parent.parent
 
 
+# a run here takes well under a minute; a rank that outlives it has hung (seen once, 2026-12-20, under load: rank 1 of
+# lerobot-train joining gloo's threads in ~ProcessGroupGloo as DDP's reducer was freed after training had ended)
+LAUNCH_TIMEOUT_S = 600
+
+
 def launch(processes: int, port: int, program: str, *args: str) -> subprocess.CompletedProcess:
     """``accelerate launch --multi_gpu --num_processes=N $(which PROGRAM) ARGS``, as LeRobot's guide writes it;
     with --policy.device=cpu the processes train over gloo."""
     cmd = [BIN / "accelerate", "launch", "--multi_gpu", f"--num_processes={processes}", "--num_machines=1",
            "--mixed_precision=no", "--dynamo_backend=no", f"--main_process_port={port}", BIN / program, *args]
-    proc = subprocess.run(cmd if processes > 1 else [BIN / program, *args], capture_output=True, text=True)
+    # its own process group, so a hang is stopped with every rank, not the launcher alone
+    with subprocess.Popen(cmd if processes > 1 else [BIN / program, *args], stdout=subprocess.PIPE,
+                          stderr=subprocess.PIPE, text=True, start_new_session=True) as child:
+        try:
+            stdout, stderr = child.communicate(timeout=LAUNCH_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            os.killpg(child.pid, signal.SIGKILL)
+            stdout, stderr = child.communicate()
+            raise AssertionError(f"{program} on {processes} processes did not exit in {LAUNCH_TIMEOUT_S} s: "
+                                 f"{stderr[-3000:]}") from None
+    proc = subprocess.CompletedProcess(child.args, child.returncode, stdout, stderr)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return proc
 
