@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-tuned-square-matrix3 results-tuned-square-matrix3-1000 results-tuned-square-matrix-encoder results-tuned-can-matrix3 results-tuned-can-matrix-memoryless results-tuned-can-matrix-encoder robomimic-data-matrix results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-tuned-square-matrix3 results-tuned-square-matrix3-1000 results-tuned-square-matrix-encoder results-tuned-square-matrix-memoryless results-tuned-can-matrix3 results-tuned-can-matrix-memoryless results-tuned-can-matrix-encoder robomimic-data-matrix results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -246,6 +246,15 @@ encoder_tune = $(VENV)/bin/membot tune-dropout --robomimic='{$(1): $(RM_MATRIX)/
 results-tuned-square-matrix-encoder: install
 	$(MAKE) robomimic-data-matrix RM_ENVS=NutAssemblySquare
 	$(call encoder_tune,NutAssemblySquare,10,tuned_square_matrix_encoder,tune_square_matrix)
+
+# results/eval_dropout/tuned_square_matrix_memoryless: the plain memoryless rows beside tuned_square_matrix3's,
+# trained the same way (the candidate, seeds and placements): on masked frames (memoryless) and on whole frames only
+# (memoryless_clean). Same work dir, so a folder that holds both runs shares their checkpoints
+results-tuned-square-matrix-memoryless: install
+	$(MAKE) robomimic-data-matrix RM_ENVS=NutAssemblySquare
+	$(VENV)/bin/membot tune-dropout --robomimic='{NutAssemblySquare: $(RM_MATRIX)/NutAssemblySquare}' \
+	  --methods='[memoryless,memoryless_clean]' --candidates='[bounded_wide_mask_no_prev_sample]' $(RM_TUNE_SEEDS3) \
+	  --validation_episodes=10 --output_dir=results/eval_dropout/tuned_square_matrix_memoryless --work_dir=outputs/tune_square_matrix
 
 # results/eval_dropout/tuned_square_matrix3_1000: MEMBOT as in tuned_square_matrix3 (the same candidate, 5,000 steps,
 # seeds and placements) from 1,000 recorded attempts instead of 200: whether Square is short of demos. The first 200

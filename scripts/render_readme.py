@@ -398,6 +398,7 @@ def runs3(results: Path, runs: tuple[tuple[str, str], ...], task: str,
 
 # one task's rows from several runs with the same candidate, seeds and placements: MEMBOT against every baseline
 CAN_MATRIX_ROWS = ("tuned_can_matrix3", "tuned_can_matrix_memoryless")
+SQUARE_MATRIX_ROWS = ("tuned_square_matrix3", "tuned_square_matrix_memoryless")
 
 
 def rows_against(results: Path, runs: tuple[str, ...], task: str, reference: str = "membot_lstm_partial10") -> str:
@@ -861,6 +862,7 @@ worker processes a machine; model only, no start-up):
 TUNED_ROBOMIMIC = ("tuned_robomimic", "tuned_square", "tuned_square_dart", "tuned_square_dart3", "tuned_square_clean3",
                    "tuned_square_matrix3", "tuned_can_matrix3",
                    "tuned_can_matrix_memoryless", "tuned_can_matrix_encoder", "tuned_square_matrix_encoder",
+                   "tuned_square_matrix_memoryless",
                    "tuned_can_long", "tuned_can_sample", "tuned_can_val2",
                    "tuned_can_gmm")
 RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
@@ -872,6 +874,7 @@ RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              "can_runs3": functools.partial(runs3, runs=CAN_RUNS3, task="PickPlaceCan",
                                             methods=("membot_lstm_partial10", "memoryless_encoder", "framestack4")),
              "can_matrix_rows": functools.partial(rows_against, runs=CAN_MATRIX_ROWS, task="PickPlaceCan"),
+             "square_matrix_rows": functools.partial(rows_against, runs=SQUARE_MATRIX_ROWS, task="NutAssemblySquare"),
              **{f"encoder_runs_{task}": functools.partial(runs3, runs=runs, task=task,
                                                           methods=("membot_lstm_partial10", "memoryless_encoder"))
                 for task, runs in ENCODER_RUNS.items()},
