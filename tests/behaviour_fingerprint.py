@@ -125,7 +125,8 @@ def fingerprint(work: Path) -> dict:
 def cpu_keys() -> list[str]:
     """This machine's reference keys, most specific first: the CPU model (clock suffix dropped) with its family and
     model numbers, then the model name alone. Virtual machines of different generations share a name ("AMD EPYC" on
-    families 25 and 26) but not kernels; references taken before the numbers were recorded are keyed by name."""
+    family 26 and on the one of the first AMD reference) but not kernels; references taken before the numbers were
+    recorded are keyed by name."""
     from membot.machine import machine
 
     name = re.sub(r"\s*@.*$", "", machine()["cpu"])
