@@ -227,34 +227,34 @@ robomimic-data-matrix: install
 	    --rotations=matrix --repo_id=local/robomimic_$${env}_matrix --root=$(RM_MATRIX)/$$env || exit 1; \
 	done
 
+# $(call matrix_tune,TASK,ROWS,VALIDATION_EPISODES,NAME,WORK): membot tune-dropout on TASK's matrix demos with ROWS
+# (--methods and --candidates) and three training seeds, into results/eval_dropout/NAME (work dir outputs/WORK)
+matrix_tune = $(VENV)/bin/membot tune-dropout --robomimic='{$(1): $(RM_MATRIX)/$(1)}' $(2) $(RM_TUNE_SEEDS3) \
+	  --validation_episodes=$(3) --output_dir=results/eval_dropout/$(4) --work_dir=outputs/$(5)
+SAMPLE_CANDIDATE = --candidates='[bounded_wide_mask_no_prev_sample]'
+# the rows with an encoder, tried with the sampled candidate and the same with a one-layer encoder
+ENCODER_ROWS = --methods='[membot_lstm_partial10,memoryless_encoder]' \
+	  --candidates='[bounded_wide_mask_no_prev_sample,bounded_wide_mask_no_prev_sample_enc1]'
+# the plain memoryless rows: on masked frames (memoryless) and on whole frames only (memoryless_clean)
+MEMORYLESS_ROWS = --methods='[memoryless,memoryless_clean]' $(SAMPLE_CANDIDATE)
 results-tuned-square-matrix3: install
 	$(MAKE) robomimic-data-matrix RM_ENVS=NutAssemblySquare
-	$(VENV)/bin/membot tune-dropout --robomimic='{NutAssemblySquare: $(RM_MATRIX)/NutAssemblySquare}' \
-	  --methods='[membot_lstm_partial10,memoryless_encoder]' --candidates='[bounded_wide_mask_no_prev_sample]' $(RM_TUNE_SEEDS3) \
-	  --validation_episodes=10 --output_dir=results/eval_dropout/tuned_square_matrix3 --work_dir=outputs/tune_square_matrix
+	$(call matrix_tune,NutAssemblySquare,--methods='[membot_lstm_partial10$(comma)memoryless_encoder]' $(SAMPLE_CANDIDATE),10,tuned_square_matrix3,tune_square_matrix)
 
 # results/eval_dropout/tuned_square_matrix_encoder: tuned_square_matrix3's rows (MEMBOT, memoryless + encoder) tried
 # with its candidate and the same with a one-layer encoder (as results-tuned-can-matrix-encoder), the validation
 # placements choosing per row; the same seeds and test placements. Same work dir: the first candidate's runs are
 # tuned_square_matrix3's
-# $(call encoder_tune,TASK,VALIDATION_EPISODES,NAME,WORK): the rows with an encoder on TASK's matrix demos, tried with
-# the sampled candidate and with the one-layer encoder, into results/eval_dropout/NAME (work dir outputs/WORK)
-encoder_tune = $(VENV)/bin/membot tune-dropout --robomimic='{$(1): $(RM_MATRIX)/$(1)}' \
-	  --methods='[membot_lstm_partial10,memoryless_encoder]' \
-	  --candidates='[bounded_wide_mask_no_prev_sample,bounded_wide_mask_no_prev_sample_enc1]' $(RM_TUNE_SEEDS3) \
-	  --validation_episodes=$(2) --output_dir=results/eval_dropout/$(3) --work_dir=outputs/$(4)
 results-tuned-square-matrix-encoder: install
 	$(MAKE) robomimic-data-matrix RM_ENVS=NutAssemblySquare
-	$(call encoder_tune,NutAssemblySquare,10,tuned_square_matrix_encoder,tune_square_matrix)
+	$(call matrix_tune,NutAssemblySquare,$(ENCODER_ROWS),10,tuned_square_matrix_encoder,tune_square_matrix)
 
 # results/eval_dropout/tuned_square_matrix_memoryless: the plain memoryless rows beside tuned_square_matrix3's,
 # trained the same way (the candidate, seeds and placements): on masked frames (memoryless) and on whole frames only
 # (memoryless_clean). Same work dir, so a folder that holds both runs shares their checkpoints
 results-tuned-square-matrix-memoryless: install
 	$(MAKE) robomimic-data-matrix RM_ENVS=NutAssemblySquare
-	$(VENV)/bin/membot tune-dropout --robomimic='{NutAssemblySquare: $(RM_MATRIX)/NutAssemblySquare}' \
-	  --methods='[memoryless,memoryless_clean]' --candidates='[bounded_wide_mask_no_prev_sample]' $(RM_TUNE_SEEDS3) \
-	  --validation_episodes=10 --output_dir=results/eval_dropout/tuned_square_matrix_memoryless --work_dir=outputs/tune_square_matrix
+	$(call matrix_tune,NutAssemblySquare,$(MEMORYLESS_ROWS),10,tuned_square_matrix_memoryless,tune_square_matrix)
 
 # results/eval_dropout/tuned_square_matrix3_1000: MEMBOT as in tuned_square_matrix3 (the same candidate, 5,000 steps,
 # seeds and placements) from 1,000 recorded attempts instead of 200: whether Square is short of demos. The first 200
@@ -347,18 +347,14 @@ results-tuned-can-gmm: install
 # frame stack with that candidate too (tuned_can_sample's frame-stack row is its quaternion counterpart)
 results-tuned-can-matrix3: install
 	$(MAKE) robomimic-data-matrix RM_ENVS=PickPlaceCan
-	$(VENV)/bin/membot tune-dropout --robomimic='{PickPlaceCan: $(RM_MATRIX)/PickPlaceCan}' \
-	  --methods='[membot_lstm_partial10,memoryless_encoder,framestack4]' --candidates='[bounded_wide_mask_no_prev_sample]' $(RM_TUNE_SEEDS3) \
-	  --validation_episodes=20 --output_dir=results/eval_dropout/tuned_can_matrix3 --work_dir=outputs/tune_can_matrix
+	$(call matrix_tune,PickPlaceCan,--methods='[membot_lstm_partial10$(comma)memoryless_encoder$(comma)framestack4]' $(SAMPLE_CANDIDATE),20,tuned_can_matrix3,tune_can_matrix)
 
 # results/eval_dropout/tuned_can_matrix_memoryless: the plain memoryless rows beside tuned_can_matrix3's, trained the
 # same way (the candidate, seeds and placements): on masked frames (memoryless) and on whole frames only
 # (memoryless_clean). Same work dir, so a folder that holds both runs shares their checkpoints
 results-tuned-can-matrix-memoryless: install
 	$(MAKE) robomimic-data-matrix RM_ENVS=PickPlaceCan
-	$(VENV)/bin/membot tune-dropout --robomimic='{PickPlaceCan: $(RM_MATRIX)/PickPlaceCan}' \
-	  --methods='[memoryless,memoryless_clean]' --candidates='[bounded_wide_mask_no_prev_sample]' $(RM_TUNE_SEEDS3) \
-	  --validation_episodes=20 --output_dir=results/eval_dropout/tuned_can_matrix_memoryless --work_dir=outputs/tune_can_matrix
+	$(call matrix_tune,PickPlaceCan,$(MEMORYLESS_ROWS),20,tuned_can_matrix_memoryless,tune_can_matrix)
 
 # results/eval_dropout/tuned_can_matrix_encoder: the rows with an encoder (MEMBOT, memoryless + encoder) tried with
 # tuned_can_matrix3's candidate and the same with a one-layer encoder, the validation placements choosing per row;
@@ -367,7 +363,7 @@ results-tuned-can-matrix-memoryless: install
 # candidate's runs are tuned_can_matrix3's
 results-tuned-can-matrix-encoder: install
 	$(MAKE) robomimic-data-matrix RM_ENVS=PickPlaceCan
-	$(call encoder_tune,PickPlaceCan,20,tuned_can_matrix_encoder,tune_can_matrix)
+	$(call matrix_tune,PickPlaceCan,$(ENCODER_ROWS),20,tuned_can_matrix_encoder,tune_can_matrix)
 
 # results/eval_dropout/can_p_curve: the Can MEMBOT checkpoint results-tuned-can-long chose (its selection.json names
 # the candidate), on the validation placements it was chosen on, at five iid levels between half the frames and all;
