@@ -61,9 +61,8 @@ def weak_start(run_dir: Path, steps: int) -> Path:
 def job(args) -> list[dict]:
     import torch
 
-    from membot.checkpoints import load_pretrained
     from membot.dropout import DropoutConfig
-    from membot.finetune import FinetuneConfig, FinetuneEnv, PolicySource, RecurrentSAC, evaluate, finetune
+    from membot.finetune import FinetuneConfig, FinetuneEnv, PolicySource, finetune_curve
 
     start, ckpt, variant, task, p, seed, steps, run_dir, evals, eval_episodes, anchor = args
     torch.set_num_threads(1)
@@ -74,25 +73,9 @@ def job(args) -> list[dict]:
                          actor_bc_weight=anchor if variant == "sac_bc" else 0.0, utd=0.5, seed=seed,
                          eval_every=max(1, steps // evals), eval_episodes=eval_episodes,
                          save_every=max(1, steps // evals), resume=True, progress=False)
-    cached = out / "pretrained_eval.json"  # the start's evaluation, kept so that a rerun only resumes
-    if cached.is_file():
-        before = json.loads(cached.read_text())
-    else:
-        policy, pre, post = load_pretrained(ckpt)
-        before = evaluate(RecurrentSAC(cfg, policy, pre, post, task), cfg, eval_episodes, p)
-        out.mkdir(parents=True, exist_ok=True)
-        cached.write_text(json.dumps(before) + "\n")
-    finetune(cfg)
-    log = pd.read_csv(out / "log.csv")
-    # up to the episode that reached this budget: a run carried on past it (finetune-curves-long) logs on
-    log = log[log.env_steps.shift(fill_value=0) < steps]
+    curve, speed = finetune_curve(cfg)
     key = {"start": start, "variant": variant, "task": task, "p": p, "seed": seed}
-    rows = [{**key, "env_steps": 0, "success": before["success"], "return": before["return"]}]
-    for r in log.dropna(subset=["eval_success"]).itertuples():
-        rows.append({**key, "env_steps": int(r.env_steps), "success": r.eval_success, "return": r.eval_return})
-    # the log's seconds are the run's total over resumes (finetuning only, not the start's evaluation)
-    return rows + [{**key, "speed": True, "env_steps": int(log["env_steps"].iloc[-1]),
-                    "seconds": float(log["seconds"].iloc[-1])}]
+    return [{**key, **r} for r in curve] + [{**key, "speed": True, **speed}]
 
 
 def indexed_job(item: tuple[int, tuple]) -> tuple[int, list[dict]]:

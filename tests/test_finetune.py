@@ -380,3 +380,39 @@ def test_online_adaptation_adds_a_head_for_a_new_task_and_keeps_the_belief(weak_
     assert kept and all(torch.equal(before[k], after[k]) for k in kept)  # the belief and the old heads
     assert {k for k in after if k.startswith("heads.heads.2.")}  # the new head, saved
     assert len(pd.read_csv(tmp_path / "ft" / "log.csv")) >= 1
+
+
+def test_demo_episodes_restrict_the_bc_data_to_those_episodes(weak_policy, tmp_path, small_dataset):
+    from membot.finetune.loop import _demos
+
+    policy, _, _ = load_pretrained(weak_policy)
+    whole = _demos(small_cfg(weak_policy, tmp_path, small_dataset), policy)
+    some = _demos(small_cfg(weak_policy, tmp_path, small_dataset, demo_episodes=[1, 4]), policy)
+    assert set(np.unique(whole.arrays["episode_index"])) == set(range(6))
+    assert set(np.unique(some.arrays["episode_index"])) == {1, 4}
+    assert len(some) == int(np.isin(whole.arrays["episode_index"], [1, 4]).sum())
+    batch = some.sample(16, np.random.default_rng(0))
+    assert set(np.unique(batch["episode_index"].numpy())) <= {1, 4}
+    with pytest.raises(ValueError, match=r"demo_episodes=\[2, 7\]: local/mw_small has episodes 0-5, not \[7\]"):
+        _demos(small_cfg(weak_policy, tmp_path, small_dataset, demo_episodes=[2, 7]), policy)
+
+
+def test_finetune_curve_starts_with_the_start_and_resumes_without_evaluating_it_again(weak_policy, tmp_path,
+                                                                                       small_dataset):
+    from membot.finetune import finetune_curve
+
+    cfg = small_cfg(weak_policy, tmp_path, small_dataset, eval_every=60, eval_episodes=2, total_env_steps=120)
+    curve, speed = finetune_curve(cfg)
+    log = pd.read_csv(tmp_path / "ft" / "log.csv")
+    evals = log.dropna(subset=["eval_success"])
+    assert [r["env_steps"] for r in curve] == [0, *evals.env_steps.astype(int)] and len(curve) >= 2
+    assert all(0.0 <= r["success"] <= 1.0 for r in curve)
+    assert speed == {"env_steps": int(log.env_steps.iloc[-1]), "seconds": float(log.seconds.iloc[-1])}
+    cached = tmp_path / "ft" / "pretrained_eval.json"
+    cached.write_text('{"success": 0.5, "return": -1.0}\n')  # a rerun reads the start's evaluation back
+    again, _ = finetune_curve(cfg)
+    assert again[0] == {"env_steps": 0, "success": 0.5, "return": -1.0} and again[1:] == curve[1:]
+    fresh = small_cfg(weak_policy, tmp_path, small_dataset, eval_every=60, eval_episodes=2, total_env_steps=120,
+                      output_dir=str(tmp_path / "ft2"))
+    assert [r["env_steps"] for r in finetune_curve(fresh, evaluate_start=False)[0]] == [r["env_steps"]
+                                                                                       for r in curve[1:]]

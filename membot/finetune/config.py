@@ -56,6 +56,7 @@ class FinetuneConfig:
     output_dir: str = "outputs/finetune"
     demo_repo_id: str | None = None  # BC data; None: the checkpoint's training data is unknown -> no BC
     demo_root: str | None = None
+    demo_episodes: list[int] | None = None  # BC on these demo episodes only (LeRobot's dataset.episodes); None: all
     total_env_steps: int = 100_000  # paper: 100,000
     learning_starts: int = 1_000  # env steps collected (by the pretrained policy itself) before the first update
     actor_starts: int = 1_000  # updates of the critics alone first: a fresh critic would steer the actor anywhere

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import json
 import logging
 import math
 import time
@@ -102,7 +103,15 @@ def _demos(cfg: FinetuneConfig, policy):
     from membot.hub import open_dataset
     from membot.training.windows import EpisodeWindows, window_deltas
 
-    return EpisodeWindows(open_dataset(cfg.demo_repo_id, root=cfg.demo_root), window_deltas(policy))
+    dataset = open_dataset(cfg.demo_repo_id, root=cfg.demo_root)
+    if cfg.demo_episodes is not None:
+        # checked first: LeRobot only warns about episodes it lacks, then looks for them on the Hub
+        outside = sorted(set(cfg.demo_episodes) - set(range(dataset.meta.total_episodes)))
+        if outside or not cfg.demo_episodes:
+            raise ValueError(f"demo_episodes={cfg.demo_episodes}: {cfg.demo_repo_id} has episodes 0-"
+                             f"{dataset.meta.total_episodes - 1}, not {outside}")
+        dataset = open_dataset(cfg.demo_repo_id, root=dataset.root, episodes=cfg.demo_episodes)
+    return EpisodeWindows(dataset, window_deltas(policy))
 
 
 def finetune(cfg: FinetuneConfig) -> Path:
@@ -210,3 +219,34 @@ def finetune(cfg: FinetuneConfig) -> Path:
     if tracker is not None:
         tracker.finish()
     return model_dir(out)
+
+
+def finetune_curve(cfg: FinetuneConfig, evaluate_start: bool = True) -> tuple[list[dict], dict]:
+    """Run (or resume) ``cfg`` and return its learning curve, one ``{env_steps, success, return}`` per evaluation
+    (the start's own at env step 0 first, kept in the run folder so that a rerun only resumes), and its speed
+    ``{env_steps, seconds}``. The curve stops at the episode that reached ``total_env_steps``: a run carried on past
+    it logs on. ``evaluate_start=False`` for a start that only finetune makes (``policy.new_task``)."""
+    import pandas as pd
+
+    from membot.checkpoints import load_pretrained
+
+    out = Path(cfg.output_dir)
+    rows = []
+    if evaluate_start:
+        cached = out / "pretrained_eval.json"
+        if cached.is_file():
+            before = json.loads(cached.read_text())
+        else:
+            policy, pre, post = load_pretrained(cfg.policy.path)
+            before = evaluate(RecurrentSAC(cfg, policy, pre, post, cfg.env.task), cfg, cfg.eval_episodes,
+                              cfg.env.dropout.p)
+            out.mkdir(parents=True, exist_ok=True)
+            cached.write_text(json.dumps(before) + "\n")
+        rows.append({"env_steps": 0, "success": before["success"], "return": before["return"]})
+    finetune(cfg)
+    log = pd.read_csv(out / "log.csv")
+    log = log[log.env_steps.shift(fill_value=0) < cfg.total_env_steps]
+    rows += [{"env_steps": int(r.env_steps), "success": r.eval_success, "return": r.eval_return}
+             for r in log.dropna(subset=["eval_success"]).itertuples()]
+    # the log's seconds are the run's total over resumes (finetuning only, not the start's evaluation)
+    return rows, {"env_steps": int(log["env_steps"].iloc[-1]), "seconds": float(log["seconds"].iloc[-1])}
