@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-tuned-square-matrix3 results-tuned-square-matrix3-1000 results-tuned-square-matrix-encoder results-tuned-square-matrix-memoryless results-tuned-can-matrix3 results-tuned-can-matrix-memoryless results-tuned-can-matrix-encoder robomimic-data-matrix results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-tuned-square-matrix3 results-tuned-square-matrix3-1000 results-tuned-square-matrix-encoder results-tuned-square-matrix-memoryless results-tuned-can-matrix3 results-tuned-can-matrix-memoryless results-tuned-can-matrix-encoder robomimic-data-matrix results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-belief-seeds results-transfer-online results-transfer-tcp5 results-transfer-wide15 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -103,6 +103,20 @@ TRANSFER := $(PY) scripts/transfer.py $(if $(TRANSFER_CANDIDATE),--candidate $(T
 # held-out tasks (make results-new-tasks' dataset), against the same architecture and a memoryless MLP from scratch
 results-transfer: install
 	$(TRANSFER)
+
+# results/transfer_belief_seeds: how much make results-transfer's ratios owe to one pretraining run. The belief's
+# recipe pretrained with training seed 1001 (make results-tuned's own is 1000: make results-transfer), adapted
+# frozen + map, beside the from-scratch MEMBOT trained on the same machine; N up to 10 (where scratch reaches its
+# plateau on every task in make results-transfer), for CPU time; --belief-seeds takes more seeds
+results-transfer-belief-seeds: install
+	$(TRANSFER) --variants scratch --belief-seeds 1001 --demos 1 3 10 --out results/transfer_belief_seeds
+
+# results/transfer_online: online adaptation. make results-transfer's offline starts at 3 demos (the frozen belief
+# with a new head, and the same architecture from scratch), and the belief with a head made online, finetuned by
+# recurrent SAC (membot finetune) for 5,000 env steps at p = 0.5 on coffee-button, 3 seeds (--tasks takes more:
+# about 20 min of 2 cores a task)
+results-transfer-online: install
+	$(PY) scripts/transfer_online.py --tasks coffee-button-v3 $(if $(TRANSFER_CANDIDATE),--candidate $(TRANSFER_CANDIDATE))
 
 # results/transfer_tcp5: the same, from make results-tuned-tcp's MEMBOT-LSTM belief at the settings its validation
 # split chose (five tasks, reach demos steering the TCP); its from-scratch rows take those settings too. The target's

@@ -738,6 +738,79 @@ def transfer(results: Path) -> str:
             + "\n".join(summary) + "\n")
 
 
+def transfer_belief_seeds(results: Path) -> str:
+    """The frozen + map ratio at p = 0.5 per held-out task for the belief's recipe pretrained with other training
+    seeds, beside the committed five-task run's belief (seed 1000)."""
+    meta = json.loads((results / "transfer_belief_seeds" / "summary.json").read_text())
+    first = json.loads((results / "transfer" / "summary.json").read_text())
+    beliefs = [v for v in meta["variants"] if v.startswith("transfer_b")]
+    eff = {e["task"]: e for e in meta["efficiency"] if e["p"] == 0.5}
+    committed = {e["task"]: e for e in first["efficiency"] if e["p"] == 0.5}
+    lines = ["| task | seed 1000 (`make results-transfer`): scratch needs, transfer needs (ratio) | scratch needs "
+             "here | " + " | ".join(f"seed {v.removeprefix('transfer_b')}: needs (ratio)" for v in beliefs) + " |",
+             "|---|---|---|" + "---|" * len(beliefs)]
+    for task in meta["tasks"]:
+        e, need, c = eff[task], eff[task]["demos_needed"], committed[task]
+        lines.append(f"| {task} | {c['demos_needed']['scratch'] or 'not reached'}, "
+                     f"{c['demos_needed']['transfer'] or 'not reached'} ({_ratio(c['ratios']['transfer'])}) | "
+                     f"{need['scratch'] or 'not reached'} | " + " | ".join(
+                         f"{need[v] or 'not reached'} ({_ratio(e['ratios'][v])})" for v in beliefs) + " |")
+    met = {"1000": sum((e["ratios"]["transfer"] or 0) >= 2 for e in committed.values())}
+    met |= {v.removeprefix("transfer_b"): sum((e["ratios"][v] or 0) >= 2 for e in eff.values()) for v in beliefs}
+    done = ", ".join(f"seed {k} on {m} of {len(eff)}" for k, m in met.items())
+    return ("\n".join(lines) + f"\n\nDemos to reach 90% of the from-scratch plateau at iid p = 0.5, and the ratio "
+            f"scratch / transfer ({len(meta['seeds'])} adaptation seeds x {meta['episodes']} test episodes a cell; "
+            f"N in {first['demos']} for seed 1000, {meta['demos']} for the others, each against scratch trained on "
+            f"its own machine: {first['machine']['cpu']} and {meta['machine']['cpu']}). >= 2x: {done}; the target "
+            f"(three of four) is met by {sum(m >= 3 for m in met.values())} of {len(met)} beliefs.\n\n"
+            f"`{meta['command']}` ({_wall(meta)}; `make results-transfer-belief-seeds`; "
+            "[results/transfer_belief_seeds/](results/transfer_belief_seeds/summary.md))\n")
+
+
+def _run_minutes(meta: dict) -> float:
+    """Minutes of finetuning that the runs' logs record, over resumes: a rerun that reuses them takes seconds."""
+    return sum(r["seconds"] for r in meta["speed"]) / 60
+
+
+ONLINE_LABELS = {"transfer": "frozen + map", "scratch": "scratch", "new_head": "new head, online only"}
+
+
+def transfer_online(results: Path) -> str:
+    """Online adaptation: success at p = 0.5 against env steps of recurrent SAC from each start, and the env-step
+    ratio per held-out task."""
+    meta = json.loads((results / "transfer_online" / "summary.json").read_text())
+    cells = pd.DataFrame(meta["cells"])
+    steps = sorted(cells.env_steps.unique())
+    variants = [v for v in ONLINE_LABELS if v in meta["variants"]]
+    lines = ["| task | start | " + " | ".join(f"{s:,}" for s in steps) + " |", "|---|---|" + "---|" * len(steps)]
+    for task in meta["tasks"]:
+        for v in variants:
+            row = cells[(cells.task == task) & (cells.variant == v)].set_index("env_steps")
+            lines.append(f"| {task} | {ONLINE_LABELS[v]} | " + " | ".join(
+                f"{row.loc[s, 'success']:.0f} [{row.loc[s, 'low']:.0f}-{row.loc[s, 'high']:.0f}]"
+                if s in row.index else "-" for s in steps) + " |")
+    ratios = []
+    for e in meta["efficiency"]:
+        need = e["env_steps_needed"]
+        texts = []
+        for v, r in e["ratios"].items():
+            if r is None:
+                texts.append(f"{ONLINE_LABELS[v]} n/a ({'scratch' if need['scratch'] is None else v} never reaches it)")
+            elif r == float("inf"):
+                texts.append(f"{ONLINE_LABELS[v]} at the bar before any env step, scratch after {need['scratch']:,}")
+            else:
+                texts.append(f"{ONLINE_LABELS[v]} {_ratio(r)} ({need['scratch']:,} / {need[v]:,} env steps)")
+        ratios.append(f"- {e['task']}: bar {e['bar']:.0f}% (scratch's best {e['scratch_plateau']:.0f}%); "
+                      + "; ".join(texts))
+    return ("\n".join(lines) + f"\n\nSuccess (%) at iid p = {meta['p']} [Wilson 95%] against env steps online, "
+            f"pooled over {len(meta['seeds'])} seeds x {meta['eval_episodes']} test episodes an evaluation; env step "
+            f"0 is the offline start ({meta['demos']} demos, {meta['env_steps']:,} env steps a run). Env-step ratio "
+            "(from scratch / from the start, to reach 90% of scratch's best evaluation):\n\n" + "\n".join(ratios)
+            + f"\n\n`{meta['command']}` ({_wall(meta)}, the runs' own logs {_run_minutes(meta):.0f} min of "
+            f"finetuning; {meta['machine']['cpu']}; `make results-transfer-online`; "
+            "[results/transfer_online/](results/transfer_online/summary.md))\n")
+
+
 CROSS_BELIEFS = (("transfer_robomimic3", "robosuite -> MetaWorld"), ("transfer_metaworld5", "MetaWorld -> robosuite"),
                  ("transfer_both8", "MetaWorld + robosuite -> MetaWorld"))
 CROSS_LABELS = {"transfer": "frozen", "transfer_finetune": "finetuned"}
@@ -868,7 +941,9 @@ TUNED_ROBOMIMIC = ("tuned_robomimic", "tuned_square", "tuned_square_dart", "tune
 RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              "tuned_tcp": functools.partial(tuned, name="tuned_tcp"), "new_tasks": new_tasks, "robomimic": robomimic,
              "robomimic_object": robomimic_object, "robomimic_pixels": robomimic_pixels, "paper": paper, "speed": speed,
-             "scaling": scaling, "transfer": transfer, "transfer_cross": transfer_cross, "pixels": pixels,
+             "scaling": scaling, "transfer": transfer, "transfer_online": transfer_online,
+             "transfer_belief_seeds": transfer_belief_seeds,
+             "transfer_cross": transfer_cross, "pixels": pixels,
              **{name: functools.partial(tuned_robomimic, name=name) for name in TUNED_ROBOMIMIC},
              "square_sources3": functools.partial(runs3, runs=SQUARE_RUNS3, task="NutAssemblySquare"),
              "can_runs3": functools.partial(runs3, runs=CAN_RUNS3, task="PickPlaceCan",

@@ -4,7 +4,7 @@ never saw, against the same architecture and a memoryless policy trained from sc
 
     python scripts/transfer.py [--belief tuned5|tcp5|wide15|robomimic3|metaworld5|both8] [--tasks TASK ...]
                                [--demos 1 3 10 30] [--steps 1000] [--seeds 0 1 2] [--episodes 20]
-                               [--out results/transfer]
+                               [--belief-seeds 1001 1002] [--out results/transfer]
 
 Pretrained belief (--belief):
   tuned5  `make results-tuned`'s MEMBOT-LSTM (Partial-10) at its validation-chosen settings (or --candidate's; the
@@ -39,6 +39,8 @@ Variants, each trained for --steps steps at batch 64 and lr 3e-4 with the pretra
                      beliefs only (a new source's adapter is trained, so its tasks have no map)
   scratch            the same architecture and settings, from random initialisation
   memoryless         the memoryless MLP (memoryless_encoder's config, the same settings), from scratch
+  transfer_b<seed>   transfer from the same recipe pretrained with training seed <seed> (--belief-seeds; tuned
+                     beliefs): how much the ratio owes to one pretraining run
 
 Each is evaluated on the test split (positions MT1(task, seed 1000 + s), or robosuite placements seeded from the same
 number; masks by (seed, episode)), iid at p = 0.5 and 1.0. Nothing here is chosen on these cells: the settings are
@@ -114,17 +116,29 @@ def variants_of(belief: str) -> tuple[str, ...]:
     return tuple(v for v in VARIANTS if not (new and v == "transfer_unmapped"))
 
 
+def is_transfer(variant: str) -> bool:
+    """A variant that starts from a pretrained belief: one of TRANSFERS, or transfer_b<seed> (--belief-seeds)."""
+    return variant in TRANSFERS or variant.startswith("transfer_b")
+
+
 def transfers_of(variants) -> tuple[str, ...]:
-    return tuple(v for v in variants if v in TRANSFERS)
-METHOD_OF = {**dict.fromkeys(TRANSFERS, "membot_lstm_partial10"), "scratch": "membot_lstm_partial10",
-             "memoryless": "memoryless_encoder"}
+    return tuple(v for v in variants if is_transfer(v))
+
+
+def method_of(variant: str) -> str:
+    return "membot_lstm_partial10" if is_transfer(variant) else METHOD_OF[variant]
+
+
+METHOD_OF = {"scratch": "membot_lstm_partial10", "memoryless": "memoryless_encoder"}
 PROBS = (0.5, 1.0)
 
 
-def pretrained_checkpoint(belief: str, work: Path, candidate: str | None = None) -> tuple[Path, dict]:
+def pretrained_checkpoint(belief: str, work: Path, candidate: str | None = None,
+                          train_seed: int | None = None) -> tuple[Path, dict]:
     """The belief's MEMBOT-LSTM (Partial-10) checkpoint, its pretraining tasks and its candidate settings: the ones
-    make results-tuned chose for it on the validation split, or ``candidate``; wide15 is trained (and its dataset
-    collected) here."""
+    make results-tuned chose for it on the validation split, or ``candidate``. A missing checkpoint is trained (and
+    its dataset collected) here; ``train_seed`` (tuned beliefs only) pretrains the same recipe with another seed, as
+    the tuning's test stage does."""
     import dataclasses
 
     from membot.evaluation.sweep import checkpoint_dir, ensure_checkpoints, ensure_dataset
@@ -135,14 +149,19 @@ def pretrained_checkpoint(belief: str, work: Path, candidate: str | None = None)
     name = candidate or selection["chosen"]["membot_lstm_partial10"]
     if name not in CANDIDATES:
         raise SystemExit(f"--candidate {name} is not a tuning candidate; choose one of {sorted(CANDIDATES)}")
-    recipe = TuneDropoutConfig(expert_aim=aim).validation_sweep(name)
+    tuning = TuneDropoutConfig(expert_aim=aim)
+    recipe = tuning.validation_sweep(name, train_seed if train_seed is not None else tuning.train_seeds[0])
     settings = {"candidate": name, **vars(CANDIDATES[name])}
+    if train_seed is not None and belief not in TUNED_BELIEFS:
+        raise SystemExit(f"--belief-seeds applies to the tuned beliefs {sorted(TUNED_BELIEFS)}, not {belief}")
     if belief in TUNED_BELIEFS:
-        path = checkpoint_dir(recipe, "membot_lstm_partial10")
-        if not (path / "config.json").is_file():
-            target = "make results-tuned" + ("-tcp" if aim == "tcp" else "")
-            raise SystemExit(f"{path} is missing: run `{target}` first (it trains it)")
-        return path, {**settings, "pretraining_tasks": list(recipe.tasks), "expert_aim": aim}
+        # the tuning run's own validation checkpoint; trained here (its demos collected) when that run has not been
+        # made: the training seed does not depend on the other methods, so the weights are the ones it would train
+        tuned = dataclasses.replace(recipe, methods=["membot_lstm_partial10"])
+        ensure_dataset(tuned)
+        ensure_checkpoints(tuned)
+        return checkpoint_dir(tuned, "membot_lstm_partial10"), {**settings, "pretraining_tasks": list(recipe.tasks),
+                                                                 "expert_aim": aim}
     if belief in CROSS_SOURCE:
         cross = CROSS_SOURCE[belief]
         path = cross_source_checkpoint(belief, recipe, settings, work)
@@ -182,6 +201,16 @@ def cross_source_checkpoint(belief: str, recipe, settings: dict, work: Path) -> 
     return pretrain(PretrainConfig(repo_id=repo_id, output_dir=str(work / f"pretrain_{belief}"), policy=policy,
                                    steps=steps, batch_size=recipe.batch_size, seed=1000, save_freq=max(1, steps // 4),
                                    log_freq=max(1, steps // 20)), resume=True)
+
+
+def ensure_held_out_data(tasks) -> None:
+    """Collect the MetaWorld held-out demos when missing, as make results-new-tasks does (its cpu preset: 60 scripted
+    demos of each of the four tasks), so that the transfer targets run from a fresh clone."""
+    from membot.evaluation.sweep import EvalDropoutConfig, ensure_dataset
+
+    if any(t in HELD_OUT for t in tasks):
+        ensure_dataset(EvalDropoutConfig(preset="cpu", tasks=list(HELD_OUT), dataset_repo_id=DATASET,
+                                         progress=False))
 
 
 def task_episodes(task: str) -> list[int]:
@@ -227,7 +256,7 @@ def train(variant: str, task: str, episodes: list[int], seed: int, steps: int, s
 
     from membot.evaluation.methods import get_method
 
-    policy = MembotConfig(**{**settings["policy"], **get_method(METHOD_OF[variant]).policy,
+    policy = MembotConfig(**{**settings["policy"], **get_method(method_of(variant)).policy,
                              "optimizer_lr": settings["lr"], "device": "cpu"})
     return pretrain(PretrainConfig(repo_id=repo_id, root=str(root), episodes=episodes, output_dir=str(out),
                                    policy=policy, steps=steps, batch_size=64, seed=seed, save_freq=steps,
@@ -243,12 +272,12 @@ def job(args: tuple) -> list[dict]:
     variant, task, n, seed, steps, settings, pretrained, work, episodes, belief = args
     torch.set_num_threads(1)
     # the from-scratch rows do not depend on the belief: every belief's table shares them
-    prefix = f"{belief}_" if belief != "tuned5" and variant in TRANSFERS else ""
+    prefix = f"{belief}_" if belief != "tuned5" and is_transfer(variant) else ""
     run = work / task / f"n{n}" / f"{prefix}{variant}_s{seed}"
     cross = CROSS_SOURCE.get(belief)
     ckpt = train(variant, task, task_episodes(task)[:n], seed, steps, settings, pretrained, run / "train",
                  new_source=cross.new_source if cross else None)
-    method = METHOD_OF[variant]
+    method = method_of(variant)
     robomimic = {task: str(held_out_data(task)[1])} if task in ROBOMIMIC else {}
     cfg = EvalDropoutConfig(preset="cpu", tasks=[task], methods=[method], checkpoints={method: str(ckpt)},
                             robomimic=robomimic,
@@ -268,7 +297,7 @@ def efficiency(cells: pd.DataFrame, task: str, p: float, variants=VARIANTS) -> d
     need = {v: next((int(n) for n, s in r.items() if s >= bar and s > 0), None) for v, r in rate.items()}
     ratios = {v: need["scratch"] / need[v] if need["scratch"] and need[v] else None for v in transfers_of(variants)}
     return {"task": task, "p": p, "scratch_plateau": float(rate["scratch"].max()), "bar": bar, "demos_needed": need,
-            "ratio_scratch_over_transfer": ratios["transfer"], "ratios": ratios}
+            "ratio_scratch_over_transfer": ratios.get("transfer"), "ratios": ratios}
 
 
 def report(records: pd.DataFrame, meta: dict, out: Path) -> None:
@@ -286,7 +315,8 @@ def report(records: pd.DataFrame, meta: dict, out: Path) -> None:
     transfers = transfers_of(variants)
     eff = [efficiency(cells, t, p, variants) for t in meta["tasks"] for p in PROBS]
     source = meta["settings"].get("pretraining_source", "MetaWorld")
-    target = "make results-transfer" + ("" if meta.get("belief", "tuned5") == "tuned5" else f"-{meta['belief']}")
+    target = "make results-transfer" + ("-belief-seeds" if meta.get("belief_seeds") else
+                                        "" if meta.get("belief", "tuned5") == "tuned5" else f"-{meta['belief']}")
     lines = [f"# Offline transfer to held-out tasks (`{target}`)\n",
              f"Command: `{meta['command']}`. Pretrained: `{meta['pretrained']}` ({meta['settings']['candidate']}: "
              f"{len(meta['settings']['pretraining_tasks'])} {source} tasks; {meta['settings']}). "
@@ -296,6 +326,8 @@ def report(records: pd.DataFrame, meta: dict, out: Path) -> None:
              f"{meta['machine']['cpu']}, {meta['machine']['cores']} cores; wall time {meta['wall_time_s'] / 60:.1f} "
              "min (this run; runs already in the work dir are reused, not retrained). Nothing was chosen on these "
              "cells.\n",
+             *([f"Beliefs of other pretraining seeds (variant: checkpoint): {meta['belief_seeds']}.\n"]
+               if meta.get("belief_seeds") else []),
              "Success (%) [Wilson 95%], pooled over seeds:\n",
              "| task | p | variant | " + " | ".join(f"N={n}" for n in meta["demos"]) + " |",
              "|---|---|---|" + "---|" * len(meta["demos"])]
@@ -337,6 +369,16 @@ def report(records: pd.DataFrame, meta: dict, out: Path) -> None:
     fig.savefig(out / "fig_transfer.png", dpi=100)
 
 
+def _shown(path: Path) -> str:
+    """A path as the result files record it, links resolved (a checkpoint's last/ is its step): relative to the
+    repository when inside it, or inside its outputs/ or results/ where those are links to elsewhere."""
+    path = path.resolve()
+    for base, shown in ((ROOT.resolve(), ""), *(((ROOT / d).resolve(), f"{d}/") for d in ("outputs", "results"))):
+        if path.is_relative_to(base):
+            return shown + str(path.relative_to(base))
+    return str(path)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--belief", choices=[*TUNED_BELIEFS, "wide15", *CROSS_SOURCE], default="tuned5")
@@ -353,6 +395,9 @@ def main() -> None:
                         "results/transfer_wide15 (wide15)")
     parser.add_argument("--candidate", default=None, help="the belief's tuning candidate (membot.evaluation.tuning): "
                         "default, the one make results-tuned chose for MEMBOT-LSTM (Partial-10)")
+    parser.add_argument("--belief-seeds", nargs="+", type=int, default=[],
+                        help="more beliefs: the same recipe pretrained with these training seeds (tuned beliefs), each "
+                        "adapted as the transfer variant is, as variant transfer_b<seed>")
     parser.add_argument("--report-only", action="store_true", help="rewrite the tables and plot from runs.csv")
     args = parser.parse_args()
     args.out = args.out or RESULTS / ("transfer" if args.belief == "tuned5" else f"transfer_{args.belief}")
@@ -360,7 +405,13 @@ def main() -> None:
     args.work_dir = args.work_dir or ROOT / "outputs" / ("transfer_tcp5" if args.belief == "tcp5" else "transfer")
     args.tasks = args.tasks or list(CROSS_SOURCE[args.belief].held_out if args.belief in CROSS_SOURCE else HELD_OUT)
     args.variants = args.variants or list(variants_of(args.belief))
-    if "scratch" not in args.variants or not set(TRANSFERS) & set(args.variants):
+    named = {f"transfer_b{s}" for s in args.belief_seeds}
+    unknown = [v for v in args.variants if v not in VARIANTS and v not in named]
+    if unknown:
+        raise SystemExit(f"--variants {unknown}: choose from {list(VARIANTS)}; transfer_b<seed> comes with "
+                         "--belief-seeds <seed>")
+    args.variants += sorted(named - set(args.variants))
+    if "scratch" not in args.variants or not transfers_of(args.variants):
         raise SystemExit(f"--variants {args.variants} needs scratch (the ratio's reference) and a transfer variant")
     if args.report_only:
         meta = {k: v for k, v in json.loads((args.out / "summary.json").read_text()).items()
@@ -372,8 +423,11 @@ def main() -> None:
     from membot.parallel import job_runner
 
     start = time.perf_counter()
+    ensure_held_out_data(args.tasks)
     pretrained, settings = pretrained_checkpoint(args.belief, args.work_dir, args.candidate)
-    jobs = [(v, t, n, s, args.steps, settings, pretrained, args.work_dir, args.episodes, args.belief)
+    beliefs = {f"transfer_b{s}": pretrained_checkpoint(args.belief, args.work_dir, args.candidate, s)[0]
+               for s in args.belief_seeds}
+    jobs = [(v, t, n, s, args.steps, settings, beliefs.get(v, pretrained), args.work_dir, args.episodes, args.belief)
             for t in args.tasks for n in args.demos for s in args.seeds for v in args.variants]
     rows = []
     with job_runner("process", args.workers) as runner:
@@ -385,11 +439,16 @@ def main() -> None:
     command = "python scripts/transfer.py" + "".join(
         f" --{k} {' '.join(map(str, v)) if isinstance(v, list) else v}" for k, v in
         (("belief", args.belief), ("candidate", settings["candidate"]), ("tasks", args.tasks), ("demos", args.demos),
-         ("steps", args.steps), ("seeds", args.seeds), ("episodes", args.episodes), ("variants", args.variants)))
-    ckpt = pretrained.resolve()
-    meta = {"command": command, "pretrained": str(ckpt.relative_to(ROOT) if ckpt.is_relative_to(ROOT) else ckpt),
+         ("steps", args.steps), ("seeds", args.seeds), ("episodes", args.episodes),
+         ("variants", [v for v in args.variants if not v.startswith("transfer_b")])))
+    if args.belief_seeds:
+        command += f" --belief-seeds {' '.join(map(str, args.belief_seeds))}"
+    if args.out != RESULTS / ("transfer" if args.belief == "tuned5" else f"transfer_{args.belief}"):
+        command += f" --out {_shown(args.out)}"
+    meta = {"command": command, "pretrained": _shown(pretrained),
             "settings": settings, "tasks": args.tasks, "demos": args.demos, "steps": args.steps, "seeds": args.seeds,
             "episodes": args.episodes, "variants": args.variants, "belief": args.belief,
+            "belief_seeds": {v: _shown(p) for v, p in beliefs.items()},
             "machine": machine(),
             "wall_time_s": round(time.perf_counter() - start, 1)}
     report(records, meta, args.out)

@@ -1,0 +1,252 @@
+"""Online adaptation to held-out tasks: recurrent SAC (`membot finetune`) from the offline transfer runs' starts, the
+pretrained belief frozen under a new head trained on N demos, against the same architecture trained from scratch on
+the same demos (make results-transfer-online).
+
+    python scripts/transfer_online.py [--tasks coffee-button-v3 faucet-open-v3] [--demos 3] [--env-steps 5000]
+                                      [--evals 5] [--seeds 0 1 2] [--eval-episodes 20] [--p 0.5]
+
+Starts: make results-transfer's offline runs at --demos demos (1000 steps at batch 64; the same run folders, trained
+here when missing, as are the belief and the held-out demos):
+
+  transfer  the tuned five-task belief, frozen, with the new task's input map and a new head
+  scratch   the same architecture and settings from random initialisation
+  new_head  no offline step: the belief itself with `membot finetune --policy.new_task=true`, whose new head (and
+            input map, fitted on the N demos) learns online from the BC steps and SAC alone
+
+Online, both run `membot finetune` as scripts/finetune_curves.py runs its sac_bc variant: UTD 0.5, 500 env steps
+collected and 500 critic-only updates first, TD3+BC's anchor (`membot finetune`'s default weight), a BC step every 2
+updates; the BC steps and the anchor see the same N demos (--demo_episodes) and nothing else. transfer and new_head keep
+the belief frozen online as offline (--joint_encoder=false: the head and the critics learn); scratch trains every part.
+Training episodes run at iid p = --p on the training positions (MT1 seed 0 + s). Each start is evaluated before
+finetuning (env step 0) and --evals times during it on the test split (positions MT1(task, seed 1000), deterministic
+actions, iid dropout at --p, masks by episode). Nothing is chosen on these cells: the SAC settings are
+finetune_curves'.
+
+Sample efficiency: the env steps each start needs to reach 90% of the from-scratch plateau (scratch's best evaluation,
+pooled over seeds), and the ratio scratch / transfer. Runs resume from their checkpoints under --work-dir.
+Writes {curves.csv, summary.md, summary.json, fig_transfer_online.png} to --out (results/transfer_online).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import pandas as pd
+
+from membot.finetune import FinetuneConfig
+from membot.results import RESULTS, machine
+
+ROOT = Path(__file__).resolve().parent.parent
+VARIANTS = ("transfer", "scratch", "new_head")
+ANCHOR = FinetuneConfig.actor_bc_weight
+OFFLINE_STEPS = 1000  # make results-transfer's --steps: the starts are its runs
+
+
+def job(args: tuple) -> list[dict]:
+    """Train (or reuse) one offline start, finetune it online and return its evaluations, env step 0 first."""
+    import torch
+    import transfer
+
+    from membot.dropout import DropoutConfig
+    from membot.finetune import FinetuneEnv, PolicySource, finetune_curve
+
+    variant, task, n, seed, settings, pretrained, work, env_steps, evals, eval_episodes, p = args
+    torch.set_num_threads(1)
+    run = work / task / f"n{n}" / f"{variant}_s{seed}"  # scripts/transfer.py's run folder for this start
+    episodes = transfer.task_episodes(task)[:n]
+    if variant == "new_head":
+        start = pretrained
+    else:
+        start = transfer.train(variant, task, episodes, seed, OFFLINE_STEPS, settings, pretrained, run / "train")
+    repo_id, root = transfer.held_out_data(task)
+    out = run / f"online_p{p:.2f}"
+    cfg = FinetuneConfig(policy=PolicySource(str(start), new_task=variant == "new_head"),
+                         env=FinetuneEnv(task=task, dropout=DropoutConfig(p=p)),
+                         output_dir=str(out), demo_repo_id=repo_id, demo_root=str(root), demo_episodes=episodes,
+                         total_env_steps=env_steps, learning_starts=min(500, env_steps // 4), actor_starts=500,
+                         utd=0.5, actor_bc_weight=ANCHOR, joint_encoder=variant == "scratch", seed=seed,
+                         eval_every=max(1, env_steps // evals), eval_episodes=eval_episodes,
+                         save_every=max(1, env_steps // evals), resume=True, progress=False)
+    curve, speed = finetune_curve(cfg, evaluate_start=variant != "new_head")  # new_head's start is made online
+    key = {"variant": variant, "task": task, "demos": n, "seed": seed, "p": p}
+    return [{**key, **r} for r in curve] + [{**key, "speed": True, **speed}]
+
+
+def pooled(curves: pd.DataFrame, eval_episodes: int) -> pd.DataFrame:
+    """Success (%) pooled over seeds at each evaluation, with its Wilson 95% interval, the seeds' std (points) and
+    each seed's; ``curves`` holds finetune's success fractions."""
+    from scipy.stats import binomtest
+
+    rows = []
+    for (task, variant, steps), g in curves.groupby(["task", "variant", "env_steps"]):
+        k = int(round((g.success * eval_episodes).sum()))  # finetune logs success as a fraction
+        n = eval_episodes * len(g)
+        ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+        rows.append({"task": task, "variant": variant, "env_steps": int(steps), "seeds": len(g),
+                     "success": 100 * k / n, "low": 100 * ci.low, "high": 100 * ci.high,
+                     "std": 100 * float(g.success.std(ddof=0)),
+                     "per_seed": [100 * float(s) for s in g.sort_values("seed").success]})
+    return pd.DataFrame(rows)
+
+
+def efficiency(cells: pd.DataFrame, task: str, variants=VARIANTS) -> dict:
+    """Env steps each start needs to reach 90% of the from-scratch plateau (its best pooled evaluation), and the ratio
+    scratch / start for the others: None where one never reaches the bar, inf where a start is at the bar before
+    any env step and scratch is not."""
+    rate = {v: cells[(cells.task == task) & (cells.variant == v)].set_index("env_steps")["success"].sort_index()
+            for v in variants}
+    bar = 0.9 * rate["scratch"].max()
+    need = {v: next((int(s) for s, x in r.items() if x >= bar and x > 0), None) for v, r in rate.items()}
+    ratios = {}
+    for v in variants:
+        if v == "scratch":
+            continue
+        if need["scratch"] is None or need[v] is None:
+            ratios[v] = None
+        elif need[v] == 0:
+            ratios[v] = float("inf") if need["scratch"] > 0 else 1.0
+        else:
+            ratios[v] = need["scratch"] / need[v]
+    return {"task": task, "scratch_plateau": float(rate["scratch"].max()), "bar": bar, "env_steps_needed": need,
+            "ratios": ratios}
+
+
+def _ratio(e: dict, v: str) -> str:
+    r = e["ratios"][v]
+    if r is None:
+        return "n/a (not reached)"
+    if r == float("inf"):
+        return "at the bar from the start"
+    return f"{r:.2g}x"
+
+
+COLORS = {"transfer": "tab:blue", "scratch": "tab:gray", "new_head": "tab:green"}
+
+
+def report(curves: pd.DataFrame, speed: list[dict], meta: dict, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    variants = tuple(meta["variants"])
+    others = [v for v in variants if v != "scratch"]
+    cells = pooled(curves, meta["eval_episodes"])
+    eff = [efficiency(cells, t, variants) for t in meta["tasks"]]
+    steps = sorted(cells.env_steps.unique())
+    lines = ["# Online adaptation to held-out tasks (`make results-transfer-online`)\n",
+             f"Command: `{meta['command']}`. Belief: `{meta['pretrained']}` ({meta['settings']['candidate']}, "
+             f"pretrained on {', '.join(meta['settings']['pretraining_tasks'])}). Starts: transfer and scratch are "
+             f"make results-transfer's offline runs at N = {meta['demos']} demos ({OFFLINE_STEPS} steps at batch 64): "
+             "the belief frozen with the task's input map and a new head, and the same architecture and settings "
+             "from random initialisation; new_head is the belief with `--policy.new_task=true`, its head learning "
+             f"online only. Online: `membot finetune` for {meta['env_steps']:,} env steps a run, training episodes "
+             f"at iid p = {meta['p']}, UTD 0.5, 500 critic-only updates first, TD3+BC's anchor (weight {ANCHOR}), "
+             f"BC steps on the same {meta['demos']} demos; the belief stays frozen (--joint_encoder=false) for "
+             f"transfer and new_head, scratch trains every part. Seeds {meta['seeds']}; each evaluation is "
+             f"{meta['eval_episodes']} test episodes (MT1 seed 1000, deterministic actions, iid p = {meta['p']}); env "
+             f"step 0 is the offline start. Machine: {meta['machine']['cpu']}, {meta['machine']['cores']} cores; wall "
+             f"time {meta['wall_time_s'] / 60:.1f} min (runs already in the work dir are reused). Nothing was chosen "
+             "on these cells.\n",
+             "Success (%) [Wilson 95%] pooled over seeds, (each seed's), at each evaluation (env steps):\n",
+             "| task | start | " + " | ".join(f"{s:,}" for s in steps) + " |", "|---|---|" + "---|" * len(steps)]
+    for task in meta["tasks"]:
+        for v in variants:
+            row = cells[(cells.task == task) & (cells.variant == v)].set_index("env_steps")
+            lines.append(f"| {task} | {v} | " + " | ".join(
+                f"{row.loc[s, 'success']:.0f} [{row.loc[s, 'low']:.0f}-{row.loc[s, 'high']:.0f}] "
+                f"({'/'.join(f'{x:.0f}' for x in row.loc[s, 'per_seed'])})" if s in row.index else "-"
+                for s in steps) + " |")
+    lines += ["", "Sample efficiency: env steps to reach 90% of the from-scratch plateau (scratch's best pooled "
+              f"evaluation); the issue's target is a ratio scratch / transfer >= 2 at p = {meta['p']}.\n",
+              "| task | scratch plateau | bar | scratch needs | " + " | ".join(f"{v} needs (ratio)" for v in others)
+              + " |", "|---|---|---|---|" + "---|" * len(others)]
+    for e in eff:
+        need = e["env_steps_needed"]
+        lines.append(f"| {e['task']} | {e['scratch_plateau']:.0f}% | {e['bar']:.0f}% | "
+                     + " | ".join(("not reached" if need[v] is None else f"{need[v]:,}")
+                                  + ("" if v == "scratch" else f" ({_ratio(e, v)})") for v in ("scratch", *others))
+                     + " |")
+    rates = [r["env_steps"] / r["seconds"] for r in speed if r["seconds"] > 0]
+    if rates:
+        lines += ["", f"Finetuning time from the runs' own logs: {sum(r['seconds'] for r in speed) / 60:.0f} min over "
+                  f"{len(speed)} runs, {min(rates):.1f}-{max(rates):.1f} env steps/s a run (updates included; wall "
+                  "clock, so other jobs on the machine slow it)."]
+    (out / "summary.md").write_text("\n".join(lines) + "\n")
+    (out / "summary.json").write_text(json.dumps({**meta, "cells": json.loads(cells.to_json(orient="records")),
+                                                  "efficiency": eff, "speed": speed}, indent=1) + "\n")
+    fig, axes = plt.subplots(1, len(meta["tasks"]), figsize=(4.5 * len(meta["tasks"]), 3.2), squeeze=False)
+    for ax, task in zip(axes[0], meta["tasks"], strict=True):
+        for v in variants:
+            row = cells[(cells.task == task) & (cells.variant == v)].sort_values("env_steps")
+            ax.plot(row.env_steps, row.success, marker="o", color=COLORS[v], label=v)
+            ax.fill_between(row.env_steps, row.low, row.high, color=COLORS[v], alpha=0.15)
+        ax.set(title=task, xlabel="env steps online", ylabel=f"success at p = {meta['p']} (%)", ylim=(-3, 103))
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "fig_transfer_online.png", dpi=110)
+    plt.close(fig)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--tasks", nargs="+", default=["coffee-button-v3", "faucet-open-v3"])
+    parser.add_argument("--demos", type=int, default=3, help="N: the offline starts' demos, and the online BC data")
+    parser.add_argument("--env-steps", type=int, default=5000)
+    parser.add_argument("--evals", type=int, default=5, help="evaluations during each run")
+    parser.add_argument("--eval-episodes", type=int, default=20)
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="offline and online seeds")
+    parser.add_argument("--variants", nargs="+", choices=VARIANTS, default=list(VARIANTS))
+    parser.add_argument("--p", type=float, default=0.5, help="iid observation probability, online and in evaluation")
+    parser.add_argument("--candidate", default=None, help="the belief's tuning candidate, as scripts/transfer.py's")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--work-dir", type=Path, default=ROOT / "outputs" / "transfer",
+                        help="make results-transfer's work folder, whose offline runs are the starts")
+    parser.add_argument("--out", type=Path, default=RESULTS / "transfer_online")
+    parser.add_argument("--report-only", action="store_true", help="rewrite the tables and plot from curves.csv")
+    args = parser.parse_args()
+    if "scratch" not in args.variants:
+        raise SystemExit(f"--variants {args.variants} needs scratch (the ratio's reference)")
+    if args.report_only:
+        saved = json.loads((args.out / "summary.json").read_text())
+        meta = {k: v for k, v in saved.items() if k not in ("cells", "efficiency", "speed")}
+        report(pd.read_csv(args.out / "curves.csv"), saved["speed"], meta, args.out)
+        return
+    import transfer
+
+    from membot.parallel import job_runner
+
+    start = time.perf_counter()
+    transfer.ensure_held_out_data(args.tasks)
+    pretrained, settings = transfer.pretrained_checkpoint("tuned5", args.work_dir, args.candidate)
+    jobs = [(v, t, args.demos, s, settings, pretrained, args.work_dir, args.env_steps, args.evals,
+             args.eval_episodes, args.p) for t in args.tasks for s in args.seeds for v in args.variants]
+    results = []
+    with job_runner("process", args.workers) as runner:
+        for i, rows in enumerate(runner.map(job, jobs), 1):
+            results += rows
+            print(f"online runs: {i}/{len(jobs)} done", flush=True)
+    curves = pd.DataFrame([r for r in results if "speed" not in r]).sort_values(
+        ["task", "variant", "seed", "env_steps"])
+    speed = [r for r in results if "speed" in r]
+    args.out.mkdir(parents=True, exist_ok=True)
+    curves.to_csv(args.out / "curves.csv", index=False)
+    command = "python scripts/transfer_online.py" + "".join(
+        f" --{k} {' '.join(map(str, v)) if isinstance(v, list) else v}" for k, v in
+        (("candidate", settings["candidate"]), ("tasks", args.tasks), ("demos", args.demos),
+         ("env-steps", args.env_steps), ("evals", args.evals), ("eval-episodes", args.eval_episodes),
+         ("seeds", args.seeds), ("variants", args.variants), ("p", args.p)))
+    meta = {"command": command, "pretrained": transfer._shown(pretrained),
+            "settings": settings, "tasks": args.tasks, "demos": args.demos, "env_steps": args.env_steps,
+            "evals": args.evals, "eval_episodes": args.eval_episodes, "seeds": args.seeds, "p": args.p,
+            "variants": args.variants,
+            "machine": machine(), "wall_time_s": round(time.perf_counter() - start, 1)}
+    report(curves, speed, meta, args.out)
+    print((args.out / "summary.md").read_text())
+
+
+if __name__ == "__main__":
+    main()
