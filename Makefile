@@ -105,11 +105,11 @@ results-transfer: install
 	$(TRANSFER)
 
 # results/transfer_belief_seeds: how much make results-transfer's ratios owe to one pretraining run. The belief's
-# recipe pretrained with training seed 1001 (make results-tuned's own is 1000: make results-transfer), adapted
-# frozen + map, beside the from-scratch MEMBOT trained on the same machine; N up to 10 (where scratch reaches its
-# plateau on every task in make results-transfer), for CPU time; --belief-seeds takes more seeds
+# recipe pretrained with training seeds 1001 and 1002 (make results-tuned's own is 1000: make results-transfer), each
+# adapted frozen + map, beside the from-scratch MEMBOT trained on the same machine; N up to 10 (where scratch reaches
+# its plateau on every task in make results-transfer), for CPU time
 results-transfer-belief-seeds: install
-	$(TRANSFER) --variants scratch --belief-seeds 1001 --demos 1 3 10 --out results/transfer_belief_seeds
+	$(TRANSFER) --variants scratch --belief-seeds 1001 1002 --demos 1 3 10 --out results/transfer_belief_seeds
 
 # results/transfer_online: online adaptation. make results-transfer's offline starts at 3 demos (the frozen belief
 # with a new head, and the same architecture from scratch), and the belief with a head made online, finetuned by
