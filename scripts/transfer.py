@@ -288,13 +288,19 @@ def job(args: tuple) -> list[dict]:
              "success": bool(r.success)} for r in records.itertuples()]
 
 
+def first_at_bar(rate: pd.Series, bar: float) -> int | None:
+    """The first point of a curve (success indexed by demos or env steps, ascending) that reaches the bar, above 0;
+    None where none does."""
+    return next((int(n) for n, s in rate.items() if s >= bar and s > 0), None)
+
+
 def efficiency(cells: pd.DataFrame, task: str, p: float, variants=VARIANTS) -> dict:
     """Demos each variant needs to reach 90% of the from-scratch plateau (its best over the N grid), and the
     ratio scratch / transfer per transfer variant; None where a variant never reaches it on the grid."""
     rows = cells[(cells.task == task) & (cells.p == p)]
     rate = {v: rows[rows.variant == v].set_index("demos")["success"].sort_index() for v in variants}
     bar = 0.9 * rate["scratch"].max()
-    need = {v: next((int(n) for n, s in r.items() if s >= bar and s > 0), None) for v, r in rate.items()}
+    need = {v: first_at_bar(r, bar) for v, r in rate.items()}
     ratios = {v: need["scratch"] / need[v] if need["scratch"] and need[v] else None for v in transfers_of(variants)}
     return {"task": task, "p": p, "scratch_plateau": float(rate["scratch"].max()), "bar": bar, "demos_needed": need,
             "ratio_scratch_over_transfer": ratios.get("transfer"), "ratios": ratios}

@@ -96,10 +96,12 @@ def efficiency(cells: pd.DataFrame, task: str, variants=VARIANTS) -> dict:
     """Env steps each start needs to reach 90% of the from-scratch plateau (its best pooled evaluation), and the ratio
     scratch / start for the others: None where one never reaches the bar, inf where a start is at the bar before
     any env step and scratch is not."""
+    from transfer import first_at_bar
+
     rate = {v: cells[(cells.task == task) & (cells.variant == v)].set_index("env_steps")["success"].sort_index()
             for v in variants}
     bar = 0.9 * rate["scratch"].max()
-    need = {v: next((int(s) for s, x in r.items() if x >= bar and x > 0), None) for v, r in rate.items()}
+    need = {v: first_at_bar(r, bar) for v, r in rate.items()}
     ratios = {}
     for v in variants:
         if v == "scratch":
