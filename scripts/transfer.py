@@ -324,7 +324,10 @@ def report(records: pd.DataFrame, meta: dict, out: Path) -> None:
     target = "make results-transfer" + ("-belief-seeds" if meta.get("belief_seeds") else
                                         "" if meta.get("belief", "tuned5") == "tuned5" else f"-{meta['belief']}")
     lines = [f"# Offline transfer to held-out tasks (`{target}`)\n",
-             f"Command: `{meta['command']}`. Pretrained: `{meta['pretrained']}` ({meta['settings']['candidate']}: "
+             f"Command: `{meta['command']}`. "
+             + ("Pretrained: " if "transfer" in variants else
+                "Recipe (its default-seed checkpoint, not adapted in this run): ")
+             + f"`{meta['pretrained']}` ({meta['settings']['candidate']}: "
              f"{len(meta['settings']['pretraining_tasks'])} {source} tasks; {meta['settings']}). "
              f"Held-out tasks: {', '.join(meta['tasks'])} (never in "
              f"pretraining). {meta['steps']} steps at batch 64 for every variant; seeds {meta['seeds']}; "
