@@ -113,10 +113,11 @@ results-transfer-belief-seeds: install
 
 # results/transfer_online: online adaptation. make results-transfer's offline starts at 3 demos (the frozen belief
 # with a new head, and the same architecture from scratch), and the belief with a head made online, finetuned by
-# recurrent SAC (membot finetune) for 5,000 env steps at p = 0.5 on coffee-button, 3 seeds (--tasks takes more:
-# about 20 min of 2 cores a task)
+# recurrent SAC (membot finetune) for 5,000 env steps at p = 0.5 on the four held-out tasks, 3 seeds: scratch and
+# the new head on every task (about 40 min of 2 cores a task on an idle machine), the frozen offline start on
+# coffee-button only, for CPU time
 results-transfer-online: install
-	$(PY) scripts/transfer_online.py --tasks coffee-button-v3 $(if $(TRANSFER_CANDIDATE),--candidate $(TRANSFER_CANDIDATE))
+	$(PY) scripts/transfer_online.py --transfer-tasks coffee-button-v3 $(if $(TRANSFER_CANDIDATE),--candidate $(TRANSFER_CANDIDATE))
 
 # results/transfer_tcp5: the same, from make results-tuned-tcp's MEMBOT-LSTM belief at the settings its validation
 # split chose (five tasks, reach demos steering the TCP); its from-scratch rows take those settings too. The target's

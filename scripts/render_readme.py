@@ -786,6 +786,8 @@ def transfer_online(results: Path) -> str:
     for task in meta["tasks"]:
         for v in variants:
             row = cells[(cells.task == task) & (cells.variant == v)].set_index("env_steps")
+            if row.empty:  # a start run on some tasks only (--transfer-tasks)
+                continue
             lines.append(f"| {task} | {ONLINE_LABELS[v]} | " + " | ".join(
                 f"{row.loc[s, 'success']:.0f} [{row.loc[s, 'low']:.0f}-{row.loc[s, 'high']:.0f}]"
                 if s in row.index else "-" for s in steps) + " |")
@@ -798,10 +800,16 @@ def transfer_online(results: Path) -> str:
                 texts.append(f"{ONLINE_LABELS[v]} n/a ({'scratch' if need['scratch'] is None else v} never reaches it)")
             elif r == float("inf"):
                 texts.append(f"{ONLINE_LABELS[v]} at the bar before any env step, scratch after {need['scratch']:,}")
+            elif need["scratch"] == 0:
+                texts.append(f"{ONLINE_LABELS[v]} 0x (scratch at the bar before any env step)")
             else:
                 texts.append(f"{ONLINE_LABELS[v]} {_ratio(r)} ({need['scratch']:,} / {need[v]:,} env steps)")
         ratios.append(f"- {e['task']}: bar {e['bar']:.0f}% (scratch's best {e['scratch_plateau']:.0f}%); "
                       + "; ".join(texts))
+    if "at_target" in meta:
+        ratios.append("- at >= 2x (the target asks for three tasks): " + "; ".join(
+            f"{ONLINE_LABELS[v]} {len(a['tasks'])} of {a['of']}" + (f" ({', '.join(a['tasks'])})" if a["tasks"] else "")
+            for v, a in meta["at_target"].items()))
     return ("\n".join(lines) + f"\n\nSuccess (%) at iid p = {meta['p']} [Wilson 95%] against env steps online, "
             f"pooled over {len(meta['seeds'])} seeds x {meta['eval_episodes']} test episodes an evaluation; env step "
             f"0 is the offline start ({meta['demos']} demos, {meta['env_steps']:,} env steps a run). Env-step ratio "

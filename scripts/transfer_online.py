@@ -2,7 +2,7 @@
 pretrained belief frozen under a new head trained on N demos, against the same architecture trained from scratch on
 the same demos (make results-transfer-online).
 
-    python scripts/transfer_online.py [--tasks coffee-button-v3 faucet-open-v3] [--demos 3] [--env-steps 5000]
+    python scripts/transfer_online.py [--tasks coffee-button-v3 ...] [--demos 3] [--env-steps 5000]
                                       [--evals 5] [--seeds 0 1 2] [--eval-episodes 20] [--p 0.5]
 
 Starts: make results-transfer's offline runs at --demos demos (1000 steps at batch 64; the same run folders, trained
@@ -116,13 +116,32 @@ def efficiency(cells: pd.DataFrame, task: str, variants=VARIANTS) -> dict:
             "ratios": ratios}
 
 
+def tasks_at_target(eff: list[dict], v: str) -> tuple[list[str], int]:
+    """The held-out tasks on which start ``v`` meets the issue's ratio (>= 2x, or at the bar from the start while
+    scratch is not), and on how many tasks ``v`` ran."""
+    ran = [e for e in eff if v in e["ratios"]]
+    return [e["task"] for e in ran if e["ratios"][v] is not None and e["ratios"][v] >= 2], len(ran)
+
+
+def variants_of(meta: dict, task: str) -> list[str]:
+    """The starts run on ``task``: every --variants one, but transfer only on --transfer-tasks."""
+    return [v for v in meta["variants"] if v != "transfer" or task in meta.get("transfer_tasks", meta["tasks"])]
+
+
 def _ratio(e: dict, v: str) -> str:
     r = e["ratios"][v]
     if r is None:
         return "n/a (not reached)"
     if r == float("inf"):
         return "at the bar from the start"
+    if e["env_steps_needed"]["scratch"] == 0:
+        return "0x: scratch is at the bar from the start"
     return f"{r:.2g}x"
+
+
+def _transfer_only(meta: dict) -> str:
+    tasks = meta.get("transfer_tasks", meta["tasks"])
+    return "" if set(tasks) >= set(meta["tasks"]) else f" (transfer runs online on {', '.join(tasks)} only)"
 
 
 COLORS = {"transfer": "tab:blue", "scratch": "tab:gray", "new_head": "tab:green"}
@@ -137,7 +156,7 @@ def report(curves: pd.DataFrame, speed: list[dict], meta: dict, out: Path) -> No
     variants = tuple(meta["variants"])
     others = [v for v in variants if v != "scratch"]
     cells = pooled(curves, meta["eval_episodes"])
-    eff = [efficiency(cells, t, variants) for t in meta["tasks"]]
+    eff = [efficiency(cells, t, variants_of(meta, t)) for t in meta["tasks"]]
     steps = sorted(cells.env_steps.unique())
     lines = ["# Online adaptation to held-out tasks (`make results-transfer-online`)\n",
              f"Command: `{meta['command']}`. Belief: `{meta['pretrained']}` ({meta['settings']['candidate']}, "
@@ -145,8 +164,9 @@ def report(curves: pd.DataFrame, speed: list[dict], meta: dict, out: Path) -> No
              f"make results-transfer's offline runs at N = {meta['demos']} demos ({OFFLINE_STEPS} steps at batch 64): "
              "the belief frozen with the task's input map and a new head, and the same architecture and settings "
              "from random initialisation; new_head is the belief with `--policy.new_task=true`, its head learning "
-             f"online only. Online: `membot finetune` for {meta['env_steps']:,} env steps a run, training episodes "
-             f"at iid p = {meta['p']}, UTD 0.5, 500 critic-only updates first, TD3+BC's anchor (weight {ANCHOR}), "
+             f"online only{_transfer_only(meta)}. Online: `membot finetune` for {meta['env_steps']:,} env steps a "
+             f"run, training episodes at iid p = {meta['p']}, UTD 0.5, 500 critic-only updates first, TD3+BC's "
+             f"anchor (weight {ANCHOR}), "
              f"BC steps on the same {meta['demos']} demos; the belief stays frozen (--joint_encoder=false) for "
              f"transfer and new_head, scratch trains every part. Seeds {meta['seeds']}; each evaluation is "
              f"{meta['eval_episodes']} test episodes (MT1 seed 1000, deterministic actions, iid p = {meta['p']}); env "
@@ -156,7 +176,7 @@ def report(curves: pd.DataFrame, speed: list[dict], meta: dict, out: Path) -> No
              "Success (%) [Wilson 95%] pooled over seeds, (each seed's), at each evaluation (env steps):\n",
              "| task | start | " + " | ".join(f"{s:,}" for s in steps) + " |", "|---|---|" + "---|" * len(steps)]
     for task in meta["tasks"]:
-        for v in variants:
+        for v in variants_of(meta, task):
             row = cells[(cells.task == task) & (cells.variant == v)].set_index("env_steps")
             lines.append(f"| {task} | {v} | " + " | ".join(
                 f"{row.loc[s, 'success']:.0f} [{row.loc[s, 'low']:.0f}-{row.loc[s, 'high']:.0f}] "
@@ -169,9 +189,12 @@ def report(curves: pd.DataFrame, speed: list[dict], meta: dict, out: Path) -> No
     for e in eff:
         need = e["env_steps_needed"]
         lines.append(f"| {e['task']} | {e['scratch_plateau']:.0f}% | {e['bar']:.0f}% | "
-                     + " | ".join(("not reached" if need[v] is None else f"{need[v]:,}")
+                     + " | ".join("-" if v not in need else ("not reached" if need[v] is None else f"{need[v]:,}")
                                   + ("" if v == "scratch" else f" ({_ratio(e, v)})") for v in ("scratch", *others))
-                     + " |")
+                     + " |")  # "-": a start not run on this task (--transfer-tasks)
+    met = {v: tasks_at_target(eff, v) for v in others}
+    lines += ["", "Tasks with a ratio >= 2 (the target asks for at least three): " + "; ".join(
+        f"{v} {len(t)} of {n}" + (f" ({', '.join(t)})" if t else "") for v, (t, n) in met.items()) + "."]
     rates = [r["env_steps"] / r["seconds"] for r in speed if r["seconds"] > 0]
     if rates:
         lines += ["", f"Finetuning time from the runs' own logs: {sum(r['seconds'] for r in speed) / 60:.0f} min over "
@@ -179,10 +202,12 @@ def report(curves: pd.DataFrame, speed: list[dict], meta: dict, out: Path) -> No
                   "clock, so other jobs on the machine slow it)."]
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     (out / "summary.json").write_text(json.dumps({**meta, "cells": json.loads(cells.to_json(orient="records")),
-                                                  "efficiency": eff, "speed": speed}, indent=1) + "\n")
+                                                  "efficiency": eff, "speed": speed,
+                                                  "at_target": {v: {"tasks": t, "of": n} for v, (t, n) in met.items()}},
+                                                 indent=1) + "\n")
     fig, axes = plt.subplots(1, len(meta["tasks"]), figsize=(4.5 * len(meta["tasks"]), 3.2), squeeze=False)
     for ax, task in zip(axes[0], meta["tasks"], strict=True):
-        for v in variants:
+        for v in variants_of(meta, task):
             row = cells[(cells.task == task) & (cells.variant == v)].sort_values("env_steps")
             ax.plot(row.env_steps, row.success, marker="o", color=COLORS[v], label=v)
             ax.fill_between(row.env_steps, row.low, row.high, color=COLORS[v], alpha=0.15)
@@ -195,13 +220,15 @@ def report(curves: pd.DataFrame, speed: list[dict], meta: dict, out: Path) -> No
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--tasks", nargs="+", default=["coffee-button-v3", "faucet-open-v3"])
+    parser.add_argument("--tasks", nargs="+", default=None, help="held-out tasks (default: scripts/transfer.py's four)")
     parser.add_argument("--demos", type=int, default=3, help="N: the offline starts' demos, and the online BC data")
     parser.add_argument("--env-steps", type=int, default=5000)
     parser.add_argument("--evals", type=int, default=5, help="evaluations during each run")
     parser.add_argument("--eval-episodes", type=int, default=20)
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="offline and online seeds")
     parser.add_argument("--variants", nargs="+", choices=VARIANTS, default=list(VARIANTS))
+    parser.add_argument("--transfer-tasks", nargs="+", default=None,
+                        help="the tasks on which the transfer start runs online too (default: every --tasks one)")
     parser.add_argument("--p", type=float, default=0.5, help="iid observation probability, online and in evaluation")
     parser.add_argument("--candidate", default=None, help="the belief's tuning candidate, as scripts/transfer.py's")
     parser.add_argument("--workers", type=int, default=2)
@@ -214,18 +241,24 @@ def main() -> None:
         raise SystemExit(f"--variants {args.variants} needs scratch (the ratio's reference)")
     if args.report_only:
         saved = json.loads((args.out / "summary.json").read_text())
-        meta = {k: v for k, v in saved.items() if k not in ("cells", "efficiency", "speed")}
+        meta = {k: v for k, v in saved.items() if k not in ("cells", "efficiency", "at_target", "speed")}
         report(pd.read_csv(args.out / "curves.csv"), saved["speed"], meta, args.out)
         return
     import transfer
 
     from membot.parallel import job_runner
 
+    args.tasks = args.tasks or list(transfer.HELD_OUT)
+    args.transfer_tasks = args.transfer_tasks or args.tasks
+    if not set(args.transfer_tasks) <= set(args.tasks):
+        raise SystemExit(f"--transfer-tasks {args.transfer_tasks} must be among --tasks {args.tasks}")
+
     start = time.perf_counter()
     transfer.ensure_held_out_data(args.tasks)
     pretrained, settings = transfer.pretrained_checkpoint("tuned5", args.work_dir, args.candidate)
     jobs = [(v, t, args.demos, s, settings, pretrained, args.work_dir, args.env_steps, args.evals,
-             args.eval_episodes, args.p) for t in args.tasks for s in args.seeds for v in args.variants]
+             args.eval_episodes, args.p) for t in args.tasks for s in args.seeds for v in args.variants
+            if v != "transfer" or t in args.transfer_tasks]
     results = []
     with job_runner("process", args.workers) as runner:
         for i, rows in enumerate(runner.map(job, jobs), 1):
@@ -240,11 +273,12 @@ def main() -> None:
         f" --{k} {' '.join(map(str, v)) if isinstance(v, list) else v}" for k, v in
         (("candidate", settings["candidate"]), ("tasks", args.tasks), ("demos", args.demos),
          ("env-steps", args.env_steps), ("evals", args.evals), ("eval-episodes", args.eval_episodes),
-         ("seeds", args.seeds), ("variants", args.variants), ("p", args.p)))
+         ("seeds", args.seeds), ("variants", args.variants), ("p", args.p))) + (
+        "" if args.transfer_tasks == args.tasks else f" --transfer-tasks {' '.join(args.transfer_tasks)}")
     meta = {"command": command, "pretrained": transfer._shown(pretrained),
             "settings": settings, "tasks": args.tasks, "demos": args.demos, "env_steps": args.env_steps,
             "evals": args.evals, "eval_episodes": args.eval_episodes, "seeds": args.seeds, "p": args.p,
-            "variants": args.variants,
+            "variants": args.variants, "transfer_tasks": args.transfer_tasks,
             "machine": machine(), "wall_time_s": round(time.perf_counter() - start, 1)}
     report(curves, speed, meta, args.out)
     print((args.out / "summary.md").read_text())
