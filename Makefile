@@ -114,7 +114,7 @@ results-transfer-belief-seeds: install
 # results/transfer_online: online adaptation. make results-transfer's offline starts at 3 demos (the frozen belief
 # with a new head, and the same architecture from scratch), and the belief with a head made online, finetuned by
 # recurrent SAC (membot finetune) for 5,000 env steps at p = 0.5 on the four held-out tasks, 3 seeds: scratch and
-# the new head on every task (about 40 min of 2 cores a task on an idle machine), the frozen offline start on
+# the new head on every task (35-45 min of 2 cores a task on an idle machine), the frozen offline start on
 # coffee-button only, for CPU time
 results-transfer-online: install
 	$(PY) scripts/transfer_online.py --transfer-tasks coffee-button-v3 $(if $(TRANSFER_CANDIDATE),--candidate $(TRANSFER_CANDIDATE))

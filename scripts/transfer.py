@@ -409,7 +409,8 @@ def main() -> None:
                         "adapted as the transfer variant is, as variant transfer_b<seed>")
     parser.add_argument("--report-only", action="store_true", help="rewrite the tables and plot from runs.csv")
     args = parser.parse_args()
-    args.out = args.out or RESULTS / ("transfer" if args.belief == "tuned5" else f"transfer_{args.belief}")
+    default_out = RESULTS / ("transfer" if args.belief == "tuned5" else f"transfer_{args.belief}")
+    args.out = args.out or default_out
     # the from-scratch rows take the belief's settings: a belief of another tuning run gets its own
     args.work_dir = args.work_dir or ROOT / "outputs" / ("transfer_tcp5" if args.belief == "tcp5" else "transfer")
     args.tasks = args.tasks or list(CROSS_SOURCE[args.belief].held_out if args.belief in CROSS_SOURCE else HELD_OUT)
@@ -452,7 +453,7 @@ def main() -> None:
          ("variants", [v for v in args.variants if not v.startswith("transfer_b")])))
     if args.belief_seeds:
         command += f" --belief-seeds {' '.join(map(str, args.belief_seeds))}"
-    if args.out != RESULTS / ("transfer" if args.belief == "tuned5" else f"transfer_{args.belief}"):
+    if args.out != default_out:
         command += f" --out {_shown(args.out)}"
     meta = {"command": command, "pretrained": _shown(pretrained),
             "settings": settings, "tasks": args.tasks, "demos": args.demos, "steps": args.steps, "seeds": args.seeds,

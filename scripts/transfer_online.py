@@ -123,7 +123,7 @@ def tasks_at_target(eff: list[dict], v: str) -> tuple[list[str], int]:
     return [e["task"] for e in ran if e["ratios"][v] is not None and e["ratios"][v] >= 2], len(ran)
 
 
-def variants_of(meta: dict, task: str) -> list[str]:
+def starts_on(meta: dict, task: str) -> list[str]:
     """The starts run on ``task``: every --variants one, but transfer only on --transfer-tasks."""
     return [v for v in meta["variants"] if v != "transfer" or task in meta.get("transfer_tasks", meta["tasks"])]
 
@@ -156,7 +156,7 @@ def report(curves: pd.DataFrame, speed: list[dict], meta: dict, out: Path) -> No
     variants = tuple(meta["variants"])
     others = [v for v in variants if v != "scratch"]
     cells = pooled(curves, meta["eval_episodes"])
-    eff = [efficiency(cells, t, variants_of(meta, t)) for t in meta["tasks"]]
+    eff = [efficiency(cells, t, starts_on(meta, t)) for t in meta["tasks"]]
     steps = sorted(cells.env_steps.unique())
     lines = ["# Online adaptation to held-out tasks (`make results-transfer-online`)\n",
              f"Command: `{meta['command']}`. Belief: `{meta['pretrained']}` ({meta['settings']['candidate']}, "
@@ -176,7 +176,7 @@ def report(curves: pd.DataFrame, speed: list[dict], meta: dict, out: Path) -> No
              "Success (%) [Wilson 95%] pooled over seeds, (each seed's), at each evaluation (env steps):\n",
              "| task | start | " + " | ".join(f"{s:,}" for s in steps) + " |", "|---|---|" + "---|" * len(steps)]
     for task in meta["tasks"]:
-        for v in variants_of(meta, task):
+        for v in starts_on(meta, task):
             row = cells[(cells.task == task) & (cells.variant == v)].set_index("env_steps")
             lines.append(f"| {task} | {v} | " + " | ".join(
                 f"{row.loc[s, 'success']:.0f} [{row.loc[s, 'low']:.0f}-{row.loc[s, 'high']:.0f}] "
@@ -207,7 +207,7 @@ def report(curves: pd.DataFrame, speed: list[dict], meta: dict, out: Path) -> No
                                                  indent=1) + "\n")
     fig, axes = plt.subplots(1, len(meta["tasks"]), figsize=(4.5 * len(meta["tasks"]), 3.2), squeeze=False)
     for ax, task in zip(axes[0], meta["tasks"], strict=True):
-        for v in variants_of(meta, task):
+        for v in starts_on(meta, task):
             row = cells[(cells.task == task) & (cells.variant == v)].sort_values("env_steps")
             ax.plot(row.env_steps, row.success, marker="o", color=COLORS[v], label=v)
             ax.fill_between(row.env_steps, row.low, row.high, color=COLORS[v], alpha=0.15)

@@ -54,14 +54,14 @@ def test_a_start_already_at_the_bar_has_an_infinite_ratio_unless_scratch_is_too(
 
 def test_the_target_counts_only_the_tasks_a_start_ran_on():
     meta = {"tasks": ["a", "b"], "variants": ["transfer", "scratch", "new_head"], "transfer_tasks": ["a"]}
-    assert online.variants_of(meta, "a") == ["transfer", "scratch", "new_head"]
-    assert online.variants_of(meta, "b") == ["scratch", "new_head"]
+    assert online.starts_on(meta, "a") == ["transfer", "scratch", "new_head"]
+    assert online.starts_on(meta, "b") == ["scratch", "new_head"]
     cells = online.pooled(pd.concat([
         curves({"scratch": {0: [40.0], 1000: [100.0]}, "transfer": {0: [95.0], 1000: [100.0]},
                 "new_head": {1000: [100.0]}}, task="a"),
         curves({"scratch": {0: [40.0], 1000: [60.0], 2000: [100.0]}, "new_head": {1000: [50.0], 2000: [100.0]}},
                task="b")]), eval_episodes=20)
-    eff = [online.efficiency(cells, t, online.variants_of(meta, t)) for t in meta["tasks"]]
+    eff = [online.efficiency(cells, t, online.starts_on(meta, t)) for t in meta["tasks"]]
     assert "transfer" not in eff[1]["ratios"]
     assert online.tasks_at_target(eff, "transfer") == (["a"], 1)  # at the bar from the start, scratch is not
     assert online.tasks_at_target(eff, "new_head") == ([], 2)  # a: 1x (1,000 / 1,000); b: 1x
