@@ -4,7 +4,7 @@ never saw, against the same architecture and a memoryless policy trained from sc
 
     python scripts/transfer.py [--belief tuned5|tcp5|wide15|robomimic3|metaworld5|both8] [--tasks TASK ...]
                                [--demos 1 3 10 30] [--steps 1000] [--seeds 0 1 2] [--episodes 20]
-                               [--belief-seeds 1001 1002] [--out results/transfer]
+                               [--belief-seeds 1001 1002] [--steps-grid 125 250 500 1000] [--out results/transfer]
 
 Pretrained belief (--belief):
   tuned5  `make results-tuned`'s MEMBOT-LSTM (Partial-10) at its validation-chosen settings (or --candidate's; the
@@ -44,10 +44,14 @@ Variants, each trained for --steps steps at batch 64 and lr 3e-4 with the pretra
 
 Each is evaluated on the test split (positions MT1(task, seed 1000 + s), or robosuite placements seeded from the same
 number; masks by (seed, episode)), iid at p = 0.5 and 1.0. Nothing here is chosen on these cells: the settings are
-the pretrained run's. The scratch rows normalise with the held-out dataset's statistics (all its demos), the transfer
-rows with the pretrained checkpoint's (then the input map), or, from a new source, with the held-out dataset's too.
+the pretrained run's, and the steps --steps, or, with --steps-grid, each run's own checkpoint at the grid's step
+count with the best success on the validation split (positions MT1(task, seed 2000 + s), masks of their own) at
+p = 0.5 and 1.0 pooled, the same grid for every variant (make results-transfer-steps). The scratch rows normalise
+with the held-out dataset's statistics (all its demos), the transfer rows with the pretrained checkpoint's (then the
+input map), or, from a new source, with the held-out dataset's too.
 Every run resumes from its checkpoint and every cell from the sweep's cell log under --work-dir.
-Writes {runs.csv, summary.md, summary.json, fig_transfer.png} to --out.
+Writes {runs.csv, summary.md, summary.json, fig_transfer.png} to --out; with a steps grid also validation.csv
+(every grid point's validation episodes) and runs_last_step.csv (the test episodes at the grid's largest count).
 """
 
 from __future__ import annotations
@@ -228,8 +232,10 @@ def task_episodes(task: str) -> list[int]:
 
 
 def train(variant: str, task: str, episodes: list[int], seed: int, steps: int, settings: dict, pretrained: Path,
-          out: Path, new_source: str | None = None) -> Path:
-    """One adaptation or from-scratch run through `membot train` (resumes from its newest checkpoint)."""
+          out: Path, new_source: str | None = None, save_freq: int | None = None) -> Path:
+    """One adaptation or from-scratch run through `membot train` (resumes from its newest checkpoint), saved every
+    ``save_freq`` steps (default: at the end only)."""
+    save_freq = save_freq or steps
     from membot.training.pretrain import PretrainConfig, pretrain
     from membot.training.train import last_model, last_step
     from membot.training.train import main as membot_train
@@ -250,7 +256,7 @@ def train(variant: str, task: str, episodes: list[int], seed: int, steps: int, s
                              *(["--policy.input_map_range=0"] if variant == "transfer_unmapped" else []),
                              "--policy.push_to_hub=false",
                              f"--policy.optimizer_lr={settings['lr']}", f"--steps={steps}", "--batch_size=64",
-                             f"--seed={seed}", f"--save_freq={steps}", f"--log_freq={max(1, steps // 10)}",
+                             f"--seed={seed}", f"--save_freq={save_freq}", f"--log_freq={max(1, steps // 10)}",
                              "--num_workers=0", f"--output_dir={out}"], progress=False)
     from lerobot_policy_membot import MembotConfig
 
@@ -259,33 +265,66 @@ def train(variant: str, task: str, episodes: list[int], seed: int, steps: int, s
     policy = MembotConfig(**{**settings["policy"], **get_method(method_of(variant)).policy,
                              "optimizer_lr": settings["lr"], "device": "cpu"})
     return pretrain(PretrainConfig(repo_id=repo_id, root=str(root), episodes=episodes, output_dir=str(out),
-                                   policy=policy, steps=steps, batch_size=64, seed=seed, save_freq=steps,
+                                   policy=policy, steps=steps, batch_size=64, seed=seed, save_freq=save_freq,
                                    log_freq=max(1, steps // 10), progress=False), resume=True)
 
 
-def job(args: tuple) -> list[dict]:
-    """Train one (task, N, variant, seed) and evaluate it at p = 0.5 and 1.0; returns per-episode rows."""
-    import torch
-
+def evaluate(variant: str, task: str, seed: int, ckpt: Path, probs, episodes: int, split: str, out: Path
+             ) -> pd.DataFrame:
+    """One checkpoint's episodes on a split (test: positions MT1(task, seed 1000 + s); validation: 2000 + s), iid."""
     from membot.evaluation.sweep import EvalDropoutConfig, run_eval_dropout
 
-    variant, task, n, seed, steps, settings, pretrained, work, episodes, belief = args
+    method = method_of(variant)
+    robomimic = {task: str(held_out_data(task)[1])} if task in ROBOMIMIC else {}
+    cfg = EvalDropoutConfig(preset="cpu", split=split, tasks=[task], methods=[method],
+                            checkpoints={method: str(ckpt)}, robomimic=robomimic, modes=["iid"], obs_probs=list(probs),
+                            seeds=[seed], episodes=episodes, workers=1, output_dir=str(out / "eval"),
+                            work_dir=str(out / "eval_work"), progress=False)
+    return pd.read_csv(run_eval_dropout(cfg) / "episodes.csv")
+
+
+def choose_steps(validation: dict[int, float]) -> int:
+    """The step count whose checkpoint has the highest validation success; ties go to the fewest steps."""
+    return max(sorted(validation), key=lambda k: validation[k])
+
+
+def job(args: tuple) -> tuple[list[dict], list[dict], list[dict]]:
+    """Train one (task, N, variant, seed) and evaluate it at p = 0.5 and 1.0 on the test split; with a steps grid,
+    the checkpoint tested is the grid's step count with the best validation success (both p pooled, val_episodes
+    a p), and the grid's largest is tested too, for what the choice bought. Returns per-episode rows: (test,
+    validation, test at the largest step count; empty without a grid)."""
+    import math
+
+    import torch
+    from lerobot.common.train_utils import get_step_checkpoint_dir
+
+    variant, task, n, seed, steps, settings, pretrained, work, episodes, belief, grid, val_episodes = args
     torch.set_num_threads(1)
     # the from-scratch rows do not depend on the belief: every belief's table shares them
     prefix = f"{belief}_" if belief != "tuned5" and is_transfer(variant) else ""
     run = work / task / f"n{n}" / f"{prefix}{variant}_s{seed}"
     cross = CROSS_SOURCE.get(belief)
-    ckpt = train(variant, task, task_episodes(task)[:n], seed, steps, settings, pretrained, run / "train",
-                 new_source=cross.new_source if cross else None)
-    method = method_of(variant)
-    robomimic = {task: str(held_out_data(task)[1])} if task in ROBOMIMIC else {}
-    cfg = EvalDropoutConfig(preset="cpu", tasks=[task], methods=[method], checkpoints={method: str(ckpt)},
-                            robomimic=robomimic,
-                            modes=["iid"], obs_probs=list(PROBS), seeds=[seed], episodes=episodes, workers=1,
-                            output_dir=str(run / "eval"), work_dir=str(run / "eval_work"), progress=False)
-    records = pd.read_csv(run_eval_dropout(cfg) / "episodes.csv")
-    return [{"variant": variant, "task": task, "demos": n, "seed": seed, "p": r.p, "episode": r.episode,
-             "success": bool(r.success)} for r in records.itertuples()]
+    grid = sorted(grid or [steps])
+    ckpt = train(variant, task, task_episodes(task)[:n], seed, grid[-1], settings, pretrained, run / "train",
+                 new_source=cross.new_source if cross else None, save_freq=math.gcd(*grid))
+    key = {"variant": variant, "task": task, "demos": n, "seed": seed}
+
+    def rows(k: int, records: pd.DataFrame) -> list[dict]:
+        return [{**key, "steps": k, "p": r.p, "episode": r.episode, "success": bool(r.success)}
+                for r in records.itertuples()]
+
+    if len(grid) == 1:
+        return rows(grid[0], evaluate(variant, task, seed, ckpt, PROBS, episodes, "test", run)), [], []
+    at = {k: get_step_checkpoint_dir(run / "train", grid[-1], k) / "pretrained_model" for k in grid}
+    missing = [str(path) for path in at.values() if not path.is_dir()]
+    if missing:
+        raise SystemExit(f"{run / 'train'} has no checkpoint at {missing}: it was trained without this steps grid; "
+                         "use another --work-dir")
+    val = {k: evaluate(variant, task, seed, at[k], PROBS, val_episodes, "validation", run / f"val_{k}") for k in grid}
+    chosen = choose_steps({k: float(v.success.mean()) for k, v in val.items()})
+    test = {k: rows(k, evaluate(variant, task, seed, at[k], PROBS, episodes, "test", run / f"test_{k}"))
+            for k in {chosen, grid[-1]}}
+    return test[chosen], [r for k, v in val.items() for r in rows(k, v)], test[grid[-1]]
 
 
 def first_at_bar(rate: pd.Series, bar: float) -> int | None:
@@ -306,23 +345,53 @@ def efficiency(cells: pd.DataFrame, task: str, p: float, variants=VARIANTS) -> d
             "ratio_scratch_over_transfer": ratios.get("transfer"), "ratios": ratios}
 
 
+def pooled_cells(records: pd.DataFrame) -> pd.DataFrame:
+    """The sweep's pooled Wilson intervals, with the variant as its method and N as its mode."""
+    from membot.evaluation.report import success_intervals
+
+    return (success_intervals(records.rename(columns={"variant": "method", "demos": "mode"}))
+            .rename(columns={"method": "variant", "mode": "demos", "success_low": "low", "success_high": "high"}))
+
+
+def efficiency_lines(eff: list[dict], transfers) -> list[str]:
+    lines = ["| task | p | scratch plateau | scratch needs | " + " | ".join(f"{v} needs (ratio)" for v in transfers)
+             + " |", "|---|---|---|---|" + "---|" * len(transfers)]
+    for e in eff:
+        need = e["demos_needed"]
+        lines.append(f"| {e['task']} | {e['p']:.1f} | {e['scratch_plateau']:.0f}% | {need['scratch'] or 'not reached'}"
+                     " | " + " | ".join(f"{need[v]} ({e['ratios'][v]:.2g}x)" if e["ratios"][v] else
+                                        f"{need[v] or 'not reached'} (n/a)" for v in transfers) + " |")
+    return lines
+
+
 def report(records: pd.DataFrame, meta: dict, out: Path) -> None:
+    """summary.md, summary.json and fig_transfer.png in ``out``; with a steps grid, also the same runs' ratios at
+    the grid's largest step count, from ``out``/runs_last_step.csv."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from membot.evaluation.report import success_intervals
-
-    # the sweep's pooled Wilson intervals, with the variant as its method and N as its mode
-    cells = (success_intervals(records.rename(columns={"variant": "method", "demos": "mode"}))
-             .rename(columns={"method": "variant", "mode": "demos", "success_low": "low", "success_high": "high"}))
+    cells = pooled_cells(records)
     variants = tuple(meta["variants"])
     transfers = transfers_of(variants)
     eff = [efficiency(cells, t, p, variants) for t in meta["tasks"] for p in PROBS]
     source = meta["settings"].get("pretraining_source", "MetaWorld")
-    target = "make results-transfer" + ("-belief-seeds" if meta.get("belief_seeds") else
+    grid = meta.get("steps_grid")
+    extra = {}
+    if grid:
+        last = pooled_cells(pd.read_csv(out / "runs_last_step.csv"))
+        val = pd.read_csv(out / "validation.csv").groupby(["variant", "steps"])["success"].mean()
+        extra = {"validation_by_steps": {v: {int(k): 100 * float(val[v, k]) for k in grid} for v in variants},
+                 "cells_last_step": json.loads(last.to_json(orient="records")),
+                 "efficiency_last_step": [efficiency(last, t, p, variants) for t in meta["tasks"] for p in PROBS]}
+    target = "make results-transfer" + ("-steps" if grid else "-belief-seeds" if meta.get("belief_seeds") else
                                         "" if meta.get("belief", "tuned5") == "tuned5" else f"-{meta['belief']}")
+    budget = (f"Batch 64; each run's steps chosen from {grid} on the validation split (positions and masks of "
+              f"MT1(task, seed 2000 + s), {meta['val_episodes']} episodes a p, p = 0.5 and 1.0 pooled; the "
+              f"checkpoints of one {max(grid)}-step run at a constant lr; ties to the fewest steps), the same grid "
+              "for every variant"
+              if grid else f"{meta['steps']} steps at batch 64 for every variant")
     lines = [f"# Offline transfer to held-out tasks (`{target}`)\n",
              f"Command: `{meta['command']}`. "
              + ("Pretrained: " if "transfer" in variants else
@@ -330,7 +399,7 @@ def report(records: pd.DataFrame, meta: dict, out: Path) -> None:
              + f"`{meta['pretrained']}` ({meta['settings']['candidate']}: "
              f"{len(meta['settings']['pretraining_tasks'])} {source} tasks; {meta['settings']}). "
              f"Held-out tasks: {', '.join(meta['tasks'])} (never in "
-             f"pretraining). {meta['steps']} steps at batch 64 for every variant; seeds {meta['seeds']}; "
+             f"pretraining). {budget}; seeds {meta['seeds']}; "
              f"{meta['episodes']} test episodes a cell (the test split: seed 1000 + s), iid dropout. Machine: "
              f"{meta['machine']['cpu']}, {meta['machine']['cores']} cores; wall time {meta['wall_time_s'] / 60:.1f} "
              "min (this run; runs already in the work dir are reused, not retrained). Nothing was chosen on these "
@@ -347,18 +416,30 @@ def report(records: pd.DataFrame, meta: dict, out: Path) -> None:
                 lines.append(f"| {task} | {p:.1f} | {v} | " + " | ".join(
                     f"{row.loc[n, 'success']:.0f} [{row.loc[n, 'low']:.0f}-{row.loc[n, 'high']:.0f}]"
                     for n in meta["demos"]) + " |")
+    if grid:
+        lines += ["", f"Steps chosen on the validation split, per seed ({'/'.join(f's{s}' for s in meta['seeds'])}):\n",
+                  "| task | variant | " + " | ".join(f"N={n}" for n in meta["demos"]) + " |",
+                  "|---|---|" + "---|" * len(meta["demos"])]
+        chosen = records.groupby(["task", "variant", "demos", "seed"])["steps"].first()
+        for task in meta["tasks"]:
+            for v in variants:
+                lines.append(f"| {task} | {v} | " + " | ".join(
+                    "/".join(str(chosen[task, v, n, s]) for s in meta["seeds"]) for n in meta["demos"]) + " |")
     lines += ["", "Sample efficiency: demos to reach 90% of the from-scratch plateau (its best over the N grid); "
               "the target is a ratio scratch / transfer >= 2 at p = 0.5 on at least three held-out tasks.\n",
-              "| task | p | scratch plateau | scratch needs | " + " | ".join(f"{v} needs (ratio)" for v in transfers)
-              + " |", "|---|---|---|---|" + "---|" * len(transfers)]
-    for e in eff:
-        need = e["demos_needed"]
-        lines.append(f"| {e['task']} | {e['p']:.1f} | {e['scratch_plateau']:.0f}% | {need['scratch'] or 'not reached'}"
-                     " | " + " | ".join(f"{need[v]} ({e['ratios'][v]:.2g}x)" if e["ratios"][v] else
-                                        f"{need[v] or 'not reached'} (n/a)" for v in transfers) + " |")
+              *efficiency_lines(eff, transfers)]
+    if grid:
+        lines += ["", "Validation success (%) at each grid point, pooled over every run of a variant (tasks, N, seeds "
+                  "and both p):\n", "| variant | " + " | ".join(f"{k} steps" for k in grid) + " |",
+                  "|---|" + "---|" * len(grid),
+                  *(f"| {v} | " + " | ".join(f"{extra['validation_by_steps'][v][k]:.1f}" for k in grid) + " |"
+                    for v in variants)]
+        lines += ["", f"The same runs at the grid's largest step count, {max(grid)}, for every run (no choice; "
+                  "the test split), for what the validation choice bought:\n",
+                  *efficiency_lines(extra["efficiency_last_step"], transfers)]
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     (out / "summary.json").write_text(json.dumps({**meta, "cells": json.loads(cells.to_json(orient="records")),
-                                                  "efficiency": eff}, indent=1) + "\n")
+                                                  "efficiency": eff, **extra}, indent=1) + "\n")
     fig, axes = plt.subplots(len(meta["tasks"]), len(PROBS), figsize=(4 * len(PROBS), 3 * len(meta["tasks"])),
                              squeeze=False)
     for i, task in enumerate(meta["tasks"]):
@@ -395,6 +476,11 @@ def main() -> None:
     parser.add_argument("--variants", nargs="+", default=None, help="default: every variant the belief has")
     parser.add_argument("--demos", nargs="+", type=int, default=[1, 3, 10, 30])
     parser.add_argument("--steps", type=int, default=1000)
+    parser.add_argument("--steps-grid", nargs="+", type=int, default=None,
+                        help="choose each run's steps on the validation split instead: one run to the largest, "
+                        "checkpointed at every grid point, evaluated there on validation positions at p = 0.5 and "
+                        "1.0 pooled; the best checkpoint (ties: fewest steps) is the one tested (replaces --steps)")
+    parser.add_argument("--val-episodes", type=int, default=10, help="validation episodes per p, seed and grid point")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="training and evaluation seeds")
     parser.add_argument("--episodes", type=int, default=20, help="test episodes per cell and seed")
     parser.add_argument("--workers", type=int, default=2)
@@ -409,10 +495,17 @@ def main() -> None:
                         "adapted as the transfer variant is, as variant transfer_b<seed>")
     parser.add_argument("--report-only", action="store_true", help="rewrite the tables and plot from runs.csv")
     args = parser.parse_args()
-    default_out = RESULTS / ("transfer" if args.belief == "tuned5" else f"transfer_{args.belief}")
+    if args.steps_grid and min(args.steps_grid) < 1:
+        raise SystemExit(f"--steps-grid {args.steps_grid}: step counts must be positive")
+    if args.steps_grid:
+        args.steps = max(args.steps_grid)
+    # a steps grid's runs keep checkpoints the fixed-step runs do not: their own folders
+    grid_suffix = "_steps" if args.steps_grid else ""
+    default_out = RESULTS / (("transfer" if args.belief == "tuned5" else f"transfer_{args.belief}") + grid_suffix)
     args.out = args.out or default_out
     # the from-scratch rows take the belief's settings: a belief of another tuning run gets its own
-    args.work_dir = args.work_dir or ROOT / "outputs" / ("transfer_tcp5" if args.belief == "tcp5" else "transfer")
+    args.work_dir = args.work_dir or ROOT / "outputs" / (("transfer_tcp5" if args.belief == "tcp5" else "transfer")
+                                                         + grid_suffix)
     args.tasks = args.tasks or list(CROSS_SOURCE[args.belief].held_out if args.belief in CROSS_SOURCE else HELD_OUT)
     args.variants = args.variants or list(variants_of(args.belief))
     named = {f"transfer_b{s}" for s in args.belief_seeds}
@@ -425,7 +518,8 @@ def main() -> None:
         raise SystemExit(f"--variants {args.variants} needs scratch (the ratio's reference) and a transfer variant")
     if args.report_only:
         meta = {k: v for k, v in json.loads((args.out / "summary.json").read_text()).items()
-                if k not in ("cells", "efficiency")}
+                if k not in ("cells", "efficiency", "validation_by_steps", "cells_last_step",
+                             "efficiency_last_step")}
         report(pd.read_csv(args.out / "runs.csv"), meta, args.out)
         return
     from tqdm.auto import tqdm
@@ -437,26 +531,37 @@ def main() -> None:
     pretrained, settings = pretrained_checkpoint(args.belief, args.work_dir, args.candidate)
     beliefs = {f"transfer_b{s}": pretrained_checkpoint(args.belief, args.work_dir, args.candidate, s)[0]
                for s in args.belief_seeds}
-    jobs = [(v, t, n, s, args.steps, settings, beliefs.get(v, pretrained), args.work_dir, args.episodes, args.belief)
+    jobs = [(v, t, n, s, args.steps, settings, beliefs.get(v, pretrained), args.work_dir, args.episodes, args.belief,
+             args.steps_grid, args.val_episodes)
             for t in args.tasks for n in args.demos for s in args.seeds for v in args.variants]
-    rows = []
+    rows, val_rows, last_rows = [], [], []
     with job_runner("process", args.workers) as runner:
-        for result in tqdm(runner.map(job, jobs), total=len(jobs), desc="transfer runs"):
-            rows += result
-    records = pd.DataFrame(rows).sort_values(["task", "demos", "variant", "seed", "p", "episode"])
+        for test, val, last in tqdm(runner.map(job, jobs), total=len(jobs), desc="transfer runs"):
+            rows += test
+            val_rows += val
+            last_rows += last
+    order = ["task", "demos", "variant", "seed", "p", "episode"]
+    records = pd.DataFrame(rows).sort_values(order)
     args.out.mkdir(parents=True, exist_ok=True)
     records.to_csv(args.out / "runs.csv", index=False)
+    if val_rows:
+        pd.DataFrame(val_rows).sort_values(["steps", *order]).to_csv(args.out / "validation.csv", index=False)
+        pd.DataFrame(last_rows).sort_values(order).to_csv(args.out / "runs_last_step.csv", index=False)
     command = "python scripts/transfer.py" + "".join(
         f" --{k} {' '.join(map(str, v)) if isinstance(v, list) else v}" for k, v in
         (("belief", args.belief), ("candidate", settings["candidate"]), ("tasks", args.tasks), ("demos", args.demos),
-         ("steps", args.steps), ("seeds", args.seeds), ("episodes", args.episodes),
+         *((("steps-grid", args.steps_grid),) if args.steps_grid else (("steps", args.steps),)),
+         *((("val-episodes", args.val_episodes),) if args.steps_grid else ()),
+         ("seeds", args.seeds), ("episodes", args.episodes),
          ("variants", [v for v in args.variants if not v.startswith("transfer_b")])))
     if args.belief_seeds:
         command += f" --belief-seeds {' '.join(map(str, args.belief_seeds))}"
     if args.out != default_out:
         command += f" --out {_shown(args.out)}"
     meta = {"command": command, "pretrained": _shown(pretrained),
-            "settings": settings, "tasks": args.tasks, "demos": args.demos, "steps": args.steps, "seeds": args.seeds,
+            "settings": settings, "tasks": args.tasks, "demos": args.demos, "steps": args.steps,
+            "steps_grid": args.steps_grid, "val_episodes": args.val_episodes if args.steps_grid else None,
+            "seeds": args.seeds,
             "episodes": args.episodes, "variants": args.variants, "belief": args.belief,
             "belief_seeds": {v: _shown(p) for v, p in beliefs.items()},
             "machine": machine(),

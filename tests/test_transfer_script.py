@@ -1,7 +1,8 @@
-"""scripts/transfer.py's variants: beliefs of other pretraining seeds come as transfer_b<seed>, named only with
---belief-seeds, and adapt as the transfer variant does."""
+"""scripts/transfer.py: beliefs of other pretraining seeds come as transfer_b<seed>, named only with --belief-seeds,
+and adapt as the transfer variant does; a steps grid chooses each run's steps on the validation split."""
 
 import importlib.util
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -24,3 +25,53 @@ def test_a_belief_seed_variant_without_its_seed_is_refused():
     proc = subprocess.run([sys.executable, str(SCRIPT), "--variants", "transfer_b7", "scratch"], capture_output=True,
                           text=True)
     assert proc.returncode != 0 and "transfer_b<seed> comes with --belief-seeds <seed>" in proc.stderr
+
+
+def test_the_steps_chosen_are_the_best_on_validation_and_ties_go_to_the_fewest():
+    assert transfer.choose_steps({125: 0.4, 250: 0.9, 500: 0.7, 1000: 0.9}) == 250
+    assert transfer.choose_steps({1000: 0.5, 125: 0.5}) == 125
+    assert transfer.choose_steps({125: 0.0, 1000: 0.05}) == 1000
+
+
+def test_a_steps_grid_report_names_each_runs_choice_and_the_split_that_chose_it(tmp_path):
+    import pandas as pd
+
+    chosen = {("transfer", 1, 0): 125, ("transfer", 1, 1): 250, ("transfer", 3, 0): 1000, ("transfer", 3, 1): 125,
+              ("scratch", 1, 0): 500, ("scratch", 1, 1): 500, ("scratch", 3, 0): 1000, ("scratch", 3, 1): 250}
+    records = pd.DataFrame([{"variant": v, "task": "t-v3", "demos": n, "seed": s, "steps": k, "p": p, "episode": e,
+                             "success": (e + s) % 2 == 0} for (v, n, s), k in chosen.items()
+                            for p in transfer.PROBS for e in range(4)])
+    meta = {"command": "python scripts/transfer.py --steps-grid 125 250 500 1000", "pretrained": "belief",
+            "settings": {"candidate": "c", "pretraining_tasks": ["a", "b"]}, "tasks": ["t-v3"], "demos": [1, 3],
+            "steps": 1000, "steps_grid": [125, 250, 500, 1000], "val_episodes": 10, "seeds": [0, 1], "episodes": 4,
+            "variants": ["transfer", "scratch"], "belief": "tuned5", "machine": {"cpu": "cpu", "cores": 2},
+            "wall_time_s": 60.0}
+    # at the grid's largest step count every run fails but scratch with 3 demos: no transfer variant reaches its bar
+    last = records.assign(steps=1000, success=(records.variant == "scratch") & (records.demos == 3))
+    last.to_csv(tmp_path / "runs_last_step.csv", index=False)
+    # validation: transfer succeeds in 1 of 4 episodes at 125 steps and 3 of 4 at 1000, scratch in none
+    pd.DataFrame([{"variant": v, "task": "t-v3", "demos": 1, "seed": 0, "steps": k, "p": 0.5, "episode": e,
+                   "success": v == "transfer" and e < {125: 1, 1000: 3}.get(k, 0)}
+                  for v in ("transfer", "scratch") for k in (125, 250, 500, 1000) for e in range(4)]
+                 ).to_csv(tmp_path / "validation.csv", index=False)
+    transfer.report(records, meta, tmp_path)
+    summary = (tmp_path / "summary.md").read_text()
+    assert "| transfer | 25.0 | 0.0 | 0.0 | 75.0 |" in summary and "| scratch | 0.0 | 0.0 | 0.0 | 0.0 |" in summary
+    assert "The same runs at the grid's largest step count, 1000," in summary
+    assert "| t-v3 | 0.5 | 100% | 3 | not reached (n/a) |" in summary
+    saved = json.loads((tmp_path / "summary.json").read_text())
+    assert [e["demos_needed"] for e in saved["efficiency_last_step"]] == [{"transfer": None, "scratch": 3}] * 2
+    assert "(`make results-transfer-steps`)" in summary
+    assert "steps chosen from [125, 250, 500, 1000] on the validation split" in summary
+    assert "MT1(task, seed 2000 + s), 10 episodes a p" in summary
+    assert "| t-v3 | transfer | 125/250 | 1000/125 |" in summary
+    assert "| t-v3 | scratch | 500/500 | 1000/250 |" in summary
+    # the same records without a grid: the fixed budget, and no table of choices
+    transfer.report(records, {**meta, "steps_grid": None}, tmp_path)
+    summary = (tmp_path / "summary.md").read_text()
+    assert "1000 steps at batch 64 for every variant" in summary and "Steps chosen" not in summary
+
+
+def test_a_steps_grid_of_non_positive_steps_is_refused():
+    proc = subprocess.run([sys.executable, str(SCRIPT), "--steps-grid", "0", "250"], capture_output=True, text=True)
+    assert proc.returncode != 0 and "--steps-grid [0, 250]: step counts must be positive" in proc.stderr
