@@ -767,6 +767,61 @@ def transfer_belief_seeds(results: Path) -> str:
             "[results/transfer_belief_seeds/](results/transfer_belief_seeds/summary.md))\n")
 
 
+STEPS_LABELS = {"scratch": "scratch", "memoryless": "memoryless", **TRANSFER_LABELS}
+
+
+def transfer_steps(results: Path) -> str:
+    """Offline transfer with each run's steps chosen on the validation split: success at p = 0.5, the steps chosen,
+    and the ratios beside those of the same runs at the grid's largest step count."""
+    folder = results / "transfer_steps"
+    meta = json.loads((folder / "summary.json").read_text())
+    variants = [v for v in STEPS_LABELS if v in meta["variants"]]
+    transfers = [v for v in variants if v in TRANSFER_LABELS]
+    cells = pd.DataFrame(meta["cells"]).query("p == 0.5")
+    lines = ["| task | N | " + " | ".join(STEPS_LABELS[v] for v in variants) + " |",
+             "|---|---|" + "---|" * len(variants)]
+    for task in meta["tasks"]:
+        for n in meta["demos"]:
+            row = [cells[(cells.task == task) & (cells.variant == v) & (cells.demos == n)].iloc[0] for v in variants]
+            lines.append(f"| {task} | {n} | " + " | ".join(f"{c.success:.0f} [{c.low:.0f}-{c.high:.0f}]" for c in row)
+                         + " |")
+    chosen = pd.read_csv(folder / "runs.csv").groupby(["variant", "task", "demos", "seed"])["steps"].first()
+    median = ", ".join(f"{STEPS_LABELS[v]} {chosen[v].median():.0f}" for v in variants)
+    first, last = min(meta["steps_grid"]), max(meta["steps_grid"])
+    at_last = pd.DataFrame(meta["cells_last_step"]).query("p == 0.5")
+    pooled = ", ".join(f"{STEPS_LABELS[v]} {meta['validation_by_steps'][v][str(first)]:.0f} -> "
+                       f"{meta['validation_by_steps'][v][str(last)]:.0f}" for v in variants)
+    means = ", ".join(f"{STEPS_LABELS[v]} {cells[cells.variant == v].success.mean():.0f} / "
+                      f"{at_last[at_last.variant == v].success.mean():.0f}" for v in variants)
+    eff = {e["task"]: e for e in meta["efficiency"] if e["p"] == 0.5}
+    eff_last = {e["task"]: e for e in meta["efficiency_last_step"] if e["p"] == 0.5}
+    ratios = ["| task | scratch needs (chosen / " + str(last) + " steps) | " + " | ".join(
+        f"{TRANSFER_LABELS[v]}: chosen steps | {TRANSFER_LABELS[v]}: {last} steps" for v in transfers) + " |",
+              "|---|---|" + "---|---|" * len(transfers)]
+    for task in meta["tasks"]:
+        e, f = eff[task], eff_last[task]
+        ratios.append(f"| {task} | {e['demos_needed']['scratch'] or 'not reached'} / "
+                      f"{f['demos_needed']['scratch'] or 'not reached'} | " + " | ".join(
+                          f"{x['demos_needed'][v] or 'not reached'} ({_ratio(x['ratios'][v])})"
+                          for v in transfers for x in (e, f)) + " |")
+    met = {v: sum((e["ratios"][v] or 0) >= 2 for e in eff.values()) for v in transfers}
+    met_last = {v: sum((e["ratios"][v] or 0) >= 2 for e in eff_last.values()) for v in transfers}
+    counts = "; ".join(f"{TRANSFER_LABELS[v]} on {met[v]} of {len(eff)} ({met_last[v]} at {last} steps)"
+                       for v in transfers)
+    return ("\n".join(lines) + f"\n\nSuccess (%) at iid p = 0.5 [Wilson 95%], {len(meta['seeds'])} seeds x "
+            f"{meta['episodes']} test episodes a cell; each run tested at the checkpoint, among {meta['steps_grid']} "
+            f"steps, with the best validation success ({meta['val_episodes']} episodes at each p, MT1 seed 2000 + s). "
+            f"Median steps chosen: {median}. Mean success over the {len(cells) // len(variants)} cells, chosen / "
+            f"{last} steps: {means}. Validation success pooled over every run of a variant, {first} -> {last} "
+            f"steps: {pooled}.\n\n" + "\n".join(ratios)
+            + "\n\nDemos to reach 90% of the from-scratch plateau at p = 0.5 and the ratio scratch / transfer, with "
+            f"the validation-chosen steps and with {last} steps for every run (the same runs). >= 2x: {counts}. "
+            "Target (>= 2x on at least three held-out tasks) by frozen + map: "
+            f"{'met' if met.get('transfer', 0) >= 3 else 'missed'}.\n\n"
+            f"`{meta['command']}` ({_wall(meta)}; {meta['machine']['cpu']}; `make results-transfer-steps`; "
+            "[results/transfer_steps/](results/transfer_steps/summary.md))\n")
+
+
 def _run_minutes(meta: dict) -> float:
     """Minutes of finetuning that the runs' logs record, over resumes: a rerun that reuses them takes seconds."""
     return sum(r["seconds"] for r in meta["speed"]) / 60
@@ -951,6 +1006,7 @@ RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              "robomimic_object": robomimic_object, "robomimic_pixels": robomimic_pixels, "paper": paper, "speed": speed,
              "scaling": scaling, "transfer": transfer, "transfer_online": transfer_online,
              "transfer_belief_seeds": transfer_belief_seeds,
+             "transfer_steps": transfer_steps,
              "transfer_cross": transfer_cross, "pixels": pixels,
              **{name: functools.partial(tuned_robomimic, name=name) for name in TUNED_ROBOMIMIC},
              "square_sources3": functools.partial(runs3, runs=SQUARE_RUNS3, task="NutAssemblySquare"),
