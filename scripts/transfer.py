@@ -58,6 +58,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import shutil
 import time
 from dataclasses import dataclass
@@ -293,8 +294,6 @@ def job(args: tuple) -> tuple[list[dict], list[dict], list[dict]]:
     the checkpoint tested is the grid's step count with the best validation success (both p pooled, val_episodes
     a p), and the grid's largest is tested too, for what the choice bought. Returns per-episode rows: (test,
     validation, test at the largest step count; empty without a grid)."""
-    import math
-
     import torch
     from lerobot.common.train_utils import get_step_checkpoint_dir
 
