@@ -353,6 +353,7 @@ def pooled_cells(records: pd.DataFrame) -> pd.DataFrame:
 
 
 def efficiency_lines(eff: list[dict], transfers) -> list[str]:
+    """The demos-needed table of ``efficiency`` records, one row per (task, p)."""
     lines = ["| task | p | scratch plateau | scratch needs | " + " | ".join(f"{v} needs (ratio)" for v in transfers)
              + " |", "|---|---|---|---|" + "---|" * len(transfers)]
     for e in eff:
@@ -496,6 +497,9 @@ def main() -> None:
     args = parser.parse_args()
     if args.steps_grid and min(args.steps_grid) < 1:
         raise SystemExit(f"--steps-grid {args.steps_grid}: step counts must be positive")
+    if args.steps_grid and len(set(args.steps_grid)) < 2:
+        raise SystemExit(f"--steps-grid {args.steps_grid}: give at least two step counts to choose among "
+                         "(one fixed count is --steps)")
     if args.steps_grid:
         args.steps = max(args.steps_grid)
     # a steps grid's runs keep checkpoints the fixed-step runs do not: their own folders
