@@ -28,8 +28,10 @@ Pretrained belief (--belief):
           sources); the MetaWorld held-out tasks join its MetaWorld source, input maps and all, so it answers
           whether robosuite data beside MetaWorld helps MetaWorld transfer (make results-transfer-both8)
 
-Held-out demos: `make results-new-tasks`' dataset (60 scripted demos of each of four MT1 tasks outside the five), or
-a robosuite task's converted dataset; a run takes the task's first N episodes (nested: N = 1 is in N = 3).
+Held-out demos: `make results-new-tasks`' dataset (60 scripted demos of each of four MT1 tasks outside the five), the
+wider ten's (the same for the ten tasks the wide15 belief adds, held out from the five-task beliefs: make
+results-transfer-wider10), or a robosuite task's converted dataset; each is collected when missing. A run takes the
+task's first N episodes (nested: N = 1 is in N = 3). A task the belief was pretrained on is refused.
 Variants, each trained for --steps steps at batch 64 and lr 3e-4 with the pretrained run's settings:
 
   transfer           --policy.path=PRETRAINED --policy.new_tasks=[task] --policy.freeze_belief=true (the new
@@ -77,6 +79,9 @@ DATASET = "local/metaworld_standard_new4"  # make results-new-tasks
 WIDER = ("door-close-v3", "drawer-open-v3", "window-close-v3", "button-press-v3", "coffee-push-v3", "faucet-close-v3",
          "lever-pull-v3", "reach-wall-v3", "dial-turn-v3", "sweep-into-v3")
 WIDE_DATASET = "local/metaworld_standard_wide15"
+# the same ten as held-out tasks of the five-task beliefs, which never saw them (make results-transfer-wider10): a
+# dataset of their own, so that the from-scratch rows normalise with held-out demos only, as on the four
+WIDER_DATASET = "local/metaworld_standard_wider10"
 TRANSFERS = ("transfer", "transfer_finetune", "transfer_unmapped")  # from the pretrained checkpoint
 VARIANTS = (*TRANSFERS, "scratch", "memoryless")
 ROBOMIMIC = ("Lift", "PickPlaceCan", "NutAssemblySquare")
@@ -112,7 +117,16 @@ def held_out_data(task: str) -> tuple[str, Path]:
 
     if task in ROBOMIMIC:
         return f"local/{task}", ROBOMIMIC_DATA / task
-    return DATASET, default_root(DATASET)
+    repo_id = WIDER_DATASET if task in WIDER else DATASET
+    return repo_id, default_root(repo_id)
+
+
+def check_held_out(tasks, pretraining_tasks) -> None:
+    """A held-out task must be one the belief never saw: the ten wider tasks are the wide15 belief's own."""
+    seen = sorted(set(tasks) & set(pretraining_tasks))
+    if seen:
+        raise SystemExit(f"--tasks {seen}: the belief was pretrained on these, so they are not held out; choose "
+                         f"tasks outside its pretraining set {sorted(pretraining_tasks)}")
 
 
 def variants_of(belief: str) -> tuple[str, ...]:
@@ -210,12 +224,14 @@ def cross_source_checkpoint(belief: str, recipe, settings: dict, work: Path) -> 
 
 def ensure_held_out_data(tasks) -> None:
     """Collect the MetaWorld held-out demos when missing, as make results-new-tasks does (its cpu preset: 60 scripted
-    demos of each of the four tasks), so that the transfer targets run from a fresh clone."""
+    demos of each task), the four's and the wider ten's datasets, so that the transfer targets run from a fresh
+    clone."""
     from membot.evaluation.sweep import EvalDropoutConfig, ensure_dataset
 
-    if any(t in HELD_OUT for t in tasks):
-        ensure_dataset(EvalDropoutConfig(preset="cpu", tasks=list(HELD_OUT), dataset_repo_id=DATASET,
-                                         progress=False))
+    for group, repo_id in ((HELD_OUT, DATASET), (WIDER, WIDER_DATASET)):
+        if any(t in group for t in tasks):
+            ensure_dataset(EvalDropoutConfig(preset="cpu", tasks=list(group), dataset_repo_id=repo_id,
+                                             progress=False))
 
 
 def task_episodes(task: str) -> list[int]:
@@ -223,12 +239,13 @@ def task_episodes(task: str) -> list[int]:
 
     repo_id, root = held_out_data(task)
     if not (root / "meta" / "info.json").is_file():
-        raise SystemExit(f"{root} is missing: run `make results-new-tasks` (MetaWorld) or `make results-robomimic` "
-                         "(robosuite) first")
+        raise SystemExit(f"{root} is missing: run `make results-new-tasks` or `make results-transfer-wider10` "
+                         "(MetaWorld), or `make results-robomimic` (robosuite) first")
     episodes = LeRobotDatasetMetadata(repo_id, root=root).episodes
     found = [int(e) for e, tasks in zip(episodes["episode_index"], episodes["tasks"], strict=True) if task in tasks]
     if not found:
-        raise SystemExit(f"dataset {repo_id} has no demos of {task}: run `make results-new-tasks` first")
+        raise SystemExit(f"dataset {repo_id} at {root} has no demos of {task}: held-out MetaWorld tasks are the "
+                         f"four {list(HELD_OUT)} and the ten {list(WIDER)}")
     return found
 
 
@@ -364,6 +381,17 @@ def efficiency_lines(eff: list[dict], transfers) -> list[str]:
     return lines
 
 
+def make_target(out: Path, meta: dict) -> str:
+    """The make target that writes ``out``: results/transfer_<name> is make results-transfer-<name>'s folder; a
+    folder elsewhere is named by the run it holds."""
+    if out.resolve().parent == RESULTS.resolve():
+        return "make results-" + out.name.replace("_", "-")
+    belief = meta.get("belief", "tuned5")
+    suffix = ("-steps" if meta.get("steps_grid") else "-belief-seeds" if meta.get("belief_seeds") else
+              "" if belief == "tuned5" else f"-{belief}")
+    return "make results-transfer" + suffix
+
+
 def report(records: pd.DataFrame, meta: dict, out: Path) -> None:
     """summary.md, summary.json and fig_transfer.png in ``out``; with a steps grid, also the same runs' ratios at
     the grid's largest step count, from ``out``/runs_last_step.csv."""
@@ -385,8 +413,7 @@ def report(records: pd.DataFrame, meta: dict, out: Path) -> None:
         extra = {"validation_by_steps": {v: {int(k): 100 * float(val[v, k]) for k in grid} for v in variants},
                  "cells_last_step": json.loads(last.to_json(orient="records")),
                  "efficiency_last_step": [efficiency(last, t, p, variants) for t in meta["tasks"] for p in PROBS]}
-    target = "make results-transfer" + ("-steps" if grid else "-belief-seeds" if meta.get("belief_seeds") else
-                                        "" if meta.get("belief", "tuned5") == "tuned5" else f"-{meta['belief']}")
+    target = make_target(out, meta)
     budget = (f"Batch 64; each run's steps chosen from {grid} on the validation split (positions and masks of "
               f"MT1(task, seed 2000 + s), {meta['val_episodes']} episodes a p, p = 0.5 and 1.0 pooled; the "
               f"checkpoints of one {max(grid)}-step run at a constant lr; ties to the fewest steps), the same grid "
@@ -480,7 +507,8 @@ def main() -> None:
                         help="choose each run's steps on the validation split instead: one run to the largest, "
                         "checkpointed at every grid point, evaluated there on validation positions at p = 0.5 and "
                         "1.0 pooled; the best checkpoint (ties: fewest steps) is the one tested (replaces --steps)")
-    parser.add_argument("--val-episodes", type=int, default=10, help="validation episodes per p, seed and grid point")
+    parser.add_argument("--val-episodes", type=int, default=None,
+                        help="validation episodes per p, seed and grid point (default 10; with --steps-grid only)")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="training and evaluation seeds")
     parser.add_argument("--episodes", type=int, default=20, help="test episodes per cell and seed")
     parser.add_argument("--workers", type=int, default=2)
@@ -500,8 +528,14 @@ def main() -> None:
     if args.steps_grid and len(set(args.steps_grid)) < 2:
         raise SystemExit(f"--steps-grid {args.steps_grid}: give at least two step counts to choose among "
                          "(one fixed count is --steps)")
+    if args.val_episodes is not None and not args.steps_grid:
+        raise SystemExit(f"--val-episodes {args.val_episodes}: validation episodes score a --steps-grid's checkpoints; "
+                         "without a grid nothing is chosen on the validation split")
     if args.steps_grid:
         args.steps = max(args.steps_grid)
+        args.val_episodes = 10 if args.val_episodes is None else args.val_episodes
+        if args.val_episodes < 1:
+            raise SystemExit(f"--val-episodes {args.val_episodes}: give at least one validation episode a p")
     # a steps grid's runs keep checkpoints the fixed-step runs do not: their own folders
     grid_suffix = "_steps" if args.steps_grid else ""
     default_out = RESULTS / (("transfer" if args.belief == "tuned5" else f"transfer_{args.belief}") + grid_suffix)
@@ -530,8 +564,9 @@ def main() -> None:
     from membot.parallel import job_runner
 
     start = time.perf_counter()
-    ensure_held_out_data(args.tasks)
     pretrained, settings = pretrained_checkpoint(args.belief, args.work_dir, args.candidate)
+    check_held_out(args.tasks, settings["pretraining_tasks"])
+    ensure_held_out_data(args.tasks)
     beliefs = {f"transfer_b{s}": pretrained_checkpoint(args.belief, args.work_dir, args.candidate, s)[0]
                for s in args.belief_seeds}
     jobs = [(v, t, n, s, args.steps, settings, beliefs.get(v, pretrained), args.work_dir, args.episodes, args.belief,

@@ -75,3 +75,36 @@ def test_a_steps_grid_report_names_each_runs_choice_and_the_split_that_chose_it(
 def test_a_steps_grid_of_non_positive_steps_is_refused():
     proc = subprocess.run([sys.executable, str(SCRIPT), "--steps-grid", "0", "250"], capture_output=True, text=True)
     assert proc.returncode != 0 and "--steps-grid [0, 250]: step counts must be positive" in proc.stderr
+
+
+def test_a_single_step_count_is_not_a_grid():
+    proc = subprocess.run([sys.executable, str(SCRIPT), "--steps-grid", "500", "500"], capture_output=True, text=True)
+    assert proc.returncode != 0 and "give at least two step counts to choose among" in proc.stderr
+
+
+def test_the_wider_tasks_are_held_out_from_the_five_and_refused_for_a_belief_that_saw_them():
+    five = ["drawer-close-v3", "handle-press-v3", "plate-slide-v3", "push-v3", "reach-v3"]
+    assert transfer.held_out_data("lever-pull-v3")[0] == transfer.WIDER_DATASET
+    assert transfer.held_out_data("faucet-open-v3")[0] == transfer.DATASET
+    assert not set(transfer.WIDER) & set(five) and not set(transfer.WIDER) & set(transfer.HELD_OUT)
+    transfer.check_held_out([*transfer.HELD_OUT, *transfer.WIDER], five)
+    try:
+        transfer.check_held_out(["dial-turn-v3", "reach-v3"], [*five, *transfer.WIDER])
+    except SystemExit as e:
+        assert "--tasks ['dial-turn-v3', 'reach-v3']: the belief was pretrained on these" in str(e)
+    else:
+        raise AssertionError("a pretraining task was taken as held out")
+
+
+def test_a_results_folder_names_the_make_target_that_writes_it(tmp_path):
+    results = transfer.RESULTS
+    assert transfer.make_target(results / "transfer_wider10", {}) == "make results-transfer-wider10"
+    assert transfer.make_target(results / "transfer_belief_seeds", {}) == "make results-transfer-belief-seeds"
+    assert transfer.make_target(results / "transfer", {}) == "make results-transfer"
+    assert transfer.make_target(tmp_path, {"steps_grid": [1, 2]}) == "make results-transfer-steps"
+    assert transfer.make_target(tmp_path, {"belief": "wide15"}) == "make results-transfer-wide15"
+
+
+def test_validation_episodes_without_a_steps_grid_are_refused():
+    proc = subprocess.run([sys.executable, str(SCRIPT), "--val-episodes", "20"], capture_output=True, text=True)
+    assert proc.returncode != 0 and "without a grid nothing is chosen on the validation split" in proc.stderr
