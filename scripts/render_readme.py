@@ -822,6 +822,58 @@ def transfer_steps(results: Path) -> str:
             "[results/transfer_steps/](results/transfer_steps/summary.md))\n")
 
 
+def transfer_wider10(results: Path) -> str:
+    """The five-task belief on the ten wider held-out tasks at p = 0.5: success against N demos per variant, the
+    ratio per task, and the count over these ten and the four of the steps run (same belief, same machine)."""
+    meta = json.loads((results / "transfer_wider10" / "summary.json").read_text())
+    variants = [v for v in STEPS_LABELS if v in meta["variants"]]
+    cells = pd.DataFrame(meta["cells"]).query("p == 0.5")
+    lines = ["| task | variant | " + " | ".join(f"N={n}" for n in meta["demos"]) + " |",
+             "|---|---|" + "---|" * len(meta["demos"])]
+    for task in meta["tasks"]:
+        for v in variants:
+            row = cells[(cells.task == task) & (cells.variant == v)].set_index("demos")
+            lines.append(f"| {task} | {STEPS_LABELS[v]} | " + " | ".join(
+                f"{row.loc[n, 'success']:.0f} [{row.loc[n, 'low']:.0f}-{row.loc[n, 'high']:.0f}]"
+                for n in meta["demos"]) + " |")
+    eff = {(e["task"], e["p"]): e for e in meta["efficiency"]}
+    ratios = ["| task | scratch plateau (p = 0.5) | scratch needs | frozen + map needs (ratio) | at p = 1.0: scratch "
+              "needs, frozen + map needs (ratio) |", "|---|---|---|---|---|"]
+    def needs(e: dict, v: str) -> str:
+        return str(e["demos_needed"][v] or "not reached")
+
+    for task in meta["tasks"]:
+        e, f = eff[task, 0.5], eff[task, 1.0]
+        ratios.append(f"| {task} | {e['scratch_plateau']:.0f}% | {needs(e, 'scratch')} | {needs(e, 'transfer')} "
+                      f"({_ratio(e['ratios']['transfer'])}) | {needs(f, 'scratch')}, {needs(f, 'transfer')} "
+                      f"({_ratio(f['ratios']['transfer'])}) |")
+    at_half = [e for e in meta["efficiency"] if e["p"] == 0.5]
+    met = [e["task"] for e in at_half if (e["ratios"]["transfer"] or 0) >= 2]
+    ceiling = [e["task"] for e in at_half if e["demos_needed"]["scratch"] == min(meta["demos"])]
+    four = [e for e in json.loads((results / "transfer_steps" / "summary.json").read_text())["efficiency_last_step"]
+            if e["p"] == 0.5]
+    met_four = [e["task"] for e in four if (e["ratios"]["transfer"] or 0) >= 2]
+    total, every = len(met) + len(met_four), len(at_half) + len(four)
+    never = sum(e["demos_needed"]["transfer"] is None for e in [*at_half, *four])
+    return ("\n".join(lines) + f"\n\nSuccess (%) at iid p = 0.5 [Wilson 95%], {len(meta['seeds'])} seeds x "
+            f"{meta['episodes']} test episodes a cell, {meta['steps']} training steps for every variant.\n\n"
+            + "\n".join(ratios)
+            + "\n\nDemos to reach 90% of the from-scratch plateau (its best over the N grid) and the ratio scratch / "
+            f"transfer. Frozen + map is >= 2x at p = 0.5 on {len(met)} of {len(at_half)} of these tasks"
+            + (f" ({', '.join(met)})" if met else "") + f"; scratch reaches its bar with {min(meta['demos'])} demo on "
+            f"{len(ceiling)} of them, where no ratio above 1 can be read on this grid. With the four held-out tasks "
+            f"of `make results-transfer-steps` at {meta['steps']} steps (the same belief checkpoint, the same CPU "
+            f"model: {len(met_four)} of {len(four)}), {total} of {every} held-out tasks reach 2x, and on {never} of "
+            f"the {every} the frozen belief never reaches scratch's bar. The issue's count of three is "
+            + (f"reached only over a set widened after the first four fell short ({total / every:.0%} of the "
+               f"tasks against {len(met_four) / len(four):.0%} of those four), so it is not counted as met"
+               if total >= 3 and len(met_four) < 3 else
+               "met on the first four" if len(met_four) >= 3 else "missed")
+            + ".\n\n"
+            f"`{meta['command']}` ({_wall(meta)}; {meta['machine']['cpu']}; `make results-transfer-wider10`; "
+            "[results/transfer_wider10/](results/transfer_wider10/summary.md))\n")
+
+
 def _run_minutes(meta: dict) -> float:
     """Minutes of finetuning that the runs' logs record, over resumes: a rerun that reuses them takes seconds."""
     return sum(r["seconds"] for r in meta["speed"]) / 60
@@ -1006,7 +1058,7 @@ RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              "robomimic_object": robomimic_object, "robomimic_pixels": robomimic_pixels, "paper": paper, "speed": speed,
              "scaling": scaling, "transfer": transfer, "transfer_online": transfer_online,
              "transfer_belief_seeds": transfer_belief_seeds,
-             "transfer_steps": transfer_steps,
+             "transfer_steps": transfer_steps, "transfer_wider10": transfer_wider10,
              "transfer_cross": transfer_cross, "pixels": pixels,
              **{name: functools.partial(tuned_robomimic, name=name) for name in TUNED_ROBOMIMIC},
              "square_sources3": functools.partial(runs3, runs=SQUARE_RUNS3, task="NutAssemblySquare"),
