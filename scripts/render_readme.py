@@ -839,6 +839,7 @@ def transfer_wider10(results: Path) -> str:
     eff = {(e["task"], e["p"]): e for e in meta["efficiency"]}
     ratios = ["| task | scratch plateau (p = 0.5) | scratch needs | frozen + map needs (ratio) | at p = 1.0: scratch "
               "needs, frozen + map needs (ratio) |", "|---|---|---|---|---|"]
+
     def needs(e: dict, v: str) -> str:
         return str(e["demos_needed"][v] or "not reached")
 
