@@ -851,8 +851,12 @@ def transfer_wider10(results: Path) -> str:
     at_half = [e for e in meta["efficiency"] if e["p"] == 0.5]
     met = [e["task"] for e in at_half if (e["ratios"]["transfer"] or 0) >= 2]
     ceiling = [e["task"] for e in at_half if e["demos_needed"]["scratch"] == min(meta["demos"])]
-    four = [e for e in json.loads((results / "transfer_steps" / "summary.json").read_text())["efficiency_last_step"]
-            if e["p"] == 0.5]
+    steps = json.loads((results / "transfer_steps" / "summary.json").read_text())
+    if (steps["pretrained"], steps["machine"]["cpu"]) != (meta["pretrained"], meta["machine"]["cpu"]):
+        raise ValueError("results/transfer_wider10 and results/transfer_steps adapted different beliefs or ran on "
+                         f"different CPUs ({meta['pretrained']}, {meta['machine']['cpu']} against "
+                         f"{steps['pretrained']}, {steps['machine']['cpu']}): their counts do not add up")
+    four = [e for e in steps["efficiency_last_step"] if e["p"] == 0.5]
     met_four = [e["task"] for e in four if (e["ratios"]["transfer"] or 0) >= 2]
     total, every = len(met) + len(met_four), len(at_half) + len(four)
     never = sum(e["demos_needed"]["transfer"] is None for e in [*at_half, *four])

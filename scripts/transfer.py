@@ -598,7 +598,7 @@ def main() -> None:
         command += f" --out {_shown(args.out)}"
     meta = {"command": command, "pretrained": _shown(pretrained),
             "settings": settings, "tasks": args.tasks, "demos": args.demos, "steps": args.steps,
-            "steps_grid": args.steps_grid, "val_episodes": args.val_episodes if args.steps_grid else None,
+            "steps_grid": args.steps_grid, "val_episodes": args.val_episodes,
             "seeds": args.seeds,
             "episodes": args.episodes, "variants": args.variants, "belief": args.belief,
             "belief_seeds": {v: _shown(p) for v, p in beliefs.items()},

@@ -3,9 +3,12 @@ and adapt as the transfer variant does; a steps grid chooses each run's steps on
 
 import importlib.util
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 SCRIPT = Path(__file__).parents[1] / "scripts" / "transfer.py"
 spec = importlib.util.spec_from_file_location("transfer", SCRIPT)
@@ -88,12 +91,8 @@ def test_the_wider_tasks_are_held_out_from_the_five_and_refused_for_a_belief_tha
     assert transfer.held_out_data("faucet-open-v3")[0] == transfer.DATASET
     assert not set(transfer.WIDER) & set(five) and not set(transfer.WIDER) & set(transfer.HELD_OUT)
     transfer.check_held_out([*transfer.HELD_OUT, *transfer.WIDER], five)
-    try:
+    with pytest.raises(SystemExit, match=re.escape("--tasks ['dial-turn-v3', 'reach-v3']: the belief was pretrained")):
         transfer.check_held_out(["dial-turn-v3", "reach-v3"], [*five, *transfer.WIDER])
-    except SystemExit as e:
-        assert "--tasks ['dial-turn-v3', 'reach-v3']: the belief was pretrained on these" in str(e)
-    else:
-        raise AssertionError("a pretraining task was taken as held out")
 
 
 def test_a_results_folder_names_the_make_target_that_writes_it(tmp_path):
