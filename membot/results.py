@@ -27,9 +27,10 @@ def write_result(name: str, payload: dict, markdown: str) -> None:
     wall = round(time.perf_counter() - STARTED, 1)
     payload = {**payload, "wall_time_s": wall}
     markdown = markdown.rstrip("\n") + f"\n\nWall time: {wall:.0f} s.\n"
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / f"{name}.json").write_text(json.dumps(payload, indent=2) + "\n")
-    (RESULTS / f"{name}.md").write_text(markdown)
+    from membot.data.writing import write_text_atomic
+
+    write_text_atomic(RESULTS / f"{name}.json", json.dumps(payload, indent=2) + "\n")
+    write_text_atomic(RESULTS / f"{name}.md", markdown)
     print(markdown)
 
 

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from membot.data.writing import atomic_path, write_text_atomic
 from membot.finetune import FinetuneConfig
 from membot.parallel import BACKENDS, job_runner
 from membot.paths import default_repo_id
@@ -132,14 +133,14 @@ def main() -> None:
     curves = pd.DataFrame([r for r in results if "speed" not in r])
     speed = [r for r in results if "speed" in r]
     args.out.mkdir(parents=True, exist_ok=True)
-    curves.to_csv(args.out / "curves.csv", index=False)
+    write_text_atomic(args.out / "curves.csv", curves.to_csv(index=False))
     m = machine()
     saved_args = {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()
                   if k not in ("run_dir", "out", "report_only", "workers", "backend", "ray_address")}
     ckpt = args.checkpoint.resolve()
     saved_args["checkpoint"] = str(ckpt.relative_to(ROOT) if ckpt.is_relative_to(ROOT) else ckpt)
-    (args.out / "speed.json").write_text(json.dumps({"runs": speed, "machine": m, "args": saved_args}, indent=1)
-                                         + "\n")
+    write_text_atomic(args.out / "speed.json",
+                      json.dumps({"runs": speed, "machine": m, "args": saved_args}, indent=1) + "\n")
     report(saved_args, curves, speed, m, args.out)
 
 
@@ -189,7 +190,8 @@ def report(a: dict, curves: pd.DataFrame, speed: list[dict], m: dict, out: Path)
             ax.set_ylim(-5, 105)
             ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
-    fig.savefig(out / "curves.png", dpi=110)
+    with atomic_path(out / "curves.png") as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
     n_evals = int(curves.groupby(run + ["seed"]).size().max()) - 1
     command = " ".join(f"--{k.replace('_', '-')} " + (" ".join(map(str, v)) if isinstance(v, list) else str(v))
                        for k, v in a.items() if k != "checkpoint")
@@ -261,7 +263,7 @@ def report(a: dict, curves: pd.DataFrame, speed: list[dict], m: dict, out: Path)
               "|---|---|---|---|---|---|---|---|"]
     lines += [f"| {r['start']} | {r['variant']} | {r['task']} | {r['p']:.2f} | {r.get('seed', 0)} | "
               f"{r['env_steps']} | {r['seconds']:.0f} | {r['env_steps'] / r['seconds']:.1f} |" for r in speed]
-    (out / "curves.md").write_text("\n".join(lines) + "\n")
+    write_text_atomic(out / "curves.md", "\n".join(lines) + "\n")
     print("\n".join(lines))
 
 

@@ -68,6 +68,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from membot.data.writing import atomic_path, write_text_atomic
 from membot.results import RESULTS, machine
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -464,9 +465,9 @@ def report(records: pd.DataFrame, meta: dict, out: Path) -> None:
         lines += ["", f"The same runs at the grid's largest step count, {max(grid)}, for every run (no choice; "
                   "the test split), for what the validation choice bought:\n",
                   *efficiency_lines(extra["efficiency_last_step"], transfers)]
-    (out / "summary.md").write_text("\n".join(lines) + "\n")
-    (out / "summary.json").write_text(json.dumps({**meta, "cells": json.loads(cells.to_json(orient="records")),
-                                                  "efficiency": eff, **extra}, indent=1) + "\n")
+    write_text_atomic(out / "summary.md", "\n".join(lines) + "\n")
+    write_text_atomic(out / "summary.json", json.dumps({**meta, "cells": json.loads(cells.to_json(orient="records")),
+                                                        "efficiency": eff, **extra}, indent=1) + "\n")
     fig, axes = plt.subplots(len(meta["tasks"]), len(PROBS), figsize=(4 * len(PROBS), 3 * len(meta["tasks"])),
                              squeeze=False)
     for i, task in enumerate(meta["tasks"]):
@@ -483,7 +484,8 @@ def report(records: pd.DataFrame, meta: dict, out: Path) -> None:
             ax.set_ylim(-5, 105)
     axes[0][0].legend()
     fig.tight_layout()
-    fig.savefig(out / "fig_transfer.png", dpi=100)
+    with atomic_path(out / "fig_transfer.png") as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
 
 
 def _shown(path: Path) -> str:
@@ -581,10 +583,12 @@ def main() -> None:
     order = ["task", "demos", "variant", "seed", "p", "episode"]
     records = pd.DataFrame(rows).sort_values(order)
     args.out.mkdir(parents=True, exist_ok=True)
-    records.to_csv(args.out / "runs.csv", index=False)
+    write_text_atomic(args.out / "runs.csv", records.to_csv(index=False))
     if val_rows:
-        pd.DataFrame(val_rows).sort_values(["steps", *order]).to_csv(args.out / "validation.csv", index=False)
-        pd.DataFrame(last_rows).sort_values(order).to_csv(args.out / "runs_last_step.csv", index=False)
+        write_text_atomic(args.out / "validation.csv",
+                          pd.DataFrame(val_rows).sort_values(["steps", *order]).to_csv(index=False))
+        write_text_atomic(args.out / "runs_last_step.csv",
+                          pd.DataFrame(last_rows).sort_values(order).to_csv(index=False))
     command = "python scripts/transfer.py" + "".join(
         f" --{k} {' '.join(map(str, v)) if isinstance(v, list) else v}" for k, v in
         (("belief", args.belief), ("candidate", settings["candidate"]), ("tasks", args.tasks), ("demos", args.demos),

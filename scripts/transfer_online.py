@@ -36,6 +36,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from membot.data.writing import atomic_path, write_text_atomic
 from membot.finetune import FinetuneConfig
 from membot.results import RESULTS, machine
 
@@ -200,11 +201,10 @@ def report(curves: pd.DataFrame, speed: list[dict], meta: dict, out: Path) -> No
         lines += ["", f"Finetuning time from the runs' own logs: {sum(r['seconds'] for r in speed) / 60:.0f} min over "
                   f"{len(speed)} runs, {min(rates):.1f}-{max(rates):.1f} env steps/s a run (updates included; wall "
                   "clock, so other jobs on the machine slow it)."]
-    (out / "summary.md").write_text("\n".join(lines) + "\n")
-    (out / "summary.json").write_text(json.dumps({**meta, "cells": json.loads(cells.to_json(orient="records")),
-                                                  "efficiency": eff, "speed": speed,
-                                                  "at_target": {v: {"tasks": t, "of": n} for v, (t, n) in met.items()}},
-                                                 indent=1) + "\n")
+    write_text_atomic(out / "summary.md", "\n".join(lines) + "\n")
+    write_text_atomic(out / "summary.json", json.dumps(
+        {**meta, "cells": json.loads(cells.to_json(orient="records")), "efficiency": eff, "speed": speed,
+         "at_target": {v: {"tasks": t, "of": n} for v, (t, n) in met.items()}}, indent=1) + "\n")
     fig, axes = plt.subplots(1, len(meta["tasks"]), figsize=(4.5 * len(meta["tasks"]), 3.2), squeeze=False)
     for ax, task in zip(axes[0], meta["tasks"], strict=True):
         for v in starts_on(meta, task):
@@ -214,7 +214,8 @@ def report(curves: pd.DataFrame, speed: list[dict], meta: dict, out: Path) -> No
         ax.set(title=task, xlabel="env steps online", ylabel=f"success at p = {meta['p']} (%)", ylim=(-3, 103))
         ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out / "fig_transfer_online.png", dpi=110)
+    with atomic_path(out / "fig_transfer_online.png") as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
 
 
@@ -268,7 +269,7 @@ def main() -> None:
         ["task", "variant", "seed", "env_steps"])
     speed = [r for r in results if "speed" in r]
     args.out.mkdir(parents=True, exist_ok=True)
-    curves.to_csv(args.out / "curves.csv", index=False)
+    write_text_atomic(args.out / "curves.csv", curves.to_csv(index=False))
     command = "python scripts/transfer_online.py" + "".join(
         f" --{k} {' '.join(map(str, v)) if isinstance(v, list) else v}" for k, v in
         (("candidate", settings["candidate"]), ("tasks", args.tasks), ("demos", args.demos),

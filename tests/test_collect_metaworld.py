@@ -208,3 +208,18 @@ def test_a_killed_collection_leaves_litter_that_the_next_run_removes(tmp_path):
     live.mkdir()
     collect_metaworld(CollectMetaWorldConfig(tasks=["reach-v3"], episodes=1, root=str(root), progress=False))
     assert not litter.exists() and live.is_dir() and (root / "meta" / "info.json").is_file()
+
+
+def test_atomic_path_keeps_the_old_file_when_writing_fails(tmp_path):
+    from membot.data.writing import atomic_path, write_text_atomic
+
+    target = tmp_path / "results" / "summary.md"
+    write_text_atomic(target, "old\n")
+    with pytest.raises(RuntimeError, match="stopped"), atomic_path(target) as tmp:
+        tmp.write_text("half of a new")
+        raise RuntimeError("stopped")
+    assert target.read_text() == "old\n"
+    assert sorted(p.name for p in target.parent.iterdir()) == ["summary.md"]
+    with atomic_path(target) as tmp:
+        tmp.write_text("new\n")
+    assert target.read_text() == "new\n" and not tmp.exists()

@@ -207,8 +207,11 @@ def paper_comparison(summary: pd.DataFrame, header: str, paper_csv: Path = PAPER
 def _save(fig, path: Path) -> Path:
     import matplotlib.pyplot as plt
 
+    from membot.data.writing import atomic_path
+
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format=Path(path).suffix.lstrip(".") or "png")
     plt.close(fig)
     return path
 
