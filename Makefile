@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-tuned-square-matrix3 results-tuned-square-matrix3-1000 results-tuned-square-matrix-encoder results-tuned-square-matrix-memoryless results-tuned-can-matrix3 results-tuned-can-matrix-memoryless results-tuned-can-matrix-encoder robomimic-data-matrix results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-steps results-transfer-belief-seeds results-transfer-online results-transfer-tcp5 results-transfer-wide15 results-transfer-wider10 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-tuned-square-matrix3 results-tuned-square-matrix3-1000 results-tuned-square-matrix-encoder results-tuned-square-matrix-memoryless results-tuned-can-matrix3 results-tuned-can-matrix-memoryless results-tuned-can-matrix-encoder robomimic-data-matrix results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-steps results-transfer-belief-seeds results-transfer-online results-transfer-tcp5 results-transfer-wide15 results-transfer-wider10 results-transfer-no-prev14 results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -98,6 +98,7 @@ results-new-tasks: install
 # candidate without a_{t-1} existed); TRANSFER_CANDIDATE= takes make results-tuned's current choice
 TRANSFER_CANDIDATE ?= bounded_wide_mask
 TRANSFER := $(PY) scripts/transfer.py $(if $(TRANSFER_CANDIDATE),--candidate $(TRANSFER_CANDIDATE))
+TRANSFER_HELD_OUT := button-press-topdown-v3 coffee-button-v3 window-open-v3 faucet-open-v3
 TRANSFER_WIDER := door-close-v3 drawer-open-v3 window-close-v3 button-press-v3 coffee-push-v3 faucet-close-v3 \
 	lever-pull-v3 reach-wall-v3 dial-turn-v3 sweep-into-v3
 
@@ -144,6 +145,14 @@ results-transfer-wide15: install
 # and memoryless at 1,000 steps, the count validation favours pooled over make results-transfer-steps' runs
 results-transfer-wider10: install
 	$(TRANSFER) --tasks $(TRANSFER_WIDER) --variants transfer scratch memoryless --out results/transfer_wider10
+
+# results/transfer_no_prev14: the five-task belief at the settings make results-tuned's validation split now chooses
+# for it (bounded_wide_mask_no_prev: no a_{t-1} into the observer; its checkpoint is that tuning run's), frozen + map
+# against scratch (the same settings) at 1,000 steps on all fourteen held-out tasks (the memoryless policy takes no
+# a_{t-1} under either candidate: its rows are make results-transfer's and make results-transfer-wider10's)
+results-transfer-no-prev14: install
+	$(PY) scripts/transfer.py --candidate bounded_wide_mask_no_prev --tasks $(TRANSFER_HELD_OUT) $(TRANSFER_WIDER) \
+	  --variants transfer scratch --out results/transfer_no_prev14
 
 # results/transfer_robomimic3: cross-source. A belief pretrained by the same recipe on robosuite only (Lift,
 # PickPlaceCan, NutAssemblySquare, one source each, through membot combine: make results-robomimic's datasets),

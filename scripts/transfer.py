@@ -51,7 +51,8 @@ count with the best success on the validation split (positions MT1(task, seed 20
 p = 0.5 and 1.0 pooled, the same grid for every variant (make results-transfer-steps). The scratch rows normalise
 with the held-out dataset's statistics (all its demos), the transfer rows with the pretrained checkpoint's (then the
 input map), or, from a new source, with the held-out dataset's too.
-Every run resumes from its checkpoint and every cell from the sweep's cell log under --work-dir.
+Every run resumes from its checkpoint and every cell from the sweep's cell log under --work-dir, one folder per
+tuning candidate; a run folder trained with other settings is refused rather than reused.
 Writes {runs.csv, summary.md, summary.json, fig_transfer.png} to --out; with a steps grid also validation.csv
 (every grid point's validation episodes) and runs_last_step.csv (the test episodes at the grid's largest count).
 """
@@ -153,6 +154,19 @@ METHOD_OF = {"scratch": "membot_lstm_partial10", "memoryless": "memoryless_encod
 PROBS = (0.5, 1.0)
 
 
+def candidate_of(belief: str, candidate: str | None = None) -> str:
+    """The tuning candidate a run uses: ``candidate``, else the one make results-tuned chose for the belief's
+    tuning run on its validation split (the cross-source and wide beliefs take tuned5's)."""
+    from membot.evaluation.tuning import CANDIDATES
+
+    folder, _ = TUNED_BELIEFS.get(belief, TUNED_BELIEFS["tuned5"])
+    name = candidate or json.loads((RESULTS / "eval_dropout" / folder / "selection.json").read_text()
+                                   )["chosen"]["membot_lstm_partial10"]
+    if name not in CANDIDATES:
+        raise SystemExit(f"--candidate {name} is not a tuning candidate; choose one of {sorted(CANDIDATES)}")
+    return name
+
+
 def pretrained_checkpoint(belief: str, work: Path, candidate: str | None = None,
                           train_seed: int | None = None) -> tuple[Path, dict]:
     """The belief's MEMBOT-LSTM (Partial-10) checkpoint, its pretraining tasks and its candidate settings: the ones
@@ -164,11 +178,8 @@ def pretrained_checkpoint(belief: str, work: Path, candidate: str | None = None,
     from membot.evaluation.sweep import checkpoint_dir, ensure_checkpoints, ensure_dataset
     from membot.evaluation.tuning import CANDIDATES, TuneDropoutConfig
 
-    folder, aim = TUNED_BELIEFS.get(belief, TUNED_BELIEFS["tuned5"])
-    selection = json.loads((RESULTS / "eval_dropout" / folder / "selection.json").read_text())
-    name = candidate or selection["chosen"]["membot_lstm_partial10"]
-    if name not in CANDIDATES:
-        raise SystemExit(f"--candidate {name} is not a tuning candidate; choose one of {sorted(CANDIDATES)}")
+    _, aim = TUNED_BELIEFS.get(belief, TUNED_BELIEFS["tuned5"])
+    name = candidate_of(belief, candidate)
     tuning = TuneDropoutConfig(expert_aim=aim)
     recipe = tuning.validation_sweep(name, train_seed if train_seed is not None else tuning.train_seeds[0])
     settings = {"candidate": name, **vars(CANDIDATES[name])}
@@ -255,6 +266,9 @@ def train(variant: str, task: str, episodes: list[int], seed: int, steps: int, s
     """One adaptation or from-scratch run through `membot train` (resumes from its newest checkpoint), saved every
     ``save_freq`` steps (default: at the end only)."""
     save_freq = save_freq or steps
+    from lerobot_policy_membot import MembotConfig
+
+    from membot.evaluation.methods import get_method
     from membot.training.pretrain import PretrainConfig, pretrain
     from membot.training.train import last_model, last_step
     from membot.training.train import main as membot_train
@@ -262,6 +276,10 @@ def train(variant: str, task: str, episodes: list[int], seed: int, steps: int, s
     repo_id, root = held_out_data(task)
     if last_step(out) == 0 and out.exists():
         shutil.rmtree(out)  # this script's own run folder, stopped before its first checkpoint
+    own = {} if variant.startswith("transfer") else get_method(method_of(variant)).policy
+    expected = {**settings["policy"], **own, "optimizer_lr": settings["lr"]}
+    if last_step(out) > 0:
+        check_run_settings(out, expected)
     if variant.startswith("transfer"):
         if last_step(out) >= steps:
             return last_model(out)
@@ -277,15 +295,24 @@ def train(variant: str, task: str, episodes: list[int], seed: int, steps: int, s
                              f"--policy.optimizer_lr={settings['lr']}", f"--steps={steps}", "--batch_size=64",
                              f"--seed={seed}", f"--save_freq={save_freq}", f"--log_freq={max(1, steps // 10)}",
                              "--num_workers=0", f"--output_dir={out}"], progress=False)
-    from lerobot_policy_membot import MembotConfig
-
-    from membot.evaluation.methods import get_method
-
-    policy = MembotConfig(**{**settings["policy"], **get_method(method_of(variant)).policy,
-                             "optimizer_lr": settings["lr"], "device": "cpu"})
+    policy = MembotConfig(**expected, device="cpu")
     return pretrain(PretrainConfig(repo_id=repo_id, root=str(root), episodes=episodes, output_dir=str(out),
                                    policy=policy, steps=steps, batch_size=64, seed=seed, save_freq=save_freq,
                                    log_freq=max(1, steps // 10), progress=False), resume=True)
+
+
+def check_run_settings(out: Path, expected: dict) -> None:
+    """Refuse to resume or reuse a run trained with other settings (another tuning candidate in the same work
+    folder), which would otherwise pass for this candidate's run."""
+    from membot.training.train import last_model
+
+    config = last_model(out) / "config.json"
+    trained = json.loads(config.read_text())
+    differ = {k: (trained.get(k), v) for k, v in expected.items() if trained.get(k) != v}
+    if differ:
+        raise SystemExit(f"{config} was trained with other settings than this run's ("
+                         + ", ".join(f"{k}: {a!r} there, {b!r} here" for k, (a, b) in differ.items())
+                         + "): use another --work-dir")
 
 
 def evaluate(variant: str, task: str, seed: int, ckpt: Path, probs, episodes: int, split: str, out: Path
@@ -514,8 +541,10 @@ def main() -> None:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="training and evaluation seeds")
     parser.add_argument("--episodes", type=int, default=20, help="test episodes per cell and seed")
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--work-dir", type=Path, default=None, help="default outputs/transfer (every belief trained "
-                        "with make results-tuned's settings shares its from-scratch runs), outputs/transfer_tcp5")
+    parser.add_argument("--work-dir", type=Path, default=None,
+                        help="default outputs/transfer/<candidate> (outputs/transfer_tcp5/<candidate> for tcp5; "
+                        "_steps after transfer with --steps-grid): every belief of one candidate shares its "
+                        "from-scratch runs, and a run trained with another candidate's settings is refused")
     parser.add_argument("--out", type=Path, default=None, help="default results/transfer (tuned5), "
                         "results/transfer_wide15 (wide15)")
     parser.add_argument("--candidate", default=None, help="the belief's tuning candidate (membot.evaluation.tuning): "
@@ -543,8 +572,8 @@ def main() -> None:
     default_out = RESULTS / (("transfer" if args.belief == "tuned5" else f"transfer_{args.belief}") + grid_suffix)
     args.out = args.out or default_out
     # the from-scratch rows take the belief's settings: a belief of another tuning run gets its own
-    args.work_dir = args.work_dir or ROOT / "outputs" / (("transfer_tcp5" if args.belief == "tcp5" else "transfer")
-                                                         + grid_suffix)
+    args.work_dir = args.work_dir or (ROOT / "outputs" / (("transfer_tcp5" if args.belief == "tcp5" else "transfer")
+                                                          + grid_suffix) / candidate_of(args.belief, args.candidate))
     args.tasks = args.tasks or list(CROSS_SOURCE[args.belief].held_out if args.belief in CROSS_SOURCE else HELD_OUT)
     args.variants = args.variants or list(variants_of(args.belief))
     named = {f"transfer_b{s}" for s in args.belief_seeds}

@@ -107,3 +107,36 @@ def test_a_results_folder_names_the_make_target_that_writes_it(tmp_path):
 def test_validation_episodes_without_a_steps_grid_are_refused():
     proc = subprocess.run([sys.executable, str(SCRIPT), "--val-episodes", "20"], capture_output=True, text=True)
     assert proc.returncode != 0 and "without a grid nothing is chosen on the validation split" in proc.stderr
+
+
+def _fake_run(out: Path, policy: dict) -> Path:
+    """A run folder whose newest checkpoint (step 1000) holds a policy config with ``policy``'s settings."""
+    from lerobot_policy_membot import MembotConfig
+
+    model = out / "checkpoints" / "last" / "pretrained_model"
+    model.mkdir(parents=True)
+    MembotConfig(**policy, device="cpu")._save_pretrained(model)
+    (out / "checkpoints" / "last" / "training_state").mkdir(parents=True)
+    (out / "checkpoints" / "last" / "training_state" / "training_step.json").write_text(json.dumps({"step": 1000}))
+    return out
+
+
+def test_a_run_trained_with_another_candidate_is_refused_not_reused(tmp_path):
+    from membot.evaluation.methods import get_method
+    from membot.evaluation.tuning import CANDIDATES
+
+    settings = {name: {"candidate": name, **vars(CANDIDATES[name])}
+                for name in ("bounded_wide_mask", "bounded_wide_mask_no_prev")}
+    with_prev = settings["bounded_wide_mask"]
+    scratch = _fake_run(tmp_path / "scratch", {**with_prev["policy"], **get_method("membot_lstm_partial10").policy,
+                                               "optimizer_lr": with_prev["lr"]})
+    with pytest.raises(SystemExit, match=r"observer_input_prev_action: True there, False here.*--work-dir"):
+        transfer.train("scratch", "lever-pull-v3", [0], 0, 1000, settings["bounded_wide_mask_no_prev"], None,
+                       scratch)
+    assert (scratch / "checkpoints" / "last" / "pretrained_model" / "config.json").is_file()  # left as it was
+    # the memoryless policy takes no a_{t-1} under either candidate: its run is the same run under both
+    memoryless = _fake_run(tmp_path / "memoryless", {**with_prev["policy"], **get_method("memoryless_encoder").policy,
+                                                     "optimizer_lr": with_prev["lr"]})
+    for s in settings.values():
+        transfer.check_run_settings(memoryless, {**s["policy"], **get_method("memoryless_encoder").policy,
+                                                 "optimizer_lr": s["lr"]})
