@@ -3,13 +3,14 @@
 2 processes of batch B train as 1 process of batch 2B does."""
 
 import json
-import os
 import signal
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
+import psutil
 import torch
 from safetensors.torch import load_file
 
@@ -19,25 +20,41 @@ BIN = Path(sys.executable).parent
 ROOT = Path(__file__).resolve().parent.parent
 
 
-# a run here takes well under a minute; a rank that outlives it has hung (seen once, 2026-12-20, under load: rank 1 of
-# lerobot-train joining gloo's threads in ~ProcessGroupGloo as DDP's reducer was freed after training had ended)
+# a run here takes well under a minute; a rank that outlives it has hung (seen twice under load, 2026-12-20 and -21:
+# rank 1 of lerobot-train waiting on gloo's threads at exit, after end_training and the last checkpoint)
 LAUNCH_TIMEOUT_S = 600
 
 
-def launch(processes: int, port: int, program: str, *args: str) -> subprocess.CompletedProcess:
+def kill_tree(pid: int) -> None:
+    """Kill a launcher and every process under it. torch's elastic agent starts each rank in a session of its own,
+    so killing the launcher's process group leaves a hung rank alive, holding the pipes that communicate() reads."""
+    tree = [psutil.Process(pid)]
+    try:
+        tree += tree[0].children(recursive=True)
+    except psutil.NoSuchProcess:
+        pass
+    for proc in tree:
+        try:
+            proc.send_signal(signal.SIGKILL)
+        except psutil.NoSuchProcess:
+            pass
+    psutil.wait_procs(tree, timeout=30)
+
+
+def launch(processes: int, port: int, program: str, *args: str,
+           timeout_s: float = LAUNCH_TIMEOUT_S) -> subprocess.CompletedProcess:
     """``accelerate launch --multi_gpu --num_processes=N $(which PROGRAM) ARGS``, as LeRobot's guide writes it;
     with --policy.device=cpu the processes train over gloo."""
     cmd = [BIN / "accelerate", "launch", "--multi_gpu", f"--num_processes={processes}", "--num_machines=1",
            "--mixed_precision=no", "--dynamo_backend=no", f"--main_process_port={port}", BIN / program, *args]
-    # its own process group, so a hang is stopped with every rank, not the launcher alone
     with subprocess.Popen(cmd if processes > 1 else [BIN / program, *args], stdout=subprocess.PIPE,
                           stderr=subprocess.PIPE, text=True, start_new_session=True) as child:
         try:
-            stdout, stderr = child.communicate(timeout=LAUNCH_TIMEOUT_S)
+            stdout, stderr = child.communicate(timeout=timeout_s)
         except subprocess.TimeoutExpired:
-            os.killpg(child.pid, signal.SIGKILL)
+            kill_tree(child.pid)
             stdout, stderr = child.communicate()
-            raise AssertionError(f"{program} on {processes} processes did not exit in {LAUNCH_TIMEOUT_S} s: "
+            raise AssertionError(f"{program} on {processes} processes did not exit in {timeout_s} s: "
                                  f"{stderr[-3000:]}") from None
     proc = subprocess.CompletedProcess(child.args, child.returncode, stdout, stderr)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -90,3 +107,29 @@ def test_lerobot_train_runs_membot_on_two_processes(small_dataset, tmp_path):
     policy, pre, post = load_pretrained(out / "checkpoints/000002/pretrained_model")
     actions = act(policy, pre, post, np.zeros((2, 39), np.float32), "reach-v3")
     assert actions.shape == (2, 4) and np.isfinite(actions).all()
+
+
+def test_a_hung_rank_in_its_own_session_is_killed_at_the_timeout(tmp_path):
+    # what torch's elastic agent does with each rank: a child in a new session that keeps the launcher's pipes open
+    script = tmp_path / "hang.py"
+    rank = f"import time; time.sleep(600)  # {tmp_path}"  # this test's own, told apart from any other
+    script.write_text(f"import subprocess, sys, time\n"
+                      f"subprocess.Popen([sys.executable, '-c', {rank!r}], start_new_session=True)\n"
+                      f"time.sleep(600)\n")
+    raised = []
+
+    def run() -> None:
+        try:
+            launch(1, 0, "python", str(script), timeout_s=3)
+        except AssertionError as err:
+            raised.append(str(err))
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    thread.join(timeout=60)
+    assert not thread.is_alive(), "launch() still waits on the pipes of a rank it did not kill"
+    assert raised and "did not exit in 3 s" in raised[0]
+    left = [p for p in psutil.process_iter(["cmdline", "status"])
+            if (p.info["cmdline"] or [])[-1:] == [rank]
+            and p.info["status"] != psutil.STATUS_ZOMBIE]
+    assert not left
