@@ -879,6 +879,105 @@ def transfer_wider10(results: Path) -> str:
             "[results/transfer_wider10/](results/transfer_wider10/summary.md))\n")
 
 
+def transfer_no_prev14(results: Path) -> str:
+    """The five-task belief at the settings the validation split now chooses (no a_{t-1}) on all fourteen held-out
+    tasks, beside the same tasks' runs with a_{t-1} (transfer_wider10 and transfer_steps' 1,000-step runs): success
+    against N demos at p = 0.5, demos needed and ratio per task under both, and the counts."""
+    meta = json.loads((results / "transfer_no_prev14" / "summary.json").read_text())
+    wider = json.loads((results / "transfer_wider10" / "summary.json").read_text())
+    steps = json.loads((results / "transfer_steps" / "summary.json").read_text())
+    cpus = {meta["machine"]["cpu"], wider["machine"]["cpu"], steps["machine"]["cpu"]}
+    if len(cpus) > 1:
+        raise ValueError(f"results/transfer_no_prev14, transfer_wider10 and transfer_steps ran on different CPUs "
+                         f"({sorted(cpus)}): their runs are not set side by side")
+
+    def recipe(m: dict) -> dict:
+        """What must match for the rows to differ by a_{t-1} alone: the belief's recipe and the test protocol."""
+        policy = {k: v for k, v in m["settings"]["policy"].items() if k != "observer_input_prev_action"}
+        return {**{k: v for k, v in m["settings"].items() if k not in ("candidate", "policy")}, "policy": policy,
+                **{k: m[k] for k in ("belief", "belief_seeds", "steps", "episodes", "seeds", "demos")}}
+
+    for name, other in (("transfer_wider10", wider), ("transfer_steps", steps)):
+        if recipe(other) != recipe(meta):
+            raise ValueError(f"results/{name} and results/transfer_no_prev14 differ in more than a_{{t-1}}: "
+                             f"{recipe(other)} against {recipe(meta)}")
+    if meta["settings"]["policy"].get("observer_input_prev_action", True):
+        raise ValueError("results/transfer_no_prev14's belief takes a_{t-1}: its candidate is "
+                         f"{meta['settings']['candidate']}")
+    cells = pd.DataFrame(meta["cells"]).query("p == 0.5")
+    lines = ["| task | variant | " + " | ".join(f"N={n}" for n in meta["demos"]) + " |",
+             "|---|---|" + "---|" * len(meta["demos"])]
+    for task in meta["tasks"]:
+        for v in ("scratch", "transfer"):
+            row = cells[(cells.task == task) & (cells.variant == v)].set_index("demos")
+            lines.append(f"| {task} | {STEPS_LABELS[v]} | " + " | ".join(
+                f"{row.loc[n, 'success']:.0f} [{row.loc[n, 'low']:.0f}-{row.loc[n, 'high']:.0f}]"
+                for n in meta["demos"]) + " |")
+    now = {(e["task"], e["p"]): e for e in meta["efficiency"]}
+    before = {(e["task"], e["p"]): e for e in [*wider["efficiency"], *steps["efficiency_last_step"]]}
+    missing = [t for t in meta["tasks"] if (t, 0.5) not in before]
+    if missing:
+        raise ValueError(f"no run with a_{{t-1}} for {missing} in results/transfer_wider10 or transfer_steps")
+
+    def needs(e: dict, v: str) -> str:
+        return str(e["demos_needed"][v] or "not reached")
+
+    ratios = ["| task | p = 0.5, with a_{t-1}: scratch needs, frozen + map needs (ratio) | without: scratch needs, "
+              "frozen + map needs (ratio) | scratch plateau at p = 1.0, with / without |", "|---|---|---|---|"]
+    for task in meta["tasks"]:
+        b, e = before[task, 0.5], now[task, 0.5]
+        ratios.append(f"| {task} | {needs(b, 'scratch')}, {needs(b, 'transfer')} ({_ratio(b['ratios']['transfer'])}) "
+                      f"| {needs(e, 'scratch')}, {needs(e, 'transfer')} ({_ratio(e['ratios']['transfer'])}) | "
+                      f"{before[task, 1.0]['scratch_plateau']:.0f} / {now[task, 1.0]['scratch_plateau']:.0f} |")
+    four = [t for t in meta["tasks"] if t in {e["task"] for e in steps["efficiency_last_step"]}]
+
+    def met(table: dict, tasks) -> list[str]:
+        return [t for t in tasks if (table[t, 0.5]["ratios"]["transfer"] or 0) >= 2]
+
+    met_now, met_before = met(now, meta["tasks"]), met(before, meta["tasks"])
+    # the stricter reading: frozen + map without a_{t-1} against whichever scratch (with or without it) needs fewer
+    # demos to reach its own bar, the belief's curve read at that scratch's bar
+    old_cells = pd.DataFrame([*wider["cells"], *steps["cells_last_step"]]).query("p == 0.5")
+
+    def curve(frame: pd.DataFrame, task: str, v: str) -> pd.Series:
+        return frame[(frame.task == task) & (frame.variant == v)].set_index("demos")["success"].sort_index()
+
+    def first_at(rate: pd.Series, bar: float) -> int | None:
+        return next((int(n) for n, x in rate.items() if x >= bar and x > 0), None)
+
+    strict = []
+    for task in meta["tasks"]:
+        belief = curve(cells, task, "transfer")
+        reads = []
+        for scratch in (curve(cells, task, "scratch"), curve(old_cells, task, "scratch")):
+            bar = 0.9 * scratch.max()
+            reads.append((first_at(scratch, bar), first_at(belief, bar)))
+        scratch_needs, belief_needs = min(reads, key=lambda r: (r[0] is None, r[0] or 0))
+        if scratch_needs and belief_needs and scratch_needs / belief_needs >= 2:
+            strict.append(task)
+    never = [t for t in meta["tasks"] if now[t, 0.5]["demos_needed"]["transfer"] is None]
+    met_four = met(now, four)
+    verdict = ("met on the first four held-out tasks" if len(met_four) >= 3 else
+               f"reached only over the set widened after the first four fell short ({len(met_four)} of {len(four)} "
+               "of those), so it is not counted as met" if len(met_now) >= 3 else "missed")
+    return ("\n".join(lines) + f"\n\nSuccess (%) at iid p = 0.5 [Wilson 95%] without a_{{t-1}}, "
+            f"{len(meta['seeds'])} seeds x {meta['episodes']} test episodes a cell, {meta['steps']} training steps "
+            "for both variants.\n\n" + "\n".join(ratios)
+            + "\n\nDemos to reach 90% of the from-scratch plateau at p = 0.5 (its best over the N grid) and the ratio "
+            "scratch / frozen + map, for the belief and scratch rows with a_{t-1} (`make results-transfer-wider10` and "
+            "`make results-transfer-steps`' 1,000-step runs) and without it (this run; same pretraining tasks, "
+            f"recipe and seed, same CPU model). Without a_{{t-1}} frozen + map is >= 2x at p = 0.5 on "
+            f"{len(met_now)} of {len(meta['tasks'])}" + (f" ({', '.join(met_now)})" if met_now else "")
+            + f", against {len(met_before)} of {len(meta['tasks'])} with it"
+            + (f" ({', '.join(met_before)})" if met_before else "")
+            + f"; it never reaches scratch's bar on {len(never)} of the {len(meta['tasks'])}. Against whichever "
+            "scratch row, with or without a_{t-1}, needs fewer demos to reach its own bar (the belief's curve read at "
+            f"that bar), it is >= 2x on {len(strict)} of {len(meta['tasks'])}"
+            + (f" ({', '.join(strict)})" if strict else "") + f". The issue's count of three is {verdict}.\n\n"
+            f"`{meta['command']}` ({_wall(meta)}; {meta['machine']['cpu']}; `make results-transfer-no-prev14`; "
+            "[results/transfer_no_prev14/](results/transfer_no_prev14/summary.md))\n")
+
+
 def _run_minutes(meta: dict) -> float:
     """Minutes of finetuning that the runs' logs record, over resumes: a rerun that reuses them takes seconds."""
     return sum(r["seconds"] for r in meta["speed"]) / 60
@@ -1064,6 +1163,7 @@ RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              "scaling": scaling, "transfer": transfer, "transfer_online": transfer_online,
              "transfer_belief_seeds": transfer_belief_seeds,
              "transfer_steps": transfer_steps, "transfer_wider10": transfer_wider10,
+             "transfer_no_prev14": transfer_no_prev14,
              "transfer_cross": transfer_cross, "pixels": pixels,
              **{name: functools.partial(tuned_robomimic, name=name) for name in TUNED_ROBOMIMIC},
              "square_sources3": functools.partial(runs3, runs=SQUARE_RUNS3, task="NutAssemblySquare"),
