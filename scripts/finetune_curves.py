@@ -30,7 +30,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from membot.data.writing import atomic_path, write_text_atomic
+from membot.data.writing import savefig_atomic, write_text_atomic
 from membot.finetune import FinetuneConfig
 from membot.parallel import BACKENDS, job_runner
 from membot.paths import default_repo_id
@@ -190,8 +190,7 @@ def report(a: dict, curves: pd.DataFrame, speed: list[dict], m: dict, out: Path)
             ax.set_ylim(-5, 105)
             ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
-    with atomic_path(out / "curves.png") as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
+    savefig_atomic(fig, out / "curves.png", dpi=110)
     n_evals = int(curves.groupby(run + ["seed"]).size().max()) - 1
     command = " ".join(f"--{k.replace('_', '-')} " + (" ".join(map(str, v)) if isinstance(v, list) else str(v))
                        for k, v in a.items() if k != "checkpoint")

@@ -69,7 +69,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from membot.data.writing import atomic_path, write_text_atomic
+from membot.data.writing import savefig_atomic, write_text_atomic
 from membot.results import RESULTS, machine
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -265,7 +265,6 @@ def train(variant: str, task: str, episodes: list[int], seed: int, steps: int, s
           out: Path, new_source: str | None = None, save_freq: int | None = None) -> Path:
     """One adaptation or from-scratch run through `membot train` (resumes from its newest checkpoint), saved every
     ``save_freq`` steps (default: at the end only)."""
-    save_freq = save_freq or steps
     from lerobot_policy_membot import MembotConfig
 
     from membot.evaluation.methods import get_method
@@ -273,6 +272,7 @@ def train(variant: str, task: str, episodes: list[int], seed: int, steps: int, s
     from membot.training.train import last_model, last_step
     from membot.training.train import main as membot_train
 
+    save_freq = save_freq or steps
     repo_id, root = held_out_data(task)
     if last_step(out) == 0 and out.exists():
         shutil.rmtree(out)  # this script's own run folder, stopped before its first checkpoint
@@ -511,8 +511,7 @@ def report(records: pd.DataFrame, meta: dict, out: Path) -> None:
             ax.set_ylim(-5, 105)
     axes[0][0].legend()
     fig.tight_layout()
-    with atomic_path(out / "fig_transfer.png") as tmp:
-        fig.savefig(tmp, dpi=100, format="png")
+    savefig_atomic(fig, out / "fig_transfer.png", dpi=100)
 
 
 def _shown(path: Path) -> str:

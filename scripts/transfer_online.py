@@ -36,7 +36,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from membot.data.writing import atomic_path, write_text_atomic
+from membot.data.writing import savefig_atomic, write_text_atomic
 from membot.finetune import FinetuneConfig
 from membot.results import RESULTS, machine
 
@@ -214,8 +214,7 @@ def report(curves: pd.DataFrame, speed: list[dict], meta: dict, out: Path) -> No
         ax.set(title=task, xlabel="env steps online", ylabel=f"success at p = {meta['p']} (%)", ylim=(-3, 103))
         ax.legend(fontsize=8)
     fig.tight_layout()
-    with atomic_path(out / "fig_transfer_online.png") as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
+    savefig_atomic(fig, out / "fig_transfer_online.png", dpi=110)
     plt.close(fig)
 
 

@@ -149,6 +149,13 @@ def atomic_path(path: Path) -> Iterator[Path]:
         tmp.unlink(missing_ok=True)
 
 
+def savefig_atomic(fig: Any, path: Path, **savefig_kwargs: Any) -> None:
+    """``fig.savefig`` through :func:`atomic_path`; the format comes from ``path``'s suffix, which the temporary
+    name lacks."""
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format=Path(path).suffix.lstrip(".") or "png", **savefig_kwargs)
+
+
 def write_text_atomic(path: Path, text: str) -> None:
     with atomic_path(path) as tmp:
         tmp.write_text(text)

@@ -207,11 +207,10 @@ def paper_comparison(summary: pd.DataFrame, header: str, paper_csv: Path = PAPER
 def _save(fig, path: Path) -> Path:
     import matplotlib.pyplot as plt
 
-    from membot.data.writing import atomic_path
+    from membot.data.writing import savefig_atomic
 
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format=Path(path).suffix.lstrip(".") or "png")
+    savefig_atomic(fig, path, dpi=110)
     plt.close(fig)
     return path
 
