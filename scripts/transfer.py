@@ -2,7 +2,7 @@
 never saw, against the same architecture and a memoryless policy trained from scratch on the same demos
 (make results-transfer).
 
-    python scripts/transfer.py [--belief tuned5|tcp5|wide15|robomimic3|metaworld5|both8] [--tasks TASK ...]
+    python scripts/transfer.py [--belief tuned5|tcp5|wide15|wide36|robomimic3|metaworld5|both8] [--tasks TASK ...]
                                [--demos 1 3 10 30] [--steps 1000] [--seeds 0 1 2] [--episodes 20]
                                [--belief-seeds 1001 1002] [--steps-grid 125 250 500 1000] [--out results/transfer]
 
@@ -17,6 +17,9 @@ Pretrained belief (--belief):
   wide15  the same recipe (method, candidate settings, steps, seed) on fifteen tasks: the five and ten more, among
           them a sibling of each held-out task (button-press, coffee-push, window-close, faucet-close); collected
           and trained here when missing (make results-transfer-wide15)
+  wide36  the same recipe on every MetaWorld task (MT50) but the fourteen held out (the four and the wider ten):
+          thirty-six tasks, the five among them; collected and trained here when missing
+          (make results-transfer-wide36)
   robomimic3  cross-source: the same recipe on robosuite only, Lift, PickPlaceCan and NutAssemblySquare (`make
           results-robomimic`'s 188-200 scripted demos each), one source each, through `membot combine`; the
           MetaWorld tasks arrive as a new source (a new input adapter, with MetaWorld's own state statistics)
@@ -84,6 +87,8 @@ WIDE_DATASET = "local/metaworld_standard_wide15"
 # the same ten as held-out tasks of the five-task beliefs, which never saw them (make results-transfer-wider10): a
 # dataset of their own, so that the from-scratch rows normalise with held-out demos only, as on the four
 WIDER_DATASET = "local/metaworld_standard_wider10"
+# wide beliefs: the tasks they add to the five, and their pretraining dataset
+WIDE_BELIEFS = {"wide15": (WIDER, WIDE_DATASET), "wide36": (None, "local/metaworld_standard_wide36")}
 TRANSFERS = ("transfer", "transfer_finetune", "transfer_unmapped")  # from the pretrained checkpoint
 VARIANTS = (*TRANSFERS, "scratch", "memoryless")
 ROBOMIMIC = ("Lift", "PickPlaceCan", "NutAssemblySquare")
@@ -111,6 +116,20 @@ class CrossSource:
 CROSS_SOURCE = {"robomimic3": CrossSource(ROBOMIMIC, "robosuite", "metaworld", HELD_OUT),
                 "metaworld5": CrossSource(("metaworld",), "MetaWorld", "robosuite", ("Lift",)),
                 "both8": CrossSource(("metaworld", *ROBOMIMIC), "MetaWorld + robosuite", "metaworld", HELD_OUT)}
+
+
+def wide_tasks(belief: str) -> tuple[str, ...]:
+    """The tasks a wide belief adds to the five: wide15's ten, or (wide36) every other MT50 task but the fourteen
+    held out, in MetaWorld's order."""
+    from metaworld.env_dict import MT50_V3
+
+    from membot.protocols import METAWORLD_TASKS
+
+    added, _ = WIDE_BELIEFS[belief]
+    if added is not None:
+        return added
+    excluded = {*METAWORLD_TASKS, *HELD_OUT, *WIDER}
+    return tuple(t for t in MT50_V3 if t not in excluded)
 
 
 def held_out_data(task: str) -> tuple[str, Path]:
@@ -175,6 +194,7 @@ def pretrained_checkpoint(belief: str, work: Path, candidate: str | None = None,
     the tuning's test stage does."""
     import dataclasses
 
+    from membot.data.writing import MEMBOT_META
     from membot.evaluation.sweep import checkpoint_dir, ensure_checkpoints, ensure_dataset
     from membot.evaluation.tuning import CANDIDATES, TuneDropoutConfig
 
@@ -198,12 +218,17 @@ def pretrained_checkpoint(belief: str, work: Path, candidate: str | None = None,
         path = cross_source_checkpoint(belief, recipe, settings, work)
         tasks = sorted(json.loads((path / "config.json").read_text())["task_names"])
         return path, {**settings, "pretraining_tasks": tasks, "pretraining_source": cross.label}
-    wide = dataclasses.replace(recipe, tasks=[*recipe.tasks, *WIDER], dataset_repo_id=WIDE_DATASET, dataset_root=None,
-                               methods=["membot_lstm_partial10"], work_dir=str(work / "pretrain_wide15"),
-                               output_dir=str(work / "pretrain_wide15" / "unused"))
-    ensure_dataset(wide)
+    _, dataset = WIDE_BELIEFS[belief]
+    wide = dataclasses.replace(recipe, tasks=[*recipe.tasks, *wide_tasks(belief)], dataset_repo_id=dataset,
+                               dataset_root=None, methods=["membot_lstm_partial10"],
+                               work_dir=str(work / f"pretrain_{belief}"),
+                               output_dir=str(work / f"pretrain_{belief}" / "unused"))
+    root = ensure_dataset(wide)
     ensure_checkpoints(wide)
-    return checkpoint_dir(wide, "membot_lstm_partial10"), {**settings, "pretraining_tasks": list(wide.tasks)}
+    # how well each pretraining task's scripted expert did: every demo is kept, successful or not
+    experts = json.loads((root / MEMBOT_META).read_text())["expert_success_rate"]
+    return checkpoint_dir(wide, "membot_lstm_partial10"), {**settings, "pretraining_tasks": list(wide.tasks),
+                                                           "pretraining_expert_success": experts}
 
 
 def cross_source_checkpoint(belief: str, recipe, settings: dict, work: Path) -> Path:
@@ -526,7 +551,7 @@ def _shown(path: Path) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--belief", choices=[*TUNED_BELIEFS, "wide15", *CROSS_SOURCE], default="tuned5")
+    parser.add_argument("--belief", choices=[*TUNED_BELIEFS, *WIDE_BELIEFS, *CROSS_SOURCE], default="tuned5")
     parser.add_argument("--tasks", nargs="+", default=None, help="default: the belief's held-out tasks")
     parser.add_argument("--variants", nargs="+", default=None, help="default: every variant the belief has")
     parser.add_argument("--demos", nargs="+", type=int, default=[1, 3, 10, 30])
@@ -573,7 +598,8 @@ def main() -> None:
     # the from-scratch rows take the belief's settings: a belief of another tuning run gets its own
     args.work_dir = args.work_dir or (ROOT / "outputs" / (("transfer_tcp5" if args.belief == "tcp5" else "transfer")
                                                           + grid_suffix) / candidate_of(args.belief, args.candidate))
-    args.tasks = args.tasks or list(CROSS_SOURCE[args.belief].held_out if args.belief in CROSS_SOURCE else HELD_OUT)
+    args.tasks = args.tasks or list(CROSS_SOURCE[args.belief].held_out if args.belief in CROSS_SOURCE else
+                                    (*HELD_OUT, *WIDER) if args.belief == "wide36" else HELD_OUT)
     args.variants = args.variants or list(variants_of(args.belief))
     named = {f"transfer_b{s}" for s in args.belief_seeds}
     unknown = [v for v in args.variants if v not in VARIANTS and v not in named]

@@ -95,6 +95,20 @@ def test_the_wider_tasks_are_held_out_from_the_five_and_refused_for_a_belief_tha
         transfer.check_held_out(["dial-turn-v3", "reach-v3"], [*five, *transfer.WIDER])
 
 
+
+def test_the_widest_belief_pretrains_on_every_mt50_task_but_the_fourteen_held_out():
+    from metaworld.env_dict import MT50_V3
+
+    five = ["drawer-close-v3", "handle-press-v3", "plate-slide-v3", "push-v3", "reach-v3"]
+    added = transfer.wide_tasks("wide36")
+    held_out = [*transfer.HELD_OUT, *transfer.WIDER]
+    assert len(set(added)) == len(added) == 31 and not set(added) & {*five, *held_out}
+    assert sorted([*five, *added, *held_out]) == sorted(MT50_V3)
+    assert transfer.wide_tasks("wide15") == transfer.WIDER
+    transfer.check_held_out(held_out, [*five, *added])
+    with pytest.raises(SystemExit, match=re.escape("--tasks ['assembly-v3']: the belief was pretrained")):
+        transfer.check_held_out(["assembly-v3"], [*five, *added])
+
 def test_a_results_folder_names_the_make_target_that_writes_it(tmp_path):
     results = transfer.RESULTS
     assert transfer.make_target(results / "transfer_wider10", {}) == "make results-transfer-wider10"
@@ -102,6 +116,7 @@ def test_a_results_folder_names_the_make_target_that_writes_it(tmp_path):
     assert transfer.make_target(results / "transfer", {}) == "make results-transfer"
     assert transfer.make_target(tmp_path, {"steps_grid": [1, 2]}) == "make results-transfer-steps"
     assert transfer.make_target(tmp_path, {"belief": "wide15"}) == "make results-transfer-wide15"
+    assert transfer.make_target(tmp_path, {"belief": "wide36"}) == "make results-transfer-wide36"
 
 
 def test_validation_episodes_without_a_steps_grid_are_refused():
