@@ -978,6 +978,130 @@ def transfer_no_prev14(results: Path) -> str:
             "[results/transfer_no_prev14/](results/transfer_no_prev14/summary.md))\n")
 
 
+
+def transfer_wide36(results: Path) -> str:
+    """A belief of every MT50 task but the fourteen held out, by transfer_no_prev14's recipe, frozen + map on the
+    fourteen beside that run's from-scratch rows and five-task belief: success against N demos at p = 0.5, demos
+    needed and ratio per task for both beliefs, and the counts."""
+    meta = json.loads((results / "transfer_wide36" / "summary.json").read_text())
+    five = json.loads((results / "transfer_no_prev14" / "summary.json").read_text())
+    if meta["machine"]["cpu"] != five["machine"]["cpu"]:
+        raise ValueError(f"results/transfer_wide36 and transfer_no_prev14 ran on different CPUs "
+                         f"({meta['machine']['cpu']}, {five['machine']['cpu']}): their rows are not set side by side")
+
+    def recipe(m: dict) -> dict:
+        """What must match for the rows to differ by the pretraining tasks alone."""
+        return {**{k: v for k, v in m["settings"].items()
+                   if k not in ("pretraining_tasks", "pretraining_expert_success", "expert_aim")},
+                **{k: m[k] for k in ("steps", "episodes", "seeds", "demos", "tasks")}}
+
+    if recipe(meta) != recipe(five):
+        raise ValueError(f"results/transfer_wide36 and transfer_no_prev14 differ in more than the pretraining tasks: "
+                         f"{recipe(meta)} against {recipe(five)}")
+    scratch = [pd.DataFrame(m["cells"]).query("variant == 'scratch'").reset_index(drop=True) for m in (meta, five)]
+    if not scratch[0].equals(scratch[1]):
+        raise ValueError("results/transfer_wide36's from-scratch cells are not transfer_no_prev14's: the run did not "
+                         "share its work folder")
+    cells = pd.DataFrame(meta["cells"]).query("p == 0.5 and variant == 'transfer'")
+    lines = ["| task | " + " | ".join(f"N={n}" for n in meta["demos"]) + " |", "|---|" + "---|" * len(meta["demos"])]
+    for task in meta["tasks"]:
+        row = cells[cells.task == task].set_index("demos")
+        lines.append(f"| {task} | " + " | ".join(
+            f"{row.loc[n, 'success']:.0f} [{row.loc[n, 'low']:.0f}-{row.loc[n, 'high']:.0f}]"
+            for n in meta["demos"]) + " |")
+    wide = {e["task"]: e for e in meta["efficiency"] if e["p"] == 0.5}
+    narrow = {e["task"]: e for e in five["efficiency"] if e["p"] == 0.5}
+
+    def needs(e: dict, v: str) -> str:
+        return str(e["demos_needed"][v] or "not reached")
+
+    n_tasks = len(meta["settings"]["pretraining_tasks"])
+    ratios = [f"| task | scratch needs | 5 tasks: frozen + map needs (ratio) | {n_tasks} tasks: frozen + map needs "
+              "(ratio) |", "|---|---|---|---|"]
+    for task in meta["tasks"]:
+        a, b = narrow[task], wide[task]
+        ratios.append(f"| {task} | {needs(a, 'scratch')} | {needs(a, 'transfer')} ({_ratio(a['ratios']['transfer'])}) "
+                      f"| {needs(b, 'transfer')} ({_ratio(b['ratios']['transfer'])}) |")
+
+    def met(table: dict, tasks) -> list[str]:
+        return [t for t in tasks if (table[t]["ratios"]["transfer"] or 0) >= 2]
+
+    four = meta["tasks"][:4]
+    met_wide, met_narrow, met_four = met(wide, meta["tasks"]), met(narrow, meta["tasks"]), met(wide, four)
+    rows = {"scratch": (five, "scratch"), "five-task frozen + map": (five, "transfer"),
+            f"{n_tasks}-task frozen + map": (meta, "transfer")}
+    by_n = ["| over the fourteen, p = 0.5 | " + " | ".join(f"N={n}" for n in meta["demos"]) + " |",
+            "|---|" + "---|" * len(meta["demos"])]
+    for label, (m, v) in rows.items():
+        frame = pd.DataFrame(m["cells"]).query(f"p == 0.5 and variant == '{v}'").groupby("demos")["success"]
+        by_n.append(f"| {label}: mean (min) | " + " | ".join(
+            f"{frame.mean()[n]:.0f} ({frame.min()[n]:.0f})" for n in meta["demos"]) + " |")
+    never = [t for t in meta["tasks"] if wide[t]["demos_needed"]["transfer"] is None]
+    experts = meta["settings"]["pretraining_expert_success"]
+    worst = min(experts, key=experts.get)
+    verdict = "met" if len(met_four) >= 3 else "missed"
+    return ("\n".join(lines) + f"\n\nSuccess (%) at iid p = 0.5 [Wilson 95%] of the {n_tasks}-task belief, frozen + "
+            f"map, {len(meta['seeds'])} seeds x {meta['episodes']} test episodes a cell, {meta['steps']} training "
+            "steps; the from-scratch and five-task rows are in the block above.\n\n" + "\n".join(by_n)
+            + "\n\nSuccess (%) per N, its mean and its minimum over the fourteen held-out tasks (each task's cell "
+            "pools its seeds).\n\n" + "\n".join(ratios)
+            + "\n\nDemos to reach 90% of the from-scratch plateau at p = 0.5 (its best over the N grid) and the ratio "
+            "scratch / frozen + map, for the five-task belief (`make results-transfer-no-prev14`) and the "
+            f"{n_tasks}-task one, both measured against the same from-scratch runs (the same work folder; the cells "
+            f"are checked equal), the same recipe, seed and CPU model. The {n_tasks}-task belief is >= 2x at p = 0.5 "
+            f"on {len(met_wide)} of {len(meta['tasks'])}" + (f" ({', '.join(met_wide)})" if met_wide else "")
+            + f", against {len(met_narrow)} of {len(meta['tasks'])} for the five-task one; it never reaches scratch's "
+            f"bar on {len(never)} of the {len(meta['tasks'])}" + (f" ({', '.join(never)})" if never else "")
+            + f". On the first four held-out tasks, where the rule fixed before these runs counts the target, it is "
+            f"{len(met_four)} of 4: {verdict}. Its pretraining demos keep every scripted episode; the experts "
+            f"succeeded on {min(experts.values()) * 100:.0f}% ({worst}) to "
+            f"{max(experts.values()) * 100:.0f}% of them.\n\n"
+            f"`{meta['command']}` ({_wall(meta)}; {meta['machine']['cpu']}; `make results-transfer-wide36`; "
+            "[results/transfer_wide36/](results/transfer_wide36/summary.md))\n")
+
+
+def transfer_wide36_seeds(results: Path) -> str:
+    """The 36-task recipe pretrained with another training seed, adapted the same way against the same from-scratch
+    runs: demos needed and ratio per task for both pretraining seeds, and each seed's counts."""
+    base = json.loads((results / "transfer_wide36" / "summary.json").read_text())
+    meta = json.loads((results / "transfer_wide36_seeds" / "summary.json").read_text())
+    if meta["machine"]["cpu"] != base["machine"]["cpu"]:
+        raise ValueError(f"results/transfer_wide36_seeds and transfer_wide36 ran on different CPUs "
+                         f"({meta['machine']['cpu']}, {base['machine']['cpu']})")
+    same = ("settings", "steps", "episodes", "seeds", "demos", "tasks", "belief")
+    differ = [k for k in same if meta[k] != base[k]]
+    if differ:
+        raise ValueError(f"results/transfer_wide36_seeds and transfer_wide36 differ in {differ}")
+    scratch = [pd.DataFrame(m["cells"]).query("variant == 'scratch'").reset_index(drop=True) for m in (meta, base)]
+    if not scratch[0].equals(scratch[1]):
+        raise ValueError("results/transfer_wide36_seeds' from-scratch cells are not transfer_wide36's")
+    seeds = sorted(v for v in meta["variants"] if v.startswith("transfer_b"))
+    first = {e["task"]: e for e in base["efficiency"] if e["p"] == 0.5}
+    other = {e["task"]: e for e in meta["efficiency"] if e["p"] == 0.5}
+    columns = [("1000", first, "transfer")] + [(v.removeprefix("transfer_b"), other, v) for v in seeds]
+    lines = ["| task | scratch needs | " + " | ".join(f"pretraining seed {k}: needs (ratio)" for k, _, _ in columns)
+             + " |", "|---|---|" + "---|" * len(columns)]
+    for task in meta["tasks"]:
+        lines.append(f"| {task} | {first[task]['demos_needed']['scratch'] or 'not reached'} | " + " | ".join(
+            f"{table[task]['demos_needed'][v] or 'not reached'} ({_ratio(table[task]['ratios'][v])})"
+            for _, table, v in columns) + " |")
+    four = meta["tasks"][:4]
+    counts = []
+    for k, table, v in columns:
+        met = [t for t in meta["tasks"] if (table[t]["ratios"][v] or 0) >= 2]
+        never = [t for t in meta["tasks"] if table[t]["demos_needed"][v] is None]
+        counts.append(f"seed {k}: >= 2x on {len(met)} of {len(meta['tasks'])}, {sum(t in four for t in met)} of "
+                      f"the first four, never at the bar on {len(never)}")
+    both = [t for t in meta["tasks"] if all((table[t]["ratios"][v] or 0) >= 2 for _, table, v in columns)]
+    return ("\n".join(lines) + "\n\nDemos to reach 90% of the from-scratch plateau at p = 0.5 and the ratio "
+            "scratch / frozen + map, for the 36-task recipe pretrained with two training seeds (the same tasks, demos, "
+            "settings and steps), each adapted on the same N demos and seeds against the same from-scratch runs (their "
+            "cells checked equal). " + "; ".join(counts) + f". >= 2x under both seeds: {len(both)} of "
+            f"{len(meta['tasks'])}" + (f" ({', '.join(both)})" if both else "") + ".\n\n"
+            f"`{meta['command']}` ({_wall(meta)}; {meta['machine']['cpu']}; `make results-transfer-wide36-seeds`; "
+            "[results/transfer_wide36_seeds/](results/transfer_wide36_seeds/summary.md))\n")
+
+
 def _run_minutes(meta: dict) -> float:
     """Minutes of finetuning that the runs' logs record, over resumes: a rerun that reuses them takes seconds."""
     return sum(r["seconds"] for r in meta["speed"]) / 60
@@ -1164,6 +1288,8 @@ RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              "transfer_belief_seeds": transfer_belief_seeds,
              "transfer_steps": transfer_steps, "transfer_wider10": transfer_wider10,
              "transfer_no_prev14": transfer_no_prev14,
+             "transfer_wide36": transfer_wide36,
+             "transfer_wide36_seeds": transfer_wide36_seeds,
              "transfer_cross": transfer_cross, "pixels": pixels,
              **{name: functools.partial(tuned_robomimic, name=name) for name in TUNED_ROBOMIMIC},
              "square_sources3": functools.partial(runs3, runs=SQUARE_RUNS3, task="NutAssemblySquare"),

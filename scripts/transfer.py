@@ -45,7 +45,7 @@ Variants, each trained for --steps steps at batch 64 and lr 3e-4 with the pretra
   scratch            the same architecture and settings, from random initialisation
   memoryless         the memoryless MLP (memoryless_encoder's config, the same settings), from scratch
   transfer_b<seed>   transfer from the same recipe pretrained with training seed <seed> (--belief-seeds; tuned
-                     beliefs): how much the ratio owes to one pretraining run
+                     and wide beliefs): how much the ratio owes to one pretraining run
 
 Each is evaluated on the test split (positions MT1(task, seed 1000 + s), or robosuite placements seeded from the same
 number; masks by (seed, episode)), iid at p = 0.5 and 1.0. Nothing here is chosen on these cells: the settings are
@@ -190,7 +190,7 @@ def pretrained_checkpoint(belief: str, work: Path, candidate: str | None = None,
                           train_seed: int | None = None) -> tuple[Path, dict]:
     """The belief's MEMBOT-LSTM (Partial-10) checkpoint, its pretraining tasks and its candidate settings: the ones
     make results-tuned chose for it on the validation split, or ``candidate``. A missing checkpoint is trained (and
-    its dataset collected) here; ``train_seed`` (tuned beliefs only) pretrains the same recipe with another seed, as
+    its dataset collected) here; ``train_seed`` (tuned and wide beliefs) pretrains the same recipe with another seed, as
     the tuning's test stage does."""
     import dataclasses
 
@@ -203,8 +203,9 @@ def pretrained_checkpoint(belief: str, work: Path, candidate: str | None = None,
     tuning = TuneDropoutConfig(expert_aim=aim)
     recipe = tuning.validation_sweep(name, train_seed if train_seed is not None else tuning.train_seeds[0])
     settings = {"candidate": name, **vars(CANDIDATES[name])}
-    if train_seed is not None and belief not in TUNED_BELIEFS:
-        raise SystemExit(f"--belief-seeds applies to the tuned beliefs {sorted(TUNED_BELIEFS)}, not {belief}")
+    if train_seed is not None and belief in CROSS_SOURCE:
+        raise SystemExit(f"--belief-seeds applies to the tuned and wide beliefs "
+                         f"{sorted([*TUNED_BELIEFS, *WIDE_BELIEFS])}, not {belief}")
     if belief in TUNED_BELIEFS:
         # the tuning run's own validation checkpoint; trained here (its demos collected) when that run has not been
         # made: the training seed does not depend on the other methods, so the weights are the ones it would train

@@ -109,6 +109,11 @@ def test_the_widest_belief_pretrains_on_every_mt50_task_but_the_fourteen_held_ou
     with pytest.raises(SystemExit, match=re.escape("--tasks ['assembly-v3']: the belief was pretrained")):
         transfer.check_held_out(["assembly-v3"], [*five, *added])
 
+
+def test_belief_seeds_are_refused_for_a_cross_source_belief(tmp_path):
+    with pytest.raises(SystemExit, match=re.escape("--belief-seeds applies to the tuned and wide beliefs")):
+        transfer.pretrained_checkpoint("robomimic3", tmp_path, train_seed=1001)
+
 def test_a_results_folder_names_the_make_target_that_writes_it(tmp_path):
     results = transfer.RESULTS
     assert transfer.make_target(results / "transfer_wider10", {}) == "make results-transfer-wider10"
