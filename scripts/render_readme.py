@@ -979,6 +979,10 @@ def transfer_no_prev14(results: Path) -> str:
 
 
 
+# the held-out tasks the transfer target was first measured on, and on which the rule fixed before the later runs
+# counts it (make results-transfer)
+FIRST_FOUR = ("button-press-topdown-v3", "coffee-button-v3", "window-open-v3", "faucet-open-v3")
+
 def transfer_wide36(results: Path) -> str:
     """A belief of every MT50 task but the fourteen held out, by transfer_no_prev14's recipe, frozen + map on the
     fourteen beside that run's from-scratch rows and five-task belief: success against N demos at p = 0.5, demos
@@ -1026,7 +1030,7 @@ def transfer_wide36(results: Path) -> str:
     def met(table: dict, tasks) -> list[str]:
         return [t for t in tasks if (table[t]["ratios"]["transfer"] or 0) >= 2]
 
-    four = meta["tasks"][:4]
+    four = [t for t in meta["tasks"] if t in FIRST_FOUR]
     met_wide, met_narrow, met_four = met(wide, meta["tasks"]), met(narrow, meta["tasks"]), met(wide, four)
     rows = {"scratch": (five, "scratch"), "five-task frozen + map": (five, "transfer"),
             f"{n_tasks}-task frozen + map": (meta, "transfer")}
@@ -1085,7 +1089,7 @@ def transfer_wide36_seeds(results: Path) -> str:
         lines.append(f"| {task} | {first[task]['demos_needed']['scratch'] or 'not reached'} | " + " | ".join(
             f"{table[task]['demos_needed'][v] or 'not reached'} ({_ratio(table[task]['ratios'][v])})"
             for _, table, v in columns) + " |")
-    four = meta["tasks"][:4]
+    four = [t for t in meta["tasks"] if t in FIRST_FOUR]
     counts = []
     for k, table, v in columns:
         met = [t for t in meta["tasks"] if (table[t]["ratios"][v] or 0) >= 2]
