@@ -1094,8 +1094,8 @@ def transfer_wide36_seeds(results: Path) -> str:
     for k, table, v in columns:
         met = [t for t in meta["tasks"] if (table[t]["ratios"][v] or 0) >= 2]
         never = [t for t in meta["tasks"] if table[t]["demos_needed"][v] is None]
-        counts.append(f"seed {k}: >= 2x on {len(met)} of {len(meta['tasks'])}, {sum(t in four for t in met)} of "
-                      f"the first four, never at the bar on {len(never)}")
+        counts.append(f"Pretraining seed {k}: >= 2x on {len(met)} of {len(meta['tasks'])}, "
+                      f"{sum(t in four for t in met)} of the first four, never at the bar on {len(never)}")
     both = [t for t in meta["tasks"] if all((table[t]["ratios"][v] or 0) >= 2 for _, table, v in columns)]
     return ("\n".join(lines) + "\n\nDemos to reach 90% of the from-scratch plateau at p = 0.5 and the ratio "
             "scratch / frozen + map, for the 36-task recipe pretrained with two training seeds (the same tasks, demos, "
