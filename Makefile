@@ -155,7 +155,7 @@ results-transfer-no-prev14: install
 	  --variants transfer scratch --out results/transfer_no_prev14
 
 # results/transfer_wide36: the same recipe pretrained on every MetaWorld task (MT50) but the fourteen held out, 36 tasks
-# with the five among them (their demos collected and the belief trained here when missing, about 20 min), adapted
+# with the five among them (their demos collected, 5 min, and the belief trained, 10 min, when missing), adapted
 # frozen + map on the fourteen beside results/transfer_no_prev14's from-scratch rows (the same work folder)
 results-transfer-wide36: install
 	$(PY) scripts/transfer.py --belief wide36 --candidate bounded_wide_mask_no_prev --tasks $(TRANSFER_HELD_OUT) \

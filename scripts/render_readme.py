@@ -822,6 +822,16 @@ def transfer_steps(results: Path) -> str:
             "[results/transfer_steps/](results/transfer_steps/summary.md))\n")
 
 
+def _needs(efficiency: dict, variant: str) -> str:
+    """Demos a variant needs to reach scratch's bar, as the tables print it."""
+    return str(efficiency["demos_needed"][variant] or "not reached")
+
+
+# the held-out tasks the transfer target was first measured on, and on which the rule fixed before the later runs
+# counts it (make results-transfer)
+FIRST_FOUR = ("button-press-topdown-v3", "coffee-button-v3", "window-open-v3", "faucet-open-v3")
+
+
 def transfer_wider10(results: Path) -> str:
     """The five-task belief on the ten wider held-out tasks at p = 0.5: success against N demos per variant, the
     ratio per task, and the count over these ten and the four of the steps run (same belief, same machine)."""
@@ -840,13 +850,10 @@ def transfer_wider10(results: Path) -> str:
     ratios = ["| task | scratch plateau (p = 0.5) | scratch needs | frozen + map needs (ratio) | at p = 1.0: scratch "
               "needs, frozen + map needs (ratio) |", "|---|---|---|---|---|"]
 
-    def needs(e: dict, v: str) -> str:
-        return str(e["demos_needed"][v] or "not reached")
-
     for task in meta["tasks"]:
         e, f = eff[task, 0.5], eff[task, 1.0]
-        ratios.append(f"| {task} | {e['scratch_plateau']:.0f}% | {needs(e, 'scratch')} | {needs(e, 'transfer')} "
-                      f"({_ratio(e['ratios']['transfer'])}) | {needs(f, 'scratch')}, {needs(f, 'transfer')} "
+        ratios.append(f"| {task} | {e['scratch_plateau']:.0f}% | {_needs(e, 'scratch')} | {_needs(e, 'transfer')} "
+                      f"({_ratio(e['ratios']['transfer'])}) | {_needs(f, 'scratch')}, {_needs(f, 'transfer')} "
                       f"({_ratio(f['ratios']['transfer'])}) |")
     at_half = [e for e in meta["efficiency"] if e["p"] == 0.5]
     met = [e["task"] for e in at_half if (e["ratios"]["transfer"] or 0) >= 2]
@@ -919,17 +926,15 @@ def transfer_no_prev14(results: Path) -> str:
     if missing:
         raise ValueError(f"no run with a_{{t-1}} for {missing} in results/transfer_wider10 or transfer_steps")
 
-    def needs(e: dict, v: str) -> str:
-        return str(e["demos_needed"][v] or "not reached")
-
     ratios = ["| task | p = 0.5, with a_{t-1}: scratch needs, frozen + map needs (ratio) | without: scratch needs, "
               "frozen + map needs (ratio) | scratch plateau at p = 1.0, with / without |", "|---|---|---|---|"]
     for task in meta["tasks"]:
         b, e = before[task, 0.5], now[task, 0.5]
-        ratios.append(f"| {task} | {needs(b, 'scratch')}, {needs(b, 'transfer')} ({_ratio(b['ratios']['transfer'])}) "
-                      f"| {needs(e, 'scratch')}, {needs(e, 'transfer')} ({_ratio(e['ratios']['transfer'])}) | "
+        ratios.append(f"| {task} | {_needs(b, 'scratch')}, {_needs(b, 'transfer')} "
+                      f"({_ratio(b['ratios']['transfer'])}) | {_needs(e, 'scratch')}, {_needs(e, 'transfer')} "
+                      f"({_ratio(e['ratios']['transfer'])}) | "
                       f"{before[task, 1.0]['scratch_plateau']:.0f} / {now[task, 1.0]['scratch_plateau']:.0f} |")
-    four = [t for t in meta["tasks"] if t in {e["task"] for e in steps["efficiency_last_step"]}]
+    four = [t for t in meta["tasks"] if t in FIRST_FOUR]
 
     def met(table: dict, tasks) -> list[str]:
         return [t for t in tasks if (table[t, 0.5]["ratios"]["transfer"] or 0) >= 2]
@@ -942,8 +947,7 @@ def transfer_no_prev14(results: Path) -> str:
     def curve(frame: pd.DataFrame, task: str, v: str) -> pd.Series:
         return frame[(frame.task == task) & (frame.variant == v)].set_index("demos")["success"].sort_index()
 
-    def first_at(rate: pd.Series, bar: float) -> int | None:
-        return next((int(n) for n, x in rate.items() if x >= bar and x > 0), None)
+    from transfer import first_at_bar
 
     strict = []
     for task in meta["tasks"]:
@@ -951,7 +955,7 @@ def transfer_no_prev14(results: Path) -> str:
         reads = []
         for scratch in (curve(cells, task, "scratch"), curve(old_cells, task, "scratch")):
             bar = 0.9 * scratch.max()
-            reads.append((first_at(scratch, bar), first_at(belief, bar)))
+            reads.append((first_at_bar(scratch, bar), first_at_bar(belief, bar)))
         scratch_needs, belief_needs = min(reads, key=lambda r: (r[0] is None, r[0] or 0))
         if scratch_needs and belief_needs and scratch_needs / belief_needs >= 2:
             strict.append(task)
@@ -978,10 +982,6 @@ def transfer_no_prev14(results: Path) -> str:
             "[results/transfer_no_prev14/](results/transfer_no_prev14/summary.md))\n")
 
 
-
-# the held-out tasks the transfer target was first measured on, and on which the rule fixed before the later runs
-# counts it (make results-transfer)
-FIRST_FOUR = ("button-press-topdown-v3", "coffee-button-v3", "window-open-v3", "faucet-open-v3")
 
 def transfer_wide36(results: Path) -> str:
     """A belief of every MT50 task but the fourteen held out, by transfer_no_prev14's recipe, frozen + map on the
@@ -1016,16 +1016,14 @@ def transfer_wide36(results: Path) -> str:
     wide = {e["task"]: e for e in meta["efficiency"] if e["p"] == 0.5}
     narrow = {e["task"]: e for e in five["efficiency"] if e["p"] == 0.5}
 
-    def needs(e: dict, v: str) -> str:
-        return str(e["demos_needed"][v] or "not reached")
-
     n_tasks = len(meta["settings"]["pretraining_tasks"])
     ratios = [f"| task | scratch needs | 5 tasks: frozen + map needs (ratio) | {n_tasks} tasks: frozen + map needs "
               "(ratio) |", "|---|---|---|---|"]
     for task in meta["tasks"]:
         a, b = narrow[task], wide[task]
-        ratios.append(f"| {task} | {needs(a, 'scratch')} | {needs(a, 'transfer')} ({_ratio(a['ratios']['transfer'])}) "
-                      f"| {needs(b, 'transfer')} ({_ratio(b['ratios']['transfer'])}) |")
+        ratios.append(f"| {task} | {_needs(a, 'scratch')} | {_needs(a, 'transfer')} "
+                      f"({_ratio(a['ratios']['transfer'])}) | {_needs(b, 'transfer')} "
+                      f"({_ratio(b['ratios']['transfer'])}) |")
 
     def met(table: dict, tasks) -> list[str]:
         return [t for t in tasks if (table[t]["ratios"]["transfer"] or 0) >= 2]
@@ -1086,8 +1084,8 @@ def transfer_wide36_seeds(results: Path) -> str:
     lines = ["| task | scratch needs | " + " | ".join(f"pretraining seed {k}: needs (ratio)" for k, _, _ in columns)
              + " |", "|---|---|" + "---|" * len(columns)]
     for task in meta["tasks"]:
-        lines.append(f"| {task} | {first[task]['demos_needed']['scratch'] or 'not reached'} | " + " | ".join(
-            f"{table[task]['demos_needed'][v] or 'not reached'} ({_ratio(table[task]['ratios'][v])})"
+        lines.append(f"| {task} | {_needs(first[task], 'scratch')} | " + " | ".join(
+            f"{_needs(table[task], v)} ({_ratio(table[task]['ratios'][v])})"
             for _, table, v in columns) + " |")
     four = [t for t in meta["tasks"] if t in FIRST_FOUR]
     counts = []
@@ -1098,9 +1096,11 @@ def transfer_wide36_seeds(results: Path) -> str:
                       f"{sum(t in four for t in met)} of the first four, never at the bar on {len(never)}")
     both = [t for t in meta["tasks"] if all((table[t]["ratios"][v] or 0) >= 2 for _, table, v in columns)]
     return ("\n".join(lines) + "\n\nDemos to reach 90% of the from-scratch plateau at p = 0.5 and the ratio "
-            "scratch / frozen + map, for the 36-task recipe pretrained with two training seeds (the same tasks, demos, "
-            "settings and steps), each adapted on the same N demos and seeds against the same from-scratch runs (their "
-            "cells checked equal). " + "; ".join(counts) + f". >= 2x under both seeds: {len(both)} of "
+            f"scratch / frozen + map, for the {len(base['settings']['pretraining_tasks'])}-task recipe pretrained "
+            f"with {len(columns)} training seeds (the same tasks, demos, settings and steps), each adapted on the "
+            "same N demos and seeds against the same from-scratch runs (their cells checked equal). "
+            + "; ".join(counts) + f". >= 2x under {'both' if len(columns) == 2 else 'every'} seed"
+            f"{'s' if len(columns) == 2 else ''}: {len(both)} of "
             f"{len(meta['tasks'])}" + (f" ({', '.join(both)})" if both else "") + ".\n\n"
             f"`{meta['command']}` ({_wall(meta)}; {meta['machine']['cpu']}; `make results-transfer-wide36-seeds`; "
             "[results/transfer_wide36_seeds/](results/transfer_wide36_seeds/summary.md))\n")

@@ -83,12 +83,9 @@ DATASET = "local/metaworld_standard_new4"  # make results-new-tasks
 # ten more MT1 tasks whose scripted experts succeed within the standard protocol's 150 steps (6 of 6 tried on each)
 WIDER = ("door-close-v3", "drawer-open-v3", "window-close-v3", "button-press-v3", "coffee-push-v3", "faucet-close-v3",
          "lever-pull-v3", "reach-wall-v3", "dial-turn-v3", "sweep-into-v3")
-WIDE_DATASET = "local/metaworld_standard_wide15"
 # the same ten as held-out tasks of the five-task beliefs, which never saw them (make results-transfer-wider10): a
 # dataset of their own, so that the from-scratch rows normalise with held-out demos only, as on the four
 WIDER_DATASET = "local/metaworld_standard_wider10"
-# wide beliefs: the tasks they add to the five, and their pretraining dataset
-WIDE_BELIEFS = {"wide15": (WIDER, WIDE_DATASET), "wide36": (None, "local/metaworld_standard_wide36")}
 TRANSFERS = ("transfer", "transfer_finetune", "transfer_unmapped")  # from the pretrained checkpoint
 VARIANTS = (*TRANSFERS, "scratch", "memoryless")
 ROBOMIMIC = ("Lift", "PickPlaceCan", "NutAssemblySquare")
@@ -113,6 +110,18 @@ class CrossSource:
         return self.new_source not in self.sources
 
 
+@dataclass(frozen=True)
+class WideBelief:
+    """A belief pretrained on the five tasks and more MetaWorld tasks: a named list, or every other MT50 task."""
+
+    dataset: str  # the repo id its demos are written under
+    added: tuple[str, ...] = ()  # the tasks it adds to the five
+    rest_of_mt50: bool = False  # adds every MT50 task but the five and the fourteen held out, instead of a list
+
+
+WIDE_BELIEFS = {"wide15": WideBelief("local/metaworld_standard_wide15", added=WIDER),
+                "wide36": WideBelief("local/metaworld_standard_wide36", rest_of_mt50=True)}
+
 CROSS_SOURCE = {"robomimic3": CrossSource(ROBOMIMIC, "robosuite", "metaworld", HELD_OUT),
                 "metaworld5": CrossSource(("metaworld",), "MetaWorld", "robosuite", ("Lift",)),
                 "both8": CrossSource(("metaworld", *ROBOMIMIC), "MetaWorld + robosuite", "metaworld", HELD_OUT)}
@@ -125,9 +134,9 @@ def wide_tasks(belief: str) -> tuple[str, ...]:
 
     from membot.protocols import METAWORLD_TASKS
 
-    added, _ = WIDE_BELIEFS[belief]
-    if added is not None:
-        return added
+    wide = WIDE_BELIEFS[belief]
+    if not wide.rest_of_mt50:
+        return wide.added
     excluded = {*METAWORLD_TASKS, *HELD_OUT, *WIDER}
     return tuple(t for t in MT50_V3 if t not in excluded)
 
@@ -219,8 +228,8 @@ def pretrained_checkpoint(belief: str, work: Path, candidate: str | None = None,
         path = cross_source_checkpoint(belief, recipe, settings, work)
         tasks = sorted(json.loads((path / "config.json").read_text())["task_names"])
         return path, {**settings, "pretraining_tasks": tasks, "pretraining_source": cross.label}
-    _, dataset = WIDE_BELIEFS[belief]
-    wide = dataclasses.replace(recipe, tasks=[*recipe.tasks, *wide_tasks(belief)], dataset_repo_id=dataset,
+    wide = dataclasses.replace(recipe, tasks=[*recipe.tasks, *wide_tasks(belief)],
+                               dataset_repo_id=WIDE_BELIEFS[belief].dataset,
                                dataset_root=None, methods=["membot_lstm_partial10"],
                                work_dir=str(work / f"pretrain_{belief}"),
                                output_dir=str(work / f"pretrain_{belief}" / "unused"))
