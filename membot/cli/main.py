@@ -18,6 +18,7 @@ Examples::
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 import sys
@@ -337,5 +338,14 @@ def main(argv: list[str] | None = None) -> int:
     return 0 if argv[:1] in (["-h"], ["--help"]) else 2
 
 
+def console() -> int:
+    """The ``membot`` executable: ``main``, then the interpreter's exit without its last garbage collections. Those
+    walk every object that torch and LeRobot made (about 1.7 s of each command on 2 cores); frozen, they are skipped.
+    Nothing is lost by it: a command closes what it writes before it returns."""
+    code = main()
+    gc.freeze()
+    return code
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(console())
