@@ -10,9 +10,11 @@ read datasets and write checkpoints under the paths they are given.
 
 from __future__ import annotations
 
+import collections
 import importlib
 import multiprocessing as mp
 import os
+import queue as queue_module
 import time
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
@@ -39,6 +41,12 @@ class JobRunner(Protocol):
 
     def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
         """``fn(item)`` for every item, yielded in the order they finish."""
+        ...
+
+    def map_then(self, fn: Callable[[Any], Any], items: Iterable[Any],
+                 then: Callable[[Any], Iterable[Any]]) -> Iterator[Any]:
+        """``map``, where each finished result may start more jobs: ``then(result)``'s items are submitted before
+        the result is yielded (a sweep's cells once their checkpoint is trained)."""
         ...
 
 
@@ -78,6 +86,35 @@ class _ProcessRunner:
     def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
         return self.pool.imap_unordered(fn, items) if self.pool is not None else map(fn, items)
 
+    def map_then(self, fn: Callable[[Any], Any], items: Iterable[Any],
+                 then: Callable[[Any], Iterable[Any]]) -> Iterator[Any]:
+        if self.pool is None:  # one worker: first in, first run
+            queue = collections.deque(items)
+            while queue:
+                result = fn(queue.popleft())
+                queue.extend(then(result))
+                yield result
+            return
+        finished: queue_module.SimpleQueue = queue_module.SimpleQueue()  # (ok, result or error), as jobs end
+        pending = 0
+
+        def submit(item: Any) -> None:
+            nonlocal pending
+            self.pool.apply_async(fn, (item,), callback=lambda r: finished.put((True, r)),
+                                  error_callback=lambda e: finished.put((False, e)))
+            pending += 1
+
+        for item in items:
+            submit(item)
+        while pending:
+            ok, result = finished.get()
+            pending -= 1
+            if not ok:
+                raise result
+            for item in then(result):
+                submit(item)
+            yield result
+
     def close(self, failed: bool) -> None:
         if self.pool is not None:
             self.pool.terminate() if failed else self.pool.close()
@@ -112,11 +149,17 @@ class _RayRunner:
         self.steps = _RayCounts(Counts.remote(slots), ray) if slots else _NoCounts()
 
     def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
+        return self.map_then(fn, items, lambda _: ())
+
+    def map_then(self, fn: Callable[[Any], Any], items: Iterable[Any],
+                 then: Callable[[Any], Iterable[Any]]) -> Iterator[Any]:
         remote = self.ray.remote(num_cpus=1, max_retries=RAY_MAX_RETRIES)(fn)
         pending = [remote.remote(item) for item in items]
         while pending:
             done, pending = self.ray.wait(pending, num_returns=1)
-            yield self.ray.get(done[0])
+            result = self.ray.get(done[0])
+            pending += [remote.remote(item) for item in then(result)]
+            yield result
 
     def close(self, failed: bool) -> None:
         if self.started:

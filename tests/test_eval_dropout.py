@@ -118,6 +118,10 @@ def test_pipeline_trains_missing_checkpoints_then_writes_tables_and_plots(small_
         batch_size=16, dataset_repo_id=cfg_ds.repo_id, dataset_root=str(root), workers=2, num_envs=3,
         output_dir=str(tmp_path / "out"), work_dir=str(tmp_path / "work"), progress=False)
     out = run_eval_dropout(cfg)
+    # one pool trains and evaluates: the memoryless run trains in a fraction of the full-history LSTM's time, and
+    # its cells run on the other worker while the LSTM still trains, so they are the first the log holds
+    logged = [r["method"] for r in read_cells(tmp_path / "work" / "cells.jsonl")]
+    assert logged[0] == "memoryless", logged
     for method in cfg.methods:
         state = tmp_path / "work" / "checkpoints" / method / "checkpoints/last/training_state/training_step.json"
         assert json.loads(state.read_text())["step"] == 30  # membot train's (lerobot-train's) layout

@@ -23,6 +23,17 @@ def _report_then_square(args) -> int:
     return x * x
 
 
+def _square_or_fail(x: int) -> int:
+    if x < 0:
+        raise ValueError(f"negative job {x}")
+    return x * x
+
+
+def _tens(result: int) -> list[int]:
+    """Each result under 10 starts one more job."""
+    return [10 * result] if result < 10 else []
+
+
 def _die_once(marker: str) -> str:
     """Kills its worker process the first time (as a lost node would), succeeds when run again."""
     import os
@@ -46,6 +57,15 @@ def test_process_runner_yields_every_result_and_counts_steps(workers):
     with job_runner("process", workers=workers, slots=4) as runner:
         assert sorted(runner.map(_report_then_square, [(i, runner.steps) for i in range(4)])) == [0, 1, 4, 9]
         assert runner.steps.total() == 10 * (0 + 1 + 2 + 3)  # written in the workers, read here
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_process_runner_runs_the_jobs_that_results_start_and_passes_on_a_failure(workers):
+    with job_runner("process", workers=workers) as runner:
+        # 1 -> 1 starts 10 -> 100; 2 -> 4 starts 40 -> 1600; 100 and 1600 start nothing
+        assert sorted(runner.map_then(_square_or_fail, [1, 2], _tens)) == [1, 4, 100, 1600]
+    with pytest.raises(ValueError, match="negative job -3"), job_runner("process", workers=workers) as runner:
+        list(runner.map_then(_square_or_fail, [1], lambda r: [-3] if r == 1 else []))
 
 
 def test_a_bad_backend_is_a_clear_error(tmp_path):
@@ -102,6 +122,11 @@ def test_ray_runner_yields_every_result_and_counts_steps(local_ray):
             time.sleep(0.1)
         assert runner.steps.total() == 60
     assert ray.is_initialized()  # a runner leaves an instance it did not start running
+
+
+def test_ray_runner_runs_the_jobs_that_results_start(local_ray):
+    with job_runner("ray", workers=2) as runner:
+        assert sorted(runner.map_then(_square_or_fail, [1, 2], _tens)) == [1, 4, 100, 1600]
 
 
 def test_a_task_whose_ray_worker_dies_runs_again(local_ray, tmp_path):

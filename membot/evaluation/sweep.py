@@ -28,6 +28,8 @@ import logging
 import os
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -39,7 +41,7 @@ from membot.dropout import MASK_MODES, DropoutConfig
 from membot.envs.metaworld import validate_task
 from membot.evaluation.methods import BOUNDED_LIKELIHOOD, EXPERT, get_method
 from membot.experts.metaworld import check_aim
-from membot.parallel import DEFAULT_WORKERS, backend_session, check_backend, job_runner
+from membot.parallel import DEFAULT_WORKERS, JobRunner, backend_session, check_backend, job_runner
 from membot.paths import default_repo_id
 from membot.protocols import METAWORLD_TASKS, OBS_PROB_GRID, PAPER_TASKS, SPLITS, TRAIN_SEED, get_protocol
 
@@ -493,7 +495,23 @@ def train_runs(runs: list[tuple[EvalDropoutConfig, tuple[str, str | None]]], bac
     runs of different configs (settings, training seeds) share the workers. A run that would train the same weights
     as another (settings differing only in how the policy acts, e.g. ``action_selection``) is not trained again: the
     other's checkpoints are copied to it (``copy_run``). Returns the run folders made by copying."""
-    from membot.training.pretrain import copy_run, training_key
+    from membot.training.pretrain import copy_run
+
+    todo, copies = _plan_training(runs)
+    if todo:
+        _train_on_pool(todo, backend, workers, ray_address, progress)
+    for _, train, source in copies:
+        copy_run(source, train)
+    return [str(folder) for folder, _, _ in copies]
+
+
+Run = tuple[EvalDropoutConfig, tuple[str, str | None]]  # a config and one of its training jobs (method, task)
+
+
+def _plan_training(runs: list[Run]) -> tuple[list[Run], list[tuple[Path, Any, Path]]]:
+    """The unfinished ones of ``runs``, split into those to train, in the order to start them, and those to copy
+    from a run with the same training key: (run folder, its ``PretrainConfig``, the folder it copies)."""
+    from membot.training.pretrain import training_key
 
     unique = {_run_dir(c, *job): (c, job) for c, job in runs}
     keyed = []
@@ -507,48 +525,53 @@ def train_runs(runs: list[tuple[EvalDropoutConfig, tuple[str, str | None]]], bac
         if finished:
             continue
         if key in sources:
-            copies.append((folder, train, key))
+            copies.append((folder, train, sources[key]))
         else:
             sources[key] = folder
             todo.append((c, job))
-    if todo:
-        _train_on_pool(todo, backend, workers, ray_address, progress)
-    for _, train, key in copies:
-        copy_run(sources[key], train)
-    return [str(folder) for folder, _, _ in copies]
-
-
-def _train_on_pool(todo: list[tuple[EvalDropoutConfig, tuple[str, str | None]]], backend: str, workers: int,
-                   ray_address: str | None, progress: bool) -> None:
     # recurrent full-history methods cost the most: start them first so the pool ends together
     todo.sort(key=lambda run: get_method(run[1][0]).policy.get("history") != "full"
               or get_method(run[1][0]).policy["observer"] in ("none", "framestack"))
-    log.info("pretraining %s (%s backend)",
-             [f"{m} ({c.train_steps} steps, seed {c.train_seed})" for c, (m, _) in todo], backend)
+    return todo, copies
+
+
+@contextmanager
+def _pretrain_bar(runner: JobRunner, todo: list[Run], progress: bool) -> Iterator[Any]:
+    """The training steps of ``todo``'s jobs as one bar, read from the runner's counts twice a second; yields the
+    counts the jobs report into (None without a bar: under Ray they would take an actor, a process of its own)."""
     bar = tqdm(total=sum(c.train_steps for c, _ in todo), desc=f"pretrain {len(todo)} runs", unit="step",
                disable=not progress)
-    # without a bar the jobs report nothing (under Ray the counts would take an actor, a worker process of its own)
-    with job_runner(backend, workers, ray_address, slots=len(todo) if progress else 0) as runner:
-        done = threading.Event()
+    done = threading.Event()
 
-        def show_steps() -> None:  # the jobs' step counts, summed, twice a second
-            while not done.wait(0.5):
-                bar.update(runner.steps.total() - bar.n)
+    def show_steps() -> None:
+        while not done.wait(0.5):
+            bar.update(runner.steps.total() - bar.n)
 
-        watcher = threading.Thread(target=show_steps, daemon=True)
-        watcher.start()
-        finished = False
-        counts = runner.steps if progress else None
-        try:
-            for _ in runner.map(_train_one, [(c, job, i, counts) for i, (c, job) in enumerate(todo)]):
-                pass
-            finished = True
-        finally:
-            done.set()
-            watcher.join()
-            # every job done: the whole bar (Ray's counts arrive throttled, so the last steps may be unsent)
-            bar.update((bar.total if finished else max(runner.steps.total(), bar.n)) - bar.n)
-            bar.close()
+    watcher = threading.Thread(target=show_steps, daemon=True)
+    watcher.start()
+    finished = False
+    try:
+        yield runner.steps if progress else None
+        finished = True
+    finally:
+        done.set()
+        watcher.join()
+        # every job done: the whole bar (Ray's counts arrive throttled, so the last steps may be unsent)
+        bar.update((bar.total if finished else max(runner.steps.total(), bar.n)) - bar.n)
+        bar.close()
+
+
+def _log_pretraining(todo: list[Run], backend: str) -> None:
+    log.info("pretraining %s (%s backend)",
+             [f"{m} ({c.train_steps} steps, seed {c.train_seed})" for c, (m, _) in todo], backend)
+
+
+def _train_on_pool(todo: list[Run], backend: str, workers: int, ray_address: str | None, progress: bool) -> None:
+    _log_pretraining(todo, backend)
+    with (job_runner(backend, workers, ray_address, slots=len(todo) if progress else 0) as runner,
+          _pretrain_bar(runner, todo, progress) as counts):
+        for _ in runner.map(_train_one, [(c, job, i, counts) for i, (c, job) in enumerate(todo)]):
+            pass
 
 
 def finished_training(cfg: EvalDropoutConfig) -> list[str]:
@@ -695,16 +718,22 @@ def reused_cells(cfg: EvalDropoutConfig) -> int:
     return sum(_cell_key(_cell_dict(c, cfg)) in finished for c in cfg.run_cells())
 
 
-def evaluate(cfg: EvalDropoutConfig) -> pd.DataFrame:
-    """Run every unfinished cell, return all per-episode records of this config's cells."""
+def _cell_log(cfg: EvalDropoutConfig) -> tuple[Path, list[dict]]:
+    """The cell log of the config's work folder and its rows, the line a crash cut short dropped first (so that
+    appending after it is safe)."""
     log_path = Path(cfg.work_dir) / "cells.jsonl"
     log_path.parent.mkdir(parents=True, exist_ok=True)
     finished = read_cells(log_path)
     if log_path.is_file() and len(finished) != len(log_path.read_text().splitlines()):
-        # drop the line a crash cut short before appending after it
         tmp = log_path.with_suffix(".partial")
         tmp.write_text("".join(json.dumps(r) + "\n" for r in finished))
         os.replace(tmp, log_path)
+    return log_path, finished
+
+
+def evaluate(cfg: EvalDropoutConfig) -> pd.DataFrame:
+    """Run every unfinished cell, return all per-episode records of this config's cells."""
+    log_path, finished = _cell_log(cfg)
     done = _finished_cells(cfg, finished)
     todo = [c for c in cfg.run_cells() if _cell_key(_cell_dict(c, cfg)) not in done]
     if todo:
@@ -714,6 +743,88 @@ def evaluate(cfg: EvalDropoutConfig) -> pd.DataFrame:
                 f.write(json.dumps(row) + "\n")
                 f.flush()
                 done[_cell_key(row)] = row
+    return _records(cfg, done)
+
+
+def _sweep_job(job: tuple[str, tuple]) -> tuple[str, Any]:
+    """A pretraining run (``"train"``: its index among the runs) or a cell (``"cell"``: its log row), for the one
+    pool that runs both (``train_and_evaluate``)."""
+    kind, args = job
+    if kind == "train":
+        _train_one(args)
+        return kind, args[2]
+    return kind, _eval_cell(args)
+
+
+def train_and_evaluate(cfg: EvalDropoutConfig) -> pd.DataFrame:
+    """``ensure_checkpoints`` then ``evaluate``, on one pool: a checkpoint's cells start as soon as it is written, so a
+    worker that finishes a short training evaluates while a longer one still trains. Same cells, same log, same
+    records as the two steps one after the other."""
+    from membot.training.pretrain import copy_run
+
+    jobs = train_jobs(cfg)
+    folder_of = {job: _run_dir(cfg, *job) for job in jobs}
+    todo, copies = _plan_training([(cfg, job) for job in jobs])
+    waiting = {folder_of[job] for _, job in todo}  # run folders whose checkpoints are not written yet
+    copy_after: dict[Path, list[tuple[Path, Any]]] = {}  # a run still training -> the runs that copy it
+    for folder, train, source in copies:
+        if source in waiting:
+            copy_after.setdefault(source, []).append((folder, train))
+            waiting.add(folder)
+        else:
+            copy_run(source, train)
+    cells_of: dict[Path | None, list[tuple]] = {}  # None: cells whose checkpoint is there now (or the expert's)
+    for c in cfg.run_cells():
+        folder = folder_of.get((c[0], c[1] if c[1] in cfg.robomimic else None))
+        cells_of.setdefault(folder if folder in waiting else None, []).append(c)
+    log_path, rows = _cell_log(cfg)
+    done: dict[tuple, dict] = {}
+
+    def unfinished(cells: list[tuple]) -> list[tuple[str, tuple]]:
+        """Cells whose checkpoint is written that the log lacks (a logged cell counts for the weights it used)."""
+        keys = {_cell_key(_cell_dict(c, cfg)): c for c in cells}
+        done.update(_finished_cells(cfg, [r for r in rows if _cell_key(r) in keys]))
+        return [("cell", (cfg, c)) for key, c in keys.items() if key not in done]
+
+    first = unfinished(cells_of.pop(None, []))
+    if not todo and not first:
+        return _records(cfg, done)
+    if todo:
+        _log_pretraining(todo, cfg.backend)
+    slots = len(todo) if cfg.progress else 0
+    with (job_runner(cfg.backend, cfg.workers, cfg.ray_address, slots=slots) as runner,
+          _pretrain_bar(runner, todo, cfg.progress) if todo else nullcontext() as counts,
+          open(log_path, "a") as f):
+        cells_bar = tqdm(total=len(first), desc="eval-dropout cells", disable=not cfg.progress)
+
+        def then(result: tuple[str, Any]) -> list[tuple[str, tuple]]:
+            kind, value = result
+            if kind != "train":
+                return []
+            folder = folder_of[todo[value][1]]
+            ready = [folder]
+            for copy, train in copy_after.pop(folder, []):
+                copy_run(folder, train)
+                ready.append(copy)
+            waiting.difference_update(ready)
+            more = [job for f in ready for job in unfinished(cells_of.pop(f, []))]
+            cells_bar.total += len(more)
+            cells_bar.refresh()
+            return more
+
+        trains = [("train", (c, job, i, counts)) for i, (c, job) in enumerate(todo)]
+        for kind, value in runner.map_then(_sweep_job, trains + first, then):
+            if kind == "cell":
+                f.write(json.dumps(value) + "\n")
+                f.flush()
+                done[_cell_key(value)] = value
+                cells_bar.update()
+        cells_bar.close()
+    return _records(cfg, done)
+
+
+def _records(cfg: EvalDropoutConfig, done: dict[tuple, dict]) -> pd.DataFrame:
+    """Every per-episode record of the config's cells, from the finished cells by key."""
     rows = []
     for c in cfg.cells():
         cell = done[_cell_key(_cell_dict(cfg.source_cell(c), cfg))]
@@ -819,9 +930,7 @@ def run_eval_dropout(cfg: EvalDropoutConfig, command: str | None = None) -> Path
         ensure_dataset(cfg)  # collection forks its own pool: before this call starts Ray (the CLI's may be up)
     cells_before = reused_cells(cfg)
     with backend_session(cfg.backend, cfg.workers, cfg.ray_address):  # one Ray start for training and cells
-        if jobs:
-            ensure_checkpoints(cfg)
-        records = evaluate(cfg)
+        records = train_and_evaluate(cfg)
     # wall time of this invocation; a run that reused checkpoints or cells says so, since its time covers less
     timing = {"wall_time_s": round(time.perf_counter() - start, 1), "reused_checkpoints": reused,
               "reused_cells": cells_before, "backend": cfg.backend, "workers": cfg.workers,
