@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 import os
 import shutil
@@ -76,11 +77,19 @@ def require_membot(path: str | Path) -> Path:
     return folder
 
 
+@functools.cache
+def register_plugins() -> None:
+    """What lerobot-train / lerobot-eval do to make 'membot' a known type, once per process (a fork inherits it):
+    LeRobot's discovery scans every installed distribution (0.1 s) and logs each plugin, and a sweep's worker loads
+    a policy for every method and task it meets."""
+    register_third_party_plugins()
+
+
 def load_pretrained(path: str | Path, device: str = "cpu", new_tasks: list[str] | None = None) -> tuple[Any, Any, Any]:
     """(policy, preprocessor, postprocessor) from a ``pretrained_model`` folder (or a Hub repo id); ``new_tasks``
     adds a head (and an unfitted input map) for each, as ``--policy.new_tasks`` does."""
     path = str(resolve_checkpoint(path))
-    register_third_party_plugins()  # what lerobot-train / lerobot-eval do: makes 'membot' a known type
+    register_plugins()
     cfg = PreTrainedConfig.from_pretrained(path)
     cfg.pretrained_path = Path(path)
     cfg.device = device

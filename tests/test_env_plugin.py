@@ -79,3 +79,19 @@ def test_lerobot_eval_runs_a_membot_checkpoint_and_agrees_with_the_sweep_harness
     ours = run_episodes(policy, envs, [0, 1], eval_options(get_protocol("standard"), 0, DropoutConfig("iid", 0.5)))
     np.testing.assert_allclose([r.episode_return for r in ours], per_task["sum_rewards"], rtol=1e-5)
     assert [r.success for r in ours] == per_task["successes"]
+
+
+def test_lerobot_plugin_discovery_runs_once_per_process(caplog):
+    """A sweep worker loads a policy for every method and task it meets; LeRobot's discovery (a scan of every
+    installed distribution, a log line per plugin) runs on the first load only."""
+    import logging
+
+    from membot.checkpoints import register_plugins
+
+    register_plugins.cache_clear()
+    with caplog.at_level(logging.INFO):
+        register_plugins()
+        register_plugins()
+    found = [r.getMessage() for r in caplog.records if "third-party plugin" in r.getMessage()]
+    assert found.count("Imported third-party plugin: lerobot_policy_membot") == 1, found
+    assert found.count("Imported third-party plugin: lerobot_env_membot") == 1, found
