@@ -101,6 +101,18 @@ def _met(value: float, target: float, fmt: str) -> str:
             else f"missed by {-gap:{fmt}} ({value:{fmt}} against {target:g})")
 
 
+def _met_retention(row: dict, key: str, target: float) -> str:
+    """``_met`` for a retention, with its 95% interval where the row has one and whether the target lies inside it
+    (then the verdict, read off the point estimate as the rule says, is not a result at this sample size)."""
+    text = _met(row[key], target, ".3f")
+    interval = row.get(f"{key}_interval")
+    if not interval:
+        return text
+    inside = interval[0] <= target <= interval[1]
+    return (text + f" [95% interval {interval[0]:.3f}-{interval[1]:.3f}"
+            + (", which holds the target]" if inside else "]"))
+
+
 def tuned(results: Path, name: str = "tuned") -> str:
     """The tuned test-split run in ``results/eval_dropout/<name>``: per task success at p = 1.0 / 0.5 iid / 0.5 burst
     with each method's chosen settings, the per-task minima, and the issue's targets met or missed."""
@@ -130,8 +142,8 @@ def tuned(results: Path, name: str = "tuned") -> str:
     for method, r in _targets(records, p, sel).items():
         notes.append(
             f"- {_label(method)}: success at p = 1.0 on every task {_met(r['min_success_1'], 95, '.0f')}; "
-            f"iid retention {_met(r['min_retention_iid'], 0.9, '.3f')}; burst retention "
-            f"{_met(r['min_retention_burst'], 0.7, '.3f')}; " + _no_worse(r) + _per_train_seed(r))
+            f"iid retention {_met_retention(r, 'min_retention_iid', 0.9)}; burst retention "
+            f"{_met_retention(r, 'min_retention_burst', 0.7)}; " + _no_worse(r) + _per_train_seed(r))
     if "memoryless" in sel["chosen"] and "drawer-close-v3" in tasks:
         dc = cells.loc[("memoryless", "drawer-close-v3", "iid", 1.0)]
         notes.append(f"- Plain memoryless on drawer-close at p = 1.0: {dc['success']:.0f}% "
@@ -284,8 +296,8 @@ def tuned_robomimic(results: Path, name: str = "tuned_robomimic") -> str:
         for task, row in r["tasks"].items():
             goal = success_target(task)
             notes.append(f"- {_label(method)} on {task}: success at p = 1.0 {_met(row['success_1'], goal, '.0f')}; "
-                         f"iid retention {_met(row['retention_iid'], 0.9, '.3f')}; burst retention "
-                         f"{_met(row['retention_burst'], 0.7, '.3f')}.")
+                         f"iid retention {_met_retention(row, 'retention_iid', 0.9)}; burst retention "
+                         f"{_met_retention(row, 'retention_burst', 0.7)}.")
     return (f"Success (%) at p = 1.0 [Wilson 95%] / iid p = {p} / burst p = {p} (L = {scale['burst_mean_outage']:g}) "
             f"in robosuite, whole frames dropping, **test placements**, {_cell_episodes(scale, sel)}, "
             f"{_training_seeds(sel)}; candidates: {candidates}{', bounded likelihood' if shared else ''} "

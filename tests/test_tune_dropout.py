@@ -4,10 +4,11 @@ checkpoints, and the per-task targets computed from episode records."""
 import dataclasses
 import json
 
+import numpy as np
 import pandas as pd
 import pytest
 
-from membot.evaluation.report import difference_interval
+from membot.evaluation.report import difference_interval, ratio_interval
 from membot.evaluation.sweep import read_cells
 from membot.evaluation.tuning import Candidate, TuneDropoutConfig, choose, targets, task_scores, tune_dropout
 
@@ -45,6 +46,24 @@ def test_newcombe_difference_interval_matches_the_published_examples():
         difference_interval(11, 10, 3, 10)
 
 
+def test_retention_interval_covers_the_true_ratio_and_meets_wilson_at_a_perfect_denominator():
+    from scipy.stats import binomtest
+
+    rng = np.random.default_rng(0)
+    for p1, p2, n in ((0.7, 0.99, 300), (0.5, 0.8, 100)):  # a retention like push's under bursts, and a middling one
+        draws = zip(rng.binomial(n, p1, 1000), rng.binomial(n, p2, 1000), strict=True)
+        hits = [low <= p1 / p2 <= high for low, high in (ratio_interval(int(a), n, int(b), n) for a, b in draws)]
+        assert 0.93 <= np.mean(hits) <= 0.98, (p1, p2, np.mean(hits))
+    # over a cell that always succeeds, the lower end is the numerator's own Wilson lower end
+    wilson = binomtest(209, 300).proportion_ci(confidence_level=0.95, method="wilson")
+    assert ratio_interval(209, 300, 300, 300)[0] == pytest.approx(wilson.low)
+    low, high = ratio_interval(30, 30, 30, 30)
+    assert low < 1.0 < high
+    assert ratio_interval(0, 30, 30, 30)[0] == 0.0
+    with pytest.raises(ValueError, match="0 < k2"):
+        ratio_interval(3, 10, 0, 10)
+
+
 def test_targets_are_per_task_minima_with_the_memoryless_comparison():
     recs = records(cells_of("membot_lstm_partial10", "t1", 10, 9, 7) + cells_of("membot_lstm_partial10", "t2", 8, 8, 8)
                    + cells_of("membot_lstm_partial10", "t3", 3, 3, 3)
@@ -56,6 +75,9 @@ def test_targets_are_per_task_minima_with_the_memoryless_comparison():
     assert r["min_success_1"] == pytest.approx(30.0)
     assert r["min_retention_iid"] == pytest.approx(0.9)  # t1: 90 / 100
     assert r["min_retention_burst"] == pytest.approx(0.7)
+    # each retention carries its interval, and the minimum the interval of the task that gives it (t1: 7/10 over 10/10)
+    assert r["tasks"]["t2"]["retention_iid_interval"] == pytest.approx(list(ratio_interval(8, 10, 8, 10)))
+    assert r["min_retention_burst_interval"] == pytest.approx(list(ratio_interval(7, 10, 10, 10)))
     assert r["tasks"]["t2"]["best_memoryless"] == "memoryless" and r["tasks"]["t2"]["best_memoryless_1"] == 100.0
     # 8/10 against 10/10: the difference's interval reaches 0 (-20 [-49.0, +11.0]), so t2 is not worse; its own
     # Wilson upper end (94.3) stays below 100, which the earlier rule counted as worse
@@ -245,3 +267,22 @@ def test_targets_name_each_tasks_success_target():
     both = pd.concat([square, records(cells_of("membot_lstm_partial10", "Lift", 10, 10, 10))])
     md = targets_markdown(targets(both, 0.5, ["membot_lstm_partial10"]), 0.5, 10)
     assert "min success p=1.0 (targets Lift 95, NutAssemblySquare 80)" in md
+
+
+def test_the_committed_targets_are_what_the_current_rules_give_their_episodes(tmp_path):
+    """make render-targets re-renders a tuned folder from its own episodes: the committed TCP run's files come out
+    unchanged, so they state the current rules (the retention intervals among them)."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    committed = root / "results" / "eval_dropout" / "tuned_tcp"
+    shutil.copytree(committed, tmp_path / "tuned_tcp")
+    proc = subprocess.run([sys.executable, str(root / "scripts" / "render_targets.py"), "--root", str(tmp_path)],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    for name in ("targets.md", "selection.json"):
+        assert (tmp_path / "tuned_tcp" / name).read_text() == (committed / name).read_text(), name
+    assert "0.697 [0.642-0.749]" in (committed / "targets.md").read_text()

@@ -87,6 +87,27 @@ def difference_interval(k1: int, n1: int, k2: int, n2: int) -> tuple[float, floa
     return low, high
 
 
+def ratio_interval(k1: int, n1: int, k2: int, n2: int) -> tuple[float, float]:
+    """A 95% interval for the ratio of two success rates, (k1/n1) / (k2/n2): the MOVER-R method of Donner and Zou
+    (2012), built from each rate's Wilson interval as ``difference_interval`` is, so it stays sensible at rates near 0
+    or 1. It takes the two cells as independent; a retention's two cells share their positions, which makes it err
+    wide. The upper end is inf where the denominator's interval reaches 0."""
+    from scipy.stats import binomtest
+
+    if min(n1, n2) < 1 or not (0 <= k1 <= n1 and 0 < k2 <= n2):
+        raise ValueError(f"ratio_interval needs 0 <= k1 <= n1 and 0 < k2 <= n2, got {k1}/{n1} and {k2}/{n2}")
+    p1, p2 = k1 / n1, k2 / n2
+    c1 = binomtest(k1, n1).proportion_ci(confidence_level=0.95, method="wilson")
+    c2 = binomtest(k2, n2).proportion_ci(confidence_level=0.95, method="wilson")
+    l1, u1, l2, u2 = c1.low, c1.high, c2.low, c2.high
+    low = (p1 * p2 - np.sqrt(max((p1 * p2) ** 2 - l1 * u2 * (2 * p1 - l1) * (2 * p2 - u2), 0.0))) / (
+        u2 * (2 * p2 - u2))
+    below = l2 * (2 * p2 - l2)
+    high = ((p1 * p2 + np.sqrt(max((p1 * p2) ** 2 - u1 * l2 * (2 * p1 - u1) * (2 * p2 - l2), 0.0))) / below
+            if below > 0 else float("inf"))
+    return (float(low) if low > 0 else 0.0), float(high)
+
+
 def intervals_markdown(records: pd.DataFrame) -> str:
     """Success (%) [Wilson 95% interval] per task, method and p, pooled over seeds: one table per dropout mode."""
     cells = success_intervals(records)

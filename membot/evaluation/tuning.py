@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from membot.evaluation.methods import BOUNDED_LIKELIHOOD, get_method
-from membot.evaluation.report import difference_interval, label, success_intervals
+from membot.evaluation.report import difference_interval, label, ratio_interval, success_intervals
 from membot.evaluation.sweep import (
     EvalDropoutConfig,
     checkpoint_dir,
@@ -249,7 +249,8 @@ def targets(records: pd.DataFrame, p: float, membot: list[str]) -> dict[str, Any
     burst dropout, and per task whether it is worse at p = 1.0 than the best memoryless row: worse when the 95%
     interval of the difference (Newcombe's, from the two Wilson intervals) lies below 0. The rule before it (the
     row's own interval reaches the other's point estimate) is kept beside it as ``high_reaches_memoryless``. Where the
-    records pool several training seeds, each task also gets its figures per training seed and their std."""
+    records pool several training seeds, each task also gets its figures per training seed and their std. Each
+    retention carries its 95% interval (``report.ratio_interval``); the minima carry their task's."""
     cells = success_intervals(records).set_index(["method", "task", "mode", "p"])
     tasks = sorted(records["task"].unique())
     baselines = [m for m in MEMORYLESS if m in set(records["method"])]
@@ -261,9 +262,13 @@ def targets(records: pd.DataFrame, p: float, membot: list[str]) -> dict[str, Any
             clean = cells.loc[(m, t, "iid", 1.0)]
             row = {"success_1": clean["success"], "low_1": clean["success_low"], "high_1": clean["success_high"]}
             for mode in ("iid", "burst"):
-                s = cells.loc[(m, t, mode, p), "success"]
-                row[f"success_{mode}"] = s
-                row[f"retention_{mode}"] = s / clean["success"] if clean["success"] > 0 else 0.0
+                cell = cells.loc[(m, t, mode, p)]
+                row[f"success_{mode}"] = cell["success"]
+                row[f"retention_{mode}"] = cell["success"] / clean["success"] if clean["success"] > 0 else 0.0
+                if clean["successes"] > 0:  # 95% interval of the ratio (MOVER-R, from the two Wilson intervals)
+                    row[f"retention_{mode}_interval"] = list(ratio_interval(
+                        int(cell["successes"]), int(cell["episodes"]), int(clean["successes"]),
+                        int(clean["episodes"])))
             if by_seed is not None:
                 row["train_seeds"] = _per_train_seed(by_seed.loc[(m, t)], p)
                 for key in ("success_1", "success_iid", "success_burst", "retention_iid", "retention_burst"):
@@ -279,10 +284,15 @@ def targets(records: pd.DataFrame, p: float, membot: list[str]) -> dict[str, Any
                 row["not_worse_than_memoryless"] = bool(high >= 0.0)
                 row["high_reaches_memoryless"] = bool(row["high_1"] >= row["best_memoryless_1"])
             per_task[t] = row
+        worst = {mode: min(per_task.values(), key=lambda r, mode=mode: r[f"retention_{mode}"])
+                 for mode in ("iid", "burst")}
         out[m] = {"tasks": per_task,
                   "min_success_1": min(r["success_1"] for r in per_task.values()),
-                  "min_retention_iid": min(r["retention_iid"] for r in per_task.values()),
-                  "min_retention_burst": min(r["retention_burst"] for r in per_task.values()),
+                  "min_retention_iid": worst["iid"]["retention_iid"],
+                  "min_retention_burst": worst["burst"]["retention_burst"],
+                  # the interval of the task that gives each minimum (absent where its p = 1.0 cell never succeeds)
+                  **{f"min_retention_{mode}_interval": worst[mode][f"retention_{mode}_interval"]
+                     for mode in ("iid", "burst") if f"retention_{mode}_interval" in worst[mode]},
                   "not_worse_than_memoryless_every_task": all(r.get("not_worse_than_memoryless", True)
                                                               for r in per_task.values()),
                   "high_reaches_memoryless_every_task": all(r.get("high_reaches_memoryless", True)
@@ -323,7 +333,9 @@ def targets_markdown(result: dict[str, Any], p: float, episodes: int, train_seed
     goal = (f"target {goals[0]}" if len(goals) == 1
             else "targets " + ", ".join(f"{t} {success_target(t)}" for t in tasks))
     lines = [f"# Targets on the test split (per task, {episodes} episodes a cell{pooled}, minimum over tasks)", "",
-             f"Retention: success(p = {p}) / success(p = 1.0), episodes pooled over seeds. Not worse than memoryless "
+             f"Retention: success(p = {p}) / success(p = 1.0), episodes pooled over seeds, with its 95% interval "
+             "(MOVER-R, from the two cells' Wilson intervals; it takes them as independent, and they share their "
+             "positions, so it errs wide). Not worse than memoryless "
              "at p = 1.0: the 95% interval of the difference from the best memoryless row (Newcombe's hybrid score "
              "interval, from the two Wilson intervals) reaches 0. Beside it, the rule used before 2026-12-15: the "
              "upper end of the row's own Wilson interval reaches the best memoryless row's success.",
@@ -333,8 +345,8 @@ def targets_markdown(result: dict[str, Any], p: float, episodes: int, train_seed
     for m, r in result.items():
         every = "yes" if r["not_worse_than_memoryless_every_task"] else "no"
         reaches = "yes" if r["high_reaches_memoryless_every_task"] else "no"
-        lines.append(f"| {label(m)} | {r['min_success_1']:.0f} | {r['min_retention_iid']:.3f} | "
-                     f"{r['min_retention_burst']:.3f} | {every} | {reaches} |")
+        lines.append(f"| {label(m)} | {r['min_success_1']:.0f} | {_retention(r, 'min_retention_iid')} | "
+                     f"{_retention(r, 'min_retention_burst')} | {every} | {reaches} |")
     for m, r in result.items():
         lines += ["", f"## {label(m)}, per task", "",
                   "| task | p=1.0 [95% CI] | iid p | burst p | retention iid | retention burst | best memoryless "
@@ -347,7 +359,7 @@ def targets_markdown(result: dict[str, Any], p: float, episodes: int, train_seed
                     f"{row['difference_1'][1]:+.1f}]" if "difference_1" in row else "")
             lines.append(f"| {t} | {row['success_1']:.0f} [{row['low_1']:.0f}-{row['high_1']:.0f}] | "
                          f"{row['success_iid']:.0f} | {row['success_burst']:.0f} | "
-                         f"{_with_std(row, 'retention_iid', spread)} | {_with_std(row, 'retention_burst', spread)} | "
+                         f"{_retention(row, 'retention_iid', spread)} | {_retention(row, 'retention_burst', spread)} | "
                          f"{best} | {diff} |")
         if spread:
             lines += ["", "Retention: pooled ± std over training seeds. Each training seed alone (success at p = 1.0 "
@@ -374,8 +386,12 @@ def chosen_runs(cfg: TuneDropoutConfig, chosen: dict[str, str], train_seed: int)
     return out
 
 
-def _with_std(row: dict, key: str, spread: bool) -> str:
-    return f"{row[key]:.3f}" + (f" ± {row[key + '_std']:.3f}" if spread else "")
+def _retention(row: dict, key: str, spread: bool = False) -> str:
+    """A retention as targets.md prints it: the figure, its 95% interval where known, and its std over training
+    seeds where the row pools several."""
+    low_high = row.get(f"{key}_interval")
+    return (f"{row[key]:.3f}" + (f" [{low_high[0]:.3f}-{low_high[1]:.3f}]" if low_high else "")
+            + (f" ± {row[key + '_std']:.3f}" if spread else ""))
 
 
 def reuse_label(candidate: str, train_seed: int, run: str) -> str:
