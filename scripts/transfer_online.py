@@ -79,15 +79,15 @@ def job(args: tuple) -> list[dict]:
 def pooled(curves: pd.DataFrame, eval_episodes: int) -> pd.DataFrame:
     """Success (%) pooled over seeds at each evaluation, with its Wilson 95% interval, the seeds' std (points) and
     each seed's; ``curves`` holds finetune's success fractions."""
-    from scipy.stats import binomtest
+    from membot.evaluation.report import wilson
 
     rows = []
     for (task, variant, steps), g in curves.groupby(["task", "variant", "env_steps"]):
         k = int(round((g.success * eval_episodes).sum()))  # finetune logs success as a fraction
         n = eval_episodes * len(g)
-        ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+        low, high = wilson(k, n)
         rows.append({"task": task, "variant": variant, "env_steps": int(steps), "seeds": len(g),
-                     "success": 100 * k / n, "low": 100 * ci.low, "high": 100 * ci.high,
+                     "success": 100 * k / n, "low": 100 * low, "high": 100 * high,
                      "std": 100 * float(g.success.std(ddof=0)),
                      "per_seed": [100 * float(s) for s in g.sort_values("seed").success]})
     return pd.DataFrame(rows)

@@ -57,17 +57,23 @@ def summarize(records: pd.DataFrame) -> pd.DataFrame:
     return agg.sort_values(KEYS).reset_index(drop=True)
 
 
+def wilson(k: int, n: int) -> tuple[float, float]:
+    """The Wilson 95% interval of k successes in n episodes, in proportion units: every interval the tables print,
+    and the two rates' intervals the difference and ratio intervals are built from."""
+    from scipy.stats import binomtest
+
+    ci = binomtest(int(k), int(n)).proportion_ci(confidence_level=0.95, method="wilson")
+    return float(ci.low), float(ci.high)
+
+
 def success_intervals(records: pd.DataFrame) -> pd.DataFrame:
     """Success over all episodes of each (method, task, mode, p) cell, pooled over seeds, with its Wilson 95%
     interval: columns successes, episodes, success, success_low, success_high (%)."""
-    from scipy.stats import binomtest
-
     g = records.groupby(KEYS, as_index=False).agg(successes=("success", "sum"), episodes=("success", "size"))
-    cis = [binomtest(int(k), int(n)).proportion_ci(confidence_level=0.95, method="wilson")
-           for k, n in zip(g["successes"], g["episodes"], strict=True)]
+    cis = [wilson(k, n) for k, n in zip(g["successes"], g["episodes"], strict=True)]
     g["success"] = 100.0 * g["successes"] / g["episodes"]
-    g["success_low"] = [100.0 * ci.low for ci in cis]
-    g["success_high"] = [100.0 * ci.high for ci in cis]
+    g["success_low"] = [100.0 * low for low, _ in cis]
+    g["success_high"] = [100.0 * high for _, high in cis]
     return g.sort_values(KEYS).reset_index(drop=True)
 
 
@@ -75,15 +81,12 @@ def difference_interval(k1: int, n1: int, k2: int, n2: int) -> tuple[float, floa
     """Newcombe's hybrid score 95% interval for the difference of two success rates, k1/n1 - k2/n2 (Newcombe 1998,
     method 10), in proportion units. Built from each rate's Wilson interval, so it agrees with the tables' intervals
     and stays inside [-1, 1] at rates of 0 or 1, where the normal approximation fails."""
-    from scipy.stats import binomtest
-
     if min(n1, n2) < 1 or not (0 <= k1 <= n1 and 0 <= k2 <= n2):
         raise ValueError(f"difference_interval needs 0 <= k <= n and n >= 1, got {k1}/{n1} and {k2}/{n2}")
     p1, p2 = k1 / n1, k2 / n2
-    c1 = binomtest(k1, n1).proportion_ci(confidence_level=0.95, method="wilson")
-    c2 = binomtest(k2, n2).proportion_ci(confidence_level=0.95, method="wilson")
-    low = p1 - p2 - float(np.hypot(p1 - c1.low, c2.high - p2))
-    high = p1 - p2 + float(np.hypot(c1.high - p1, p2 - c2.low))
+    (l1, u1), (l2, u2) = wilson(k1, n1), wilson(k2, n2)
+    low = p1 - p2 - float(np.hypot(p1 - l1, u2 - p2))
+    high = p1 - p2 + float(np.hypot(u1 - p1, p2 - l2))
     return low, high
 
 
@@ -92,14 +95,10 @@ def ratio_interval(k1: int, n1: int, k2: int, n2: int) -> tuple[float, float]:
     (2012), built from each rate's Wilson interval as ``difference_interval`` is, so it stays sensible at rates near 0
     or 1. It takes the two cells as independent; a retention's two cells share their positions, which makes it err
     wide. The upper end is inf where the denominator's interval reaches 0."""
-    from scipy.stats import binomtest
-
     if min(n1, n2) < 1 or not (0 <= k1 <= n1 and 0 < k2 <= n2):
         raise ValueError(f"ratio_interval needs 0 <= k1 <= n1 and 0 < k2 <= n2, got {k1}/{n1} and {k2}/{n2}")
     p1, p2 = k1 / n1, k2 / n2
-    c1 = binomtest(k1, n1).proportion_ci(confidence_level=0.95, method="wilson")
-    c2 = binomtest(k2, n2).proportion_ci(confidence_level=0.95, method="wilson")
-    l1, u1, l2, u2 = c1.low, c1.high, c2.low, c2.high
+    (l1, u1), (l2, u2) = wilson(k1, n1), wilson(k2, n2)
     low = (p1 * p2 - np.sqrt(max((p1 * p2) ** 2 - l1 * u2 * (2 * p1 - l1) * (2 * p2 - u2), 0.0))) / (
         u2 * (2 * p2 - u2))
     below = l2 * (2 * p2 - l2)
