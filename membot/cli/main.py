@@ -340,7 +340,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def console() -> int:
     """The ``membot`` executable: ``main``, then the interpreter's exit without its last garbage collections. Those
-    walk every object that torch and LeRobot made (about 1.7 s of each command on 2 cores); frozen, they are skipped.
+    walk every object that torch and LeRobot made (about 1 s of `membot info` on 2 cores); frozen, they are skipped.
     Nothing is lost by it: a command closes what it writes before it returns."""
     code = main()
     gc.freeze()

@@ -731,21 +731,6 @@ def _cell_log(cfg: EvalDropoutConfig) -> tuple[Path, list[dict]]:
     return log_path, finished
 
 
-def evaluate(cfg: EvalDropoutConfig) -> pd.DataFrame:
-    """Run every unfinished cell, return all per-episode records of this config's cells."""
-    log_path, finished = _cell_log(cfg)
-    done = _finished_cells(cfg, finished)
-    todo = [c for c in cfg.run_cells() if _cell_key(_cell_dict(c, cfg)) not in done]
-    if todo:
-        with job_runner(cfg.backend, cfg.workers, cfg.ray_address) as runner, open(log_path, "a") as f:
-            for row in tqdm(runner.map(_eval_cell, [(cfg, c) for c in todo]), total=len(todo),
-                            desc="eval-dropout cells", disable=not cfg.progress):
-                f.write(json.dumps(row) + "\n")
-                f.flush()
-                done[_cell_key(row)] = row
-    return _records(cfg, done)
-
-
 def _sweep_job(job: tuple[str, tuple]) -> tuple[str, Any]:
     """A pretraining run (``"train"``: its index among the runs) or a cell (``"cell"``: its log row), for the one
     pool that runs both (``train_and_evaluate``)."""
@@ -757,9 +742,10 @@ def _sweep_job(job: tuple[str, tuple]) -> tuple[str, Any]:
 
 
 def train_and_evaluate(cfg: EvalDropoutConfig) -> pd.DataFrame:
-    """``ensure_checkpoints`` then ``evaluate``, on one pool: a checkpoint's cells start as soon as it is written, so a
-    worker that finishes a short training evaluates while a longer one still trains. Same cells, same log, same
-    records as the two steps one after the other."""
+    """Train every checkpoint the work folder lacks and run every unfinished cell, on one pool; returns all
+    per-episode records of this config's cells. A checkpoint's cells start as soon as it is written, so a worker
+    that finishes a short training evaluates while a longer one still trains: the same cells, log and records as
+    training first and evaluating after. With every checkpoint there (or given), it only evaluates."""
     from membot.training.pretrain import copy_run
 
     jobs = train_jobs(cfg)

@@ -26,12 +26,12 @@ from membot.evaluation.sweep import (
     EvalDropoutConfig,
     checkpoint_dir,
     ensure_dataset,
-    evaluate,
     finished_training,
     resolve_device,
     reused_cells,
     run_eval_dropout,
     run_name,
+    train_and_evaluate,
     train_jobs,
     train_runs,
     write_outputs,
@@ -501,7 +501,7 @@ def run_test_split(cfg: TuneDropoutConfig, chosen: dict[str, str],
                              selection_note=note)
             cells += reused_cells(test)
             log.info("test split: training seed %d", k)
-            parts.append(evaluate(test).assign(train_seed=k))
+            parts.append(train_and_evaluate(test).assign(train_seed=k))
             tests.append((k, test, checkpoints))
     records = pd.concat(parts, ignore_index=True)
     if len(seeds) == 1:
