@@ -3,10 +3,14 @@
 2 processes of batch B train as 1 process of batch 2B does."""
 
 import json
+import os
+import shutil
 import signal
 import subprocess
 import sys
 import threading
+import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -20,19 +24,46 @@ BIN = Path(sys.executable).parent
 ROOT = Path(__file__).resolve().parent.parent
 
 
-# a run here takes well under a minute; a rank that outlives it has hung (seen twice under load, 2026-12-20 and -21:
-# rank 1 of lerobot-train waiting on gloo's threads at exit, after end_training and the last checkpoint)
-LAUNCH_TIMEOUT_S = 600
+# a run here takes well under a minute (about 25 s beside three busy loops on 2 cores); a rank that outlives it has hung
+LAUNCH_TIMEOUT_S = 300
+
+
+class Hung(AssertionError):
+    """A launch that did not exit in time, with what its ranks printed (their Python stacks included: see launch)."""
+
+    def __init__(self, message: str, stderr: str) -> None:
+        super().__init__(message)
+        self.stderr = stderr
+
+
+def _wait_dead(proc: psutil.Process, timeout_s: float) -> None:
+    """Until ``proc`` has exited: a zombie counts, since its parent (killed next) is the one to reap it."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            if proc.status() == psutil.STATUS_ZOMBIE:
+                return
+        except psutil.NoSuchProcess:
+            return
+        time.sleep(0.05)
 
 
 def kill_tree(pid: int) -> None:
     """Kill a launcher and every process under it. torch's elastic agent starts each rank in a session of its own,
-    so killing the launcher's process group leaves a hung rank alive, holding the pipes that communicate() reads."""
+    so killing the launcher's process group leaves a hung rank alive, holding the pipes that communicate() reads.
+    Each process first gets SIGABRT, on which faulthandler (PYTHONFAULTHANDLER, set by launch) prints every
+    thread's stack to the stderr we read, so a hang says where it hung."""
     tree = [psutil.Process(pid)]
     try:
         tree += tree[0].children(recursive=True)
     except psutil.NoSuchProcess:
         pass
+    for proc in reversed(tree):  # ranks first, one at a time so that their stacks do not interleave
+        try:
+            proc.send_signal(signal.SIGABRT)
+        except psutil.NoSuchProcess:
+            continue
+        _wait_dead(proc, timeout_s=5)
     for proc in tree:
         try:
             proc.send_signal(signal.SIGKILL)
@@ -48,14 +79,15 @@ def launch(processes: int, port: int, program: str, *args: str,
     cmd = [BIN / "accelerate", "launch", "--multi_gpu", f"--num_processes={processes}", "--num_machines=1",
            "--mixed_precision=no", "--dynamo_backend=no", f"--main_process_port={port}", BIN / program, *args]
     with subprocess.Popen(cmd if processes > 1 else [BIN / program, *args], stdout=subprocess.PIPE,
-                          stderr=subprocess.PIPE, text=True, start_new_session=True) as child:
+                          stderr=subprocess.PIPE, text=True, start_new_session=True,
+                          env={**os.environ, "PYTHONFAULTHANDLER": "1"}) as child:
         try:
             stdout, stderr = child.communicate(timeout=timeout_s)
         except subprocess.TimeoutExpired:
             kill_tree(child.pid)
             stdout, stderr = child.communicate()
-            raise AssertionError(f"{program} on {processes} processes did not exit in {timeout_s} s: "
-                                 f"{stderr[-3000:]}") from None
+            raise Hung(f"{program} on {processes} processes did not exit in {timeout_s} s: {stderr[-6000:]}",
+                       stderr) from None
     proc = subprocess.CompletedProcess(child.args, child.returncode, stdout, stderr)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return proc
@@ -100,8 +132,21 @@ def test_membot_train_on_two_processes_matches_one_process_with_twice_the_batch(
 
 def test_lerobot_train_runs_membot_on_two_processes(small_dataset, tmp_path):
     out = tmp_path / "lt"
-    launch(2, 29562, "lerobot-train", *common(small_dataset, out, 2), "--batch_size=4", "--num_workers=0",
-           "--wandb.enable=false")
+    args = ("lerobot-train", *common(small_dataset, out, 2), "--batch_size=4", "--num_workers=0",
+            "--wandb.enable=false")
+    try:
+        launch(2, 29562, *args)
+    except Hung as hung:
+        # now and then a rank of lerobot-train does not exit after training has ended and its checkpoints are
+        # written: seen three times under make test's load, never in 26 runs beside busy loops; the likely cause is
+        # torch's destroy_process_group in accelerate's end_training (pytorch/pytorch#75097), outside the policy.
+        # Such a hang gets one more try; a hang before the end, or a second one, fails.
+        if "End of training" not in hung.stderr:
+            raise
+        warnings.warn(f"lerobot-train hung at exit after training (pytorch#75097); trying once more: "
+                      f"{hung.stderr[-2000:]}", stacklevel=1)
+        shutil.rmtree(out)
+        launch(2, 29563, *args)
     state = json.loads((out / "checkpoints/000002/training_state/training_step.json").read_text())
     assert state["num_processes"] == 2
     policy, pre, post = load_pretrained(out / "checkpoints/000002/pretrained_model")
@@ -112,23 +157,28 @@ def test_lerobot_train_runs_membot_on_two_processes(small_dataset, tmp_path):
 def test_a_hung_rank_in_its_own_session_is_killed_at_the_timeout(tmp_path):
     # what torch's elastic agent does with each rank: a child in a new session that keeps the launcher's pipes open
     script = tmp_path / "hang.py"
-    rank = f"import time; time.sleep(600)  # {tmp_path}"  # this test's own, told apart from any other
-    script.write_text(f"import subprocess, sys, time\n"
+    ready = tmp_path / "ready"  # the rank is up, its faulthandler too, before the launcher's clock can run out
+    rank = f"import time; open({str(ready)!r}, 'w').close(); time.sleep(600)"  # this test's own, by its path
+    script.write_text(f"import os, subprocess, sys, time\n"
                       f"subprocess.Popen([sys.executable, '-c', {rank!r}], start_new_session=True)\n"
+                      f"while not os.path.exists({str(ready)!r}): time.sleep(0.05)\n"
                       f"time.sleep(600)\n")
     raised = []
 
     def run() -> None:
         try:
-            launch(1, 0, "python", str(script), timeout_s=3)
-        except AssertionError as err:
-            raised.append(str(err))
+            launch(1, 0, "python", str(script), timeout_s=15)
+        except Hung as err:
+            raised.append(err)
 
     thread = threading.Thread(target=run, daemon=True)
     thread.start()
     thread.join(timeout=60)
     assert not thread.is_alive(), "launch() still waits on the pipes of a rank it did not kill"
-    assert raised and "did not exit in 3 s" in raised[0]
+    assert raised and "did not exit in 15 s" in str(raised[0])
+    # and it says where each process hung: faulthandler's dump, on the SIGABRT before the kill
+    assert raised[0].stderr.count("Fatal Python error: Aborted") == 2, raised[0].stderr
+    assert f'File "{script}", line 4 in <module>' in raised[0].stderr, raised[0].stderr
     left = [p for p in psutil.process_iter(["cmdline", "status"])
             if (p.info["cmdline"] or [])[-1:] == [rank]
             and p.info["status"] != psutil.STATUS_ZOMBIE]
