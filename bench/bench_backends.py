@@ -13,7 +13,8 @@ costs; the command starts Ray before its own imports and has the workers import 
 joining run's instance starts and stops outside its wall time, so what is left is the workers' imports. All
 runs of a preset must give the same episodes; the script checks it before writing ``results/bench_backends``. It
 also times Ray's fixed costs alone in the same run (start, the workers' first import of the jobs' module, stop),
-which say how much of the overhead no change to our jobs can remove.
+which say how much of the overhead no change to our jobs can remove, and each command's CPU time (the cores' busy
+time from /proc/stat, so the machine must run nothing else): how much more work a backend makes the cores do.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib
+import json
 import os
 import shutil
 import socket
@@ -45,6 +47,16 @@ RUNS = (("process", 1, False), ("process", 2, False), ("ray", 2, False), ("ray",
 REPEATS = {"small": 3, "demo": 1}
 
 
+def busy_cpu_s() -> float:
+    """CPU-seconds this machine has spent busy since boot (every core, every process: /proc/stat's non-idle time).
+    A difference over a command is the command's CPU time on an otherwise idle machine, Ray's own processes and
+    workers included, which a process-tree count misses once their parent is killed."""
+    with open("/proc/stat") as f:
+        ticks = [int(v) for v in f.readline().split()[1:]]
+    idle = ticks[3] + ticks[4]  # idle and iowait
+    return (sum(ticks) - idle) / os.sysconf("SC_CLK_TCK")
+
+
 def ray_fixed_costs(workers: int = 2) -> dict:
     """Seconds to start a local Ray instance as the sweep does, for ``workers`` fresh worker processes to import
     the jobs' module at once (a fork pool's workers inherit it loaded), and to stop the instance."""
@@ -57,6 +69,7 @@ def ray_fixed_costs(workers: int = 2) -> dict:
         importlib.import_module(module)
         return time.perf_counter() - begin
 
+    cpu = busy_cpu_s()
     start = time.perf_counter()
     init_ray(ray, workers, None)
     started = time.perf_counter()
@@ -67,7 +80,8 @@ def ray_fixed_costs(workers: int = 2) -> dict:
     stopped = time.perf_counter()
     return {"start_s": round(started - start, 1), "workers_import_s": round(imported - started, 1),
             "import_s_per_worker": [round(t, 1) for t in each], "stop_s": round(stopped - imported, 1),
-            "total_s": round(stopped - start, 1), "workers": workers, "module": JOBS_MODULE}
+            "total_s": round(stopped - start, 1), "cpu_s": round(busy_cpu_s() - cpu, 1), "workers": workers,
+            "module": JOBS_MODULE}
 
 
 @contextlib.contextmanager
@@ -129,73 +143,67 @@ def time_preset(preset: str, tmp: str, repeats: int) -> dict:
 
     ensure_dataset(cfg("process", 1))
     walls: dict[tuple[str, int, bool], list[float]] = {run: [] for run in RUNS}
+    cpus: dict[tuple[str, int, bool], list[float]] = {run: [] for run in RUNS}
     first = None  # the first run's episodes: every backend and repeat must give them
     for repeat in range(repeats):
         for backend, workers, joined in RUNS:
             name = run_name(backend, workers, joined)
             with running_instance(workers) if joined else contextlib.nullcontext() as address:
-                start = time.perf_counter()
+                cpu, start = busy_cpu_s(), time.perf_counter()
                 out = run_command(cfg(backend, workers, joined, address), Path(tmp) / f"{preset}_{name}.log")
                 walls[(backend, workers, joined)].append(round(time.perf_counter() - start, 1))
+                cpus[(backend, workers, joined)].append(round(busy_cpu_s() - cpu, 1))
             frame = pd.read_csv(out / "episodes.csv")
             first = frame if first is None else first
             pd.testing.assert_frame_equal(first, frame, obj=f"{preset} episodes of {name}, repeat {repeat + 1}")
-            print(preset, name, walls[(backend, workers, joined)][-1], flush=True)
+            print(preset, name, walls[(backend, workers, joined)][-1], "s,", cpus[(backend, workers, joined)][-1],
+                  "CPU-s", flush=True)
             shutil.rmtree(Path(tmp) / f"{preset}_{name}")
     runs = [{"backend": b, "workers": w, "joined": j, "wall_s": round(statistics.median(walls[(b, w, j)]), 1),
-             "walls_s": walls[(b, w, j)]} for b, w, j in RUNS]
+             "walls_s": walls[(b, w, j)], "cpu_s": round(statistics.median(cpus[(b, w, j)]), 1),
+             "cpus_s": cpus[(b, w, j)]} for b, w, j in RUNS]
     wall = {(r["backend"], r["workers"], r["joined"]): r["wall_s"] for r in runs}
+    cpu = {(r["backend"], r["workers"], r["joined"]): r["cpu_s"] for r in runs}
     scale = cfg("process", 1).scale()
     pool = wall[("process", 2, False)]
     return {"preset": preset, "runs": runs, "repeats": repeats, "episodes": len(first),
             "ray_over_pool": round(wall[("ray", 2, False)] / pool, 3),
             "ray_overhead_s": round(wall[("ray", 2, False)] - pool, 1),
+            "ray_extra_cpu_s": round(cpu[("ray", 2, False)] - cpu[("process", 2, False)], 1),
             "ray_joined_over_pool": round(wall[("ray", 2, True)] / pool, 3),
             "ray_joined_overhead_s": round(wall[("ray", 2, True)] - pool, 1),
             "pool_speedup_1_to_2": round(wall[("process", 1, False)] / pool, 3),
             "scale": {k: scale[k] for k in ("tasks", "methods", "obs_probs", "seeds", "episodes", "train_steps")}}
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--presets", nargs="+", default=["small", "demo"])
-    parser.add_argument("--repeats", type=int, nargs="+", default=None,
-                        help=f"runs of each command per preset, in --presets order (default {REPEATS})")
-    args = parser.parse_args()
-    repeats = args.repeats or [REPEATS.get(p, 1) for p in args.presets]
-    if len(repeats) != len(args.presets) or min(repeats) < 1:
-        raise SystemExit(f"--repeats {repeats}: one count >= 1 per preset of --presets {args.presets}")
-    with tempfile.TemporaryDirectory() as tmp:
-        presets = [time_preset(p, tmp, r) for p, r in zip(args.presets, repeats, strict=True)]
-    fixed = ray_fixed_costs()
-    print("ray fixed costs", fixed, flush=True)
-    m = machine()
-    command = "python bench/bench_backends.py" + (
-        f" --presets {' '.join(args.presets)}" if args.presets != ["small", "demo"] else "") + (
-        f" --repeats {' '.join(map(str, args.repeats))}" if args.repeats else "")
-    payload = {"benchmark": "backends", "command": command, "timing": "whole membot eval-dropout commands",
-               "presets": presets, "target_ray_over_pool": 1.2,
-               "ray_fixed_costs": fixed, "machine": m}
+def markdown(payload: dict) -> str:
+    """results/bench_backends.md from its payload (``--render`` rewrites it from the committed JSON)."""
+    presets, fixed, m, command = (payload[k] for k in ("presets", "ray_fixed_costs", "machine", "command"))
     sections = []
     for p in presets:
         sc = p["scale"]
         table = "\n".join(f"| {r['backend']}{' (joins a running instance)' if r['joined'] else ''} | {r['workers']} | "
                           f"{r['wall_s']:.1f} | "
-                          f"{', '.join(f'{t:.1f}' for t in r['walls_s'])} |" for r in p["runs"])
+                          f"{', '.join(f'{t:.1f}' for t in r['walls_s'])} | {r['cpu_s']:.1f} |" for r in p["runs"])
+        pool = next(r for r in p["runs"] if (r["backend"], r["workers"]) == ("process", 2))
+        pool_use = pool["cpu_s"] / (m["cores"] * pool["wall_s"])  # how full the pool kept the cores
         sections.append(f"""## Preset `{p['preset']}`
 
 {len(sc['tasks'])} tasks, {len(sc['methods'])} methods, p in {sc['obs_probs']}, {len(sc['seeds'])} seed(s) x
 {sc['episodes']} episodes, {sc['train_steps']} pretraining steps; {p['episodes']} episodes, identical on every
 backend and repeat (checked). Each command ran {p['repeats']} time(s), interleaved across backends; the wall time is
-the median.
+the median. CPU time is what the machine's cores spent busy during the command (/proc/stat; the machine ran nothing
+else), median over repeats: Ray's own processes and its workers included.
 
-| backend | workers | wall time (s) | each run (s) |
-|---|---|---|---|
+| backend | workers | wall time (s) | each run (s) | CPU time (s) |
+|---|---|---|---|---|
 {table}
 
 - Ray over the process pool, 2 workers each: **{p['ray_over_pool']:.2f}x** the wall time, {p['ray_overhead_s']:.0f} s
   more (target <= 1.2x: **{'met' if p['ray_over_pool'] <= 1.2 else 'missed'}**); Ray's fixed costs alone (below) are
-  {fixed['total_s']:.0f} s.
+  {fixed['total_s']:.0f} s. Its command kept the cores busy {p['ray_extra_cpu_s']:.0f} CPU-seconds longer than the
+  pool's ({pool['cpu_s']:.0f}): {p['ray_extra_cpu_s'] / m['cores']:.0f} s of all {m['cores']} cores, where the pool's
+  run kept them {pool_use:.0%} busy (the rest is where extra work can fit without lengthening the run).
 - Ray joining an instance already up: **{p['ray_joined_over_pool']:.2f}x**, {p['ray_joined_overhead_s']:.0f} s more
   (target <= 1.2x: **{'met' if p['ray_joined_over_pool'] <= 1.2 else 'missed'}**): what is left when the instance
   outlives the command, as on a cluster.
@@ -211,11 +219,46 @@ the median.
 Starting the local instance {fixed['start_s']:.1f} s; {fixed['workers']} fresh workers importing `{fixed['module']}`
 at once {fixed['workers_import_s']:.1f} s (each {fixed['import_s_per_worker']} s; LeRobot, torchvision and torch make
 most of it, and a fork pool's workers inherit them loaded); stopping {fixed['stop_s']:.1f} s:
-**{fixed['total_s']:.1f} s** in all, paid once per run whatever its size. `membot eval-dropout --backend=ray` starts
-the instance before its own imports and has the workers import the module meanwhile (`membot.parallel.warm_workers`),
-so part of this overlaps the driver's own start; on {m['cores']} cores the workers' imports still take CPU time the
-fork pool does not spend.
+**{fixed['total_s']:.1f} s** in all and {fixed['cpu_s']:.1f} CPU-seconds (the two imports, and the instance's own
+processes: GCS, raylet, dashboard server, agents, monitors), paid once per run whatever its size.
+`membot eval-dropout --backend=ray` starts the instance before its own imports and has the workers import the module
+meanwhile (`membot.parallel.warm_workers`), so part of this overlaps the driver's own start; on {m['cores']} cores the
+workers' imports still take CPU time the fork pool does not spend.
 """)
+    return md
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--presets", nargs="+", default=["small", "demo"])
+    parser.add_argument("--repeats", type=int, nargs="+", default=None,
+                        help=f"runs of each command per preset, in --presets order (default {REPEATS})")
+    parser.add_argument("--render", action="store_true",
+                        help="rewrite results/bench_backends.md from results/bench_backends.json; time nothing")
+    args = parser.parse_args()
+    if args.render:
+        from membot.data.writing import write_text_atomic
+        from membot.results import RESULTS
+
+        payload = json.loads((RESULTS / "bench_backends.json").read_text())
+        write_text_atomic(RESULTS / "bench_backends.md",
+                          markdown(payload).rstrip("\n") + f"\n\nWall time: {payload['wall_time_s']:.0f} s.\n")
+        return
+    repeats = args.repeats or [REPEATS.get(p, 1) for p in args.presets]
+    if len(repeats) != len(args.presets) or min(repeats) < 1:
+        raise SystemExit(f"--repeats {repeats}: one count >= 1 per preset of --presets {args.presets}")
+    with tempfile.TemporaryDirectory() as tmp:
+        presets = [time_preset(p, tmp, r) for p, r in zip(args.presets, repeats, strict=True)]
+    fixed = ray_fixed_costs()
+    print("ray fixed costs", fixed, flush=True)
+    m = machine()
+    command = "python bench/bench_backends.py" + (
+        f" --presets {' '.join(args.presets)}" if args.presets != ["small", "demo"] else "") + (
+        f" --repeats {' '.join(map(str, args.repeats))}" if args.repeats else "")
+    payload = {"benchmark": "backends", "command": command, "timing": "whole membot eval-dropout commands",
+               "presets": presets, "target_ray_over_pool": 1.2,
+               "ray_fixed_costs": fixed, "machine": m}
+    md = markdown(payload)
     write_result("bench_backends", payload, md)
     print(md)
 

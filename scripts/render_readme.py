@@ -752,14 +752,17 @@ def transfer(results: Path) -> str:
 
 def transfer_belief_seeds(results: Path) -> str:
     """The frozen + map ratio at p = 0.5 per held-out task for the belief's recipe pretrained with other training
-    seeds, beside the committed five-task run's belief (seed 1000)."""
+    seeds, beside the committed five-task run's belief (the default training seed)."""
+    from membot.protocols import TRAIN_SEED  # the committed belief's: results/transfer's pretraining set no other
+
     meta = json.loads((results / "transfer_belief_seeds" / "summary.json").read_text())
     first = json.loads((results / "transfer" / "summary.json").read_text())
     beliefs = [v for v in meta["variants"] if v.startswith("transfer_b")]
     eff = {e["task"]: e for e in meta["efficiency"] if e["p"] == 0.5}
     committed = {e["task"]: e for e in first["efficiency"] if e["p"] == 0.5}
-    lines = ["| task | seed 1000 (`make results-transfer`): scratch needs, transfer needs (ratio) | scratch needs "
-             "here | " + " | ".join(f"seed {v.removeprefix('transfer_b')}: needs (ratio)" for v in beliefs) + " |",
+    lines = [f"| task | seed {TRAIN_SEED} (`make results-transfer`): scratch needs, transfer needs (ratio) | "
+             "scratch needs here | "
+             + " | ".join(f"seed {v.removeprefix('transfer_b')}: needs (ratio)" for v in beliefs) + " |",
              "|---|---|---|" + "---|" * len(beliefs)]
     for task in meta["tasks"]:
         e, need, c = eff[task], eff[task]["demos_needed"], committed[task]
@@ -767,14 +770,14 @@ def transfer_belief_seeds(results: Path) -> str:
                      f"{c['demos_needed']['transfer'] or 'not reached'} ({_ratio(c['ratios']['transfer'])}) | "
                      f"{need['scratch'] or 'not reached'} | " + " | ".join(
                          f"{need[v] or 'not reached'} ({_ratio(e['ratios'][v])})" for v in beliefs) + " |")
-    met = {"1000": sum((e["ratios"]["transfer"] or 0) >= 2 for e in committed.values())}
+    met = {str(TRAIN_SEED): sum((e["ratios"]["transfer"] or 0) >= 2 for e in committed.values())}
     met |= {v.removeprefix("transfer_b"): sum((e["ratios"][v] or 0) >= 2 for e in eff.values()) for v in beliefs}
     done = ", ".join(f"seed {k} on {m} of {len(eff)}" for k, m in met.items())
     return ("\n".join(lines) + f"\n\nDemos to reach 90% of the from-scratch plateau at iid p = 0.5, and the ratio "
             f"scratch / transfer ({len(meta['seeds'])} adaptation seeds x {meta['episodes']} test episodes a cell; "
-            f"N in {first['demos']} for seed 1000, {meta['demos']} for the others, each against scratch trained on "
-            f"its own machine: {first['machine']['cpu']} and {meta['machine']['cpu']}). >= 2x: {done}; the target "
-            f"(three of four) is met by {sum(m >= 3 for m in met.values())} of {len(met)} beliefs.\n\n"
+            f"N in {first['demos']} for seed {TRAIN_SEED}, {meta['demos']} for the others, each against scratch "
+            f"trained on its own machine: {first['machine']['cpu']} and {meta['machine']['cpu']}). >= 2x: {done}; "
+            f"the target (three of four) is met by {sum(m >= 3 for m in met.values())} of {len(met)} beliefs.\n\n"
             f"`{meta['command']}` ({_wall(meta)}; `make results-transfer-belief-seeds`; "
             "[results/transfer_belief_seeds/](results/transfer_belief_seeds/summary.md))\n")
 
@@ -1077,6 +1080,8 @@ def transfer_wide36(results: Path) -> str:
 def transfer_wide36_seeds(results: Path) -> str:
     """The 36-task recipe pretrained with another training seed, adapted the same way against the same from-scratch
     runs: demos needed and ratio per task for both pretraining seeds, and each seed's counts."""
+    from membot.protocols import TRAIN_SEED  # the base run's belief: results/transfer_wide36 set no other
+
     base = json.loads((results / "transfer_wide36" / "summary.json").read_text())
     meta = json.loads((results / "transfer_wide36_seeds" / "summary.json").read_text())
     if meta["machine"]["cpu"] != base["machine"]["cpu"]:
@@ -1092,7 +1097,7 @@ def transfer_wide36_seeds(results: Path) -> str:
     seeds = sorted(v for v in meta["variants"] if v.startswith("transfer_b"))
     first = {e["task"]: e for e in base["efficiency"] if e["p"] == 0.5}
     other = {e["task"]: e for e in meta["efficiency"] if e["p"] == 0.5}
-    columns = [("1000", first, "transfer")] + [(v.removeprefix("transfer_b"), other, v) for v in seeds]
+    columns = [(str(TRAIN_SEED), first, "transfer")] + [(v.removeprefix("transfer_b"), other, v) for v in seeds]
     lines = ["| task | scratch needs | " + " | ".join(f"pretraining seed {k}: needs (ratio)" for k, _, _ in columns)
              + " |", "|---|---|" + "---|" * len(columns)]
     for task in meta["tasks"]:
@@ -1248,6 +1253,12 @@ def scaling(results: Path) -> str:
         ratios += (". Joining an instance that `ray start --head` put up before the command, as on a cluster: "
                    + "; ".join(ratio(p, "_joined") for p in b["presets"]))
     speedups = "; ".join(f"`{p['preset']}` **{p['pool_speedup_1_to_2']:.2f}x**" for p in b["presets"])
+    cpu = ""
+    if "ray_extra_cpu_s" in b["presets"][0]:  # since 2026-12-22 the benchmark also counts the cores' busy time
+        cpu = ("\nCounted as the cores' busy time, Ray's command costs more work, not only more waiting: "
+               + "; ".join(f"`{p['preset']}` {p['ray_extra_cpu_s']:.0f} CPU-seconds more than the pool's" for p in
+                           b["presets"])
+               + f" (its spawned workers' imports and its own processes; {f['cpu_s']:.0f} CPU-seconds timed alone).")
     steps = {(r["observer"], r["window"]): r["steps_per_s"] for r in g["train_steps_per_s"]}
     observers = list(dict.fromkeys(o for o, _ in steps))
     train = "\n".join(f"| {o} | {steps[(o, 10)]:.2f} | {steps[(o, 150)]:.2f} |" for o in observers)
@@ -1267,7 +1278,7 @@ Ray (its own local instance, started inside the run) over the process pool at 2 
 {b['target_ray_over_pool']}x: {ratios}. The pool from 1 to 2 workers: {speedups} faster.
 Ray's fixed costs, timed alone in the same run: start {f['start_s']:.1f} s, {f['workers']} fresh workers importing
 the jobs' module (LeRobot, torchvision, torch; a fork pool's workers inherit them) {f['workers_import_s']:.1f} s,
-stop {f['stop_s']:.1f} s: {f['total_s']:.1f} s a run, whatever its size, so the ratio falls as runs grow.
+stop {f['stop_s']:.1f} s: {f['total_s']:.1f} s a run, whatever its size, so the ratio falls as runs grow.{cpu}
 
 **Pretraining steps/s, batch {g['batch']}, on {g['device']}** ({g['card']}; `make bench-gpu`):
 

@@ -167,7 +167,7 @@ def test_a_hung_rank_in_its_own_session_is_killed_at_the_timeout(tmp_path):
 
     def run() -> None:
         try:
-            launch(1, 0, "python", str(script), timeout_s=15)
+            launch(1, 0, "python", str(script), timeout_s=8)
         except Hung as err:
             raised.append(err)
 
@@ -175,7 +175,7 @@ def test_a_hung_rank_in_its_own_session_is_killed_at_the_timeout(tmp_path):
     thread.start()
     thread.join(timeout=60)
     assert not thread.is_alive(), "launch() still waits on the pipes of a rank it did not kill"
-    assert raised and "did not exit in 15 s" in str(raised[0])
+    assert raised and "did not exit in 8 s" in str(raised[0])
     # and it says where each process hung: faulthandler's dump, on the SIGABRT before the kill
     assert raised[0].stderr.count("Fatal Python error: Aborted") == 2, raised[0].stderr
     assert f'File "{script}", line 4 in <module>' in raised[0].stderr, raised[0].stderr
