@@ -110,13 +110,44 @@ def test_bad_input_is_a_clear_error_and_writes_nothing(tmp_path, args, match):
     assert not out.exists() and not work.exists()
 
 
-def test_pipeline_trains_missing_checkpoints_then_writes_tables_and_plots(small_dataset, tmp_path):
+def _lstm_and_memoryless(small_dataset, out: Path, work: Path) -> EvalDropoutConfig:
+    """A full-history LSTM and a memoryless policy on reach, iid and burst, 30 training steps, 2 workers."""
     cfg_ds, root = small_dataset
-    cfg = EvalDropoutConfig(
+    return EvalDropoutConfig(
         preset="small", methods=["membot_lstm_full", "memoryless"], tasks=["reach-v3"], obs_probs=[0.5, 1.0],
         modes=["iid", "burst"], burst_obs_probs=[0.5, 1.0], seeds=[0, 1], episodes=3, train_steps=30,
         batch_size=16, dataset_repo_id=cfg_ds.repo_id, dataset_root=str(root), workers=2, num_envs=3,
-        output_dir=str(tmp_path / "out"), work_dir=str(tmp_path / "work"), progress=False)
+        output_dir=str(out), work_dir=str(work), progress=False)
+
+
+def test_several_configs_train_and_evaluate_on_one_pool_each_in_its_own_log(small_dataset, tmp_path):
+    """tune-dropout's validation: configs whose runs share one training (b acts by draws, a by the mean) train once
+    and run all their cells on one pool, b's cells as soon as a's run is copied to b, while a longer run trains."""
+    from membot.evaluation.sweep import train_and_evaluate, train_and_evaluate_all
+
+    a = _lstm_and_memoryless(small_dataset, tmp_path / "out_a", tmp_path / "a")
+    b = dataclasses.replace(a, work_dir=str(tmp_path / "b"), output_dir=str(tmp_path / "out_b"),
+                            policy_overrides={"action_selection": "sample"})
+    (records_a, records_b), copied = train_and_evaluate_all([a, b])
+    assert sorted(copied) == [str(tmp_path / "b/checkpoints" / m) for m in ("membot_lstm_full", "memoryless")]
+    for cfg, records in ((a, records_a), (b, records_b)):
+        logged = read_cells(Path(cfg.work_dir) / "cells.jsonl")
+        # its own cells, each once (burst at p = 1 is iid's cell), and every cell's records
+        assert len(logged) == len(cfg.run_cells()) == 12 and len(records) == len(cfg.cells()) * 3 == 48
+        assert {r["checkpoint"] for r in logged if r["method"] == "memoryless"} == {
+            checkpoint_id(checkpoint_dir(cfg, "memoryless"))}
+        # the memoryless run trains in a fraction of the full-history LSTM's time: its cells, b's included (b's
+        # checkpoints are copies made once a's run is written), run on the other worker while the LSTM trains
+        assert logged[0]["method"] == "memoryless", [r["method"] for r in logged]
+        # each log holds its config's cells: run alone now, the config evaluates nothing and gives the same records
+        pd.testing.assert_frame_equal(records, train_and_evaluate(cfg))
+    assert not records_a["episode_return"].equals(records_b["episode_return"])  # b acts by draws
+    with pytest.raises(ValueError, match="must share backend, workers and ray_address"):
+        train_and_evaluate_all([a, dataclasses.replace(b, workers=1)])
+
+
+def test_pipeline_trains_missing_checkpoints_then_writes_tables_and_plots(small_dataset, tmp_path):
+    cfg = _lstm_and_memoryless(small_dataset, tmp_path / "out", tmp_path / "work")
     out = run_eval_dropout(cfg)
     # one pool trains and evaluates: the memoryless run trains in a fraction of the full-history LSTM's time, and
     # its cells run on the other worker while the LSTM still trains, so they are the first the log holds

@@ -29,7 +29,7 @@ import os
 import threading
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager, nullcontext
+from contextlib import ExitStack, contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -718,10 +718,10 @@ def reused_cells(cfg: EvalDropoutConfig) -> int:
     return sum(_cell_key(_cell_dict(c, cfg)) in finished for c in cfg.run_cells())
 
 
-def _cell_log(cfg: EvalDropoutConfig) -> tuple[Path, list[dict]]:
-    """The cell log of the config's work folder and its rows, the line a crash cut short dropped first (so that
-    appending after it is safe)."""
-    log_path = Path(cfg.work_dir) / "cells.jsonl"
+def _cell_log(work_dir: Path) -> tuple[Path, list[dict]]:
+    """The cell log of a work folder and its rows, the line a crash cut short dropped first (so that appending
+    after it is safe)."""
+    log_path = work_dir / "cells.jsonl"
     log_path.parent.mkdir(parents=True, exist_ok=True)
     finished = read_cells(log_path)
     if log_path.is_file() and len(finished) != len(log_path.read_text().splitlines()):
@@ -731,27 +731,36 @@ def _cell_log(cfg: EvalDropoutConfig) -> tuple[Path, list[dict]]:
     return log_path, finished
 
 
-def _sweep_job(job: tuple[str, tuple]) -> tuple[str, Any]:
+def _sweep_job(job: tuple[str, tuple, int]) -> tuple[str, Any, int]:
     """A pretraining run (``"train"``: its index among the runs) or a cell (``"cell"``: its log row), for the one
-    pool that runs both (``train_and_evaluate``)."""
-    kind, args = job
+    pool that runs both (``train_and_evaluate_all``); the tag (the run's index, or the cell's config's) comes back."""
+    kind, args, tag = job
     if kind == "train":
         _train_one(args)
-        return kind, args[2]
-    return kind, _eval_cell(args)
+        return kind, None, tag
+    return kind, _eval_cell(args), tag
 
 
 def train_and_evaluate(cfg: EvalDropoutConfig) -> pd.DataFrame:
     """Train every checkpoint the work folder lacks and run every unfinished cell, on one pool; returns all
-    per-episode records of this config's cells. A checkpoint's cells start as soon as it is written, so a worker
-    that finishes a short training evaluates while a longer one still trains: the same cells, log and records as
-    training first and evaluating after. With every checkpoint there (or given), it only evaluates."""
+    per-episode records of this config's cells (``train_and_evaluate_all`` for one config)."""
+    return train_and_evaluate_all([cfg])[0][0]
+
+
+def train_and_evaluate_all(cfgs: list[EvalDropoutConfig]) -> tuple[list[pd.DataFrame], list[str]]:
+    """Train every checkpoint the configs' work folders lack and run every unfinished cell of every config, all on
+    one pool; returns each config's per-episode records and the run folders made by copying a twin (``train_runs``).
+    A checkpoint's cells start as soon as it is written, so a worker that finishes a short training evaluates while
+    a longer one still trains: the same cells, logs and records as training first and evaluating after, config by
+    config. With every checkpoint there (or given), it only evaluates. The configs share one backend and workers."""
     from membot.training.pretrain import copy_run
 
-    jobs = train_jobs(cfg)
-    folder_of = {job: _run_dir(cfg, *job) for job in jobs}
-    todo, copies = _plan_training([(cfg, job) for job in jobs])
-    waiting = {folder_of[job] for _, job in todo}  # run folders whose checkpoints are not written yet
+    pools = {(c.backend, c.workers, c.ray_address) for c in cfgs}
+    if len(pools) != 1:
+        raise ValueError(f"configs run on one pool, so they must share backend, workers and ray_address: {pools}")
+    folders_of = [{job: _run_dir(c, *job) for job in train_jobs(c)} for c in cfgs]
+    todo, copies = _plan_training([(c, job) for c, jobs in zip(cfgs, folders_of, strict=True) for job in jobs])
+    waiting = {_run_dir(c, *job) for c, job in todo}  # run folders whose checkpoints are not written yet
     copy_after: dict[Path, list[tuple[Path, Any]]] = {}  # a run still training -> the runs that copy it
     for folder, train, source in copies:
         if source in waiting:
@@ -759,54 +768,70 @@ def train_and_evaluate(cfg: EvalDropoutConfig) -> pd.DataFrame:
             waiting.add(folder)
         else:
             copy_run(source, train)
-    cells_of: dict[Path | None, list[tuple]] = {}  # None: cells whose checkpoint is there now (or the expert's)
-    for c in cfg.run_cells():
-        folder = folder_of.get((c[0], c[1] if c[1] in cfg.robomimic else None))
-        cells_of.setdefault(folder if folder in waiting else None, []).append(c)
-    log_path, rows = _cell_log(cfg)
-    done: dict[tuple, dict] = {}
+    # cells by the run folder they wait for (None: their checkpoint is there now, or given, or the expert acts)
+    cells_of: dict[Path | None, list[tuple[int, tuple]]] = {}
+    for k, (cfg, folder_of) in enumerate(zip(cfgs, folders_of, strict=True)):
+        for c in cfg.run_cells():
+            folder = folder_of.get((c[0], c[1] if c[1] in cfg.robomimic else None))
+            cells_of.setdefault(folder if folder in waiting else None, []).append((k, c))
+    logs = {Path(c.work_dir) / "cells.jsonl": None for c in cfgs}  # configs may share a work folder and its log
+    for path in logs:
+        logs[path] = _cell_log(Path(path).parent)[1]
+    done: list[dict[tuple, dict]] = [{} for _ in cfgs]
 
-    def unfinished(cells: list[tuple]) -> list[tuple[str, tuple]]:
-        """Cells whose checkpoint is written that the log lacks (a logged cell counts for the weights it used)."""
-        keys = {_cell_key(_cell_dict(c, cfg)): c for c in cells}
-        done.update(_finished_cells(cfg, [r for r in rows if _cell_key(r) in keys]))
-        return [("cell", (cfg, c)) for key, c in keys.items() if key not in done]
+    def log_of(k: int) -> Path:
+        return Path(cfgs[k].work_dir) / "cells.jsonl"
 
+    def unfinished(cells: list[tuple[int, tuple]]) -> list[tuple[str, tuple, int]]:
+        """Cells whose checkpoint is written that their log lacks (a logged cell counts for the weights it used)."""
+        jobs = []
+        for k in sorted({k for k, _ in cells}):
+            keys = {_cell_key(_cell_dict(c, cfgs[k])): c for j, c in cells if j == k}
+            done[k].update(_finished_cells(cfgs[k], [r for r in logs[log_of(k)] if _cell_key(r) in keys]))
+            jobs += [("cell", (cfgs[k], c), k) for key, c in keys.items() if key not in done[k]]
+        return jobs
+
+    copied = [str(folder) for folder, _, _ in copies]
     first = unfinished(cells_of.pop(None, []))
     if not todo and not first:
-        return _records(cfg, done)
+        return [_records(c, d) for c, d in zip(cfgs, done, strict=True)], copied
+    backend, workers, address = pools.pop()
+    progress = cfgs[0].progress
     if todo:
-        _log_pretraining(todo, cfg.backend)
-    slots = len(todo) if cfg.progress else 0
-    with (job_runner(cfg.backend, cfg.workers, cfg.ray_address, slots=slots) as runner,
-          _pretrain_bar(runner, todo, cfg.progress) if todo else nullcontext() as counts,
-          open(log_path, "a") as f):
-        cells_bar = tqdm(total=len(first), desc="eval-dropout cells", disable=not cfg.progress)
+        _log_pretraining(todo, backend)
+    slots = len(todo) if progress else 0
+    with (job_runner(backend, workers, address, slots=slots) as runner,
+          _pretrain_bar(runner, todo, progress) if todo else nullcontext() as counts,
+          ExitStack() as files):
+        handles = {path: files.enter_context(open(path, "a")) for path in logs}
+        cells_bar = tqdm(total=len(first), desc="eval-dropout cells", disable=not progress)
 
-        def then(result: tuple[str, Any]) -> list[tuple[str, tuple]]:
-            kind, value = result
+        def then(result: tuple[str, Any, int]) -> list[tuple[str, tuple, int]]:
+            kind, _, index = result
             if kind != "train":
                 return []
-            folder = folder_of[todo[value][1]]
+            c, job = todo[index]
+            folder = _run_dir(c, *job)
             ready = [folder]
             for copy, train in copy_after.pop(folder, []):
                 copy_run(folder, train)
                 ready.append(copy)
             waiting.difference_update(ready)
-            more = [job for f in ready for job in unfinished(cells_of.pop(f, []))]
+            more = unfinished([cell for f in ready for cell in cells_of.pop(f, [])])
             cells_bar.total += len(more)
             cells_bar.refresh()
             return more
 
-        trains = [("train", (c, job, i, counts)) for i, (c, job) in enumerate(todo)]
-        for kind, value in runner.map_then(_sweep_job, trains + first, then):
+        trains = [("train", (c, job, i, counts), i) for i, (c, job) in enumerate(todo)]
+        for kind, value, k in runner.map_then(_sweep_job, trains + first, then):
             if kind == "cell":
-                f.write(json.dumps(value) + "\n")
-                f.flush()
-                done[_cell_key(value)] = value
+                handle = handles[log_of(k)]
+                handle.write(json.dumps(value) + "\n")
+                handle.flush()
+                done[k][_cell_key(value)] = value
                 cells_bar.update()
         cells_bar.close()
-    return _records(cfg, done)
+    return [_records(c, d) for c, d in zip(cfgs, done, strict=True)], copied
 
 
 def _records(cfg: EvalDropoutConfig, done: dict[tuple, dict]) -> pd.DataFrame:

@@ -29,9 +29,9 @@ from membot.evaluation.sweep import (
     finished_training,
     resolve_device,
     reused_cells,
-    run_eval_dropout,
     run_name,
     train_and_evaluate,
+    train_and_evaluate_all,
     train_jobs,
     train_runs,
     write_outputs,
@@ -404,30 +404,39 @@ def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -
     """Validation runs of every candidate (resumable: finished checkpoints and cells are reused), the choice, the
     test run of the chosen settings at every training seed, and the targets; returns the output folder."""
     from membot.data.writing import write_text_atomic
+    from membot.machine import machine
 
     start = time.perf_counter()
+    # every candidate's runs and validation cells share one pool: candidates that differ only in how the policy acts
+    # (e.g. by the mean or by draws) share one training, and a checkpoint's cells start once it is written, while
+    # other candidates still train
+    vals = {(name, k): cfg.validation_sweep(name, train_seed=k) for name in cfg.candidates for k in cfg.scoring_seeds}
     # runs and cells made by earlier invocations, which this one's wall time does not cover
-    reused = [reuse_label(name, k, run) for name in cfg.candidates
-              for k in cfg.scoring_seeds for run in finished_training(cfg.validation_sweep(name, train_seed=k))]
-    # every candidate's runs train together first, so candidates that differ only in how the policy acts (e.g. by
-    # the mean or by draws) share one training, and the runs of all candidates share the workers
-    runs = [(val, job) for name in cfg.candidates for k in cfg.scoring_seeds
-            for val in [cfg.validation_sweep(name, train_seed=k)] for job in train_jobs(val)]
+    trained_before = {key: finished_training(val) for key, val in vals.items()}
+    cells_before = {key: reused_cells(val) for key, val in vals.items()}
+    reused = [reuse_label(name, k, run) for (name, k), runs in trained_before.items() for run in runs]
+    log.info("validation: candidates %s at training seed(s) %s, on one pool", list(cfg.candidates), cfg.scoring_seeds)
+    val_start = time.perf_counter()
     with backend_session(cfg.backend, cfg.workers, cfg.ray_address):
-        if any(t is None for _, (_, t) in runs):  # the MetaWorld demos (robosuite datasets are given)
-            ensure_dataset(runs[0][0])
-        copied = train_runs(runs, cfg.backend, cfg.workers, cfg.ray_address, cfg.progress)
-    cells_reused = 0
+        if any(t is None for val in vals.values() for _, t in train_jobs(val)):  # the MetaWorld demos
+            ensure_dataset(next(iter(vals.values())))
+        records, copied = train_and_evaluate_all(list(vals.values()))
+    shared = {"wall_time_s": round(time.perf_counter() - val_start, 1),
+              "wall_time_covers": f"all {len(vals)} validation runs of this tuning, on one pool",
+              "backend": cfg.backend, "workers": cfg.workers}
+    cells_reused = sum(cells_before.values())
+    here = machine()
     scores = {}
     for name in cfg.candidates:
         parts = []
         for k in cfg.scoring_seeds:
-            val = cfg.validation_sweep(name, train_seed=k)
-            log.info("validation: candidate %s (%s), training seed %d", name, cfg.grid[name].describe(), k)
+            val = vals[(name, k)]
             seed_note = f", training seed {k}" if len(cfg.scoring_seeds) > 1 else ""
-            folder = run_eval_dropout(val, command=f"{command} (validation, candidate {name}{seed_note})")
+            timing = {**shared, "reused_checkpoints": trained_before[(name, k)],
+                      "reused_cells": cells_before[(name, k)], "device": resolve_device(val.device)}
+            folder = write_outputs(val, records[list(vals).index((name, k))], here,
+                                   f"{command} (validation, candidate {name}{seed_note})", timing)
             parts.append(pd.read_csv(folder / "episodes.csv"))
-            cells_reused += json.loads((folder / "summary.json").read_text())["reused_cells"]
         scores[name] = task_scores(pd.concat(parts, ignore_index=True), cfg.p)
     chosen = choose(scores, list(cfg.candidates))
     out, test_reused, test_cells, test_copied = run_test_split(cfg, chosen, command)
