@@ -84,7 +84,7 @@ class _ProcessRunner:
         self.pool = mp.get_context("fork").Pool(workers) if workers > 1 else None
 
     def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
-        return self.pool.imap_unordered(fn, items) if self.pool is not None else map(fn, items)
+        return self.map_then(fn, items, lambda _: ())
 
     def map_then(self, fn: Callable[[Any], Any], items: Iterable[Any],
                  then: Callable[[Any], Iterable[Any]]) -> Iterator[Any]:
