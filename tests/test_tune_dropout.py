@@ -103,6 +103,10 @@ def test_tune_dropout_chooses_on_validation_and_reports_the_chosen_checkpoints_o
     out = tune_dropout(cfg)
     selection = json.loads((out / "selection.json").read_text())
     assert set(selection["chosen"]) == set(cfg.methods) and set(selection["chosen"].values()) <= {"a", "b"}
+    # both candidates' validation runs shared one pool, and each one's tables say what their wall time covers
+    for name in ("a", "b"):
+        header = (tmp_path / "work" / name / "validation" / "table_intervals.md").read_text()
+        assert "min (all 2 validation runs of this tuning, on one pool)." in header, header[:1500]
     # the candidates ran on validation positions only, the test run on test positions only
     for name in ("a", "b"):
         assert {c["split"] for c in read_cells(tmp_path / "work" / name / "cells.jsonl")} == {"validation"}

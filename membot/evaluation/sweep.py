@@ -891,7 +891,9 @@ def write_outputs(cfg: EvalDropoutConfig, records: pd.DataFrame, machine: dict, 
                      if cfg.cameras else "")
                   + _robosuite_pixels_note(cfg)
                   + f"Machine: {machine.get('cpu')}, {machine.get('cores')} cores."
-                  + (f" Wall time: {timing['wall_time_s'] / 60:.1f} min." if timing else "") + "\n")
+                  + (f" Wall time: {timing['wall_time_s'] / 60:.1f} min" if timing else "")
+                  + (f" ({timing['wall_time_covers']})" if timing and "wall_time_covers" in timing else "")
+                  + ("." if timing else "") + "\n")
         for name, text in tables_markdown(summary, header).items():
             (stage / name).write_text(text)
         (stage / "table_intervals.md").write_text(f"{header}\n{intervals_markdown(records)}")
