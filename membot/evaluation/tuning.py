@@ -30,7 +30,6 @@ from membot.evaluation.sweep import (
     resolve_device,
     reused_cells,
     run_name,
-    train_and_evaluate,
     train_and_evaluate_all,
     train_jobs,
     train_runs,
@@ -498,7 +497,7 @@ def run_test_split(cfg: TuneDropoutConfig, chosen: dict[str, str],
         if any(t is None for _, (_, t) in runs):  # the MetaWorld demos (robosuite datasets are given)
             ensure_dataset(runs[0][0])
         copied = train_runs(runs, cfg.backend, cfg.workers, cfg.ray_address, cfg.progress)
-        tests, parts, cells = [], [], 0
+        tests, cells = [], 0
         for k in seeds:
             # the checkpoint each method acts with (method@task for a robosuite task: one is trained per task)
             checkpoints = {run_name(m, t): str(checkpoint_dir(run, m, t))
@@ -509,9 +508,10 @@ def run_test_split(cfg: TuneDropoutConfig, chosen: dict[str, str],
                              work_dir=str(Path(cfg.work_dir) / "test" / choice), output_dir=cfg.output_dir,
                              selection_note=note)
             cells += reused_cells(test)
-            log.info("test split: training seed %d", k)
-            parts.append(train_and_evaluate(test).assign(train_seed=k))
             tests.append((k, test, checkpoints))
+        log.info("test split: training seed(s) %s, on one pool", seeds)  # every seed's cells share the workers
+        evaluated, _ = train_and_evaluate_all([test for _, test, _ in tests])
+        parts = [part.assign(train_seed=k) for (k, _, _), part in zip(tests, evaluated, strict=True)]
     records = pd.concat(parts, ignore_index=True)
     if len(seeds) == 1:
         records = records.drop(columns="train_seed")
