@@ -149,10 +149,10 @@ def time_preset(preset: str, tmp: str, repeats: int) -> dict:
         for backend, workers, joined in RUNS:
             name = run_name(backend, workers, joined)
             with running_instance(workers) if joined else contextlib.nullcontext() as address:
-                cpu, start = busy_cpu_s(), time.perf_counter()
+                busy, start = busy_cpu_s(), time.perf_counter()
                 out = run_command(cfg(backend, workers, joined, address), Path(tmp) / f"{preset}_{name}.log")
                 walls[(backend, workers, joined)].append(round(time.perf_counter() - start, 1))
-                cpus[(backend, workers, joined)].append(round(busy_cpu_s() - cpu, 1))
+                cpus[(backend, workers, joined)].append(round(busy_cpu_s() - busy, 1))
             frame = pd.read_csv(out / "episodes.csv")
             first = frame if first is None else first
             pd.testing.assert_frame_equal(first, frame, obj=f"{preset} episodes of {name}, repeat {repeat + 1}")

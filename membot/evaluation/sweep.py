@@ -774,20 +774,17 @@ def train_and_evaluate_all(cfgs: list[EvalDropoutConfig]) -> tuple[list[pd.DataF
         for c in cfg.run_cells():
             folder = folder_of.get((c[0], c[1] if c[1] in cfg.robomimic else None))
             cells_of.setdefault(folder if folder in waiting else None, []).append((k, c))
-    logs = {Path(c.work_dir) / "cells.jsonl": None for c in cfgs}  # configs may share a work folder and its log
-    for path in logs:
-        logs[path] = _cell_log(Path(path).parent)[1]
+    # each work folder's cell log and its rows, read once (configs may share a work folder, so its log)
+    logs = dict(_cell_log(work) for work in dict.fromkeys(Path(c.work_dir) for c in cfgs))
+    log_of = [Path(c.work_dir) / "cells.jsonl" for c in cfgs]
     done: list[dict[tuple, dict]] = [{} for _ in cfgs]
-
-    def log_of(k: int) -> Path:
-        return Path(cfgs[k].work_dir) / "cells.jsonl"
 
     def unfinished(cells: list[tuple[int, tuple]]) -> list[tuple[str, tuple, int]]:
         """Cells whose checkpoint is written that their log lacks (a logged cell counts for the weights it used)."""
         jobs = []
         for k in sorted({k for k, _ in cells}):
             keys = {_cell_key(_cell_dict(c, cfgs[k])): c for j, c in cells if j == k}
-            done[k].update(_finished_cells(cfgs[k], [r for r in logs[log_of(k)] if _cell_key(r) in keys]))
+            done[k].update(_finished_cells(cfgs[k], [r for r in logs[log_of[k]] if _cell_key(r) in keys]))
             jobs += [("cell", (cfgs[k], c), k) for key, c in keys.items() if key not in done[k]]
         return jobs
 
@@ -825,7 +822,7 @@ def train_and_evaluate_all(cfgs: list[EvalDropoutConfig]) -> tuple[list[pd.DataF
         trains = [("train", (c, job, i, counts), i) for i, (c, job) in enumerate(todo)]
         for kind, value, k in runner.map_then(_sweep_job, trains + first, then):
             if kind == "cell":
-                handle = handles[log_of(k)]
+                handle = handles[log_of[k]]
                 handle.write(json.dumps(value) + "\n")
                 handle.flush()
                 done[k][_cell_key(value)] = value

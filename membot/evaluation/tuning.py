@@ -419,7 +419,8 @@ def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -
     with backend_session(cfg.backend, cfg.workers, cfg.ray_address):
         if any(t is None for val in vals.values() for _, t in train_jobs(val)):  # the MetaWorld demos
             ensure_dataset(next(iter(vals.values())))
-        records, copied = train_and_evaluate_all(list(vals.values()))
+        evaluated, copied = train_and_evaluate_all(list(vals.values()))
+    records = dict(zip(vals, evaluated, strict=True))
     shared = {"wall_time_s": round(time.perf_counter() - val_start, 1),
               "wall_time_covers": f"all {len(vals)} validation runs of this tuning, on one pool",
               "backend": cfg.backend, "workers": cfg.workers}
@@ -433,7 +434,7 @@ def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -
             seed_note = f", training seed {k}" if len(cfg.scoring_seeds) > 1 else ""
             timing = {**shared, "reused_checkpoints": trained_before[(name, k)],
                       "reused_cells": cells_before[(name, k)], "device": resolve_device(val.device)}
-            folder = write_outputs(val, records[list(vals).index((name, k))], here,
+            folder = write_outputs(val, records[(name, k)], here,
                                    f"{command} (validation, candidate {name}{seed_note})", timing)
             parts.append(pd.read_csv(folder / "episodes.csv"))
         scores[name] = task_scores(pd.concat(parts, ignore_index=True), cfg.p)
