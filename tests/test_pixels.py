@@ -90,6 +90,32 @@ def test_step_by_step_equals_the_sequence_pass_with_cameras(pixel_policy):
     torch.testing.assert_close(seq2, seq)
 
 
+def test_collecting_images_prints_no_bar_per_episode_and_leaves_datasets_bars_as_they_were(tmp_path, capfd):
+    """LeRobot embeds each saved episode's images through a ``datasets.map``, whose bar would print once per episode
+    over the collector's own."""
+    import datasets
+
+    from membot.data.writing import episode_writes
+
+    features = {"observation.images.corner2": {"dtype": "image"}}
+    collect_metaworld(CollectMetaWorldConfig(tasks=["reach-v3"], episodes=2, cameras=["corner2"], image_size=SIZE,
+                                             repo_id="local/pix_quiet", root=str(tmp_path / "q"), progress=False))
+    assert "Map" not in capfd.readouterr().err
+    assert datasets.is_progress_bar_enabled()
+    datasets.disable_progress_bars()  # off before the block: still off after it
+    try:
+        with episode_writes(features):
+            assert not datasets.is_progress_bar_enabled()
+        assert not datasets.is_progress_bar_enabled()
+    finally:
+        datasets.enable_progress_bars()
+    with episode_writes(features):
+        datasets.Dataset.from_dict({"x": [1, 2]}).map(lambda row: row)
+    assert "Map" not in capfd.readouterr().err
+    datasets.Dataset.from_dict({"x": [1, 2]}).map(lambda row: row)  # outside the block, bars show as before
+    assert "Map" in capfd.readouterr().err
+
+
 def test_a_dataset_with_other_image_sizes_is_a_clear_error(pixel_policy, tmp_path):
     other = collect_metaworld(CollectMetaWorldConfig(tasks=["reach-v3"], episodes=1, cameras=["corner2"],
                                                      image_size=12, repo_id="local/pix12",

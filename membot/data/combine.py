@@ -20,7 +20,7 @@ from lerobot_policy_membot.sources import SOURCES_META
 
 from membot.data.writing import (
     default_root,
-    fast_state_writes,
+    episode_writes,
     interrupt_between_episodes,
     staged_root,
     write_json_atomic,
@@ -107,7 +107,7 @@ def combine(cfg: CombineConfig) -> Path:
                 for k in extras}}
     root = Path(cfg.root).expanduser() if cfg.root else default_root(cfg.repo_id)
     described: dict[str, Any] = {}
-    with staged_root(root, overwrite=cfg.overwrite) as build, fast_state_writes(feats), \
+    with staged_root(root, overwrite=cfg.overwrite) as build, episode_writes(feats), \
             interrupt_between_episodes() as interrupted:
         out = LeRobotDataset.create(repo_id=cfg.repo_id, root=build, fps=int(first.fps), features=feats,
                                     use_videos=False, robot_type="mixed")

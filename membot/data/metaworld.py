@@ -24,7 +24,7 @@ from membot import __version__
 from membot.data.writing import (
     MEMBOT_META,
     default_root,
-    fast_state_writes,
+    episode_writes,
     interrupt_between_episodes,
     staged_root,
     write_json_atomic,
@@ -240,7 +240,7 @@ def collect_metaworld(cfg: CollectMetaWorldConfig) -> Path:
                           f"MetaWorld {task}")
 
     per_task: dict[str, dict[str, list]] = {t: {"success": [], "length": []} for t in cfg.tasks}
-    with staged_root(root, overwrite=cfg.overwrite) as build_root, fast_state_writes(features), \
+    with staged_root(root, overwrite=cfg.overwrite) as build_root, episode_writes(features), \
             interrupt_between_episodes() as interrupted:
         dataset = None  # created on the first episode, whose env tells the control rate
         # a forked child cannot use an OpenGL context its parent opened (it hangs): renderers start in fresh processes

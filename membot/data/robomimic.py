@@ -28,7 +28,7 @@ import numpy as np
 
 from membot.data.writing import (
     default_root,
-    fast_state_writes,
+    episode_writes,
     interrupt_between_episodes,
     staged_root,
     write_json_atomic,
@@ -226,7 +226,7 @@ def convert_robomimic(cfg: ConvertRobomimicConfig) -> Path:
     root = Path(cfg.root).expanduser() if cfg.root else default_root(repo_id)
     feats = features(info)
     model_files = {}
-    with staged_root(root, overwrite=cfg.overwrite) as build, fast_state_writes(feats), h5py.File(path, "r") as f, \
+    with staged_root(root, overwrite=cfg.overwrite) as build, episode_writes(feats), h5py.File(path, "r") as f, \
             interrupt_between_episodes() as interrupted:
         ds = LeRobotDataset.create(repo_id=repo_id, root=build, fps=FPS, features=feats, use_videos=False,
                                    robot_type=str(info["env_args"].get("env_kwargs", {}).get("robots", "robosuite")))

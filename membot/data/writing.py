@@ -97,16 +97,26 @@ def _has_image_features(features: dict[str, dict]) -> bool:
 
 
 @contextlib.contextmanager
-def fast_state_writes(features: dict[str, dict]) -> Iterator[None]:
-    """Skip LeRobot's per-row image-embedding pass while writing a dataset that has no image features.
+def episode_writes(features: dict[str, dict]) -> Iterator[None]:
+    """How LeRobot's writer saves this package's episodes: a dataset without image features skips LeRobot's per-row
+    image-embedding pass, and one with them keeps the pass without the progress bar it prints for every episode.
 
-    lerobot 0.6.1 runs ``embed_images`` (a row-by-row ``datasets.map``) on every saved episode; with no
-    images it changes nothing but costs about 1 ms per frame, more than the simulator itself
-    (``make bench-collect`` measures it). Only the name inside LeRobot's writer module is swapped, only for
-    the duration of the block, and only when no image or video feature exists.
+    lerobot 0.6.1 runs ``embed_images`` (a row-by-row ``datasets.map``) on every saved episode. With no images it
+    changes nothing but costs about 1 ms per frame, more than the simulator itself (``make bench-collect`` measures
+    it), so only the name inside LeRobot's writer module is swapped, only for the block. With images the pass is
+    needed, but its "Map:" bar, one per episode, buries the collector's own bar: Hugging Face ``datasets``' bars are
+    off for the block and back as they were after it.
     """
     if _has_image_features(features):
-        yield
+        import datasets
+
+        shown = datasets.is_progress_bar_enabled()
+        datasets.disable_progress_bars()
+        try:
+            yield
+        finally:
+            if shown:
+                datasets.enable_progress_bars()
         return
     original = _lerobot_writer.embed_images
     _lerobot_writer.embed_images = lambda dataset: dataset
