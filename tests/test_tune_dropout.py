@@ -3,6 +3,7 @@ checkpoints, and the per-task targets computed from episode records."""
 
 import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -249,9 +250,9 @@ def test_candidates_that_differ_only_in_how_the_policy_acts_share_one_training(s
     returns = {name: pd.read_csv(tmp_path / "work" / name / "validation" / "episodes.csv")["episode_return"]
                for name in ("mean", "draws")}
     assert not returns["mean"].equals(returns["draws"])
-    # a run only stands for one of the same length
+    # a run stands for none longer than it
     longer = type(twin)(**{**vars(twin), "steps": 12, "output_dir": str(tmp_path / "longer")})
-    with pytest.raises(ValueError, match="reached step 6, not the 12 steps"):
+    with pytest.raises(ValueError, match=r"reached step 6 with checkpoints at \[1, 2, 3, 4, 5, 6\], not the 12"):
         copy_run(tmp_path / "work" / "mean" / "checkpoints" / "membot_lstm_partial10", longer)
     assert not (tmp_path / "longer").exists()
     other = type(twin)(**{**vars(twin), "output_dir": str(tmp_path / "other"),
@@ -259,6 +260,37 @@ def test_candidates_that_differ_only_in_how_the_policy_acts_share_one_training(s
     with pytest.raises(ValueError, match="p_mask_max"):
         copy_run(tmp_path / "work" / "mean" / "checkpoints" / "membot_lstm_partial10", other)
     assert not (tmp_path / "other").exists() and not (tmp_path / "other.copying").exists()
+
+
+def test_candidates_that_differ_only_in_steps_share_the_longest_training(small_dataset, tmp_path):
+    """A candidate whose steps the longer candidate's run saves a checkpoint at is that checkpoint, not trained again:
+    the bytes training it gives; one whose steps the longer run does not save at trains on its own."""
+    from membot.evaluation.sweep import _pretrain_config
+    from membot.training.pretrain import check_same_run, pretrain, saved_steps
+
+    cfg_ds, root = small_dataset
+    cfg = TuneDropoutConfig(
+        methods=["membot_lstm_partial10"], tasks=["reach-v3"],
+        grid={"short": Candidate(6, 1e-3), "long": Candidate(12, 1e-3), "odd": Candidate(8, 1e-3)},
+        validation_episodes=1, test_seeds=[0], test_episodes=1, train_seeds=[1000], batch_size=8,
+        dataset_repo_id=cfg_ds.repo_id, dataset_root=str(root), output_dir=str(tmp_path / "out"),
+        work_dir=str(tmp_path / "work"), workers=1, num_envs=2, progress=False)
+    out = tune_dropout(cfg)
+    selection = json.loads((out / "selection.json").read_text())
+    assert selection["copied_checkpoints"] == ["short/checkpoints/membot_lstm_partial10"]  # long saves 3, 6, 9, 12
+    run = {name: tmp_path / "work" / name / "checkpoints" / "membot_lstm_partial10" for name in cfg.grid}
+    assert saved_steps(run["long"]) == [3, 6, 9, 12] and saved_steps(run["short"]) == [3, 6]
+    assert saved_steps(run["odd"]) == [2, 4, 6, 8]  # its own training (8 // 4 = 2)
+    model = Path("checkpoints/last/pretrained_model")
+    short = _pretrain_config(cfg.validation_sweep("short"), "membot_lstm_partial10", None)
+    saved = json.loads((run["short"] / model / "train_config.json").read_text())
+    assert (saved["steps"], saved["save_freq"], saved["log_freq"]) == (6, short.save_freq, short.log_freq)
+    assert "/short/" in saved["output_dir"]
+    check_same_run(short)  # the copy reads as the short candidate's own finished run
+    trained = pretrain(type(short)(**{**vars(short), "output_dir": str(tmp_path / "trained")}))
+    assert (trained / "model.safetensors").read_bytes() == (run["short"] / model / "model.safetensors").read_bytes()
+    assert ((run["long"] / model / "model.safetensors").read_bytes()
+            != (run["short"] / model / "model.safetensors").read_bytes())
 
 
 def test_targets_name_each_tasks_success_target():

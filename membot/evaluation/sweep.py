@@ -510,29 +510,48 @@ Run = tuple[EvalDropoutConfig, tuple[str, str | None]]  # a config and one of it
 
 def _plan_training(runs: list[Run]) -> tuple[list[Run], list[tuple[Path, Any, Path]]]:
     """The unfinished ones of ``runs``, split into those to train, in the order to start them, and those to copy
-    from a run with the same training key: (run folder, its ``PretrainConfig``, the folder it copies)."""
-    from membot.training.pretrain import training_key
+    from a run with the same training key, or from a longer run of the same settings that saves a checkpoint at
+    their steps (``copy_run``): (run folder, its ``PretrainConfig``, the folder it copies)."""
+    from membot.training.pretrain import saved_steps, training_key
 
     unique = {_run_dir(c, *job): (c, job) for c, job in runs}
     keyed = []
     for folder, (c, job) in unique.items():
         train = _pretrain_config(c, *job)
-        keyed.append((folder, c, job, train, training_key(train), _training_finished(c, *job)))
-    # training key -> the folder of a finished run with those weights, or of the run that will train them here
-    sources = {key: folder for folder, _, _, _, key, finished in keyed if finished}
-    todo, copies = [], []
-    for folder, c, job, train, key, finished in keyed:
+        keyed.append((folder, c, job, train, training_key(train), training_key(train, length=False),
+                      _training_finished(c, *job)))
+    # training key -> the folder of a finished run with those weights, or of the run that will train them here;
+    # key less the length -> (the steps it saves a checkpoint at, its folder) of each such run
+    sources = {key: folder for folder, _, _, _, key, _, finished in keyed if finished}
+    longer: dict[str, list[tuple[set[int], Path]]] = {}
+    for folder, _, _, _, _, prefix, finished in keyed:
+        if finished:
+            longer.setdefault(prefix, []).append((set(saved_steps(folder)), folder))
+    train_here, copies = set(), []
+    # the longest first: a shorter run of the same settings then finds the one whose checkpoint it is
+    for folder, _, _, train, key, prefix, finished in sorted(keyed, key=lambda k: -k[3].steps):
         if finished:
             continue
+        saves = [f for steps, f in longer.get(prefix, []) if train.steps in steps]
         if key in sources:
             copies.append((folder, train, sources[key]))
+        elif saves:
+            copies.append((folder, train, saves[0]))
         else:
             sources[key] = folder
-            todo.append((c, job))
+            longer.setdefault(prefix, []).append((_saves_at(train), folder))
+            train_here.add(folder)
+    todo = [(c, job) for folder, c, job, *_ in keyed if folder in train_here]
     # recurrent full-history methods cost the most: start them first so the pool ends together
     todo.sort(key=lambda run: get_method(run[1][0]).policy.get("history") != "full"
               or get_method(run[1][0]).policy["observer"] in ("none", "framestack"))
     return todo, copies
+
+
+def _saves_at(train: Any) -> set[int]:
+    """The steps a ``PretrainConfig``'s run will save a checkpoint at (LeRobot: every ``save_freq`` steps, and the
+    last step)."""
+    return set(range(train.save_freq, train.steps + 1, train.save_freq)) | {train.steps}
 
 
 @contextmanager

@@ -36,6 +36,9 @@ FILLED_POLICY_FIELDS = frozenset({"input_features", "output_features", "task_nam
 # policy settings that say only how a trained policy acts, never read by training: runs that differ in these alone
 # train the same weights, so one run's checkpoints can stand for the other's (``copy_run``)
 ACTING_FIELDS = ("action_selection",)
+# how long a run goes and how often it saves and logs: with no lr schedule over the steps, a run's checkpoint at step
+# N is the N-step run of its other settings, whatever these say (tested), so one run's checkpoint can stand for that
+LENGTH_FIELDS = ("steps", "save_freq", "log_freq")
 
 
 @dataclass
@@ -97,30 +100,59 @@ def _saved_config(cfg: PretrainConfig) -> dict:
         return json.loads((Path(tmp) / "train_config.json").read_text())
 
 
-def training_key(cfg: PretrainConfig) -> str:
+def training_key(cfg: PretrainConfig, length: bool = True) -> str:
     """What a run's weights depend on: its saved settings less its output folder and the ``ACTING_FIELDS``. Seeded
-    training on one machine gives runs with the same key byte-identical weights."""
+    training on one machine gives runs with the same key byte-identical weights. With ``length=False`` the
+    ``LENGTH_FIELDS`` are left out too: runs with that key differ only in how far they go, so the shorter one is
+    the longer one's checkpoint at its steps."""
     saved = _saved_config(cfg)
     saved.pop("output_dir", None)
     for name in ACTING_FIELDS:
         saved["policy"].pop(name, None)
+    if not length:
+        for name in LENGTH_FIELDS:
+            saved.pop(name, None)
     return json.dumps(saved, sort_keys=True)
 
 
+def saved_steps(output_dir: str | Path) -> list[int]:
+    """The steps of the checkpoints a run folder holds (LeRobot's ``checkpoints/<step>/`` folders)."""
+    folder = Path(output_dir) / "checkpoints"
+    return sorted(int(p.name) for p in folder.iterdir() if p.name.isdigit()) if folder.is_dir() else []
+
+
 def copy_run(source: str | Path, cfg: PretrainConfig) -> Path:
-    """Make the finished run at ``source`` (same ``training_key``, same steps) into ``cfg``'s run without training:
-    its checkpoints are copied to ``cfg.output_dir`` and their saved configs take ``cfg``'s acting settings and
-    folder. Anything at ``cfg.output_dir`` (an unfinished run) is replaced; returns the newest ``pretrained_model``."""
+    """Make the run at ``source`` (same ``training_key`` less the acting fields, and either the same steps or a
+    longer run that saved a checkpoint at ``cfg.steps``) into ``cfg``'s run without training: its checkpoints up to
+    ``cfg.steps`` are copied to ``cfg.output_dir``, ``last`` points at step ``cfg.steps``, and their saved configs
+    take ``cfg``'s acting settings, length fields and folder. Anything at ``cfg.output_dir`` (an unfinished run) is
+    replaced; returns the newest ``pretrained_model``."""
     from membot.data.writing import write_json_atomic
 
     source, out = Path(source), Path(cfg.output_dir)
-    if last_step(source) != cfg.steps:
-        raise ValueError(f"{source} reached step {last_step(source)}, not the {cfg.steps} steps of {out}")
+    reached = last_step(source)
+    if reached != cfg.steps and (reached < cfg.steps or cfg.steps not in saved_steps(source)):
+        raise ValueError(f"{source} reached step {reached} with checkpoints at {saved_steps(source)}, not the "
+                         f"{cfg.steps} steps of {out}")
     acting = {name: getattr(cfg.policy, name) for name in ACTING_FIELDS}
+    length = {name: getattr(cfg, name) for name in LENGTH_FIELDS}
     staging = out.with_name(out.name + ".copying")
     shutil.rmtree(staging, ignore_errors=True)
-    # the model card an evaluation wrote beside the weights describes the source's results, not this run's
-    shutil.copytree(source, staging, symlinks=True, ignore=shutil.ignore_patterns("eval_dropout.md"))
+
+    def left_out(folder: str, names: list[str]) -> set[str]:
+        # the model card an evaluation wrote beside the weights describes the source's results, not this run's;
+        # checkpoints past cfg.steps are the longer run's own
+        later = ({n for n in names if n.isdigit() and int(n) > cfg.steps}
+                 if Path(folder) == source / "checkpoints" else set())
+        return later | {n for n in names if n == "eval_dropout.md"}
+
+    shutil.copytree(source, staging, symlinks=True, ignore=left_out)
+    if reached != cfg.steps:  # `last` names the newest step folder, relative as LeRobot writes it
+        last = staging / "checkpoints" / "last"
+        step_folder = next(p.name for p in (staging / "checkpoints").iterdir()
+                           if p.name.isdigit() and int(p.name) == cfg.steps)
+        last.unlink()
+        last.symlink_to(step_folder)
     for model in (staging / "checkpoints").glob("*/pretrained_model"):
         if model.parent.is_symlink():
             continue  # `last` points at a step folder, rewritten on its own
@@ -128,7 +160,7 @@ def copy_run(source: str | Path, cfg: PretrainConfig) -> Path:
         write_json_atomic(model / "config.json", {**policy, **acting})
         train = json.loads((model / "train_config.json").read_text())
         write_json_atomic(model / "train_config.json",
-                          {**train, "output_dir": str(out), "policy": {**train["policy"], **acting}})
+                          {**train, **length, "output_dir": str(out), "policy": {**train["policy"], **acting}})
     try:  # the copy must read as cfg's own run before it replaces anything
         check_same_run(dataclasses.replace(cfg, output_dir=str(staging)))
     except ValueError:
@@ -137,7 +169,8 @@ def copy_run(source: str | Path, cfg: PretrainConfig) -> Path:
     if out.exists():
         shutil.rmtree(out)
     staging.rename(out)
-    log.info("%s: copied from %s, which trained the same weights", out, source)
+    log.info("%s: copied from %s, which trained the same weights%s", out, source,
+             f" (its checkpoint at step {cfg.steps})" if reached != cfg.steps else "")
     return last_model(out)
 
 
