@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-tuned-square-matrix3 results-tuned-square-matrix3-1000 results-tuned-square-matrix-encoder results-tuned-square-matrix-memoryless results-tuned-can-matrix3 results-tuned-can-matrix-memoryless results-tuned-can-matrix-encoder robomimic-data-matrix results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-steps results-transfer-belief-seeds results-transfer-online results-transfer-tcp5 results-transfer-wide15 results-transfer-wider10 results-transfer-no-prev14 results-transfer-wide36 results-transfer-wide36-seeds results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-robomimic-pixels readme render-targets collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-tuned-square-matrix3 results-tuned-square-matrix3-1000 results-tuned-square-matrix-encoder results-tuned-square-matrix-memoryless results-tuned-can-matrix3 results-tuned-can-matrix-memoryless results-tuned-can-matrix-encoder robomimic-data-matrix results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-steps results-transfer-belief-seeds results-transfer-online results-transfer-tcp5 results-transfer-wide15 results-transfer-wider10 results-transfer-no-prev14 results-transfer-wide36 results-transfer-wide36-seeds results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-pixels-steps results-robomimic-pixels readme render-targets collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -458,14 +458,27 @@ results-pixels: install
 # results/eval_dropout/pixels_no_prev and pixels_no_prev_cameras: the same dataset, steps and encoder, with the
 # training settings the state tuning's validation split chose for MEMBOT (bounded likelihood, masks up to 0.7, no
 # a_{t-1} into the observer; results/eval_dropout/tuned/selection.md), given to both rows
-PIXEL_NO_PREV = --policy_overrides='{$(PIXEL_POLICY), bc_likelihood: bounded_mean, head_init_scale: 0.01, p_mask_max: 0.7, observer_input_prev_action: false}' \
-  --work_dir=outputs/eval_dropout/pixels_no_prev/steps$(PIXEL_STEPS) \
+PIXEL_NO_PREV_POLICY = --policy_overrides='{$(PIXEL_POLICY), bc_likelihood: bounded_mean, head_init_scale: 0.01, p_mask_max: 0.7, observer_input_prev_action: false}'
+PIXEL_NO_PREV = $(PIXEL_NO_PREV_POLICY) --work_dir=outputs/eval_dropout/pixels_no_prev/steps$(PIXEL_STEPS) \
   --selection_note='not tuned on pixels: the MEMBOT settings the state tuning chose on its validation split (results/eval_dropout/tuned/selection.md), at batch 32 and $(PIXEL_STEPS) steps, for both rows; conv channels [16,16,16] for CPU time'
 results-pixels-no-prev: install
 	MUJOCO_GL=egl $(VENV)/bin/membot eval-dropout $(PIXEL_COMMON) --train_steps=$(PIXEL_STEPS) $(PIXEL_NO_PREV) \
 	  --camera_dropout=all --output_dir=results/eval_dropout/pixels_no_prev
 	MUJOCO_GL=egl $(VENV)/bin/membot eval-dropout $(PIXEL_COMMON) --train_steps=$(PIXEL_STEPS) $(PIXEL_NO_PREV) \
 	  --camera_dropout=cameras --obs_probs='[0.0,0.5,0.75,1.0]' --output_dir=results/eval_dropout/pixels_no_prev_cameras
+
+# results/eval_dropout/pixels_steps and pixels_steps_cameras: the same recipe, each row's training steps (3,000,
+# 6,000 or 12,000) chosen on the validation split (MT1 seed 2000 + s: 2 seeds x 10 episodes, the camera dropping
+# alone at p = 0.5 and 1.0) from the checkpoints of one 12,000-step run (scripts/choose_steps.py; selection.md says
+# what won)
+PIXEL_STEPS_DIR = results/eval_dropout/pixels_steps
+results-pixels-steps: install
+	MUJOCO_GL=egl $(PY) scripts/choose_steps.py --steps 3000 6000 12000 --out $(PIXEL_STEPS_DIR) \
+	  --common="$(PIXEL_COMMON) $(PIXEL_NO_PREV_POLICY) --work_dir=outputs/eval_dropout/pixels_steps \
+	    --selection_note='not tuned on pixels but for the steps: the MEMBOT settings the state tuning chose on its validation split (results/eval_dropout/tuned/selection.md), at batch 32, for both rows; conv channels [16,16,16] for CPU time'" \
+	  --validation="--camera_dropout=cameras --obs_probs=[0.5,1.0] --seeds=[0,1] --episodes=10" \
+	  --test="--camera_dropout=all --output_dir=$(PIXEL_STEPS_DIR)" \
+	  --test="--camera_dropout=cameras --obs_probs=[0.0,0.5,0.75,1.0] --output_dir=$(PIXEL_STEPS_DIR)_cameras"
 
 # results/eval_dropout/robomimic_pixels: robosuite Lift from a 64x64 agentview camera and proprioception only (the
 # cube is seen by the camera alone): 100 scripted attempts recorded with the camera (successes kept), the MetaWorld

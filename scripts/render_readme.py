@@ -569,11 +569,20 @@ def pixels(results: Path, name: str = "pixels", target: str = "results-pixels") 
                       + ("; inside the every-frame interval on every task, so the camera is not what holds its "
                          "success and its camera-only retention says nothing about memory." if unused else "."))
     walls = sum(m["wall_time_s"] for m in metas.values()) / 60
+    steps = f"{scale['train_steps']} steps"
+    chosen_by = folders["all"] / "selection.json"  # scripts/choose_steps.py: each row's steps chosen on validation
+    if chosen_by.is_file():
+        selection = json.loads(chosen_by.read_text())
+        steps = (" or ".join(str(n) for n in selection["steps"]) + " steps (each row's chosen on the validation "
+                 "split from one run's checkpoints: " + ", ".join(f"{_label(m)} {n}" for m, n in
+                                                                  sorted(selection["chosen"].items())) + ")")
+        walls = selection["wall_time_s"] / 60  # training, validation and both test settings
+        notes += "\n\n" + _steps_validation(selection, tasks)
     return (f"Success (%) at p = {' / '.join(f'{q:g}' for q in probs)} (the first with its Wilson 95% interval), iid "
             f"dropout, test split, {len(scale['seeds'])} seeds x {scale['episodes']} episodes a cell. Pixels: the "
             f"{', '.join(scale['cameras'])} camera at {scale['image_size']}x{scale['image_size']} and the `"
             f"{scale['state']}` state (hand and gripper; objects and goals only in the image), "
-            f"{scale['demo_episodes']} demos per task, {scale['train_steps']} steps at batch {scale['batch_size']} "
+            f"{scale['demo_episodes']} demos per task, {steps} at batch {scale['batch_size']} "
             f"(lr {scale['lr']:g}), a mask per sensor in training; {metas['cameras']['selection']}. Retention is "
             f"success(p = {p:g}) / success(1.0) per task, minimum over tasks"
             + ("; \"never seen\" is the camera-only setting at p = 0, the camera black throughout" if blind else "")
@@ -581,6 +590,21 @@ def pixels(results: Path, name: str = "pixels", target: str = "results-pixels") 
             + f"\n\nTargets (issue 21), per task:\n\n{notes}\n\n`make {target}` ({walls:.1f} min, both settings; "
             f"[results/eval_dropout/{name}/](results/eval_dropout/{name}/table_intervals.md), "
             f"[results/eval_dropout/{name}_cameras/](results/eval_dropout/{name}_cameras/table_intervals.md))\n")
+
+
+def _steps_validation(selection: dict, tasks: list[str]) -> str:
+    """The validation scores that chose each row's training steps (``selection.json`` of scripts/choose_steps.py)."""
+    lines = []
+    for method in _ordered(selection["chosen"]):
+        runs = []
+        for steps in selection["steps"]:
+            rows = {r["task"]: r["success"] for r in selection["validation"][str(steps)] if r["method"] == method}
+            runs.append(f"{steps} steps " + " / ".join(f"{rows[t]:.0f}" for t in tasks)
+                        + f" (min {min(rows.values()):.0f})")
+        lines.append(f"- {_label(method)}: " + "; ".join(runs) + f"; chose {selection['chosen'][method]}.")
+    return ("Validation scores (" + " / ".join(t.removesuffix("-v3") for t in tasks) + ": mean success % over the "
+            f"validation p's; cells `{selection['validation_options']}` on the validation split, MT1 seed 2000 + s):"
+            "\n\n" + "\n".join(lines))
 
 
 def paper(results: Path) -> str:
@@ -1328,7 +1352,8 @@ RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
                                                           methods=("membot_lstm_partial10", "memoryless_encoder"))
                 for task, runs in ENCODER_RUNS.items()},
              "square_grasp": square_grasp, "square_sources": square_sources,
-             "pixels_no_prev": functools.partial(pixels, name="pixels_no_prev", target="results-pixels-no-prev")}
+             "pixels_no_prev": functools.partial(pixels, name="pixels_no_prev", target="results-pixels-no-prev"),
+             "pixels_steps": functools.partial(pixels, name="pixels_steps", target="results-pixels-steps")}
 DOCUMENTS = ("README.md", "docs/scaling.md")  # the files whose generated blocks this script keeps
 
 
