@@ -522,7 +522,7 @@ def pixels(results: Path, name: str = "pixels", target: str = "results-pixels") 
     """Pixel MEMBOT beside the memoryless pixel policy: outages of every sensor (``results/eval_dropout/<name>``),
     and of the camera alone, the proprioceptive state always seen (``<name>_cameras``), with the issue's per-task
     targets."""
-    from membot.evaluation.report import success_intervals
+    from membot.evaluation.report import ratio_interval, success_intervals
 
     folders = {"all": results / "eval_dropout" / name, "cameras": results / "eval_dropout" / f"{name}_cameras"}
     metas = {k: json.loads((f / "summary.json").read_text()) for k, f in folders.items()}
@@ -536,6 +536,7 @@ def pixels(results: Path, name: str = "pixels", target: str = "results-pixels") 
     lines = ["| method | outage hides | " + " | ".join(t.removesuffix("-v3") for t in tasks)
              + f" | min p=1.0 | min retention p={p:g} |", "|---|---|" + "---|" * (len(tasks) + 2)]
     retention: dict[tuple[str, str], float] = {}
+    lowest: dict[tuple[str, str], str] = {}  # the task that gives the minimum retention
     clean: dict[tuple[str, str], float] = {}
     for method in _ordered(scale["methods"]):
         for setting, what in (("all", "every sensor"), ("cameras", "the camera only")):
@@ -549,13 +550,22 @@ def pixels(results: Path, name: str = "pixels", target: str = "results-pixels") 
                            + never)
                 kept.append(c.loc[(method, t, "iid", p), "success"] / full["success"] if full["success"] > 0 else 0.0)
             retention[method, setting] = min(kept)
+            lowest[method, setting] = tasks[kept.index(min(kept))]
             clean[method, setting] = min(c.loc[(method, t, "iid", 1.0), "success"] for t in tasks)
             lines.append(f"| {_label(method)} | {what} | " + " | ".join(row)
                          + f" | {clean[method, setting]:.0f} | {retention[method, setting]:.3f} |")
     membot = next(m for m in scale["methods"] if m.startswith("membot"))
-    held, floor = _met(retention[membot, "cameras"], 0.8, ".3f"), _met(clean[membot, "all"], 90, ".0f")
+    camera_cells = cells["cameras"]
+    worst = lowest[membot, "cameras"]
+    half, whole = (camera_cells.loc[(membot, worst, "iid", q)] for q in (p, 1.0))
+    row = {"retention": retention[membot, "cameras"]}
+    if whole["successes"] > 0:  # its 95% interval (MOVER-R from the two cells' Wilson intervals)
+        row["retention_interval"] = ratio_interval(int(half["successes"]), int(half["episodes"]),
+                                                   int(whole["successes"]), int(whole["episodes"]))
+    held, floor = _met_retention(row, "retention", 0.8), _met(clean[membot, "all"], 90, ".0f")
     notes = (f"- {_label(membot)}: success at p = 1.0 on both tasks {floor}; retention at "
-             f"p = {p:g} with the camera dropped and proprioception kept {held} (every sensor dropping: "
+             f"p = {p:g} with the camera dropped and proprioception kept {held} ({worst.removesuffix('-v3')}; "
+             "every sensor dropping: "
              f"{retention[membot, 'all']:.3f}).")
     if blind:  # what the camera is used for: success with it black throughout, beside every frame seen
         c = cells["cameras"]
@@ -573,9 +583,11 @@ def pixels(results: Path, name: str = "pixels", target: str = "results-pixels") 
     chosen_by = folders["all"] / "selection.json"  # scripts/choose_steps.py: each row's steps chosen on validation
     if chosen_by.is_file():
         selection = json.loads(chosen_by.read_text())
-        steps = (" or ".join(str(n) for n in selection["steps"]) + " steps (each row's chosen on the validation "
-                 "split from one run's checkpoints: " + ", ".join(f"{_label(m)} {n}" for m, n in
-                                                                  sorted(selection["chosen"].items())) + ")")
+        counts = set(selection["chosen"].values())
+        grid = " / ".join(str(n) for n in selection["steps"])
+        steps = (f"{counts.pop()} steps for every row" if len(counts) == 1 else
+                 "steps per row (" + ", ".join(f"{_label(m)} {n}" for m, n in sorted(selection["chosen"].items()))
+                 + ")") + f" (chosen on the validation split among {grid}, scores below)"
         walls = selection["wall_time_s"] / 60  # training, validation and both test settings
         notes += "\n\n" + _steps_validation(selection, tasks)
     return (f"Success (%) at p = {' / '.join(f'{q:g}' for q in probs)} (the first with its Wilson 95% interval), iid "
