@@ -40,11 +40,12 @@ SET_HERE = ("train_steps", "split", "output_dir", "checkpoints")
 def step_model(run_model: Path, step: int) -> Path:
     """The ``pretrained_model`` of checkpoint ``step`` of the run whose newest one is ``run_model``
     (``<run>/checkpoints/last/pretrained_model``); a step the run did not save is an error naming those it did."""
+    from membot.training.pretrain import saved_steps
+
     checkpoints = run_model.parents[1]
-    saved = {int(p.name): p for p in checkpoints.iterdir() if p.name.isdigit()} if checkpoints.is_dir() else {}
-    if step not in saved:
-        raise ValueError(f"{checkpoints} holds no checkpoint of step {step}; it has {sorted(saved)}")
-    return saved[step] / "pretrained_model"
+    if step not in saved_steps(checkpoints.parent):
+        raise ValueError(f"{checkpoints} holds no checkpoint of step {step}; it has {saved_steps(checkpoints.parent)}")
+    return next(p for p in checkpoints.iterdir() if p.name.isdigit() and int(p.name) == step) / "pretrained_model"
 
 
 def scores(episodes: pd.DataFrame) -> pd.DataFrame:
@@ -72,6 +73,7 @@ def choose(by_steps: dict[int, pd.DataFrame]) -> dict[str, int]:
 
 
 def selection_markdown(by_steps: dict[int, pd.DataFrame], chosen: dict[str, int], validation: str) -> str:
+    """selection.md: every method's validation score per task at every step count, and which it chose."""
     tasks = sorted(set().union(*(set(s["task"]) for s in by_steps.values())))
     lines = [f"# Training steps chosen on the validation split\n\nValidation cells: `{validation}`. Score: per task "
              "the mean success (%) over the validation p's, then the minimum over tasks; the highest wins, a tie "
