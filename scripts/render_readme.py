@@ -1365,7 +1365,9 @@ RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
                 for task, runs in ENCODER_RUNS.items()},
              "square_grasp": square_grasp, "square_sources": square_sources,
              "pixels_no_prev": functools.partial(pixels, name="pixels_no_prev", target="results-pixels-no-prev"),
-             "pixels_steps": functools.partial(pixels, name="pixels_steps", target="results-pixels-steps")}
+             "pixels_steps": functools.partial(pixels, name="pixels_steps", target="results-pixels-steps"),
+             "pixels_steps_seed1001": functools.partial(pixels, name="pixels_steps_seed1001",
+                                                        target="results-pixels-steps-seed1001")}
 DOCUMENTS = ("README.md", "docs/scaling.md")  # the files whose generated blocks this script keeps
 
 
