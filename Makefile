@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-tuned-square-matrix3 results-tuned-square-matrix3-1000 results-tuned-square-matrix-encoder results-tuned-square-matrix-memoryless results-tuned-can-matrix3 results-tuned-can-matrix-memoryless results-tuned-can-matrix-encoder robomimic-data-matrix results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-steps results-transfer-belief-seeds results-transfer-online results-transfer-tcp5 results-transfer-wide15 results-transfer-wider10 results-transfer-no-prev14 results-transfer-wide36 results-transfer-wide36-seeds results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-pixels-steps results-pixels-steps-seed1001 results-robomimic-pixels readme render-targets collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-tuned-square-matrix3 results-tuned-square-matrix3-1000 results-tuned-square-matrix-encoder results-tuned-square-matrix-memoryless results-tuned-can-matrix3 results-tuned-can-matrix-memoryless results-tuned-can-matrix-encoder robomimic-data-matrix results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-steps results-transfer-belief-seeds results-transfer-online results-transfer-tcp5 results-transfer-wide15 results-transfer-wider10 results-transfer-no-prev14 results-transfer-wide36 results-transfer-wide36-seeds results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-pixels-steps results-pixels-steps-seed1001 results-pixels-steps-seed1002 results-robomimic-pixels readme render-targets collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -480,15 +480,16 @@ results-pixels-steps: install
 	  --test="--camera_dropout=all --output_dir=$(PIXEL_STEPS_DIR)" \
 	  --test="--camera_dropout=cameras --obs_probs=[0.0,0.5,0.75,1.0] --output_dir=$(PIXEL_STEPS_DIR)_cameras"
 
-# results/eval_dropout/pixels_steps_seed1001 and pixels_steps_seed1001_cameras: the steps results-pixels-steps chose
-# (12,000 for both rows), trained again at training seed 1001, on the same test cells
+# results/eval_dropout/pixels_steps_seed<N> and pixels_steps_seed<N>_cameras: the steps results-pixels-steps chose
+# (12,000 for both rows), trained again at training seed N (1001, 1002), on the same test cells
+PIXEL_TRAIN_SEEDS = 1001 1002
 PIXEL_SEED_ARGS = $(PIXEL_COMMON) $(PIXEL_NO_PREV_POLICY) --work_dir=outputs/eval_dropout/pixels_steps --train_steps=12000 \
-  --train_seed=1001 --selection_note='the steps make results-pixels-steps chose on validation at training seed 1000 (12000 for both rows; results/eval_dropout/pixels_steps/selection.md), trained at training seed 1001; the other settings not tuned on pixels: the MEMBOT settings the state tuning chose on its validation split (results/eval_dropout/tuned/selection.md), at batch 32, for both rows; conv channels [16,16,16] for CPU time'
-results-pixels-steps-seed1001: install
+  --train_seed=$* --selection_note='the steps make results-pixels-steps chose on validation at training seed 1000 (12000 for both rows; results/eval_dropout/pixels_steps/selection.md), trained at training seed $*; the other settings not tuned on pixels: the MEMBOT settings the state tuning chose on its validation split (results/eval_dropout/tuned/selection.md), at batch 32, for both rows; conv channels [16,16,16] for CPU time'
+$(PIXEL_TRAIN_SEEDS:%=results-pixels-steps-seed%): results-pixels-steps-seed%: install
 	MUJOCO_GL=egl $(VENV)/bin/membot eval-dropout $(PIXEL_SEED_ARGS) --camera_dropout=all \
-	  --output_dir=results/eval_dropout/pixels_steps_seed1001
+	  --output_dir=results/eval_dropout/pixels_steps_seed$*
 	MUJOCO_GL=egl $(VENV)/bin/membot eval-dropout $(PIXEL_SEED_ARGS) --camera_dropout=cameras \
-	  --obs_probs='[0.0,0.5,0.75,1.0]' --output_dir=results/eval_dropout/pixels_steps_seed1001_cameras
+	  --obs_probs='[0.0,0.5,0.75,1.0]' --output_dir=results/eval_dropout/pixels_steps_seed$*_cameras
 
 # results/eval_dropout/robomimic_pixels: robosuite Lift from a 64x64 agentview camera and proprioception only (the
 # cube is seen by the camera alone): 100 scripted attempts recorded with the camera (successes kept), the MetaWorld

@@ -40,12 +40,14 @@ SET_HERE = ("train_steps", "split", "output_dir", "checkpoints")
 def step_model(run_model: Path, step: int) -> Path:
     """The ``pretrained_model`` of checkpoint ``step`` of the run whose newest one is ``run_model``
     (``<run>/checkpoints/last/pretrained_model``); a step the run did not save is an error naming those it did."""
-    from membot.training.pretrain import saved_steps
+    from membot.training.pretrain import step_folder
 
-    checkpoints = run_model.parents[1]
-    if step not in saved_steps(checkpoints.parent):
-        raise ValueError(f"{checkpoints} holds no checkpoint of step {step}; it has {saved_steps(checkpoints.parent)}")
-    return next(p for p in checkpoints.iterdir() if p.name.isdigit() and int(p.name) == step) / "pretrained_model"
+    return step_folder(run_model.parents[2], step) / "pretrained_model"
+
+
+def _checkpoints_option(models: dict[str, str]) -> str:
+    """eval-dropout's ``--checkpoints`` option acting each method with the given ``pretrained_model``."""
+    return "--checkpoints={" + ", ".join(f"{m}: {p}" for m, p in models.items()) + "}"
 
 
 def scores(episodes: pd.DataFrame) -> pd.DataFrame:
@@ -118,8 +120,7 @@ def main(argv: list[str] | None = None) -> None:
             f"--output_dir={Path(run_cfg.work_dir) / f'validation_steps{steps}'}"]
         if steps != longest:  # its own cell log, in its output folder
             models = {m: str(step_model(checkpoint_dir(run_cfg, m), steps)) for m in run_cfg.methods}
-            stage += ["--checkpoints=" + "{" + ", ".join(f"{m}: {p}" for m, p in models.items()) + "}",
-                      f"--work_dir={Path(run_cfg.work_dir) / f'validation_steps{steps}'}"]
+            stage += [_checkpoints_option(models), f"--work_dir={Path(run_cfg.work_dir) / f'validation_steps{steps}'}"]
         cfg = _parse(EvalDropoutConfig, stage)
         out = run_eval_dropout(cfg, command="python scripts/choose_steps.py (validation) membot eval-dropout "
                                + shlex.join(stage))
@@ -136,7 +137,7 @@ def main(argv: list[str] | None = None) -> None:
     for extra in args.test:
         stage = common + [f"--train_steps={longest}", f"--selection_note={note}"] + shlex.split(extra)
         if earlier:
-            stage.append("--checkpoints=" + "{" + ", ".join(f"{m}: {p}" for m, p in earlier.items()) + "}")
+            stage.append(_checkpoints_option(earlier))
         cfg = _parse(EvalDropoutConfig, stage)
         tests.append(str(run_eval_dropout(cfg, command="python scripts/choose_steps.py (test) membot eval-dropout "
                                           + shlex.join(stage))))

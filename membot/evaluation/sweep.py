@@ -549,9 +549,10 @@ def _plan_training(runs: list[Run]) -> tuple[list[Run], list[tuple[Path, Any, Pa
 
 
 def _saves_at(train: Any) -> set[int]:
-    """The steps a ``PretrainConfig``'s run will save a checkpoint at (LeRobot: every ``save_freq`` steps, and the
-    last step)."""
-    return set(range(train.save_freq, train.steps + 1, train.save_freq)) | {train.steps}
+    """The steps a ``PretrainConfig``'s run will save a checkpoint at, by LeRobot's rule as ``membot train`` uses it."""
+    from lerobot.common.train_utils import should_save_checkpoint
+
+    return {step for step in range(1, train.steps + 1) if should_save_checkpoint(step, train.save_freq, train.steps)}
 
 
 @contextmanager

@@ -121,6 +121,15 @@ def saved_steps(output_dir: str | Path) -> list[int]:
     return sorted(int(p.name) for p in folder.iterdir() if p.name.isdigit()) if folder.is_dir() else []
 
 
+def step_folder(output_dir: str | Path, step: int) -> Path:
+    """The checkpoint folder of ``step`` in a run folder (LeRobot pads the step's digits); a step the run did not
+    save is an error naming those it did."""
+    folder = Path(output_dir) / "checkpoints"
+    if step not in saved_steps(output_dir):
+        raise ValueError(f"{folder} holds no checkpoint of step {step}; it has {saved_steps(output_dir)}")
+    return next(p for p in folder.iterdir() if p.name.isdigit() and int(p.name) == step)
+
+
 def copy_run(source: str | Path, cfg: PretrainConfig) -> Path:
     """Make the run at ``source`` (same ``training_key`` less the acting fields, and either the same steps or a
     longer run that saved a checkpoint at ``cfg.steps``) into ``cfg``'s run without training: its checkpoints up to
@@ -149,10 +158,8 @@ def copy_run(source: str | Path, cfg: PretrainConfig) -> Path:
     shutil.copytree(source, staging, symlinks=True, ignore=left_out)
     if reached != cfg.steps:  # `last` names the newest step folder, relative as LeRobot writes it
         last = staging / "checkpoints" / "last"
-        step_folder = next(p.name for p in (staging / "checkpoints").iterdir()
-                           if p.name.isdigit() and int(p.name) == cfg.steps)
         last.unlink()
-        last.symlink_to(step_folder)
+        last.symlink_to(step_folder(staging, cfg.steps).name)
     for model in (staging / "checkpoints").glob("*/pretrained_model"):
         if model.parent.is_symlink():
             continue  # `last` points at a step folder, rewritten on its own
