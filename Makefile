@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-tuned-square-matrix3 results-tuned-square-matrix3-1000 results-tuned-square-matrix-encoder results-tuned-square-matrix-memoryless results-tuned-can-matrix3 results-tuned-can-matrix-memoryless results-tuned-can-matrix-encoder robomimic-data-matrix results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-steps results-transfer-belief-seeds results-transfer-online results-transfer-tcp5 results-transfer-wide15 results-transfer-wider10 results-transfer-no-prev14 results-transfer-wide36 results-transfer-wide36-seeds results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-pixels-steps results-pixels-steps-seed1001 results-pixels-steps-seed1002 results-robomimic-pixels readme render-targets collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-tuned-square-matrix3 results-tuned-square-matrix3-1000 results-tuned-square-matrix-encoder results-tuned-square-matrix-memoryless results-tuned-can-matrix3 results-tuned-can-matrix-memoryless results-tuned-can-matrix-encoder robomimic-data-matrix results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-steps results-transfer-belief-seeds results-transfer-online results-transfer-tcp5 results-transfer-wide15 results-transfer-wider10 results-transfer-no-prev14 results-transfer-wide36 results-transfer-wide36-seeds results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-pixels-steps results-pixels-steps-seed1001 results-pixels-steps-seed1002 results-pixels-seeds results-pixels-act results-robomimic-pixels readme render-targets collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -490,6 +490,42 @@ $(PIXEL_TRAIN_SEEDS:%=results-pixels-steps-seed%): results-pixels-steps-seed%: i
 	  --output_dir=results/eval_dropout/pixels_steps_seed$*
 	MUJOCO_GL=egl $(VENV)/bin/membot eval-dropout $(PIXEL_SEED_ARGS) --camera_dropout=cameras \
 	  --obs_probs='[0.0,0.5,0.75,1.0]' --output_dir=results/eval_dropout/pixels_steps_seed$*_cameras
+
+# every training seed of the chosen pixel setting: the README's pooled block reads their folders
+results-pixels-seeds: results-pixels-steps $(PIXEL_TRAIN_SEEDS:%=results-pixels-steps-seed%)
+
+# results/eval_dropout/pixels_act and pixels_act_cameras: a reference row from LeRobot's own camera policy, ACT,
+# trained by lerobot-train on the pixel dataset less observation.environment_state (LeRobot's dataset editor; ACT
+# would act on it, and the env gives only the camera and proprioception), acted by eval-dropout on the same test
+# cells as the pixel rows. Small for CPU time and not tuned: no VAE (scripted demos), a 10-step chunk run whole,
+# lr 1e-4 from scratch (no ImageNet weights here), batch 32, 3,000 steps (the pixel rows' first recipe)
+PIXEL_ACT = outputs/pixels_act
+PIXEL_ACT_STEPS = 3000
+PIXEL_ACT_MODEL = $(PIXEL_ACT)/train/checkpoints/last/pretrained_model
+PIXEL_ACT_TRAIN = --policy.type=act --dataset.repo_id=local/membot_pixels_corner64_noenv --dataset.root=$(PIXEL_ACT)/dataset \
+  --policy.pretrained_backbone_weights=null --policy.device=cpu --policy.push_to_hub=false --policy.dim_model=128 \
+  --policy.n_heads=4 --policy.dim_feedforward=512 --policy.n_encoder_layers=2 --policy.n_decoder_layers=1 \
+  --policy.use_vae=false --policy.chunk_size=10 --policy.n_action_steps=10 --policy.optimizer_lr=1e-4 \
+  --policy.optimizer_lr_backbone=1e-4 --steps=$(PIXEL_ACT_STEPS) --batch_size=32 --num_workers=0 --save_freq=500 \
+  --log_freq=100 --seed=1000 --output_dir=$(PIXEL_ACT)/train --wandb.enable=false
+PIXEL_ACT_EVAL = $(PIXEL_COMMON) --methods='[lerobot_act]' --checkpoints='{lerobot_act: $(PIXEL_ACT_MODEL)}' \
+  --work_dir=$(PIXEL_ACT)/eval --selection_note='a reference row, not tuned: LeRobot ACT as make results-pixels-act trains it ($(PIXEL_ACT_STEPS) steps, batch 32, lr 1e-4, no VAE, 10-step chunks run whole)'
+results-pixels-act: install
+	@# the pixel rows' dataset (eval-dropout collects it the same way when it is missing)
+	test -f "$$($(PY) -c "from membot.data.writing import default_root; print(default_root('local/membot_pixels_corner64'))")/meta/info.json" \
+	  || MUJOCO_GL=egl $(VENV)/bin/membot collect metaworld \
+	  --tasks='[plate-slide-v3,drawer-close-v3]' --episodes=60 --cameras='[corner]' --image_size=64 --state=proprio \
+	  --repo_id=local/membot_pixels_corner64
+	test -f $(PIXEL_ACT)/dataset/meta/info.json || $(VENV)/bin/lerobot-edit-dataset --repo_id=local/membot_pixels_corner64 \
+	  --new_repo_id=local/membot_pixels_corner64_noenv --new_root=$(PIXEL_ACT)/dataset --operation.type=remove_feature \
+	  --operation.feature_names="['observation.environment_state']"
+	@# a finished run is kept; an interrupted one resumes from its last checkpoint
+	if [ ! -d $(PIXEL_ACT)/train/checkpoints/last ]; then $(VENV)/bin/lerobot-train $(PIXEL_ACT_TRAIN); \
+	elif [ ! -d $(PIXEL_ACT)/train/checkpoints/$$(printf %06d $(PIXEL_ACT_STEPS)) ]; then $(VENV)/bin/lerobot-train \
+	  --resume=true --config_path=$(PIXEL_ACT_MODEL)/train_config.json; fi
+	MUJOCO_GL=egl $(VENV)/bin/membot eval-dropout $(PIXEL_ACT_EVAL) --camera_dropout=all --output_dir=results/eval_dropout/pixels_act
+	MUJOCO_GL=egl $(VENV)/bin/membot eval-dropout $(PIXEL_ACT_EVAL) --camera_dropout=cameras \
+	  --obs_probs='[0.0,0.5,0.75,1.0]' --output_dir=results/eval_dropout/pixels_act_cameras
 
 # results/eval_dropout/robomimic_pixels: robosuite Lift from a 64x64 agentview camera and proprioception only (the
 # cube is seen by the camera alone): 100 scripted attempts recorded with the camera (successes kept), the MetaWorld

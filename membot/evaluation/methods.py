@@ -21,6 +21,7 @@ class Method:
     label: str  # the row name in tables (the paper's wording for its rows)
     policy: dict[str, Any] = field(default_factory=dict)
     paper_row: bool = False
+    lerobot_type: str | None = None  # a LeRobot policy of this type, trained elsewhere (lerobot-train): acted only
 
 
 METHODS: dict[str, Method] = {
@@ -53,7 +54,24 @@ BOUNDED_LIKELIHOOD = {"bc_likelihood": "bounded_mean", "head_init_scale": 0.01}
 EXPERT = "expert"  # the scripted MetaWorld expert, memoryless (harness checks; no training)
 
 
+LEROBOT_PREFIX = "lerobot_"  # lerobot_<type>: a checkpoint of LeRobot's own policy <type> (act, diffusion, ...)
+
+
 def get_method(name: str) -> Method:
-    if name not in METHODS:
-        raise ValueError(f"unknown method {name!r}; choose from {sorted(METHODS)} (or {EXPERT!r})")
-    return METHODS[name]
+    """A registered method, or ``lerobot_<type>`` for any policy type LeRobot knows: a reference row a sweep acts
+    from the checkpoint it is given (``--checkpoints``) and does not train, since its recipe is LeRobot's."""
+    if name in METHODS:
+        return METHODS[name]
+    if name.startswith(LEROBOT_PREFIX):
+        import lerobot.policies  # noqa: F401  (registers LeRobot's policy types)
+        from lerobot.configs.policies import PreTrainedConfig
+
+        kind = name.removeprefix(LEROBOT_PREFIX)
+        known = PreTrainedConfig.get_known_choices()
+        if kind not in known or kind == "membot":
+            raise ValueError(f"method {name!r}: {kind!r} is not a LeRobot policy type other than membot; LeRobot "
+                             f"knows {sorted(set(known) - {'membot'})}")
+        return Method(name, f"LeRobot {kind.upper() if len(kind) <= 4 else kind} (trained by lerobot-train)",
+                      lerobot_type=kind)
+    raise ValueError(f"unknown method {name!r}; choose from {sorted(METHODS)}, {EXPERT!r}, or "
+                     f"{LEROBOT_PREFIX}<type> for a LeRobot policy's checkpoint")

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from membot.evaluation.methods import EXPERT, METHODS
+from membot.evaluation.methods import EXPERT, get_method
 
 # the paper's Table 2, as published (arXiv 2509.11225; results/paper/table2_absolute.csv), kept beside our results
 PAPER_TABLE = Path(__file__).resolve().parents[2] / "results" / "paper" / "table2_absolute.csv"
@@ -20,7 +20,12 @@ KEYS = ["method", "task", "mode", "p"]
 
 
 def label(method: str) -> str:
-    return METHODS[method].label if method in METHODS else ("Scripted expert" if method == EXPERT else method)
+    if method == EXPERT:
+        return "Scripted expert"
+    try:
+        return get_method(method).label
+    except ValueError:
+        return method
 
 
 def run_keys(records: pd.DataFrame) -> list[str]:

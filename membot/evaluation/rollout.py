@@ -178,11 +178,18 @@ def check_observation_size(policy, env: gym.Env, source: str, task: str) -> None
         raise ValueError(f"checkpoint {source} takes observation.state of shape {want}, but the {task} env gives "
                          f"{got}: it was trained on another observation layout")
     cameras = {f"observation.images.{c}": tuple(s.shape) for c, s in space["pixels"].spaces.items()} if pixels else {}
-    for key in getattr(policy, "image_keys", []):
-        c, h, w = policy.config.input_features[key].shape
+    for key, feature in policy.config.image_features.items():  # any LeRobot policy's cameras
+        c, h, w = feature.shape
         if cameras.get(key) != (h, w, c):
             raise ValueError(f"checkpoint {source} reads camera {key} at {h}x{w}, but the {task} env renders "
                              f"{cameras or 'no cameras'}: evaluate it in a pixel env with that camera and size")
+    # MEMBOT keeps observation.environment_state as a training-only reconstruction target; another policy acts on
+    # every input it was trained with, and these envs give the state and the cameras only
+    others = sorted(set(policy.config.input_features) - {OBS_STATE, *policy.config.image_features})
+    if others and policy.config.type != "membot":
+        raise ValueError(f"checkpoint {source} acts on {others}, which the {task} env does not give (it gives "
+                         f"{[OBS_STATE, *cameras]}): train it on a dataset without them (lerobot-edit-dataset "
+                         "--operation.type=remove_feature)")
 
 
 def eval_options(protocol: Protocol, eval_seed: int, dropout: DropoutConfig, robosuite: bool = False,

@@ -221,6 +221,17 @@ class EvalDropoutConfig:
                 self.checkpoints[m] = str(resolve_checkpoint(path))
             except FileNotFoundError as e:
                 raise FileNotFoundError(f"checkpoint for {m!r} not found: {e}") from e
+        for m in self.methods:  # a LeRobot policy's row acts a checkpoint lerobot-train wrote; the sweep trains none
+            kind = None if m == EXPERT else get_method(m).lerobot_type
+            if kind is None:
+                continue
+            if m not in self.checkpoints:
+                raise ValueError(f"method {m!r} is LeRobot's {kind} policy, which eval-dropout does not train: train "
+                                 f"it with lerobot-train --policy.type={kind} and pass --checkpoints='{{{m}: "
+                                 "<output_dir>/checkpoints/last/pretrained_model}'")
+            saved = json.loads((Path(self.checkpoints[m]) / "config.json").read_text()).get("type")
+            if saved != kind:
+                raise ValueError(f"checkpoints[{m!r}] = {self.checkpoints[m]} is a {saved!r} policy, not {kind!r}")
         DropoutConfig(mode="burst", p=min(self.burst_obs_probs), mean_outage=self.burst_mean_outage)
         small = self.preset in ("demo", "small")
         check_aim(self.expert_aim)

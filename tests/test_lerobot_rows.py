@@ -1,0 +1,98 @@
+"""eval-dropout acts a checkpoint of LeRobot's own policies (``lerobot_<type>``, here ACT) as a reference row: the
+same episodes as lerobot-eval gives it in the env plugin, and clear errors where it cannot act."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld
+
+BIN = Path(sys.executable).parent
+SIZE = 16
+ENV = {**os.environ, "MUJOCO_GL": "egl"}
+
+
+def run(args: list, timeout: int = 600) -> None:
+    proc = subprocess.run([str(a) for a in args], env=ENV, capture_output=True, text=True, timeout=timeout)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
+
+
+def train_act(repo_id: str, root: Path, out: Path) -> Path:
+    """Two steps of a small ACT through lerobot-train (no ImageNet weights here)."""
+    run([BIN / "lerobot-train", "--policy.type=act", f"--dataset.repo_id={repo_id}", f"--dataset.root={root}",
+         "--policy.pretrained_backbone_weights=null", "--policy.device=cpu", "--policy.push_to_hub=false",
+         "--policy.dim_model=32", "--policy.n_heads=2", "--policy.dim_feedforward=64", "--policy.n_encoder_layers=1",
+         "--policy.n_decoder_layers=1", "--policy.use_vae=false", "--policy.chunk_size=5", "--policy.n_action_steps=5",
+         "--steps=2", "--batch_size=2", "--num_workers=0", "--save_freq=2", f"--output_dir={out}",
+         "--wandb.enable=false"])
+    return out / "checkpoints" / "last" / "pretrained_model"
+
+
+@pytest.fixture(scope="module")
+def act_runs(tmp_path_factory) -> dict[str, Path]:
+    """A proprioceptive pixel dataset, the same less observation.environment_state (LeRobot's dataset editor), and an
+    ACT trained on each."""
+    tmp = tmp_path_factory.mktemp("act")
+    root = collect_metaworld(CollectMetaWorldConfig(tasks=["reach-v3"], episodes=2, cameras=["corner2"],
+                                                    image_size=SIZE, state="proprio", repo_id="local/act_pix",
+                                                    root=str(tmp / "pix"), progress=False))
+    run([BIN / "lerobot-edit-dataset", "--repo_id=local/act_pix", f"--root={root}", "--new_repo_id=local/act_noenv",
+         f"--new_root={tmp / 'noenv'}", "--operation.type=remove_feature",
+         "--operation.feature_names=['observation.environment_state']"])
+    return {"data": root, "act": train_act("local/act_noenv", tmp / "noenv", tmp / "act"),
+            "act_env_state": train_act("local/act_pix", root, tmp / "act_env_state")}
+
+
+def sweep_args(act_runs: dict[str, Path], work: Path, checkpoint: str = "act", method: str = "lerobot_act") -> list:
+    return ["--preset=small", "--tasks=[reach-v3]", f"--methods=[{method}]",
+            f"--checkpoints={{{method}: {act_runs[checkpoint]}}}", "--modes=[iid]", "--obs_probs=[0.5,1.0]",
+            "--seeds=[0]", "--episodes=2", "--cameras=[corner2]", f"--image_size={SIZE}", "--state=proprio",
+            "--dataset_repo_id=local/act_pix", f"--dataset_root={act_runs['data']}", "--workers=1", "--num_envs=2",
+            "--camera_dropout=cameras", f"--work_dir={work}", f"--output_dir={work / 'out'}", "--progress=false"]
+
+
+def test_an_act_checkpoint_is_a_sweep_row_with_lerobot_evals_episodes(act_runs, tmp_path):
+    from membot.cli.main import _parse
+    from membot.evaluation.sweep import EvalDropoutConfig, run_eval_dropout
+
+    out = run_eval_dropout(_parse(EvalDropoutConfig, sweep_args(act_runs, tmp_path / "sweep")))
+    episodes = pd.read_csv(out / "episodes.csv")
+    assert set(episodes["method"]) == {"lerobot_act"} and len(episodes) == 4  # 2 p's x 2 episodes
+    seen = episodes.groupby("p")["available_fraction"].mean()
+    assert seen[1.0] == 1.0 and seen[0.5] < 1.0  # the camera drops at p = 0.5
+    assert "LeRobot ACT (trained by lerobot-train)" in (out / "table_intervals.md").read_text()
+    assert not (tmp_path / "sweep" / "checkpoints").exists()  # nothing trained: the row is the given checkpoint
+
+    # LeRobot's own loop on the env plugin gives the checkpoint the same two episodes, return for return
+    run([BIN / "lerobot-eval", f"--policy.path={act_runs['act']}", "--env.type=membot_metaworld",
+         "--env.task=reach-v3", "--env.cameras=[corner2]", f"--env.image_size={SIZE}", "--env.state=proprio",
+         "--env.dropout.p=0.5", "--env.dropout_group=cameras", "--eval.n_episodes=2", "--eval.batch_size=2",
+         "--eval.use_async_envs=false", "--policy.device=cpu", f"--output_dir={tmp_path / 'lerobot_eval'}"])
+    theirs = json.loads((tmp_path / "lerobot_eval" / "eval_info.json").read_text())["per_task"][0]["metrics"]
+    ours = episodes[episodes["p"] == 0.5].sort_values("episode")["episode_return"]
+    np.testing.assert_allclose(ours.to_numpy(), theirs["sum_rewards"], rtol=1e-5)
+
+
+def test_a_lerobot_row_it_cannot_act_is_refused_naming_why(act_runs, tmp_path):
+    from membot.cli.main import _parse
+    from membot.evaluation.methods import get_method
+    from membot.evaluation.sweep import EvalDropoutConfig, run_eval_dropout
+
+    with pytest.raises(ValueError, match="'foo' is not a LeRobot policy type other than membot"):
+        get_method("lerobot_foo")
+    args = sweep_args(act_runs, tmp_path)
+    with pytest.raises(ValueError, match="eval-dropout does not train: train it with lerobot-train --policy.type=act"):
+        _parse(EvalDropoutConfig, [a for a in args if not a.startswith("--checkpoints=")])
+    with pytest.raises(ValueError, match="is a 'act' policy, not 'diffusion'"):
+        _parse(EvalDropoutConfig, sweep_args(act_runs, tmp_path, method="lerobot_diffusion"))
+    # an ACT that acts on the environment state, which the env does not give
+    cfg = _parse(EvalDropoutConfig, sweep_args(act_runs, tmp_path / "env_state", checkpoint="act_env_state"))
+    with pytest.raises(ValueError, match=r"acts on \['observation.environment_state'\], which the reach-v3 env"):
+        run_eval_dropout(cfg)
+    assert not (tmp_path / "env_state" / "out").exists()  # no half-written output
