@@ -12,12 +12,13 @@ validation cells, and the step count is chosen on validation positions and masks
 
 ``--common`` holds `membot eval-dropout`'s options for every stage (without ``--train_steps``, ``--split``,
 ``--output_dir`` and ``--checkpoints``, which this script sets; a ``--selection_note`` there says what chose the
-other settings, and the test outputs add the steps' choice to it). The longest step count trains (or reuses) the run
-in the common ``--work_dir``. Each step count is scored on validation: per method and task, mean success over the
-validation p's; per method, the minimum over tasks; the highest wins, a tie going to fewer steps. Writes
-``DIR/selection.json`` and ``DIR/selection.md``; validation tables go to ``W/validation_steps<N>/`` (never to
-``results/``), an earlier checkpoint's cell log beside them. Each ``--test`` runs the test split with every method's
-chosen checkpoint.
+other settings, and the test outputs add the steps' choice to it). The longest step count trains first (or is
+reused) in the common ``--work_dir``. Each step count is scored on validation: per method and task, mean success
+over the validation p's; per method, the minimum over tasks; the highest wins, a tie going to fewer steps. Writes
+``DIR/selection.json`` and ``DIR/selection.md``; each step count's validation tables go to ``W/validation_steps<N>/``
+(never to ``results/``) and its cell log to ``W/validation_steps<N>_cells/``, so a grid extended later reruns none of
+its cells. Each ``--test``
+runs the test split with every method's chosen checkpoint.
 """
 
 from __future__ import annotations
@@ -108,19 +109,28 @@ def main(argv: list[str] | None = None) -> None:
             raise SystemExit(f"{arg}: this script sets --{'/--'.join(SET_HERE)} itself")
 
     from membot.cli.main import _parse
-    from membot.evaluation.sweep import EvalDropoutConfig, checkpoint_dir, run_eval_dropout
+    from membot.evaluation.sweep import (
+        EvalDropoutConfig,
+        checkpoint_dir,
+        ensure_checkpoints,
+        ensure_dataset,
+        run_eval_dropout,
+    )
 
     start = time.perf_counter()
     longest = max(args.steps)
     run_cfg = _parse(EvalDropoutConfig, common + [f"--train_steps={longest}"])
+    ensure_dataset(run_cfg)
+    ensure_checkpoints(run_cfg)  # the longest run: every step count is one of its checkpoints
     by_steps: dict[int, pd.DataFrame] = {}
-    for steps in sorted(args.steps, reverse=True):  # the longest first: it trains the run the others read
+    for steps in sorted(args.steps, reverse=True):
+        # each count's cell log in a work folder of its own, beside its tables (eval-dropout replaces an output
+        # folder whole), so a grid extended later reruns none of its cells
+        folder = Path(run_cfg.work_dir) / f"validation_steps{steps}"
+        models = {m: str(step_model(checkpoint_dir(run_cfg, m), steps)) for m in run_cfg.methods}
         stage = common + shlex.split(args.validation) + [
-            f"--train_steps={longest}", "--split=validation",
-            f"--output_dir={Path(run_cfg.work_dir) / f'validation_steps{steps}'}"]
-        if steps != longest:  # its own cell log, in its output folder
-            models = {m: str(step_model(checkpoint_dir(run_cfg, m), steps)) for m in run_cfg.methods}
-            stage += [_checkpoints_option(models), f"--work_dir={Path(run_cfg.work_dir) / f'validation_steps{steps}'}"]
+            f"--train_steps={longest}", "--split=validation", f"--output_dir={folder}", _checkpoints_option(models),
+            f"--work_dir={folder}_cells"]
         cfg = _parse(EvalDropoutConfig, stage)
         out = run_eval_dropout(cfg, command="python scripts/choose_steps.py (validation) membot eval-dropout "
                                + shlex.join(stage))

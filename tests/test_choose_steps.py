@@ -94,6 +94,15 @@ def test_the_script_chooses_among_one_runs_checkpoints_which_equal_shorter_runs(
     with pytest.raises(ValueError, match=r"no checkpoint of step 5; it has \[2, 4, 6, 8\]"):
         choose_steps.step_model(checkpoint_dir(run, "memoryless_encoder"), 5)
 
+    # a longer grid continues the run and reruns none of the shorter counts' validation cells
+    choose_steps.main(["--steps", "4", "8", "16", f"--common={common}", "--out", str(out),
+                       "--validation=--obs_probs=[0.5,1.0] --seeds=[0] --episodes=1 --camera_dropout=cameras",
+                       f"--test=--obs_probs=[1.0] --seeds=[0] --episodes=1 --output_dir={test_out}"])
+    for steps in (4, 8):
+        summary = json.loads((work / f"validation_steps{steps}" / "summary.json").read_text())
+        assert summary["reused_cells"] == 4  # 2 methods x 2 p's x 1 seed, logged by the first grid
+    assert json.loads((out / "selection.json").read_text())["steps"] == [4, 8, 16]
+
 
 def test_the_script_refuses_the_options_it_sets_itself(tmp_path):
     with pytest.raises(SystemExit, match="sets --train_steps"):
