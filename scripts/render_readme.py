@@ -618,7 +618,7 @@ def pixels_seeds(results: Path, names: tuple[str, ...] = PIXEL_SEED_RUNS) -> str
     seeds, the pooled rate with its Wilson interval, and issue 21's targets on the pooled episodes and per seed."""
     import numpy as np
 
-    from membot.evaluation.report import ratio_interval, wilson
+    from membot.evaluation.report import difference_interval, ratio_interval, wilson
 
     runs: dict[str, dict[str, pd.DataFrame]] = {"all": {}, "cameras": {}}
     metas = []
@@ -688,6 +688,20 @@ def pixels_seeds(results: Path, names: tuple[str, ...] = PIXEL_SEED_RUNS) -> str
              "camera-only retention " + " / ".join(f"{v:.3f}" for v in kept_seeds)
              + f" (mean {kept_seeds.mean():.3f}, sd {kept_seeds.std(ddof=1):.3f}; {int((kept_seeds >= 0.8).sum())} "
              f"of {len(seeds)} meet 0.8)."]
+    for method in _ordered(scale["methods"]):
+        if method == membot:
+            continue
+        gaps = []
+        for setting, what in (("all", "every sensor dropping"), ("cameras", "the camera alone")):
+            each = []
+            for task in tasks:
+                (_, k1, n1), (_, k2, n2) = cell(setting, membot, task, p), cell(setting, method, task, p)
+                low, high = difference_interval(k1, n1, k2, n2)
+                each.append(f"{task.removesuffix('-v3')} {100 * (k1 / n1 - k2 / n2):+.0f} "
+                            f"[{100 * low:+.0f}, {100 * high:+.0f}]")
+            gaps.append(f"{what}: " + ", ".join(each))
+        notes.append(f"- {_label(membot)} minus {_label(method)} at p = {p:g}, pooled (points, Newcombe 95%): "
+                     + "; ".join(gaps) + ".")
     for method in _ordered(scale["methods"]):
         if method != membot:
             notes.append(f"- {_label(method)}, pooled: the minimum over tasks at p = 1.0 "

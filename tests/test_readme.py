@@ -37,12 +37,18 @@ def test_a_changed_result_makes_the_readme_stale(tmp_path):
 
 
 def test_every_results_folder_has_a_target_named_in_the_readme():
+    import subprocess
+
     readme = (ROOT / "README.md").read_text()
-    makefile = (ROOT / "Makefile").read_text()
+    # make's own database lists every target, those a static pattern rule makes included (make -p; the -q run of
+    # target ":" builds nothing)
+    database = subprocess.run(["make", "-pRrq", ":"], cwd=ROOT, capture_output=True, text=True).stdout
+    targets = set(re.findall(r"^([\w.-]+):", database, re.M))
     named = set(re.findall(r"`make ([\w-]+)`", readme)) | {
         f"bench-{b}" for b in re.findall(r"`(?:make )?bench-(\w+)`", readme)}
-    for target in named:
-        assert re.search(rf"^{re.escape(target)}:", makefile, re.M), f"README names `make {target}`; no such target"
+    assert {"test", "demo", "results-pixels-steps-seed1001"} <= targets  # the database was read
+    for target in sorted(named):
+        assert target in targets, f"README names `make {target}`; no such target"
     folders = {p.relative_to(ROOT).as_posix() for p in (ROOT / "results").iterdir() if p.is_dir()}
     folders |= {f"results/eval_dropout/{p.name}" for p in (ROOT / "results" / "eval_dropout").iterdir()}
     folders.discard("results/eval_dropout")
