@@ -1486,7 +1486,8 @@ RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              "pixels_steps": functools.partial(pixels, name="pixels_steps", target="results-pixels-steps"),
              **{name: functools.partial(pixels, name=name, target=f"results-{name.replace('_', '-')}")
                 for name in PIXEL_SEED_RUNS[1:]},
-             "pixels_seeds": pixels_seeds}
+             "pixels_seeds": pixels_seeds,
+             "pixels_act": functools.partial(pixels, name="pixels_act", target="results-pixels-act")}
 DOCUMENTS = ("README.md", "docs/scaling.md")  # the files whose generated blocks this script keeps
 
 
