@@ -83,9 +83,12 @@ def test_a_lerobot_row_it_cannot_act_is_refused_naming_why(act_runs, tmp_path):
     from membot.cli.main import _parse
     from membot.evaluation.methods import get_method
     from membot.evaluation.sweep import EvalDropoutConfig, run_eval_dropout
+    from membot.evaluation.tuning import TuneDropoutConfig
 
     with pytest.raises(ValueError, match="'foo' is not a LeRobot policy type other than membot"):
         get_method("lerobot_foo")
+    with pytest.raises(ValueError, match="which tune-dropout does not train"):
+        TuneDropoutConfig(methods=["lerobot_act"])
     args = sweep_args(act_runs, tmp_path)
     with pytest.raises(ValueError, match="eval-dropout does not train: train it with lerobot-train --policy.type=act"):
         _parse(EvalDropoutConfig, [a for a in args if not a.startswith("--checkpoints=")])

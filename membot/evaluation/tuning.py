@@ -142,7 +142,9 @@ class TuneDropoutConfig:
         if not self.candidates:
             raise ValueError("candidates is empty")
         for m in self.methods:
-            get_method(m)
+            if get_method(m).lerobot_type:  # tuning trains each candidate; LeRobot's own policies train elsewhere
+                raise ValueError(f"method {m!r} is LeRobot's {get_method(m).lerobot_type} policy, which tune-dropout "
+                                 "does not train: compare its checkpoint with membot eval-dropout --checkpoints")
         if not 0.0 < self.p < 1.0:
             raise ValueError(f"p={self.p} must be in (0, 1): it is compared with p = 1.0")
         for name in ("validation_seeds", "test_seeds", "train_seeds"):
