@@ -1,5 +1,6 @@
 """eval-dropout acts a checkpoint of LeRobot's own policies (``lerobot_<type>``, here ACT) as a reference row: the
-same episodes as lerobot-eval gives it in the env plugin, and clear errors where it cannot act."""
+same episodes as lerobot-eval gives it in the env plugin (and membot trace, step by step), and clear errors where it
+cannot act."""
 
 import json
 import os
@@ -77,6 +78,14 @@ def test_an_act_checkpoint_is_a_sweep_row_with_lerobot_evals_episodes(act_runs, 
     theirs = json.loads((tmp_path / "lerobot_eval" / "eval_info.json").read_text())["per_task"][0]["metrics"]
     ours = episodes[episodes["p"] == 0.5].sort_values("episode")["episode_return"]
     np.testing.assert_allclose(ours.to_numpy(), theirs["sum_rewards"], rtol=1e-5)
+
+    # membot trace reruns the row's cells step by step: summed per episode, the sweep's returns
+    from membot.evaluation.trace import TraceConfig, trace
+
+    steps = pd.read_csv(trace(_parse(TraceConfig, sweep_args(act_runs, tmp_path / "sweep")
+                                     + [f"--trace_output={tmp_path / 'steps.csv'}"])))
+    summed = steps.groupby(["p", "episode"])["reward"].sum()
+    np.testing.assert_allclose(summed.to_numpy(), episodes.sort_values(["p", "episode"])["episode_return"], rtol=1e-5)
 
 
 def test_a_lerobot_row_it_cannot_act_is_refused_naming_why(act_runs, tmp_path):
