@@ -19,8 +19,8 @@ SIZE = 16
 ENV = {**os.environ, "MUJOCO_GL": "egl"}
 
 
-def run(args: list, timeout: int = 600) -> None:
-    proc = subprocess.run([str(a) for a in args], env=ENV, capture_output=True, text=True, timeout=timeout)
+def run(args: list, timeout: int = 600, env: dict | None = None) -> None:
+    proc = subprocess.run([str(a) for a in args], env=env or ENV, capture_output=True, text=True, timeout=timeout)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
 
 
@@ -70,11 +70,14 @@ def test_an_act_checkpoint_is_a_sweep_row_with_lerobot_evals_episodes(act_runs, 
     assert "LeRobot ACT (trained by lerobot-train)" in (out / "table_intervals.md").read_text()
     assert not (tmp_path / "sweep" / "checkpoints").exists()  # nothing trained: the row is the given checkpoint
 
-    # LeRobot's own loop on the env plugin gives the checkpoint the same two episodes, return for return
+    # LeRobot's own loop on the env plugin gives the checkpoint the same two episodes, return for return. One thread,
+    # as the sweep's cells act: another thread count rounds ACT's sums otherwise, and MuJoCo's contacts can grow that
+    # into a different episode
     run([BIN / "lerobot-eval", f"--policy.path={act_runs['act']}", "--env.type=membot_metaworld",
          "--env.task=reach-v3", "--env.cameras=[corner2]", f"--env.image_size={SIZE}", "--env.state=proprio",
          "--env.dropout.p=0.5", "--env.dropout_group=cameras", "--eval.n_episodes=2", "--eval.batch_size=2",
-         "--eval.use_async_envs=false", "--policy.device=cpu", f"--output_dir={tmp_path / 'lerobot_eval'}"])
+         "--eval.use_async_envs=false", "--policy.device=cpu", f"--output_dir={tmp_path / 'lerobot_eval'}"],
+        env={**ENV, "OMP_NUM_THREADS": "1"})
     theirs = json.loads((tmp_path / "lerobot_eval" / "eval_info.json").read_text())["per_task"][0]["metrics"]
     ours = episodes[episodes["p"] == 0.5].sort_values("episode")["episode_return"]
     np.testing.assert_allclose(ours.to_numpy(), theirs["sum_rewards"], rtol=1e-5)

@@ -287,10 +287,12 @@ def test_lerobot_eval_runs_a_pixel_checkpoint_and_agrees_with_the_sweep_harness(
          "--env.cameras=[corner2]", f"--env.image_size={SIZE}", "--env.dropout.p=0.5", "--env.dropout_group=cameras",
          "--env.episode_length=30", "--eval.n_episodes=2", "--eval.batch_size=2", "--eval.use_async_envs=false",
          "--policy.device=cpu", f"--output_dir={out}"],
-        capture_output=True, text=True, timeout=600, env={**__import__("os").environ, "MUJOCO_GL": "egl"})
+        capture_output=True, text=True, timeout=600,
+        env={**__import__("os").environ, "MUJOCO_GL": "egl", "OMP_NUM_THREADS": "1"})  # one thread, as below
     assert proc.returncode == 0, proc.stderr[-3000:]
     per_task = json.loads((out / "eval_info.json").read_text())["per_task"][0]["metrics"]
     # the same two episodes (positions and camera masks of episodes 0 and 1) in the sweep's harness
+    torch.set_num_threads(1)  # as lerobot-eval above and the sweep's cells: sums round alike
     policy = CheckpointPolicy.load(str(sensor_policy), "reach-v3")
     envs = EnvCache(30, cameras=["corner2"], image_size=SIZE, dropout_group="cameras").get("reach-v3", 2)
     ours = run_episodes(policy, envs, [0, 1], eval_options(get_protocol("standard"), 0, DropoutConfig("iid", 0.5)))
