@@ -1,12 +1,14 @@
 """``--env.type=membot_metaworld``: the LeRobot env plugin, and lerobot-eval on a membot checkpoint."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from lerobot.envs.configs import EnvConfig
 from lerobot.envs.factory import make_env
 from lerobot_env_membot import MembotMetaWorldEnv
@@ -67,13 +69,14 @@ def test_lerobot_eval_runs_a_membot_checkpoint_and_agrees_with_the_sweep_harness
         [LEROBOT_EVAL, f"--policy.path={ckpt}", "--env.type=membot_metaworld", "--env.task=reach-v3",
          "--env.dropout.p=0.5", "--env.episode_length=40", "--eval.n_episodes=2", "--eval.batch_size=2",
          "--eval.use_async_envs=false", "--policy.device=cpu", f"--output_dir={out}"],
-        capture_output=True, text=True, timeout=600)
+        capture_output=True, text=True, timeout=600, env={**os.environ, "OMP_NUM_THREADS": "1"})  # as below
     assert proc.returncode == 0, proc.stderr[-3000:]
     info = json.loads((out / "eval_info.json").read_text())
     per_task = info["per_task"][0]["metrics"]
     assert len(per_task["sum_rewards"]) == 2
     assert list((out / "videos").rglob("*.mp4"))
     # the same two episodes (positions MT1(seed=1000) sets 0 and 1, masks of episodes 0 and 1) in our harness
+    torch.set_num_threads(1)  # one thread on both sides, as the sweep's cells act: sums round alike
     policy = CheckpointPolicy.load(str(ckpt), "reach-v3")
     envs = EnvCache(max_steps=40).get("reach-v3", 2)
     ours = run_episodes(policy, envs, [0, 1], eval_options(get_protocol("standard"), 0, DropoutConfig("iid", 0.5)))
