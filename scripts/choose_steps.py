@@ -17,8 +17,7 @@ reused) in the common ``--work_dir``. Each step count is scored on validation: p
 over the validation p's; per method, the minimum over tasks; the highest wins, a tie going to fewer steps. Writes
 ``DIR/selection.json`` and ``DIR/selection.md``; each step count's validation tables go to ``W/validation_steps<N>/``
 (never to ``results/``) and its cell log to ``W/validation_steps<N>_cells/``, so a grid extended later reruns none of
-its cells. Each ``--test``
-runs the test split with every method's chosen checkpoint.
+its cells. Each ``--test`` runs the test split with every method's chosen checkpoint.
 """
 
 from __future__ import annotations

@@ -702,13 +702,10 @@ def pixels_seeds(results: Path, names: tuple[str, ...] = PIXEL_SEED_RUNS) -> str
             gaps.append(f"{what}: " + ", ".join(each))
         notes.append(f"- {_label(membot)} minus {_label(method)} at p = {p:g}, pooled (points, Newcombe 95%): "
                      + "; ".join(gaps) + ".")
-    for method in _ordered(scale["methods"]):
-        if method != membot:
-            notes.append(f"- {_label(method)}, pooled: the minimum over tasks at p = 1.0 "
-                         f"{min(pooled_clean[method, 'all']):.0f}; camera-only retention "
-                         f"{min(pooled_kept[method, 'cameras'])[0]:.3f}; every sensor dropping "
-                         f"{min(pooled_kept[method, 'all'])[0]:.3f} "
-                         f"(MEMBOT: {min(pooled_kept[membot, 'all'])[0]:.3f}).")
+        notes.append(f"- {_label(method)}, pooled: the minimum over tasks at p = 1.0 "
+                     f"{min(pooled_clean[method, 'all']):.0f}; camera-only retention "
+                     f"{min(pooled_kept[method, 'cameras'])[0]:.3f}; every sensor dropping "
+                     f"{min(pooled_kept[method, 'all'])[0]:.3f} (MEMBOT: {min(pooled_kept[membot, 'all'])[0]:.3f}).")
     walls = sum(m["wall_time_s"] for m in metas[2:]) / 60  # the first seed's time is in its own block
     targets = ", ".join(f"`make results-{n.replace('_', '-')}`" for n in names)
     return (f"Training seeds {' / '.join(seeds)} of the setting above ({scale['train_steps']} steps, the same test "
