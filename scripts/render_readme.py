@@ -621,18 +621,18 @@ def pixels_seeds(results: Path, names: tuple[str, ...] = PIXEL_SEED_RUNS) -> str
     from membot.evaluation.report import difference_interval, ratio_interval, wilson
 
     runs: dict[str, dict[str, pd.DataFrame]] = {"all": {}, "cameras": {}}
-    metas = []
+    metas: dict[str, list[dict]] = {name: [] for name in names}  # per run, its two settings' summaries
     for name in names:
         for setting, suffix in (("all", ""), ("cameras", "_cameras")):
             folder = results / "eval_dropout" / f"{name}{suffix}"
             meta = json.loads((folder / "summary.json").read_text())
-            metas.append(meta)
+            metas[name].append(meta)
             episodes = pd.read_csv(folder / "episodes.csv")
             runs[setting][str(meta["scale"]["train_seed"])] = episodes[episodes["mode"] == "iid"]
-    scale = metas[0]["scale"]
-    differ = {k for m in metas for k in ("methods", "tasks", "seeds", "episodes", "train_steps", "policy_overrides",
-                                         "cameras", "image_size", "state", "batch_size", "lr", "demo_episodes")
-              if m["scale"][k] != scale[k]}
+    scale = metas[names[0]][0]["scale"]
+    pooled_keys = ("methods", "tasks", "seeds", "episodes", "train_steps", "policy_overrides", "cameras", "image_size",
+                   "state", "batch_size", "lr", "demo_episodes")
+    differ = {k for run in metas.values() for m in run for k in pooled_keys if m["scale"][k] != scale[k]}
     if differ:
         raise ValueError(f"pixel runs {names} differ in {sorted(differ)}: they are not one setting to pool")
     tasks, seeds = scale["tasks"], list(runs["all"])
@@ -706,7 +706,7 @@ def pixels_seeds(results: Path, names: tuple[str, ...] = PIXEL_SEED_RUNS) -> str
                      f"{min(pooled_clean[method, 'all']):.0f}; camera-only retention "
                      f"{min(pooled_kept[method, 'cameras'])[0]:.3f}; every sensor dropping "
                      f"{min(pooled_kept[method, 'all'])[0]:.3f} (MEMBOT: {min(pooled_kept[membot, 'all'])[0]:.3f}).")
-    walls = sum(m["wall_time_s"] for m in metas[2:]) / 60  # the first seed's time is in its own block
+    walls = sum(m["wall_time_s"] for name in names[1:] for m in metas[name]) / 60  # the first's is in its block
     targets = ", ".join(f"`make results-{n.replace('_', '-')}`" for n in names)
     return (f"Training seeds {' / '.join(seeds)} of the setting above ({scale['train_steps']} steps, the same test "
             f"split: {len(scale['seeds'])} seeds x {scale['episodes']} episodes a cell and seed), success (%) per "
