@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-tuned-square-matrix3 results-tuned-square-matrix3-1000 results-tuned-square-matrix-encoder results-tuned-square-matrix-memoryless results-tuned-can-matrix3 results-tuned-can-matrix-memoryless results-tuned-can-matrix-encoder robomimic-data-matrix results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-steps results-transfer-belief-seeds results-transfer-online results-transfer-tcp5 results-transfer-wide15 results-transfer-wider10 results-transfer-no-prev14 results-transfer-wide36 results-transfer-wide36-seeds results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-pixels-steps results-pixels-steps-seed1001 results-pixels-steps-seed1002 results-pixels-seeds results-pixels-act results-robomimic-pixels readme render-targets collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-tuned-tcp-gru results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-tuned-square-matrix3 results-tuned-square-matrix3-1000 results-tuned-square-matrix3-1000-x5 results-tuned-square-matrix3-1000-x5-memoryless results-tuned-square-matrix-encoder results-tuned-square-matrix-memoryless results-tuned-can-matrix3 results-tuned-can-matrix-memoryless results-tuned-can-matrix-encoder robomimic-data-matrix results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-steps results-transfer-belief-seeds results-transfer-online results-transfer-tcp5 results-transfer-wide15 results-transfer-wider10 results-transfer-no-prev14 results-transfer-wide36 results-transfer-wide36-seeds results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-pixels-steps results-pixels-steps-seed1001 results-pixels-steps-seed1002 results-pixels-seeds results-pixels-act results-robomimic-pixels readme render-targets collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -79,6 +79,14 @@ results-tuned: install
 # split, whose cells pool the three (300 episodes a cell)
 results-tuned-tcp: install
 	$(VENV)/bin/membot tune-dropout --expert_aim=tcp --output_dir=results/eval_dropout/tuned_tcp
+
+# results/eval_dropout/tuned_tcp_gru: MEMBOT-GRU (Full) on the same TCP demos, seeds and test split as
+# results-tuned-tcp, where MEMBOT-LSTM (Partial-10) kept 0.697 of push under bursts. The GRU was the variant that
+# held bursts best on push in the validation diagnostic of docs/evaluation-notes.md (85 against 77 of 60); it gets
+# the candidate the tuning chose for Partial-10 (one candidate: its validation cells are scored, not used to choose)
+results-tuned-tcp-gru: install
+	$(VENV)/bin/membot tune-dropout --expert_aim=tcp --methods='[membot_gru]' --candidates='[bounded_wide_mask_no_prev]' \
+	  --output_dir=results/eval_dropout/tuned_tcp_gru
 
 # results/expert_margins.{json,md}: how far inside reach's success radius the experts finish, per aim (seconds)
 results-expert-margins: install
@@ -318,6 +326,29 @@ results-tuned-square-matrix3-1000: install
 	$(VENV)/bin/membot tune-dropout --robomimic='{NutAssemblySquare: $(RM_DATA_1000)_matrix/NutAssemblySquare}' \
 	  --methods='[membot_lstm_partial10]' --candidates='[bounded_wide_mask_no_prev_sample]' $(RM_TUNE_SEEDS3) \
 	  --validation_episodes=10 --output_dir=results/eval_dropout/tuned_square_matrix3_1000 --work_dir=outputs/tune_square_matrix_1000
+
+# results/eval_dropout/tuned_square_matrix3_1000_x5: the same 1,000 attempts, MEMBOT tried with that candidate and
+# with five times its steps (_x5: about as many passes over the 975 demos as 5,000 steps make over the 188 of 200
+# attempts), the 10 validation placements choosing, then three training seeds on the 30 test placements. Same work
+# dir as the run above: its seed-1000 checkpoint and cells are reused
+results-tuned-square-matrix3-1000-x5: install
+	$(MAKE) robomimic-data-matrix RM_ENVS=NutAssemblySquare RM_EPISODES=1000 RM_DATA=$(RM_DATA_1000) RM_MATRIX=$(RM_DATA_1000)_matrix
+	$(VENV)/bin/membot tune-dropout --robomimic='{NutAssemblySquare: $(RM_DATA_1000)_matrix/NutAssemblySquare}' \
+	  --methods='[membot_lstm_partial10]' \
+	  --candidates='[bounded_wide_mask_no_prev_sample,bounded_wide_mask_no_prev_sample_x5]' $(RM_TUNE_SEEDS3) \
+	  --validation_episodes=10 --output_dir=results/eval_dropout/tuned_square_matrix3_1000_x5 \
+	  --work_dir=outputs/tune_square_matrix_1000
+
+# results/eval_dropout/tuned_square_matrix3_1000_x5_memoryless: the plain memoryless and memoryless + encoder rows
+# on the same 1,000 attempts with the setting MEMBOT's validation chose there (_x5, 25,000 steps), the same seeds and
+# placements: the baselines at MEMBOT's budget (frame stack is left out for CPU time, as in tuned_square_matrix3)
+results-tuned-square-matrix3-1000-x5-memoryless: install
+	$(MAKE) robomimic-data-matrix RM_ENVS=NutAssemblySquare RM_EPISODES=1000 RM_DATA=$(RM_DATA_1000) RM_MATRIX=$(RM_DATA_1000)_matrix
+	$(VENV)/bin/membot tune-dropout --robomimic='{NutAssemblySquare: $(RM_DATA_1000)_matrix/NutAssemblySquare}' \
+	  --methods='[memoryless_encoder,memoryless]' --candidates='[bounded_wide_mask_no_prev_sample_x5]' \
+	  $(RM_TUNE_SEEDS3) --validation_episodes=10 \
+	  --output_dir=results/eval_dropout/tuned_square_matrix3_1000_x5_memoryless \
+	  --work_dir=outputs/tune_square_matrix_1000_memoryless
 
 # the sampled candidate (bounded_wide_mask_no_prev_sample) as eval-dropout options, for MEMBOT alone
 SQ_SAMPLE = --methods='[membot_lstm_partial10]' --train_steps=5000 --lr=3e-4 --policy_overrides='{bc_likelihood: \

@@ -167,6 +167,61 @@ def tuned(results: Path, name: str = "tuned") -> str:
             + "\n".join(notes) + "\n")
 
 
+# scale entries two tuned runs share when one's rows are set beside the other's on the same test cells
+SAME_TEST_CELLS = ("protocol", "split", "tasks", "modes", "obs_probs", "burst_obs_probs", "burst_mean_outage", "seeds",
+                   "episodes", "demo_episodes", "dataset_repo_id", "expert_aim")
+
+
+def tuned_beside(results: Path, name: str, beside: str) -> str:
+    """A tuned run of further MEMBOT rows (``results/eval_dropout/<name>``) set beside an earlier tuned run on the
+    same test cells (``beside``): every row per task, and the new rows' targets, the "no worse" rule judged against
+    the earlier run's memoryless rows."""
+    from membot.evaluation.tuning import MEMORYLESS, targets, task_scores
+
+    folders = {n: results / "eval_dropout" / n for n in (name, beside)}
+    metas = {n: json.loads((f / "summary.json").read_text()) for n, f in folders.items()}
+    sels = {n: json.loads((f / "selection.json").read_text()) for n, f in folders.items()}
+    differ = [k for k in SAME_TEST_CELLS if metas[name]["scale"][k] != metas[beside]["scale"][k]]
+    if sels[name].get("train_seeds") != sels[beside].get("train_seeds"):
+        differ.append("train_seeds")
+    if differ:
+        raise ValueError(f"{name} and {beside} differ in {differ}: their rows are not on the same test cells")
+    records = pd.concat([pd.read_csv(f / "episodes.csv") for f in folders.values()], ignore_index=True)
+    scale = metas[name]["scale"]
+    p, tasks = min(scale["obs_probs"]), scale["tasks"]
+    scores = task_scores(records, p).set_index(["method", "task"])
+    chosen = {**sels[beside]["chosen"], **sels[name]["chosen"]}
+    own = list(sels[name]["chosen"])
+    lines = ["| method | run | settings | " + " | ".join(t.removesuffix("-v3") for t in tasks)
+             + " | min p=1.0 | min retention iid | min retention burst |", "|---|---|---|" + "---|" * (len(tasks) + 3)]
+    for method in own + _ordered([m for m in sels[beside]["chosen"] if m not in own]):
+        part = scores.loc[method].loc[tasks]
+        retention = {mode: (part[mode] / part["clean"]).where(part["clean"] > 0, 0.0) for mode in ("iid", "burst")}
+        row = [f"{r.clean:.0f} / {r.iid:.0f} / {r.burst:.0f}" for r in part.itertuples()]
+        run = name if method in own else beside
+        lines.append(f"| {_label(method)} | {run} | {chosen[method]} | " + " | ".join(row)
+                     + f" | {part['clean'].min():.0f} | {retention['iid'].min():.3f} | "
+                     f"{retention['burst'].min():.3f} |")
+    notes = []
+    for method, r in targets(records, p, own).items():
+        notes.append(
+            f"- {_label(method)}: success at p = 1.0 on every task {_met(r['min_success_1'], 95, '.0f')}; "
+            f"iid retention {_met_retention(r, 'min_retention_iid', 0.9)}; burst retention "
+            f"{_met_retention(r, 'min_retention_burst', 0.7)}; " + _no_worse(r) + _per_train_seed(r))
+    baselines = [m for m in MEMORYLESS if m in chosen]
+    link = f"results/eval_dropout/{name}"
+    candidates = ", ".join(f"`{c}`" for c in sels[name]["candidates"])
+    return (f"Success (%) at p = 1.0 / iid p = {p} / burst p = {p} (L = {scale['burst_mean_outage']:g}) on the **test "
+            f"split**, the same cells as `{beside}` ({sels[name]['test_episodes_per_cell']} episodes a cell, "
+            f"{len(sels[name].get('train_seeds', [1000]))} training seeds pooled). Rows of `{name}` trained with "
+            f"{candidates} ([selection.md]({link}/selection.md) has its validation scores); the rows of `{beside}` "
+            "with the settings its validation split chose. Retention is success(p) / success(1.0) per task, each "
+            f"column its minimum over tasks. Memoryless rows: {', '.join(_label(m) for m in baselines)}.\n\n"
+            + "\n".join(lines) + f"\n\n`{metas[name]['command']}` ({_wall(sels[name])}, validation runs included; "
+            f"{metas[name]['machine']['cpu']}; `make {make_target(name)}`; [{link}/]({link}/targets.md))\n\n"
+            "Targets, per task (the no-worse rule against the memoryless rows above):\n\n" + "\n".join(notes) + "\n")
+
+
 def _targets(records: pd.DataFrame, p: float, sel: dict) -> dict:
     """The targets of a tuned run, computed from its episodes by the current rules (the MEMBOT rows its
     selection.json reports)."""
@@ -1458,9 +1513,11 @@ TUNED_ROBOMIMIC = ("tuned_robomimic", "tuned_square", "tuned_square_dart", "tune
                    "tuned_can_matrix_memoryless", "tuned_can_matrix_encoder", "tuned_square_matrix_encoder",
                    "tuned_square_matrix_memoryless",
                    "tuned_can_long", "tuned_can_sample", "tuned_can_val2",
-                   "tuned_can_gmm")
+                   "tuned_can_gmm", "tuned_square_matrix3_1000_x5")
 RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
-             "tuned_tcp": functools.partial(tuned, name="tuned_tcp"), "new_tasks": new_tasks, "robomimic": robomimic,
+             "tuned_tcp": functools.partial(tuned, name="tuned_tcp"),
+             "tuned_tcp_gru": functools.partial(tuned_beside, name="tuned_tcp_gru", beside="tuned_tcp"),
+             "new_tasks": new_tasks, "robomimic": robomimic,
              "robomimic_object": robomimic_object, "robomimic_pixels": robomimic_pixels, "paper": paper, "speed": speed,
              "scaling": scaling, "transfer": transfer, "transfer_online": transfer_online,
              "transfer_belief_seeds": transfer_belief_seeds,

@@ -1,5 +1,6 @@
 """The README's figures are rendered from results/, and every results folder is reproducible by a named target."""
 
+import json
 import re
 import shutil
 import subprocess
@@ -71,3 +72,23 @@ def test_the_named_sweep_targets_reproduce_the_committed_scales():
         for key in ("methods", "tasks", "modes", "obs_probs", "seeds", "episodes", "train_steps", "batch_size", "lr",
                     "demo_episodes", "burst_mean_outage", "dataset_repo_id"):
             assert now[key] == recorded[key], (name, key, now[key], recorded[key])
+
+
+def test_rows_set_beside_another_run_must_share_its_test_cells(tmp_path):
+    """tuned_beside pools two runs' episodes into one table: runs on other test cells are refused, by field."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from render_readme import tuned_beside
+
+    results = tmp_path / "results"
+    for name in ("tuned_tcp", "tuned_tcp_gru"):
+        shutil.copytree(ROOT / "results" / "eval_dropout" / name, results / "eval_dropout" / name,
+                        ignore=shutil.ignore_patterns("*.png"))
+    block = tuned_beside(results, name="tuned_tcp_gru", beside="tuned_tcp")
+    rows = [line for line in block.splitlines() if line.startswith("| MEMBOT") or line.startswith("| Memoryless")]
+    assert [r.split(" | ")[1] for r in rows[:2]] == ["tuned_tcp_gru", "tuned_tcp"]  # the new row first
+    summary = results / "eval_dropout" / "tuned_tcp" / "summary.json"
+    meta = json.loads(summary.read_text())
+    meta["scale"]["seeds"] = [0, 1]
+    summary.write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match=r"differ in \['seeds'\]"):
+        tuned_beside(results, name="tuned_tcp_gru", beside="tuned_tcp")

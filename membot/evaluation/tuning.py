@@ -74,6 +74,10 @@ CANDIDATES: dict[str, Candidate] = {
     "bounded_wide_mask_no_prev_sample": Candidate(5000, 3e-4, {**BOUNDED_LIKELIHOOD, "p_mask_max": 0.7,
                                                                "observer_input_prev_action": False,
                                                                "action_selection": "sample"}),
+    # the same trained five times as long: as many passes over 1,000 recorded attempts as 5,000 steps make over 200
+    "bounded_wide_mask_no_prev_sample_x5": Candidate(25_000, 3e-4, {**BOUNDED_LIKELIHOOD, "p_mask_max": 0.7,
+                                                                   "observer_input_prev_action": False,
+                                                                   "action_selection": "sample"}),
     # the same with a one-layer encoder (256 wide) in place of the three-layer one: the encoder's depth is a setting
     # the rows with an encoder get to choose, as the others (it does nothing to rows without one)
     "bounded_wide_mask_no_prev_sample_enc1": Candidate(5000, 3e-4, {**BOUNDED_LIKELIHOOD, "p_mask_max": 0.7,
