@@ -113,6 +113,23 @@ def _met_retention(row: dict, key: str, target: float) -> str:
             + (", which holds the target]" if inside else "]"))
 
 
+def _tuned_row(scores: pd.DataFrame, method: str, tasks: list[str], cells: list[str]) -> str:
+    """One method's row of a tuned table: its leading ``cells``, then p = 1.0 / iid / burst per task and the minima
+    over tasks of success and of each retention."""
+    part = scores.loc[method].loc[tasks]
+    retention = {mode: (part[mode] / part["clean"]).where(part["clean"] > 0, 0.0) for mode in ("iid", "burst")}
+    row = [f"{r.clean:.0f} / {r.iid:.0f} / {r.burst:.0f}" for r in part.itertuples()]
+    return (f"| {_label(method)} | " + " | ".join([*cells, *row]) + f" | {part['clean'].min():.0f} | "
+            f"{retention['iid'].min():.3f} | {retention['burst'].min():.3f} |")
+
+
+def _tuned_note(method: str, target: dict) -> str:
+    """A MEMBOT row's issue-16 targets, met or missed, as one line."""
+    return (f"- {_label(method)}: success at p = 1.0 on every task {_met(target['min_success_1'], 95, '.0f')}; "
+            f"iid retention {_met_retention(target, 'min_retention_iid', 0.9)}; burst retention "
+            f"{_met_retention(target, 'min_retention_burst', 0.7)}; " + _no_worse(target) + _per_train_seed(target))
+
+
 def tuned(results: Path, name: str = "tuned") -> str:
     """The tuned test-split run in ``results/eval_dropout/<name>``: per task success at p = 1.0 / 0.5 iid / 0.5 burst
     with each method's chosen settings, the per-task minima, and the issue's targets met or missed."""
@@ -131,19 +148,8 @@ def tuned(results: Path, name: str = "tuned") -> str:
     scores = task_scores(records, p).set_index(["method", "task"])
     lines = ["| method | settings (chosen on validation) | " + " | ".join(t.removesuffix("-v3") for t in tasks)
              + " | min p=1.0 | min retention iid | min retention burst |", "|---|---|" + "---|" * (len(tasks) + 3)]
-    for method in _ordered(sel["chosen"]):
-        part = scores.loc[method].loc[tasks]
-        retention = {mode: (part[mode] / part["clean"]).where(part["clean"] > 0, 0.0) for mode in ("iid", "burst")}
-        row = [f"{r.clean:.0f} / {r.iid:.0f} / {r.burst:.0f}" for r in part.itertuples()]
-        lines.append(f"| {_label(method)} | {sel['chosen'][method]} | " + " | ".join(row)
-                     + f" | {part['clean'].min():.0f} | {retention['iid'].min():.3f} | "
-                     f"{retention['burst'].min():.3f} |")
-    notes = []
-    for method, r in _targets(records, p, sel).items():
-        notes.append(
-            f"- {_label(method)}: success at p = 1.0 on every task {_met(r['min_success_1'], 95, '.0f')}; "
-            f"iid retention {_met_retention(r, 'min_retention_iid', 0.9)}; burst retention "
-            f"{_met_retention(r, 'min_retention_burst', 0.7)}; " + _no_worse(r) + _per_train_seed(r))
+    lines += [_tuned_row(scores, method, tasks, [sel["chosen"][method]]) for method in _ordered(sel["chosen"])]
+    notes = [_tuned_note(method, r) for method, r in _targets(records, p, sel).items()]
     if "memoryless" in sel["chosen"] and "drawer-close-v3" in tasks:
         dc = cells.loc[("memoryless", "drawer-close-v3", "iid", 1.0)]
         notes.append(f"- Plain memoryless on drawer-close at p = 1.0: {dc['success']:.0f}% "
@@ -194,20 +200,9 @@ def tuned_beside(results: Path, name: str, beside: str) -> str:
     own = list(sels[name]["chosen"])
     lines = ["| method | run | settings | " + " | ".join(t.removesuffix("-v3") for t in tasks)
              + " | min p=1.0 | min retention iid | min retention burst |", "|---|---|---|" + "---|" * (len(tasks) + 3)]
-    for method in own + _ordered([m for m in sels[beside]["chosen"] if m not in own]):
-        part = scores.loc[method].loc[tasks]
-        retention = {mode: (part[mode] / part["clean"]).where(part["clean"] > 0, 0.0) for mode in ("iid", "burst")}
-        row = [f"{r.clean:.0f} / {r.iid:.0f} / {r.burst:.0f}" for r in part.itertuples()]
-        run = name if method in own else beside
-        lines.append(f"| {_label(method)} | {run} | {chosen[method]} | " + " | ".join(row)
-                     + f" | {part['clean'].min():.0f} | {retention['iid'].min():.3f} | "
-                     f"{retention['burst'].min():.3f} |")
-    notes = []
-    for method, r in targets(records, p, own).items():
-        notes.append(
-            f"- {_label(method)}: success at p = 1.0 on every task {_met(r['min_success_1'], 95, '.0f')}; "
-            f"iid retention {_met_retention(r, 'min_retention_iid', 0.9)}; burst retention "
-            f"{_met_retention(r, 'min_retention_burst', 0.7)}; " + _no_worse(r) + _per_train_seed(r))
+    lines += [_tuned_row(scores, method, tasks, [name if method in own else beside, chosen[method]])
+              for method in own + _ordered([m for m in sels[beside]["chosen"] if m not in own])]
+    notes = [_tuned_note(method, r) for method, r in targets(records, p, own).items()]
     baselines = [m for m in MEMORYLESS if m in chosen]
     link = f"results/eval_dropout/{name}"
     candidates = ", ".join(f"`{c}`" for c in sels[name]["candidates"])
