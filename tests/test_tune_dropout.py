@@ -108,6 +108,11 @@ def test_tune_dropout_chooses_on_validation_and_reports_the_chosen_checkpoints_o
     for name in ("a", "b"):
         header = (tmp_path / "work" / name / "validation" / "table_intervals.md").read_text()
         assert "min (all 2 validation runs of this tuning, on one pool)." in header, header[:1500]
+        assert f"{cfg.grid[name].train_steps} pretraining steps" in header  # the sweep that trained says how
+    # the test run trains nothing (it acts the chosen checkpoints): its tables give no training scale of their own
+    test_header = (out / "table_intervals.md").read_text().split("\n\n| ")[0]
+    assert "no pretraining here (every method acts a given checkpoint)" in test_header, test_header[:1500]
+    assert "pretraining steps" not in test_header
     # the candidates ran on validation positions only, the test run on test positions only
     for name in ("a", "b"):
         assert {c["split"] for c in read_cells(tmp_path / "work" / name / "cells.jsonl")} == {"validation"}

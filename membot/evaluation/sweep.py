@@ -907,10 +907,11 @@ def write_outputs(cfg: EvalDropoutConfig, records: pd.DataFrame, machine: dict, 
                   f"Split: {cfg.split} (positions and masks of MT1(task, seed={base} + s)); "
                   f"{cfg.selection_note}.\n\n"
                   f"Command: `{command}`. Scale: {len(cfg.seeds)} seeds x {cfg.episodes} episodes per cell, "
-                  f"{cfg.train_steps} pretraining steps (batch {cfg.batch_size}, full-history batch "
-                  f"{cfg._full_history_batch_size()}, lr {cfg.lr:g}"
-                  + "".join(f", {k} = {v}" for k, v in cfg.policy_overrides.items())
-                  + f"), burst L = {cfg.burst_mean_outage}. "
+                  + (f"{cfg.train_steps} pretraining steps (batch {cfg.batch_size}, full-history batch "
+                     f"{cfg._full_history_batch_size()}, lr {cfg.lr:g}"
+                     + "".join(f", {k} = {v}" for k, v in cfg.policy_overrides.items()) + "), "
+                     if train_jobs(cfg) else "no pretraining here (every method acts a given checkpoint), ")
+                  + f"burst L = {cfg.burst_mean_outage}. "
                   + (f"Given checkpoints (trained elsewhere, not by these settings): {sorted(cfg.checkpoints)}. "
                      if cfg.checkpoints else "")
                   + (f"Pixels: cameras {cfg.cameras} at {cfg.image_size}x{cfg.image_size}, state `{cfg.state}`, "
