@@ -82,8 +82,9 @@ results-tuned-tcp: install
 
 # results/eval_dropout/tuned_tcp_gru: MEMBOT-GRU (Full) on the same TCP demos, seeds and test split as
 # results-tuned-tcp, where MEMBOT-LSTM (Partial-10) kept 0.697 of push under bursts. The GRU was the variant that
-# held bursts best on push in the validation diagnostic of docs/evaluation-notes.md (85 against 77 of 60); it gets
-# the candidate the tuning chose for Partial-10 (one candidate: its validation cells are scored, not used to choose)
+# held bursts best on push in the validation diagnostic of docs/evaluation-notes.md (85% against 77%, 60 episodes
+# each); it gets the candidate the tuning chose for Partial-10 (one candidate: its validation cells are scored, not
+# used to choose)
 results-tuned-tcp-gru: install
 	$(VENV)/bin/membot tune-dropout --expert_aim=tcp --methods='[membot_gru]' --candidates='[bounded_wide_mask_no_prev]' \
 	  --output_dir=results/eval_dropout/tuned_tcp_gru
