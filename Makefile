@@ -294,6 +294,8 @@ robomimic-data-matrix: install
 matrix_tune = $(VENV)/bin/membot tune-dropout --robomimic='{$(1): $(RM_MATRIX)/$(1)}' $(2) $(RM_TUNE_SEEDS3) \
 	  --validation_episodes=$(3) --output_dir=results/eval_dropout/$(4) --work_dir=outputs/$(5)
 SAMPLE_CANDIDATE = --candidates='[bounded_wide_mask_no_prev_sample]'
+X5_CANDIDATE = --candidates='[bounded_wide_mask_no_prev_sample_x5]'
+SQUARE_X5_CANDIDATES = --candidates='[bounded_wide_mask_no_prev_sample,bounded_wide_mask_no_prev_sample_x5]'
 # the rows with an encoder, tried with the sampled candidate and the same with a one-layer encoder
 ENCODER_ROWS = --methods='[membot_lstm_partial10,memoryless_encoder]' \
 	  --candidates='[bounded_wide_mask_no_prev_sample,bounded_wide_mask_no_prev_sample_enc1]'
@@ -337,43 +339,38 @@ results-tuned-square-matrix-memoryless: install
 # seeds and placements) from 1,000 recorded attempts instead of 200: whether Square is short of demos. The first 200
 # attempts are robomimic-data's (demo k is placed from seed k); the placements it is tested on are never a demo's
 RM_DATA_1000 = outputs/robomimic/data_1000
+# robomimic-data-matrix's goal and settings for the 1,000 attempts (`$(MAKE) $(SQUARE_1000_DATA)` records and
+# converts them where missing)
+SQUARE_1000_DATA = robomimic-data-matrix RM_ENVS=NutAssemblySquare RM_EPISODES=1000 RM_DATA=$(RM_DATA_1000) \
+	  RM_MATRIX=$(RM_DATA_1000)_matrix
+# $(call square_1000_tune,ROWS,SEEDS,NAME,WORK): membot tune-dropout on those demos with ROWS (--methods and
+# --candidates) and SEEDS, 10 validation placements, into results/eval_dropout/NAME (work dir outputs/WORK)
+square_1000_tune = $(VENV)/bin/membot tune-dropout --robomimic='{NutAssemblySquare: $(RM_DATA_1000)_matrix/NutAssemblySquare}' \
+	  $(1) $(2) --validation_episodes=10 --output_dir=results/eval_dropout/$(3) --work_dir=outputs/$(4)
 results-tuned-square-matrix3-1000: install
-	$(MAKE) robomimic-data-matrix RM_ENVS=NutAssemblySquare RM_EPISODES=1000 RM_DATA=$(RM_DATA_1000) RM_MATRIX=$(RM_DATA_1000)_matrix
-	$(VENV)/bin/membot tune-dropout --robomimic='{NutAssemblySquare: $(RM_DATA_1000)_matrix/NutAssemblySquare}' \
-	  --methods='[membot_lstm_partial10]' --candidates='[bounded_wide_mask_no_prev_sample]' $(RM_TUNE_SEEDS3) \
-	  --validation_episodes=10 --output_dir=results/eval_dropout/tuned_square_matrix3_1000 --work_dir=outputs/tune_square_matrix_1000
+	$(MAKE) $(SQUARE_1000_DATA)
+	$(call square_1000_tune,--methods='[membot_lstm_partial10]' $(SAMPLE_CANDIDATE),$(RM_TUNE_SEEDS3),tuned_square_matrix3_1000,tune_square_matrix_1000)
 
 # results/eval_dropout/tuned_square_matrix3_1000_x5: the same 1,000 attempts, MEMBOT tried with that candidate and
 # with five times its steps (_x5: about as many passes over the 975 demos as 5,000 steps make over the 188 of 200
 # attempts), the 10 validation placements choosing, then three training seeds on the 30 test placements. Same work
 # dir as the run above: its seed-1000 checkpoint and cells are reused
 results-tuned-square-matrix3-1000-x5: install
-	$(MAKE) robomimic-data-matrix RM_ENVS=NutAssemblySquare RM_EPISODES=1000 RM_DATA=$(RM_DATA_1000) RM_MATRIX=$(RM_DATA_1000)_matrix
-	$(VENV)/bin/membot tune-dropout --robomimic='{NutAssemblySquare: $(RM_DATA_1000)_matrix/NutAssemblySquare}' \
-	  --methods='[membot_lstm_partial10]' \
-	  --candidates='[bounded_wide_mask_no_prev_sample,bounded_wide_mask_no_prev_sample_x5]' $(RM_TUNE_SEEDS3) \
-	  --validation_episodes=10 --output_dir=results/eval_dropout/tuned_square_matrix3_1000_x5 \
-	  --work_dir=outputs/tune_square_matrix_1000
+	$(MAKE) $(SQUARE_1000_DATA)
+	$(call square_1000_tune,--methods='[membot_lstm_partial10]' $(SQUARE_X5_CANDIDATES),$(RM_TUNE_SEEDS3),tuned_square_matrix3_1000_x5,tune_square_matrix_1000)
 
 # results/eval_dropout/tuned_square_matrix3_1000_x5_memoryless: the plain memoryless and memoryless + encoder rows
 # on the same 1,000 attempts with the setting MEMBOT's validation chose there (_x5, 25,000 steps), the same seeds and
 # placements: the baselines at MEMBOT's budget (frame stack is left out for CPU time, as in tuned_square_matrix3)
 results-tuned-square-matrix3-1000-x5-memoryless: install
-	$(MAKE) robomimic-data-matrix RM_ENVS=NutAssemblySquare RM_EPISODES=1000 RM_DATA=$(RM_DATA_1000) RM_MATRIX=$(RM_DATA_1000)_matrix
-	$(VENV)/bin/membot tune-dropout --robomimic='{NutAssemblySquare: $(RM_DATA_1000)_matrix/NutAssemblySquare}' \
-	  --methods='[memoryless_encoder,memoryless]' --candidates='[bounded_wide_mask_no_prev_sample_x5]' \
-	  $(RM_TUNE_SEEDS3) --validation_episodes=10 \
-	  --output_dir=results/eval_dropout/tuned_square_matrix3_1000_x5_memoryless \
-	  --work_dir=outputs/tune_square_matrix_1000_memoryless
+	$(MAKE) $(SQUARE_1000_DATA)
+	$(call square_1000_tune,--methods='[memoryless_encoder$(comma)memoryless]' $(X5_CANDIDATE),$(RM_TUNE_SEEDS3),tuned_square_matrix3_1000_x5_memoryless,tune_square_matrix_1000_memoryless)
 
 # results/eval_dropout/tuned_square_matrix3_1000_x5_framestack: frame stack the same way, at training seed 1000 only
 # (it trained at about 10 steps/s here, MEMBOT at about 24): the one seed the rows above can be compared with
 results-tuned-square-matrix3-1000-x5-framestack: install
-	$(MAKE) robomimic-data-matrix RM_ENVS=NutAssemblySquare RM_EPISODES=1000 RM_DATA=$(RM_DATA_1000) RM_MATRIX=$(RM_DATA_1000)_matrix
-	$(VENV)/bin/membot tune-dropout --robomimic='{NutAssemblySquare: $(RM_DATA_1000)_matrix/NutAssemblySquare}' \
-	  --methods='[framestack4]' --candidates='[bounded_wide_mask_no_prev_sample_x5]' $(RM_TUNE_SEEDS) \
-	  --validation_episodes=10 --output_dir=results/eval_dropout/tuned_square_matrix3_1000_x5_framestack \
-	  --work_dir=outputs/tune_square_matrix_1000_framestack
+	$(MAKE) $(SQUARE_1000_DATA)
+	$(call square_1000_tune,--methods='[framestack4]' $(X5_CANDIDATE),$(RM_TUNE_SEEDS),tuned_square_matrix3_1000_x5_framestack,tune_square_matrix_1000_framestack)
 
 # the sampled candidate (bounded_wide_mask_no_prev_sample) as eval-dropout options, for MEMBOT alone
 SQ_SAMPLE = --methods='[membot_lstm_partial10]' --train_steps=5000 --lr=3e-4 --policy_overrides='{bc_likelihood: \

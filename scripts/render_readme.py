@@ -758,7 +758,7 @@ def pixels_seeds(results: Path, names: tuple[str, ...] = PIXEL_SEED_RUNS) -> str
                      f"{min(pooled_kept[method, 'cameras'])[0]:.3f}; every sensor dropping "
                      f"{min(pooled_kept[method, 'all'])[0]:.3f} (MEMBOT: {min(pooled_kept[membot, 'all'])[0]:.3f}).")
     walls = sum(m["wall_time_s"] for name in names[1:] for m in metas[name]) / 60  # the first's is in its block
-    targets = ", ".join(f"`make results-{n.replace('_', '-')}`" for n in names)
+    targets = ", ".join(f"`make {make_target(n)}`" for n in names)
     return (f"Training seeds {' / '.join(seeds)} of the setting above ({scale['train_steps']} steps, the same test "
             f"split: {len(scale['seeds'])} seeds x {scale['episodes']} episodes a cell and seed), success (%) per "
             "training seed and pooled over them. The pooled interval counts "
@@ -1391,7 +1391,7 @@ def transfer_cross(results: Path) -> str:
     for folder, direction in CROSS_BELIEFS:
         path = results / folder / "summary.json"
         if not path.is_file():
-            summary.append(f"- {direction}: not measured (`make results-{folder.replace('_', '-')}`)")
+            summary.append(f"- {direction}: not measured (`make {make_target(folder)}`)")
             continue
         meta = json.loads(path.read_text())
         found.append(meta)
@@ -1535,12 +1535,9 @@ RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
                                                           methods=("membot_lstm_partial10", "memoryless_encoder"))
                 for task, runs in ENCODER_RUNS.items()},
              "square_grasp": square_grasp, "square_sources": square_sources,
-             "pixels_no_prev": functools.partial(pixels, name="pixels_no_prev", target="results-pixels-no-prev"),
-             "pixels_steps": functools.partial(pixels, name="pixels_steps", target="results-pixels-steps"),
-             **{name: functools.partial(pixels, name=name, target=f"results-{name.replace('_', '-')}")
-                for name in PIXEL_SEED_RUNS[1:]},
-             "pixels_seeds": pixels_seeds,
-             "pixels_act": functools.partial(pixels, name="pixels_act", target="results-pixels-act")}
+             **{name: functools.partial(pixels, name=name, target=make_target(name))
+                for name in ("pixels_no_prev", *PIXEL_SEED_RUNS, "pixels_act")},
+             "pixels_seeds": pixels_seeds}
 DOCUMENTS = ("README.md", "docs/scaling.md")  # the files whose generated blocks this script keeps
 
 

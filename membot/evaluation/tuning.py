@@ -60,30 +60,24 @@ class Candidate:
 # likelihood that stays bounded for actions at +-1 (with the small head init it needs), a wider training-mask range,
 # twice the steps, the observer without a_{t-1} as an input (a memoryless row takes none already: the same run
 # again); docs/evaluation-notes.md says what each bought
+# the settings the no-a_{t-1} candidates share, and the same acting by a draw from the heads
+NO_PREV = {**BOUNDED_LIKELIHOOD, "p_mask_max": 0.7, "observer_input_prev_action": False}
+NO_PREV_SAMPLE = {**NO_PREV, "action_selection": "sample"}
 CANDIDATES: dict[str, Candidate] = {
     "base": Candidate(5000, 3e-4),
     "bounded": Candidate(5000, 3e-4, BOUNDED_LIKELIHOOD),
     "bounded_wide_mask": Candidate(5000, 3e-4, {**BOUNDED_LIKELIHOOD, "p_mask_max": 0.7}),
     "bounded_long": Candidate(10_000, 3e-4, BOUNDED_LIKELIHOOD),
-    "bounded_wide_mask_no_prev": Candidate(5000, 3e-4, {**BOUNDED_LIKELIHOOD, "p_mask_max": 0.7,
-                                                        "observer_input_prev_action": False}),
+    "bounded_wide_mask_no_prev": Candidate(5000, 3e-4, {**NO_PREV}),
     # four times the steps: robomimic's harder tasks see ~10 passes over their demos in 5,000 steps at batch 64
-    "bounded_wide_mask_no_prev_x4": Candidate(20_000, 3e-4, {**BOUNDED_LIKELIHOOD, "p_mask_max": 0.7,
-                                                             "observer_input_prev_action": False}),
+    "bounded_wide_mask_no_prev_x4": Candidate(20_000, 3e-4, {**NO_PREV}),
     # the same training, acting by a draw from the heads instead of their mean (policy.action_selection)
-    "bounded_wide_mask_no_prev_sample": Candidate(5000, 3e-4, {**BOUNDED_LIKELIHOOD, "p_mask_max": 0.7,
-                                                               "observer_input_prev_action": False,
-                                                               "action_selection": "sample"}),
+    "bounded_wide_mask_no_prev_sample": Candidate(5000, 3e-4, {**NO_PREV_SAMPLE}),
     # the same trained five times as long: as many passes over 1,000 recorded attempts as 5,000 steps make over 200
-    "bounded_wide_mask_no_prev_sample_x5": Candidate(25_000, 3e-4, {**BOUNDED_LIKELIHOOD, "p_mask_max": 0.7,
-                                                                   "observer_input_prev_action": False,
-                                                                   "action_selection": "sample"}),
+    "bounded_wide_mask_no_prev_sample_x5": Candidate(25_000, 3e-4, {**NO_PREV_SAMPLE}),
     # the same with a one-layer encoder (256 wide) in place of the three-layer one: the encoder's depth is a setting
     # the rows with an encoder get to choose, as the others (it does nothing to rows without one)
-    "bounded_wide_mask_no_prev_sample_enc1": Candidate(5000, 3e-4, {**BOUNDED_LIKELIHOOD, "p_mask_max": 0.7,
-                                                                    "observer_input_prev_action": False,
-                                                                    "action_selection": "sample",
-                                                                    "encoder_dims": [256]}),
+    "bounded_wide_mask_no_prev_sample_enc1": Candidate(5000, 3e-4, {**NO_PREV_SAMPLE, "encoder_dims": [256]}),
     # robomimic's BC-RNN head: a 5-mode Gaussian mixture, acting by a drawn mode's mean (policy.bc_likelihood=gmm)
     "gmm_wide_mask_no_prev_sample": Candidate(5000, 3e-4, {"bc_likelihood": "gmm", "p_mask_max": 0.7,
                                                            "observer_input_prev_action": False,
@@ -146,8 +140,9 @@ class TuneDropoutConfig:
         if not self.candidates:
             raise ValueError("candidates is empty")
         for m in self.methods:
-            if get_method(m).lerobot_type:  # tuning trains each candidate; LeRobot's own policies train elsewhere
-                raise ValueError(f"method {m!r} is LeRobot's {get_method(m).lerobot_type} policy, which tune-dropout "
+            kind = get_method(m).lerobot_type  # tuning trains each candidate; LeRobot's own policies train elsewhere
+            if kind:
+                raise ValueError(f"method {m!r} is LeRobot's {kind} policy, which tune-dropout "
                                  "does not train: compare its checkpoint with membot eval-dropout --checkpoints")
         if not 0.0 < self.p < 1.0:
             raise ValueError(f"p={self.p} must be in (0, 1): it is compared with p = 1.0")
