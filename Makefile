@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-tuned-tcp-gru results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-tuned-square-matrix3 results-tuned-lift-matrix3 results-tuned-lift-matrix3-acting results-tuned-square-matrix3-1000 results-tuned-square-matrix3-1000-x5 results-tuned-square-matrix3-1000-x5-memoryless results-tuned-square-matrix3-1000-x5-framestack results-tuned-square-matrix-encoder results-tuned-square-matrix-memoryless results-tuned-can-matrix3 results-tuned-can-matrix-memoryless results-tuned-can-matrix-encoder robomimic-data-matrix results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-steps results-transfer-belief-seeds results-transfer-online results-transfer-tcp5 results-transfer-wide15 results-transfer-wider10 results-transfer-no-prev14 results-transfer-wide36 results-transfer-wide36-seeds results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-pixels-steps results-pixels-steps-seed1001 results-pixels-steps-seed1002 results-pixels-seeds results-pixels-act results-robomimic-pixels readme render-targets collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-tuned-tcp-gru results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-tuned-square-matrix3 results-tuned-lift-matrix3 results-tuned-lift-matrix3-acting results-tuned-lift-matrix3-1000-x5 results-tuned-square-matrix3-1000 results-tuned-square-matrix3-1000-x5 results-tuned-square-matrix3-1000-x5-memoryless results-tuned-square-matrix3-1000-x5-framestack results-tuned-square-matrix-encoder results-tuned-square-matrix-memoryless results-tuned-can-matrix3 results-tuned-can-matrix-memoryless results-tuned-can-matrix-encoder robomimic-data-matrix results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-steps results-transfer-belief-seeds results-transfer-online results-transfer-tcp5 results-transfer-wide15 results-transfer-wider10 results-transfer-no-prev14 results-transfer-wide36 results-transfer-wide36-seeds results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-pixels-steps results-pixels-steps-seed1001 results-pixels-steps-seed1002 results-pixels-seeds results-pixels-act results-robomimic-pixels readme render-targets collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -295,7 +295,7 @@ matrix_tune = $(VENV)/bin/membot tune-dropout --robomimic='{$(1): $(RM_MATRIX)/$
 	  --validation_episodes=$(3) --output_dir=results/eval_dropout/$(4) --work_dir=outputs/$(5)
 SAMPLE_CANDIDATE = --candidates='[bounded_wide_mask_no_prev_sample]'
 X5_CANDIDATE = --candidates='[bounded_wide_mask_no_prev_sample_x5]'
-SQUARE_X5_CANDIDATES = --candidates='[bounded_wide_mask_no_prev_sample,bounded_wide_mask_no_prev_sample_x5]'
+SAMPLE_AND_X5_CANDIDATES = --candidates='[bounded_wide_mask_no_prev_sample,bounded_wide_mask_no_prev_sample_x5]'
 # the rows with an encoder, tried with the sampled candidate and the same with a one-layer encoder
 ENCODER_ROWS = --methods='[membot_lstm_partial10,memoryless_encoder]' \
 	  --candidates='[bounded_wide_mask_no_prev_sample,bounded_wide_mask_no_prev_sample_enc1]'
@@ -339,14 +339,17 @@ results-tuned-square-matrix-memoryless: install
 # seeds and placements) from 1,000 recorded attempts instead of 200: whether Square is short of demos. The first 200
 # attempts are robomimic-data's (demo k is placed from seed k); the placements it is tested on are never a demo's
 RM_DATA_1000 = outputs/robomimic/data_1000
-# robomimic-data-matrix's goal and settings for the 1,000 attempts (`$(MAKE) $(SQUARE_1000_DATA)` records and
-# converts them where missing)
-SQUARE_1000_DATA = robomimic-data-matrix RM_ENVS=NutAssemblySquare RM_EPISODES=1000 RM_DATA=$(RM_DATA_1000) \
+# $(call rm_1000_data,TASK): robomimic-data-matrix's goal and settings for TASK's 1,000 attempts (`$(MAKE)` of it
+# records and converts them where missing)
+rm_1000_data = robomimic-data-matrix RM_ENVS=$(1) RM_EPISODES=1000 RM_DATA=$(RM_DATA_1000) \
 	  RM_MATRIX=$(RM_DATA_1000)_matrix
-# $(call square_1000_tune,ROWS,SEEDS,NAME,WORK): membot tune-dropout on those demos with ROWS (--methods and
-# --candidates) and SEEDS, 10 validation placements, into results/eval_dropout/NAME (work dir outputs/WORK)
-square_1000_tune = $(VENV)/bin/membot tune-dropout --robomimic='{NutAssemblySquare: $(RM_DATA_1000)_matrix/NutAssemblySquare}' \
-	  $(1) $(2) --validation_episodes=10 --output_dir=results/eval_dropout/$(3) --work_dir=outputs/$(4)
+SQUARE_1000_DATA = $(call rm_1000_data,NutAssemblySquare)
+# $(call rm_1000_tune,TASK,ROWS,SEEDS,NAME,WORK): membot tune-dropout on TASK's 1,000-attempt demos with ROWS
+# (--methods and --candidates) and SEEDS, 10 validation placements, into results/eval_dropout/NAME (work dir
+# outputs/WORK)
+rm_1000_tune = $(VENV)/bin/membot tune-dropout --robomimic='{$(1): $(RM_DATA_1000)_matrix/$(1)}' \
+	  $(2) $(3) --validation_episodes=10 --output_dir=results/eval_dropout/$(4) --work_dir=outputs/$(5)
+square_1000_tune = $(call rm_1000_tune,NutAssemblySquare,$(1),$(2),$(3),$(4))
 results-tuned-square-matrix3-1000: install
 	$(MAKE) $(SQUARE_1000_DATA)
 	$(call square_1000_tune,--methods='[membot_lstm_partial10]' $(SAMPLE_CANDIDATE),$(RM_TUNE_SEEDS3),tuned_square_matrix3_1000,tune_square_matrix_1000)
@@ -357,7 +360,15 @@ results-tuned-square-matrix3-1000: install
 # dir as the run above: its seed-1000 checkpoint and cells are reused
 results-tuned-square-matrix3-1000-x5: install
 	$(MAKE) $(SQUARE_1000_DATA)
-	$(call square_1000_tune,--methods='[membot_lstm_partial10]' $(SQUARE_X5_CANDIDATES),$(RM_TUNE_SEEDS3),tuned_square_matrix3_1000_x5,tune_square_matrix_1000)
+	$(call square_1000_tune,--methods='[membot_lstm_partial10]' $(SAMPLE_AND_X5_CANDIDATES),$(RM_TUNE_SEEDS3),tuned_square_matrix3_1000_x5,tune_square_matrix_1000)
+
+# results/eval_dropout/tuned_lift_matrix3_1000_x5: Lift the way tuned_square_matrix3_1000_x5 ran (1,000 recorded
+# attempts, the sampled candidate at 5,000 and at 25,000 steps, the 10 validation placements choosing, three
+# training seeds on the 30 test placements): tuned_lift_matrix3's 200 demos left training seed 1002 at 80 of 30
+LIFT_1000_DATA = $(call rm_1000_data,Lift)
+results-tuned-lift-matrix3-1000-x5: install
+	$(MAKE) $(LIFT_1000_DATA)
+	$(call rm_1000_tune,Lift,--methods='[membot_lstm_partial10]' $(SAMPLE_AND_X5_CANDIDATES),$(RM_TUNE_SEEDS3),tuned_lift_matrix3_1000_x5,tune_lift_matrix_1000)
 
 # results/eval_dropout/tuned_square_matrix3_1000_x5_memoryless: the plain memoryless and memoryless + encoder rows
 # on the same 1,000 attempts with the setting MEMBOT's validation chose there (_x5, 25,000 steps), the same seeds and

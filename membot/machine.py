@@ -10,17 +10,34 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 
 
+def cpu_fields(cpuinfo: str) -> dict[str, str]:
+    """The first processor's fields in /proc/cpuinfo's text ("model name", "cpu family", "model", ...)."""
+    fields: dict[str, str] = {}
+    for line in cpuinfo.splitlines():
+        if not line.strip():
+            break  # the first processor's block ends
+        key, _, value = line.partition(":")
+        fields.setdefault(key.strip(), value.strip())
+    return fields
+
+
+def cpu_name(cpuinfo: str) -> str:
+    """The first CPU's model name, with its family and model numbers where given: cloud machines report names as
+    bare as "AMD EPYC", under which CPU generations that differ twofold in speed look alike."""
+    fields = cpu_fields(cpuinfo)
+    name = fields.get("model name") or platform.processor()
+    if fields.get("cpu family") and fields.get("model"):
+        name += f" (family {fields['cpu family']}, model {fields['model']})"
+    return name
+
+
 def machine() -> dict:
     import torch
 
-    cpu = platform.processor()
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
+        cpu = cpu_name(Path("/proc/cpuinfo").read_text())
     except OSError:
-        pass
+        cpu = platform.processor()
     try:
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                                 cwd=REPO).stdout.strip()

@@ -21,6 +21,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import platform
 import re
 import sys
 import tempfile
@@ -127,16 +128,13 @@ def cpu_keys() -> list[str]:
     model numbers, then the model name alone. Virtual machines of different generations share a name ("AMD EPYC" on
     family 26 and on the one of the first AMD reference) but not kernels; references taken before the numbers were
     recorded are keyed by name."""
-    from membot.machine import machine
+    from membot.machine import cpu_fields
 
-    name = re.sub(r"\s*@.*$", "", machine()["cpu"])
-    fields = {}
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            key, _, value = line.partition(":")
-            fields.setdefault(key.strip(), value.strip())
+        fields = cpu_fields(Path("/proc/cpuinfo").read_text())
     except OSError:
-        return [name]
+        fields = {}
+    name = re.sub(r"\s*@.*$", "", fields.get("model name") or platform.processor())
     if "cpu family" not in fields or "model" not in fields:
         return [name]
     return [f"{name} (family {fields['cpu family']}, model {fields['model']})", name]
