@@ -462,6 +462,7 @@ def runs3(results: Path, runs: tuple[tuple[str, str], ...], task: str,
 CAN_MATRIX_ROWS = ("tuned_can_matrix3", "tuned_can_matrix_memoryless")
 SQUARE_MATRIX_ROWS = ("tuned_square_matrix3", "tuned_square_matrix_memoryless")
 SQUARE_1000_ROWS = ("tuned_square_matrix3_1000_x5", "tuned_square_matrix3_1000_x5_memoryless")
+LIFT_1000_ROWS = ("tuned_lift_matrix3_1000_x5_val3", "tuned_lift_matrix3_1000_x5_memoryless")
 
 
 def rows_against(results: Path, runs: tuple[str, ...], task: str, reference: str = "membot_lstm_partial10") -> str:
@@ -1512,7 +1513,7 @@ TUNED_ROBOMIMIC = ("tuned_robomimic", "tuned_square", "tuned_square_dart", "tune
                    "tuned_can_gmm", "tuned_square_matrix3_1000_x5",
                    "tuned_square_matrix3_1000_x5_memoryless", "tuned_square_matrix3_1000_x5_framestack",
                    "tuned_lift_matrix3", "tuned_lift_matrix3_acting", "tuned_lift_matrix3_1000_x5",
-                   "tuned_lift_matrix3_1000_x5_val3")
+                   "tuned_lift_matrix3_1000_x5_val3", "tuned_lift_matrix3_1000_x5_memoryless")
 RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              "tuned_tcp": functools.partial(tuned, name="tuned_tcp"),
              "tuned_tcp_gru": functools.partial(tuned_beside, name="tuned_tcp_gru", beside="tuned_tcp"),
@@ -1532,6 +1533,7 @@ RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              "can_matrix_rows": functools.partial(rows_against, runs=CAN_MATRIX_ROWS, task="PickPlaceCan"),
              "square_matrix_rows": functools.partial(rows_against, runs=SQUARE_MATRIX_ROWS, task="NutAssemblySquare"),
              "square_1000_rows": functools.partial(rows_against, runs=SQUARE_1000_ROWS, task="NutAssemblySquare"),
+             "lift_1000_rows": functools.partial(rows_against, runs=LIFT_1000_ROWS, task="Lift"),
              **{f"encoder_runs_{task}": functools.partial(runs3, runs=runs, task=task,
                                                           methods=("membot_lstm_partial10", "memoryless_encoder"))
                 for task, runs in ENCODER_RUNS.items()},
