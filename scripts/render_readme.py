@@ -1513,7 +1513,8 @@ TUNED_ROBOMIMIC = ("tuned_robomimic", "tuned_square", "tuned_square_dart", "tune
                    "tuned_can_gmm", "tuned_square_matrix3_1000_x5",
                    "tuned_square_matrix3_1000_x5_memoryless", "tuned_square_matrix3_1000_x5_framestack",
                    "tuned_lift_matrix3", "tuned_lift_matrix3_acting", "tuned_lift_matrix3_1000_x5",
-                   "tuned_lift_matrix3_1000_x5_val3", "tuned_lift_matrix3_1000_x5_memoryless")
+                   "tuned_lift_matrix3_1000_x5_val3", "tuned_lift_matrix3_1000_x5_memoryless",
+                   "tuned_lift_matrix3_1000_x5_framestack")
 RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              "tuned_tcp": functools.partial(tuned, name="tuned_tcp"),
              "tuned_tcp_gru": functools.partial(tuned_beside, name="tuned_tcp_gru", beside="tuned_tcp"),
