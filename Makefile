@@ -372,7 +372,7 @@ results-tuned-square-matrix3-1000-x5: install
 
 # results/eval_dropout/tuned_lift_matrix3_1000_x5: Lift the way tuned_square_matrix3_1000_x5 ran (1,000 recorded
 # attempts, the sampled candidate at 5,000 and at 25,000 steps, the 10 validation placements choosing, three
-# training seeds on the 30 test placements): tuned_lift_matrix3's 200 demos left training seed 1002 at 80 of 30
+# training seeds on the 30 test placements): tuned_lift_matrix3's 200 demos left training seed 1002 at 24 of 30
 LIFT_1000_DATA = $(call rm_1000_data,Lift)
 results-tuned-lift-matrix3-1000-x5: install
 	$(MAKE) $(LIFT_1000_DATA)
