@@ -69,8 +69,7 @@ CANDIDATES: dict[str, Candidate] = {
     "bounded_wide_mask": Candidate(5000, 3e-4, {**BOUNDED_LIKELIHOOD, "p_mask_max": 0.7}),
     "bounded_long": Candidate(10_000, 3e-4, BOUNDED_LIKELIHOOD),
     "bounded_wide_mask_no_prev": Candidate(5000, 3e-4, {**NO_PREV}),
-    # twice the steps: for a full-history observer (its windows are whole episodes), where 5,000 steps left a seed
-    # stalling near reach's goal
+    # twice the steps (docs/evaluation-notes.md says what it bought the full-history GRU)
     "bounded_wide_mask_no_prev_x2": Candidate(10_000, 3e-4, {**NO_PREV}),
     # four times the steps: robomimic's harder tasks see ~10 passes over their demos in 5,000 steps at batch 64
     "bounded_wide_mask_no_prev_x4": Candidate(20_000, 3e-4, {**NO_PREV}),
