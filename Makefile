@@ -357,10 +357,9 @@ SQUARE_1000_DATA = $(call rm_1000_data,NutAssemblySquare)
 # outputs/WORK)
 rm_1000_tune = $(VENV)/bin/membot tune-dropout --robomimic='{$(1): $(RM_DATA_1000)_matrix/$(1)}' \
 	  $(2) $(3) --validation_episodes=10 --output_dir=results/eval_dropout/$(4) --work_dir=outputs/$(5)
-square_1000_tune = $(call rm_1000_tune,NutAssemblySquare,$(1),$(2),$(3),$(4))
 results-tuned-square-matrix3-1000: install
 	$(MAKE) $(SQUARE_1000_DATA)
-	$(call square_1000_tune,--methods='[membot_lstm_partial10]' $(SAMPLE_CANDIDATE),$(RM_TUNE_SEEDS3),tuned_square_matrix3_1000,tune_square_matrix_1000)
+	$(call rm_1000_tune,NutAssemblySquare,--methods='[membot_lstm_partial10]' $(SAMPLE_CANDIDATE),$(RM_TUNE_SEEDS3),tuned_square_matrix3_1000,tune_square_matrix_1000)
 
 # results/eval_dropout/tuned_square_matrix3_1000_x5: the same 1,000 attempts, MEMBOT tried with that candidate and
 # with five times its steps (_x5: about as many passes over the 975 demos as 5,000 steps make over the 188 of 200
@@ -368,7 +367,7 @@ results-tuned-square-matrix3-1000: install
 # dir as the run above: its seed-1000 checkpoint and cells are reused
 results-tuned-square-matrix3-1000-x5: install
 	$(MAKE) $(SQUARE_1000_DATA)
-	$(call square_1000_tune,--methods='[membot_lstm_partial10]' $(SAMPLE_AND_X5_CANDIDATES),$(RM_TUNE_SEEDS3),tuned_square_matrix3_1000_x5,tune_square_matrix_1000)
+	$(call rm_1000_tune,NutAssemblySquare,--methods='[membot_lstm_partial10]' $(SAMPLE_AND_X5_CANDIDATES),$(RM_TUNE_SEEDS3),tuned_square_matrix3_1000_x5,tune_square_matrix_1000)
 
 # results/eval_dropout/tuned_lift_matrix3_1000_x5: Lift the way tuned_square_matrix3_1000_x5 ran (1,000 recorded
 # attempts, the sampled candidate at 5,000 and at 25,000 steps, the 10 validation placements choosing, three
@@ -400,13 +399,13 @@ results-tuned-lift-matrix3-1000-x5-framestack: install
 # placements: the baselines at MEMBOT's budget (frame stack is left out for CPU time, as in tuned_square_matrix3)
 results-tuned-square-matrix3-1000-x5-memoryless: install
 	$(MAKE) $(SQUARE_1000_DATA)
-	$(call square_1000_tune,--methods='[memoryless_encoder$(comma)memoryless]' $(X5_CANDIDATE),$(RM_TUNE_SEEDS3),tuned_square_matrix3_1000_x5_memoryless,tune_square_matrix_1000_memoryless)
+	$(call rm_1000_tune,NutAssemblySquare,--methods='[memoryless_encoder$(comma)memoryless]' $(X5_CANDIDATE),$(RM_TUNE_SEEDS3),tuned_square_matrix3_1000_x5_memoryless,tune_square_matrix_1000_memoryless)
 
 # results/eval_dropout/tuned_square_matrix3_1000_x5_framestack: frame stack the same way, at training seed 1000 only
 # (it trained at about 10 steps/s here, MEMBOT at about 24): the one seed the rows above can be compared with
 results-tuned-square-matrix3-1000-x5-framestack: install
 	$(MAKE) $(SQUARE_1000_DATA)
-	$(call square_1000_tune,--methods='[framestack4]' $(X5_CANDIDATE),$(RM_TUNE_SEEDS),tuned_square_matrix3_1000_x5_framestack,tune_square_matrix_1000_framestack)
+	$(call rm_1000_tune,NutAssemblySquare,--methods='[framestack4]' $(X5_CANDIDATE),$(RM_TUNE_SEEDS),tuned_square_matrix3_1000_x5_framestack,tune_square_matrix_1000_framestack)
 
 # the sampled candidate (bounded_wide_mask_no_prev_sample) as eval-dropout options, for MEMBOT alone
 SQ_SAMPLE = --methods='[membot_lstm_partial10]' --train_steps=5000 --lr=3e-4 --policy_overrides='{bc_likelihood: \

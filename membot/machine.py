@@ -25,9 +25,13 @@ def cpu_name(cpuinfo: str) -> str:
     """The first CPU's model name, with its family and model numbers where given: cloud machines report names as
     bare as "AMD EPYC", under which CPU generations that differ twofold in speed look alike."""
     fields = cpu_fields(cpuinfo)
-    name = fields.get("model name") or platform.processor()
+    return with_family(fields.get("model name") or platform.processor(), fields)
+
+
+def with_family(name: str, fields: dict[str, str]) -> str:
+    """``name`` with the family and model numbers of ``cpu_fields``' output, where it has both."""
     if fields.get("cpu family") and fields.get("model"):
-        name += f" (family {fields['cpu family']}, model {fields['model']})"
+        return f"{name} (family {fields['cpu family']}, model {fields['model']})"
     return name
 
 

@@ -128,16 +128,14 @@ def cpu_keys() -> list[str]:
     model numbers, then the model name alone. Virtual machines of different generations share a name ("AMD EPYC" on
     family 26 and on the one of the first AMD reference) but not kernels; references taken before the numbers were
     recorded are keyed by name."""
-    from membot.machine import cpu_fields
+    from membot.machine import cpu_fields, with_family
 
     try:
         fields = cpu_fields(Path("/proc/cpuinfo").read_text())
     except OSError:
         fields = {}
     name = re.sub(r"\s*@.*$", "", fields.get("model name") or platform.processor())
-    if "cpu family" not in fields or "model" not in fields:
-        return [name]
-    return [f"{name} (family {fields['cpu family']}, model {fields['model']})", name]
+    return list(dict.fromkeys([with_family(name, fields), name]))
 
 
 def cpu_model() -> str:
