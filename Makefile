@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-tuned-tcp-gru results-tuned-tcp-gru-val3 results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-tuned-square-matrix3 results-tuned-lift-matrix3 results-tuned-lift-matrix3-acting results-tuned-lift-matrix3-1000-x5 results-tuned-lift-matrix3-1000-x5-val3 results-tuned-lift-matrix3-1000-x5-memoryless results-tuned-lift-matrix3-1000-x5-framestack results-tuned-square-matrix3-1000 results-tuned-square-matrix3-1000-x5 results-tuned-square-matrix3-1000-x5-memoryless results-tuned-square-matrix3-1000-x5-framestack results-tuned-square-matrix-encoder results-tuned-square-matrix-memoryless results-tuned-can-matrix3 results-tuned-can-matrix-memoryless results-tuned-can-matrix-encoder robomimic-data-matrix results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-steps results-transfer-belief-seeds results-transfer-online results-transfer-tcp5 results-transfer-wide15 results-transfer-wider10 results-transfer-no-prev14 results-transfer-wide36 results-transfer-wide36-seeds results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-pixels-steps results-pixels-steps-seed1001 results-pixels-steps-seed1002 results-pixels-seeds results-pixels-act results-robomimic-pixels readme render-targets collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-tuned-tcp-gru results-tuned-tcp-gru-val3 results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-tuned-square-matrix3 results-tuned-lift-matrix3 results-tuned-lift-matrix3-acting results-tuned-lift-matrix3-1000-x5 results-tuned-lift-matrix3-1000-x5-val3 results-tuned-lift-matrix3-1000-x5-memoryless results-tuned-lift-matrix3-1000-x5-framestack results-tuned-square-matrix3-1000 results-tuned-square-matrix3-1000-x5 results-tuned-square-matrix3-1000-x5-memoryless results-tuned-square-matrix3-1000-x5-framestack results-tuned-square-matrix3-1000-x5-partial30 results-outage-lengths results-tuned-square-matrix-encoder results-tuned-square-matrix-memoryless results-tuned-can-matrix3 results-tuned-can-matrix-memoryless results-tuned-can-matrix-encoder robomimic-data-matrix results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-steps results-transfer-belief-seeds results-transfer-online results-transfer-tcp5 results-transfer-wide15 results-transfer-wider10 results-transfer-no-prev14 results-transfer-wide36 results-transfer-wide36-seeds results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-pixels-steps results-pixels-steps-seed1001 results-pixels-steps-seed1002 results-pixels-seeds results-pixels-act results-robomimic-pixels readme render-targets collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -406,6 +406,24 @@ results-tuned-square-matrix3-1000-x5-memoryless: install
 results-tuned-square-matrix3-1000-x5-framestack: install
 	$(MAKE) $(SQUARE_1000_DATA)
 	$(call rm_1000_tune,NutAssemblySquare,--methods='[framestack4]' $(X5_CANDIDATE),$(RM_TUNE_SEEDS),tuned_square_matrix3_1000_x5_framestack,tune_square_matrix_1000_framestack)
+
+# results/eval_dropout/tuned_square_matrix3_1000_x5_partial30: MEMBOT-LSTM with a 30-step window (Partial-30) in place
+# of Partial-10, with the setting Partial-10's validation chose here (_x5), the same seeds and placements, all three
+# training seeds scoring it on the validation placements: a window that holds the outages bursts make in Square's
+# 400-step episodes (docs/evaluation-notes.md)
+results-tuned-square-matrix3-1000-x5-partial30: install
+	$(MAKE) $(SQUARE_1000_DATA)
+	$(call rm_1000_tune,NutAssemblySquare,--methods='[membot_lstm_partial30]' $(X5_CANDIDATE) --validation_train_seeds=3,$(RM_TUNE_SEEDS3),tuned_square_matrix3_1000_x5_partial30,tune_square_matrix_1000_partial30)
+
+# results/outage_lengths: how long burst dropout's outages get in Square's 400-step episodes (the mask process alone,
+# at mask seeds no evaluation uses), and both MEMBOT windows' burst episodes binned by the longest outage their masks
+# held (scripts/outage_lengths.py; seconds, from the committed episodes, running the runs where missing)
+OUTAGE_RUNS = tuned_square_matrix3_1000_x5 tuned_square_matrix3_1000_x5_partial30
+results-outage-lengths: install
+	for run in $(OUTAGE_RUNS); do \
+	  test -f results/eval_dropout/$$run/episodes.csv || $(MAKE) results-$$(echo $$run | tr _ -) || exit 1; \
+	done
+	$(PY) scripts/outage_lengths.py --runs $(OUTAGE_RUNS) --output=results/outage_lengths
 
 # the sampled candidate (bounded_wide_mask_no_prev_sample) as eval-dropout options, for MEMBOT alone
 SQ_SAMPLE = --methods='[membot_lstm_partial10]' --train_steps=5000 --lr=3e-4 --policy_overrides='{bc_likelihood: \
