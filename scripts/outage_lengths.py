@@ -5,8 +5,10 @@ outages a setting makes over the task's horizon. Part one reads that off the mas
 evaluation uses; part two sets tuned runs' burst episodes against the longest outage their own masks held.
 
     python scripts/outage_lengths.py --runs RUN [RUN ...] --output=DIR
+    python scripts/outage_lengths.py --horizon=500 --p=0.7 --mean_outage=8 --output=DIR   # the process alone
 
-reads ``results/eval_dropout/RUN/episodes.csv`` and writes ``DIR/outages.md`` and ``DIR/outages.json``.
+reads ``results/eval_dropout/RUN/episodes.csv`` (the horizon is the runs' longest episode) and writes
+``DIR/outages.md`` and ``DIR/outages.json``.
 """
 
 from __future__ import annotations
@@ -108,7 +110,8 @@ def markdown(cfg: DropoutConfig, horizon: int, process: dict, bins: pd.DataFrame
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", nargs="+", required=True, help="tuned runs under results/eval_dropout")
+    parser.add_argument("--runs", nargs="*", default=[], help="tuned runs under results/eval_dropout")
+    parser.add_argument("--horizon", type=int, help="episode length in frames (default: the runs' longest episode)")
     parser.add_argument("--output", required=True)
     parser.add_argument("--results", default="results")
     parser.add_argument("--p", type=float, default=0.5)
@@ -119,11 +122,13 @@ def main(argv: list[str] | None = None) -> None:
     start = time.perf_counter()
     cfg = DropoutConfig(mode="burst", p=args.p, mean_outage=args.mean_outage)
     parts = [run_bins(name, Path(args.results), cfg, sorted(args.windows)) for name in args.runs]
-    horizons = {h for _, h in parts}
-    if len(horizons) > 1:
-        raise ValueError(f"runs {args.runs} have different horizons {sorted(horizons)}: tabulate them apart")
+    horizons = {h for _, h in parts} | ({args.horizon} if args.horizon else set())
+    if len(horizons) != 1:
+        raise ValueError(f"--horizon={args.horizon} and runs {args.runs} give horizons {sorted(horizons)}: one is "
+                         "needed (give --horizon without runs, or runs of one horizon)")
     horizon = horizons.pop()
-    bins = pd.concat([b for b, _ in parts], ignore_index=True)
+    bins = pd.concat([b for b, _ in parts], ignore_index=True) if parts else pd.DataFrame(
+        columns=["run", "method", "longest_outage", "successes", "episodes", "success", "low", "high"])
     process = process_table(cfg, horizon, args.process_episodes, sorted(args.windows))
     command = "python scripts/outage_lengths.py " + shlex.join(argv if argv is not None else sys.argv[1:])
     out = Path(args.output)

@@ -357,6 +357,62 @@ def tuned_robomimic(results: Path, name: str = "tuned_robomimic") -> str:
             + ("\nTargets, per task:\n\n" + "\n".join(notes) + "\n" if notes else ""))
 
 
+def validation_beside(results: Path, runs: tuple[str, ...], task: str) -> str:
+    """The validation scores that choose between tuned runs of different MEMBOT rows on one task: each run's rows at
+    their chosen candidate, with the training seeds that scored them (``selection.json``, ``selection.md``)."""
+    from membot.evaluation.report import label
+
+    lines = ["| method | run | candidate | training seeds scoring | episodes a cell | p = 1.0 / iid / burst | score |",
+             "|---|---|---|---|---|---|---|"]
+    best: dict[str, float] = {}
+    for name in runs:
+        folder = results / "eval_dropout" / name
+        sel = json.loads((folder / "selection.json").read_text())
+        episodes = re.search(r"\((\d+) episodes a cell", (folder / "selection.md").read_text())
+        if episodes is None:
+            raise ValueError(f"{folder / 'selection.md'} does not say how many episodes a validation cell holds")
+        seeds = ", ".join(map(str, sel.get("validation_train_seeds", [1000])))
+        for method, candidate in sel["chosen"].items():
+            rows = [r for r in sel["validation_scores"][candidate] if r["method"] == method and r["task"] == task]
+            if len(rows) != 1:
+                raise ValueError(f"{folder / 'selection.json'}: no one validation score of {method} on {task}")
+            r = rows[0]
+            best[f"{label(method)} (`{name}`)"] = r["score"]
+            lines.append(f"| {label(method)} | [`{name}`](results/eval_dropout/{name}/selection.md) | `{candidate}` | "
+                         f"{seeds} | {episodes.group(1)} | {r['clean']:.0f} / {r['iid']:.0f} / {r['burst']:.0f} | "
+                         f"{r['score']:.1f} |")
+    top = max(best.values())
+    chosen = [k for k, v in best.items() if v == top]
+    verdict = (f"the higher score: {chosen[0]}" if len(chosen) == 1 else f"a tie between {', '.join(chosen)}")
+    return (f"Validation placements of {task} (seed 2000 + s; the test placements chose nothing). Score: the mean of "
+            "the three cells, as the tuning chooses candidates:\n\n" + "\n".join(lines)
+            + f"\n\nOn validation, {verdict}.\n")
+
+
+def outage_lengths(results: Path) -> str:
+    """How long burst outages get over an episode (the mask process) and the runs' burst episodes binned by the
+    longest outage their masks held (``results/outage_lengths``, scripts/outage_lengths.py)."""
+    from membot.evaluation.report import label
+
+    out = json.loads((results / "outage_lengths" / "outages.json").read_text())
+    process = out["process"]
+    windows = list(process["outlasts"])
+    lines = [f"| window K (frames) | {' | '.join(windows)} |", "|---|" + "---|" * len(windows),
+             "| episodes whose longest outage outlasts K | "
+             + " | ".join(f"{100 * process['outlasts'][k]:.1f}%" for k in windows) + " |"]
+    bins = ["| method | run | longest outage in the mask (frames) | burst success (%) [Wilson 95%] | episodes |",
+            "|---|---|---|---|---|"]
+    bins += [f"| {label(b['method'])} | `{b['run']}` | {b['longest_outage']} | {b['success']:.0f} "
+             f"[{b['low']:.0f}-{b['high']:.0f}] | {b['episodes']} |" for b in out["bins"]]
+    return (f"Burst dropout at p = {out['p']:g}, L = {out['mean_outage']:g}, over a {out['horizon']}-step episode: "
+            f"{process['episodes']} masks at mask seed {process['mask_seed']}, which no evaluation uses (the longest "
+            f"outage in an episode: median {process['median']:g}, maximum {process['max']} frames):\n\n"
+            + "\n".join(lines) + "\n\nEach run's burst test episodes, binned by the longest outage in the first "
+            f"{out['horizon']} frames of their masks (the same whether an episode ended early or not):\n\n"
+            + "\n".join(bins) + f"\n\n(`{out['command']}`; {out['machine']['cpu']}; `make results-outage-lengths`; "
+            "[results/outage_lengths/](results/outage_lengths/outages.md))\n")
+
+
 def square_grasp(results: Path) -> str:
     """How far Square policies get against the demos (scripts/square_grasp.py): grasp.md's definitions and table."""
     folder = results / "square_grasp"
@@ -463,6 +519,11 @@ CAN_MATRIX_ROWS = ("tuned_can_matrix3", "tuned_can_matrix_memoryless")
 SQUARE_MATRIX_ROWS = ("tuned_square_matrix3", "tuned_square_matrix_memoryless")
 SQUARE_1000_ROWS = ("tuned_square_matrix3_1000_x5", "tuned_square_matrix3_1000_x5_memoryless")
 LIFT_1000_ROWS = ("tuned_lift_matrix3_1000_x5_val3", "tuned_lift_matrix3_1000_x5_memoryless")
+# Square's two MEMBOT windows (Partial-30 first, the reference) beside the memoryless rows at the same budget
+SQUARE_WINDOW_ROWS = ("tuned_square_matrix3_1000_x5_partial30", "tuned_square_matrix3_1000_x5",
+                      "tuned_square_matrix3_1000_x5_memoryless")
+# the runs whose validation scores choose between those windows (both scored at the same three training seeds)
+SQUARE_WINDOW_VALIDATION = ("tuned_square_matrix3_1000_x5_val3", "tuned_square_matrix3_1000_x5_partial30")
 
 
 def rows_against(results: Path, runs: tuple[str, ...], task: str, reference: str = "membot_lstm_partial10") -> str:
@@ -1512,6 +1573,7 @@ TUNED_ROBOMIMIC = ("tuned_robomimic", "tuned_square", "tuned_square_dart", "tune
                    "tuned_can_long", "tuned_can_sample", "tuned_can_val2",
                    "tuned_can_gmm", "tuned_square_matrix3_1000_x5",
                    "tuned_square_matrix3_1000_x5_memoryless", "tuned_square_matrix3_1000_x5_framestack",
+                   "tuned_square_matrix3_1000_x5_partial30",
                    "tuned_lift_matrix3", "tuned_lift_matrix3_acting", "tuned_lift_matrix3_1000_x5",
                    "tuned_lift_matrix3_1000_x5_val3", "tuned_lift_matrix3_1000_x5_memoryless",
                    "tuned_lift_matrix3_1000_x5_framestack")
@@ -1536,6 +1598,11 @@ RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              "square_matrix_rows": functools.partial(rows_against, runs=SQUARE_MATRIX_ROWS, task="NutAssemblySquare"),
              "square_1000_rows": functools.partial(rows_against, runs=SQUARE_1000_ROWS, task="NutAssemblySquare"),
              "lift_1000_rows": functools.partial(rows_against, runs=LIFT_1000_ROWS, task="Lift"),
+             "square_window_rows": functools.partial(rows_against, runs=SQUARE_WINDOW_ROWS, task="NutAssemblySquare",
+                                                     reference="membot_lstm_partial30"),
+             "square_window_validation": functools.partial(validation_beside, runs=SQUARE_WINDOW_VALIDATION,
+                                                           task="NutAssemblySquare"),
+             "outage_lengths": outage_lengths,
              **{f"encoder_runs_{task}": functools.partial(runs3, runs=runs, task=task,
                                                           methods=("membot_lstm_partial10", "memoryless_encoder"))
                 for task, runs in ENCODER_RUNS.items()},

@@ -83,3 +83,14 @@ def test_a_missing_run_and_another_burst_length_are_named(tmp_path):
                                                             "burst_mean_outage": 3.0}}))
     with pytest.raises(ValueError, match="other_l.*L = 3"):
         outage_lengths.run_bins("other_l", tmp_path, BURST, [10])
+
+
+def test_the_process_alone_needs_a_horizon_and_starts_at_the_stationary_p(tmp_path):
+    with pytest.raises(ValueError, match="one is needed"):
+        outage_lengths.main(["--output", str(tmp_path / "none")])
+    outage_lengths.main(["--horizon", "1", "--p", "0.5", "--windows", "0", "--process_episodes", "4000",
+                         "--output", str(tmp_path / "one")])
+    out = json.loads((tmp_path / "one" / "outages.json").read_text())
+    # one frame: missing with probability 1 - p, from the chain's stationary start
+    assert out["process"]["outlasts"]["0"] == pytest.approx(0.5, abs=0.03)
+    assert out["bins"] == [] and "mask seed 9000" in (tmp_path / "one" / "outages.md").read_text()
