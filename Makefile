@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-tuned-tcp-gru results-tuned-tcp-gru-val3 results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-tuned-square-matrix3 results-tuned-lift-matrix3 results-tuned-lift-matrix3-acting results-tuned-lift-matrix3-1000-x5 results-tuned-lift-matrix3-1000-x5-val3 results-tuned-lift-matrix3-1000-x5-memoryless results-tuned-lift-matrix3-1000-x5-framestack results-tuned-square-matrix3-1000 results-tuned-square-matrix3-1000-x5 results-tuned-square-matrix3-1000-x5-memoryless results-tuned-square-matrix3-1000-x5-framestack results-tuned-square-matrix3-1000-x5-val3 results-tuned-square-matrix3-1000-x5-partial30 results-outage-lengths results-tuned-square-matrix-encoder results-tuned-square-matrix-memoryless results-tuned-can-matrix3 results-tuned-can-matrix-memoryless results-tuned-can-matrix-encoder robomimic-data-matrix results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-steps results-transfer-belief-seeds results-transfer-online results-transfer-tcp5 results-transfer-wide15 results-transfer-wider10 results-transfer-no-prev14 results-transfer-wide36 results-transfer-wide36-seeds results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-pixels-steps results-pixels-steps-seed1001 results-pixels-steps-seed1002 results-pixels-seeds results-pixels-act results-robomimic-pixels readme render-targets collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-tuned-tcp-gru results-tuned-tcp-gru-val3 results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-tuned-square-matrix3 results-tuned-lift-matrix3 results-tuned-lift-matrix3-acting results-tuned-lift-matrix3-1000-x5 results-tuned-lift-matrix3-1000-x5-val3 results-tuned-lift-matrix3-1000-x5-memoryless results-tuned-lift-matrix3-1000-x5-framestack results-tuned-lift-matrix3-1000-x5-partial30 results-tuned-square-matrix3-1000 results-tuned-square-matrix3-1000-x5 results-tuned-square-matrix3-1000-x5-memoryless results-tuned-square-matrix3-1000-x5-framestack results-tuned-square-matrix3-1000-x5-val3 results-tuned-square-matrix3-1000-x5-partial30 results-outage-lengths results-tuned-square-matrix-encoder results-tuned-square-matrix-memoryless results-tuned-can-matrix3 results-tuned-can-matrix3-partial30 results-tuned-can-matrix-memoryless results-tuned-can-matrix-encoder robomimic-data-matrix results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-steps results-transfer-belief-seeds results-transfer-online results-transfer-tcp5 results-transfer-wide15 results-transfer-wider10 results-transfer-no-prev14 results-transfer-wide36 results-transfer-wide36-seeds results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-both8 results-pixels results-pixels-no-prev results-pixels-steps results-pixels-steps-seed1001 results-pixels-steps-seed1002 results-pixels-seeds results-pixels-act results-robomimic-pixels readme render-targets collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -394,6 +394,13 @@ results-tuned-lift-matrix3-1000-x5-framestack: install
 	$(MAKE) $(LIFT_1000_DATA)
 	$(call rm_1000_tune,Lift,--methods='[framestack4]' $(X5_CANDIDATE),$(RM_TUNE_SEEDS),tuned_lift_matrix3_1000_x5_framestack,tune_lift_matrix_1000_framestack)
 
+# results/eval_dropout/tuned_lift_matrix3_1000_x5_partial30: Lift the way tuned_square_matrix3_1000_x5_partial30 ran
+# (Partial-30 with the setting Partial-10's validation chose here, _x5; three seeds scoring it on validation): the
+# window Square's bursts asked for, on the third robosuite task
+results-tuned-lift-matrix3-1000-x5-partial30: install
+	$(MAKE) $(LIFT_1000_DATA)
+	$(call rm_1000_tune,Lift,--methods='[membot_lstm_partial30]' $(X5_CANDIDATE) --validation_train_seeds=3,$(RM_TUNE_SEEDS3),tuned_lift_matrix3_1000_x5_partial30,tune_lift_matrix_1000_partial30)
+
 # results/eval_dropout/tuned_square_matrix3_1000_x5_memoryless: the plain memoryless and memoryless + encoder rows
 # on the same 1,000 attempts with the setting MEMBOT's validation chose there (_x5, 25,000 steps), the same seeds and
 # placements: the baselines at MEMBOT's budget (frame stack is left out for CPU time, as in tuned_square_matrix3)
@@ -514,6 +521,13 @@ results-tuned-can-gmm: install
 results-tuned-can-matrix3: install
 	$(MAKE) robomimic-data-matrix RM_ENVS=PickPlaceCan
 	$(call matrix_tune,PickPlaceCan,--methods='[membot_lstm_partial10$(comma)memoryless_encoder$(comma)framestack4]' $(SAMPLE_CANDIDATE),20,tuned_can_matrix3,tune_can_matrix)
+
+# results/eval_dropout/tuned_can_matrix3_partial30: tuned_can_matrix3's MEMBOT with the 30-frame window Square's
+# bursts asked for (membot_lstm_partial30), the same candidate, seeds and placements: whether the window Square needs
+# costs Can anything
+results-tuned-can-matrix3-partial30: install
+	$(MAKE) robomimic-data-matrix RM_ENVS=PickPlaceCan
+	$(call matrix_tune,PickPlaceCan,--methods='[membot_lstm_partial30]' $(SAMPLE_CANDIDATE),20,tuned_can_matrix3_partial30,tune_can_matrix_partial30)
 
 # results/eval_dropout/tuned_can_matrix_memoryless: the plain memoryless rows beside tuned_can_matrix3's, trained the
 # same way (the candidate, seeds and placements): on masked frames (memoryless) and on whole frames only

@@ -522,6 +522,8 @@ LIFT_1000_ROWS = ("tuned_lift_matrix3_1000_x5_val3", "tuned_lift_matrix3_1000_x5
 # Square's two MEMBOT windows (Partial-30 first, the reference) beside the memoryless rows at the same budget
 SQUARE_WINDOW_ROWS = ("tuned_square_matrix3_1000_x5_partial30", "tuned_square_matrix3_1000_x5",
                       "tuned_square_matrix3_1000_x5_memoryless")
+# Can's MEMBOT with that window beside tuned_can_matrix3's rows (Partial-10 and the baselines there)
+CAN_WINDOW_ROWS = ("tuned_can_matrix3_partial30", "tuned_can_matrix3")
 # the runs whose validation scores choose between those windows (both scored at the same three training seeds)
 SQUARE_WINDOW_VALIDATION = ("tuned_square_matrix3_1000_x5_val3", "tuned_square_matrix3_1000_x5_partial30")
 
@@ -1573,7 +1575,7 @@ TUNED_ROBOMIMIC = ("tuned_robomimic", "tuned_square", "tuned_square_dart", "tune
                    "tuned_can_long", "tuned_can_sample", "tuned_can_val2",
                    "tuned_can_gmm", "tuned_square_matrix3_1000_x5",
                    "tuned_square_matrix3_1000_x5_memoryless", "tuned_square_matrix3_1000_x5_framestack",
-                   "tuned_square_matrix3_1000_x5_partial30",
+                   "tuned_square_matrix3_1000_x5_partial30", "tuned_can_matrix3_partial30",
                    "tuned_lift_matrix3", "tuned_lift_matrix3_acting", "tuned_lift_matrix3_1000_x5",
                    "tuned_lift_matrix3_1000_x5_val3", "tuned_lift_matrix3_1000_x5_memoryless",
                    "tuned_lift_matrix3_1000_x5_framestack")
@@ -1600,6 +1602,8 @@ RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              "lift_1000_rows": functools.partial(rows_against, runs=LIFT_1000_ROWS, task="Lift"),
              "square_window_rows": functools.partial(rows_against, runs=SQUARE_WINDOW_ROWS, task="NutAssemblySquare",
                                                      reference="membot_lstm_partial30"),
+             "can_window_rows": functools.partial(rows_against, runs=CAN_WINDOW_ROWS, task="PickPlaceCan",
+                                                  reference="membot_lstm_partial30"),
              "square_window_validation": functools.partial(validation_beside, runs=SQUARE_WINDOW_VALIDATION,
                                                            task="NutAssemblySquare"),
              "outage_lengths": outage_lengths,
