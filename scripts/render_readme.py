@@ -524,6 +524,10 @@ SQUARE_WINDOW_ROWS = ("tuned_square_matrix3_1000_x5_partial30", "tuned_square_ma
                       "tuned_square_matrix3_1000_x5_memoryless")
 # Can's MEMBOT with that window beside tuned_can_matrix3's rows (Partial-10 and the baselines there)
 CAN_WINDOW_ROWS = ("tuned_can_matrix3_partial30", "tuned_can_matrix3")
+# Lift's the same way: Partial-30 beside the val3 run's Partial-10 and the memoryless rows at that budget
+LIFT_WINDOW_ROWS = ("tuned_lift_matrix3_1000_x5_partial30", "tuned_lift_matrix3_1000_x5_val3",
+                    "tuned_lift_matrix3_1000_x5_memoryless")
+LIFT_WINDOW_VALIDATION = ("tuned_lift_matrix3_1000_x5_val3", "tuned_lift_matrix3_1000_x5_partial30")
 # the runs whose validation scores choose between those windows (both scored at the same three training seeds)
 SQUARE_WINDOW_VALIDATION = ("tuned_square_matrix3_1000_x5_val3", "tuned_square_matrix3_1000_x5_partial30")
 
@@ -1576,6 +1580,7 @@ TUNED_ROBOMIMIC = ("tuned_robomimic", "tuned_square", "tuned_square_dart", "tune
                    "tuned_can_gmm", "tuned_square_matrix3_1000_x5",
                    "tuned_square_matrix3_1000_x5_memoryless", "tuned_square_matrix3_1000_x5_framestack",
                    "tuned_square_matrix3_1000_x5_partial30", "tuned_can_matrix3_partial30",
+                   "tuned_lift_matrix3_1000_x5_partial30",
                    "tuned_lift_matrix3", "tuned_lift_matrix3_acting", "tuned_lift_matrix3_1000_x5",
                    "tuned_lift_matrix3_1000_x5_val3", "tuned_lift_matrix3_1000_x5_memoryless",
                    "tuned_lift_matrix3_1000_x5_framestack")
@@ -1604,6 +1609,9 @@ RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
                                                      reference="membot_lstm_partial30"),
              "can_window_rows": functools.partial(rows_against, runs=CAN_WINDOW_ROWS, task="PickPlaceCan",
                                                   reference="membot_lstm_partial30"),
+             "lift_window_rows": functools.partial(rows_against, runs=LIFT_WINDOW_ROWS, task="Lift",
+                                                   reference="membot_lstm_partial30"),
+             "lift_window_validation": functools.partial(validation_beside, runs=LIFT_WINDOW_VALIDATION, task="Lift"),
              "square_window_validation": functools.partial(validation_beside, runs=SQUARE_WINDOW_VALIDATION,
                                                            task="NutAssemblySquare"),
              "outage_lengths": outage_lengths,
