@@ -421,7 +421,7 @@ results-tuned-square-matrix3-1000-x5-val3: install
 	$(MAKE) $(SQUARE_1000_DATA)
 	$(call rm_1000_tune,NutAssemblySquare,--methods='[membot_lstm_partial10]' $(X5_CANDIDATE) --validation_train_seeds=3,$(RM_TUNE_SEEDS3),tuned_square_matrix3_1000_x5_val3,tune_square_matrix_1000)
 
-# results/eval_dropout/tuned_square_matrix3_1000_x5_partial30: MEMBOT-LSTM with a 30-step window (Partial-30) in place
+# results/eval_dropout/tuned_square_matrix3_1000_x5_partial30: MEMBOT-LSTM with a 30-frame window (Partial-30) in place
 # of Partial-10, with the setting Partial-10's validation chose here (_x5), the same seeds and placements, all three
 # training seeds scoring it on the validation placements: a window that holds the outages bursts make in Square's
 # 400-step episodes (docs/evaluation-notes.md)

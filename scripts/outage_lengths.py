@@ -100,7 +100,7 @@ def markdown(cfg: DropoutConfig, horizon: int, process: dict, bins: pd.DataFrame
              + " | ".join(f"{100 * process['outlasts'][k]:.1f}%" for k in windows) + " |", "",
              "## Success by the longest outage in the episode's mask", "",
              "Each run's burst episodes, binned by the longest outage in the first "
-             f"{horizon} steps of its mask (the same whether the episode ended early or not); Wilson 95% intervals.",
+             f"{horizon} frames of its mask (the same whether the episode ended early or not); Wilson 95% intervals.",
              "", "| run | method | longest outage (frames) | success (%) [Wilson 95%] | episodes |",
              "|---|---|---|---|---|"]
     lines += [f"| `{r.run}` | {label(r.method)} | {r.longest_outage} | {r.success:.0f} [{r.low:.0f}-{r.high:.0f}] | "

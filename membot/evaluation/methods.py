@@ -31,9 +31,8 @@ METHODS: dict[str, Method] = {
         Method("membot_lstm_full", "MEMBOT - LSTM (Full)", {"observer": "lstm", "history": "full"}, True),
         Method("membot_lstm_partial10", "MEMBOT - LSTM (Partial-10)",
                {"observer": "lstm", "history": "partial", "history_steps": 10}, True),
-        # a window longer than the outages burst dropout makes in a long episode: at p = 0.5 and L = 5, 99% of
-        # 400-step episodes hold one of over 10 frames, and with no observed frame in its window Partial-10's belief
-        # is empty (docs/evaluation-notes.md, robosuite)
+        # a window that outlasts the outages burst dropout makes over a long episode: a window of missing frames
+        # only leaves the belief nothing to go on (scripts/outage_lengths.py; docs/evaluation-notes.md, robosuite)
         Method("membot_lstm_partial30", "MEMBOT - LSTM (Partial-30)",
                {"observer": "lstm", "history": "partial", "history_steps": 30}),
         Method("membot_lstm_norecon", "MEMBOT - LSTM (No Recon)",
