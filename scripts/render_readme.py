@@ -1446,6 +1446,7 @@ def transfer_online(results: Path) -> str:
 
 
 CROSS_BELIEFS = (("transfer_robomimic3", "robosuite -> MetaWorld"), ("transfer_metaworld5", "MetaWorld -> robosuite"),
+                 ("transfer_metaworld5_no_prev", "MetaWorld -> robosuite, no a_{t-1}"),
                  ("transfer_both8", "MetaWorld + robosuite -> MetaWorld"))
 CROSS_LABELS = {"transfer": "frozen", "transfer_finetune": "finetuned"}
 

@@ -250,16 +250,18 @@ def cross_source_checkpoint(belief: str, recipe, settings: dict, work: Path) -> 
     from membot.data.combine import CombineConfig, combine
     from membot.data.writing import default_root
     from membot.evaluation.methods import get_method
+    from membot.evaluation.sweep import ensure_dataset
     from membot.training.pretrain import PretrainConfig, pretrain
 
     repo_id = f"local/membot_{belief}_combined"
     if not (default_root(repo_id) / SOURCES_META).is_file():
+        if "metaworld" in CROSS_SOURCE[belief].sources:
+            ensure_dataset(recipe)  # the five tasks' demos, collected as make results-tuned does when missing
         where = {t: (default_root(MW_PRETRAINING) if t == "metaworld" else ROBOMIMIC_DATA / t)
                  for t in CROSS_SOURCE[belief].sources}
         missing = [str(w) for w in where.values() if not (w / "meta" / "info.json").is_file()]
         if missing:
-            raise SystemExit(f"pretraining datasets {missing} are missing: run `make results-robomimic` (robosuite) "
-                             "or `make results-tuned` (MetaWorld) first")
+            raise SystemExit(f"pretraining datasets {missing} are missing: run `make results-robomimic` first")
         combine(CombineConfig(sources={t: str(w) for t, w in where.items()}, repo_id=repo_id))
     policy = MembotConfig(**{**settings["policy"], **get_method("membot_lstm_partial10").policy,
                              "optimizer_lr": settings["lr"], "device": "cpu"})
