@@ -1447,7 +1447,9 @@ def transfer_online(results: Path) -> str:
 
 CROSS_BELIEFS = (("transfer_robomimic3", "robosuite -> MetaWorld"), ("transfer_metaworld5", "MetaWorld -> robosuite"),
                  ("transfer_metaworld5_no_prev", "MetaWorld -> robosuite, no a_{t-1}"),
-                 ("transfer_both8", "MetaWorld + robosuite -> MetaWorld"))
+                 ("transfer_robomimic3_no_prev", "robosuite -> MetaWorld, no a_{t-1}"),
+                 ("transfer_both8", "MetaWorld + robosuite -> MetaWorld"),
+                 ("transfer_both8_no_prev", "MetaWorld + robosuite -> MetaWorld, no a_{t-1}"))
 CROSS_LABELS = {"transfer": "frozen", "transfer_finetune": "finetuned"}
 
 
