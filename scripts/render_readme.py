@@ -1453,6 +1453,20 @@ CROSS_BELIEFS = (("transfer_robomimic3", "robosuite -> MetaWorld"), ("transfer_m
 CROSS_LABELS = {"transfer": "frozen", "transfer_finetune": "finetuned"}
 
 
+def _every_frame_baselines(cells: pd.DataFrame, meta: dict) -> str:
+    """The from-scratch MEMBOT and memoryless rows at p = 1.0 and the largest N, per task: what the data allows each
+    baseline with nothing missing, so that a MEMBOT row far below the memoryless one shows."""
+    n, texts = max(meta["demos"]), []
+    for task in meta["tasks"]:
+        parts = []
+        for v, label in (("scratch", "MEMBOT"), ("memoryless", "memoryless")):
+            c = cells[(cells.task == task) & (cells.variant == v) & (cells.demos == n) & (cells.p == 1.0)]
+            if len(c):
+                parts.append(f"{label} {c.success.iloc[0]:.0f} [{c.low.iloc[0]:.0f}-{c.high.iloc[0]:.0f}]")
+        texts.append(f"{task} " + ", ".join(parts))
+    return "; ".join(texts)
+
+
 def transfer_cross(results: Path) -> str:
     """Cross-source transfer at p = 0.5: a belief pretrained on one simulator, the held-out tasks of the other as a
     new source, against the same rows from scratch; both directions, each where its results exist."""
@@ -1479,6 +1493,8 @@ def transfer_cross(results: Path) -> str:
         for v, label in ((v, label) for v, label in CROSS_LABELS.items() if v in meta["variants"]):
             text = ", ".join(f"{e['task']} {_ratio(e['ratios'][v])}" for e in ratios)
             summary.append(f"- {direction}, {label}: {text}")
+        summary.append(f"  with every frame (p = 1.0) at N = {max(meta['demos'])}, from scratch: "
+                       + _every_frame_baselines(pd.DataFrame(meta["cells"]), meta))
         summary.append(f"  (pretrained on {', '.join(meta['settings']['pretraining_tasks'])}; `{meta['command']}`, "
                        f"{meta['wall_time_s'] / 60:.1f} min; [results/{folder}/](results/{folder}/summary.md))")
     if not found:
