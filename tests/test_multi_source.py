@@ -213,3 +213,43 @@ def test_lerobot_train_trains_a_multi_source_policy_on_a_combined_dataset(combin
     policy, pre, post = load_pretrained(out / "checkpoints/last/pretrained_model")
     assert policy.config.sources == {"metaworld": [39, 4], "robot": [19, 7]}
     assert act(policy, pre, post, np.ones((1, 19), np.float32), "stack").shape == (1, 7)
+
+
+def test_loading_with_a_new_source_logs_its_weights_as_new_and_still_warns_of_others(multi, tmp_path, caplog):
+    """The weights a new task and source add are absent from the checkpoint by design: no missing-key warning for
+    them. A pretrained weight missing from the file is still reported, by name."""
+    import logging
+
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot_policy_membot import MembotPolicy
+    from safetensors.torch import save_file
+
+    def adapting(path: Path):
+        config = PreTrainedConfig.from_pretrained(path)
+        config.new_tasks, config.new_task_source = ["pour"], "arm"
+        return MembotPolicy.from_pretrained(path, config=config, dataset_meta=meta)
+
+    new = synthetic_source(tmp_path / "arm", "pour", (12, 3), seed=5)
+    meta = LeRobotDataset("local/arm", root=new).meta
+    with caplog.at_level(logging.INFO):
+        policy = adapting(multi)
+    assert policy.config.task_names[-1] == "pour"
+    assert not [r for r in caplog.records if "Missing key" in r.getMessage()]
+    added = [r.getMessage() for r in caplog.records if "start untrained" in r.getMessage()]
+    assert len(added) == 1 and "['pour']" in added[0] and "['arm']" in added[0]
+    assert set(policy.new_weight_prefixes()) >= {"adapters.arm.", "source_norms.arm.", "decoder_outputs.arm."}
+
+    # the same load from a file that lacks one pretrained weight: that key is still warned about
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    for f in multi.iterdir():
+        if f.is_file() and f.name != "model.safetensors":
+            (broken / f.name).write_bytes(f.read_bytes())
+    weights = load_file(multi / "model.safetensors")
+    dropped = next(k for k in weights if k.startswith("encoder."))
+    save_file({k: v for k, v in weights.items() if k != dropped}, broken / "model.safetensors")
+    caplog.clear()
+    with caplog.at_level(logging.INFO):
+        adapting(broken)
+    warned = [r.getMessage() for r in caplog.records if "Missing key" in r.getMessage()]
+    assert len(warned) == 1 and dropped in warned[0] and "adapters.arm" not in warned[0]

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import collections
 import json
+import logging
 import math
 from pathlib import Path
 from typing import Any
@@ -40,6 +41,8 @@ from .observers import make_observer
 from .processor_membot import OBS_AVAILABLE
 from .sources import STD_EPS, init_sources
 from .vision import ConvEncoder, random_shift
+
+log = logging.getLogger(__name__)
 
 LOG_2PI = 1.8378770664093453
 
@@ -809,6 +812,37 @@ class MembotPolicy(PreTrainedPolicy):
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
         return self.select_action(batch).unsqueeze(1)
+
+    def new_weight_prefixes(self) -> tuple[str, ...]:
+        """State-dict prefixes of the weights this construction adds to a pretrained policy: the added tasks' heads
+        and input maps, and the added sources' normalizers, adapters and decoder outputs."""
+        names = self.config.task_names
+        prefixes = [f"heads.heads.{names.index(t)}." for t in self.added_tasks]
+        prefixes += [f"input_maps.maps.{self.input_maps.names.index(t)}." for t in self.added_tasks
+                     if t in self.input_maps.names]
+        prefixes += [f"{part}.{s}." for s in self.added_sources
+                     for part in ("source_norms", "adapters", "decoder_outputs")]
+        return tuple(prefixes)
+
+    @classmethod
+    def _load_as_safetensor(cls, model: MembotPolicy, model_file: str, map_location: str,
+                            strict: bool) -> MembotPolicy:
+        """LeRobot's loading, except that the weights of the tasks and sources this load adds (absent from the
+        checkpoint by design) are logged as starting untrained instead of warned about as missing; any other missing
+        or unexpected key is reported as LeRobot reports it."""
+        from lerobot.policies.utils import log_model_loading_keys
+        from lerobot.utils.device_utils import resolve_safetensors_device
+        from safetensors.torch import load_model
+
+        missing, unexpected = load_model(model, model_file, strict=strict,
+                                         device=resolve_safetensors_device(map_location))
+        prefixes = model.new_weight_prefixes()
+        new = [k for k in missing if k.startswith(prefixes)] if prefixes else []
+        if new:
+            log.info("%s: %d weights of the new task(s) %s%s start untrained", model_file, len(new),
+                     model.added_tasks, f" and source(s) {model.added_sources}" if model.added_sources else "")
+        log_model_loading_keys([k for k in missing if k not in new], unexpected)
+        return model
 
     def get_optim_params(self) -> dict:
         return [p for p in self.parameters() if p.requires_grad]
