@@ -830,12 +830,12 @@ class MembotPolicy(PreTrainedPolicy):
         """LeRobot's loading, except that the weights of the tasks and sources this load adds (absent from the
         checkpoint by design) are logged as starting untrained instead of warned about as missing; any other missing
         or unexpected key is reported as LeRobot reports it."""
+        from lerobot.policies.pretrained import load_model_as_safetensor  # safetensors' load_model, as LeRobot calls it
         from lerobot.policies.utils import log_model_loading_keys
         from lerobot.utils.device_utils import resolve_safetensors_device
-        from safetensors.torch import load_model
 
-        missing, unexpected = load_model(model, model_file, strict=strict,
-                                         device=resolve_safetensors_device(map_location))
+        missing, unexpected = load_model_as_safetensor(model, model_file, strict=strict,
+                                                       device=resolve_safetensors_device(map_location))
         prefixes = model.new_weight_prefixes()
         new = [k for k in missing if k.startswith(prefixes)] if prefixes else []
         if new:
