@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-tuned-tcp-gru results-tuned-tcp-gru-val3 results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-tuned-square-matrix3 results-tuned-lift-matrix3 results-tuned-lift-matrix3-acting results-tuned-lift-matrix3-1000-x5 results-tuned-lift-matrix3-1000-x5-val3 results-tuned-lift-matrix3-1000-x5-memoryless results-tuned-lift-matrix3-1000-x5-framestack results-tuned-lift-matrix3-1000-x5-partial30 results-tuned-square-matrix3-1000 results-tuned-square-matrix3-1000-x5 results-tuned-square-matrix3-1000-x5-memoryless results-tuned-square-matrix3-1000-x5-framestack results-tuned-square-matrix3-1000-x5-val3 results-tuned-square-matrix3-1000-x5-partial30 results-outage-lengths results-tuned-square-matrix-encoder results-tuned-square-matrix-memoryless results-tuned-can-matrix3 results-tuned-can-matrix3-partial30 results-tuned-can-matrix-memoryless results-tuned-can-matrix-encoder robomimic-data-matrix results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-steps results-transfer-belief-seeds results-transfer-online results-transfer-tcp5 results-transfer-wide15 results-transfer-wider10 results-transfer-no-prev14 results-transfer-wide36 results-transfer-wide36-seeds results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-metaworld5-no-prev results-transfer-both8 results-transfer-robomimic3-no-prev results-transfer-both8-no-prev results-pixels results-pixels-no-prev results-pixels-steps results-pixels-steps-seed1001 results-pixels-steps-seed1002 results-pixels-seeds results-pixels-act results-robomimic-pixels readme render-targets collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-eval-robosuite-partial30 bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-tuned-tcp-gru results-tuned-tcp-gru-val3 results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-tuned-square-matrix3 results-tuned-lift-matrix3 results-tuned-lift-matrix3-acting results-tuned-lift-matrix3-1000-x5 results-tuned-lift-matrix3-1000-x5-val3 results-tuned-lift-matrix3-1000-x5-memoryless results-tuned-lift-matrix3-1000-x5-framestack results-tuned-lift-matrix3-1000-x5-partial30 results-tuned-square-matrix3-1000 results-tuned-square-matrix3-1000-x5 results-tuned-square-matrix3-1000-x5-memoryless results-tuned-square-matrix3-1000-x5-framestack results-tuned-square-matrix3-1000-x5-val3 results-tuned-square-matrix3-1000-x5-partial30 results-outage-lengths results-tuned-square-matrix-encoder results-tuned-square-matrix-memoryless results-tuned-can-matrix3 results-tuned-can-matrix3-partial30 results-tuned-can-matrix-memoryless results-tuned-can-matrix-encoder robomimic-data-matrix results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-steps results-transfer-belief-seeds results-transfer-online results-transfer-tcp5 results-transfer-wide15 results-transfer-wider10 results-transfer-no-prev14 results-transfer-wide36 results-transfer-wide36-seeds results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-metaworld5-no-prev results-transfer-both8 results-transfer-robomimic3-no-prev results-transfer-both8-no-prev results-pixels results-pixels-no-prev results-pixels-steps results-pixels-steps-seed1001 results-pixels-steps-seed1002 results-pixels-seeds results-pixels-act results-robomimic-pixels readme render-targets collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -723,7 +723,7 @@ test-slow: install
 lint: install
 	$(VENV)/bin/ruff check .
 
-bench: bench-collect bench-render bench-train bench-eval bench-eval-robosuite bench-robomimic bench-finetune bench-membot-train \
+bench: bench-collect bench-render bench-train bench-eval bench-eval-robosuite bench-eval-robosuite-partial30 bench-robomimic bench-finetune bench-membot-train \
 	bench-backends bench-gpu bench-pixels
 
 bench-collect: install
@@ -751,7 +751,12 @@ bench-eval-robosuite: install
 	test -f $(BENCH_LIFT)/meta/info.json || { $(VENV)/bin/membot record robosuite --env_name=Lift --episodes=20 \
 	  --valid_fraction=0 --output=$(BENCH_LIFT).hdf5 && $(VENV)/bin/membot convert robomimic $(BENCH_LIFT).hdf5 \
 	  --repo_id=local/lift --root=$(BENCH_LIFT); }
-	$(PY) bench/bench_eval.py --robomimic $(BENCH_LIFT) --episodes 10 --num-envs 5
+	$(PY) bench/bench_eval.py --robomimic $(BENCH_LIFT) --episodes 10 --num-envs 5 --repeats 3
+
+# results/bench_eval_robosuite_partial30.*: the same with a 30-frame window (MEMBOT-LSTM (Partial-30), the row that
+# Square and Can choose), whose LSTM reruns three times the frames at each step
+bench-eval-robosuite-partial30: bench-eval-robosuite
+	$(PY) bench/bench_eval.py --robomimic $(BENCH_LIFT) --episodes 10 --num-envs 5 --history-steps 30 --repeats 3
 
 bench-robomimic: install
 	$(PY) bench/bench_robomimic.py

@@ -104,29 +104,51 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--num-envs", type=int, default=20, help="envs per process (the sweep's --num_envs)")
     parser.add_argument("--robomimic", type=Path, default=None, help="a converted robomimic dataset (its task)")
-    parser.add_argument("--name", default=None, help="results/<name>.{json,md} (default bench_eval[_robosuite])")
+    parser.add_argument("--repeats", type=int, default=1,
+                        help="measure this many times; the figures are the repeat with the median ratio")
+    parser.add_argument("--history-steps", type=int, default=10,
+                        help="the robosuite checkpoint's partial window: its LSTM reruns this many frames a step")
+    parser.add_argument("--name", default=None, help="results/<name>.{json,md} (default bench_eval[_robosuite], "
+                        "bench_eval_robosuite_partial<K> for another --history-steps)")
     args = parser.parse_args()
+    if args.history_steps != 10 and (args.robomimic is None or args.checkpoint is not None):
+        raise SystemExit(f"--history-steps {args.history_steps}: sets the window of the checkpoint trained on "
+                         "--robomimic's dataset; with --checkpoint, or on MetaWorld, the checkpoint's own is used")
     ckpt = (benchmark_checkpoint(args.checkpoint) if args.robomimic is None
-            else args.checkpoint or robosuite_checkpoint(args.robomimic))
+            else args.checkpoint or robosuite_checkpoint(args.robomimic, args.history_steps))
+    if args.repeats < 1:
+        raise SystemExit(f"--repeats {args.repeats}: give at least one")
     jobs = [(str(ckpt), seed, args.episodes, args.num_envs, str(args.robomimic or "")) for seed in range(args.workers)]
-    with mp.get_context("fork").Pool(args.workers) as pool:
-        results = pool.map(worker, jobs)
-    sweep = sum(r["sweep_steps"] for r in results) / max(r["sweep_s"] for r in results)
-    raw = sum(r["raw_steps"] for r in results) / max(r["raw_s"] for r in results)
-    ratio = sweep / raw
+    runs = []  # (sweep, raw) env steps/s of each repeat, every repeat on the same episodes
+    for _ in range(args.repeats):
+        with mp.get_context("fork").Pool(args.workers) as pool:
+            results = pool.map(worker, jobs)
+        runs.append((sum(r["sweep_steps"] for r in results) / max(r["sweep_s"] for r in results),
+                     sum(r["raw_steps"] for r in results) / max(r["raw_s"] for r in results)))
+    ratios = [round(sw / rw, 3) for sw, rw in runs]
+    sweep, raw = runs[sorted(range(len(runs)), key=ratios.__getitem__)[len(runs) // 2]]  # the median-ratio repeat
+    met = sweep / raw >= 0.8
+    # the figures as the JSON keeps them, so that its markdown and the README's table print the same digits
+    sweep, raw = round(sweep), round(raw)
+    ratio = round(sweep / raw, 2)
     payload = {
         "benchmark": "eval",
         "command": f"python bench/bench_eval.py --episodes {args.episodes} --workers {args.workers} "
-                   f"--num-envs {args.num_envs}" + (f" --robomimic {args.robomimic}" if args.robomimic else ""),
-        "checkpoint": str(ckpt), "workers": args.workers, "envs_per_worker": args.num_envs,
+                   f"--num-envs {args.num_envs}" + (f" --robomimic {args.robomimic}" if args.robomimic else "")
+                   + (f" --history-steps {args.history_steps}" if args.history_steps != 10 else "")
+                   + (f" --repeats {args.repeats}" if args.repeats > 1 else ""),
+        "checkpoint": str(ckpt), "history_steps": args.history_steps, "workers": args.workers,
+        "envs_per_worker": args.num_envs,
         "cells": (f"robosuite dataset {args.robomimic.name} x p in (0.5, 1.0), iid, robomimic's horizon"
                   if args.robomimic else "5 tasks x p in (0.5, 1.0), iid, 150-step limit"),
         "env_steps": sum(r["sweep_steps"] for r in results),
-        "sweep_steps_per_s": round(sweep, 1), "raw_steps_per_s": round(raw, 1),
-        "ratio_sweep_over_raw": round(ratio, 3), "target_ratio": 0.8, "met": ratio >= 0.8,
+        "sweep_steps_per_s": sweep, "raw_steps_per_s": raw,
+        "ratio_sweep_over_raw": ratio, "ratios_of_repeats": ratios,
+        "target_ratio": 0.8, "met": met,
         "machine": machine(),
     }
-    name = args.name or ("bench_eval_robosuite" if args.robomimic else "bench_eval")
+    window = f"_partial{args.history_steps}" if args.history_steps != 10 else ""
+    name = args.name or (f"bench_eval_robosuite{window}" if args.robomimic else "bench_eval")
     md = f"""# Eval throughput (`make {name.replace('_', '-')}`)
 
 Command: `{payload['command']}`; checkpoint `{ckpt}`. {args.workers} processes, {args.num_envs} envs each,
@@ -138,21 +160,26 @@ Machine: {payload['machine']['cpu']}, {payload['machine']['cores']} cores.
 | raw `env.step`, replaying the sweep's actions (no policy) | {raw:.0f} | 1.00 |
 | sweep rollout (`run_episodes`: policy + processors + dropout, batched per step) | {sweep:.0f} | {ratio:.2f} |
 
-Target: sweep >= 0.8 x raw: **{'met' if ratio >= 0.8 else 'missed'}**.
-"""
+Target: sweep >= 0.8 x raw: **{'met' if met else 'missed'}**.
+""" + (f"""
+{args.repeats} repeats on the same episodes, sweep / raw: {', '.join(f'{r:.2f}' for r in ratios)}; the table is the
+median one. Repeats differ because this machine's speed does (the raw loop most).
+""" if args.repeats > 1 else "")
     write_result(name, payload, md)
 
 
-def robosuite_checkpoint(root: Path) -> Path:
-    """A MEMBOT-LSTM (Partial-10) trained briefly on the dataset (episode lengths, and so timings, follow it)."""
+def robosuite_checkpoint(root: Path, history_steps: int = 10) -> Path:
+    """A MEMBOT-LSTM (Partial-K, K = ``history_steps``) trained briefly on the dataset (episode lengths, and so
+    timings, follow it)."""
     from lerobot_policy_membot import MembotConfig
 
     from membot.evaluation.methods import BOUNDED_LIKELIHOOD
     from membot.training.pretrain import PretrainConfig, pretrain
 
     return pretrain(PretrainConfig(
-        repo_id=f"local/{root.name}", root=str(root), output_dir=f"outputs/bench_eval_robosuite/train_{root.name}",
-        policy=MembotConfig(observer="lstm", history="partial", history_steps=10, optimizer_lr=1e-3,
+        repo_id=f"local/{root.name}", root=str(root), output_dir=f"outputs/bench_eval_robosuite/train_{root.name}"
+        + (f"_partial{history_steps}" if history_steps != 10 else ""),
+        policy=MembotConfig(observer="lstm", history="partial", history_steps=history_steps, optimizer_lr=1e-3,
                             **BOUNDED_LIKELIHOOD),
         steps=500, batch_size=64, save_freq=500), resume=True)
 

@@ -882,6 +882,18 @@ def paper(results: Path) -> str:
             "[results/eval_dropout/paper/](results/eval_dropout/paper/comparison_paper.md))\n")
 
 
+def _eval_ratio(bench: dict) -> str:
+    """A sweep-vs-raw figure, its repeats' ratios when it has several, and 'missed' with three digits where the
+    two-digit ratio would read as the target."""
+    text = (f"{bench['sweep_steps_per_s']:.0f} vs {bench['raw_steps_per_s']:.0f} steps/s = "
+            f"{bench['ratio_sweep_over_raw']:.2f}x")
+    if len(bench.get("ratios_of_repeats", [])) > 1:
+        text += " (median of repeats " + ", ".join(f"{r:.2f}" for r in bench["ratios_of_repeats"]) + ")"
+    if not bench["met"]:
+        text += f", missed: {bench['sweep_steps_per_s'] / bench['raw_steps_per_s']:.3f}"
+    return text
+
+
 def speed(results: Path) -> str:
     """The benchmark figures, each from its results/bench_*.json."""
     b = {name: json.loads((results / f"bench_{name}.json").read_text())
@@ -900,6 +912,8 @@ def speed(results: Path) -> str:
     render = json.loads((results / "bench_render.json").read_text())
     pix = json.loads((results / "bench_pixels.json").read_text())
     gpu_steps = {(r["observer"], r["window"]): r["steps_per_s"] for r in gpu["train_steps_per_s"]}
+    p30_file = results / "bench_eval_robosuite_partial30.json"
+    p30 = json.loads(p30_file.read_text()) if p30_file.is_file() else None
     rows = [
         ("`bench-collect`: collection vs raw expert + `env.step`",
          f"{b['collect']['collect_fps_workers1']:.0f} vs {b['collect']['raw_expert_step_fps']:.0f} frames/s = "
@@ -907,9 +921,10 @@ def speed(results: Path) -> str:
         ("`bench-eval`: sweep rollout vs raw `env.step` replaying its actions",
          f"{b['eval']['sweep_steps_per_s']:.0f} vs {b['eval']['raw_steps_per_s']:.0f} steps/s = "
          f"{b['eval']['ratio_sweep_over_raw']:.2f}x", f">= {b['eval']['target_ratio']}x"),
-        ("`bench-eval-robosuite`: the same on robosuite Lift",
-         f"{b['eval_robosuite']['sweep_steps_per_s']:.0f} vs {b['eval_robosuite']['raw_steps_per_s']:.0f} steps/s = "
-         f"{b['eval_robosuite']['ratio_sweep_over_raw']:.2f}x", f">= {b['eval_robosuite']['target_ratio']}x"),
+        ("`bench-eval-robosuite`: the same on robosuite Lift", _eval_ratio(b["eval_robosuite"]),
+         f">= {b['eval_robosuite']['target_ratio']}x"),
+        *([("`bench-eval-robosuite-partial30`: the same with a 30-frame window (MEMBOT-LSTM (Partial-30))",
+            _eval_ratio(p30), f">= {p30['target_ratio']}x")] if p30 else []),
         ("`bench-train`: diag_ssm scan vs its autograd loop, length 150, batch "
          + " / ".join(str(r["batch"]) for r in scans),
          " / ".join(f"{r['recurrence_speedup']:.1f}x" for r in scans) + " (whole observer: "
