@@ -747,15 +747,15 @@ bench-eval: install
 
 # robosuite Lift from a small scripted-demo dataset (recorded here when missing)
 BENCH_LIFT = outputs/bench_eval_robosuite/lift
-bench-eval-robosuite: install
-	test -f $(BENCH_LIFT)/meta/info.json || { $(VENV)/bin/membot record robosuite --env_name=Lift --episodes=20 \
-	  --valid_fraction=0 --output=$(BENCH_LIFT).hdf5 && $(VENV)/bin/membot convert robomimic $(BENCH_LIFT).hdf5 \
-	  --repo_id=local/lift --root=$(BENCH_LIFT); }
+$(BENCH_LIFT)/meta/info.json: | install
+	$(VENV)/bin/membot record robosuite --env_name=Lift --episodes=20 --valid_fraction=0 --output=$(BENCH_LIFT).hdf5
+	$(VENV)/bin/membot convert robomimic $(BENCH_LIFT).hdf5 --repo_id=local/lift --root=$(BENCH_LIFT)
+bench-eval-robosuite: install $(BENCH_LIFT)/meta/info.json
 	$(PY) bench/bench_eval.py --robomimic $(BENCH_LIFT) --episodes 10 --num-envs 5 --repeats 3
 
 # results/bench_eval_robosuite_partial30.*: the same with a 30-frame window (MEMBOT-LSTM (Partial-30), the row that
 # Square and Can choose), whose LSTM reruns three times the frames at each step
-bench-eval-robosuite-partial30: bench-eval-robosuite
+bench-eval-robosuite-partial30: install $(BENCH_LIFT)/meta/info.json
 	$(PY) bench/bench_eval.py --robomimic $(BENCH_LIFT) --episodes 10 --num-envs 5 --history-steps 30 --repeats 3
 
 bench-robomimic: install

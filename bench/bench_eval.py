@@ -114,10 +114,10 @@ def main() -> None:
     if args.history_steps != 10 and (args.robomimic is None or args.checkpoint is not None):
         raise SystemExit(f"--history-steps {args.history_steps}: sets the window of the checkpoint trained on "
                          "--robomimic's dataset; with --checkpoint, or on MetaWorld, the checkpoint's own is used")
-    ckpt = (benchmark_checkpoint(args.checkpoint) if args.robomimic is None
-            else args.checkpoint or robosuite_checkpoint(args.robomimic, args.history_steps))
     if args.repeats < 1:
         raise SystemExit(f"--repeats {args.repeats}: give at least one")
+    ckpt = (benchmark_checkpoint(args.checkpoint) if args.robomimic is None
+            else args.checkpoint or robosuite_checkpoint(args.robomimic, args.history_steps))
     jobs = [(str(ckpt), seed, args.episodes, args.num_envs, str(args.robomimic or "")) for seed in range(args.workers)]
     runs = []  # (sweep, raw) env steps/s of each repeat, every repeat on the same episodes
     for _ in range(args.repeats):

@@ -918,9 +918,8 @@ def speed(results: Path) -> str:
         ("`bench-collect`: collection vs raw expert + `env.step`",
          f"{b['collect']['collect_fps_workers1']:.0f} vs {b['collect']['raw_expert_step_fps']:.0f} frames/s = "
          f"{b['collect']['ratio_collect_over_raw']:.2f}x", f">= {b['collect']['target_ratio']}x"),
-        ("`bench-eval`: sweep rollout vs raw `env.step` replaying its actions",
-         f"{b['eval']['sweep_steps_per_s']:.0f} vs {b['eval']['raw_steps_per_s']:.0f} steps/s = "
-         f"{b['eval']['ratio_sweep_over_raw']:.2f}x", f">= {b['eval']['target_ratio']}x"),
+        ("`bench-eval`: sweep rollout vs raw `env.step` replaying its actions", _eval_ratio(b["eval"]),
+         f">= {b['eval']['target_ratio']}x"),
         ("`bench-eval-robosuite`: the same on robosuite Lift", _eval_ratio(b["eval_robosuite"]),
          f">= {b['eval_robosuite']['target_ratio']}x"),
         *([("`bench-eval-robosuite-partial30`: the same with a 30-frame window (MEMBOT-LSTM (Partial-30))",

@@ -837,7 +837,7 @@ class MembotPolicy(PreTrainedPolicy):
         missing, unexpected = load_model_as_safetensor(model, model_file, strict=strict,
                                                        device=resolve_safetensors_device(map_location))
         prefixes = model.new_weight_prefixes()
-        new = [k for k in missing if k.startswith(prefixes)] if prefixes else []
+        new = [k for k in missing if k.startswith(prefixes)]
         if new:
             log.info("%s: %d weights of the new task(s) %s%s start untrained", model_file, len(new),
                      model.added_tasks, f" and source(s) {model.added_sources}" if model.added_sources else "")
