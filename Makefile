@@ -743,7 +743,7 @@ bench-train: install
 	$(PY) bench/bench_train.py
 
 bench-eval: install
-	$(PY) bench/bench_eval.py
+	$(PY) bench/bench_eval.py --repeats 3
 
 # robosuite Lift from a small scripted-demo dataset (recorded here when missing)
 BENCH_LIFT = outputs/bench_eval_robosuite/lift

@@ -6,8 +6,10 @@
 sweep: each of W processes runs ``run_episodes`` (the sweep's own rollout: batched policy call per step,
 waves of --num-envs envs, dropout) over the 5 MetaWorld tasks at p = 0.5 and 1.0, recording its actions.
 raw: the same processes replay exactly those actions open loop through the same envs (dropout wrapper
-and resets included) with no policy, so both loops step the same trajectories. Env steps per second are
-summed over processes.
+and resets included) with no policy, so both loops step the same trajectories. The two loops take turns wave by
+wave (a wave of the sweep, then its replay), so a change in the machine's speed falls on both alike, and every env
+is reset once before either is timed (a new env's first reset costs several later ones, which would otherwise
+fall on the sweep alone). Env steps per second are summed over processes.
 With --robomimic, the cells are that converted dataset's robosuite task at p = 0.5 and 1.0 (envs rebuilt from its
 env_args, robomimic's horizon, seeded placements) and the result is ``results/bench_eval_robosuite``.
 Target (issues 4 and 17): sweep >= 0.8 x raw.
@@ -77,23 +79,24 @@ def worker(args) -> dict:
     protocol = get_protocol("standard")
     options = {p: eval_options(protocol, seed, DropoutConfig("iid", p), robosuite=bool(robomimic)) for p in (0.5, 1.0)}
     for task, _ in cells:  # build envs and load policies outside the timed loops
-        cache.get(task, num_envs)
+        for env in cache.get(task, num_envs):  # a new env's first reset costs several times a later one: warm it
+            env.reset(options={**options[1.0], "episode_index": 0})
     policies = {task: CheckpointPolicy.load(checkpoint, task) for task, _ in cells}
-    recorded, sweep_s, sweep_steps = {}, 0.0, 0
+    sweep_s, sweep_steps, raw_s, raw_steps = 0.0, 0, 0.0, 0
     for task, p in cells:
         envs = cache.get(task, num_envs)
-        rec = Recording(policies[task])
-        t = time.perf_counter()
-        records = run_episodes(rec, envs, list(range(episodes)), options[p])
-        sweep_s += time.perf_counter() - t
-        sweep_steps += sum(r.length for r in records)
-        recorded[(task, p)] = rec.waves
-    raw_s, raw_steps = 0.0, 0
-    for task, p in cells:
-        envs = cache.get(task, num_envs)
-        t = time.perf_counter()
-        raw_steps += replay(envs, list(range(episodes)), recorded[(task, p)], options[p])
-        raw_s += time.perf_counter() - t
+        for start in range(0, episodes, num_envs):  # one wave of the sweep, then the same wave replayed
+            wave = list(range(start, min(start + num_envs, episodes)))
+            rec = Recording(policies[task])
+            t = time.perf_counter()
+            records = run_episodes(rec, envs, wave, options[p])
+            sweep_s += time.perf_counter() - t
+            sweep_steps += sum(r.length for r in records)
+            t = time.perf_counter()
+            raw_steps += replay(envs, wave, rec.waves, options[p])
+            raw_s += time.perf_counter() - t
+    if raw_steps != sweep_steps:  # the replay must step the sweep's trajectories, or the two rates compare nothing
+        raise RuntimeError(f"the replay took {raw_steps} env steps where the sweep took {sweep_steps}")
     return {"sweep_steps": sweep_steps, "sweep_s": sweep_s, "raw_steps": raw_steps, "raw_s": raw_s}
 
 
@@ -139,6 +142,7 @@ def main() -> None:
                    + (f" --repeats {args.repeats}" if args.repeats > 1 else ""),
         "checkpoint": str(ckpt), "history_steps": args.history_steps, "workers": args.workers,
         "envs_per_worker": args.num_envs,
+        "timing": "sweep and raw loops take turns, one wave of envs at a time; envs reset once before timing",
         "cells": (f"robosuite dataset {args.robomimic.name} x p in (0.5, 1.0), iid, robomimic's horizon"
                   if args.robomimic else "5 tasks x p in (0.5, 1.0), iid, 150-step limit"),
         "env_steps": sum(r["sweep_steps"] for r in results),
@@ -153,6 +157,8 @@ def main() -> None:
 
 Command: `{payload['command']}`; checkpoint `{ckpt}`. {args.workers} processes, {args.num_envs} envs each,
 {payload['cells']}, {args.episodes} episodes per cell and process ({payload['env_steps']} env steps per loop).
+The loops take turns wave by wave ({args.num_envs} episodes a wave): a wave of the sweep, then its replay; every env
+was reset once before either was timed.
 Machine: {payload['machine']['cpu']}, {payload['machine']['cores']} cores.
 
 | loop | env steps/s (all processes) | vs raw |
@@ -163,7 +169,7 @@ Machine: {payload['machine']['cpu']}, {payload['machine']['cores']} cores.
 Target: sweep >= 0.8 x raw: **{'met' if met else 'missed'}**.
 """ + (f"""
 {args.repeats} repeats on the same episodes, sweep / raw: {', '.join(f'{r:.2f}' for r in ratios)}; the table is the
-median one. Repeats differ because this machine's speed does (the raw loop most).
+median one. Repeats differ because this machine's speed does.
 """ if args.repeats > 1 else "")
     write_result(name, payload, md)
 

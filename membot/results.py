@@ -54,4 +54,4 @@ def benchmark_checkpoint(path: Path | None = None) -> Path:
         collect_metaworld(CollectMetaWorldConfig(tasks=list(METAWORLD_TASKS), episodes=10, repo_id=repo))
     return pretrain(PretrainConfig(repo_id=repo, output_dir="outputs/bench_eval/train",
                                    policy=MembotConfig(observer="lstm", history="full", optimizer_lr=1e-3),
-                                   steps=500, batch_size=64, save_freq=500))
+                                   steps=500, batch_size=64, save_freq=500), resume=True)  # rerun: reuse it
