@@ -99,3 +99,30 @@ def test_a_proprioceptive_pixel_dataset_keeps_the_hand_and_gripper_entries(tmp_p
               (("pp", proprio), ("full", full))}
     assert states["pp"].shape[1] == len(STATE_DIMS["proprio"]) == 8
     np.testing.assert_array_equal(states["pp"], states["full"][:, list(STATE_DIMS["proprio"])])
+
+
+EXIT_SCRIPT = """
+from membot.data.robomimic import RecordRobomimicConfig, record_robomimic
+from membot.envs.metaworld import MetaWorldEnvConfig, make_metaworld_env
+
+env = make_metaworld_env(MetaWorldEnvConfig(task="reach-v3", cameras=["corner2"], image_size=16, state="proprio"))
+env.reset()  # a MetaWorld camera left open at exit, then a robosuite env with cameras in the same process
+record_robomimic(RecordRobomimicConfig(env_name="Lift", episodes=1, max_steps=20, keep_failures=True,
+                                       valid_fraction=0.0, cameras=["agentview"], image_size=16,
+                                       output={output!r}, progress=False))
+print("recorded")
+"""
+
+
+def test_metaworld_and_robosuite_cameras_in_one_process_exit_without_an_egl_traceback(tmp_path):
+    """robosuite's offscreen context terminates the EGL display MuJoCo's renderers share, in an exit hook registered
+    after theirs: an open MetaWorld renderer must still be freed first, not fail at exit with EGL_NOT_INITIALIZED."""
+    import os
+    import subprocess
+    import sys
+
+    script = EXIT_SCRIPT.format(output=str(tmp_path / "lift.hdf5"))
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "MUJOCO_GL": "egl"})
+    assert proc.returncode == 0 and "recorded" in proc.stdout, proc.stderr[-3000:]
+    assert "Exception ignored" not in proc.stderr, proc.stderr[-3000:]

@@ -9,6 +9,7 @@ needs an offscreen OpenGL context: ``MUJOCO_GL=egl`` on a headless machine, set 
 from __future__ import annotations
 
 import atexit
+import weakref
 
 import numpy as np
 
@@ -59,6 +60,7 @@ class CameraRenderer:
         self.cameras, self.size, self.flip = list(cameras), size, flip
         # closed before interpreter teardown, while freeing its GL context still works (no EGL traceback at exit)
         atexit.register(self.close)
+        _OPEN.add(self)
 
     def render(self, data) -> dict[str, np.ndarray]:
         frames = {}
@@ -73,3 +75,16 @@ class CameraRenderer:
             self.renderer.close()
             self.renderer = None
             atexit.unregister(self.close)
+            _OPEN.discard(self)
+
+
+_OPEN: weakref.WeakSet[CameraRenderer] = weakref.WeakSet()  # renderers not yet closed
+
+
+def close_first_at_exit() -> None:
+    """Move every open renderer's exit hook behind those registered since, so that it runs first. robosuite's
+    offscreen context terminates the EGL display it shares with MuJoCo's renderers in an exit hook of its own, and
+    a renderer freed after that fails (EGL_NOT_INITIALIZED): call this once a robosuite env with cameras is built."""
+    for renderer in list(_OPEN):
+        atexit.unregister(renderer.close)
+        atexit.register(renderer.close)

@@ -137,7 +137,7 @@ def make_with_cameras(env_name: str, kwargs: dict, env_args: dict) -> Any:
 
     cameras = list(kwargs.get("camera_names") or []) if kwargs.get("use_camera_obs") else []
     try:
-        return robosuite.make(env_name, **kwargs)
+        env = robosuite.make(env_name, **kwargs)
     except Exception as e:
         if cameras:
             from membot.envs.cameras import camera_names
@@ -149,6 +149,11 @@ def make_with_cameras(env_name: str, kwargs: dict, env_args: dict) -> Any:
                 raise ValueError(f"robosuite {env_name} has no camera(s) {sorted(set(cameras) - set(known))} of "
                                  f"cameras {cameras}; its cameras are {known}") from e
         raise
+    if kwargs.get("has_offscreen_renderer"):
+        from membot.envs.cameras import close_first_at_exit
+
+        close_first_at_exit()  # this env's EGL context may have just registered the display's termination
+    return env
 
 
 class RobosuiteLowDim(gym.Env):
