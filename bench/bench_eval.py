@@ -8,8 +8,9 @@ waves of --num-envs envs, dropout) over the 5 MetaWorld tasks at p = 0.5 and 1.0
 raw: the same processes replay exactly those actions open loop through the same envs (dropout wrapper
 and resets included) with no policy, so both loops step the same trajectories. The two loops take turns wave by
 wave (a wave of the sweep, then its replay), so a change in the machine's speed falls on both alike, and every env
-is reset once before either is timed (a new env's first reset costs several later ones, which would otherwise
-fall on the sweep alone). Env steps per second are summed over processes.
+is reset once before either is timed (on MetaWorld the first reset at a position seed builds that task's MT1
+position sets, about half a second once per process, which would otherwise fall on the sweep alone). Env steps per
+second are summed over processes.
 With --robomimic, the cells are that converted dataset's robosuite task at p = 0.5 and 1.0 (envs rebuilt from its
 env_args, robomimic's horizon, seeded placements) and the result is ``results/bench_eval_robosuite``.
 Target (issues 4 and 17): sweep >= 0.8 x raw.
@@ -79,7 +80,7 @@ def worker(args) -> dict:
     protocol = get_protocol("standard")
     options = {p: eval_options(protocol, seed, DropoutConfig("iid", p), robosuite=bool(robomimic)) for p in (0.5, 1.0)}
     for task, _ in cells:  # build envs and load policies outside the timed loops
-        for env in cache.get(task, num_envs):  # a new env's first reset costs several times a later one: warm it
+        for env in cache.get(task, num_envs):  # the first reset builds the task's positions (MetaWorld): not timed
             env.reset(options={**options[1.0], "episode_index": 0})
     policies = {task: CheckpointPolicy.load(checkpoint, task) for task, _ in cells}
     sweep_s, sweep_steps, raw_s, raw_steps = 0.0, 0, 0.0, 0
