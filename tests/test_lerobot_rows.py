@@ -59,10 +59,10 @@ def sweep_args(act_runs: dict[str, Path], work: Path, checkpoint: str = "act", m
 
 
 def test_an_act_checkpoint_is_a_sweep_row_with_lerobot_evals_episodes(act_runs, tmp_path):
-    from membot.cli.main import _parse
-    from membot.evaluation.sweep import EvalDropoutConfig, run_eval_dropout
-
-    out = run_eval_dropout(_parse(EvalDropoutConfig, sweep_args(act_runs, tmp_path / "sweep")))
+    # every side runs as a command in a fresh process, as lerobot-eval does: acted inside this pytest worker, after
+    # whatever tests it ran before, the sweep now and then gave episode 0 another return (535.23 against 538.13)
+    run([BIN / "membot", "eval-dropout", *sweep_args(act_runs, tmp_path / "sweep")])
+    out = tmp_path / "sweep" / "out"
     episodes = pd.read_csv(out / "episodes.csv")
     assert set(episodes["method"]) == {"lerobot_act"} and len(episodes) == 4  # 2 p's x 2 episodes
     seen = episodes.groupby("p")["available_fraction"].mean()
@@ -83,10 +83,9 @@ def test_an_act_checkpoint_is_a_sweep_row_with_lerobot_evals_episodes(act_runs, 
     np.testing.assert_allclose(ours.to_numpy(), theirs["sum_rewards"], rtol=1e-5)
 
     # membot trace reruns the row's cells step by step: summed per episode, the sweep's returns
-    from membot.evaluation.trace import TraceConfig, trace
-
-    steps = pd.read_csv(trace(_parse(TraceConfig, sweep_args(act_runs, tmp_path / "sweep")
-                                     + [f"--trace_output={tmp_path / 'steps.csv'}"])))
+    run([BIN / "membot", "trace", *sweep_args(act_runs, tmp_path / "sweep"),
+         f"--trace_output={tmp_path / 'steps.csv'}"])
+    steps = pd.read_csv(tmp_path / "steps.csv")
     summed = steps.groupby(["p", "episode"])["reward"].sum()
     np.testing.assert_allclose(summed.to_numpy(), episodes.sort_values(["p", "episode"])["episode_return"], rtol=1e-5)
 
