@@ -59,8 +59,8 @@ def sweep_args(act_runs: dict[str, Path], work: Path, checkpoint: str = "act", m
 
 
 def test_an_act_checkpoint_is_a_sweep_row_with_lerobot_evals_episodes(act_runs, tmp_path):
-    # every side runs as a command in a fresh process, as lerobot-eval does: acted inside this pytest worker, after
-    # whatever tests it ran before, the sweep now and then gave episode 0 another return (535.23 against 538.13)
+    # every side runs as a command in a fresh process, as lerobot-eval does: acted inside this pytest worker, the
+    # episodes depended on which tests had run there before (docs/guide.md, reference rows)
     run([BIN / "membot", "eval-dropout", *sweep_args(act_runs, tmp_path / "sweep")])
     out = tmp_path / "sweep" / "out"
     episodes = pd.read_csv(out / "episodes.csv")
