@@ -1,5 +1,9 @@
 """Camera frames: the same state renders the same image, and collected images come back through LeRobotDataset."""
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import torch
@@ -117,10 +121,6 @@ print("recorded")
 def test_metaworld_and_robosuite_cameras_in_one_process_exit_without_an_egl_traceback(tmp_path):
     """robosuite's offscreen context terminates the EGL display MuJoCo's renderers share, in an exit hook registered
     after theirs: an open MetaWorld renderer must still be freed first, not fail at exit with EGL_NOT_INITIALIZED."""
-    import os
-    import subprocess
-    import sys
-
     script = EXIT_SCRIPT.format(output=str(tmp_path / "lift.hdf5"))
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300,
                           env={**os.environ, "MUJOCO_GL": "egl"})
