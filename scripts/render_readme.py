@@ -589,6 +589,8 @@ def _acting(candidate: dict, likelihood: bool = False) -> str:
     if "encoder_dims" in policy:
         dims = policy["encoder_dims"]
         out += f", a {len(dims)}-layer encoder ({'-'.join(map(str, dims))})"
+    if policy.get("observer_input_prev_action"):  # candidates named no_prev leave it out; the rest take the default
+        out += ", a_{t-1} into the observer"
     return out
 
 
@@ -1614,7 +1616,8 @@ TUNED_ROBOMIMIC = ("tuned_robomimic", "tuned_square", "tuned_square_dart", "tune
                    "tuned_square_matrix3_1000_x5_memoryless", "tuned_square_matrix3_1000_x5_framestack",
                    "tuned_square_matrix3_1000_x5_partial30", "tuned_can_matrix3_partial30",
                    "tuned_lift_matrix3_1000_x5_partial30",
-                   "tuned_lift_matrix3", "tuned_lift_matrix3_acting", "tuned_lift_matrix3_1000_x5",
+                   "tuned_lift_matrix3", "tuned_lift_matrix3_acting", "tuned_lift_matrix3_prev",
+                   "tuned_lift_matrix3_1000_x5",
                    "tuned_lift_matrix3_1000_x5_val3", "tuned_lift_matrix3_1000_x5_memoryless",
                    "tuned_lift_matrix3_1000_x5_framestack")
 RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
