@@ -180,14 +180,14 @@ def robosuite_checkpoint(root: Path, history_steps: int = 10) -> Path:
     timings, follow it)."""
     from lerobot_policy_membot import MembotConfig
 
-    from membot.evaluation.methods import BOUNDED_LIKELIHOOD
+    from membot.evaluation.methods import BOUNDED_LIKELIHOOD, PREV_ACTION
     from membot.training.pretrain import PretrainConfig, pretrain
 
     return pretrain(PretrainConfig(
         repo_id=f"local/{root.name}", root=str(root), output_dir=f"outputs/bench_eval_robosuite/train_{root.name}"
         + (f"_partial{history_steps}" if history_steps != 10 else ""),
         policy=MembotConfig(observer="lstm", history="partial", history_steps=history_steps, optimizer_lr=1e-3,
-                            **BOUNDED_LIKELIHOOD),
+                            **BOUNDED_LIKELIHOOD, **PREV_ACTION),
         steps=500, batch_size=64, save_freq=500), resume=True)
 
 

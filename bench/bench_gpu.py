@@ -25,7 +25,7 @@ from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.utils.constants import ACTION, OBS_STATE
 from lerobot_policy_membot import MembotConfig, MembotPolicy
 
-from membot.evaluation.methods import get_method
+from membot.evaluation.methods import PREV_ACTION, get_method
 from membot.evaluation.sweep import PRESETS, EvalDropoutConfig, resolve_device
 from membot.results import RESULTS, machine, write_result
 
@@ -42,7 +42,7 @@ def sync(device: str) -> None:
 def train_steps_per_s(observer: str, window: int, device: str, iters: int) -> float:
     torch.manual_seed(0)
     cfg = MembotConfig(device=device, observer=observer, history="partial", history_steps=window,
-                       task_names=[f"t{i}" for i in range(5)])
+                       task_names=[f"t{i}" for i in range(5)], **PREV_ACTION)
     cfg.input_features = {OBS_STATE: PolicyFeature(FeatureType.STATE, (39,))}
     cfg.output_features = {ACTION: PolicyFeature(FeatureType.ACTION, (4,))}
     policy = MembotPolicy(cfg).to(device).train()
@@ -77,7 +77,7 @@ def rollout_steps_per_s(device: str, episodes: int, tmp: Path) -> float:
 
     root = collect_metaworld(CollectMetaWorldConfig(tasks=["push-v3"], episodes=2, repo_id="local/bench_gpu",
                                                     root=str(tmp / "ds"), progress=False))
-    policy = MembotConfig(**{**get_method("membot_lstm_full").policy, "device": device})
+    policy = MembotConfig(**{**get_method("membot_lstm_full").policy_settings(), "device": device})
     path = pretrain(PretrainConfig(repo_id="local/bench_gpu", root=str(root), output_dir=str(tmp / "train"),
                                    policy=policy, steps=5, batch_size=8, save_freq=5, progress=False))
     protocol = get_protocol("standard")

@@ -38,7 +38,8 @@ from membot.training.windows import EpisodeWindows, window_deltas  # noqa: E402
 TASK = "plate-slide-v3"
 CAMERA = "corner"
 BATCH = 32
-METHODS = {"membot_lstm_partial10": ["--policy.history=partial", "--policy.history_steps=10"],
+METHODS = {"membot_lstm_partial10": ["--policy.history=partial", "--policy.history_steps=10",
+                                     "--policy.observer_input_prev_action=true"],
            "memoryless_encoder": ["--policy.observer=none", "--policy.history=partial", "--policy.history_steps=1",
                                   "--policy.observer_input_mask=false", "--policy.observer_input_prev_action=false"]}
 

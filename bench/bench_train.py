@@ -27,6 +27,7 @@ from lerobot_policy_membot import MembotConfig, MembotPolicy
 from lerobot_policy_membot.observers import make_observer
 from lerobot_policy_membot.processor_membot import OBS_AVAILABLE
 
+from membot.evaluation.methods import PREV_ACTION
 from membot.results import machine, write_result
 
 OBSERVERS = ["lstm", "gru", "ssm", "diag_ssm", "none"]
@@ -35,7 +36,7 @@ BATCH = 256
 
 def build(observer: str, window: int, history: str = "partial", **kw) -> MembotPolicy:
     cfg = MembotConfig(device="cpu", observer=observer, history=history, history_steps=window,
-                       task_names=[f"t{i}" for i in range(5)], **kw)
+                       task_names=[f"t{i}" for i in range(5)], **{**PREV_ACTION, **kw})
     cfg.input_features = {OBS_STATE: PolicyFeature(FeatureType.STATE, (39,))}
     cfg.output_features = {ACTION: PolicyFeature(FeatureType.ACTION, (4,))}
     return MembotPolicy(cfg)

@@ -46,6 +46,7 @@ def benchmark_checkpoint(path: Path | None = None) -> Path:
 
     from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld
     from membot.data.writing import default_root
+    from membot.evaluation.methods import PREV_ACTION
     from membot.protocols import METAWORLD_TASKS
     from membot.training.pretrain import PretrainConfig, pretrain
 
@@ -53,5 +54,6 @@ def benchmark_checkpoint(path: Path | None = None) -> Path:
     if not (default_root(repo) / "meta" / "info.json").is_file():
         collect_metaworld(CollectMetaWorldConfig(tasks=list(METAWORLD_TASKS), episodes=10, repo_id=repo))
     return pretrain(PretrainConfig(repo_id=repo, output_dir="outputs/bench_eval/train",
-                                   policy=MembotConfig(observer="lstm", history="full", optimizer_lr=1e-3),
+                                   policy=MembotConfig(observer="lstm", history="full", optimizer_lr=1e-3,
+                                                       **PREV_ACTION),
                                    steps=500, batch_size=64, save_freq=500), resume=True)  # rerun: reuse it

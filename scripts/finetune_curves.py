@@ -54,7 +54,7 @@ def weak_start(run_dir: Path, steps: int) -> Path:
     from membot.training.pretrain import PretrainConfig, pretrain
 
     out = run_dir / f"weak_start_{steps}"
-    policy = MembotConfig(**{**get_method("membot_lstm_full").policy, "optimizer_lr": 3e-4})
+    policy = MembotConfig(**{**get_method("membot_lstm_full").policy_settings(), "optimizer_lr": 3e-4})
     return pretrain(PretrainConfig(repo_id=DEMOS, output_dir=str(out), policy=policy, steps=steps, batch_size=64,
                                    save_freq=steps, log_freq=max(1, steps // 10)), resume=True)
 

@@ -263,7 +263,7 @@ def cross_source_checkpoint(belief: str, recipe, settings: dict, work: Path) -> 
         if missing:
             raise SystemExit(f"pretraining datasets {missing} are missing: run `make results-robomimic` first")
         combine(CombineConfig(sources={t: str(w) for t, w in where.items()}, repo_id=repo_id))
-    policy = MembotConfig(**{**settings["policy"], **get_method("membot_lstm_partial10").policy,
+    policy = MembotConfig(**{**get_method("membot_lstm_partial10").policy_settings(settings["policy"]),
                              "optimizer_lr": settings["lr"], "device": "cpu"})
     steps = settings["train_steps"]
     return pretrain(PretrainConfig(repo_id=repo_id, output_dir=str(work / f"pretrain_{belief}"), policy=policy,
@@ -313,8 +313,9 @@ def train(variant: str, task: str, episodes: list[int], seed: int, steps: int, s
     repo_id, root = held_out_data(task)
     if last_step(out) == 0 and out.exists():
         shutil.rmtree(out)  # this script's own run folder, stopped before its first checkpoint
-    own = {} if variant.startswith("transfer") else get_method(method_of(variant)).policy
-    expected = {**settings["policy"], **own, "optimizer_lr": settings["lr"]}
+    own = (settings["policy"] if variant.startswith("transfer")
+           else get_method(method_of(variant)).policy_settings(settings["policy"]))
+    expected = {**own, "optimizer_lr": settings["lr"]}
     if last_step(out) > 0:
         check_run_settings(out, expected)
     if variant.startswith("transfer"):

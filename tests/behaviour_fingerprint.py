@@ -27,7 +27,10 @@ import sys
 import tempfile
 from pathlib import Path
 
-SMALL = dict(encoder_dims=[32, 32], observer_dim=32, belief_dim=32, head_dims=[32], decoder_dims=[32])
+# the recipe the references were written with, the observer's a_{t-1} input included (the policy's default since
+# leaves it out)
+SMALL = dict(encoder_dims=[32, 32], observer_dim=32, belief_dim=32, head_dims=[32], decoder_dims=[32],
+             observer_input_prev_action=True)
 
 
 def tensors_digest(tensors: dict) -> dict:

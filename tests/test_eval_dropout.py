@@ -228,6 +228,28 @@ def test_a_policy_that_samples_its_actions_gives_each_cell_the_same_draws_every_
     assert [e["episode_return"] for e in other_seed] != [e["episode_return"] for e in first]
 
 
+def test_membot_rows_feed_the_previous_action_unless_a_run_turns_it_off(tmp_path):
+    """The policy's default leaves a_{t-1} out of the observer's inputs; the sweep's MEMBOT rows keep it, the recipe
+    their committed results were trained with, unless the run's policy_overrides say otherwise; a memoryless row never
+    takes it, whatever the overrides say."""
+    from lerobot_policy_membot import MembotConfig
+
+    from membot.evaluation.sweep import _pretrain_config
+
+    assert MembotConfig().observer_input_prev_action is False
+
+    def prev_action(method: str, **overrides) -> bool:
+        cfg = EvalDropoutConfig(preset="small", policy_overrides=overrides, work_dir=str(tmp_path / "work"),
+                                output_dir=str(tmp_path / "out"), progress=False)
+        return _pretrain_config(cfg, method, None).policy.observer_input_prev_action
+
+    assert prev_action("membot_lstm_partial10") is True
+    assert prev_action("membot_gru") is True
+    assert prev_action("membot_lstm_partial10", observer_input_prev_action=False) is False
+    assert prev_action("memoryless", observer_input_prev_action=True) is False
+    assert prev_action("framestack4") is False
+
+
 def test_a_dataset_without_a_requested_task_is_a_clear_error(small_dataset, tmp_path):
     cfg_ds, root = small_dataset  # reach-v3 and drawer-close-v3 only
     cfg = EvalDropoutConfig(preset="small", methods=["memoryless"], tasks=["push-v3"], obs_probs=[1.0],

@@ -148,8 +148,8 @@ def test_a_run_trained_with_another_candidate_is_refused_not_reused(tmp_path):
     settings = {name: {"candidate": name, **vars(CANDIDATES[name])}
                 for name in ("bounded_wide_mask", "bounded_wide_mask_no_prev")}
     with_prev = settings["bounded_wide_mask"]
-    scratch = _fake_run(tmp_path / "scratch", {**with_prev["policy"], **get_method("membot_lstm_partial10").policy,
-                                               "optimizer_lr": with_prev["lr"]})
+    scratch = _fake_run(tmp_path / "scratch", {**get_method("membot_lstm_partial10").policy_settings(
+        with_prev["policy"]), "optimizer_lr": with_prev["lr"]})
     with pytest.raises(SystemExit, match=r"observer_input_prev_action: True there, False here.*--work-dir"):
         transfer.train("scratch", "lever-pull-v3", [0], 0, 1000, settings["bounded_wide_mask_no_prev"], None,
                        scratch)

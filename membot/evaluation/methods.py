@@ -1,10 +1,11 @@
 """The methods a sweep compares: the paper's six ablation rows plus ours, each a set of ``MembotConfig`` fields.
 
 Every method is a MEMBOT policy trained by the same loop on the same demos with the same frame masking,
-so rows differ only in what the table says. MEMBOT rows feed the observer our default inputs (encoded
-frame, availability bit m_t, previous action a_{t-1}). The memoryless rows see the current zeroed frame
-only (no m_t, no a_{t-1}: an a_{t-1} input would give them a one-step memory through their own actions),
-as in the paper.
+so rows differ only in what the table says. MEMBOT rows feed the observer the encoded frame, the availability
+bit m_t and the previous action a_{t-1}: the recipe of the committed sweeps, kept as a row default that a run's
+``policy_overrides`` may change (the policy's own default leaves a_{t-1} out, as the paper's observer does). The
+memoryless rows see the current zeroed frame only (no m_t, no a_{t-1}: an a_{t-1} input would give them a one-step
+memory through their own actions), as in the paper.
 """
 
 from __future__ import annotations
@@ -13,30 +14,40 @@ from dataclasses import dataclass, field
 from typing import Any
 
 MEMORYLESS_INPUTS = {"observer_input_mask": False, "observer_input_prev_action": False}
+# what the committed MEMBOT rows were trained with; a recipe's overrides may change it (the no-a_{t-1} candidates)
+PREV_ACTION = {"observer_input_prev_action": True}
 
 
 @dataclass(frozen=True)
 class Method:
     name: str
     label: str  # the row name in tables (the paper's wording for its rows)
-    policy: dict[str, Any] = field(default_factory=dict)
+    policy: dict[str, Any] = field(default_factory=dict)  # what makes the row what it is: no override changes it
     paper_row: bool = False
     lerobot_type: str | None = None  # a LeRobot policy of this type, trained elsewhere (lerobot-train): acted only
+    defaults: dict[str, Any] = field(default_factory=dict)  # the row's recipe where a run's overrides say nothing
+
+    def policy_settings(self, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+        """The ``MembotConfig`` fields this row trains with: its defaults, then a run's ``overrides``, then the
+        settings that make the row (which win)."""
+        return {**self.defaults, **(overrides or {}), **self.policy}
 
 
 METHODS: dict[str, Method] = {
     m.name: m
     for m in (
-        Method("membot_ssm", "MEMBOT - State Space", {"observer": "ssm", "history": "full"}, True),
-        Method("membot_lstm_full", "MEMBOT - LSTM (Full)", {"observer": "lstm", "history": "full"}, True),
+        Method("membot_ssm", "MEMBOT - State Space", {"observer": "ssm", "history": "full"}, True,
+               defaults=PREV_ACTION),
+        Method("membot_lstm_full", "MEMBOT - LSTM (Full)", {"observer": "lstm", "history": "full"}, True,
+               defaults=PREV_ACTION),
         Method("membot_lstm_partial10", "MEMBOT - LSTM (Partial-10)",
-               {"observer": "lstm", "history": "partial", "history_steps": 10}, True),
+               {"observer": "lstm", "history": "partial", "history_steps": 10}, True, defaults=PREV_ACTION),
         # a window that outlasts the outages burst dropout makes over a long episode: a window of missing frames
         # only leaves the belief nothing to go on (scripts/outage_lengths.py; docs/evaluation-notes.md, robosuite)
         Method("membot_lstm_partial30", "MEMBOT - LSTM (Partial-30)",
-               {"observer": "lstm", "history": "partial", "history_steps": 30}),
+               {"observer": "lstm", "history": "partial", "history_steps": 30}, defaults=PREV_ACTION),
         Method("membot_lstm_norecon", "MEMBOT - LSTM (No Recon)",
-               {"observer": "lstm", "history": "full", "recon_weight": 0.0}, True),
+               {"observer": "lstm", "history": "full", "recon_weight": 0.0}, True, defaults=PREV_ACTION),
         Method("memoryless_encoder", "Memoryless Policy + MLP Encoder",
                {"observer": "none", "history": "partial", "history_steps": 1, **MEMORYLESS_INPUTS}, True),
         Method("memoryless", "Memoryless Policy",
@@ -46,8 +57,9 @@ METHODS: dict[str, Method] = {
         Method("memoryless_clean", "Memoryless Policy (clean frames)",
                {"observer": "none", "use_encoder": False, "history": "partial", "history_steps": 1,
                 "p_mask_max": 0.0, **MEMORYLESS_INPUTS}),
-        Method("membot_gru", "MEMBOT - GRU (Full)", {"observer": "gru", "history": "full"}),
-        Method("membot_diag_ssm", "MEMBOT - Diagonal SSM (Full)", {"observer": "diag_ssm", "history": "full"}),
+        Method("membot_gru", "MEMBOT - GRU (Full)", {"observer": "gru", "history": "full"}, defaults=PREV_ACTION),
+        Method("membot_diag_ssm", "MEMBOT - Diagonal SSM (Full)", {"observer": "diag_ssm", "history": "full"},
+               defaults=PREV_ACTION),
         Method("framestack4", "Frame stack (4) MLP",
                {"observer": "framestack", "use_encoder": False, "history": "full", **MEMORYLESS_INPUTS}),
     )

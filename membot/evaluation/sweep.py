@@ -448,8 +448,8 @@ def _pretrain_config(cfg: EvalDropoutConfig, method: str, task: str | None) -> A
     robomimic = task in cfg.robomimic
     # robomimic grippers sit exactly at +-1: its datasets train with the likelihood that stays bounded there
     bounds = BOUNDED_LIKELIHOOD if robomimic else {}
-    policy = MembotConfig(**{**bounds, **cfg.policy_overrides, **get_method(method).policy, "optimizer_lr": cfg.lr,
-                             "device": resolve_device(cfg.device)})
+    policy = MembotConfig(**{**bounds, **get_method(method).policy_settings(cfg.policy_overrides),
+                             "optimizer_lr": cfg.lr, "device": resolve_device(cfg.device)})
     if cfg.cameras:  # the state and each camera drop on their own masks
         policy.sensor_masks = True
     if robomimic and policy.history == "full":

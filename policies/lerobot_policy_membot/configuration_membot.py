@@ -41,7 +41,9 @@ class MembotConfig(PreTrainedConfig):
     head_dims: list[int] = field(default_factory=lambda: [256, 256])  # + output layer = 3 layers
     decoder_dims: list[int] = field(default_factory=lambda: [256, 256])
     observer_input_mask: bool = True  # feed the availability bit m_t to the observer
-    observer_input_prev_action: bool = True  # feed a_{t-1} to the observer
+    # feed a_{t-1} to the observer: off, as in the paper's observer; a behaviour-cloned policy given its last action
+    # can lean on it, and the validation splits of MetaWorld and Can chose without it
+    observer_input_prev_action: bool = False
     log_std_min: float = -5.0
     log_std_max: float = 2.0
 
