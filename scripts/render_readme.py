@@ -1608,7 +1608,7 @@ worker processes a machine; model only, no start-up):
 
 # membot tune-dropout folders on robosuite tasks, each written by `make results-<name with dashes>`
 TUNED_ROBOMIMIC = ("tuned_robomimic", "tuned_square", "tuned_square_dart", "tuned_square_dart3", "tuned_square_clean3",
-                   "tuned_square_matrix3", "tuned_can_matrix3",
+                   "tuned_square_matrix3", "tuned_can_matrix3", "tuned_can_matrix3_prev",
                    "tuned_can_matrix_memoryless", "tuned_can_matrix_encoder", "tuned_square_matrix_encoder",
                    "tuned_square_matrix_memoryless",
                    "tuned_can_long", "tuned_can_sample", "tuned_can_val2",
