@@ -12,8 +12,10 @@ from membot.data.summary import load_local_dataset
 def test_overfitting_a_tiny_dataset(tmp_path):
     cfg = CollectMetaWorldConfig(tasks=["reach-v3"], episodes=2, root=str(tmp_path / "tiny"), progress=False)
     collect_metaworld(cfg)
+    # a_{t-1} in, as the bounds below were set: without it the observer must infer each action from masked frames,
+    # and 500 steps take the action error to about a third of its start, not a tenth (0.044 of 0.133)
     policy_cfg = MembotConfig(device="cpu", observer="lstm", history="partial", history_steps=10,
-                              p_mask_min=0.3, p_mask_max=0.3, mask_mode="iid")
+                              p_mask_min=0.3, p_mask_max=0.3, mask_mode="iid", observer_input_prev_action=True)
     meta = load_local_dataset(cfg.repo_id, cfg.resolved_root).meta
     fps = meta.fps
     delta = {"observation.state": [i / fps for i in policy_cfg.observation_delta_indices],
