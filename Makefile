@@ -320,6 +320,8 @@ matrix_tune = $(VENV)/bin/membot tune-dropout --robomimic='{$(1): $(RM_MATRIX)/$
 	  --validation_episodes=$(3) --output_dir=results/eval_dropout/$(4) --work_dir=outputs/$(5)
 SAMPLE_CANDIDATE = --candidates='[bounded_wide_mask_no_prev_sample]'
 X5_CANDIDATE = --candidates='[bounded_wide_mask_no_prev_sample_x5]'
+# the sampled candidate without a_{t-1} and with it, each training seed's validation placements scoring both
+PREV_CANDIDATES = --candidates='[bounded_wide_mask_no_prev_sample$(comma)bounded_wide_mask_sample]' --validation_train_seeds=3
 SAMPLE_AND_X5_CANDIDATES = --candidates='[bounded_wide_mask_no_prev_sample,bounded_wide_mask_no_prev_sample_x5]'
 # the rows with an encoder, tried with the sampled candidate and the same with a one-layer encoder
 ENCODER_ROWS = --methods='[membot_lstm_partial10,memoryless_encoder]' \
@@ -351,7 +353,7 @@ results-tuned-lift-matrix3-acting: install
 # Same work dir: tuned_lift_matrix3's runs are reused
 results-tuned-lift-matrix3-prev: install
 	$(MAKE) robomimic-data-matrix RM_ENVS=Lift
-	$(call matrix_tune,Lift,--methods='[membot_lstm_partial10]' --candidates='[bounded_wide_mask_no_prev_sample$(comma)bounded_wide_mask_sample]' --validation_train_seeds=3,10,tuned_lift_matrix3_prev,tune_lift_matrix)
+	$(call matrix_tune,Lift,--methods='[membot_lstm_partial10]' $(PREV_CANDIDATES),10,tuned_lift_matrix3_prev,tune_lift_matrix)
 
 # results/eval_dropout/tuned_square_matrix_encoder: tuned_square_matrix3's rows (MEMBOT, memoryless + encoder) tried
 # with its candidate and the same with a one-layer encoder (as results-tuned-can-matrix-encoder), the validation
@@ -552,7 +554,7 @@ results-tuned-can-matrix3: install
 # as results-tuned-lift-matrix3-prev asks on Lift
 results-tuned-can-matrix3-prev: install
 	$(MAKE) robomimic-data-matrix RM_ENVS=PickPlaceCan
-	$(call matrix_tune,PickPlaceCan,--methods='[membot_lstm_partial10]' --candidates='[bounded_wide_mask_no_prev_sample$(comma)bounded_wide_mask_sample]' --validation_train_seeds=3,20,tuned_can_matrix3_prev,tune_can_matrix)
+	$(call matrix_tune,PickPlaceCan,--methods='[membot_lstm_partial10]' $(PREV_CANDIDATES),20,tuned_can_matrix3_prev,tune_can_matrix)
 
 # results/eval_dropout/tuned_can_matrix3_partial30: tuned_can_matrix3's MEMBOT with the 30-frame window Square's
 # bursts asked for (membot_lstm_partial30), the same candidate, seeds and placements: whether the window Square needs

@@ -45,7 +45,9 @@ def main() -> None:
     root = default_root(REPO_ID)
     if not (root / "meta" / "info.json").is_file():
         collect_metaworld(CollectMetaWorldConfig(tasks=list(METAWORLD_TASKS), episodes=10, repo_id=REPO_ID))
-    extra = [f"--batch_size={args.batch_size}", "--num_workers=2"]
+    # a_{t-1} into the observer, as train.yaml trained when the committed timing ran (the policy's default since
+    # leaves it out)
+    extra = [f"--batch_size={args.batch_size}", "--num_workers=2", "--policy.observer_input_prev_action=true"]
     if args.window == "partial":
         extra += ["--policy.history=partial", "--policy.history_steps=10"]
     rows = {}

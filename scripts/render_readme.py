@@ -589,7 +589,7 @@ def _acting(candidate: dict, likelihood: bool = False) -> str:
     if "encoder_dims" in policy:
         dims = policy["encoder_dims"]
         out += f", a {len(dims)}-layer encoder ({'-'.join(map(str, dims))})"
-    if policy.get("observer_input_prev_action"):  # candidates named no_prev leave it out; the rest take the default
+    if policy.get("observer_input_prev_action"):  # said only where a candidate names it: the no_prev ones drop it
         out += ", a_{t-1} into the observer"
     return out
 

@@ -75,13 +75,13 @@ CANDIDATES: dict[str, Candidate] = {
     "bounded_wide_mask_no_prev_x4": Candidate(20_000, 3e-4, {**NO_PREV}),
     # the same training, acting by a draw from the heads instead of their mean (policy.action_selection)
     "bounded_wide_mask_no_prev_sample": Candidate(5000, 3e-4, {**NO_PREV_SAMPLE}),
-    # the sampled candidate with a_{t-1} fed to the observer again: the one input between it and the policy's default
-    "bounded_wide_mask_sample": Candidate(5000, 3e-4, {**NO_PREV_SAMPLE, "observer_input_prev_action": True}),
     # the same trained five times as long: as many passes over 1,000 recorded attempts as 5,000 steps make over 200
     "bounded_wide_mask_no_prev_sample_x5": Candidate(25_000, 3e-4, {**NO_PREV_SAMPLE}),
     # the same with a one-layer encoder (256 wide) in place of the three-layer one: the encoder's depth is a setting
     # the rows with an encoder get to choose, as the others (it does nothing to rows without one)
     "bounded_wide_mask_no_prev_sample_enc1": Candidate(5000, 3e-4, {**NO_PREV_SAMPLE, "encoder_dims": [256]}),
+    # the sampled candidate with a_{t-1} fed to the observer again: the one input it differs by
+    "bounded_wide_mask_sample": Candidate(5000, 3e-4, {**NO_PREV_SAMPLE, "observer_input_prev_action": True}),
     # robomimic's BC-RNN head: a 5-mode Gaussian mixture, acting by a drawn mode's mean (policy.bc_likelihood=gmm)
     "gmm_wide_mask_no_prev_sample": Candidate(5000, 3e-4, {"bc_likelihood": "gmm", "p_mask_max": 0.7,
                                                            "observer_input_prev_action": False,
