@@ -36,7 +36,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from membot.cli.main import JOBS_MODULE
+from membot.cli.main import JOBS_MODULES
 from membot.evaluation.sweep import EvalDropoutConfig, ensure_dataset
 from membot.results import machine, write_result
 
@@ -59,14 +59,15 @@ def busy_cpu_s() -> float:
 
 def ray_fixed_costs(workers: int = 2) -> dict:
     """Seconds to start a local Ray instance as the sweep does, for ``workers`` fresh worker processes to import
-    the jobs' module at once (a fork pool's workers inherit it loaded), and to stop the instance."""
+    the jobs' modules at once (a fork pool's workers inherit them loaded), and to stop the instance."""
     import ray
 
     from membot.parallel import init_ray
 
-    def import_seconds(module: str) -> float:  # nested, so Ray ships it by value to workers that lack this script
+    def import_seconds(modules: tuple[str, ...]) -> float:  # nested: Ray ships it by value to workers without this file
         begin = time.perf_counter()
-        importlib.import_module(module)
+        for module in modules:
+            importlib.import_module(module)
         return time.perf_counter() - begin
 
     cpu = busy_cpu_s()
@@ -74,14 +75,14 @@ def ray_fixed_costs(workers: int = 2) -> dict:
     init_ray(ray, workers, None)
     started = time.perf_counter()
     remote = ray.remote(num_cpus=1)(import_seconds)
-    each = ray.get([remote.remote(JOBS_MODULE) for _ in range(workers)])
+    each = ray.get([remote.remote(JOBS_MODULES) for _ in range(workers)])
     imported = time.perf_counter()
     ray.shutdown()
     stopped = time.perf_counter()
     return {"start_s": round(started - start, 1), "workers_import_s": round(imported - started, 1),
             "import_s_per_worker": [round(t, 1) for t in each], "stop_s": round(stopped - imported, 1),
             "total_s": round(stopped - start, 1), "cpu_s": round(busy_cpu_s() - cpu, 1), "workers": workers,
-            "module": JOBS_MODULE}
+            "modules": list(JOBS_MODULES)}
 
 
 @contextlib.contextmanager
@@ -209,6 +210,9 @@ else), median over repeats: Ray's own processes and its workers included.
   outlives the command, as on a cluster.
 - Process pool, 1 -> 2 workers: **{p['pool_speedup_1_to_2']:.2f}x** faster on {m['cores']} cores.
 """)
+    # payloads before 2026-12-24's light Ray driver name one module, which the driver imported too
+    modules = " and ".join(f"`{name}`" for name in fixed.get("modules") or [fixed["module"]])
+    light = "" if "modules" in fixed else " (before 2026-12-24 it imported them too, beside the workers)"
     md = (f"# Job backends (`make bench-backends`)\n\nCommand: `{command}`. Machine: {m['cpu']}, {m['cores']} "
           "cores. Each run is a whole `membot eval-dropout` command (its own imports included) that trains and "
           "evaluates from an empty work folder; the first Ray run starts and stops its own local instance inside its "
@@ -216,13 +220,13 @@ else), median over repeats: Ray's own processes and its workers included.
           + "\n".join(sections) + f"""
 ## Ray's fixed costs, timed alone
 
-Starting the local instance {fixed['start_s']:.1f} s; {fixed['workers']} fresh workers importing `{fixed['module']}`
+Starting the local instance {fixed['start_s']:.1f} s; {fixed['workers']} fresh workers importing {modules}
 at once {fixed['workers_import_s']:.1f} s (each {fixed['import_s_per_worker']} s; LeRobot, torchvision and torch make
 most of it, and a fork pool's workers inherit them loaded); stopping {fixed['stop_s']:.1f} s:
 **{fixed['total_s']:.1f} s** in all and {fixed['cpu_s']:.1f} CPU-seconds (the two imports, and the instance's own
 processes: GCS, raylet, dashboard server, agents, monitors), paid once per run whatever its size.
-`membot eval-dropout --backend=ray` starts the instance before its own imports and has the workers import the module
-meanwhile (`membot.parallel.warm_workers`), so part of this overlaps the driver's own start; on {m['cores']} cores the
+`membot eval-dropout --backend=ray` starts the instance first and has the workers import the modules meanwhile
+(`membot.parallel.warm_workers`), while its own process imports none of them{light}; on {m['cores']} cores the
 workers' imports still take CPU time the fork pool does not spend.
 """)
     return md

@@ -51,7 +51,7 @@ def machine() -> dict:
         "cpu": cpu,
         "cores": os.cpu_count(),
         "python": platform.python_version(),
-        "torch": torch.__version__,
+        "torch": str(torch.__version__),  # a TorchVersion, which would need torch to unpickle
         "torch_threads": torch.get_num_threads(),
         "platform": platform.platform(),
         "commit": commit,

@@ -256,23 +256,25 @@ def check_backend(backend: str, workers: int) -> None:
         raise ValueError(f"workers={workers} must be >= 1")
 
 
-def _import_module(name: str) -> None:
-    importlib.import_module(name)
+def _import_modules(names: tuple[str, ...]) -> None:
+    for name in names:
+        importlib.import_module(name)
 
 
-def warm_workers(ray: Any, module: str, count: int) -> list[Any]:
-    """Start ``count`` Ray worker processes importing ``module`` now, without waiting for them. Ray reuses a job's
-    workers, so the jobs that come later find it loaded: a caller that starts Ray before its own imports (the
+def warm_workers(ray: Any, modules: str | tuple[str, ...], count: int) -> list[Any]:
+    """Start ``count`` Ray worker processes importing ``modules`` now, without waiting for them. Ray reuses a job's
+    workers, so the jobs that come later find them loaded: a caller that starts Ray before its own imports (the
     command line does) overlaps the workers' imports with them. Returns the tasks' refs."""
-    remote = ray.remote(num_cpus=1)(_import_module)
-    return [remote.remote(module) for _ in range(count)]
+    names = (modules,) if isinstance(modules, str) else tuple(modules)
+    remote = ray.remote(num_cpus=1)(_import_modules)
+    return [remote.remote(names) for _ in range(count)]
 
 
 @contextmanager
 def backend_session(backend: str = "process", workers: int = DEFAULT_WORKERS, address: str | None = None,
-                    warm: str | None = None) -> Iterator[None]:
+                    warm: str | tuple[str, ...] | None = None) -> Iterator[None]:
     """Keeps one Ray connection (or local instance) up across a pipeline's batches of jobs, since starting one costs
-    seconds; runners inside reuse it. ``warm`` names the jobs' module for every CPU's worker to import at once
+    seconds; runners inside reuse it. ``warm`` names the jobs' modules for every CPU's worker to import at once
     (``warm_workers``). Nothing to do for the process pool."""
     check_backend(backend, workers)
     if backend != "ray":
@@ -290,6 +292,27 @@ def backend_session(backend: str = "process", workers: int = DEFAULT_WORKERS, ad
     finally:
         if started:
             ray.shutdown()
+
+
+# what a job raises for bad input, raised again as itself where it ran on a Ray worker (Ray wraps it with the worker's
+# traceback, which the command line would print in full)
+USER_ERRORS = (ValueError, FileNotFoundError, FileExistsError)
+
+
+def run_on_worker(backend: str, workers: int, address: str | None, fn: Callable[[Any], Any], arg: Any) -> Any:
+    """``fn(arg)`` where the jobs run: in this process for the pool (whose workers fork from it, so it holds their
+    imports anyway), as one Ray task otherwise, so that a Ray driver needs none of the modules that only jobs
+    import. Call it inside ``backend_session``, or each call starts and stops a local instance."""
+    if backend != "ray":
+        return fn(arg)
+    with job_runner("ray", workers, address) as runner:
+        try:
+            return next(iter(runner.map(fn, [arg])))
+        except Exception as e:
+            cause = getattr(e, "cause", None)  # ray.exceptions.RayTaskError: the job's own exception
+            if isinstance(cause, USER_ERRORS):
+                raise cause from e
+            raise
 
 
 @contextmanager

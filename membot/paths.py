@@ -8,13 +8,22 @@ from __future__ import annotations
 from pathlib import Path
 
 MODEL_DIR = "pretrained_model"  # what --policy.path points at: weights, config, processors
+# LeRobot's run layout (lerobot.utils.constants, whose package imports torch), spelled here so that a Ray driver
+# finds checkpoints without importing what only its workers need; tests/test_light_driver.py checks they agree
+CHECKPOINTS_DIR = "checkpoints"
+LAST_CHECKPOINT_LINK = "last"
 FINETUNE_STATE = "finetune_state.pt"  # finetuning: critics, optimizers, replay, RNG states, env counters
 
 
 def model_dir(output_dir: str | Path) -> Path:
     """The ``pretrained_model`` folder of a finetuning run (training runs use LeRobot's layout:
-    ``membot.training.train.last_model``)."""
+    ``last_model``)."""
     return Path(output_dir) / MODEL_DIR
+
+
+def last_model(output_dir: str | Path) -> Path:
+    """The ``pretrained_model`` folder of a training run's newest checkpoint (what ``--policy.path`` takes)."""
+    return Path(output_dir) / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / MODEL_DIR
 
 
 def default_repo_id(protocol: str = "standard", preset: str | None = None, expert_aim: str = "hand") -> str:

@@ -1582,7 +1582,7 @@ def scaling(results: Path) -> str:
 Ray (its own local instance, started inside the run) over the process pool at 2 workers, target <=
 {b['target_ray_over_pool']}x: {ratios}. The pool from 1 to 2 workers: {speedups} faster.
 Ray's fixed costs, timed alone in the same run: start {f['start_s']:.1f} s, {f['workers']} fresh workers importing
-the jobs' module (LeRobot, torchvision, torch; a fork pool's workers inherit them) {f['workers_import_s']:.1f} s,
+the jobs' modules (LeRobot, torchvision, torch; a fork pool's workers inherit them) {f['workers_import_s']:.1f} s,
 stop {f['stop_s']:.1f} s: {f['total_s']:.1f} s a run, whatever its size, so the ratio falls as runs grow.{cpu}
 
 **Pretraining steps/s, batch {g['batch']}, on {g['device']}** ({g['card']}; `make bench-gpu`):

@@ -33,7 +33,9 @@ import draccus.utils
 
 from membot.paths import default_repo_id
 
-JOBS_MODULE = "membot.evaluation.sweep"  # where the sweep's and the tuning's jobs live: Ray workers import it first
+# where the sweep's and the tuning's jobs live, and what they import (torch, LeRobot, MetaWorld): Ray workers import
+# these first (the sweep's module itself imports none of that, so that a Ray driver does not either)
+JOBS_MODULES = ("membot.evaluation.sweep", "membot.evaluation.rollout")
 
 
 @dataclass
@@ -215,7 +217,7 @@ def _early_backend(args: list[str]) -> AbstractContextManager:
         return nullcontext()
     from membot.parallel import backend_session
 
-    return backend_session("ray", *ray_options, warm=JOBS_MODULE)
+    return backend_session("ray", *ray_options, warm=JOBS_MODULES)
 
 
 def _eval_dropout(args: list[str]) -> None:

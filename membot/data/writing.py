@@ -15,9 +15,6 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import lerobot.datasets.dataset_writer as _lerobot_writer
-from lerobot.utils.constants import HF_LEROBOT_HOME
-
 log = logging.getLogger(__name__)
 MEMBOT_META = "meta/membot.json"
 
@@ -28,6 +25,8 @@ def default_root(repo_id: str) -> Path:
     ``LeRobotDataset(repo_id)`` looks there first, so a dataset collected without ``--root`` loads by
     repo id alone, with no Hub involved.
     """
+    from lerobot.utils.constants import HF_LEROBOT_HOME  # LeRobot's package imports torch: only when asked
+
     return Path(HF_LEROBOT_HOME) / repo_id
 
 
@@ -118,6 +117,8 @@ def episode_writes(features: dict[str, dict]) -> Iterator[None]:
             if shown:
                 datasets.enable_progress_bars()
         return
+    import lerobot.datasets.dataset_writer as _lerobot_writer
+
     original = _lerobot_writer.embed_images
     _lerobot_writer.embed_images = lambda dataset: dataset
     try:

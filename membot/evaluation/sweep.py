@@ -37,16 +37,16 @@ from typing import Any
 import pandas as pd
 from tqdm.auto import tqdm
 
-from membot.dropout import MASK_MODES, DropoutConfig
-from membot.envs.metaworld import validate_task
 from membot.evaluation.methods import BOUNDED_LIKELIHOOD, EXPERT, get_method
-from membot.experts.metaworld import check_aim
-from membot.parallel import DEFAULT_WORKERS, JobRunner, backend_session, check_backend, job_runner
-from membot.paths import default_repo_id
+from membot.parallel import DEFAULT_WORKERS, JobRunner, backend_session, check_backend, job_runner, run_on_worker
+from membot.paths import default_repo_id, last_model
 from membot.protocols import METAWORLD_TASKS, OBS_PROB_GRID, PAPER_TASKS, SPLITS, TRAIN_SEED, get_protocol
 
 log = logging.getLogger(__name__)
 BURST_GRID = (0.5, 0.7, 0.9, 1.0)
+# membot.dropout.MASK_MODES, spelled here because that module imports torch, which a Ray driver never does
+# (tests/test_light_driver.py checks they agree)
+EVAL_MODES = ("iid", "burst")
 
 
 # the nine rows of the committed standard sweep (make results-standard); later methods are named with --methods
@@ -162,9 +162,7 @@ class EvalDropoutConfig:
             self.tasks = list(PAPER_TASKS if self.protocol == "paper" and self.preset in ("cpu", "full")
                               else preset.tasks)
         self.methods = list(self.methods if self.methods is not None else preset.methods)
-        self._check_robomimic()
-        self._check_pixels()
-        self.modes = list(self.modes if self.modes is not None else (MASK_MODES if preset.burst_probs else ("iid",)))
+        self.modes = list(self.modes if self.modes is not None else (EVAL_MODES if preset.burst_probs else ("iid",)))
         self.obs_probs = [float(p) for p in (self.obs_probs if self.obs_probs is not None else preset.iid_probs)]
         self.burst_obs_probs = [float(p) for p in (self.burst_obs_probs if self.burst_obs_probs is not None
                                                     else preset.burst_probs or preset.iid_probs)]
@@ -172,14 +170,12 @@ class EvalDropoutConfig:
         for name in ("episodes", "train_steps", "batch_size", "demo_episodes", "lr"):
             if getattr(self, name) is None:
                 setattr(self, name, getattr(preset, name))
-        for task in self.metaworld_tasks:
-            validate_task(task)
         for m in self.methods:
             if m != EXPERT:
                 get_method(m)
         for m in self.modes:
-            if m not in MASK_MODES:
-                raise ValueError(f"dropout mode {m!r} must be one of {MASK_MODES}")
+            if m not in EVAL_MODES:
+                raise ValueError(f"dropout mode {m!r} must be one of {EVAL_MODES}")
         cameras_only = self.camera_dropout == "cameras" or self.robosuite_dropout == "cameras"
         for p in self.obs_probs + self.burst_obs_probs:
             # with only the cameras dropping, p = 0 (never seen; proprioception stays) measures what they are used for
@@ -195,13 +191,44 @@ class EvalDropoutConfig:
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}={getattr(self, name)} must be >= 1")
         check_backend(self.backend, self.workers)
-        resolve_device(self.device)  # a device this machine lacks is an error now, not in a worker
         if self.ray_address and self.backend != "ray":
             raise ValueError(f"ray_address={self.ray_address!r} needs backend=ray (backend={self.backend!r})")
         if not self.seeds:
             raise ValueError("seeds is empty")
         if self.lr <= 0:
             raise ValueError(f"lr={self.lr} must be > 0")
+        for m in self.checkpoints:
+            method, _, task = m.partition("@")
+            get_method(method)
+            if task and task not in self.robomimic:
+                raise ValueError(f"checkpoints key {m!r} names {task!r}, which is not a robomimic task of this run "
+                                 f"({sorted(self.robomimic)}): method@task keys are for robosuite tasks")
+        small = self.preset in ("demo", "small")
+        self.dataset_repo_id = self.dataset_repo_id or default_repo_id(self.protocol, self.preset if small else None,
+                                                                       self.expert_aim)
+        suffix = "" if self.split == "test" else f"_{self.split}"  # validation runs never land in results/
+        benchmark = "robomimic" if not self.metaworld_tasks else "pixels" if self.cameras else self.protocol
+        setting = f"_{self.camera_dropout}" if self.camera_dropout != "all" else ""  # pixel runs: one folder each
+        self.output_dir = self.output_dir or str(
+            Path("outputs" if small or suffix else "results") / "eval_dropout" / f"{benchmark}{setting}{suffix}")
+        self.work_dir = self.work_dir or str(Path("outputs") / "eval_dropout" / benchmark / self.preset)
+        if self.backend != "ray":  # under Ray the first worker call checks (checked), so the driver stays light
+            self.check()
+
+    def check(self) -> None:
+        """The checks that read datasets and checkpoints or need torch, LeRobot or MetaWorld: task names, the
+        policy overrides, the device, the robosuite datasets and the given checkpoints (Hub ids are downloaded and
+        replaced by their local folders). A Ray driver imports none of those (its workers do), so under Ray they run
+        on a worker before anything else (``checked``); otherwise at construction."""
+        from membot.dropout import DropoutConfig
+        from membot.envs.metaworld import validate_task
+        from membot.experts.metaworld import check_aim
+
+        self._check_robomimic()
+        self._check_pixels()
+        for task in self.metaworld_tasks:
+            validate_task(task)
+        resolve_device(self.device)  # a device this machine lacks is an error now, not in a worker
         if self.policy_overrides:
             from lerobot_policy_membot import MembotConfig
 
@@ -210,11 +237,6 @@ class EvalDropoutConfig:
                 raise ValueError(f"policy_overrides names {unknown}, which are not MembotConfig fields")
             MembotConfig(**self.policy_overrides)  # its own range checks name the field at fault
         for m, path in self.checkpoints.items():
-            method, _, task = m.partition("@")
-            get_method(method)
-            if task and task not in self.robomimic:
-                raise ValueError(f"checkpoints key {m!r} names {task!r}, which is not a robomimic task of this run "
-                                 f"({sorted(self.robomimic)}): method@task keys are for robosuite tasks")
             from membot.checkpoints import resolve_checkpoint
 
             try:  # a local folder, or a Hub repo id (downloaded once here)
@@ -233,16 +255,8 @@ class EvalDropoutConfig:
             if saved != kind:
                 raise ValueError(f"checkpoints[{m!r}] = {self.checkpoints[m]} is a {saved!r} policy, not {kind!r}")
         DropoutConfig(mode="burst", p=min(self.burst_obs_probs), mean_outage=self.burst_mean_outage)
-        small = self.preset in ("demo", "small")
         check_aim(self.expert_aim)
-        self.dataset_repo_id = self.dataset_repo_id or default_repo_id(self.protocol, self.preset if small else None,
-                                                                       self.expert_aim)
-        suffix = "" if self.split == "test" else f"_{self.split}"  # validation runs never land in results/
-        benchmark = "robomimic" if not self.metaworld_tasks else "pixels" if self.cameras else self.protocol
-        setting = f"_{self.camera_dropout}" if self.camera_dropout != "all" else ""  # pixel runs: one folder each
-        self.output_dir = self.output_dir or str(
-            Path("outputs" if small or suffix else "results") / "eval_dropout" / f"{benchmark}{setting}{suffix}")
-        self.work_dir = self.work_dir or str(Path("outputs") / "eval_dropout" / benchmark / self.preset)
+        self._checked = True
 
     @property
     def metaworld_tasks(self) -> list[str]:
@@ -338,6 +352,13 @@ class EvalDropoutConfig:
         return min(self.batch_size, preset.full_history_batch_size)
 
 
+def checked(cfg: EvalDropoutConfig) -> EvalDropoutConfig:
+    """``cfg`` once its ``check`` has run (here, the first time it is asked for)."""
+    if not getattr(cfg, "_checked", False):
+        cfg.check()
+    return cfg
+
+
 def resolve_device(device: str | None) -> str:
     """The torch device a run uses: ``device`` (checked), or CUDA when present and the CPU otherwise."""
     import torch
@@ -417,8 +438,6 @@ def _run_dir(cfg: EvalDropoutConfig, method: str, task: str | None = None) -> Pa
 
 def checkpoint_dir(cfg: EvalDropoutConfig, method: str, task: str | None = None) -> Path:
     """The ``pretrained_model`` a method acts with on ``task`` (the MetaWorld checkpoint when ``task`` is None)."""
-    from membot.training.train import last_model
-
     for key in ((run_name(method, task),) if task in cfg.robomimic else ()) + (method,):
         if key in cfg.checkpoints:
             return Path(cfg.checkpoints[key])
@@ -525,7 +544,7 @@ def _plan_training(runs: list[Run]) -> tuple[list[Run], list[tuple[Path, Any, Pa
     their steps (``copy_run``): (run folder, its ``PretrainConfig``, the folder it copies)."""
     from membot.training.pretrain import saved_steps, training_key
 
-    unique = {_run_dir(c, *job): (c, job) for c, job in runs}
+    unique = {_run_dir(checked(c), *job): (c, job) for c, job in runs}
     keyed = []
     for folder, (c, job) in unique.items():
         train = _pretrain_config(c, *job)
@@ -608,6 +627,7 @@ def _train_on_pool(todo: list[Run], backend: str, workers: int, ray_address: str
 def finished_training(cfg: EvalDropoutConfig) -> list[str]:
     """The runs of this config that the work folder already holds at ``train_steps`` (``method``, or
     ``method@task`` for a robosuite task): what a resumed invocation's wall time does not cover."""
+    checked(cfg)
     return [run_name(m, t) for m, t in train_jobs(cfg) if _training_finished(cfg, m, t)]
 
 
@@ -642,6 +662,7 @@ def eval_cell(cfg: EvalDropoutConfig, cell: tuple, trace: list[dict] | None = No
     (``run_episodes``). Envs and the policy are kept per worker, keyed by what they hold."""
     import torch
 
+    from membot.dropout import DropoutConfig
     from membot.evaluation.rollout import (
         CheckpointPolicy,
         EnvCache,
@@ -763,13 +784,49 @@ def _cell_log(work_dir: Path) -> tuple[Path, list[dict]]:
 
 
 def _sweep_job(job: tuple[str, tuple, int]) -> tuple[str, Any, int]:
-    """A pretraining run (``"train"``: its index among the runs) or a cell (``"cell"``: its log row), for the one
-    pool that runs both (``train_and_evaluate_all``); the tag (the run's index, or the cell's config's) comes back."""
+    """A pretraining run (``"train"``: its index among the runs), then the runs that copy it (``copy_run``), or a
+    cell (``"cell"``: its log row), for the one pool that runs both (``train_and_evaluate_all``); the tag (the run's
+    index, or the cell's config's) comes back."""
     kind, args, tag = job
     if kind == "train":
-        _train_one(args)
+        from membot.training.pretrain import copy_run
+
+        *run, copies = args
+        _train_one(tuple(run))
+        for c, copy in copies:
+            copy_run(_run_dir(run[0], *run[1]), _pretrain_config(c, *copy))
         return kind, None, tag
     return kind, _eval_cell(args), tag
+
+
+@dataclass
+class SweepPlan:
+    """The training that configs need, planned where the jobs run (``_plan_sweep``): the runs to train, in the order
+    to start them; the runs that copy one of those once it is written; the run folders made by copying (now or
+    then); and each config's ``checkpoints`` as its ``check`` resolved them."""
+
+    todo: list[Run]
+    copy_after: dict[Path, list[Run]]
+    copied: list[str]
+    checkpoints: list[dict[str, str]]
+
+
+def _plan_sweep(cfgs: list[EvalDropoutConfig]) -> SweepPlan:
+    """``train_and_evaluate_all``'s training plan (``_plan_training``), with the copies whose source is finished
+    made now. It builds every run's ``PretrainConfig`` and reads the work folders, so under Ray it runs on a worker."""
+    from membot.training.pretrain import copy_run
+
+    runs = [(checked(c), job) for c in cfgs for job in train_jobs(c)]
+    run_of = {_run_dir(c, *job): (c, job) for c, job in runs}
+    todo, copies = _plan_training(runs)
+    training = {_run_dir(c, *job) for c, job in todo}
+    copy_after: dict[Path, list[Run]] = {}
+    for folder, train, source in copies:
+        if source in training:
+            copy_after.setdefault(source, []).append(run_of[folder])
+        else:
+            copy_run(source, train)
+    return SweepPlan(todo, copy_after, [str(folder) for folder, _, _ in copies], [c.checkpoints for c in cfgs])
 
 
 def train_and_evaluate(cfg: EvalDropoutConfig) -> pd.DataFrame:
@@ -783,22 +840,20 @@ def train_and_evaluate_all(cfgs: list[EvalDropoutConfig]) -> tuple[list[pd.DataF
     one pool; returns each config's per-episode records and the run folders made by copying a twin (``train_runs``).
     A checkpoint's cells start as soon as it is written, so a worker that finishes a short training evaluates while
     a longer one still trains: the same cells, logs and records as training first and evaluating after, config by
-    config. With every checkpoint there (or given), it only evaluates. The configs share one backend and workers."""
-    from membot.training.pretrain import copy_run
-
+    config. With every checkpoint there (or given), it only evaluates. The configs share one backend and workers.
+    Under Ray this process only submits jobs and logs cells: the planning runs on a worker (``_plan_sweep``)."""
     pools = {(c.backend, c.workers, c.ray_address) for c in cfgs}
     if len(pools) != 1:
         raise ValueError(f"configs run on one pool, so they must share backend, workers and ray_address: {pools}")
+    backend, workers, address = pools.pop()
+    plan = run_on_worker(backend, workers, address, _plan_sweep, cfgs)
+    for c, resolved in zip(cfgs, plan.checkpoints, strict=True):
+        c.checkpoints, c._checked = resolved, True
+    todo, copy_after = plan.todo, plan.copy_after
     folders_of = [{job: _run_dir(c, *job) for job in train_jobs(c)} for c in cfgs]
-    todo, copies = _plan_training([(c, job) for c, jobs in zip(cfgs, folders_of, strict=True) for job in jobs])
-    waiting = {_run_dir(c, *job) for c, job in todo}  # run folders whose checkpoints are not written yet
-    copy_after: dict[Path, list[tuple[Path, Any]]] = {}  # a run still training -> the runs that copy it
-    for folder, train, source in copies:
-        if source in waiting:
-            copy_after.setdefault(source, []).append((folder, train))
-            waiting.add(folder)
-        else:
-            copy_run(source, train)
+    # run folders whose checkpoints are not written yet: the runs to train and the runs that copy them
+    waiting = {_run_dir(c, *job) for c, job in todo} | {_run_dir(c, *job) for runs in copy_after.values()
+                                                        for c, job in runs}
     # cells by the run folder they wait for (None: their checkpoint is there now, or given, or the expert acts)
     cells_of: dict[Path | None, list[tuple[int, tuple]]] = {}
     for k, (cfg, folder_of) in enumerate(zip(cfgs, folders_of, strict=True)):
@@ -819,11 +874,10 @@ def train_and_evaluate_all(cfgs: list[EvalDropoutConfig]) -> tuple[list[pd.DataF
             jobs += [("cell", (cfgs[k], c), k) for key, c in keys.items() if key not in done[k]]
         return jobs
 
-    copied = [str(folder) for folder, _, _ in copies]
+    copied = plan.copied
     first = unfinished(cells_of.pop(None, []))
     if not todo and not first:
         return [_records(c, d) for c, d in zip(cfgs, done, strict=True)], copied
-    backend, workers, address = pools.pop()
     progress = cfgs[0].progress
     if todo:
         _log_pretraining(todo, backend)
@@ -840,17 +894,15 @@ def train_and_evaluate_all(cfgs: list[EvalDropoutConfig]) -> tuple[list[pd.DataF
                 return []
             c, job = todo[index]
             folder = _run_dir(c, *job)
-            ready = [folder]
-            for copy, train in copy_after.pop(folder, []):
-                copy_run(folder, train)
-                ready.append(copy)
+            ready = [folder] + [_run_dir(copy, *copy_job) for copy, copy_job in copy_after.get(folder, [])]
             waiting.difference_update(ready)
             more = unfinished([cell for f in ready for cell in cells_of.pop(f, [])])
             cells_bar.total += len(more)
             cells_bar.refresh()
             return more
 
-        trains = [("train", (c, job, i, counts), i) for i, (c, job) in enumerate(todo)]
+        trains = [("train", (c, job, i, counts, copy_after.get(_run_dir(c, *job), [])), i)
+                  for i, (c, job) in enumerate(todo)]
         for kind, value, k in runner.map_then(_sweep_job, trains + first, then):
             if kind == "cell":
                 handle = handles[log_of[k]]
@@ -946,6 +998,8 @@ def write_outputs(cfg: EvalDropoutConfig, records: pd.DataFrame, machine: dict, 
 
 def _robosuite_pixels_note(cfg: EvalDropoutConfig) -> str:
     """What a robosuite run's pixel envs render, for the result files' header ('' for state datasets)."""
+    if not cfg.robomimic:
+        return ""
     from membot.envs.robosuite import dataset_cameras
 
     parts = []
@@ -960,21 +1014,42 @@ def _robosuite_pixels_note(cfg: EvalDropoutConfig) -> str:
             "methods train with a mask per sensor. ")
 
 
-def run_eval_dropout(cfg: EvalDropoutConfig, command: str | None = None) -> Path:
-    """The whole pipeline; ``command`` is the command line recorded in the outputs."""
+def _prepare(cfg: EvalDropoutConfig) -> tuple[EvalDropoutConfig, bool, list[str]]:
+    """``run_eval_dropout``'s first step where the jobs run: the config checked, whether its MetaWorld dataset is
+    still to collect (an existing one is checked against the run), and the runs the work folder holds finished."""
+    checked(cfg)
+    missing = False
+    if any(t is None for _, t in train_jobs(cfg)):
+        from membot.data.writing import default_root
+
+        root = Path(cfg.dataset_root) if cfg.dataset_root else default_root(cfg.dataset_repo_id)
+        missing = not (root / "meta" / "info.json").is_file()
+        if not missing:
+            ensure_dataset(cfg)
+    return cfg, missing, finished_training(cfg)
+
+
+def _machine(cfg: EvalDropoutConfig) -> tuple[dict, str]:
+    """The machine and the device the jobs ran on (``membot.machine.machine``, ``resolve_device``)."""
     from membot.machine import machine
 
+    return machine(), resolve_device(cfg.device)
+
+
+def run_eval_dropout(cfg: EvalDropoutConfig, command: str | None = None) -> Path:
+    """The whole pipeline; ``command`` is the command line recorded in the outputs. Under Ray this process reads
+    and writes the work folder's logs and the outputs; whatever needs torch, LeRobot or MetaWorld runs on workers."""
     command = command or f"membot eval-dropout --preset={cfg.preset} --protocol={cfg.protocol}"
     start = time.perf_counter()
-    jobs = train_jobs(cfg)
-    reused = finished_training(cfg)
-    if any(t is None for _, t in jobs):
-        ensure_dataset(cfg)  # collection forks its own pool: before this call starts Ray (the CLI's may be up)
-    cells_before = reused_cells(cfg)
-    with backend_session(cfg.backend, cfg.workers, cfg.ray_address):  # one Ray start for training and cells
+    pool = (cfg.backend, cfg.workers, cfg.ray_address)
+    with backend_session(*pool):  # one Ray start for the whole run
+        cfg, missing, reused = run_on_worker(*pool, _prepare, cfg)
+        if missing:  # collection forks a pool of its own: here, not in a Ray worker
+            ensure_dataset(cfg)
+        cells_before = reused_cells(cfg)
         records = train_and_evaluate(cfg)
+        machine, device = run_on_worker(*pool, _machine, cfg)
     # wall time of this invocation; a run that reused checkpoints or cells says so, since its time covers less
     timing = {"wall_time_s": round(time.perf_counter() - start, 1), "reused_checkpoints": reused,
-              "reused_cells": cells_before, "backend": cfg.backend, "workers": cfg.workers,
-              "device": resolve_device(cfg.device)}
-    return write_outputs(cfg, records, machine(), command, timing)
+              "reused_cells": cells_before, "backend": cfg.backend, "workers": cfg.workers, "device": device}
+    return write_outputs(cfg, records, machine, command, timing)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from membot.evaluation.sweep import EXPERT, EvalDropoutConfig, checkpoint_dir, eval_cell
+from membot.evaluation.sweep import EXPERT, EvalDropoutConfig, checked, checkpoint_dir, eval_cell
 
 CELL_COLUMNS = ("method", "task", "mode", "p", "seed")
 
@@ -53,6 +53,7 @@ def trace(cfg: TraceConfig) -> Path:
     """Run every cell of ``cfg`` with its steps recorded and write them to ``cfg.trace_output``; returns the path."""
     from membot.data.writing import write_text_atomic
 
+    checked(cfg)  # a config naming the Ray backend leaves its checks to where the jobs run: here
     missing = missing_checkpoints(cfg)
     if missing:
         raise FileNotFoundError("membot trace acts with trained checkpoints and trains none; missing: "

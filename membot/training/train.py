@@ -46,16 +46,11 @@ from lerobot.utils.device_utils import get_safe_torch_device
 from lerobot.utils.random_utils import set_seed
 from tqdm.auto import tqdm
 
-from membot.paths import MODEL_DIR
+from membot.paths import MODEL_DIR, last_model
 from membot.training.windows import EpisodeWindows, fit_input_maps, window_deltas
 
 log = logging.getLogger(__name__)
 BATCH_RNG = "batch_rng.json"  # in training_state/: the state of the generator that draws the windows
-
-
-def last_model(output_dir: str | Path) -> Path:
-    """The ``pretrained_model`` folder of a run's newest checkpoint (what ``--policy.path`` takes)."""
-    return Path(output_dir) / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / MODEL_DIR
 
 
 def last_step(output_dir: str | Path) -> int:

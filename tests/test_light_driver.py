@@ -1,0 +1,72 @@
+"""Under Ray the sweep's driver imports no torch, LeRobot or MetaWorld (its workers do): what it spells for itself
+agrees with those libraries, its configs leave the checks that need them to a worker, and a whole command-line run
+keeps them out of the driver."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+from lerobot.utils.constants import CHECKPOINTS_DIR, LAST_CHECKPOINT_LINK, PRETRAINED_MODEL_DIR
+from lerobot_policy_membot.masks import MASK_MODES
+
+from membot import paths
+from membot.evaluation.sweep import EVAL_MODES, EvalDropoutConfig, checked
+
+STACK = ("torch", "lerobot", "lerobot_policy_membot", "metaworld", "mujoco")
+
+
+def test_the_names_the_driver_spells_for_itself_are_the_libraries_own():
+    assert (paths.CHECKPOINTS_DIR, paths.LAST_CHECKPOINT_LINK, paths.MODEL_DIR) == (
+        CHECKPOINTS_DIR, LAST_CHECKPOINT_LINK, PRETRAINED_MODEL_DIR)
+    assert EVAL_MODES == MASK_MODES
+
+
+def test_the_sweep_module_and_a_ray_config_import_none_of_the_stack():
+    code = ("import sys; from membot.evaluation.sweep import EvalDropoutConfig\n"
+            "cfg = EvalDropoutConfig(preset='small', backend='ray', policy_overrides={'p_mask_max': 0.7})\n"
+            f"print(sorted(m for m in {STACK!r} if m in sys.modules))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]"
+
+
+def test_a_ray_config_is_checked_where_the_jobs_run(tmp_path):
+    kwargs = dict(preset="small", tasks=["reach-v3", "nope-v3"], output_dir=str(tmp_path / "o"))
+    with pytest.raises(ValueError, match="unknown MetaWorld task 'nope-v3'"):
+        EvalDropoutConfig(**kwargs)  # the pool's driver checks at once
+    on_ray = EvalDropoutConfig(backend="ray", **kwargs)  # the Ray driver leaves it to a worker
+    with pytest.raises(ValueError, match="unknown MetaWorld task 'nope-v3'"):
+        checked(on_ray)
+    fine = EvalDropoutConfig(backend="ray", preset="small", output_dir=str(tmp_path / "o"))
+    assert checked(fine) is fine and fine._checked
+
+
+ray = pytest.importorskip("ray")
+
+
+def test_a_ray_command_lines_driver_imports_none_of_the_stack_and_reports_bad_input_in_one_line(small_dataset,
+                                                                                               tmp_path):
+    cfg_ds, root = small_dataset
+    common = ["eval-dropout", "--preset=small", "--backend=ray", "--workers=2", "--methods=[memoryless]",
+              "--obs_probs=[0.5,1.0]", "--seeds=[0]", "--episodes=2", "--train_steps=10", "--batch_size=8",
+              "--num_envs=2", f"--dataset_repo_id={cfg_ds.repo_id}", f"--dataset_root={root}", "--progress=false",
+              f"--output_dir={tmp_path / 'out'}", f"--work_dir={tmp_path / 'work'}"]
+    code = ("import sys; from membot.cli.main import main\n"
+            "code = main(sys.argv[1:])\n"
+            f"print('driver', code, sorted(m for m in {STACK!r} if m in sys.modules))")
+    done = subprocess.run([sys.executable, "-c", code, *common, "--tasks=[reach-v3]"], capture_output=True,
+                          text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "driver 0 []" in done.stdout, done.stdout[-3000:]
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["backend"] == "ray" and summary["device"] == "cpu"
+    assert summary["machine"]["torch"]  # the machine the jobs ran on, read by a worker
+    assert sorted(r["p"] for r in summary["summary"]) == [0.5, 1.0]
+
+    bad = subprocess.run([sys.executable, "-c", code, *common, "--tasks=[reach-v3,nope-v3]"], capture_output=True,
+                         text=True, timeout=600)
+    assert "driver 2" in bad.stdout, (bad.stdout[-2000:], bad.stderr[-2000:])
+    error = [line for line in bad.stderr.splitlines() if line.startswith("membot eval-dropout: error:")]
+    assert error and "unknown MetaWorld task 'nope-v3'" in error[0], bad.stderr[-3000:]
+    assert "Traceback" not in bad.stderr
