@@ -962,8 +962,8 @@ def speed(results: Path) -> str:
          + (" (whole commands)" if _whole_commands(backends) else "")
          + ", Ray vs process pool (2 workers), preset "
          + " / ".join(f"`{p['preset']}`" for p in backends["presets"]) + "; the pool, 1 -> 2 workers",
-         " / ".join(f"{p['ray_over_pool']:.2f}x" for p in backends["presets"])
-         + (" (joining a running instance: " + " / ".join(f"{p['ray_joined_over_pool']:.2f}x" for p in
+         " / ".join(_times(p["ray_over_pool"]) for p in backends["presets"])
+         + (" (joining a running instance: " + " / ".join(_times(p["ray_joined_over_pool"]) for p in
                                                             backends["presets"]) + ")"
             if "ray_joined_over_pool" in backends["presets"][0] else "") + "; "
          + " / ".join(f"{p['pool_speedup_1_to_2']:.2f}x faster" for p in backends["presets"]), "<= 1.2x"),
@@ -1538,6 +1538,11 @@ def _repeats(preset: dict) -> str:
     return f" (median of {n})" if n > 1 else ""
 
 
+def _times(ratio: float, target: float = 1.2) -> str:
+    """A wall-time ratio as ``1.35x``, with a third decimal where two would round a miss onto the target."""
+    return f"{ratio:.3f}x" if round(ratio, 2) <= target < ratio else f"{ratio:.2f}x"
+
+
 def scaling(results: Path) -> str:
     """docs/scaling.md: the backends' wall times, pretraining and rollout throughput, the full preset's estimate."""
     b = json.loads((results / "bench_backends.json").read_text())
@@ -1550,7 +1555,8 @@ def scaling(results: Path) -> str:
     def ratio(p: dict, key: str = "") -> str:
         r = p[f"ray{key}_over_pool"]
         extra = p[f"ray{key}_overhead_s"]
-        return (f"`{p['preset']}` **{r:.2f}x** ({abs(extra):.0f} s {'more' if extra >= 0 else 'less'}: "
+        return (f"`{p['preset']}` **{_times(r, b['target_ray_over_pool'])}** ({abs(extra):.0f} s "
+                f"{'more' if extra >= 0 else 'less'}: "
                 f"{'met' if r <= b['target_ray_over_pool'] else 'missed'})")
 
     ratios = "; ".join(ratio(p) for p in b["presets"])
