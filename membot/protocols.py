@@ -13,6 +13,14 @@ PAPER_TASKS = ("drawer-close-v3", "handle-press-v3", "plate-slide-v3")
 OBS_PROB_GRID = tuple(round(0.5 + 0.05 * i, 2) for i in range(11))
 SPLITS = ("test", "validation")  # validation chooses hyperparameters; test is what results report
 TRAIN_SEED = 1000  # the training seed of every run not told otherwise (lerobot-train's default is 1000 too)
+# what a reach expert steers onto the goal: hand (MetaWorld's policies as shipped) | tcp (the point success measures)
+EXPERT_AIMS = ("hand", "tcp")
+
+
+def check_aim(aim: str) -> None:
+    if aim not in EXPERT_AIMS:
+        raise ValueError(f"expert aim {aim!r} must be one of {EXPERT_AIMS}: hand (MetaWorld's reach experts as "
+                         "shipped) or tcp (they steer the tool centre point, which success measures)")
 
 
 @dataclass(frozen=True)

@@ -40,7 +40,15 @@ from tqdm.auto import tqdm
 from membot.evaluation.methods import BOUNDED_LIKELIHOOD, EXPERT, get_method
 from membot.parallel import DEFAULT_WORKERS, JobRunner, backend_session, check_backend, job_runner, run_on_worker
 from membot.paths import default_repo_id, last_model
-from membot.protocols import METAWORLD_TASKS, OBS_PROB_GRID, PAPER_TASKS, SPLITS, TRAIN_SEED, get_protocol
+from membot.protocols import (
+    METAWORLD_TASKS,
+    OBS_PROB_GRID,
+    PAPER_TASKS,
+    SPLITS,
+    TRAIN_SEED,
+    check_aim,
+    get_protocol,
+)
 
 log = logging.getLogger(__name__)
 BURST_GRID = (0.5, 0.7, 0.9, 1.0)
@@ -203,6 +211,7 @@ class EvalDropoutConfig:
             if task and task not in self.robomimic:
                 raise ValueError(f"checkpoints key {m!r} names {task!r}, which is not a robomimic task of this run "
                                  f"({sorted(self.robomimic)}): method@task keys are for robosuite tasks")
+        check_aim(self.expert_aim)
         small = self.preset in ("demo", "small")
         self.dataset_repo_id = self.dataset_repo_id or default_repo_id(self.protocol, self.preset if small else None,
                                                                        self.expert_aim)
@@ -222,8 +231,6 @@ class EvalDropoutConfig:
         on a worker before anything else (``checked``); otherwise at construction."""
         from membot.dropout import DropoutConfig
         from membot.envs.metaworld import validate_task
-        from membot.experts.metaworld import check_aim
-
         self._check_robomimic()
         self._check_pixels()
         for task in self.metaworld_tasks:
@@ -255,7 +262,6 @@ class EvalDropoutConfig:
             if saved != kind:
                 raise ValueError(f"checkpoints[{m!r}] = {self.checkpoints[m]} is a {saved!r} policy, not {kind!r}")
         DropoutConfig(mode="burst", p=min(self.burst_obs_probs), mean_outage=self.burst_mean_outage)
-        check_aim(self.expert_aim)
         self._checked = True
 
     @property
@@ -524,15 +530,28 @@ def train_runs(runs: list[tuple[EvalDropoutConfig, tuple[str, str | None]]], bac
     """Train the unfinished ones of ``runs`` ((config, (method, robosuite task or None))) together on one pool, so
     runs of different configs (settings, training seeds) share the workers. A run that would train the same weights
     as another (settings differing only in how the policy acts, e.g. ``action_selection``) is not trained again: the
-    other's checkpoints are copied to it (``copy_run``). Returns the run folders made by copying."""
-    from membot.training.pretrain import copy_run
-
-    todo, copies = _plan_training(runs)
+    other's checkpoints are copied to it (``copy_run``). Returns the run folders made by copying. The plan and the
+    copies run where the jobs do (``run_on_worker``)."""
+    todo, copies = run_on_worker(backend, workers, ray_address, _plan_runs, runs)
     if todo:
         _train_on_pool(todo, backend, workers, ray_address, progress)
-    for _, train, source in copies:
-        copy_run(source, train)
-    return [str(folder) for folder, _, _ in copies]
+    if copies:
+        run_on_worker(backend, workers, ray_address, _copy_runs, copies)
+    return [str(_run_dir(c, *job)) for c, job, _ in copies]
+
+
+def _plan_runs(runs: list[Run]) -> tuple[list[Run], list[tuple[EvalDropoutConfig, tuple[str, str | None], Path]]]:
+    """``_plan_training`` for ``train_runs``: the runs to train, and each copy as (config, job, source folder)."""
+    run_of = {_run_dir(checked(c), *job): (c, job) for c, job in runs}
+    todo, copies = _plan_training(runs)
+    return todo, [(*run_of[folder], source) for folder, _, source in copies]
+
+
+def _copy_runs(copies: list[tuple[EvalDropoutConfig, tuple[str, str | None], Path]]) -> None:
+    from membot.training.pretrain import copy_run
+
+    for c, job, source in copies:
+        copy_run(source, _pretrain_config(c, *job))
 
 
 Run = tuple[EvalDropoutConfig, tuple[str, str | None]]  # a config and one of its training jobs (method, task)
@@ -1014,9 +1033,14 @@ def _robosuite_pixels_note(cfg: EvalDropoutConfig) -> str:
             "methods train with a mask per sensor. ")
 
 
+def prepare(cfgs: list[EvalDropoutConfig]) -> list[tuple[EvalDropoutConfig, bool, list[str]]]:
+    """A pipeline's first step, where the jobs run (``run_on_worker``): for each config, itself checked, whether
+    its MetaWorld dataset is still to collect (an existing one is checked against the run), and the runs its work
+    folder holds finished (``finished_training``)."""
+    return [_prepare(c) for c in cfgs]
+
+
 def _prepare(cfg: EvalDropoutConfig) -> tuple[EvalDropoutConfig, bool, list[str]]:
-    """``run_eval_dropout``'s first step where the jobs run: the config checked, whether its MetaWorld dataset is
-    still to collect (an existing one is checked against the run), and the runs the work folder holds finished."""
     checked(cfg)
     missing = False
     if any(t is None for _, t in train_jobs(cfg)):
@@ -1029,8 +1053,9 @@ def _prepare(cfg: EvalDropoutConfig) -> tuple[EvalDropoutConfig, bool, list[str]
     return cfg, missing, finished_training(cfg)
 
 
-def _machine(cfg: EvalDropoutConfig) -> tuple[dict, str]:
-    """The machine and the device the jobs ran on (``membot.machine.machine``, ``resolve_device``)."""
+def jobs_machine(cfg: EvalDropoutConfig) -> tuple[dict, str]:
+    """The machine and the device the jobs ran on (``membot.machine.machine``, ``resolve_device``), read where
+    they run (``run_on_worker``)."""
     from membot.machine import machine
 
     return machine(), resolve_device(cfg.device)
@@ -1043,12 +1068,12 @@ def run_eval_dropout(cfg: EvalDropoutConfig, command: str | None = None) -> Path
     start = time.perf_counter()
     pool = (cfg.backend, cfg.workers, cfg.ray_address)
     with backend_session(*pool):  # one Ray start for the whole run
-        cfg, missing, reused = run_on_worker(*pool, _prepare, cfg)
+        [(cfg, missing, reused)] = run_on_worker(*pool, prepare, [cfg])
         if missing:  # collection forks a pool of its own: here, not in a Ray worker
             ensure_dataset(cfg)
         cells_before = reused_cells(cfg)
         records = train_and_evaluate(cfg)
-        machine, device = run_on_worker(*pool, _machine, cfg)
+        machine, device = run_on_worker(*pool, jobs_machine, cfg)
     # wall time of this invocation; a run that reused checkpoints or cells says so, since its time covers less
     timing = {"wall_time_s": round(time.perf_counter() - start, 1), "reused_checkpoints": reused,
               "reused_cells": cells_before, "backend": cfg.backend, "workers": cfg.workers, "device": device}

@@ -26,8 +26,8 @@ from membot.evaluation.sweep import (
     EvalDropoutConfig,
     checkpoint_dir,
     ensure_dataset,
-    finished_training,
-    resolve_device,
+    jobs_machine,
+    prepare,
     reused_cells,
     run_name,
     train_and_evaluate_all,
@@ -35,10 +35,9 @@ from membot.evaluation.sweep import (
     train_runs,
     write_outputs,
 )
-from membot.experts.metaworld import check_aim
-from membot.parallel import DEFAULT_WORKERS, backend_session
+from membot.parallel import DEFAULT_WORKERS, backend_session, run_on_worker
 from membot.paths import aim_suffix
-from membot.protocols import METAWORLD_TASKS, TRAIN_SEED
+from membot.protocols import METAWORLD_TASKS, TRAIN_SEED, check_aim
 
 log = logging.getLogger(__name__)
 
@@ -408,29 +407,32 @@ def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -
     """Validation runs of every candidate (resumable: finished checkpoints and cells are reused), the choice, the
     test run of the chosen settings at every training seed, and the targets; returns the output folder."""
     from membot.data.writing import write_text_atomic
-    from membot.machine import machine
 
     start = time.perf_counter()
     # every candidate's runs and validation cells share one pool: candidates that differ only in how the policy acts
     # (e.g. by the mean or by draws) share one training, and a checkpoint's cells start once it is written, while
     # other candidates still train
     vals = {(name, k): cfg.validation_sweep(name, train_seed=k) for name in cfg.candidates for k in cfg.scoring_seeds}
-    # runs and cells made by earlier invocations, which this one's wall time does not cover
-    trained_before = {key: finished_training(val) for key, val in vals.items()}
-    cells_before = {key: reused_cells(val) for key, val in vals.items()}
-    reused = [reuse_label(name, k, run) for (name, k), runs in trained_before.items() for run in runs]
     log.info("validation: candidates %s at training seed(s) %s, on one pool", list(cfg.candidates), cfg.scoring_seeds)
     val_start = time.perf_counter()
-    with backend_session(cfg.backend, cfg.workers, cfg.ray_address):
-        if any(t is None for val in vals.values() for _, t in train_jobs(val)):  # the MetaWorld demos
+    pool = (cfg.backend, cfg.workers, cfg.ray_address)
+    with backend_session(*pool):
+        # checked where the jobs run (a Ray driver imports none of their stack), with the runs and cells made by
+        # earlier invocations, which this one's wall time does not cover
+        prepared = run_on_worker(*pool, prepare, list(vals.values()))
+        vals = {key: val for key, (val, _, _) in zip(vals, prepared, strict=True)}
+        trained_before = {key: finished for key, (_, _, finished) in zip(vals, prepared, strict=True)}
+        cells_before = {key: reused_cells(val) for key, val in vals.items()}
+        if any(missing for _, missing, _ in prepared):  # the MetaWorld demos
             ensure_dataset(next(iter(vals.values())))
         evaluated, copied = train_and_evaluate_all(list(vals.values()))
+        here, device = run_on_worker(*pool, jobs_machine, next(iter(vals.values())))
+    reused = [reuse_label(name, k, run) for (name, k), runs in trained_before.items() for run in runs]
     records = dict(zip(vals, evaluated, strict=True))
     shared = {"wall_time_s": round(time.perf_counter() - val_start, 1),
               "wall_time_covers": f"all {len(vals)} validation runs of this tuning, on one pool",
               "backend": cfg.backend, "workers": cfg.workers}
     cells_reused = sum(cells_before.values())
-    here = machine()
     scores = {}
     for name in cfg.candidates:
         parts = []
@@ -438,7 +440,7 @@ def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -
             val = vals[(name, k)]
             seed_note = f", training seed {k}" if len(cfg.scoring_seeds) > 1 else ""
             timing = {**shared, "reused_checkpoints": trained_before[(name, k)],
-                      "reused_cells": cells_before[(name, k)], "device": resolve_device(val.device)}
+                      "reused_cells": cells_before[(name, k)], "device": device}
             folder = write_outputs(val, records[(name, k)], here,
                                    f"{command} (validation, candidate {name}{seed_note})", timing)
             parts.append(pd.read_csv(folder / "episodes.csv"))
@@ -490,17 +492,17 @@ def run_test_split(cfg: TuneDropoutConfig, chosen: dict[str, str],
     """Train the chosen settings at the training seeds validation did not use, evaluate every seed's checkpoints
     on the test split, and write the pooled sweep to ``cfg.output_dir``; returns it, the training runs an earlier
     invocation had finished, the cells it had logged, and the run folders copied from a twin (``train_runs``)."""
-    from membot.machine import machine
-
     note = selection_note(cfg, chosen)
     seeds = list(cfg.train_seeds)
     # the chosen settings' runs at the training seeds validation did not use live beside the candidates' own
     runs = [(run, job) for k in seeds[len(cfg.scoring_seeds):] for run, job in chosen_runs(cfg, chosen, k)]
-    reused = [reuse_label(chosen[m], run.train_seed, run_name(m, t)) for run, (m, t) in runs
-              if run_name(m, t) in finished_training(run)]
     start = time.perf_counter()
-    with backend_session(cfg.backend, cfg.workers, cfg.ray_address):
-        if any(t is None for _, (_, t) in runs):  # the MetaWorld demos (robosuite datasets are given)
+    pool = (cfg.backend, cfg.workers, cfg.ray_address)
+    with backend_session(*pool):
+        prepared = run_on_worker(*pool, prepare, [run for run, _ in runs])  # where the jobs run, as above
+        reused = [reuse_label(chosen[m], run.train_seed, run_name(m, t))
+                  for (run, (m, t)), (_, _, finished) in zip(runs, prepared, strict=True) if run_name(m, t) in finished]
+        if any(missing for _, missing, _ in prepared):  # the MetaWorld demos (robosuite datasets are given)
             ensure_dataset(runs[0][0])
         copied = train_runs(runs, cfg.backend, cfg.workers, cfg.ray_address, cfg.progress)
         tests, cells = [], 0
@@ -518,10 +520,12 @@ def run_test_split(cfg: TuneDropoutConfig, chosen: dict[str, str],
         log.info("test split: training seed(s) %s, on one pool", seeds)  # every seed's cells share the workers
         evaluated, _ = train_and_evaluate_all([test for _, test, _ in tests])
         parts = [part.assign(train_seed=k) for (k, _, _), part in zip(tests, evaluated, strict=True)]
+        # the machine and device the jobs ran on, read where they ran
+        here, device = run_on_worker(*pool, jobs_machine, tests[0][1])
     records = pd.concat(parts, ignore_index=True)
     if len(seeds) == 1:
         records = records.drop(columns="train_seed")
     timing = {"wall_time_s": round(time.perf_counter() - start, 1), "reused_cells": cells,
-              "backend": cfg.backend, "workers": cfg.workers, "device": resolve_device(None), "train_seeds": seeds,
+              "backend": cfg.backend, "workers": cfg.workers, "device": device, "train_seeds": seeds,
               "test_checkpoints": {str(k): checkpoints for k, _, checkpoints in tests}}
-    return write_outputs(tests[0][1], records, machine(), command, timing), reused, cells, copied
+    return write_outputs(tests[0][1], records, here, command, timing), reused, cells, copied

@@ -14,9 +14,8 @@ import numpy as np
 from metaworld.policies import ENV_POLICY_MAP
 
 from membot.envs.metaworld import validate_task
+from membot.protocols import EXPERT_AIMS, check_aim  # noqa: F401  (here too: where the experts are)
 
-# what a reach expert steers onto the goal: hand (MetaWorld's policies as shipped) | tcp (the point success measures)
-EXPERT_AIMS = ("hand", "tcp")
 # tasks whose expert moves the hand to the goal and whose success is the TCP's distance to it
 TCP_GOAL_TASKS = ("reach-v3", "reach-wall-v3")
 # the hand body minus the TCP in the observation's frame (MetaWorld's gripper keeps its orientation); measured in the
@@ -53,12 +52,6 @@ class MetaWorldExpert:
             warnings.filterwarnings("ignore", message="Constant\\(s\\) may be too high")
             action = self._policy.get_action(obs)
         return np.clip(action, -1.0, 1.0).astype(np.float32)
-
-
-def check_aim(aim: str) -> None:
-    if aim not in EXPERT_AIMS:
-        raise ValueError(f"expert aim {aim!r} must be one of {EXPERT_AIMS}: hand (MetaWorld's reach experts as "
-                         "shipped) or tcp (they steer the tool centre point, which success measures)")
 
 
 def success_margins(task: str, aim: str, episodes: int, steps: int = 150,
