@@ -9,10 +9,10 @@ Each run is a whole ``membot eval-dropout`` command, as a user runs it: its own 
 from an empty work folder on the same preset and dataset (collected first, outside the timing), so the runs differ
 only in where jobs execute. The Ray run starts and stops its own local instance inside its wall time: that
 start-up, and its workers importing the stack (they are spawned, where the pool's are forked), is what the backend
-costs; the command starts Ray before its own imports and has the workers import the jobs' module meanwhile. The
-joining run's instance starts and stops outside its wall time, so what is left is the workers' imports. All
+costs; the command starts Ray first and has the workers import the jobs' modules, which its own process never
+does. The joining run's instance starts and stops outside its wall time, so what is left is the workers' imports. All
 runs of a preset must give the same episodes; the script checks it before writing ``results/bench_backends``. It
-also times Ray's fixed costs alone in the same run (start, the workers' first import of the jobs' module, stop),
+also times Ray's fixed costs alone in the same run (start, the workers' first import of the jobs' modules, stop),
 which say how much of the overhead no change to our jobs can remove, and each command's CPU time (the cores' busy
 time from /proc/stat, so the machine must run nothing else): how much more work a backend makes the cores do.
 """
