@@ -231,6 +231,7 @@ class EvalDropoutConfig:
         on a worker before anything else (``checked``); otherwise at construction."""
         from membot.dropout import DropoutConfig
         from membot.envs.metaworld import validate_task
+
         self._check_robomimic()
         self._check_pixels()
         for task in self.metaworld_tasks:
@@ -532,7 +533,7 @@ def train_runs(runs: list[tuple[EvalDropoutConfig, tuple[str, str | None]]], bac
     as another (settings differing only in how the policy acts, e.g. ``action_selection``) is not trained again: the
     other's checkpoints are copied to it (``copy_run``). Returns the run folders made by copying. The plan and the
     copies run where the jobs do (``run_on_worker``)."""
-    todo, copies = run_on_worker(backend, workers, ray_address, _plan_runs, runs)
+    todo, copies = run_on_worker(backend, workers, ray_address, _plan_training, runs)
     if todo:
         _train_on_pool(todo, backend, workers, ray_address, progress)
     if copies:
@@ -540,27 +541,22 @@ def train_runs(runs: list[tuple[EvalDropoutConfig, tuple[str, str | None]]], bac
     return [str(_run_dir(c, *job)) for c, job, _ in copies]
 
 
-def _plan_runs(runs: list[Run]) -> tuple[list[Run], list[tuple[EvalDropoutConfig, tuple[str, str | None], Path]]]:
-    """``_plan_training`` for ``train_runs``: the runs to train, and each copy as (config, job, source folder)."""
-    run_of = {_run_dir(checked(c), *job): (c, job) for c, job in runs}
-    todo, copies = _plan_training(runs)
-    return todo, [(*run_of[folder], source) for folder, _, source in copies]
+Run = tuple[EvalDropoutConfig, tuple[str, str | None]]  # a config and one of its training jobs (method, task)
+Copy = tuple[EvalDropoutConfig, tuple[str, str | None], Path]  # a run made from another's checkpoints, and its folder
 
 
-def _copy_runs(copies: list[tuple[EvalDropoutConfig, tuple[str, str | None], Path]]) -> None:
+def _copy_runs(copies: list[Copy]) -> None:
     from membot.training.pretrain import copy_run
 
     for c, job, source in copies:
         copy_run(source, _pretrain_config(c, *job))
 
 
-Run = tuple[EvalDropoutConfig, tuple[str, str | None]]  # a config and one of its training jobs (method, task)
-
-
-def _plan_training(runs: list[Run]) -> tuple[list[Run], list[tuple[Path, Any, Path]]]:
+def _plan_training(runs: list[Run]) -> tuple[list[Run], list[Copy]]:
     """The unfinished ones of ``runs``, split into those to train, in the order to start them, and those to copy
     from a run with the same training key, or from a longer run of the same settings that saves a checkpoint at
-    their steps (``copy_run``): (run folder, its ``PretrainConfig``, the folder it copies)."""
+    their steps (``copy_run``): (config, job, the folder it copies). It builds every run's ``PretrainConfig`` and
+    reads the work folders, so under Ray it runs on a worker (``run_on_worker``)."""
     from membot.training.pretrain import saved_steps, training_key
 
     unique = {_run_dir(checked(c), *job): (c, job) for c, job in runs}
@@ -583,9 +579,9 @@ def _plan_training(runs: list[Run]) -> tuple[list[Run], list[tuple[Path, Any, Pa
             continue
         saves = [f for steps, f in longer.get(prefix, []) if train.steps in steps]
         if key in sources:
-            copies.append((folder, train, sources[key]))
+            copies.append((*unique[folder], sources[key]))
         elif saves:
-            copies.append((folder, train, saves[0]))
+            copies.append((*unique[folder], saves[0]))
         else:
             sources[key] = folder
             longer.setdefault(prefix, []).append((_saves_at(train), folder))
@@ -808,12 +804,9 @@ def _sweep_job(job: tuple[str, tuple, int]) -> tuple[str, Any, int]:
     index, or the cell's config's) comes back."""
     kind, args, tag = job
     if kind == "train":
-        from membot.training.pretrain import copy_run
-
         *run, copies = args
         _train_one(tuple(run))
-        for c, copy in copies:
-            copy_run(_run_dir(run[0], *run[1]), _pretrain_config(c, *copy))
+        _copy_runs(copies)
         return kind, None, tag
     return kind, _eval_cell(args), tag
 
@@ -825,27 +818,22 @@ class SweepPlan:
     then); and each config's ``checkpoints`` as its ``check`` resolved them."""
 
     todo: list[Run]
-    copy_after: dict[Path, list[Run]]
+    copy_after: dict[Path, list[Copy]]
     copied: list[str]
     checkpoints: list[dict[str, str]]
 
 
 def _plan_sweep(cfgs: list[EvalDropoutConfig]) -> SweepPlan:
     """``train_and_evaluate_all``'s training plan (``_plan_training``), with the copies whose source is finished
-    made now. It builds every run's ``PretrainConfig`` and reads the work folders, so under Ray it runs on a worker."""
-    from membot.training.pretrain import copy_run
-
-    runs = [(checked(c), job) for c in cfgs for job in train_jobs(c)]
-    run_of = {_run_dir(c, *job): (c, job) for c, job in runs}
-    todo, copies = _plan_training(runs)
+    made now. Under Ray it runs on a worker."""
+    todo, copies = _plan_training([(checked(c), job) for c in cfgs for job in train_jobs(c)])
     training = {_run_dir(c, *job) for c, job in todo}
-    copy_after: dict[Path, list[Run]] = {}
-    for folder, train, source in copies:
-        if source in training:
-            copy_after.setdefault(source, []).append(run_of[folder])
-        else:
-            copy_run(source, train)
-    return SweepPlan(todo, copy_after, [str(folder) for folder, _, _ in copies], [c.checkpoints for c in cfgs])
+    copy_after: dict[Path, list[Copy]] = {}
+    for copy in copies:
+        if copy[2] in training:
+            copy_after.setdefault(copy[2], []).append(copy)
+    _copy_runs([copy for copy in copies if copy[2] not in training])
+    return SweepPlan(todo, copy_after, [str(_run_dir(c, *job)) for c, job, _ in copies], [c.checkpoints for c in cfgs])
 
 
 def train_and_evaluate(cfg: EvalDropoutConfig) -> pd.DataFrame:
@@ -871,8 +859,8 @@ def train_and_evaluate_all(cfgs: list[EvalDropoutConfig]) -> tuple[list[pd.DataF
     todo, copy_after = plan.todo, plan.copy_after
     folders_of = [{job: _run_dir(c, *job) for job in train_jobs(c)} for c in cfgs]
     # run folders whose checkpoints are not written yet: the runs to train and the runs that copy them
-    waiting = {_run_dir(c, *job) for c, job in todo} | {_run_dir(c, *job) for runs in copy_after.values()
-                                                        for c, job in runs}
+    waiting = {_run_dir(c, *job) for c, job in todo} | {_run_dir(c, *job) for copies in copy_after.values()
+                                                        for c, job, _ in copies}
     # cells by the run folder they wait for (None: their checkpoint is there now, or given, or the expert acts)
     cells_of: dict[Path | None, list[tuple[int, tuple]]] = {}
     for k, (cfg, folder_of) in enumerate(zip(cfgs, folders_of, strict=True)):
@@ -913,7 +901,7 @@ def train_and_evaluate_all(cfgs: list[EvalDropoutConfig]) -> tuple[list[pd.DataF
                 return []
             c, job = todo[index]
             folder = _run_dir(c, *job)
-            ready = [folder] + [_run_dir(copy, *copy_job) for copy, copy_job in copy_after.get(folder, [])]
+            ready = [folder] + [_run_dir(copy, *copy_job) for copy, copy_job, _ in copy_after.get(folder, [])]
             waiting.difference_update(ready)
             more = unfinished([cell for f in ready for cell in cells_of.pop(f, [])])
             cells_bar.total += len(more)
