@@ -260,6 +260,28 @@ def test_a_dataset_without_a_requested_task_is_a_clear_error(small_dataset, tmp_
     assert not (tmp_path / "w" / "checkpoints").exists()  # refused before training anything
 
 
+def test_prepare_checks_a_shared_dataset_once_and_each_different_ask_of_it(small_dataset, tmp_path, monkeypatch):
+    from membot.evaluation import sweep
+
+    cfg_ds, root = small_dataset
+    reads = []
+    real = sweep._dataset_tasks
+    monkeypatch.setattr(sweep, "_dataset_tasks", lambda *a: reads.append(a) or real(*a))  # counts, reads for real
+
+    def config(seed: int, tasks: list[str]) -> EvalDropoutConfig:
+        return EvalDropoutConfig(preset="small", methods=["memoryless"], tasks=tasks, obs_probs=[1.0],
+                                 train_seed=seed, dataset_repo_id=cfg_ds.repo_id, dataset_root=str(root),
+                                 output_dir=str(tmp_path / f"o{seed}"), work_dir=str(tmp_path / f"w{seed}"),
+                                 progress=False)
+
+    same = [config(s, ["reach-v3"]) for s in range(3)]  # tune-dropout's candidates and seeds: one dataset
+    assert [missing for _, missing, _ in sweep.prepare(same)] == [False] * 3
+    assert len(reads) == 1
+    with pytest.raises(ValueError, match=r"has no demos of \['push-v3'\]"):  # another ask is checked anew
+        sweep.prepare([*same, config(3, ["push-v3"])])
+    assert len(reads) == 3
+
+
 def test_validation_and_test_splits_share_no_positions_and_no_masks():
     import pickle
 

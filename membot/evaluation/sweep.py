@@ -1023,12 +1023,13 @@ def _robosuite_pixels_note(cfg: EvalDropoutConfig) -> str:
 
 def prepare(cfgs: list[EvalDropoutConfig]) -> list[tuple[EvalDropoutConfig, bool, list[str]]]:
     """A pipeline's first step, where the jobs run (``run_on_worker``): for each config, itself checked, whether
-    its MetaWorld dataset is still to collect (an existing one is checked against the run), and the runs its work
-    folder holds finished (``finished_training``)."""
-    return [_prepare(c) for c in cfgs]
+    its MetaWorld dataset is still to collect (an existing one is checked against the run, once for configs that
+    ask the same of it), and the runs its work folder holds finished (``finished_training``)."""
+    seen: set[tuple] = set()
+    return [_prepare(c, seen) for c in cfgs]
 
 
-def _prepare(cfg: EvalDropoutConfig) -> tuple[EvalDropoutConfig, bool, list[str]]:
+def _prepare(cfg: EvalDropoutConfig, seen: set[tuple]) -> tuple[EvalDropoutConfig, bool, list[str]]:
     checked(cfg)
     missing = False
     if any(t is None for _, t in train_jobs(cfg)):
@@ -1036,8 +1037,11 @@ def _prepare(cfg: EvalDropoutConfig) -> tuple[EvalDropoutConfig, bool, list[str]
 
         root = Path(cfg.dataset_root) if cfg.dataset_root else default_root(cfg.dataset_repo_id)
         missing = not (root / "meta" / "info.json").is_file()
-        if not missing:
+        asks = (cfg.dataset_repo_id, str(root), tuple(cfg.metaworld_tasks), tuple(cfg.cameras), cfg.image_size,
+                cfg.state, cfg.expert_aim)  # what ensure_dataset checks an existing dataset against
+        if not missing and asks not in seen:
             ensure_dataset(cfg)
+            seen.add(asks)
     return cfg, missing, finished_training(cfg)
 
 
