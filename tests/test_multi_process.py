@@ -26,6 +26,9 @@ ROOT = Path(__file__).resolve().parent.parent
 
 # a run here takes well under a minute (about 25 s beside three busy loops on 2 cores); a rank that outlives it has hung
 LAUNCH_TIMEOUT_S = 300
+# lerobot-train's ranks exit within seconds of logging the end of training; one still up this long later has hung
+END_OF_TRAINING = "End of training"
+EXIT_AFTER_END_S = 60
 
 
 class Hung(AssertionError):
@@ -72,22 +75,48 @@ def kill_tree(pid: int) -> None:
     psutil.wait_procs(tree, timeout=30)
 
 
-def launch(processes: int, port: int, program: str, *args: str,
-           timeout_s: float = LAUNCH_TIMEOUT_S) -> subprocess.CompletedProcess:
+def launch(processes: int, port: int, program: str, *args: str, timeout_s: float = LAUNCH_TIMEOUT_S,
+           exit_after: tuple[str, float] | None = None) -> subprocess.CompletedProcess:
     """``accelerate launch --multi_gpu --num_processes=N $(which PROGRAM) ARGS``, as LeRobot's guide writes it;
-    with --policy.device=cpu the processes train over gloo."""
+    with --policy.device=cpu the processes train over gloo. With ``exit_after=(line, seconds)``, a launch that is
+    still running that long after printing ``line`` to stderr counts as hung, well before ``timeout_s``."""
     cmd = [BIN / "accelerate", "launch", "--multi_gpu", f"--num_processes={processes}", "--num_machines=1",
            "--mixed_precision=no", "--dynamo_backend=no", f"--main_process_port={port}", BIN / program, *args]
     with subprocess.Popen(cmd if processes > 1 else [BIN / program, *args], stdout=subprocess.PIPE,
                           stderr=subprocess.PIPE, text=True, start_new_session=True,
                           env={**os.environ, "PYTHONFAULTHANDLER": "1"}) as child:
-        try:
-            stdout, stderr = child.communicate(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
+        out: list[str] = []
+        err: list[str] = []
+        ended: list[float] = []  # when stderr first showed exit_after's line
+        marker = exit_after[0] if exit_after else None
+
+        def read(stream, lines: list[str], watch: bool) -> None:
+            for line in stream:
+                lines.append(line)
+                if watch and not ended and marker in line:
+                    ended.append(time.monotonic())
+
+        readers = [threading.Thread(target=read, args=(child.stdout, out, False), daemon=True),
+                   threading.Thread(target=read, args=(child.stderr, err, marker is not None), daemon=True)]
+        for reader in readers:
+            reader.start()
+        start = time.monotonic()
+        why = None
+        while child.poll() is None and why is None:
+            now = time.monotonic()
+            if now - start > timeout_s:
+                why = f"did not exit in {timeout_s:g} s"
+            elif ended and now - ended[0] > exit_after[1]:
+                why = f"did not exit in {exit_after[1]:g} s after printing {marker!r}"
+            time.sleep(0.1)
+        if why is not None:
             kill_tree(child.pid)
-            stdout, stderr = child.communicate()
-            raise Hung(f"{program} on {processes} processes did not exit in {timeout_s} s: {stderr[-6000:]}",
-                       stderr) from None
+        child.wait()
+        for reader in readers:
+            reader.join(timeout=60)
+        stdout, stderr = "".join(out), "".join(err)
+        if why is not None:
+            raise Hung(f"{program} on {processes} processes {why}: {stderr[-6000:]}", stderr)
     proc = subprocess.CompletedProcess(child.args, child.returncode, stdout, stderr)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return proc
@@ -135,18 +164,19 @@ def test_lerobot_train_runs_membot_on_two_processes(small_dataset, tmp_path):
     args = ("lerobot-train", *common(small_dataset, out, 2), "--batch_size=4", "--num_workers=0",
             "--wandb.enable=false")
     try:
-        launch(2, 29562, *args)
+        launch(2, 29562, *args, exit_after=(END_OF_TRAINING, EXIT_AFTER_END_S))
     except Hung as hung:
         # now and then a rank of lerobot-train does not exit after training has ended and its checkpoints are
-        # written: seen three times under make test's load, never in 26 runs beside busy loops; the likely cause is
-        # torch's destroy_process_group in accelerate's end_training (pytorch/pytorch#75097), outside the policy.
-        # Such a hang gets one more try; a hang before the end, or a second one, fails.
-        if "End of training" not in hung.stderr:
+        # written (1 in 31 quiet runs): freeing the DDP model at the end of train() runs the gloo process group's
+        # destructor under the GIL while gloo's thread needs the GIL to free the last barrier's work
+        # (pytorch/pytorch#56297; docs/scaling.md). Such a hang gets one more try; a hang before the end, or a
+        # second one, fails.
+        if END_OF_TRAINING not in hung.stderr:
             raise
-        warnings.warn(f"lerobot-train hung at exit after training (pytorch#75097); trying once more: "
+        warnings.warn(f"lerobot-train hung at exit after training (pytorch#56297); trying once more: "
                       f"{hung.stderr[-2000:]}", stacklevel=1)
         shutil.rmtree(out)
-        launch(2, 29563, *args)
+        launch(2, 29563, *args, exit_after=(END_OF_TRAINING, EXIT_AFTER_END_S))
     state = json.loads((out / "checkpoints/000002/training_state/training_step.json").read_text())
     assert state["num_processes"] == 2
     policy, pre, post = load_pretrained(out / "checkpoints/000002/pretrained_model")
@@ -183,3 +213,23 @@ def test_a_hung_rank_in_its_own_session_is_killed_at_the_timeout(tmp_path):
             if (p.info["cmdline"] or [])[-1:] == [rank]
             and p.info["status"] != psutil.STATUS_ZOMBIE]
     assert not left
+
+
+def test_a_launch_still_up_after_its_last_line_counts_as_hung_before_the_timeout(tmp_path):
+    script = tmp_path / "ends.py"
+    script.write_text("import sys, time\nprint('training', file=sys.stderr, flush=True)\ntime.sleep(5)\n"
+                      "print('all done', file=sys.stderr, flush=True)\ntime.sleep(600)\n")
+    start = time.monotonic()
+    try:
+        launch(1, 0, "python", str(script), timeout_s=120, exit_after=("all done", 2))
+    except Hung as hung:
+        assert "did not exit in 2 s after printing 'all done'" in str(hung), hung
+        assert "all done" in hung.stderr and "Fatal Python error: Aborted" in hung.stderr
+    else:
+        raise AssertionError("a launch sleeping after its last line passed")
+    # the clock starts at the line, not at the launch: 5 s of work, then 2 s of grace
+    assert 7 <= time.monotonic() - start < 60
+    # and a launch that exits after printing the line passes, its output whole
+    script.write_text("import sys\nprint('all done', file=sys.stderr)\nprint('out')\n")
+    done = launch(1, 0, "python", str(script), timeout_s=120, exit_after=("all done", 2))
+    assert done.stdout == "out\n" and done.stderr == "all done\n"
