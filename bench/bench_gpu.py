@@ -26,7 +26,7 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 from lerobot_policy_membot import MembotConfig, MembotPolicy
 
 from membot.evaluation.methods import PREV_ACTION, get_method
-from membot.evaluation.sweep import PRESETS, EvalDropoutConfig, resolve_device
+from membot.evaluation.sweep_config import PRESETS, EvalDropoutConfig, resolve_device
 from membot.results import RESULTS, machine, write_result
 
 OBSERVERS = ["lstm", "gru", "ssm", "diag_ssm", "none", "framestack"]

@@ -108,13 +108,8 @@ def main(argv: list[str] | None = None) -> None:
             raise SystemExit(f"{arg}: this script sets --{'/--'.join(SET_HERE)} itself")
 
     from membot.cli.main import _parse
-    from membot.evaluation.sweep import (
-        EvalDropoutConfig,
-        checkpoint_dir,
-        ensure_checkpoints,
-        ensure_dataset,
-        run_eval_dropout,
-    )
+    from membot.evaluation.sweep import EvalDropoutConfig, ensure_dataset, run_eval_dropout
+    from membot.evaluation.sweep_training import checkpoint_dir, ensure_checkpoints
 
     start = time.perf_counter()
     longest = max(args.steps)

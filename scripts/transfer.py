@@ -204,7 +204,8 @@ def pretrained_checkpoint(belief: str, work: Path, candidate: str | None = None,
     import dataclasses
 
     from membot.data.writing import MEMBOT_META
-    from membot.evaluation.sweep import checkpoint_dir, ensure_checkpoints, ensure_dataset
+    from membot.evaluation.sweep import ensure_dataset
+    from membot.evaluation.sweep_training import checkpoint_dir, ensure_checkpoints
     from membot.evaluation.tuning import CANDIDATES, TuneDropoutConfig
 
     _, aim = TUNED_BELIEFS.get(belief, TUNED_BELIEFS["tuned5"])

@@ -77,7 +77,8 @@ def test_the_script_chooses_among_one_runs_checkpoints_which_equal_shorter_runs(
 
     # the checkpoint at step 4 of the 8-step run is the 4-step run, weight for weight
     from membot.cli.main import _parse
-    from membot.evaluation.sweep import EvalDropoutConfig, checkpoint_dir, ensure_checkpoints
+    from membot.evaluation.sweep import EvalDropoutConfig
+    from membot.evaluation.sweep_training import checkpoint_dir, ensure_checkpoints
 
     short = _parse(EvalDropoutConfig, shlex.split(common.replace(str(work), str(tmp_path / "short")))
                    + ["--train_steps=4"])

@@ -4,7 +4,8 @@ import pandas as pd
 import pytest
 
 from membot.evaluation.report import success_intervals
-from membot.evaluation.sweep import PRESETS, EvalDropoutConfig, run_eval_dropout
+from membot.evaluation.sweep import EvalDropoutConfig, run_eval_dropout
+from membot.evaluation.sweep_config import PRESETS
 
 
 @pytest.mark.slow  # `make demo` runs the same preset; about 2 minutes (make test-slow)

@@ -234,7 +234,7 @@ def test_membot_rows_feed_the_previous_action_unless_a_run_turns_it_off(tmp_path
     takes it, whatever the overrides say."""
     from lerobot_policy_membot import MembotConfig
 
-    from membot.evaluation.sweep import _pretrain_config
+    from membot.evaluation.sweep_training import _pretrain_config
 
     assert MembotConfig().observer_input_prev_action is False
 

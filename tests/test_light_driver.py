@@ -12,7 +12,7 @@ from lerobot.utils.constants import CHECKPOINTS_DIR, LAST_CHECKPOINT_LINK, PRETR
 from lerobot_policy_membot.masks import MASK_MODES
 
 from membot import paths
-from membot.evaluation.sweep import EVAL_MODES, EvalDropoutConfig, checked
+from membot.evaluation.sweep_config import EVAL_MODES, EvalDropoutConfig, checked
 
 STACK = ("torch", "lerobot", "lerobot_policy_membot", "metaworld", "mujoco")
 

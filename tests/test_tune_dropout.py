@@ -227,7 +227,7 @@ def test_several_training_seeds_can_score_the_candidates_on_validation(small_dat
 def test_candidates_that_differ_only_in_how_the_policy_acts_share_one_training(small_dataset, tmp_path):
     """The sampled twin of a candidate is not trained again: the twin's checkpoints are copies of the one run (the
     weights training it would give, byte for byte), saying how the twin acts; each acts its own way on validation."""
-    from membot.evaluation.sweep import _pretrain_config
+    from membot.evaluation.sweep_training import _pretrain_config
     from membot.training.pretrain import copy_run, pretrain
 
     cfg_ds, root = small_dataset
@@ -270,7 +270,7 @@ def test_candidates_that_differ_only_in_how_the_policy_acts_share_one_training(s
 def test_candidates_that_differ_only_in_steps_share_the_longest_training(small_dataset, tmp_path):
     """A candidate whose steps the longer candidate's run saves a checkpoint at is that checkpoint, not trained again:
     the bytes training it gives; one whose steps the longer run does not save at trains on its own."""
-    from membot.evaluation.sweep import _pretrain_config
+    from membot.evaluation.sweep_training import _pretrain_config
     from membot.training.pretrain import check_same_run, pretrain, saved_steps
 
     cfg_ds, root = small_dataset

@@ -24,17 +24,14 @@ from membot.evaluation.methods import BOUNDED_LIKELIHOOD, get_method
 from membot.evaluation.report import difference_interval, label, ratio_interval, success_intervals
 from membot.evaluation.sweep import (
     EvalDropoutConfig,
-    checkpoint_dir,
     ensure_dataset,
     jobs_machine,
     prepare,
     reused_cells,
-    run_name,
     train_and_evaluate_all,
-    train_jobs,
-    train_runs,
     write_outputs,
 )
+from membot.evaluation.sweep_training import checkpoint_dir, run_name, train_jobs, train_runs
 from membot.parallel import DEFAULT_WORKERS, backend_session, run_on_worker
 from membot.paths import aim_suffix
 from membot.protocols import METAWORLD_TASKS, TRAIN_SEED, check_aim
