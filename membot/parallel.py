@@ -15,6 +15,7 @@ import importlib
 import multiprocessing as mp
 import os
 import queue as queue_module
+import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
@@ -230,6 +231,34 @@ def _ray_counts(actor: Any) -> _RayCounts:
     import ray
 
     return _RayCounts(actor, ray)
+
+
+@contextmanager
+def counted_bar(runner: JobRunner, total: int, desc: str, unit: str, progress: bool) -> Iterator[StepCounts | None]:
+    """A progress bar of what a runner's jobs report into its counts (training steps, episodes written), read
+    twice a second while the block runs; yields the counts to hand the jobs, or None without a bar (under Ray the
+    counts take an actor, a process of its own)."""
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=total, desc=desc, unit=unit, disable=not progress)
+    done = threading.Event()
+
+    def show() -> None:
+        while not done.wait(0.5):
+            bar.update(runner.steps.total() - bar.n)
+
+    watcher = threading.Thread(target=show, daemon=True)
+    watcher.start()
+    finished = False
+    try:
+        yield runner.steps if progress else None
+        finished = True
+    finally:
+        done.set()
+        watcher.join()
+        # every job done: the whole bar (Ray's counts arrive throttled, so the last ones may be unsent)
+        bar.update((bar.total if finished else max(runner.steps.total(), bar.n)) - bar.n)
+        bar.close()
 
 
 def in_index_order(results: Iterable[tuple[int, Any]], start: int = 0) -> Iterator[tuple[int, Any]]:

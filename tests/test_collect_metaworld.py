@@ -126,6 +126,14 @@ def test_default_root_is_lerobots_cache_and_loads_by_repo_id_alone():
     assert LeRobotDataset("local/default_root_check", video_backend="pyav").num_episodes == 1
 
 
+def test_a_start_method_is_fork_or_spawn_and_renderers_are_never_forked():
+    with pytest.raises(ValueError, match="start_method='forkserver' must be fork, spawn or unset"):
+        CollectMetaWorldConfig(tasks=["reach-v3"], start_method="forkserver")
+    with pytest.raises(ValueError, match="start_method='fork' with cameras"):
+        CollectMetaWorldConfig(tasks=["reach-v3"], cameras=["corner2"], start_method="fork")
+    assert CollectMetaWorldConfig(tasks=["reach-v3"], cameras=["corner2"], start_method="spawn").start_method
+
+
 def test_bad_task_name_lists_valid_names():
     with pytest.raises(ValueError, match="Valid MT1 task names.*plate-slide-v3"):
         CollectMetaWorldConfig(tasks=["plate-slide-v2"])

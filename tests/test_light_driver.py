@@ -3,6 +3,7 @@ agrees with those libraries, its configs leave the checks that need them to a wo
 keeps them out of the driver."""
 
 import json
+import re
 import subprocess
 import sys
 
@@ -48,27 +49,38 @@ def test_a_ray_config_is_checked_where_the_jobs_run(tmp_path):
 ray = pytest.importorskip("ray")
 
 
-def test_a_ray_command_lines_driver_imports_none_of_the_stack_and_reports_bad_input_in_one_line(small_dataset,
-                                                                                               tmp_path):
-    cfg_ds, root = small_dataset
+def test_a_ray_command_lines_driver_imports_none_of_the_stack_collects_on_a_worker_and_reports_bad_input(tmp_path):
+    from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld
+
+    ds = tmp_path / "ds"  # missing: a Ray task collects it, while the driver shows its episodes
     common = ["eval-dropout", "--preset=small", "--backend=ray", "--workers=2", "--methods=[memoryless]",
               "--obs_probs=[0.5,1.0]", "--seeds=[0]", "--episodes=2", "--train_steps=10", "--batch_size=8",
-              "--num_envs=2", f"--dataset_repo_id={cfg_ds.repo_id}", f"--dataset_root={root}", "--progress=false",
+              "--num_envs=2", "--dataset_repo_id=local/ray_collected", f"--dataset_root={ds}", "--demo_episodes=3",
               f"--output_dir={tmp_path / 'out'}", f"--work_dir={tmp_path / 'work'}"]
     code = ("import sys; from membot.cli.main import main\n"
             "code = main(sys.argv[1:])\n"
             f"print('driver', code, sorted(m for m in {STACK!r} if m in sys.modules))")
-    done = subprocess.run([sys.executable, "-c", code, *common, "--tasks=[reach-v3]"], capture_output=True,
-                          text=True, timeout=600)
+    done = subprocess.run([sys.executable, "-c", code, *common, "--tasks=[reach-v3]", "--progress=true"],
+                          capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     assert "driver 0 []" in done.stdout, done.stdout[-3000:]
+    assert re.search(r"collect metaworld: 100%.*3/3 \[", done.stderr), done.stderr[-3000:]
+    # the frames the pool's way of collecting writes (forked experts, here)
+    pool = collect_metaworld(CollectMetaWorldConfig(tasks=["reach-v3"], episodes=3, repo_id="local/pool_collected",
+                                                    root=str(tmp_path / "pool_ds"), progress=False))
+
+    def frames(root) -> pd.DataFrame:
+        return pd.concat([pd.read_parquet(f) for f in sorted((root / "data").rglob("*.parquet"))], ignore_index=True)
+
+    assert len(frames(ds)) > 0
+    pd.testing.assert_frame_equal(frames(ds), frames(pool))
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["backend"] == "ray" and summary["device"] == "cpu"
     assert summary["machine"]["torch"]  # the machine the jobs ran on, read by a worker
     assert sorted(r["p"] for r in summary["summary"]) == [0.5, 1.0]
 
-    bad = subprocess.run([sys.executable, "-c", code, *common, "--tasks=[reach-v3,nope-v3]"], capture_output=True,
-                         text=True, timeout=600)
+    bad = subprocess.run([sys.executable, "-c", code, *common, "--tasks=[reach-v3,nope-v3]", "--progress=false"],
+                         capture_output=True, text=True, timeout=600)
     assert "driver 2" in bad.stdout, (bad.stdout[-2000:], bad.stderr[-2000:])
     error = [line for line in bad.stderr.splitlines() if line.startswith("membot eval-dropout: error:")]
     assert error and "unknown MetaWorld task 'nope-v3'" in error[0], bad.stderr[-3000:]

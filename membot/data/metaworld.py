@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 import multiprocessing as mp
 import signal
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -77,6 +78,9 @@ class CollectMetaWorldConfig:
     root: str | None = None  # None = $HF_LEROBOT_HOME/<repo_id>
     overwrite: bool = False
     workers: int = 1  # expert processes beside the writer; 0 simulates in the writing process
+    # how the expert processes start: fork | spawn; None: fork for states, spawn with cameras (a forked child cannot
+    # use an OpenGL context its parent opened). A sweep on Ray spawns them: a Ray worker's threads make forking unsafe
+    start_method: str | None = None
     progress: bool = True
     push: bool = False  # push to the Hub as repo_id (user/name) once complete (LeRobotDataset.push_to_hub)
     private: bool = False  # with push: a private Hub repo
@@ -103,6 +107,11 @@ class CollectMetaWorldConfig:
             raise ValueError(f"episodes={self.episodes} must be >= 1")
         if self.workers < 0:
             raise ValueError(f"workers={self.workers} must be >= 0")
+        if self.start_method not in (None, "fork", "spawn"):
+            raise ValueError(f"start_method={self.start_method!r} must be fork, spawn or unset")
+        if self.start_method == "fork" and self.cameras:
+            raise ValueError("start_method='fork' with cameras: a forked child cannot use its parent's OpenGL "
+                             "context; leave it unset (renderers are spawned)")
         if self.cameras and self.image_size < 8:
             raise ValueError(f"image_size={self.image_size} must be >= 8 pixels")
         if self.state not in STATE_DIMS:
@@ -225,8 +234,10 @@ def add_episode(dataset: LeRobotDataset, ep: ExpertEpisode, state: str = "full")
     dataset.save_episode()
 
 
-def collect_metaworld(cfg: CollectMetaWorldConfig) -> Path:
-    """Collect the demos of every task into ``cfg.resolved_root``; returns the root."""
+def collect_metaworld(cfg: CollectMetaWorldConfig, on_episode: Callable[[int], None] | None = None) -> Path:
+    """Collect the demos of every task into ``cfg.resolved_root``; returns the root. ``on_episode`` gets the number
+    of episodes written so far after each one (a progress bar elsewhere: a sweep's driver while a Ray task
+    collects)."""
     protocol = get_protocol(cfg.protocol)
     jobs = [(task, protocol.name, e, tuple(cfg.cameras), cfg.image_size, cfg.expert_aim) for task in cfg.tasks
             for e in range(cfg.episodes_per_task)]
@@ -244,7 +255,7 @@ def collect_metaworld(cfg: CollectMetaWorldConfig) -> Path:
             interrupt_between_episodes() as interrupted:
         dataset = None  # created on the first episode, whose env tells the control rate
         # a forked child cannot use an OpenGL context its parent opened (it hangs): renderers start in fresh processes
-        context = mp.get_context("spawn" if cfg.cameras else "fork")
+        context = mp.get_context(cfg.start_method or ("spawn" if cfg.cameras else "fork"))
         pool = context.Pool(cfg.workers, initializer=_ignore_sigint) if cfg.workers else None
         try:
             episodes = pool.imap(_job, jobs, chunksize=1) if pool else map(_job, jobs)
@@ -264,6 +275,8 @@ def collect_metaworld(cfg: CollectMetaWorldConfig) -> Path:
                 per_task[ep.task]["success"].append(ep.success)
                 per_task[ep.task]["length"].append(len(ep))
                 bar.set_postfix(task=ep.task, success=f"{np.mean(per_task[ep.task]['success']):.2f}")
+                if on_episode is not None:  # counted here: a disabled bar counts nothing
+                    on_episode(sum(len(v["success"]) for v in per_task.values()))
         finally:
             if pool:
                 pool.terminate()

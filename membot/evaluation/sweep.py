@@ -27,6 +27,7 @@ import json
 import logging
 import os
 import time
+from collections.abc import Callable
 from contextlib import ExitStack, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,14 +51,17 @@ from membot.evaluation.sweep_training import (
     train_jobs,
     train_one,
 )
-from membot.parallel import backend_session, job_runner, run_on_worker
+from membot.parallel import backend_session, counted_bar, job_runner, run_on_worker
 from membot.protocols import get_protocol
 
 log = logging.getLogger(__name__)
 
 
 # ------------------------------------------------------------------------------------------ data
-def ensure_dataset(cfg: EvalDropoutConfig) -> Path:
+def ensure_dataset(cfg: EvalDropoutConfig, start_method: str | None = None,
+                   on_episode: Callable[[int], None] | None = None) -> Path:
+    """The run's MetaWorld dataset: an existing one checked against the run, a missing one collected (its expert
+    processes started by ``start_method``, ``on_episode`` told each episode written: ``collect_metaworld``)."""
     from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld
     from membot.data.writing import default_root
 
@@ -74,7 +78,28 @@ def ensure_dataset(cfg: EvalDropoutConfig) -> Path:
     return collect_metaworld(CollectMetaWorldConfig(
         protocol=cfg.protocol, tasks=list(cfg.metaworld_tasks), episodes=cfg.demo_episodes, repo_id=cfg.dataset_repo_id,
         root=str(root), progress=cfg.progress, cameras=list(cfg.cameras), image_size=cfg.image_size,
-        state=cfg.state, expert_aim=cfg.expert_aim))
+        state=cfg.state, expert_aim=cfg.expert_aim, start_method=start_method), on_episode=on_episode)
+
+
+def collect_missing(cfg: EvalDropoutConfig) -> None:
+    """Collect the run's missing MetaWorld dataset where the jobs run. The pool's driver collects it itself (its
+    forked workers would not be allowed children). On Ray one task collects it, its expert processes spawned, since
+    a Ray worker's threads make forking unsafe; the driver shows its episodes on a bar."""
+    if cfg.backend != "ray":
+        ensure_dataset(cfg)
+        return
+    log.info("dataset %s is missing: collecting it on a Ray worker", cfg.dataset_repo_id)
+    total = len(cfg.metaworld_tasks) * cfg.demo_episodes
+    with job_runner(cfg.backend, cfg.workers, cfg.ray_address, slots=1 if cfg.progress else 0) as runner, \
+            counted_bar(runner, total, "collect metaworld", "ep", cfg.progress) as counts:
+        for _ in runner.map(_collect_job, [(cfg, counts)]):
+            pass
+
+
+def _collect_job(args: tuple[EvalDropoutConfig, Any]) -> str:
+    cfg, counts = args
+    on_episode = None if counts is None else (lambda n: counts.set(0, n))
+    return str(ensure_dataset(cfg, start_method="spawn", on_episode=on_episode))
 
 
 def _check_dataset_expert(cfg: EvalDropoutConfig, root: Path) -> None:
@@ -509,8 +534,8 @@ def run_eval_dropout(cfg: EvalDropoutConfig, command: str | None = None) -> Path
     pool = (cfg.backend, cfg.workers, cfg.ray_address)
     with backend_session(*pool):  # one Ray start for the whole run
         [(cfg, missing, reused)] = run_on_worker(*pool, prepare, [cfg])
-        if missing:  # collection forks a pool of its own: here, not in a Ray worker
-            ensure_dataset(cfg)
+        if missing:
+            collect_missing(cfg)
         cells_before = reused_cells(cfg)
         records = train_and_evaluate(cfg)
         machine, device = run_on_worker(*pool, jobs_machine, cfg)

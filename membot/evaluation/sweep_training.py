@@ -6,17 +6,13 @@ one progress bar of summed steps. Runs that differ only in settings no training 
 from __future__ import annotations
 
 import logging
-import threading
-from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import Any
 
-from tqdm.auto import tqdm
-
 from membot.evaluation.methods import BOUNDED_LIKELIHOOD, EXPERT, get_method
 from membot.evaluation.sweep_config import EvalDropoutConfig, checked, resolve_device
-from membot.parallel import JobRunner, job_runner, run_on_worker
+from membot.parallel import JobRunner, counted_bar, job_runner, run_on_worker
 from membot.paths import last_model
 from membot.protocols import TRAIN_SEED
 
@@ -189,30 +185,9 @@ def _saves_at(train: Any) -> set[int]:
     return {step for step in range(1, train.steps + 1) if should_save_checkpoint(step, train.save_freq, train.steps)}
 
 
-@contextmanager
-def pretrain_bar(runner: JobRunner, todo: list[Run], progress: bool) -> Iterator[Any]:
-    """The training steps of ``todo``'s jobs as one bar, read from the runner's counts twice a second; yields the
-    counts the jobs report into (None without a bar: under Ray they would take an actor, a process of its own)."""
-    bar = tqdm(total=sum(c.train_steps for c, _ in todo), desc=f"pretrain {len(todo)} runs", unit="step",
-               disable=not progress)
-    done = threading.Event()
-
-    def show_steps() -> None:
-        while not done.wait(0.5):
-            bar.update(runner.steps.total() - bar.n)
-
-    watcher = threading.Thread(target=show_steps, daemon=True)
-    watcher.start()
-    finished = False
-    try:
-        yield runner.steps if progress else None
-        finished = True
-    finally:
-        done.set()
-        watcher.join()
-        # every job done: the whole bar (Ray's counts arrive throttled, so the last steps may be unsent)
-        bar.update((bar.total if finished else max(runner.steps.total(), bar.n)) - bar.n)
-        bar.close()
+def pretrain_bar(runner: JobRunner, todo: list[Run], progress: bool) -> AbstractContextManager[Any]:
+    """The training steps of ``todo``'s jobs as one bar (``counted_bar``); yields the counts the jobs report into."""
+    return counted_bar(runner, sum(c.train_steps for c, _ in todo), f"pretrain {len(todo)} runs", "step", progress)
 
 
 def log_pretraining(todo: list[Run], backend: str) -> None:

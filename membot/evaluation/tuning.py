@@ -24,7 +24,7 @@ from membot.evaluation.methods import BOUNDED_LIKELIHOOD, get_method
 from membot.evaluation.report import difference_interval, label, ratio_interval, success_intervals
 from membot.evaluation.sweep import (
     EvalDropoutConfig,
-    ensure_dataset,
+    collect_missing,
     jobs_machine,
     prepare,
     reused_cells,
@@ -421,7 +421,7 @@ def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -
         trained_before = {key: finished for key, (_, _, finished) in zip(vals, prepared, strict=True)}
         cells_before = {key: reused_cells(val) for key, val in vals.items()}
         if any(missing for _, missing, _ in prepared):  # the MetaWorld demos
-            ensure_dataset(next(iter(vals.values())))
+            collect_missing(next(iter(vals.values())))
         evaluated, copied = train_and_evaluate_all(list(vals.values()))
         here, device = run_on_worker(*pool, jobs_machine, next(iter(vals.values())))
     reused = [reuse_label(name, k, run) for (name, k), runs in trained_before.items() for run in runs]
@@ -500,7 +500,7 @@ def run_test_split(cfg: TuneDropoutConfig, chosen: dict[str, str],
         reused = [reuse_label(chosen[m], run.train_seed, run_name(m, t))
                   for (run, (m, t)), (_, _, finished) in zip(runs, prepared, strict=True) if run_name(m, t) in finished]
         if any(missing for _, missing, _ in prepared):  # the MetaWorld demos (robosuite datasets are given)
-            ensure_dataset(runs[0][0])
+            collect_missing(runs[0][0])
         copied = train_runs(runs, cfg.backend, cfg.workers, cfg.ray_address, cfg.progress)
         tests, cells = [], 0
         for k in seeds:
