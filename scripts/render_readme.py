@@ -1,7 +1,7 @@
-"""Render the README's (and docs/scaling.md's) result tables from the files in results/, so that no figure in them
-is typed by hand.
+"""Render the README's (and the result pages' in docs/) result tables from the files in results/, so that no figure
+in them is typed by hand.
 
-    python scripts/render_readme.py            # rewrite the generated blocks of both files (make readme)
+    python scripts/render_readme.py            # rewrite the generated blocks of every such file (make readme)
     python scripts/render_readme.py --check    # exit 1 if a block differs from what results/ says (a test runs it)
 
 A generated block sits between ``<!-- generated:NAME -->`` and ``<!-- /generated:NAME -->``; NAME picks the
@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import os
 import re
 import sys
 from pathlib import Path
@@ -1664,15 +1665,32 @@ RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
              **{name: functools.partial(pixels, name=name, target=make_target(name))
                 for name in ("pixels_no_prev", *PIXEL_SEED_RUNS, "pixels_act")},
              "pixels_seeds": pixels_seeds}
-DOCUMENTS = ("README.md", "docs/scaling.md")  # the files whose generated blocks this script keeps
+# the files whose generated blocks this script keeps
+DOCUMENTS = ("README.md", "docs/scaling.md", "docs/results-transfer.md", "docs/results-robosuite.md",
+             "docs/results-pixels.md")
+# a relative Markdown link target, which renderers write from the repository's root
+LINK = re.compile(r"\]\((?!https?:|#|\.\./|/|mailto:)([^)#\s]+)(#[^)]*)?\)")
 
 
-def render(text: str, results: Path) -> str:
+def relink(text: str, folder: str) -> str:
+    """``text``'s root-relative links made relative to ``folder`` (a document's folder in the repository)."""
+    if folder in ("", "."):
+        return text
+
+    def fix(match: re.Match) -> str:
+        target = os.path.relpath(ROOT / match.group(1), ROOT / folder)
+        return f"]({target}{'/' if match.group(1).endswith('/') else ''}{match.group(2) or ''})"
+
+    return LINK.sub(fix, text)
+
+
+def render(text: str, results: Path, folder: str = "") -> str:
+    """``text`` with every generated block filled from ``results``; its links point from ``folder``."""
     def fill(match: re.Match) -> str:
         name = match.group("name")
         if name not in RENDERERS:
             raise KeyError(f"README block {name!r} has no renderer; known: {sorted(RENDERERS)}")
-        return match.group(1) + RENDERERS[name](results) + match.group(4)
+        return match.group(1) + relink(RENDERERS[name](results), folder) + match.group(4)
 
     return BLOCK.sub(fill, text)
 
@@ -1680,14 +1698,15 @@ def render(text: str, results: Path) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--check", action="store_true", help="exit 1 if the README is stale; write nothing")
-    parser.add_argument("--readme", type=Path, default=None, help="one file to render (default: README.md and "
-                        "docs/scaling.md)")
+    parser.add_argument("--readme", type=Path, default=None, help="one file to render (default: every file in "
+                        "DOCUMENTS)")
     parser.add_argument("--results", type=Path, default=ROOT / "results")
     args = parser.parse_args(argv)
     stale = False
     for path in [args.readme] if args.readme else [ROOT / d for d in DOCUMENTS]:
         text = path.read_text()
-        rendered = render(text, args.results)
+        inside = path.resolve().is_relative_to(ROOT)
+        rendered = render(text, args.results, path.resolve().parent.relative_to(ROOT).as_posix() if inside else "")
         if args.check and rendered != text:
             sys.stderr.write(f"{path} is stale against {args.results}: run python scripts/render_readme.py\n")
             stale = True

@@ -92,3 +92,12 @@ def test_rows_set_beside_another_run_must_share_its_test_cells(tmp_path):
     summary.write_text(json.dumps(meta))
     with pytest.raises(ValueError, match=r"differ in \['seeds'\]"):
         tuned_beside(results, name="tuned_tcp_gru", beside="tuned_tcp")
+
+
+def test_every_relative_link_in_the_readme_and_docs_points_at_a_file():
+    # the result pages in docs/ hold blocks whose renderers write links from the repository's root
+    link = re.compile(r"\]\((?!https?:|#|mailto:)([^)#\s]+)(#[^)]*)?\)")
+    documents = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+    broken = [f"{doc.relative_to(ROOT)}: {m.group(1)}" for doc in documents
+              for m in link.finditer(doc.read_text()) if not (doc.parent / m.group(1)).exists()]
+    assert len(documents) > 5 and not broken, broken
