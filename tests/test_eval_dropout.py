@@ -260,6 +260,28 @@ def test_a_dataset_without_a_requested_task_is_a_clear_error(small_dataset, tmp_
     assert not (tmp_path / "w" / "checkpoints").exists()  # refused before training anything
 
 
+def test_tasks_beyond_the_presets_get_a_dataset_and_folders_of_their_own():
+    from membot.evaluation.sweep_config import tasks_key
+
+    demo = EvalDropoutConfig(preset="demo", progress=False)
+    assert (demo.dataset_repo_id, demo.work_dir) == ("local/membot_demo_standard", "outputs/eval_dropout/standard/demo")
+    subset = EvalDropoutConfig(preset="demo", tasks=["plate-slide-v3"], progress=False)  # the demo dataset has it
+    assert (subset.dataset_repo_id, subset.work_dir, subset.output_dir) == (
+        demo.dataset_repo_id, demo.work_dir, demo.output_dir)
+    own = EvalDropoutConfig(preset="demo", tasks=["window-open-v3", "button-press-topdown-v3"], progress=False)
+    assert own.dataset_repo_id == "local/membot_demo_standard_button-press-topdown_window-open"
+    assert own.work_dir == "outputs/eval_dropout/standard/demo_button-press-topdown_window-open"
+    assert own.output_dir == "outputs/eval_dropout/standard_button-press-topdown_window-open"
+    # the cpu preset's would be results/: a run on other tasks stays under outputs/
+    cpu = EvalDropoutConfig(preset="cpu", tasks=["door-open-v3"], progress=False)
+    assert cpu.output_dir == "outputs/eval_dropout/standard_door-open" and cpu.dataset_repo_id.endswith("_door-open")
+    many = [f"{t}-v3" for t in ("door-open", "door-close", "drawer-open", "window-close", "button-press")]
+    assert tasks_key(many) == tasks_key(many[::-1]) and tasks_key(many).startswith("_tasks-")  # long: a digest
+    given = EvalDropoutConfig(preset="demo", tasks=["window-open-v3"], dataset_repo_id="local/mine",
+                              work_dir="w", output_dir="o", progress=False)
+    assert (given.dataset_repo_id, given.work_dir, given.output_dir) == ("local/mine", "w", "o")
+
+
 def test_prepare_checks_a_shared_dataset_once_and_each_different_ask_of_it(small_dataset, tmp_path, monkeypatch):
     from membot.evaluation import sweep
 

@@ -5,6 +5,7 @@ the checks that need them live in ``EvalDropoutConfig.check`` and run where the 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -84,7 +85,9 @@ class EvalDropoutConfig:
     # checkpoints/train_seed_<k>/, so several seeds of one setting share a work folder
     train_seed: int = TRAIN_SEED
     demo_episodes: int | None = None
-    dataset_repo_id: str | None = None  # default local/metaworld_<protocol> (demo, small: local/membot_<preset>_...)
+    # default local/metaworld_<protocol> (demo, small: local/membot_<preset>_...); MetaWorld tasks beyond the
+    # preset's add their names (tasks_key) to it, to output_dir (then under outputs/) and to work_dir
+    dataset_repo_id: str | None = None
     dataset_root: str | None = None  # default $HF_LEROBOT_HOME/<dataset_repo_id>
     # MetaWorld demos (and the expert row): what reach experts steer onto the goal, hand (MetaWorld's policies as
     # shipped) | tcp (the tool centre point success measures; its datasets are named ..._tcp)
@@ -138,9 +141,9 @@ class EvalDropoutConfig:
         preset = PRESETS[self.preset]
         if self.tasks is None and self.robomimic:
             self.tasks = list(self.robomimic)
+        default_tasks = PAPER_TASKS if self.protocol == "paper" and self.preset in ("cpu", "full") else preset.tasks
         if self.tasks is None:
-            self.tasks = list(PAPER_TASKS if self.protocol == "paper" and self.preset in ("cpu", "full")
-                              else preset.tasks)
+            self.tasks = list(default_tasks)
         self.methods = list(self.methods if self.methods is not None else preset.methods)
         self.modes = list(self.modes if self.modes is not None else (EVAL_MODES if preset.burst_probs else ("iid",)))
         self.obs_probs = [float(p) for p in (self.obs_probs if self.obs_probs is not None else preset.iid_probs)]
@@ -185,14 +188,18 @@ class EvalDropoutConfig:
                                  f"({sorted(self.robomimic)}): method@task keys are for robosuite tasks")
         check_aim(self.expert_aim)
         small = self.preset in ("demo", "small")
+        # MetaWorld tasks beyond the preset's get folders of their own (named by the tasks): the preset's dataset
+        # lacks their demos, its checkpoints never saw them, and results/ holds committed runs only
+        own = tasks_key(self.metaworld_tasks) if not set(self.metaworld_tasks) <= set(default_tasks) else ""
         self.dataset_repo_id = self.dataset_repo_id or default_repo_id(self.protocol, self.preset if small else None,
-                                                                       self.expert_aim)
+                                                                       self.expert_aim) + own
         suffix = "" if self.split == "test" else f"_{self.split}"  # validation runs never land in results/
         benchmark = "robomimic" if not self.metaworld_tasks else "pixels" if self.cameras else self.protocol
         setting = f"_{self.camera_dropout}" if self.camera_dropout != "all" else ""  # pixel runs: one folder each
         self.output_dir = self.output_dir or str(
-            Path("outputs" if small or suffix else "results") / "eval_dropout" / f"{benchmark}{setting}{suffix}")
-        self.work_dir = self.work_dir or str(Path("outputs") / "eval_dropout" / benchmark / self.preset)
+            Path("outputs" if small or suffix or own else "results") / "eval_dropout"
+            / f"{benchmark}{setting}{suffix}{own}")
+        self.work_dir = self.work_dir or str(Path("outputs") / "eval_dropout" / benchmark / f"{self.preset}{own}")
         if self.backend != "ray":  # under Ray the first worker call checks (checked), so the driver stays light
             self.check()
 
@@ -329,6 +336,13 @@ class EvalDropoutConfig:
     def _full_history_batch_size(self) -> int:
         preset = PRESETS[self.preset]
         return min(self.batch_size, preset.full_history_batch_size)
+
+
+def tasks_key(tasks: list[str]) -> str:
+    """What the default dataset and folders of a run on its own MetaWorld tasks end with: the sorted names without
+    their version, or a digest of them where the names would make a long folder name."""
+    names = "_".join(sorted(t.removesuffix("-v3") for t in tasks))
+    return f"_{names}" if len(names) <= 48 else f"_tasks-{hashlib.sha1(names.encode()).hexdigest()[:10]}"
 
 
 def checked(cfg: EvalDropoutConfig) -> EvalDropoutConfig:

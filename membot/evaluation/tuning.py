@@ -116,7 +116,8 @@ class TuneDropoutConfig:
     validation_train_seeds: int = 1
     batch_size: int = 64
     demo_episodes: int = 60
-    dataset_repo_id: str | None = None  # default local/metaworld_standard (expert_aim=tcp: ..._tcp)
+    # default local/metaworld_standard (expert_aim=tcp: ..._tcp; other tasks than the cpu preset's: named by them)
+    dataset_repo_id: str | None = None
     dataset_root: str | None = None
     # what the demos' reach experts steer onto the goal: hand (MetaWorld's as shipped) | tcp (what success measures)
     expert_aim: str = "hand"
