@@ -260,6 +260,24 @@ def test_a_dataset_without_a_requested_task_is_a_clear_error(small_dataset, tmp_
     assert not (tmp_path / "w" / "checkpoints").exists()  # refused before training anything
 
 
+def test_an_existing_dataset_sets_the_demos_a_run_records_and_refuses_another_count(small_dataset, tmp_path):
+    from membot.evaluation import sweep
+
+    cfg_ds, root = small_dataset  # 3 demos per task; the small preset's default is 10
+
+    def config(**kw) -> EvalDropoutConfig:
+        return EvalDropoutConfig(preset="small", methods=["memoryless"], tasks=["reach-v3"], obs_probs=[1.0],
+                                 dataset_repo_id=cfg_ds.repo_id, dataset_root=str(root), progress=False,
+                                 output_dir=str(tmp_path / "o"), work_dir=str(tmp_path / "w"), **kw)
+
+    unset, same = config(), config(demo_episodes=3)
+    assert unset.demo_episodes == 10  # the preset's, until the dataset is read
+    assert [c.demo_episodes for c, _, _ in sweep.prepare([unset, config(), same])] == [3, 3, 3]
+    assert unset.scale()["demo_episodes"] == 3  # what the outputs record
+    with pytest.raises(ValueError, match=r"holds 3 demos per task, but this run asks for demo_episodes=10"):
+        sweep.prepare([config(demo_episodes=10)])
+
+
 def test_tasks_beyond_the_presets_get_a_dataset_and_folders_of_their_own():
     from membot.evaluation.sweep_config import tasks_key
 

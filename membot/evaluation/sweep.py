@@ -73,6 +73,7 @@ def ensure_dataset(cfg: EvalDropoutConfig, start_method: str | None = None,
                              "--dataset_repo_id (missing datasets are collected) or collect these tasks into it")
         _check_dataset_sensors(cfg, root)
         _check_dataset_expert(cfg, root)
+        _check_dataset_demos(cfg, root)
         return root
     log.info("dataset %s is missing: collecting it", cfg.dataset_repo_id)
     return collect_metaworld(CollectMetaWorldConfig(
@@ -100,6 +101,22 @@ def _collect_job(args: tuple[EvalDropoutConfig, Any]) -> str:
     cfg, counts = args
     on_episode = None if counts is None else (lambda n: counts.set(0, n))
     return str(ensure_dataset(cfg, start_method="spawn", on_episode=on_episode))
+
+
+def _check_dataset_demos(cfg: EvalDropoutConfig, root: Path) -> None:
+    """The run records the demos per task it trains on: an existing dataset of ours sets them when the run left
+    ``demo_episodes`` unset, and refuses a run that named another count."""
+    from membot.data.writing import MEMBOT_META
+
+    meta_file = root / MEMBOT_META
+    have = json.loads(meta_file.read_text()).get("episodes_per_task") if meta_file.is_file() else None
+    if have is None or have == cfg.demo_episodes:
+        return
+    if getattr(cfg, "_demo_episodes_given", False):
+        raise ValueError(f"dataset {cfg.dataset_repo_id} at {root} holds {have} demos per task, but this run asks "
+                         f"for demo_episodes={cfg.demo_episodes}: name another --dataset_repo_id (missing datasets "
+                         f"are collected) or leave demo_episodes unset (the run then records the dataset's {have})")
+    cfg.demo_episodes = have
 
 
 def _check_dataset_expert(cfg: EvalDropoutConfig, root: Path) -> None:
@@ -498,11 +515,11 @@ def prepare(cfgs: list[EvalDropoutConfig]) -> list[tuple[EvalDropoutConfig, bool
     """A pipeline's first step, where the jobs run (``run_on_worker``): for each config, itself checked, whether
     its MetaWorld dataset is still to collect (an existing one is checked against the run, once for configs that
     ask the same of it), and the runs its work folder holds finished (``finished_training``)."""
-    seen: set[tuple] = set()
+    seen: dict[tuple, int] = {}  # what a config asks of its dataset -> the demos per task the run records
     return [_prepare(c, seen) for c in cfgs]
 
 
-def _prepare(cfg: EvalDropoutConfig, seen: set[tuple]) -> tuple[EvalDropoutConfig, bool, list[str]]:
+def _prepare(cfg: EvalDropoutConfig, seen: dict[tuple, int]) -> tuple[EvalDropoutConfig, bool, list[str]]:
     checked(cfg)
     missing = False
     if any(t is None for _, t in train_jobs(cfg)):
@@ -511,10 +528,12 @@ def _prepare(cfg: EvalDropoutConfig, seen: set[tuple]) -> tuple[EvalDropoutConfi
         root = Path(cfg.dataset_root) if cfg.dataset_root else default_root(cfg.dataset_repo_id)
         missing = not (root / "meta" / "info.json").is_file()
         asks = (cfg.dataset_repo_id, str(root), tuple(cfg.metaworld_tasks), tuple(cfg.cameras), cfg.image_size,
-                cfg.state, cfg.expert_aim)  # what ensure_dataset checks an existing dataset against
-        if not missing and asks not in seen:
-            ensure_dataset(cfg)
-            seen.add(asks)
+                cfg.state, cfg.expert_aim, cfg.demo_episodes, getattr(cfg, "_demo_episodes_given", False))
+        if not missing:  # an existing dataset, checked against what the run asks once for every config asking it
+            if asks not in seen:
+                ensure_dataset(cfg)
+                seen[asks] = cfg.demo_episodes
+            cfg.demo_episodes = seen[asks]
     return cfg, missing, finished_training(cfg)
 
 

@@ -84,6 +84,8 @@ class EvalDropoutConfig:
     # the seed every method here trains with (weights' init, windows and masks drawn); runs of other seeds live in
     # checkpoints/train_seed_<k>/, so several seeds of one setting share a work folder
     train_seed: int = TRAIN_SEED
+    # demos per task: collected when the dataset is missing (default: the preset's); an existing dataset of ours must
+    # hold as many, or, left unset, gives its own count to the run
     demo_episodes: int | None = None
     # default local/metaworld_<protocol> (demo, small: local/membot_<preset>_...); MetaWorld tasks beyond the
     # preset's add their names (tasks_key) to it, to output_dir (then under outputs/) and to work_dir
@@ -150,6 +152,8 @@ class EvalDropoutConfig:
         self.burst_obs_probs = [float(p) for p in (self.burst_obs_probs if self.burst_obs_probs is not None
                                                     else preset.burst_probs or preset.iid_probs)]
         self.seeds = list(self.seeds if self.seeds is not None else preset.seeds)
+        # unset, an existing dataset's own demos per task are what the run records (ensure_dataset)
+        self._demo_episodes_given = self.demo_episodes is not None
         for name in ("episodes", "train_steps", "batch_size", "demo_episodes", "lr"):
             if getattr(self, name) is None:
                 setattr(self, name, getattr(preset, name))

@@ -115,7 +115,7 @@ class TuneDropoutConfig:
     # setting's runs at those seeds serve the test split as they are
     validation_train_seeds: int = 1
     batch_size: int = 64
-    demo_episodes: int = 60
+    demo_episodes: int | None = None  # unset: an existing dataset's own count (collected: the cpu preset's 60)
     # default local/metaworld_standard (expert_aim=tcp: ..._tcp; other tasks than the cpu preset's: named by them)
     dataset_repo_id: str | None = None
     dataset_root: str | None = None
@@ -401,6 +401,13 @@ def reuse_label(candidate: str, train_seed: int, run: str) -> str:
     return f"{candidate}/{'' if train_seed == TRAIN_SEED else f'train_seed_{train_seed}/'}{run}"
 
 
+def adopt_demo_episodes(cfg: TuneDropoutConfig, prepared: list[EvalDropoutConfig]) -> None:
+    """Left unset, the demos per task are the shared dataset's (``prepare`` read them), so the test sweep records
+    what the runs trained on."""
+    if cfg.demo_episodes is None and prepared:
+        cfg.demo_episodes = prepared[0].demo_episodes
+
+
 def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -> Path:
     """Validation runs of every candidate (resumable: finished checkpoints and cells are reused), the choice, the
     test run of the chosen settings at every training seed, and the targets; returns the output folder."""
@@ -419,6 +426,7 @@ def tune_dropout(cfg: TuneDropoutConfig, command: str = "membot tune-dropout") -
         # earlier invocations, which this one's wall time does not cover
         prepared = run_on_worker(*pool, prepare, list(vals.values()))
         vals = {key: val for key, (val, _, _) in zip(vals, prepared, strict=True)}
+        adopt_demo_episodes(cfg, [val for val, _, _ in prepared])
         trained_before = {key: finished for key, (_, _, finished) in zip(vals, prepared, strict=True)}
         cells_before = {key: reused_cells(val) for key, val in vals.items()}
         if any(missing for _, missing, _ in prepared):  # the MetaWorld demos
@@ -498,6 +506,7 @@ def run_test_split(cfg: TuneDropoutConfig, chosen: dict[str, str],
     pool = (cfg.backend, cfg.workers, cfg.ray_address)
     with backend_session(*pool):
         prepared = run_on_worker(*pool, prepare, [run for run, _ in runs])  # where the jobs run, as above
+        adopt_demo_episodes(cfg, [run for run, _, _ in prepared])
         reused = [reuse_label(chosen[m], run.train_seed, run_name(m, t))
                   for (run, (m, t)), (_, _, finished) in zip(runs, prepared, strict=True) if run_name(m, t) in finished]
         if any(missing for _, missing, _ in prepared):  # the MetaWorld demos (robosuite datasets are given)
