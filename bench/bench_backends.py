@@ -38,7 +38,7 @@ import pandas as pd
 
 from membot.cli.main import JOBS_MODULES
 from membot.evaluation.sweep import EvalDropoutConfig, ensure_dataset
-from membot.results import machine, write_result
+from membot.results import machine, ratio_text, write_result
 
 # (backend, workers, joins an instance already running)
 RUNS = (("process", 1, False), ("process", 2, False), ("ray", 2, False), ("ray", 2, True))
@@ -177,11 +177,6 @@ def time_preset(preset: str, tmp: str, repeats: int) -> dict:
             "scale": {k: scale[k] for k in ("tasks", "methods", "obs_probs", "seeds", "episodes", "train_steps")}}
 
 
-def times(ratio: float, target: float = 1.2) -> str:
-    """A wall-time ratio as ``1.35x``, with a third decimal where two would round a miss onto the target."""
-    return f"{ratio:.3f}x" if round(ratio, 2) <= target < ratio else f"{ratio:.2f}x"
-
-
 def markdown(payload: dict) -> str:
     """results/bench_backends.md from its payload (``--render`` rewrites it from the committed JSON)."""
     presets, fixed, m, command = (payload[k] for k in ("presets", "ray_fixed_costs", "machine", "command"))
@@ -193,6 +188,7 @@ def markdown(payload: dict) -> str:
                           f"{', '.join(f'{t:.1f}' for t in r['walls_s'])} | {r['cpu_s']:.1f} |" for r in p["runs"])
         pool = next(r for r in p["runs"] if (r["backend"], r["workers"]) == ("process", 2))
         pool_use = pool["cpu_s"] / (m["cores"] * pool["wall_s"])  # how full the pool kept the cores
+        own, joined = ratio_text(p["ray_over_pool"], 1.2), ratio_text(p["ray_joined_over_pool"], 1.2)
         sections.append(f"""## Preset `{p['preset']}`
 
 {len(sc['tasks'])} tasks, {len(sc['methods'])} methods, p in {sc['obs_probs']}, {len(sc['seeds'])} seed(s) x
@@ -205,12 +201,12 @@ else), median over repeats: Ray's own processes and its workers included.
 |---|---|---|---|---|
 {table}
 
-- Ray over the process pool, 2 workers each: **{times(p['ray_over_pool'])}** the wall time, {p['ray_overhead_s']:.0f} s
+- Ray over the process pool, 2 workers each: **{own}** the wall time, {p['ray_overhead_s']:.0f} s
   more (target <= 1.2x: **{'met' if p['ray_over_pool'] <= 1.2 else 'missed'}**); Ray's fixed costs alone (below) are
   {fixed['total_s']:.0f} s. Its command kept the cores busy {p['ray_extra_cpu_s']:.0f} CPU-seconds longer than the
   pool's ({pool['cpu_s']:.0f}): {p['ray_extra_cpu_s'] / m['cores']:.0f} s of all {m['cores']} cores, where the pool's
   run kept them {pool_use:.0%} busy (the rest is where extra work can fit without lengthening the run).
-- Ray joining an instance already up: **{times(p['ray_joined_over_pool'])}**, {p['ray_joined_overhead_s']:.0f} s more
+- Ray joining an instance already up: **{joined}**, {p['ray_joined_overhead_s']:.0f} s more
   (target <= 1.2x: **{'met' if p['ray_joined_over_pool'] <= 1.2 else 'missed'}**): what is left when the instance
   outlives the command, as on a cluster.
 - Process pool, 1 -> 2 workers: **{p['pool_speedup_1_to_2']:.2f}x** faster on {m['cores']} cores.

@@ -11,7 +11,12 @@ from membot.machine import REPO, machine
 
 RESULTS = REPO / "results"
 STARTED = time.perf_counter()  # a benchmark script imports this module first: its wall time counts from here
-__all__ = ["RESULTS", "benchmark_checkpoint", "machine", "sweep_lstm_checkpoint", "write_result"]
+__all__ = ["RESULTS", "benchmark_checkpoint", "machine", "ratio_text", "sweep_lstm_checkpoint", "write_result"]
+
+
+def ratio_text(ratio: float, target: float) -> str:
+    """A wall-time ratio as ``1.35x``, with a third decimal where two would round a miss onto ``target``."""
+    return f"{ratio:.3f}x" if round(ratio, 2) <= target < ratio else f"{ratio:.2f}x"
 
 
 def sweep_lstm_checkpoint() -> Path:

@@ -1540,8 +1540,9 @@ def _repeats(preset: dict) -> str:
 
 
 def _times(ratio: float, target: float = 1.2) -> str:
-    """A wall-time ratio as ``1.35x``, with a third decimal where two would round a miss onto the target."""
-    return f"{ratio:.3f}x" if round(ratio, 2) <= target < ratio else f"{ratio:.2f}x"
+    from membot.results import ratio_text
+
+    return ratio_text(ratio, target)
 
 
 def scaling(results: Path) -> str:
@@ -1705,8 +1706,8 @@ def main(argv: list[str] | None = None) -> int:
     stale = False
     for path in [args.readme] if args.readme else [ROOT / d for d in DOCUMENTS]:
         text = path.read_text()
-        inside = path.resolve().is_relative_to(ROOT)
-        rendered = render(text, args.results, path.resolve().parent.relative_to(ROOT).as_posix() if inside else "")
+        where = path.resolve().parent
+        rendered = render(text, args.results, where.relative_to(ROOT).as_posix() if where.is_relative_to(ROOT) else "")
         if args.check and rendered != text:
             sys.stderr.write(f"{path} is stale against {args.results}: run python scripts/render_readme.py\n")
             stale = True

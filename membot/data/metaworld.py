@@ -260,7 +260,7 @@ def collect_metaworld(cfg: CollectMetaWorldConfig, on_episode: Callable[[int], N
         try:
             episodes = pool.imap(_job, jobs, chunksize=1) if pool else map(_job, jobs)
             bar = tqdm(episodes, total=len(jobs), desc="collect metaworld", unit="ep", disable=not cfg.progress)
-            for ep in bar:
+            for written, ep in enumerate(bar, start=1):
                 if dataset is None:
                     dataset = LeRobotDataset.create(
                         repo_id=cfg.repo_id, root=build_root, fps=ep.fps, features=features,
@@ -275,8 +275,8 @@ def collect_metaworld(cfg: CollectMetaWorldConfig, on_episode: Callable[[int], N
                 per_task[ep.task]["success"].append(ep.success)
                 per_task[ep.task]["length"].append(len(ep))
                 bar.set_postfix(task=ep.task, success=f"{np.mean(per_task[ep.task]['success']):.2f}")
-                if on_episode is not None:  # counted here: a disabled bar counts nothing
-                    on_episode(sum(len(v["success"]) for v in per_task.values()))
+                if on_episode is not None:  # counted by the loop: a disabled bar counts nothing
+                    on_episode(written)
         finally:
             if pool:
                 pool.terminate()

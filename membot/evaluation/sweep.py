@@ -112,7 +112,7 @@ def _check_dataset_demos(cfg: EvalDropoutConfig, root: Path) -> None:
     have = json.loads(meta_file.read_text()).get("episodes_per_task") if meta_file.is_file() else None
     if have is None or have == cfg.demo_episodes:
         return
-    if getattr(cfg, "_demo_episodes_given", False):
+    if cfg._demo_episodes_given:
         raise ValueError(f"dataset {cfg.dataset_repo_id} at {root} holds {have} demos per task, but this run asks "
                          f"for demo_episodes={cfg.demo_episodes}: name another --dataset_repo_id (missing datasets "
                          f"are collected) or leave demo_episodes unset (the run then records the dataset's {have})")
@@ -528,7 +528,7 @@ def _prepare(cfg: EvalDropoutConfig, seen: dict[tuple, int]) -> tuple[EvalDropou
         root = Path(cfg.dataset_root) if cfg.dataset_root else default_root(cfg.dataset_repo_id)
         missing = not (root / "meta" / "info.json").is_file()
         asks = (cfg.dataset_repo_id, str(root), tuple(cfg.metaworld_tasks), tuple(cfg.cameras), cfg.image_size,
-                cfg.state, cfg.expert_aim, cfg.demo_episodes, getattr(cfg, "_demo_episodes_given", False))
+                cfg.state, cfg.expert_aim, cfg.demo_episodes, cfg._demo_episodes_given)
         if not missing:  # an existing dataset, checked against what the run asks once for every config asking it
             if asks not in seen:
                 ensure_dataset(cfg)
