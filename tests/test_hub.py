@@ -106,9 +106,15 @@ def push_from_lerobot_train(hub, small_dataset, tmp_path: Path) -> Path:
     return out_dir / "checkpoints" / "last" / "pretrained_model"
 
 
-LOAD_AND_ACT = ("import sys, numpy as np; from membot.checkpoints import load_pretrained, act; "
-                "p, pre, post = load_pretrained(sys.argv[1]); obs = np.load(sys.argv[2]); p.reset(); "
-                "np.save(sys.argv[3], np.stack([act(p, pre, post, o, 'reach-v3') for o in obs]))")
+# load each checkpoint in argv[3:] (repo ids or folders) in one process and act from reset on the observations in
+# argv[1]; the actions of each go to argv[2]/<its last path part>.npy
+LOAD_AND_ACT = ("import sys, numpy as np; from pathlib import Path\n"
+                "from membot.checkpoints import load_pretrained, act\n"
+                "obs = np.load(sys.argv[1])\n"
+                "for name in sys.argv[3:]:\n"
+                "    p, pre, post = load_pretrained(name); p.reset()\n"
+                "    np.save(Path(sys.argv[2]) / (name.split('/')[-1] + '.npy'), "
+                "np.stack([act(p, pre, post, o, 'reach-v3') for o in obs]))")
 
 
 def test_checkpoint_push_from_lerobot_train_and_membot_push_load_back_identical(hub, small_dataset, tmp_path):
@@ -131,10 +137,9 @@ def test_checkpoint_push_from_lerobot_train_and_membot_push_load_back_identical(
     # load both back by repo id in a fresh process and act on fixed observations
     obs = np.random.default_rng(0).normal(size=(6, 2, 39)).astype(np.float32)
     np.save(tmp_path / "obs.npy", obs)
-    code = LOAD_AND_ACT
     reader = hub_env(hub, tmp_path / "reader")
-    for repo_id in ("alice/membot-test", "alice/membot-pushed"):
-        run([sys.executable, "-c", code, repo_id, tmp_path / "obs.npy", tmp_path / f"{repo_id[6:]}.npy"], reader)
+    run([sys.executable, "-c", LOAD_AND_ACT, tmp_path / "obs.npy", tmp_path, "alice/membot-test",
+         "alice/membot-pushed"], reader)
     from membot.checkpoints import act, load_pretrained
 
     policy, pre, post = load_pretrained(ckpt)
@@ -229,7 +234,6 @@ def test_a_pushed_checkpoint_runs_by_repo_id_in_every_command(hub, small_dataset
     push_from_lerobot_train(hub, small_dataset, tmp_path)
     obs = np.random.default_rng(0).normal(size=(6, 2, 39)).astype(np.float32)
     np.save(tmp_path / "obs.npy", obs)
-    code = LOAD_AND_ACT
     reader = hub_env(hub, tmp_path / "reader")
     from membot.checkpoints import act, load_pretrained
 
@@ -257,11 +261,11 @@ def test_a_pushed_checkpoint_runs_by_repo_id_in_every_command(hub, small_dataset
     # the finetuned checkpoint pushes the same way and loads back by repo id
     run([BIN / "membot", "push", "policy", f"--path={tmp_path / 'ft' / 'pretrained_model'}",
          "--repo_id=alice/membot-finetuned"], reader)
-    run([sys.executable, "-c", code, "alice/membot-finetuned", tmp_path / "obs.npy", tmp_path / "ft_back.npy"],
+    run([sys.executable, "-c", LOAD_AND_ACT, tmp_path / "obs.npy", tmp_path, "alice/membot-finetuned"],
         hub_env(hub, tmp_path / "reader2"))
     policy, pre, post = load_pretrained(tmp_path / "ft" / "pretrained_model")
     policy.reset()
-    np.testing.assert_array_equal(np.load(tmp_path / "ft_back.npy"),
+    np.testing.assert_array_equal(np.load(tmp_path / "membot-finetuned.npy"),
                                   np.stack([act(policy, pre, post, o, "reach-v3") for o in obs]))
     assert_token_absent(tmp_path / "train", tmp_path / "reader", tmp_path / "ev", tmp_path / "evw", tmp_path / "le",
                         tmp_path / "cont", tmp_path / "ft")

@@ -29,10 +29,11 @@ def test_the_sweep_and_tuning_modules_and_ray_configs_import_none_of_the_stack()
             "from membot.evaluation.tuning import TuneDropoutConfig\n"
             "cfg = EvalDropoutConfig(preset='small', backend='ray', policy_overrides={'p_mask_max': 0.7})\n"
             "TuneDropoutConfig(backend='ray').validation_sweep('base')\n"
-            f"print(sorted(m for m in {STACK!r} if m in sys.modules))")
+            f"print(sorted(m for m in {STACK!r} if m in sys.modules))\n"
+            f"import mujoco; print(sorted(m for m in {STACK!r} if m in sys.modules))")  # the check sees an import
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
-    assert done.stdout.strip() == "[]"
+    assert done.stdout.split("\n")[:2] == ["[]", "['mujoco']"]
 
 
 def test_a_ray_config_is_checked_where_the_jobs_run(tmp_path):
@@ -88,25 +89,25 @@ def test_a_ray_command_lines_driver_imports_none_of_the_stack_collects_on_a_work
 
 
 def test_tune_dropout_on_ray_keeps_its_driver_light_and_gives_the_pools_episodes(small_dataset, tmp_path):
+    from membot.cli.main import main
+
     cfg_ds, root = small_dataset
     args = ["tune-dropout", "--methods=[memoryless_clean]", "--tasks=[reach-v3]",
             "--grid={a: {train_steps: 6, lr: 0.001}, b: {train_steps: 12, lr: 0.001}}", "--validation_episodes=2",
             "--test_seeds=[0]", "--test_episodes=2", "--train_seeds=[1000]", "--batch_size=8", "--num_envs=2",
             f"--dataset_repo_id={cfg_ds.repo_id}", f"--dataset_root={root}", "--workers=2", "--progress=false"]
+    outs = {backend: tmp_path / backend / "out" for backend in ("process", "ray")}
+    # the pool's run in this process (its workers fork from a driver that holds the stack anyway), Ray's as a command
+    assert main([*args, "--backend=process", f"--output_dir={outs['process']}",
+                 f"--work_dir={tmp_path / 'process' / 'work'}"]) == 0
     code = ("import sys; from membot.cli.main import main\n"
             "code = main(sys.argv[1:])\n"
             f"print('driver', code, sorted(m for m in {STACK!r} if m in sys.modules))")
-    outs = {}
-    for backend in ("process", "ray"):
-        out, work = tmp_path / backend / "out", tmp_path / backend / "work"
-        done = subprocess.run([sys.executable, "-c", code, *args, f"--backend={backend}", f"--output_dir={out}",
-                               f"--work_dir={work}"], capture_output=True, text=True, timeout=900)
-        assert done.returncode == 0, done.stderr[-3000:]
-        assert "driver 0" in done.stdout, done.stdout[-3000:]
-        outs[backend] = out, done.stdout
-    assert "driver 0 []" in outs["ray"][1]  # the pool's driver imports the stack: its workers fork from it
-    assert "driver 0 []" not in outs["process"][1]
-    selections = [json.loads((out / "selection.json").read_text()) for out, _ in outs.values()]
+    done = subprocess.run([sys.executable, "-c", code, *args, "--backend=ray", f"--output_dir={outs['ray']}",
+                           f"--work_dir={tmp_path / 'ray' / 'work'}"], capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "driver 0 []" in done.stdout, done.stdout[-3000:]
+    selections = [json.loads((out / "selection.json").read_text()) for out in outs.values()]
     assert selections[0]["chosen"] == selections[1]["chosen"]
-    pd.testing.assert_frame_equal(*(pd.read_csv(out / "episodes.csv") for out, _ in outs.values()))
-    assert json.loads((outs["ray"][0] / "summary.json").read_text())["backend"] == "ray"
+    pd.testing.assert_frame_equal(*(pd.read_csv(out / "episodes.csv") for out in outs.values()))
+    assert json.loads((outs["ray"] / "summary.json").read_text())["backend"] == "ray"

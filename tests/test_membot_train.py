@@ -1,5 +1,6 @@
 """`membot train`: lerobot-train's config and checkpoint layout through in-memory windows, resuming exactly."""
 
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -10,6 +11,7 @@ import torch
 from safetensors.torch import load_file
 
 from membot.checkpoints import act, load_pretrained
+from membot.cli.main import main
 
 BIN = Path(sys.executable).parent
 ROOT = Path(__file__).resolve().parent.parent
@@ -26,16 +28,20 @@ def membot_train(small_dataset, out: Path, *extra: str) -> subprocess.CompletedP
 def test_resumes_exactly_and_writes_lerobot_trains_layout(small_dataset, tmp_path):
     straight = membot_train(small_dataset, tmp_path / "a", "--steps=4")
     assert straight.returncode == 0, straight.stderr[-2000:]
-    part = membot_train(small_dataset, tmp_path / "b", "--steps=2")
-    assert part.returncode == 0, part.stderr[-2000:]
+    checkpoints = tmp_path / "a/checkpoints"
+    a = load_file(checkpoints / "000004/pretrained_model/model.safetensors")
+    # as if the run had been killed after its step-2 checkpoint: the later one gone, `last` pointing back
+    shutil.rmtree(checkpoints / "000004")
+    (checkpoints / "last").unlink()
+    (checkpoints / "last").symlink_to("000002")
     resumed = subprocess.run(
-        [BIN / "membot", "train", f"--config_path={tmp_path / 'b/checkpoints/last/pretrained_model/train_config.json'}",
+        [BIN / "membot", "train", f"--config_path={checkpoints / 'last/pretrained_model/train_config.json'}",
          "--resume=true", "--steps=4", "--save_freq=2"], capture_output=True, text=True)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
-    a = load_file(tmp_path / "a/checkpoints/000004/pretrained_model/model.safetensors")
-    b = load_file(tmp_path / "b/checkpoints/000004/pretrained_model/model.safetensors")
+    assert "resumed" in resumed.stderr and "at step 2" in resumed.stderr, resumed.stderr[-2000:]
+    b = load_file(checkpoints / "000004/pretrained_model/model.safetensors")
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
-    assert not all(torch.equal(a[k], load_file(tmp_path / "a/checkpoints/000002/pretrained_model/model.safetensors")[k])
+    assert not all(torch.equal(a[k], load_file(checkpoints / "000002/pretrained_model/model.safetensors")[k])
                    for k in a)  # the steps after the resume point trained
     # the layout lerobot-train writes (and lerobot-eval / --policy.path read)
     ckpt = tmp_path / "a/checkpoints/000004"
@@ -54,9 +60,13 @@ def test_resumes_exactly_and_writes_lerobot_trains_layout(small_dataset, tmp_pat
     (["--steps=2", "--policy.observer=xx"], "policy.observer='xx' is unknown"),
     (["--steps=2", "--policy.history_steps=0"], "policy.history_steps=0 (K) must be >= 1"),
 ])
-def test_bad_config_is_an_error_naming_the_field(small_dataset, tmp_path, extra, match):
-    proc = membot_train(small_dataset, tmp_path / "o", *extra)
-    assert proc.returncode == 2 and match in proc.stderr, proc.stderr[-2000:]
+def test_bad_config_is_an_error_naming_the_field(small_dataset, tmp_path, extra, match, capsys):
+    # in this process (no interpreter start): main returns the status the executable exits with
+    cfg, root = small_dataset
+    code = main(["train", f"--config_path={ROOT / 'train.yaml'}", f"--dataset.repo_id={cfg.repo_id}",
+                 f"--dataset.root={root}", f"--output_dir={tmp_path / 'o'}", *extra])
+    stderr = capsys.readouterr().err
+    assert code == 2 and match in stderr, stderr[-2000:]
     assert not (tmp_path / "o").exists()
 
 
