@@ -11,25 +11,12 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld
-
 spec = importlib.util.spec_from_file_location("choose_steps", Path(__file__).parents[1] / "scripts" / "choose_steps.py")
 choose_steps = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(choose_steps)
 
-SIZE = 16
 COMMON = ("--preset=small --tasks=[reach-v3] --methods=[membot_lstm_partial10,memoryless_encoder] --modes=[iid] "
-          "--demo_episodes=2 --batch_size=4 --cameras=[corner2] --image_size=16 --state=proprio "
-          "--dataset_repo_id=local/pix_steps --workers=1 --num_envs=2 "
-          "--policy_overrides='{image_channels: [8], image_embedding_dim: 8}'")
-
-
-@pytest.fixture(scope="module")
-def pixels(tmp_path_factory) -> Path:
-    return collect_metaworld(CollectMetaWorldConfig(tasks=["reach-v3"], episodes=2, cameras=["corner2"],
-                                                    image_size=SIZE, state="proprio", repo_id="local/pix_steps",
-                                                    root=str(tmp_path_factory.mktemp("pix") / "pix"),
-                                                    progress=False))
+          "--batch_size=4 --workers=1 --num_envs=2")
 
 
 def _weights(model: Path) -> dict[str, torch.Tensor]:
@@ -53,12 +40,13 @@ def test_choose_takes_the_best_minimum_over_tasks_and_fewer_steps_on_a_tie():
         choose_steps.choose({100: by_steps[100], 200: by_steps[200][by_steps[200].method == "a"]})
 
 
-def test_the_script_chooses_among_one_runs_checkpoints_which_equal_shorter_runs(pixels, tmp_path):
+def test_the_script_chooses_among_one_runs_checkpoints_which_equal_shorter_runs(small_dataset, tmp_path):
+    cfg_ds, root = small_dataset
     work, out = tmp_path / "work", tmp_path / "out"
-    common = f"{COMMON} --dataset_root={pixels} --work_dir={work} --progress=false"
+    common = f"{COMMON} --dataset_repo_id={cfg_ds.repo_id} --dataset_root={root} --work_dir={work} --progress=false"
     test_out = out  # the test tables and the selection share a folder, which eval-dropout replaces whole
     choose_steps.main(["--steps", "4", "8", f"--common={common}", "--out", str(out),
-                       "--validation=--obs_probs=[0.5,1.0] --seeds=[0] --episodes=1 --camera_dropout=cameras",
+                       "--validation=--obs_probs=[0.5,1.0] --seeds=[0] --episodes=1",
                        f"--test=--obs_probs=[1.0] --seeds=[0] --episodes=1 --output_dir={test_out}"])
     selection = json.loads((out / "selection.json").read_text())
     assert selection["steps"] == [4, 8] and set(selection["chosen"]) == {"membot_lstm_partial10",
@@ -97,7 +85,7 @@ def test_the_script_chooses_among_one_runs_checkpoints_which_equal_shorter_runs(
 
     # a longer grid continues the run and reruns none of the shorter counts' validation cells
     choose_steps.main(["--steps", "4", "8", "16", f"--common={common}", "--out", str(out),
-                       "--validation=--obs_probs=[0.5,1.0] --seeds=[0] --episodes=1 --camera_dropout=cameras",
+                       "--validation=--obs_probs=[0.5,1.0] --seeds=[0] --episodes=1",
                        f"--test=--obs_probs=[1.0] --seeds=[0] --episodes=1 --output_dir={test_out}"])
     for steps in (4, 8):
         summary = json.loads((work / f"validation_steps{steps}" / "summary.json").read_text())

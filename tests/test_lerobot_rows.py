@@ -4,6 +4,7 @@ cannot act."""
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -11,6 +12,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot.policies.act.modeling_act import ACTPolicy
+from lerobot.utils.constants import OBS_ENV_STATE
 
 from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld
 
@@ -37,8 +41,9 @@ def train_act(repo_id: str, root: Path, out: Path) -> Path:
 
 @pytest.fixture(scope="module")
 def act_runs(tmp_path_factory) -> dict[str, Path]:
-    """A proprioceptive pixel dataset, the same less observation.environment_state (LeRobot's dataset editor), and an
-    ACT trained on each."""
+    """A proprioceptive pixel dataset, the same less observation.environment_state (LeRobot's dataset editor), an
+    ACT trained on the second, and an untrained ACT of the first's features (the sweep refuses it from its config,
+    before it acts)."""
     tmp = tmp_path_factory.mktemp("act")
     root = collect_metaworld(CollectMetaWorldConfig(tasks=["reach-v3"], episodes=2, cameras=["corner2"],
                                                     image_size=SIZE, state="proprio", repo_id="local/act_pix",
@@ -46,8 +51,14 @@ def act_runs(tmp_path_factory) -> dict[str, Path]:
     run([BIN / "lerobot-edit-dataset", "--repo_id=local/act_pix", f"--root={root}", "--new_repo_id=local/act_noenv",
          f"--new_root={tmp / 'noenv'}", "--operation.type=remove_feature",
          "--operation.feature_names=['observation.environment_state']"])
-    return {"data": root, "act": train_act("local/act_noenv", tmp / "noenv", tmp / "act"),
-            "act_env_state": train_act("local/act_pix", root, tmp / "act_env_state")}
+    act = train_act("local/act_noenv", tmp / "noenv", tmp / "act")
+    env_state = shutil.copytree(act, tmp / "act_env_state")
+    config = json.loads((env_state / "config.json").read_text())
+    width = json.loads((root / "meta" / "info.json").read_text())["features"][OBS_ENV_STATE]["shape"]
+    config["input_features"][OBS_ENV_STATE] = {"type": "ENV", "shape": width}
+    (env_state / "config.json").write_text(json.dumps(config, indent=4))
+    ACTPolicy(PreTrainedConfig.from_pretrained(env_state)).save_pretrained(env_state)  # weights of those shapes
+    return {"data": root, "act": act, "act_env_state": env_state}
 
 
 def sweep_args(act_runs: dict[str, Path], work: Path, checkpoint: str = "act", method: str = "lerobot_act") -> list:

@@ -102,14 +102,15 @@ def local_ray():
     ray.shutdown()
 
 
-def test_the_local_ray_instances_workers_run_at_normal_priority():
+def _niceness(_) -> int:
+    import os
+
+    return os.nice(0)
+
+
+def test_the_local_ray_instances_workers_run_at_normal_priority(local_ray):
     """Ray's default renices workers to 15, which starves its tasks beside any other busy process."""
-    code = ("import os, ray; from membot.parallel import init_ray; init_ray(ray, 1, None)\n"
-            "def niceness(): return os.nice(0)\n"
-            "print('nice', ray.get(ray.remote(num_cpus=1)(niceness).remote())); ray.shutdown()")
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr
-    assert "nice 0" in proc.stdout.splitlines(), proc.stdout
+    assert ray.get([ray.remote(num_cpus=1)(_niceness).remote(i) for i in range(2)]) == [0, 0]
 
 
 def test_ray_runner_yields_every_result_and_counts_steps(local_ray):
