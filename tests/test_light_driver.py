@@ -24,11 +24,12 @@ def test_the_names_the_driver_spells_for_itself_are_the_libraries_own():
     assert EVAL_MODES == MASK_MODES
 
 
-def test_the_sweep_and_tuning_modules_and_ray_configs_import_none_of_the_stack():
+def test_the_sweep_and_tuning_modules_ray_configs_and_row_labels_import_none_of_the_stack():
     code = ("import sys; from membot.evaluation.sweep import EvalDropoutConfig\n"
             "from membot.evaluation.tuning import TuneDropoutConfig\n"
             "cfg = EvalDropoutConfig(preset='small', backend='ray', policy_overrides={'p_mask_max': 0.7})\n"
             "TuneDropoutConfig(backend='ray').validation_sweep('base')\n"
+            "from membot.evaluation.report import label; assert label('lerobot_act').startswith('LeRobot ACT')\n"
             f"print(sorted(m for m in {STACK!r} if m in sys.modules))\n"
             f"import mujoco; print(sorted(m for m in {STACK!r} if m in sys.modules))")  # the check sees an import
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)

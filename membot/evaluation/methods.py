@@ -73,6 +73,13 @@ EXPERT = "expert"  # the scripted MetaWorld expert, memoryless (harness checks; 
 LEROBOT_PREFIX = "lerobot_"  # lerobot_<type>: a checkpoint of LeRobot's own policy <type> (act, diffusion, ...)
 
 
+def lerobot_label(name: str) -> str:
+    """The label of a ``lerobot_<type>`` row, spelled without LeRobot: a report of rows already run (the README's,
+    a light Ray driver's) needs no policy registry to name them."""
+    kind = name.removeprefix(LEROBOT_PREFIX)
+    return f"LeRobot {kind.upper() if len(kind) <= 4 else kind} (trained by lerobot-train)"
+
+
 def get_method(name: str) -> Method:
     """A registered method, or ``lerobot_<type>`` for any policy type LeRobot knows: a reference row a sweep acts
     from the checkpoint it is given (``--checkpoints``) and does not train, since its recipe is LeRobot's."""
@@ -87,7 +94,6 @@ def get_method(name: str) -> Method:
         if kind not in known or kind == "membot":
             raise ValueError(f"method {name!r}: {kind!r} is not a LeRobot policy type other than membot; LeRobot "
                              f"knows {sorted(set(known) - {'membot'})}")
-        return Method(name, f"LeRobot {kind.upper() if len(kind) <= 4 else kind} (trained by lerobot-train)",
-                      lerobot_type=kind)
+        return Method(name, lerobot_label(name), lerobot_type=kind)
     raise ValueError(f"unknown method {name!r}; choose from {sorted(METHODS)}, {EXPERT!r}, or "
                      f"{LEROBOT_PREFIX}<type> for a LeRobot policy's checkpoint")

@@ -7,12 +7,13 @@ perf(p) / perf(1.0), each computed per seed against the same seed's p = 1.0 cell
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from membot.evaluation.methods import EXPERT, get_method
+from membot.evaluation.methods import EXPERT, LEROBOT_PREFIX, get_method, lerobot_label
 
 # the paper's Table 2, as published (arXiv 2509.11225; results/paper/table2_absolute.csv), kept beside our results
 PAPER_TABLE = Path(__file__).resolve().parents[2] / "results" / "paper" / "table2_absolute.csv"
@@ -22,6 +23,8 @@ KEYS = ["method", "task", "mode", "p"]
 def label(method: str) -> str:
     if method == EXPERT:
         return "Scripted expert"
+    if method.startswith(LEROBOT_PREFIX):  # a row already run: its type was checked when it ran
+        return lerobot_label(method)
     try:
         return get_method(method).label
     except ValueError:
@@ -65,9 +68,16 @@ def summarize(records: pd.DataFrame) -> pd.DataFrame:
 def wilson(k: int, n: int) -> tuple[float, float]:
     """The Wilson 95% interval of k successes in n episodes, in proportion units: every interval the tables print,
     and the two rates' intervals the difference and ratio intervals are built from."""
+    return _wilson(int(k), int(n))
+
+
+@functools.cache
+def _wilson(k: int, n: int) -> tuple[float, float]:
+    """Kept per (k, n): a report asks for the same few counts thousands of times, and scipy's binomtest, which also
+    works out a p-value, costs about a millisecond each."""
     from scipy.stats import binomtest
 
-    ci = binomtest(int(k), int(n)).proportion_ci(confidence_level=0.95, method="wilson")
+    ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
     return float(ci.low), float(ci.high)
 
 
