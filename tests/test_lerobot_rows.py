@@ -47,7 +47,7 @@ def act_runs(tmp_path_factory) -> dict[str, Path]:
     tmp = tmp_path_factory.mktemp("act")
     root = collect_metaworld(CollectMetaWorldConfig(tasks=["reach-v3"], episodes=2, cameras=["corner2"],
                                                     image_size=SIZE, state="proprio", repo_id="local/act_pix",
-                                                    root=str(tmp / "pix"), progress=False))
+                                                    root=str(tmp / "pix"), workers=0, progress=False))
     run([BIN / "lerobot-edit-dataset", "--repo_id=local/act_pix", f"--root={root}", "--new_repo_id=local/act_noenv",
          f"--new_root={tmp / 'noenv'}", "--operation.type=remove_feature",
          "--operation.feature_names=['observation.environment_state']"])

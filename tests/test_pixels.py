@@ -20,7 +20,7 @@ SIZE = 16
 @pytest.fixture(scope="module")
 def pixels(tmp_path_factory) -> Path:
     return collect_metaworld(CollectMetaWorldConfig(tasks=["reach-v3"], episodes=2, cameras=["corner2"],
-                                                    image_size=SIZE, repo_id="local/pix",
+                                                    image_size=SIZE, repo_id="local/pix", workers=0,
                                                     root=str(tmp_path_factory.mktemp("pix") / "pix"), progress=False))
 
 
@@ -119,7 +119,7 @@ def test_collecting_images_prints_no_bar_per_episode_and_leaves_datasets_bars_as
 def test_a_dataset_with_other_image_sizes_is_a_clear_error(pixel_policy, tmp_path):
     other = collect_metaworld(CollectMetaWorldConfig(tasks=["reach-v3"], episodes=1, cameras=["corner2"],
                                                      image_size=12, repo_id="local/pix12",
-                                                     root=str(tmp_path / "pix12"), progress=False))
+                                                     root=str(tmp_path / "pix12"), workers=0, progress=False))
     with pytest.raises(ValueError, match=r"camera 'observation.images.corner2' gives images of shape .*12, 12"):
         membot_train([f"--policy.path={pixel_policy}", "--dataset.repo_id=local/pix12", f"--dataset.root={other}",
                       "--policy.device=cpu", "--steps=1", "--batch_size=2", "--num_workers=0",
@@ -308,7 +308,7 @@ def test_the_environment_state_is_a_training_only_reconstruction_target(tmp_path
 
     root = collect_metaworld(CollectMetaWorldConfig(tasks=["reach-v3"], episodes=2, cameras=["corner2"],
                                                     image_size=SIZE, state="proprio", repo_id="local/pp",
-                                                    root=str(tmp_path / "pp"), progress=False))
+                                                    root=str(tmp_path / "pp"), workers=0, progress=False))
     with pytest.raises(ValueError, match="recon_target='image' must be one of"):
         MembotConfig(recon_target="image")
     common = ["--dataset.repo_id=local/pp", f"--dataset.root={root}", "--policy.type=membot", "--policy.device=cpu",
