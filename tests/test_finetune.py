@@ -220,7 +220,7 @@ def test_bad_input_is_a_clear_error(weak_policy, tmp_path, capsys):
     for i, (args, match) in enumerate((
         ([f"--policy.path={tmp_path / 'nothing'}"], "not found"),
         ([f"--policy.path={weak_policy}", "--env.task=push-v9"], "unknown MetaWorld task"),
-        ([f"--policy.path={weak_policy}", "--obs-prob=1.5"], "p=1.5 is outside"),
+        ([f"--policy.path={weak_policy}", "--env.dropout.p=1.5"], "p=1.5 is outside"),
         ([f"--policy.path={weak_policy}", "--num_critics=2", "--critic_subset=3"], "critic_subset"),
     )):
         args = ["finetune", f"--output_dir={tmp_path / 'o'}", *args]
