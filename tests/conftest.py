@@ -1,7 +1,10 @@
 """Test setup: no Hub, and a private LeRobot home so tests never touch the user's cache."""
 
 import os
+import subprocess
+import sys
 import tempfile
+from pathlib import Path
 
 # Before anything imports lerobot or huggingface_hub: both read these at import time.
 os.environ["HF_HUB_OFFLINE"] = "1"
@@ -27,3 +30,23 @@ def small_dataset(tmp_path_factory):
         progress=False,
     )
     return cfg, collect_metaworld(cfg)
+
+
+@pytest.fixture
+def membot_cli(capsys):
+    """``membot ARGV`` -> (exit status, stderr). In this process by default: ``main`` returns the status the
+    executable exits with and prints the same message, without an interpreter start (5-8 s of imports); with
+    ``executable=True`` as the installed command, as a user runs it."""
+    def run(argv: list, executable: bool = False) -> tuple[int, str]:
+        argv = [str(a) for a in argv]
+        if executable:
+            proc = subprocess.run([str(Path(sys.executable).with_name("membot")), *argv], capture_output=True,
+                                  text=True)
+            return proc.returncode, proc.stderr
+        from membot.cli.main import main
+
+        capsys.readouterr()  # what the test printed before
+        code = main(argv)
+        return code, capsys.readouterr().err
+
+    return run

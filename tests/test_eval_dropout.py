@@ -4,8 +4,6 @@ and the whole pipeline (train -> sweep -> tables and plots) on a tiny collected 
 import dataclasses
 import json
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +11,6 @@ import pandas as pd
 import pytest
 import torch
 
-from membot.cli.main import main
 from membot.evaluation.report import paper_column, per_seed, summarize
 from membot.evaluation.sweep import EvalDropoutConfig, checkpoint_dir, checkpoint_id, read_cells, run_eval_dropout
 
@@ -100,14 +97,10 @@ def test_resume_skips_finished_cells_and_same_seeds_give_same_numbers(tmp_path):
     (["--camera_dropout=cameras"], "need --cameras"),
     (["--cameras=[corner]", "--image_size=4"], "image_size=4 must be >= 8"),
 ])
-def test_bad_input_is_a_clear_error_and_writes_nothing(tmp_path, args, match, capsys):
+def test_bad_input_is_a_clear_error_and_writes_nothing(tmp_path, args, match, membot_cli):
     out, work = tmp_path / "out", tmp_path / "work"
     argv = ["eval-dropout", f"--output_dir={out}", f"--work_dir={work}", "--progress=false", *args]
-    if args[0].startswith("--tasks="):  # the executable, once: its exit status and message
-        proc = subprocess.run([sys.executable, "-m", "membot.cli.main", *argv], capture_output=True, text=True)
-        code, stderr = proc.returncode, proc.stderr
-    else:  # the rest in this process (no interpreter start): main returns the status the executable exits with
-        code, stderr = main(argv), capsys.readouterr().err
+    code, stderr = membot_cli(argv, executable=args[0].startswith("--tasks="))  # the executable once, the rest here
     assert code == 2, stderr
     assert "membot eval-dropout: error:" in stderr
     assert re.search(match, stderr), stderr

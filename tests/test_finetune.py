@@ -2,9 +2,6 @@
 and a short run that improves a weak policy (slow)."""
 
 import re
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -213,22 +210,15 @@ def test_resume_continues_exactly(weak_policy, tmp_path, small_dataset):
     assert sb["seconds"] >= seconds.iloc[-1] - 0.05  # the state is saved after the last row (logged to 0.1 s)
 
 
-def test_bad_input_is_a_clear_error(weak_policy, tmp_path, capsys):
-    from membot.cli.main import main
-
-    membot = str(Path(sys.executable).with_name("membot"))
+def test_bad_input_is_a_clear_error(weak_policy, tmp_path, membot_cli):
     for i, (args, match) in enumerate((
         ([f"--policy.path={tmp_path / 'nothing'}"], "not found"),
         ([f"--policy.path={weak_policy}", "--env.task=push-v9"], "unknown MetaWorld task"),
         ([f"--policy.path={weak_policy}", "--env.dropout.p=1.5"], "p=1.5 is outside"),
         ([f"--policy.path={weak_policy}", "--num_critics=2", "--critic_subset=3"], "critic_subset"),
     )):
-        args = ["finetune", f"--output_dir={tmp_path / 'o'}", *args]
-        if i == 0:  # the executable, once: its exit status and message
-            proc = subprocess.run([membot, *args], capture_output=True, text=True)
-            code, stderr = proc.returncode, proc.stderr
-        else:  # the rest in this process (no interpreter start): main returns the status the executable exits with
-            code, stderr = main(args), capsys.readouterr().err
+        # the executable once, the rest in-process
+        code, stderr = membot_cli(["finetune", f"--output_dir={tmp_path / 'o'}", *args], executable=i == 0)
         assert code == 2, stderr
         assert re.search(match, stderr), stderr
     assert not (tmp_path / "o").exists()

@@ -11,7 +11,6 @@ import torch
 from safetensors.torch import load_file
 
 from membot.checkpoints import act, load_pretrained
-from membot.cli.main import main
 
 BIN = Path(sys.executable).parent
 ROOT = Path(__file__).resolve().parent.parent
@@ -60,12 +59,10 @@ def test_resumes_exactly_and_writes_lerobot_trains_layout(small_dataset, tmp_pat
     (["--steps=2", "--policy.observer=xx"], "policy.observer='xx' is unknown"),
     (["--steps=2", "--policy.history_steps=0"], "policy.history_steps=0 (K) must be >= 1"),
 ])
-def test_bad_config_is_an_error_naming_the_field(small_dataset, tmp_path, extra, match, capsys):
-    # in this process (no interpreter start): main returns the status the executable exits with
+def test_bad_config_is_an_error_naming_the_field(small_dataset, tmp_path, extra, match, membot_cli):
     cfg, root = small_dataset
-    code = main(["train", f"--config_path={ROOT / 'train.yaml'}", f"--dataset.repo_id={cfg.repo_id}",
-                 f"--dataset.root={root}", f"--output_dir={tmp_path / 'o'}", *extra])
-    stderr = capsys.readouterr().err
+    code, stderr = membot_cli(["train", f"--config_path={ROOT / 'train.yaml'}", f"--dataset.repo_id={cfg.repo_id}",
+                               f"--dataset.root={root}", f"--output_dir={tmp_path / 'o'}", *extra])
     assert code == 2 and match in stderr, stderr[-2000:]
     assert not (tmp_path / "o").exists()
 

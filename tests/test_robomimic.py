@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from membot.cli.main import main
 from membot.data.robomimic import (
     ConvertRobomimicConfig,
     DownloadRobomimicConfig,
@@ -274,7 +273,7 @@ BAD = {
 
 
 @pytest.mark.parametrize("case", list(BAD))
-def test_bad_input_names_file_demo_and_key_and_writes_nothing(case, tmp_path, capsys):
+def test_bad_input_names_file_demo_and_key_and_writes_nothing(case, tmp_path, membot_cli):
     match, corrupt = BAD[case]
     path = tmp_path / "bad.hdf5"
     dims = {"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": 2, "object": 10}
@@ -288,11 +287,7 @@ def test_bad_input_names_file_demo_and_key_and_writes_nothing(case, tmp_path, ca
     args = ["convert", "robomimic", str(path), f"--root={tmp_path / 'out'}", "--progress=false"]
     if case == "filter":
         args.append("--filter_key=valid")
-    if case == "not_hdf5":  # the executable, once: its exit status and message
-        proc = subprocess.run([MEMBOT, *args], capture_output=True, text=True)
-        code, stderr = proc.returncode, proc.stderr
-    else:  # the same command in this process (no interpreter start): what main returns and prints is what it exits with
-        code, stderr = main(args), capsys.readouterr().err
+    code, stderr = membot_cli(args, executable=case == "not_hdf5")  # the executable once, the rest in-process
     assert code == 2, stderr
     assert match in stderr and str(path) in stderr, stderr
     assert not (tmp_path / "out").exists()

@@ -63,7 +63,7 @@ def ensure_dataset(cfg: EvalDropoutConfig, start_method: str | None = None,
     """The run's MetaWorld dataset: an existing one checked against the run, a missing one collected (its expert
     processes started by ``start_method``, ``on_episode`` told each episode written: ``collect_metaworld``)."""
     from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld
-    from membot.data.writing import default_root
+    from membot.data.writing import MEMBOT_META, default_root, read_membot_meta
 
     root = Path(cfg.dataset_root) if cfg.dataset_root else default_root(cfg.dataset_repo_id)
     if (root / "meta" / "info.json").is_file():
@@ -72,8 +72,11 @@ def ensure_dataset(cfg: EvalDropoutConfig, start_method: str | None = None,
             raise ValueError(f"dataset {cfg.dataset_repo_id} at {root} has no demos of {missing}: name another "
                              "--dataset_repo_id (missing datasets are collected) or collect these tasks into it")
         _check_dataset_sensors(cfg, root)
-        _check_dataset_expert(cfg, root)
-        _check_dataset_demos(cfg, root)
+        # what our collector recorded; a LeRobot dataset made elsewhere has none, and its expert and demos are its own
+        ours = read_membot_meta(root) if (root / MEMBOT_META).is_file() else None
+        if ours is not None:
+            _check_dataset_expert(cfg, root, ours)
+            _check_dataset_demos(cfg, root, ours)
         return root
     log.info("dataset %s is missing: collecting it", cfg.dataset_repo_id)
     return collect_metaworld(CollectMetaWorldConfig(
@@ -103,13 +106,10 @@ def _collect_job(args: tuple[EvalDropoutConfig, Any]) -> str:
     return str(ensure_dataset(cfg, start_method="spawn", on_episode=on_episode))
 
 
-def _check_dataset_demos(cfg: EvalDropoutConfig, root: Path) -> None:
-    """The run records the demos per task it trains on: an existing dataset of ours sets them when the run left
-    ``demo_episodes`` unset, and refuses a run that named another count."""
-    from membot.data.writing import MEMBOT_META
-
-    meta_file = root / MEMBOT_META
-    have = json.loads(meta_file.read_text()).get("episodes_per_task") if meta_file.is_file() else None
+def _check_dataset_demos(cfg: EvalDropoutConfig, root: Path, ours: dict) -> None:
+    """The run records the demos per task it trains on: an existing dataset of ours (``ours``: its meta/membot.json)
+    sets them when the run left ``demo_episodes`` unset, and refuses a run that named another count."""
+    have = ours.get("episodes_per_task")
     if have is None or have == cfg.demo_episodes:
         return
     if cfg._demo_episodes_given:
@@ -119,14 +119,10 @@ def _check_dataset_demos(cfg: EvalDropoutConfig, root: Path) -> None:
     cfg.demo_episodes = have
 
 
-def _check_dataset_expert(cfg: EvalDropoutConfig, root: Path) -> None:
-    """An existing dataset of ours must come from the run's expert aim (datasets made before the option: hand)."""
-    from membot.data.writing import MEMBOT_META
-
-    meta_file = root / MEMBOT_META
-    if not meta_file.is_file():  # a LeRobot dataset made elsewhere: its expert is its own
-        return
-    aim = json.loads(meta_file.read_text()).get("expert_aim", "hand")
+def _check_dataset_expert(cfg: EvalDropoutConfig, root: Path, ours: dict) -> None:
+    """An existing dataset of ours (``ours``: its meta/membot.json) must come from the run's expert aim (datasets
+    made before the option: hand)."""
+    aim = ours.get("expert_aim", "hand")
     if aim != cfg.expert_aim:
         raise ValueError(f"dataset {cfg.dataset_repo_id} at {root} holds demos of experts aiming the {aim}, but this "
                          f"run asks for expert_aim={cfg.expert_aim!r}: name another --dataset_repo_id (missing "
