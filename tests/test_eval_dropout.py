@@ -275,6 +275,37 @@ def test_an_existing_dataset_sets_the_demos_a_run_records_and_refuses_another_co
         sweep.prepare([config(demo_episodes=10)])
 
 
+def test_a_dataset_made_elsewhere_records_its_own_demos_and_one_count_per_task(small_dataset, tmp_path):
+    """A LeRobot dataset without our meta/membot.json (here cut by LeRobot's own tools) is counted from LeRobot's
+    metadata: the run records its demos per task, and tasks holding different counts are refused by name."""
+    from lerobot.datasets.dataset_tools import delete_episodes
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from membot.evaluation import sweep
+
+    cfg_ds, root = small_dataset  # 3 demos of reach-v3 and of drawer-close-v3
+    source = LeRobotDataset(cfg_ds.repo_id, root=root)
+    task_of = {e["episode_index"]: e["tasks"][0] for e in source.meta.episodes}
+    first = {t: min(e for e, u in task_of.items() if u == t) for t in set(task_of.values())}
+
+    def cut(name: str, episodes: list[int]) -> Path:
+        out = tmp_path / name
+        delete_episodes(source, episodes, output_dir=out, repo_id=f"local/{name}")
+        assert not (out / "meta" / "membot.json").exists()  # made elsewhere: no record of ours
+        return out
+
+    def config(out: Path) -> EvalDropoutConfig:
+        return EvalDropoutConfig(preset="small", methods=["memoryless"], tasks=["reach-v3"], obs_probs=[1.0],
+                                 dataset_repo_id=f"local/{out.name}", dataset_root=str(out), progress=False,
+                                 output_dir=str(tmp_path / "o"), work_dir=str(tmp_path / "w"))
+
+    balanced = config(cut("two_each", sorted(first.values())))
+    assert [c.demo_episodes for c, _, _ in sweep.prepare([balanced])] == [2]  # not the preset's 10
+    uneven = cut("uneven", [first["reach-v3"]])
+    with pytest.raises(ValueError, match=r"holds 2-3 demos per task \(\{.*'reach-v3': 2.*\}\).*--episodes_per_task=N"):
+        sweep.prepare([config(uneven)])
+
+
 def test_tasks_beyond_the_presets_get_a_dataset_and_folders_of_their_own():
     from membot.evaluation.sweep_config import tasks_key
 
@@ -302,8 +333,8 @@ def test_prepare_checks_a_shared_dataset_once_and_each_different_ask_of_it(small
 
     cfg_ds, root = small_dataset
     reads = []
-    real = sweep._dataset_tasks
-    monkeypatch.setattr(sweep, "_dataset_tasks", lambda *a: reads.append(a) or real(*a))  # counts, reads for real
+    real = sweep._dataset_demos
+    monkeypatch.setattr(sweep, "_dataset_demos", lambda *a: reads.append(a) or real(*a))  # counts, reads for real
 
     def config(seed: int, tasks: list[str]) -> EvalDropoutConfig:
         return EvalDropoutConfig(preset="small", methods=["memoryless"], tasks=tasks, obs_probs=[1.0],

@@ -67,16 +67,16 @@ def ensure_dataset(cfg: EvalDropoutConfig, start_method: str | None = None,
 
     root = Path(cfg.dataset_root) if cfg.dataset_root else default_root(cfg.dataset_repo_id)
     if (root / "meta" / "info.json").is_file():
-        missing = sorted(set(cfg.metaworld_tasks) - set(_dataset_tasks(cfg.dataset_repo_id, root)))
+        demos = _dataset_demos(cfg.dataset_repo_id, root)
+        missing = sorted(set(cfg.metaworld_tasks) - set(demos))
         if missing:
             raise ValueError(f"dataset {cfg.dataset_repo_id} at {root} has no demos of {missing}: name another "
                              "--dataset_repo_id (missing datasets are collected) or collect these tasks into it")
         _check_dataset_sensors(cfg, root)
-        # what our collector recorded; a LeRobot dataset made elsewhere has none, and its expert and demos are its own
-        ours = read_membot_meta(root) if (root / MEMBOT_META).is_file() else None
-        if ours is not None:
-            _check_dataset_expert(cfg, root, ours)
-            _check_dataset_demos(cfg, root, ours)
+        _check_dataset_demos(cfg, root, demos)
+        # what our collector recorded; a LeRobot dataset made elsewhere has none, and its expert is its own
+        if (root / MEMBOT_META).is_file():
+            _check_dataset_expert(cfg, root, read_membot_meta(root))
         return root
     log.info("dataset %s is missing: collecting it", cfg.dataset_repo_id)
     return collect_metaworld(CollectMetaWorldConfig(
@@ -106,11 +106,19 @@ def _collect_job(args: tuple[EvalDropoutConfig, Any]) -> str:
     return str(ensure_dataset(cfg, start_method="spawn", on_episode=on_episode))
 
 
-def _check_dataset_demos(cfg: EvalDropoutConfig, root: Path, ours: dict) -> None:
-    """The run records the demos per task it trains on: an existing dataset of ours (``ours``: its meta/membot.json)
-    sets them when the run left ``demo_episodes`` unset, and refuses a run that named another count."""
-    have = ours.get("episodes_per_task")
-    if have is None or have == cfg.demo_episodes:
+def _check_dataset_demos(cfg: EvalDropoutConfig, root: Path, demos: dict[str, int]) -> None:
+    """The run records the demos per task it trains on (every episode of the dataset): an existing dataset
+    (``demos``: its episodes per task) sets them when the run left ``demo_episodes`` unset, and refuses a run that
+    named another count, or a dataset whose tasks hold different counts (one figure could not say what it trained
+    on)."""
+    counts = sorted(set(demos.values()))
+    if len(counts) > 1:
+        raise ValueError(f"dataset {cfg.dataset_repo_id} at {root} holds {counts[0]}-{counts[-1]} demos per task "
+                         f"({demos}), but a sweep trains on every episode and records one count per task: keep the "
+                         f"first N of each task in a new dataset (membot combine --sources='{{name: {root}}}' "
+                         "--episodes_per_task=N --repo_id=...) and name that one")
+    have = counts[0]
+    if have == cfg.demo_episodes:
         return
     if cfg._demo_episodes_given:
         raise ValueError(f"dataset {cfg.dataset_repo_id} at {root} holds {have} demos per task, but this run asks "
@@ -143,11 +151,14 @@ def _check_dataset_sensors(cfg: EvalDropoutConfig, root: Path) -> None:
                          "--dataset_repo_id (missing datasets are collected)")
 
 
-def _dataset_tasks(repo_id: str, root: Path) -> list[str]:
-    """The task names a dataset holds, from LeRobot's own metadata (any LeRobot dataset, not only ours)."""
+def _dataset_demos(repo_id: str, root: Path) -> dict[str, int]:
+    """Episodes per task name of a dataset, from LeRobot's own metadata (any LeRobot dataset, not only ours)."""
+    from collections import Counter
+
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
-    return list(LeRobotDatasetMetadata(repo_id, root=root).tasks.index)
+    meta = LeRobotDatasetMetadata(repo_id, root=root)
+    return dict(Counter(task for tasks in meta.episodes["tasks"] for task in tasks))
 
 
 # ------------------------------------------------------------------------------------------ evaluation

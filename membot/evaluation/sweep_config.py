@@ -84,8 +84,8 @@ class EvalDropoutConfig:
     # the seed every method here trains with (weights' init, windows and masks drawn); runs of other seeds live in
     # checkpoints/train_seed_<k>/, so several seeds of one setting share a work folder
     train_seed: int = TRAIN_SEED
-    # demos per task: collected when the dataset is missing (default: the preset's); an existing dataset of ours must
-    # hold as many, or, left unset, gives its own count to the run
+    # demos per task: collected when the dataset is missing (default: the preset's); an existing dataset (any LeRobot
+    # one, counted from its metadata) must hold as many of each task, or, left unset, gives its own count to the run
     demo_episodes: int | None = None
     # default local/metaworld_<protocol> (demo, small: local/membot_<preset>_...); MetaWorld tasks beyond the
     # preset's add their names (tasks_key) to it, to output_dir (then under outputs/) and to work_dir
