@@ -58,15 +58,24 @@ log = logging.getLogger(__name__)
 
 
 # ------------------------------------------------------------------------------------------ data
+def dataset_location(cfg: EvalDropoutConfig) -> tuple[Path, bool]:
+    """The run's MetaWorld dataset folder (``dataset_root``, else LeRobot's home for its repo id) and whether a
+    LeRobot dataset is there (its meta/info.json)."""
+    from membot.data.writing import default_root
+
+    root = Path(cfg.dataset_root) if cfg.dataset_root else default_root(cfg.dataset_repo_id)
+    return root, (root / "meta" / "info.json").is_file()
+
+
 def ensure_dataset(cfg: EvalDropoutConfig, start_method: str | None = None,
                    on_episode: Callable[[int], None] | None = None) -> Path:
     """The run's MetaWorld dataset: an existing one checked against the run, a missing one collected (its expert
     processes started by ``start_method``, ``on_episode`` told each episode written: ``collect_metaworld``)."""
     from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld
-    from membot.data.writing import MEMBOT_META, default_root, read_membot_meta
+    from membot.data.writing import MEMBOT_META, read_membot_meta
 
-    root = Path(cfg.dataset_root) if cfg.dataset_root else default_root(cfg.dataset_repo_id)
-    if (root / "meta" / "info.json").is_file():
+    root, exists = dataset_location(cfg)
+    if exists:
         demos = _dataset_demos(cfg.dataset_repo_id, root)
         missing = sorted(set(cfg.metaworld_tasks) - set(demos))
         if missing:
@@ -530,10 +539,8 @@ def _prepare(cfg: EvalDropoutConfig, seen: dict[tuple, int]) -> tuple[EvalDropou
     checked(cfg)
     missing = False
     if any(t is None for _, t in train_jobs(cfg)):
-        from membot.data.writing import default_root
-
-        root = Path(cfg.dataset_root) if cfg.dataset_root else default_root(cfg.dataset_repo_id)
-        missing = not (root / "meta" / "info.json").is_file()
+        root, exists = dataset_location(cfg)
+        missing = not exists
         asks = (cfg.dataset_repo_id, str(root), tuple(cfg.metaworld_tasks), tuple(cfg.cameras), cfg.image_size,
                 cfg.state, cfg.expert_aim, cfg.demo_episodes, cfg._demo_episodes_given)
         if not missing:  # an existing dataset, checked against what the run asks once for every config asking it
