@@ -229,6 +229,7 @@ def finetune_curve(cfg: FinetuneConfig, evaluate_start: bool = True) -> tuple[li
     import pandas as pd
 
     from membot.checkpoints import load_pretrained
+    from membot.data.writing import write_json_atomic
 
     out = Path(cfg.output_dir)
     rows = []
@@ -241,7 +242,7 @@ def finetune_curve(cfg: FinetuneConfig, evaluate_start: bool = True) -> tuple[li
             before = evaluate(RecurrentSAC(cfg, policy, pre, post, cfg.env.task), cfg, cfg.eval_episodes,
                               cfg.env.dropout.p)
             out.mkdir(parents=True, exist_ok=True)
-            cached.write_text(json.dumps(before) + "\n")
+            write_json_atomic(cached, before)  # a run killed while writing it leaves none, not half of one
         rows.append({"env_steps": 0, "success": before["success"], "return": before["return"]})
     finetune(cfg)
     log = pd.read_csv(out / "log.csv")
