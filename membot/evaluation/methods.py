@@ -71,6 +71,9 @@ EXPERT = "expert"  # the scripted MetaWorld expert, memoryless (harness checks; 
 
 
 LEROBOT_PREFIX = "lerobot_"  # lerobot_<type>: a checkpoint of LeRobot's own policy <type> (act, diffusion, ...)
+# membot_observer_<name>: MEMBOT with the full history and any registered observer, another package's included
+# (lerobot_policy_membot.observers.known_observers), trained like the other full-history rows
+OBSERVER_PREFIX = "membot_observer_"
 
 
 def lerobot_label(name: str) -> str:
@@ -81,10 +84,15 @@ def lerobot_label(name: str) -> str:
 
 
 def get_method(name: str) -> Method:
-    """A registered method, or ``lerobot_<type>`` for any policy type LeRobot knows: a reference row a sweep acts
-    from the checkpoint it is given (``--checkpoints``) and does not train, since its recipe is LeRobot's."""
+    """A registered method; ``membot_observer_<name>`` for MEMBOT with any registered observer; or
+    ``lerobot_<type>`` for any policy type LeRobot knows: a reference row a sweep acts from the checkpoint it is
+    given (``--checkpoints``) and does not train, since its recipe is LeRobot's."""
     if name in METHODS:
         return METHODS[name]
+    if name.startswith(OBSERVER_PREFIX) and name != OBSERVER_PREFIX:  # the name is checked where jobs run
+        observer = name.removeprefix(OBSERVER_PREFIX)
+        return Method(name, f"MEMBOT - {observer} (Full)", {"observer": observer, "history": "full"},
+                      defaults=PREV_ACTION)
     if name.startswith(LEROBOT_PREFIX):
         import lerobot.policies  # noqa: F401  (registers LeRobot's policy types)
         from lerobot.configs.policies import PreTrainedConfig
@@ -95,5 +103,6 @@ def get_method(name: str) -> Method:
             raise ValueError(f"method {name!r}: {kind!r} is not a LeRobot policy type other than membot; LeRobot "
                              f"knows {sorted(set(known) - {'membot'})}")
         return Method(name, lerobot_label(name), lerobot_type=kind)
-    raise ValueError(f"unknown method {name!r}; choose from {sorted(METHODS)}, {EXPERT!r}, or "
+    raise ValueError(f"unknown method {name!r}; choose from {sorted(METHODS)}, {EXPERT!r}, "
+                     f"{OBSERVER_PREFIX}<observer> for MEMBOT with any registered observer, or "
                      f"{LEROBOT_PREFIX}<type> for a LeRobot policy's checkpoint")

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from membot.evaluation.methods import EXPERT, get_method
+from membot.evaluation.methods import EXPERT, OBSERVER_PREFIX, get_method
 from membot.parallel import DEFAULT_WORKERS, check_backend
 from membot.paths import default_repo_id
 from membot.protocols import (
@@ -234,6 +234,14 @@ class EvalDropoutConfig:
                 self.checkpoints[m] = str(resolve_checkpoint(path))
             except FileNotFoundError as e:
                 raise FileNotFoundError(f"checkpoint for {m!r} not found: {e}") from e
+        for m in self.methods:
+            if m.startswith(OBSERVER_PREFIX):
+                from lerobot_policy_membot.observers import known_observers
+
+                if get_method(m).policy["observer"] not in known_observers():
+                    raise ValueError(f"method {m!r}: no observer {get_method(m).policy['observer']!r} is registered; "
+                                     f"registered: {sorted(known_observers())} (another package adds its own under "
+                                     "the 'membot.observers' entry points)")
         for m in self.methods:  # a LeRobot policy's row acts a checkpoint lerobot-train wrote; the sweep trains none
             kind = None if m == EXPERT else get_method(m).lerobot_type
             if kind is None:

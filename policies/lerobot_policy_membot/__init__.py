@@ -16,9 +16,9 @@ from .modeling_membot import (
     tanh_gaussian_log_prob,
     tanh_gaussian_sample,
 )
-from .observers import OBSERVERS, Observer, register_observer
+from .observers import OBSERVERS, Observer, check_observer, known_observers, register_observer
 from .processor_membot import OBS_AVAILABLE, make_membot_pre_post_processors
 
 __all__ = ["OBSERVERS", "OBS_AVAILABLE", "MembotConfig", "MembotPolicy", "Observer", "bounded_mean_log_prob",
-           "gmm_action", "gmm_log_prob", "make_membot_pre_post_processors", "register_observer", "right_align", "take",
-           "tanh_gaussian_log_prob", "tanh_gaussian_sample"]
+           "check_observer", "gmm_action", "gmm_log_prob", "known_observers", "make_membot_pre_post_processors",
+           "register_observer", "right_align", "take", "tanh_gaussian_log_prob", "tanh_gaussian_sample"]

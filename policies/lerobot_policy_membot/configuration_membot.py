@@ -9,7 +9,7 @@ from lerobot.optim import AdamConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 from .masks import MASK_MODES
-from .observers import OBSERVERS
+from .observers import OBSERVERS, known_observers
 
 HISTORY_MODES = ("full", "partial")
 TRAINING_MASK_MODES = (*MASK_MODES, "mixed")  # mixed: half the sequences of a batch each
@@ -32,7 +32,7 @@ class MembotConfig(PreTrainedConfig):
     )
 
     # --- architecture ---
-    observer: str = "lstm"  # lstm | gru | ssm | diag_ssm | none | framestack (see observers.OBSERVERS)
+    observer: str = "lstm"  # lstm | gru | ssm | diag_ssm | none | framestack | another package's (observers)
     observer_skip: bool = False  # belief += a linear map of the observer's input (observers.SkipObserver)
     use_encoder: bool = True  # False with observer=none: the paper's plain "Memoryless Policy" (MLP on o_t)
     encoder_dims: list[int] = field(default_factory=lambda: [256, 256, 128])  # 3 layers, ReLU + LayerNorm
@@ -140,8 +140,9 @@ class MembotConfig(PreTrainedConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.observer not in OBSERVERS:
-            raise ValueError(f"policy.observer={self.observer!r} is unknown; choose one of {sorted(OBSERVERS)}")
+        if self.observer not in OBSERVERS and self.observer not in known_observers():
+            raise ValueError(f"policy.observer={self.observer!r} is unknown; choose one of {sorted(OBSERVERS)} "
+                             "(another package's observers: its 'membot.observers' entry points)")
         if not self.use_encoder and self.observer not in ("none", "framestack"):
             raise ValueError("policy.use_encoder=false (raw-observation policy) needs policy.observer=none "
                              f"or framestack, got {self.observer!r}")

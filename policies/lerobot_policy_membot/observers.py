@@ -1,14 +1,18 @@
 """Memory observers g_psi: b_t, h_t = g(x_t, h_{t-1}), behind one small interface.
 
 A config string picks one (``MembotConfig.observer``); adding a variant is one class with
-``@register_observer("name")``. Every observer offers two ways to run:
+``@register_observer("name")``, here or in another installed package that names it under the ``membot.observers``
+entry points (``known_observers``). Every observer offers two ways to run:
 
 * ``forward_sequence(x, lengths)`` -- a whole right-padded batch from the zero state (training);
 * ``step(x, state)`` -- one step at a time (inference), which must agree with the sequence pass.
+
+``check_observer`` tests a new one against that contract.
 """
 
 from __future__ import annotations
 
+import importlib.metadata
 import math
 from abc import ABC, abstractmethod
 from typing import Any
@@ -19,6 +23,9 @@ from torch import Tensor, nn
 from torch.nn.utils.rnn import pack_padded_sequence, pad_packed_sequence
 
 OBSERVERS: dict[str, type[Observer]] = {}
+# another package's observers: [project.entry-points."membot.observers"] name = "package.module:Class"
+ENTRY_POINT_GROUP = "membot.observers"
+_entry_points_loaded = False
 
 
 def register_observer(name: str):
@@ -30,10 +37,36 @@ def register_observer(name: str):
     return deco
 
 
+def known_observers() -> dict[str, type[Observer]]:
+    """Every observer a config may name: the built-in ones and those that installed packages declare under the
+    ``membot.observers`` entry points. Those load on the first call, so every process that loads this plugin
+    (lerobot-train, lerobot-eval, a sweep's workers) finds them, and one that names only built-in observers
+    imports no other package's code."""
+    global _entry_points_loaded
+    if _entry_points_loaded:
+        return OBSERVERS
+    builtin = dict(OBSERVERS)
+    for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
+        where = f"entry point {ep.name} = {ep.value} ({ENTRY_POINT_GROUP}, in {ep.dist.name if ep.dist else '?'})"
+        try:
+            cls = ep.load()
+        except Exception as e:
+            raise ImportError(f"observer {where} did not load: {type(e).__name__}: {e}") from e
+        if not (isinstance(cls, type) and issubclass(cls, Observer)):
+            raise TypeError(f"observer {where} is {cls!r}, not a subclass of lerobot_policy_membot.Observer")
+        if ep.name in builtin and builtin[ep.name] is not cls:
+            raise ValueError(f"observer {where} takes the name of the built-in {builtin[ep.name].__name__}: "
+                             "rename the entry point")
+        register_observer(ep.name)(cls)
+    _entry_points_loaded = True
+    return OBSERVERS
+
+
 def make_observer(name: str, input_dim: int, hidden_dim: int, belief_dim: int, skip: bool = False) -> Observer:
-    if name not in OBSERVERS:
-        raise ValueError(f"unknown observer {name!r}; registered observers: {sorted(OBSERVERS)}")
-    observer = OBSERVERS[name](input_dim, hidden_dim, belief_dim)
+    observers = OBSERVERS if name in OBSERVERS else known_observers()
+    if name not in observers:
+        raise ValueError(f"unknown observer {name!r}; registered observers: {sorted(observers)}")
+    observer = observers[name](input_dim, hidden_dim, belief_dim)
     return SkipObserver(observer) if skip else observer
 
 
@@ -314,3 +347,57 @@ class SkipObserver(Observer):
 
     def forward_sequence(self, x: Tensor, lengths: Tensor | None = None) -> Tensor:
         return self.inner.forward_sequence(x, lengths) + self.skip(x)
+
+
+def check_observer(name: str, input_dim: int = 6, hidden_dim: int = 16, belief_dim: int = 8, batch: int = 3,
+                   steps: int = 9, atol: float = 1e-5) -> None:
+    """The contract the policy relies on, checked on random inputs for the observer registered as ``name`` (call
+    it from a new observer's tests). Raises AssertionError saying what broke: the belief's shape, ``step`` from
+    ``initial_state`` against ``forward_sequence`` on right-padded sequences (valid steps only: the padding after a
+    sequence may change nothing before it), a ``stateful=False`` belief that depends on earlier inputs, or a
+    parameter that gets no gradient (an unused weight also breaks multi-process training)."""
+    with torch.random.fork_rng(devices=[]):  # the caller's random state stays as it was
+        torch.manual_seed(0)
+        _check_observer(name, make_observer(name, input_dim, hidden_dim, belief_dim).eval(),
+                        torch.randn(batch, steps, input_dim), atol)
+
+
+def _check_observer(name: str, observer: Observer, x: Tensor, atol: float) -> None:
+    batch, steps, _ = x.shape
+    lengths = torch.tensor([steps] + [max(1, steps - 3 * (i + 1)) for i in range(batch - 1)])
+    with torch.no_grad():
+        _check_outputs(name, observer, x, lengths, atol)
+    if not any(p.requires_grad for p in observer.parameters()):
+        return  # nothing to learn (the memoryless and frame-stacking observers)
+    observer.train()
+    observer.forward_sequence(x, lengths).sum().backward()
+    idle = [n for n, p in observer.named_parameters() if p.requires_grad and (p.grad is None or not p.grad.any())]
+    if idle:
+        raise AssertionError(f"observer {name!r}: parameters {idle} get no gradient from the beliefs")
+
+
+def _check_outputs(name: str, observer: Observer, x: Tensor, lengths: Tensor, atol: float) -> None:
+    batch, steps, _ = x.shape
+    seq = observer.forward_sequence(x, lengths)
+    want = (batch, steps, observer.belief_dim)
+    if tuple(seq.shape) != want:
+        raise AssertionError(f"observer {name!r}: forward_sequence gave beliefs of shape {tuple(seq.shape)}, expected "
+                             f"{want} (batch, steps, its belief_dim)")
+    state, stepped = observer.initial_state(batch, x.device), []
+    for t in range(steps):
+        belief, state = observer.step(x[:, t], state)
+        if tuple(belief.shape) != (batch, observer.belief_dim):
+            raise AssertionError(f"observer {name!r}: step gave a belief of shape {tuple(belief.shape)}, expected "
+                                 f"{(batch, observer.belief_dim)}")
+        stepped.append(belief)
+    stepped = torch.stack(stepped, dim=1)
+    for b, n in enumerate(lengths.tolist()):
+        gap = (seq[b, :n] - stepped[b, :n]).abs().amax(dim=-1)
+        if bool((gap > atol).any()):
+            t = int(torch.nonzero(gap > atol)[0])
+            raise AssertionError(f"observer {name!r}: step and forward_sequence disagree at step {t} of sequence {b} "
+                                 f"(length {n} of {steps}): max |difference| {float(gap[t]):.3g} > atol {atol}")
+    if not observer.stateful:
+        alone = torch.cat([observer.forward_sequence(x[:, t:t + 1]) for t in range(steps)], dim=1)
+        if not torch.allclose(alone, seq, atol=atol, rtol=0):
+            raise AssertionError(f"observer {name!r} says stateful=False, but its beliefs depend on earlier inputs")
