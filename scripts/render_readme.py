@@ -4,8 +4,8 @@ in them is typed by hand.
     python scripts/render_readme.py            # rewrite the generated blocks of every such file (make readme)
     python scripts/render_readme.py --check    # exit 1 if a block differs from what results/ says (a test runs it)
 
-A generated block sits between ``<!-- generated:NAME -->`` and ``<!-- /generated:NAME -->``; NAME picks the
-renderer below. Text outside the blocks is left alone.
+A generated block sits between ``<!-- generated:NAME -->`` and ``<!-- /generated:NAME -->``; NAME picks its
+renderer in RENDERERS below (the renderers live in readme_blocks/). Text outside the blocks is left alone.
 """
 
 from __future__ import annotations
