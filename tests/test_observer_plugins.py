@@ -159,6 +159,13 @@ def test_an_observer_of_another_package_trains_saves_and_loads_by_its_entry_poin
     assert loaded.returncode == 0, loaded.stderr[-2000:]
     assert loaded.stdout.split() == ["membot_toy_observer", "(2,", "4)"]
 
+    # its Hub card names the package a downloader needs
+    from membot.checkpoints import load_pretrained
+
+    card = load_pretrained(model)[0].card_section("local/mw_small")
+    assert "Observer `ema`" in card and "The observer comes from the `membot-toy-observer` package" in card
+    assert OBSERVERS["lstm"].package == ""  # a built-in observer's card says nothing of the kind
+
     # a sweep's row: MEMBOT with the full history and that observer, like the other full-history rows
     sweep = EvalDropoutConfig(preset="small", methods=["membot_observer_ema", "memoryless"], tasks=["reach-v3"],
                               obs_probs=[1.0], dataset_repo_id=cfg.repo_id, dataset_root=str(root),

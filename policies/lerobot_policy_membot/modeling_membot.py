@@ -849,26 +849,36 @@ class MembotPolicy(PreTrainedPolicy):
 
     def generate_model_card(self, dataset_repo_id: str, model_type: str, license: str | None,
                             tags: list[str] | None, cfg: Any = None, dataset_meta: Any = None) -> Any:
-        """LeRobot's card plus what a MEMBOT user needs: the full config, the training data, and the
-        checkpoint's eval-dropout table when one sits beside the weights (``eval_dropout.md``)."""
-        import dataclasses
-        import json
-
+        """LeRobot's card plus what a MEMBOT user needs (``card_section``)."""
         from .hub_card import card_validation_at_endpoint
 
         with card_validation_at_endpoint():
             card = super().generate_model_card(dataset_repo_id, model_type, license,
                                                sorted(set(tags or []) | {"membot", "observation-dropout"}), cfg,
                                                dataset_meta)
+        card.text += self.card_section(dataset_repo_id)
+        return card
+
+    def card_section(self, dataset_repo_id: str) -> str:
+        """The card's MEMBOT section: the observer (and the package it needs, when another package's entry point
+        gave it), the full config, the training data, and the checkpoint's eval-dropout table when one sits beside
+        the weights (``eval_dropout.md``)."""
+        import dataclasses
+        import json
+
+        from .observers import known_observers
+
         config = {k: v for k, v in dataclasses.asdict(self.config).items()
                   if k not in ("input_features", "output_features", "normalization_mapping")}
+        package = known_observers()[self.config.observer].package
+        needs = (f" The observer comes from the `{package}` package (its `membot.observers` entry point "
+                 f"`{self.config.observer}`): install it beside MEMBOT to load this checkpoint." if package else "")
         section = ["", "## MEMBOT", "",
                    f"Observer `{self.config.observer}`, history `{self.config.history}`, tasks "
                    f"{', '.join(f'`{t}`' for t in self.config.task_names)}. Training data: "
-                   f"`{dataset_repo_id or 'unknown'}`.", "", "Config:", "", "```json",
+                   f"`{dataset_repo_id or 'unknown'}`.{needs}", "", "Config:", "", "```json",
                    json.dumps(config, indent=1, default=str), "```", ""]
         table = Path(self.config.pretrained_path or "") / "eval_dropout.md"
         if self.config.pretrained_path and table.is_file():
             section += ["## Observation-dropout evaluation", "", table.read_text(), ""]
-        card.text += "\n".join(section)
-        return card
+        return "\n".join(section)

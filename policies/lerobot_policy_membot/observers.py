@@ -58,6 +58,7 @@ def known_observers() -> dict[str, type[Observer]]:
             raise ValueError(f"observer {where} takes the name of the built-in {builtin[ep.name].__name__}: "
                              "rename the entry point")
         register_observer(ep.name)(cls)
+        cls.package = ep.dist.name if ep.dist else ep.value.partition(":")[0]
     _entry_points_loaded = True
     return OBSERVERS
 
@@ -73,6 +74,7 @@ def make_observer(name: str, input_dim: int, hidden_dim: int, belief_dim: int, s
 class Observer(nn.Module, ABC):
     name: str = ""
     stateful: bool = True  # False: the belief depends on the current input only
+    package: str = ""  # the installed distribution whose entry point gave it ("": built in)
 
     def __init__(self, input_dim: int, hidden_dim: int, belief_dim: int):
         super().__init__()
