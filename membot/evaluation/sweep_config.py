@@ -235,13 +235,14 @@ class EvalDropoutConfig:
             except FileNotFoundError as e:
                 raise FileNotFoundError(f"checkpoint for {m!r} not found: {e}") from e
         for m in self.methods:
-            if m.startswith(OBSERVER_PREFIX):
+            observer = get_method(m).policy["observer"] if m.startswith(OBSERVER_PREFIX) else None
+            if observer is not None:
                 from lerobot_policy_membot.observers import known_observers
 
-                if get_method(m).policy["observer"] not in known_observers():
-                    raise ValueError(f"method {m!r}: no observer {get_method(m).policy['observer']!r} is registered; "
-                                     f"registered: {sorted(known_observers())} (another package adds its own under "
-                                     "the 'membot.observers' entry points)")
+                if observer not in known_observers():
+                    raise ValueError(f"method {m!r}: no observer {observer!r} is registered; registered: "
+                                     f"{sorted(known_observers())} (another package adds its own under the "
+                                     "'membot.observers' entry points)")
         for m in self.methods:  # a LeRobot policy's row acts a checkpoint lerobot-train wrote; the sweep trains none
             kind = None if m == EXPERT else get_method(m).lerobot_type
             if kind is None:

@@ -866,11 +866,11 @@ class MembotPolicy(PreTrainedPolicy):
         import dataclasses
         import json
 
-        from .observers import known_observers
+        from .observers import OBSERVERS
 
         config = {k: v for k, v in dataclasses.asdict(self.config).items()
                   if k not in ("input_features", "output_features", "normalization_mapping")}
-        package = known_observers()[self.config.observer].package
+        package = OBSERVERS[self.config.observer].package  # registered: the policy was built with it
         needs = (f" The observer comes from the `{package}` package (its `membot.observers` entry point "
                  f"`{self.config.observer}`): install it beside MEMBOT to load this checkpoint." if package else "")
         section = ["", "## MEMBOT", "",
