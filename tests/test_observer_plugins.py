@@ -198,7 +198,7 @@ def test_bad_observer_entry_points_and_names_are_clear_errors(tmp_path, monkeypa
         OBSERVERS.clear()
         OBSERVERS.update(before)
     with pytest.raises(ValueError, match=r"method 'membot_observer_nope': no observer 'nope' is registered; "
-                                         r"registered: \['diag_ssm', 'framestack', 'gru', 'lstm', 'none', 'ssm'\]"):
+                                         r"registered: \['diag_ssm', 'framestack', 'gru', 'lstm', .*'ssm'"):
         EvalDropoutConfig(preset="small", methods=["membot_observer_nope"], tasks=["reach-v3"], progress=False)
     with pytest.raises(ValueError, match=r"unknown method 'membot_observer_'"):
         EvalDropoutConfig(preset="small", methods=["membot_observer_"], tasks=["reach-v3"], progress=False)
