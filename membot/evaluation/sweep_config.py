@@ -70,7 +70,8 @@ class EvalDropoutConfig:
     # test: the positions and masks results report (MT1 seed 1000 + s); validation: the ones that choose
     # hyperparameters (2000 + s). A run on one never reuses the other's cells.
     split: str = "test"
-    methods: list[str] | None = None  # names from membot.evaluation.methods.METHODS, or 'expert'
+    # names from membot.evaluation.methods.METHODS, 'expert', membot_observer_<observer> or lerobot_<type> (get_method)
+    methods: list[str] | None = None
     tasks: list[str] | None = None
     modes: list[str] | None = None  # iid, burst
     obs_probs: list[float] | None = None  # iid grid
