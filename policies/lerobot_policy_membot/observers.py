@@ -352,21 +352,22 @@ class SkipObserver(Observer):
 
 
 def check_observer(name: str, input_dim: int = 6, hidden_dim: int = 16, belief_dim: int = 8, batch: int = 3,
-                   steps: int = 9, atol: float = 1e-5) -> None:
+                   steps: int = 9, atol: float = 1e-5, device: str = "cpu") -> None:
     """The contract the policy relies on, checked on random inputs for the observer registered as ``name`` (call
     it from a new observer's tests). Raises AssertionError saying what broke: the belief's shape, ``step`` from
     ``initial_state`` against ``forward_sequence`` on right-padded sequences (valid steps only: the padding after a
     sequence may change nothing before it), a ``stateful=False`` belief that depends on earlier inputs, or a
-    parameter that gets no gradient (an unused weight also breaks multi-process training)."""
+    parameter that gets no gradient (an unused weight also breaks multi-process training). ``device="cuda"`` runs
+    it where training runs on a GPU (the LSTM and GRU take another path there)."""
     with torch.random.fork_rng(devices=[]):  # the caller's random state stays as it was
         torch.manual_seed(0)
-        _check_observer(name, make_observer(name, input_dim, hidden_dim, belief_dim).eval(),
-                        torch.randn(batch, steps, input_dim), atol)
+        _check_observer(name, make_observer(name, input_dim, hidden_dim, belief_dim).to(device).eval(),
+                        torch.randn(batch, steps, input_dim).to(device), atol)
 
 
 def _check_observer(name: str, observer: Observer, x: Tensor, atol: float) -> None:
     batch, steps, _ = x.shape
-    lengths = torch.tensor([steps] + [max(1, steps - 3 * (i + 1)) for i in range(batch - 1)])
+    lengths = torch.tensor([steps] + [max(1, steps - 3 * (i + 1)) for i in range(batch - 1)], device=x.device)
     with torch.no_grad():
         _check_outputs(name, observer, x, lengths, atol)
     if not any(p.requires_grad for p in observer.parameters()):
