@@ -67,3 +67,21 @@ def test_the_ray_backend_is_read_off_the_command_line_before_the_config(args, ex
     from membot.cli.main import _ray_options
 
     assert _ray_options(args) == expected
+
+
+def test_info_summarizes_a_local_dataset_and_names_a_missing_one(small_dataset, membot_cli, capsys, tmp_path):
+    cfg, root = small_dataset  # 3 demos each of reach-v3 and drawer-close-v3, from our collector
+    from membot.data.writing import read_membot_meta
+
+    assert main(["info", f"--root={root}"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"dataset local/{root.name} at {root.resolve()}\n")  # named after its folder, not a default
+    assert "6 episodes" in out and "observation.state float32(39,)" in out
+    rates = read_membot_meta(root)["expert_success_rate"]
+    rows = {words[0]: words[1:] for words in map(str.split, out.splitlines()) if words[0] in rates}
+    assert {task: int(row[0]) for task, row in rows.items()} == {"reach-v3": 3, "drawer-close-v3": 3}  # episodes
+    assert {task: float(row[-1]) for task, row in rows.items()} == {t: round(r, 2) for t, r in rates.items()}
+    code, err = membot_cli(["info", f"--root={tmp_path / 'nothing'}"])  # not a dataset: no Hub lookup, one line
+    assert code == 2 and err.strip() == (f"membot info: error: no LeRobot dataset at {tmp_path / 'nothing'} (no "
+                                         "meta/info.json): name its folder with --root, or a dataset under "
+                                         "$HF_LEROBOT_HOME with --repo_id")

@@ -26,6 +26,7 @@ import warnings
 from collections.abc import Callable
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
+from pathlib import Path
 
 import draccus
 import draccus.argparsing
@@ -42,7 +43,7 @@ JOBS_MODULES = ("membot.evaluation.sweep", "membot.evaluation.rollout")
 class InfoConfig:
     """``membot info``: summarize a local dataset."""
 
-    repo_id: str = default_repo_id()
+    repo_id: str | None = None  # None: local/<the root's folder name> with --root, else the default dataset's
     root: str | None = None  # None = $HF_LEROBOT_HOME/<repo_id>
 
 
@@ -183,7 +184,8 @@ def _info(args: list[str]) -> None:
     from membot.data.writing import default_root
 
     cfg = _parse(InfoConfig, args)
-    print(describe_dataset(cfg.repo_id, cfg.root or default_root(cfg.repo_id)))
+    repo_id = cfg.repo_id or (f"local/{Path(cfg.root).name}" if cfg.root else default_repo_id())
+    print(describe_dataset(repo_id, cfg.root or default_root(repo_id)))
 
 
 def _ray_options(args: list[str]) -> tuple[int, str | None] | None:

@@ -16,6 +16,10 @@ def load_local_dataset(repo_id: str, root: Path | str, **kwargs) -> LeRobotDatas
 
 
 def describe_dataset(repo_id: str, root: Path | str) -> str:
+    """``membot info``: the dataset's format, features and, per task, its episodes, frames and expert success."""
+    if not (Path(root) / "meta" / "info.json").is_file():  # LeRobot would try the Hub for it
+        raise FileNotFoundError(f"no LeRobot dataset at {Path(root).resolve()} (no meta/info.json): name its folder "
+                                "with --root, or a dataset under $HF_LEROBOT_HOME with --repo_id")
     ds = load_local_dataset(repo_id, root)
     meta = read_membot_meta(root) if (Path(root) / MEMBOT_META).is_file() else {}
     lines = [
