@@ -11,6 +11,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
+import httpx
 from huggingface_hub import HfApi, constants
 from huggingface_hub.errors import HfHubHTTPError, LocalTokenNotFoundError
 from lerobot_policy_membot.hub_card import card_validation_at_endpoint
@@ -34,7 +35,7 @@ def check_push_ready(repo_id: str) -> str:
         status = e.response.status_code if e.response is not None else "?"
         raise HubError(f"the Hub at {constants.ENDPOINT} rejected the token (HTTP {status}); "
                        "check HF_TOKEN or run `hf auth login` again") from e
-    except OSError as e:
+    except (OSError, httpx.TransportError) as e:  # huggingface_hub 1.x talks through httpx, whose errors are its own
         raise HubError(f"cannot reach the Hub at {constants.ENDPOINT}: {type(e).__name__}") from e
     return user
 
@@ -49,8 +50,10 @@ def push_dataset(root: str | Path, repo_id: str, private: bool = False) -> str:
     """Push a local LeRobot dataset with ``LeRobotDataset.push_to_hub``; its membot card becomes the card text."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    from membot.data.writing import require_dataset
+
     check_push_ready(repo_id)
-    root = Path(root)
+    root = require_dataset(root)
     readme = root / "README.md"
     description = readme.read_text() if readme.is_file() else None
     if description and description.startswith("---"):  # LeRobot's card writes its own YAML header

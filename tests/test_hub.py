@@ -8,6 +8,7 @@ appear in any output or written file.
 
 import json
 import os
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -271,19 +272,31 @@ def test_a_pushed_checkpoint_runs_by_repo_id_in_every_command(hub, small_dataset
                         tmp_path / "cont", tmp_path / "ft")
 
 
-@pytest.mark.parametrize("case", ["bad_token", "no_token", "offline", "local_repo_id"])
+@pytest.mark.parametrize("case", ["bad_token", "no_token", "offline", "local_repo_id", "unreachable"])
 def test_push_errors_are_clear_and_never_show_the_token(hub, tmp_path, case):
     env = hub_env(hub, tmp_path, token={"bad_token": TOKEN[:-3] + "XXX", "no_token": None}.get(case, TOKEN),
                   offline=case == "offline")
+    if case == "unreachable":  # a loopback port nothing listens on
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            env["HF_ENDPOINT"] = f"http://127.0.0.1:{s.getsockname()[1]}"
     repo_id = "local/ds" if case == "local_repo_id" else "alice/never"
     proc = run([BIN / "membot", "collect", "metaworld", "--tasks=[reach-v3]", "--episodes=1", f"--repo_id={repo_id}",
                 f"--root={tmp_path / 'ds'}", "--push=true", "--progress=false"], env, ok=False)
     assert proc.returncode == 2
     expected = {"bad_token": "rejected the token", "no_token": "no Hugging Face token",
-                "offline": "offline mode", "local_repo_id": "not a Hub repo id"}[case]
+                "offline": "offline mode", "local_repo_id": "not a Hub repo id",
+                "unreachable": f"cannot reach the Hub at {env['HF_ENDPOINT']}: ConnectError"}[case]
     assert expected in proc.stderr, proc.stderr
     assert TOKEN[:-3] not in proc.stderr + proc.stdout
     assert not (tmp_path / "ds").exists()  # checked before collecting: nothing written
+
+
+def test_pushing_a_folder_that_holds_no_dataset_is_a_clear_error(hub, tmp_path):
+    proc = run([BIN / "membot", "push", "dataset", f"--path={tmp_path / 'nothing'}", "--repo_id=alice/never"],
+               hub_env(hub, tmp_path), ok=False)
+    assert proc.returncode == 2
+    assert f"no LeRobot dataset at {tmp_path / 'nothing'} (no meta/info.json)" in proc.stderr, proc.stderr
 
 
 def test_missing_repo_is_a_clear_error(hub, tmp_path):

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 from lerobot.datasets import LeRobotDataset
 
-from membot.data.writing import MEMBOT_META, read_membot_meta
+from membot.data.writing import MEMBOT_META, read_membot_meta, require_dataset
 
 
 def load_local_dataset(repo_id: str, root: Path | str, **kwargs) -> LeRobotDataset:
@@ -17,10 +17,7 @@ def load_local_dataset(repo_id: str, root: Path | str, **kwargs) -> LeRobotDatas
 
 def describe_dataset(repo_id: str, root: Path | str) -> str:
     """``membot info``: the dataset's format, features and, per task, its episodes, frames and expert success."""
-    if not (Path(root) / "meta" / "info.json").is_file():  # LeRobot would try the Hub for it
-        raise FileNotFoundError(f"no LeRobot dataset at {Path(root).resolve()} (no meta/info.json): name its folder "
-                                "with --root, or a dataset under $HF_LEROBOT_HOME with --repo_id")
-    ds = load_local_dataset(repo_id, root)
+    ds = load_local_dataset(repo_id, require_dataset(root))
     meta = read_membot_meta(root) if (Path(root) / MEMBOT_META).is_file() else {}
     lines = [
         f"dataset {repo_id} at {Path(root).resolve()}",

@@ -30,6 +30,16 @@ def default_root(repo_id: str) -> Path:
     return Path(HF_LEROBOT_HOME) / repo_id
 
 
+def require_dataset(root: str | Path) -> Path:
+    """``root``, checked to hold a LeRobot dataset (its meta/info.json): for a folder that does not, LeRobot goes to
+    the Hub and, offline, fails with a connection traceback."""
+    root = Path(root)
+    if not (root / "meta" / "info.json").is_file():
+        raise FileNotFoundError(f"no LeRobot dataset at {root.resolve()} (no meta/info.json): name its folder "
+                                "with --root, or a dataset under $HF_LEROBOT_HOME with --repo_id")
+    return root
+
+
 def staging_dir(target: Path) -> Path:
     """A fresh folder beside ``target`` to build it in, named ``.<name>.tmp-<host>-<pid>-*`` so that a later run
     can tell a dead run's leftovers (``remove_stale_staging``) from a live run's work."""
