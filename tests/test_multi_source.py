@@ -73,6 +73,15 @@ def test_combine_keeps_the_first_episodes_of_each_task(small_dataset, tmp_path):
     assert out.meta.total_episodes == 2 and sorted(out.meta.tasks.index) == ["drawer-close-v3", "reach-v3"]
 
 
+def test_combine_names_a_missing_source_where_it_looked(tmp_path):
+    missing = tmp_path / "nothing"
+    with pytest.raises(FileNotFoundError, match=rf"no meta/info.json at {missing}$"):  # a path: one place
+        combine(CombineConfig(sources={"a": str(missing)}, root=str(tmp_path / "out"), progress=False))
+    with pytest.raises(FileNotFoundError, match=r"no meta/info.json at local/nothing or .*/local/nothing$"):
+        combine(CombineConfig(sources={"a": "local/nothing"}, root=str(tmp_path / "out"), progress=False))
+    assert not (tmp_path / "out").exists()
+
+
 def test_combine_rejects_a_task_in_two_sources_and_writes_nothing(small_dataset, tmp_path):
     _, mw = small_dataset
     with pytest.raises(ValueError, match="reach-v3.*'a' and 'b'"):

@@ -53,7 +53,8 @@ def _open(spec: str):
         return LeRobotDataset(f"local/{path.name}", root=path, video_backend="pyav")
     if (default_root(spec) / "meta" / "info.json").is_file():
         return LeRobotDataset(spec, root=default_root(spec), video_backend="pyav")
-    raise FileNotFoundError(f"source dataset {spec!r}: no meta/info.json at {path} or {default_root(spec)}")
+    places = dict.fromkeys([str(path), str(default_root(spec))])  # an absolute path is both
+    raise FileNotFoundError(f"source dataset {spec!r}: no meta/info.json at {' or '.join(places)}")
 
 
 def _check(name: str, ds: Any) -> None:
