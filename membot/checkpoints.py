@@ -11,6 +11,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+import draccus.utils
 import numpy as np
 import torch
 from lerobot.configs.policies import PreTrainedConfig
@@ -90,7 +91,12 @@ def load_pretrained(path: str | Path, device: str = "cpu", new_tasks: list[str] 
     adds a head (and an unfitted input map) for each, as ``--policy.new_tasks`` does."""
     path = str(resolve_checkpoint(path))
     register_plugins()
-    cfg = PreTrainedConfig.from_pretrained(path)
+    try:
+        cfg = PreTrainedConfig.from_pretrained(path)
+    except draccus.utils.ParsingError as e:  # the config's own check says what is wrong; draccus wraps it
+        if isinstance(e.__cause__, ValueError):
+            raise ValueError(f"checkpoint {path}: {e.__cause__}") from e
+        raise
     cfg.pretrained_path = Path(path)
     cfg.device = device
     if new_tasks:

@@ -166,6 +166,16 @@ def test_an_observer_of_another_package_trains_saves_and_loads_by_its_entry_poin
     assert "Observer `ema`" in card and "The observer comes from the `membot-toy-observer` package" in card
     assert OBSERVERS["lstm"].package == ""  # a built-in observer's card says nothing of the kind
 
+    # where the package is not installed, loading names the checkpoint and the observer it lacks
+    OBSERVERS.pop("ema")
+    sys.path.remove(str(toy_package))
+    observers._entry_points_loaded = False
+    with pytest.raises(ValueError, match=rf"checkpoint {model}: policy.observer='ema' is unknown"):
+        load_pretrained(model)
+    assert "ema" not in known_observers()  # nothing of the package's is left to find
+    sys.path.insert(0, str(toy_package))
+    observers._entry_points_loaded = False
+
     # a sweep's row: MEMBOT with the full history and that observer, like the other full-history rows
     sweep = EvalDropoutConfig(preset="small", methods=["membot_observer_ema", "memoryless"], tasks=["reach-v3"],
                               obs_probs=[1.0], dataset_repo_id=cfg.repo_id, dataset_root=str(root),
