@@ -58,6 +58,9 @@ def test_resumes_exactly_and_writes_lerobot_trains_layout(small_dataset, tmp_pat
 @pytest.mark.parametrize("extra, match", [
     (["--steps=2", "--policy.observer=xx"], "policy.observer='xx' is unknown"),
     (["--steps=2", "--policy.history_steps=0"], "policy.history_steps=0 (K) must be >= 1"),
+    (["--steps=2", "--dataset.root=/nonexistent/membot-ds"],
+     "dataset local/mw_small: no LeRobot dataset at /nonexistent/membot-ds (no meta/info.json), and the Hub could not "
+     "be asked for it"),
 ])
 def test_bad_config_is_an_error_naming_the_field(small_dataset, tmp_path, extra, match, membot_cli):
     cfg, root = small_dataset
