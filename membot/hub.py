@@ -100,7 +100,9 @@ def open_dataset(repo_id: str, root: str | Path | None = None, **kwargs):
 
     lerobot 0.6.1 stores Hub downloads in ``$HF_LEROBOT_HOME/hub`` and, even when they are cached, asks the
     Hub for the dataset's version tags before opening one by repo id; with ``HF_HUB_OFFLINE=1`` that
-    fails. Offline, this finds the cached snapshot of the codebase-version tag and opens it as a root.
+    fails. Offline, this finds the cached snapshot of the codebase-version tag and opens it as a root. A dataset
+    that is not on disk and that the Hub cannot be asked for (offline, no network) is an error naming the folder
+    that holds none, not LeRobot's connection traceback.
     """
     from lerobot.datasets.dataset_metadata import CODEBASE_VERSION
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -117,4 +119,12 @@ def open_dataset(repo_id: str, root: str | Path | None = None, **kwargs):
         except LocalEntryNotFoundError as e:
             raise FileNotFoundError(f"dataset {repo_id} is not in the cache ({HF_LEROBOT_HUB_CACHE}) and offline "
                                     "mode is on (HF_HUB_OFFLINE=1)") from e
-    return LeRobotDataset(repo_id, root=root, **kwargs)
+    try:
+        return LeRobotDataset(repo_id, root=root, **kwargs)
+    except (OSError, httpx.TransportError) as e:
+        where = Path(root) if root is not None else HF_LEROBOT_HOME / repo_id
+        if (where / "meta" / "info.json").is_file():
+            raise  # a dataset is there: its own error
+        raise FileNotFoundError(f"dataset {repo_id}: no LeRobot dataset at {where} (no meta/info.json), and the Hub "
+                                f"could not be asked for it ({type(e).__name__}): check the dataset's repo id and "
+                                "root") from e

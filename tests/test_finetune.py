@@ -216,6 +216,9 @@ def test_bad_input_is_a_clear_error(weak_policy, tmp_path, membot_cli):
         ([f"--policy.path={weak_policy}", "--env.task=push-v9"], "unknown MetaWorld task"),
         ([f"--policy.path={weak_policy}", "--env.dropout.p=1.5"], "p=1.5 is outside"),
         ([f"--policy.path={weak_policy}", "--num_critics=2", "--critic_subset=3"], "critic_subset"),
+        ([f"--policy.path={weak_policy}", "--env.task=reach-v3", "--demo_repo_id=local/none",
+          f"--demo_root={tmp_path / 'no_demos'}", "--total_env_steps=10"],
+         "dataset local/none: no LeRobot dataset at .*no_demos \\(no meta/info.json\\), and the Hub could not"),
     )):
         # the executable once, the rest in-process
         code, stderr = membot_cli(["finetune", f"--output_dir={tmp_path / 'o'}", *args], executable=i == 0)

@@ -33,7 +33,6 @@ from lerobot.common.train_utils import (
     update_last_checkpoint,
 )
 from lerobot.configs.train import TrainPipelineConfig
-from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.optim.factory import make_optimizer_and_scheduler
 from lerobot.policies.factory import make_policy, make_pre_post_processors
 from lerobot.utils.constants import (
@@ -46,6 +45,7 @@ from lerobot.utils.device_utils import get_safe_torch_device
 from lerobot.utils.random_utils import set_seed
 from tqdm.auto import tqdm
 
+from membot.hub import open_dataset
 from membot.paths import MODEL_DIR, last_model
 from membot.training.windows import EpisodeWindows, fit_input_maps, window_deltas
 
@@ -59,25 +59,6 @@ def last_step(output_dir: str | Path) -> int:
     return int(json.loads(path.read_text())["step"]) if path.is_file() else 0
 
 
-def _open_dataset(cfg: TrainPipelineConfig) -> LeRobotDataset:
-    """The training dataset (state windows: no video decoder). One that is not on disk LeRobot asks the Hub for;
-    where the Hub cannot answer (offline, unreachable), the error names the folder that holds no dataset."""
-    import httpx
-
-    from membot.data.writing import default_root
-
-    try:
-        return LeRobotDataset(cfg.dataset.repo_id, root=cfg.dataset.root, revision=cfg.dataset.revision,
-                              episodes=cfg.dataset.episodes, video_backend="pyav")
-    except (OSError, httpx.TransportError) as e:
-        root = Path(cfg.dataset.root) if cfg.dataset.root else default_root(cfg.dataset.repo_id)
-        if (root / "meta" / "info.json").is_file():
-            raise  # a dataset is there: its own error
-        raise FileNotFoundError(f"dataset {cfg.dataset.repo_id}: no LeRobot dataset at {root} (no meta/info.json), "
-                                f"and the Hub could not be asked for it ({type(e).__name__}): check "
-                                "--dataset.root / --dataset.repo_id") from e
-
-
 def train(cfg: TrainPipelineConfig, progress: bool = True, on_step: Callable[[int], None] | None = None) -> Path:
     """Train (or resume) a membot policy; returns the last checkpoint's ``pretrained_model`` folder. ``on_step`` hears
     each finished step's number (and a resumed run's starting step), for progress shown elsewhere."""
@@ -87,7 +68,8 @@ def train(cfg: TrainPipelineConfig, progress: bool = True, on_step: Callable[[in
     accelerator = _accelerator(cfg.policy.device)
     main_process, rank, ranks = accelerator.is_main_process, accelerator.process_index, accelerator.num_processes
     set_seed(cfg.seed)
-    dataset = _open_dataset(cfg)
+    dataset = open_dataset(cfg.dataset.repo_id, root=cfg.dataset.root, revision=cfg.dataset.revision,
+                           episodes=cfg.dataset.episodes)  # state windows: no video decoder
     if cfg.dataset.episodes is not None and dataset.num_frames == 0:
         raise ValueError(f"dataset.episodes={cfg.dataset.episodes} selects no frames of {cfg.dataset.repo_id}")
     policy = make_policy(cfg=cfg.policy, ds_meta=dataset.meta)
