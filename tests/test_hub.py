@@ -88,6 +88,11 @@ def test_dataset_push_and_load_back_identical(hub, tmp_path):
                            "from membot.hub import open_dataset as LeRobotDataset")
     run([sys.executable, "-c", offline, tmp_path / "offline.npz"], hub_env(hub, tmp_path / "reader", offline=True))
     np.testing.assert_array_equal(np.load(tmp_path / "offline.npz")["obs"], back["obs"])
+    # membot train opens it the same way: by repo id, offline, from the cache
+    run([BIN / "membot", "train", f"--config_path={Path(__file__).resolve().parent.parent / 'train.yaml'}",
+         "--dataset.repo_id=alice/mw-reach", "--steps=1", "--batch_size=2", "--save_freq=1",
+         f"--output_dir={tmp_path / 'trained'}"], hub_env(hub, tmp_path / "reader", offline=True))
+    assert (tmp_path / "trained" / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
     # without the token the private repo is invisible, with a clear message
     denied = run([sys.executable, "-c", code, tmp_path / "x.npz"], hub_env(hub, tmp_path / "anon", token=None),
                  ok=False)
