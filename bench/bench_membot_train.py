@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld
-from membot.data.writing import default_root
+from membot.data.writing import default_root, holds_dataset
 from membot.protocols import METAWORLD_TASKS
 from membot.results import machine, write_result
 
@@ -43,7 +43,7 @@ def main() -> None:
     parser.add_argument("--window", choices=["full", "partial"], default="full", help="full: 150 steps; partial: 10")
     args = parser.parse_args()
     root = default_root(REPO_ID)
-    if not (root / "meta" / "info.json").is_file():
+    if not holds_dataset(root):
         collect_metaworld(CollectMetaWorldConfig(tasks=list(METAWORLD_TASKS), episodes=10, repo_id=REPO_ID))
     # a_{t-1} into the observer, as train.yaml trained when the committed timing ran (the policy's default since
     # leaves it out)

@@ -106,10 +106,12 @@ def open_dataset(repo_id: str, root: str | Path | None = None, **kwargs):
     """
     from lerobot.datasets.dataset_metadata import CODEBASE_VERSION
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    from lerobot.utils.constants import HF_LEROBOT_HOME, HF_LEROBOT_HUB_CACHE
+    from lerobot.utils.constants import HF_LEROBOT_HUB_CACHE
+
+    from membot.data.writing import default_root, holds_dataset
 
     kwargs.setdefault("video_backend", "pyav")
-    if root is None and constants.HF_HUB_OFFLINE and not (HF_LEROBOT_HOME / repo_id / "meta" / "info.json").is_file():
+    if root is None and constants.HF_HUB_OFFLINE and not holds_dataset(default_root(repo_id)):
         from huggingface_hub import snapshot_download
         from huggingface_hub.errors import LocalEntryNotFoundError
 
@@ -122,8 +124,8 @@ def open_dataset(repo_id: str, root: str | Path | None = None, **kwargs):
     try:
         return LeRobotDataset(repo_id, root=root, **kwargs)
     except (OSError, httpx.TransportError) as e:
-        where = Path(root) if root is not None else HF_LEROBOT_HOME / repo_id
-        if (where / "meta" / "info.json").is_file():
+        where = Path(root) if root is not None else default_root(repo_id)
+        if holds_dataset(where):
             raise  # a dataset is there: its own error
         raise FileNotFoundError(f"dataset {repo_id}: no LeRobot dataset at {where} (no meta/info.json), and the Hub "
                                 f"could not be asked for it ({type(e).__name__}): check the dataset's repo id and "

@@ -50,13 +50,13 @@ def benchmark_checkpoint(path: Path | None = None) -> Path:
     from lerobot_policy_membot import MembotConfig
 
     from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld
-    from membot.data.writing import default_root
+    from membot.data.writing import default_root, holds_dataset
     from membot.evaluation.methods import PREV_ACTION
     from membot.protocols import METAWORLD_TASKS
     from membot.training.pretrain import PretrainConfig, pretrain
 
     repo = "local/membot_bench_eval"
-    if not (default_root(repo) / "meta" / "info.json").is_file():
+    if not holds_dataset(default_root(repo)):
         collect_metaworld(CollectMetaWorldConfig(tasks=list(METAWORLD_TASKS), episodes=10, repo_id=repo))
     return pretrain(PretrainConfig(repo_id=repo, output_dir="outputs/bench_eval/train",
                                    policy=MembotConfig(observer="lstm", history="full", optimizer_lr=1e-3,

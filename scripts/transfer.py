@@ -72,7 +72,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from membot.data.writing import savefig_atomic, write_text_atomic
+from membot.data.writing import holds_dataset, savefig_atomic, write_text_atomic
 from membot.results import RESULTS, machine
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -260,7 +260,7 @@ def cross_source_checkpoint(belief: str, recipe, settings: dict, work: Path) -> 
             ensure_dataset(recipe)  # the five tasks' demos, collected as make results-tuned does when missing
         where = {t: (default_root(MW_PRETRAINING) if t == "metaworld" else ROBOMIMIC_DATA / t)
                  for t in CROSS_SOURCE[belief].sources}
-        missing = [str(w) for w in where.values() if not (w / "meta" / "info.json").is_file()]
+        missing = [str(w) for w in where.values() if not holds_dataset(w)]
         if missing:
             raise SystemExit(f"pretraining datasets {missing} are missing: run `make results-robomimic` first")
         combine(CombineConfig(sources={t: str(w) for t, w in where.items()}, repo_id=repo_id))
@@ -288,7 +288,7 @@ def task_episodes(task: str) -> list[int]:
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
     repo_id, root = held_out_data(task)
-    if not (root / "meta" / "info.json").is_file():
+    if not holds_dataset(root):
         raise SystemExit(f"{root} is missing: run `make results-new-tasks` or `make results-transfer-wider10` "
                          "(MetaWorld), or `make results-robomimic` (robosuite) first")
     episodes = LeRobotDatasetMetadata(repo_id, root=root).episodes

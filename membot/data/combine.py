@@ -21,6 +21,7 @@ from lerobot_policy_membot.sources import SOURCES_META
 from membot.data.writing import (
     default_root,
     episode_writes,
+    holds_dataset,
     interrupt_between_episodes,
     staged_root,
     write_json_atomic,
@@ -49,9 +50,9 @@ def _open(spec: str):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     path = Path(spec).expanduser()
-    if (path / "meta" / "info.json").is_file():
+    if holds_dataset(path):
         return LeRobotDataset(f"local/{path.name}", root=path, video_backend="pyav")
-    if (default_root(spec) / "meta" / "info.json").is_file():
+    if holds_dataset(default_root(spec)):
         return LeRobotDataset(spec, root=default_root(spec), video_backend="pyav")
     places = dict.fromkeys([str(path), str(default_root(spec))])  # an absolute path is both
     raise FileNotFoundError(f"source dataset {spec!r}: no meta/info.json at {' or '.join(places)}")

@@ -30,11 +30,16 @@ def default_root(repo_id: str) -> Path:
     return Path(HF_LEROBOT_HOME) / repo_id
 
 
+def holds_dataset(root: str | Path) -> bool:
+    """Whether a LeRobot dataset is at ``root`` (its meta/info.json)."""
+    return (Path(root) / "meta" / "info.json").is_file()
+
+
 def require_dataset(root: str | Path) -> Path:
-    """``root``, checked to hold a LeRobot dataset (its meta/info.json): for a folder that does not, LeRobot goes to
-    the Hub and, offline, fails with a connection traceback."""
+    """``root``, checked to hold a LeRobot dataset: for a folder that does not, LeRobot goes to the Hub and,
+    offline, fails with a connection traceback."""
     root = Path(root)
-    if not (root / "meta" / "info.json").is_file():
+    if not holds_dataset(root):
         raise FileNotFoundError(f"no LeRobot dataset at {root.resolve()} (no meta/info.json): name its folder "
                                 "with --root, or a dataset under $HF_LEROBOT_HOME with --repo_id")
     return root

@@ -61,10 +61,10 @@ log = logging.getLogger(__name__)
 def dataset_location(cfg: EvalDropoutConfig) -> tuple[Path, bool]:
     """The run's MetaWorld dataset folder (``dataset_root``, else LeRobot's home for its repo id) and whether a
     LeRobot dataset is there (its meta/info.json)."""
-    from membot.data.writing import default_root
+    from membot.data.writing import default_root, holds_dataset
 
     root = Path(cfg.dataset_root) if cfg.dataset_root else default_root(cfg.dataset_repo_id)
-    return root, (root / "meta" / "info.json").is_file()
+    return root, holds_dataset(root)
 
 
 def ensure_dataset(cfg: EvalDropoutConfig, start_method: str | None = None,
