@@ -1,7 +1,7 @@
 # lerobot-train --config_path=train.yaml
 # Pretrain MEMBOT-LSTM (full history) on the local multi-task MetaWorld dataset with the paper's settings:
 # 10,000 steps, batch 256, Adam lr 1e-4, lambda = 1.0. Make the dataset first:
-#   membot collect metaworld --config_path=datasets/metaworld_standard.yaml
+#   membot collect metaworld --config_path=dataset_specs/metaworld_standard.yaml
 # Any key can be overridden on the command line, e.g. --steps=200 --policy.observer=ssm.
 dataset:
   repo_id: local/metaworld_standard   # read from $HF_LEROBOT_HOME/local/metaworld_standard; set root: to move it

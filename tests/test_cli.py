@@ -1,5 +1,7 @@
 """Every `membot` command answers --help with its options (help text comes from the configs' comments)."""
 
+from pathlib import Path
+
 import pytest
 
 from membot.cli.main import COMMANDS, main
@@ -85,3 +87,37 @@ def test_info_summarizes_a_local_dataset_and_names_a_missing_one(small_dataset, 
     assert code == 2 and err.strip() == (f"membot info: error: no LeRobot dataset at {tmp_path / 'nothing'} (no "
                                          "meta/info.json): name its folder with --root, or a dataset under "
                                          "$HF_LEROBOT_HOME with --repo_id")
+
+
+ROOT = Path(__file__).resolve().parent.parent
+SPECS = sorted((ROOT / "dataset_specs").glob("*.yaml"))
+
+
+@pytest.mark.parametrize("spec", SPECS, ids=lambda p: p.name)
+def test_each_dataset_spec_parses_as_its_command_says_and_matches_its_row_in_the_specs_readme(spec):
+    """The specs are configs a user runs as written: a field renamed in the config would make them fail."""
+    from membot.cli.main import _parse
+    from membot.data.metaworld import CollectMetaWorldConfig
+    from membot.protocols import get_protocol
+
+    assert spec.read_text().splitlines()[0] == f"# membot collect metaworld --config_path=dataset_specs/{spec.name}"
+    cfg = _parse(CollectMetaWorldConfig, [f"--config_path={spec}"])
+    rows = [line for line in (ROOT / "dataset_specs/README.md").read_text().splitlines()
+            if line.startswith(f"| `{spec.name}` |")]
+    assert len(rows) == 1, f"dataset_specs/README.md has {len(rows)} table rows for {spec.name}"
+    _, _, protocol, tasks, episodes, _ = (cell.strip() for cell in rows[0].split("|"))
+    assert protocol.split(":")[0] == cfg.protocol
+    assert get_protocol(cfg.protocol).demo_episodes > 0 and int(episodes) == cfg.episodes_per_task
+    assert tasks == f"{len(cfg.tasks)} MetaWorld MT1 tasks"
+
+
+def test_no_folder_of_the_repository_can_stand_in_for_hugging_faces_datasets_package():
+    """A top-level ``datasets`` folder (even without ``__init__.py``) is a candidate for ``import datasets`` when run
+    from the repository root; Hugging Face's own package must be what every command imports."""
+    import subprocess
+    import sys
+
+    assert not (ROOT / "datasets").exists()
+    found = subprocess.run([sys.executable, "-c", "import datasets; print(datasets.__file__)"], cwd=ROOT,
+                           capture_output=True, text=True, check=True).stdout.strip()
+    assert "site-packages" in found and not found.startswith(str(ROOT / "datasets"))

@@ -3,7 +3,7 @@
 Examples::
 
     membot collect metaworld --tasks='[reach-v3,push-v3]' --episodes=5 --overwrite=true
-    membot collect metaworld --config_path=datasets/metaworld_standard.yaml
+    membot collect metaworld --config_path=dataset_specs/metaworld_standard.yaml
     membot info --repo_id=local/metaworld_standard
     membot record robosuite --env_name=Lift --episodes=50 --output=outputs/robomimic/lift.hdf5
     membot convert robomimic outputs/robomimic/lift.hdf5 --repo_id=local/robomimic_lift
