@@ -121,3 +121,11 @@ def test_no_folder_of_the_repository_can_stand_in_for_hugging_faces_datasets_pac
     found = subprocess.run([sys.executable, "-c", "import datasets; print(datasets.__file__)"], cwd=ROOT,
                            capture_output=True, text=True, check=True).stdout.strip()
     assert "site-packages" in found and not found.startswith(str(ROOT / "datasets"))
+
+
+def test_a_bad_task_name_is_the_only_line_the_installed_command_prints(membot_cli):
+    """Libraries' INFO lines (PyOpenGL's on importing MetaWorld) would sit above the error a user has to read."""
+    code, stderr = membot_cli(["eval-dropout", "--preset=small", "--tasks=[reach-v9]"], executable=True)
+    lines = stderr.splitlines()
+    assert code == 2 and len(lines) == 1, stderr
+    assert lines[0].startswith("membot eval-dropout: error: unknown MetaWorld task 'reach-v9'")

@@ -319,6 +319,11 @@ def _user_errors() -> tuple[type[Exception], ...]:
     return (ValueError, FileExistsError, FileNotFoundError) + ((hub.HubError,) if hub else ())
 
 
+# libraries that log at INFO what no user acts on (PyOpenGL: "No OpenGL_accelerate module loaded", on every command
+# that imports MetaWorld; matplotlib: its font cache being built)
+QUIET_LOGGERS = ("OpenGL", "matplotlib")
+
+
 def _usage() -> str:
     rows = "\n".join(f"  membot {' '.join(k):<20} {doc}" for k, (_, doc) in COMMANDS.items())
     return f"usage: membot <command> [--key=value ...] [--config_path=FILE]\n\ncommands:\n{rows}\n"
@@ -329,6 +334,8 @@ def main(argv: list[str] | None = None) -> int:
     if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
         os.environ["MUJOCO_GL"] = "egl"  # offscreen rendering (cameras) on a headless machine; read at MuJoCo's import
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    for name in QUIET_LOGGERS:  # LeRobot reports on the root logger at INFO; these libraries' INFO lines are noise
+        logging.getLogger(name).setLevel(logging.WARNING)
     for n in (2, 1):
         key = tuple(argv[:n])
         if key in COMMANDS:
