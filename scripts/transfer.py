@@ -69,6 +69,7 @@ import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
 
@@ -195,6 +196,27 @@ def candidate_of(belief: str, candidate: str | None = None) -> str:
     return name
 
 
+def _recipe(belief: str, candidate: str | None, train_seed: int | None = None) -> tuple[Any, dict]:
+    """The tuning run's validation sweep that pretrains the belief's recipe, and what the runs record of it: the
+    candidate's settings, the pretraining tasks and the reach experts' aim."""
+    from membot.evaluation.tuning import CANDIDATES, TuneDropoutConfig
+
+    _, aim = TUNED_BELIEFS.get(belief, TUNED_BELIEFS["tuned5"])
+    name = candidate_of(belief, candidate)
+    tuning = TuneDropoutConfig(expert_aim=aim)
+    recipe = tuning.validation_sweep(name, train_seed if train_seed is not None else tuning.train_seeds[0])
+    return recipe, {"candidate": name, **vars(CANDIDATES[name]), "pretraining_tasks": list(recipe.tasks),
+                    "expert_aim": aim}
+
+
+def tuned_settings(belief: str, candidate: str | None = None) -> dict:
+    """What ``pretrained_checkpoint`` returns beside a tuned belief's checkpoint, without training it: the runs that
+    start from scratch need only these settings."""
+    if belief not in TUNED_BELIEFS:
+        raise SystemExit(f"belief {belief!r} is not a tuned belief {sorted(TUNED_BELIEFS)}")
+    return _recipe(belief, candidate)[1]
+
+
 def pretrained_checkpoint(belief: str, work: Path, candidate: str | None = None,
                           train_seed: int | None = None) -> tuple[Path, dict]:
     """The belief's MEMBOT-LSTM (Partial-10) checkpoint, its pretraining tasks and its candidate settings: the ones
@@ -206,24 +228,19 @@ def pretrained_checkpoint(belief: str, work: Path, candidate: str | None = None,
     from membot.data.writing import MEMBOT_META
     from membot.evaluation.sweep import ensure_dataset
     from membot.evaluation.sweep_training import checkpoint_dir, ensure_checkpoints
-    from membot.evaluation.tuning import CANDIDATES, TuneDropoutConfig
 
-    _, aim = TUNED_BELIEFS.get(belief, TUNED_BELIEFS["tuned5"])
-    name = candidate_of(belief, candidate)
-    tuning = TuneDropoutConfig(expert_aim=aim)
-    recipe = tuning.validation_sweep(name, train_seed if train_seed is not None else tuning.train_seeds[0])
-    settings = {"candidate": name, **vars(CANDIDATES[name])}
+    recipe, tuned = _recipe(belief, candidate, train_seed)
+    settings = {k: v for k, v in tuned.items() if k not in ("pretraining_tasks", "expert_aim")}
     if train_seed is not None and belief in CROSS_SOURCE:
         raise SystemExit(f"--belief-seeds applies to the tuned and wide beliefs "
                          f"{sorted([*TUNED_BELIEFS, *WIDE_BELIEFS])}, not {belief}")
     if belief in TUNED_BELIEFS:
         # the tuning run's own validation checkpoint; trained here (its demos collected) when that run has not been
         # made: the training seed does not depend on the other methods, so the weights are the ones it would train
-        tuned = dataclasses.replace(recipe, methods=["membot_lstm_partial10"])
-        ensure_dataset(tuned)
-        ensure_checkpoints(tuned)
-        return checkpoint_dir(tuned, "membot_lstm_partial10"), {**settings, "pretraining_tasks": list(recipe.tasks),
-                                                                 "expert_aim": aim}
+        run = dataclasses.replace(recipe, methods=["membot_lstm_partial10"])
+        ensure_dataset(run)
+        ensure_checkpoints(run)
+        return checkpoint_dir(run, "membot_lstm_partial10"), tuned
     if belief in CROSS_SOURCE:
         cross = CROSS_SOURCE[belief]
         path = cross_source_checkpoint(belief, recipe, settings, work)

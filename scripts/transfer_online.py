@@ -12,18 +12,23 @@ here when missing, as are the belief and the held-out demos):
   scratch   the same architecture and settings from random initialisation
   new_head  no offline step: the belief itself with `membot finetune --policy.new_task=true`, whose new head (and
             input map, fitted on the N demos) learns online from the BC steps and SAC alone
+  memoryless  make results-transfer's memoryless row: a memoryless policy with an MLP encoder (memoryless_encoder),
+            from random initialisation on the same demos; it needs no belief, so a run of it alone (with scratch or
+            not) trains none
 
 Online, both run `membot finetune` as scripts/finetune_curves.py runs its sac_bc variant: UTD 0.5, 500 env steps
 collected and 500 critic-only updates first, TD3+BC's anchor (`membot finetune`'s default weight), a BC step every 2
 updates; the BC steps and the anchor see the same N demos (--demo_episodes) and nothing else. transfer and new_head keep
-the belief frozen online as offline (--joint_encoder=false: the head and the critics learn); scratch trains every part.
+the belief frozen online as offline (--joint_encoder=false: the head and the critics learn); scratch and memoryless
+train every part.
 Training episodes run at iid p = --p on the training positions (MT1 seed 0 + s). Each start is evaluated before
 finetuning (env step 0) and --evals times during it on the test split (positions MT1(task, seed 1000), deterministic
 actions, iid dropout at --p, masks by episode). Nothing is chosen on these cells: the SAC settings are
 finetune_curves'.
 
-Sample efficiency: the env steps each start needs to reach 90% of the from-scratch plateau (scratch's best evaluation,
-pooled over seeds), and the ratio scratch / transfer. Runs resume from their checkpoints under --work-dir.
+Sample efficiency (when scratch runs): the env steps each start needs to reach 90% of the from-scratch plateau
+(scratch's best evaluation, pooled over seeds), and the ratio scratch / transfer. Runs resume from their checkpoints
+under --work-dir.
 Writes {curves.csv, summary.md, summary.json, fig_transfer_online.png} to --out (results/transfer_online).
 """
 
@@ -41,7 +46,10 @@ from membot.finetune import FinetuneConfig
 from membot.results import RESULTS, machine
 
 ROOT = Path(__file__).resolve().parent.parent
-VARIANTS = ("transfer", "scratch", "new_head")
+VARIANTS = ("transfer", "scratch", "new_head", "memoryless")
+BELIEF_VARIANTS = ("transfer", "new_head")  # the starts that need the pretrained belief
+DEFAULT_VARIANTS = ("transfer", "scratch", "new_head")
+DEFAULT_OUT = RESULTS / "transfer_online"
 ANCHOR = FinetuneConfig.actor_bc_weight
 OFFLINE_STEPS = 1000  # make results-transfer's --steps: the starts are its runs
 
@@ -68,7 +76,7 @@ def job(args: tuple) -> list[dict]:
                          env=FinetuneEnv(task=task, dropout=DropoutConfig(p=p)),
                          output_dir=str(out), demo_repo_id=repo_id, demo_root=str(root), demo_episodes=episodes,
                          total_env_steps=env_steps, learning_starts=min(500, env_steps // 4), actor_starts=500,
-                         utd=0.5, actor_bc_weight=ANCHOR, joint_encoder=variant == "scratch", seed=seed,
+                         utd=0.5, actor_bc_weight=ANCHOR, joint_encoder=variant not in BELIEF_VARIANTS, seed=seed,
                          eval_every=max(1, env_steps // evals), eval_episodes=eval_episodes,
                          save_every=max(1, env_steps // evals), resume=True, progress=False)
     curve, speed = finetune_curve(cfg, evaluate_start=variant != "new_head")  # new_head's start is made online
@@ -93,7 +101,7 @@ def pooled(curves: pd.DataFrame, eval_episodes: int) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def efficiency(cells: pd.DataFrame, task: str, variants=VARIANTS) -> dict:
+def efficiency(cells: pd.DataFrame, task: str, variants=DEFAULT_VARIANTS) -> dict:
     """Env steps each start needs to reach 90% of the from-scratch plateau (its best pooled evaluation), and the ratio
     scratch / start for the others: None where one never reaches the bar, inf where a start is at the bar before
     any env step and scratch is not."""
@@ -145,7 +153,57 @@ def _transfer_only(meta: dict) -> str:
     return "" if set(tasks) >= set(meta["tasks"]) else f" (transfer runs online on {', '.join(tasks)} only)"
 
 
-COLORS = {"transfer": "tab:blue", "scratch": "tab:gray", "new_head": "tab:green"}
+COLORS = {"transfer": "tab:blue", "scratch": "tab:gray", "new_head": "tab:green", "memoryless": "tab:orange"}
+
+
+def _starts_text(meta: dict) -> str:
+    """What each start of the run is, in the summary's words."""
+    variants, n = meta["variants"], meta["demos"]
+    settings = meta["settings"]
+    parts = []
+    if meta["pretrained"] is not None:
+        parts.append(f"Belief: `{meta['pretrained']}` ({settings['candidate']}, pretrained on "
+                     f"{', '.join(settings['pretraining_tasks'])}). Starts: transfer and scratch are make "
+                     f"results-transfer's offline runs at N = {n} demos ({OFFLINE_STEPS} steps at batch 64): the "
+                     "belief frozen with the task's input map and a new head, and the same architecture and settings "
+                     "from random initialisation; new_head is the belief with `--policy.new_task=true`, its head "
+                     f"learning online only{_transfer_only(meta)}.")
+    else:
+        parts.append(f"No belief: every start here is trained from random initialisation, at the settings of "
+                     f"{settings['candidate']} (the tuned belief's, pretrained on "
+                     f"{', '.join(settings['pretraining_tasks'])}).")
+    if "memoryless" in variants:
+        parts.append(f"memoryless is make results-transfer's offline memoryless run at N = {n} demos ({OFFLINE_STEPS} "
+                     "steps at batch 64): a memoryless policy with an MLP encoder (memoryless_encoder: the current "
+                     "frame only, zeroed when it is dropped).")
+    return " ".join(parts)
+
+
+def _frozen_text(variants) -> str:
+    frozen = [v for v in variants if v in BELIEF_VARIANTS]
+    trained = [v for v in variants if v not in BELIEF_VARIANTS]
+    if frozen == ["transfer", "new_head"] and trained == ["scratch"]:  # the words of the committed run
+        return "the belief stays frozen (--joint_encoder=false) for transfer and new_head, scratch trains every part."
+    return "; ".join(
+        ([f"the belief stays frozen (--joint_encoder=false) for {' and '.join(frozen)}"] if frozen else [])
+        + ([f"{' and '.join(trained)} {'trains' if len(trained) == 1 else 'train'} every part"] if trained else [])
+    ) + "."
+
+
+def _efficiency_lines(eff: list[dict], meta: dict, others: list[str], met: dict) -> list[str]:
+    lines = ["", "Sample efficiency: env steps to reach 90% of the from-scratch plateau (scratch's best pooled "
+              f"evaluation); the issue's target is a ratio scratch / transfer >= 2 at p = {meta['p']}.\n",
+              "| task | scratch plateau | bar | scratch needs | " + " | ".join(f"{v} needs (ratio)" for v in others)
+              + " |", "|---|---|---|---|" + "---|" * len(others)]
+    for e in eff:
+        need = e["env_steps_needed"]
+        lines.append(f"| {e['task']} | {e['scratch_plateau']:.0f}% | {e['bar']:.0f}% | "
+                     + " | ".join("-" if v not in need else ("not reached" if need[v] is None else f"{need[v]:,}")
+                                  + ("" if v == "scratch" else f" ({_ratio(e, v)})") for v in ("scratch", *others))
+                     + " |")  # "-": a start not run on this task (--transfer-tasks)
+    lines += ["", "Tasks with a ratio >= 2 (the target asks for at least three): " + "; ".join(
+        f"{v} {len(t)} of {n}" + (f" ({', '.join(t)})" if t else "") for v, (t, n) in met.items()) + "."]
+    return lines
 
 
 def report(curves: pd.DataFrame, speed: list[dict], meta: dict, out: Path) -> None:
@@ -157,19 +215,16 @@ def report(curves: pd.DataFrame, speed: list[dict], meta: dict, out: Path) -> No
     variants = tuple(meta["variants"])
     others = [v for v in variants if v != "scratch"]
     cells = pooled(curves, meta["eval_episodes"])
-    eff = [efficiency(cells, t, starts_on(meta, t)) for t in meta["tasks"]]
+    eff = [efficiency(cells, t, starts_on(meta, t)) for t in meta["tasks"]] if "scratch" in variants else []
+    met = {v: tasks_at_target(eff, v) for v in others} if eff else {}
     steps = sorted(cells.env_steps.unique())
-    lines = ["# Online adaptation to held-out tasks (`make results-transfer-online`)\n",
-             f"Command: `{meta['command']}`. Belief: `{meta['pretrained']}` ({meta['settings']['candidate']}, "
-             f"pretrained on {', '.join(meta['settings']['pretraining_tasks'])}). Starts: transfer and scratch are "
-             f"make results-transfer's offline runs at N = {meta['demos']} demos ({OFFLINE_STEPS} steps at batch 64): "
-             "the belief frozen with the task's input map and a new head, and the same architecture and settings "
-             "from random initialisation; new_head is the belief with `--policy.new_task=true`, its head learning "
-             f"online only{_transfer_only(meta)}. Online: `membot finetune` for {meta['env_steps']:,} env steps a "
+    lines = [f"# Online adaptation to held-out tasks (`make {meta.get('target', 'results-transfer-online')}`)\n",
+             f"Command: `{meta['command']}`. {_starts_text(meta)} Online: `membot finetune` for "
+             f"{meta['env_steps']:,} env steps a "
              f"run, training episodes at iid p = {meta['p']}, UTD 0.5, 500 critic-only updates first, TD3+BC's "
              f"anchor (weight {ANCHOR}), "
-             f"BC steps on the same {meta['demos']} demos; the belief stays frozen (--joint_encoder=false) for "
-             f"transfer and new_head, scratch trains every part. Seeds {meta['seeds']}; each evaluation is "
+             f"BC steps on the same {meta['demos']} demos; {_frozen_text(variants)} Seeds {meta['seeds']}; each "
+             f"evaluation is "
              f"{meta['eval_episodes']} test episodes (MT1 seed 1000, deterministic actions, iid p = {meta['p']}); env "
              f"step 0 is the offline start. Machine: {meta['machine']['cpu']}, {meta['machine']['cores']} cores; wall "
              f"time {meta['wall_time_s'] / 60:.1f} min (runs already in the work dir are reused). Nothing was chosen "
@@ -183,19 +238,10 @@ def report(curves: pd.DataFrame, speed: list[dict], meta: dict, out: Path) -> No
                 f"{row.loc[s, 'success']:.0f} [{row.loc[s, 'low']:.0f}-{row.loc[s, 'high']:.0f}] "
                 f"({'/'.join(f'{x:.0f}' for x in row.loc[s, 'per_seed'])})" if s in row.index else "-"
                 for s in steps) + " |")
-    lines += ["", "Sample efficiency: env steps to reach 90% of the from-scratch plateau (scratch's best pooled "
-              f"evaluation); the issue's target is a ratio scratch / transfer >= 2 at p = {meta['p']}.\n",
-              "| task | scratch plateau | bar | scratch needs | " + " | ".join(f"{v} needs (ratio)" for v in others)
-              + " |", "|---|---|---|---|" + "---|" * len(others)]
-    for e in eff:
-        need = e["env_steps_needed"]
-        lines.append(f"| {e['task']} | {e['scratch_plateau']:.0f}% | {e['bar']:.0f}% | "
-                     + " | ".join("-" if v not in need else ("not reached" if need[v] is None else f"{need[v]:,}")
-                                  + ("" if v == "scratch" else f" ({_ratio(e, v)})") for v in ("scratch", *others))
-                     + " |")  # "-": a start not run on this task (--transfer-tasks)
-    met = {v: tasks_at_target(eff, v) for v in others}
-    lines += ["", "Tasks with a ratio >= 2 (the target asks for at least three): " + "; ".join(
-        f"{v} {len(t)} of {n}" + (f" ({', '.join(t)})" if t else "") for v, (t, n) in met.items()) + "."]
+    if "scratch" not in variants:
+        lines += ["", "No scratch start ran here, so no env-step ratio is read."]
+    else:
+        lines += _efficiency_lines(eff, meta, others, met)
     rates = [r["env_steps"] / r["seconds"] for r in speed if r["seconds"] > 0]
     if rates:
         lines += ["", f"Finetuning time from the runs' own logs: {sum(r['seconds'] for r in speed) / 60:.0f} min over "
@@ -226,7 +272,7 @@ def main() -> None:
     parser.add_argument("--evals", type=int, default=5, help="evaluations during each run")
     parser.add_argument("--eval-episodes", type=int, default=20)
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="offline and online seeds")
-    parser.add_argument("--variants", nargs="+", choices=VARIANTS, default=list(VARIANTS))
+    parser.add_argument("--variants", nargs="+", choices=VARIANTS, default=list(DEFAULT_VARIANTS))
     parser.add_argument("--transfer-tasks", nargs="+", default=None,
                         help="the tasks on which the transfer start runs online too (default: every --tasks one)")
     parser.add_argument("--p", type=float, default=0.5, help="iid observation probability, online and in evaluation")
@@ -234,11 +280,10 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--work-dir", type=Path, default=ROOT / "outputs" / "transfer",
                         help="make results-transfer's work folder, whose offline runs are the starts")
-    parser.add_argument("--out", type=Path, default=RESULTS / "transfer_online")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    parser.add_argument("--make-target", default="results-transfer-online", help="the target the summary names")
     parser.add_argument("--report-only", action="store_true", help="rewrite the tables and plot from curves.csv")
     args = parser.parse_args()
-    if "scratch" not in args.variants:
-        raise SystemExit(f"--variants {args.variants} needs scratch (the ratio's reference)")
     if args.report_only:
         saved = json.loads((args.out / "summary.json").read_text())
         meta = {k: v for k, v in saved.items() if k not in ("cells", "efficiency", "at_target", "speed")}
@@ -255,7 +300,10 @@ def main() -> None:
 
     start = time.perf_counter()
     transfer.ensure_held_out_data(args.tasks)
-    pretrained, settings = transfer.pretrained_checkpoint("tuned5", args.work_dir, args.candidate)
+    if set(args.variants) & set(BELIEF_VARIANTS):
+        pretrained, settings = transfer.pretrained_checkpoint("tuned5", args.work_dir, args.candidate)
+    else:  # only starts from random initialisation: no belief to train
+        pretrained, settings = None, transfer.tuned_settings("tuned5", args.candidate)
     jobs = [(v, t, args.demos, s, settings, pretrained, args.work_dir, args.env_steps, args.evals,
              args.eval_episodes, args.p) for t in args.tasks for s in args.seeds for v in args.variants
             if v != "transfer" or t in args.transfer_tasks]
@@ -274,8 +322,10 @@ def main() -> None:
         (("candidate", settings["candidate"]), ("tasks", args.tasks), ("demos", args.demos),
          ("env-steps", args.env_steps), ("evals", args.evals), ("eval-episodes", args.eval_episodes),
          ("seeds", args.seeds), ("variants", args.variants), ("p", args.p))) + (
-        "" if args.transfer_tasks == args.tasks else f" --transfer-tasks {' '.join(args.transfer_tasks)}")
-    meta = {"command": command, "pretrained": transfer._shown(pretrained),
+        "" if args.transfer_tasks == args.tasks else f" --transfer-tasks {' '.join(args.transfer_tasks)}") + (
+        "" if args.out.resolve() == DEFAULT_OUT.resolve() else f" --out {transfer._shown(args.out.resolve())}")
+    meta = {"command": command, "pretrained": None if pretrained is None else transfer._shown(pretrained),
+            "target": args.make_target,
             "settings": settings, "tasks": args.tasks, "demos": args.demos, "env_steps": args.env_steps,
             "evals": args.evals, "eval_episodes": args.eval_episodes, "seeds": args.seeds, "p": args.p,
             "variants": args.variants, "transfer_tasks": args.transfer_tasks,

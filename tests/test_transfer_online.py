@@ -2,6 +2,7 @@
 start needs to reach 90% of the from-scratch plateau from those pooled curves."""
 
 import importlib.util
+import json
 import math
 import sys
 from pathlib import Path
@@ -65,3 +66,29 @@ def test_the_target_counts_only_the_tasks_a_start_ran_on():
     assert "transfer" not in eff[1]["ratios"]
     assert online.tasks_at_target(eff, "transfer") == (["a"], 1)  # at the bar from the start, scratch is not
     assert online.tasks_at_target(eff, "new_head") == ([], 2)  # a: 1x (1,000 / 1,000); b: 1x
+
+
+def test_the_committed_summary_is_written_again_word_for_word_from_its_curves(tmp_path):
+    """The summary's words follow the starts that ran; for the committed run they are the ones it was published with."""
+    committed = Path(__file__).parents[1] / "results" / "transfer_online"
+    saved = json.loads((committed / "summary.json").read_text())
+    meta = {k: v for k, v in saved.items() if k not in ("cells", "efficiency", "at_target", "speed")}
+    online.report(pd.read_csv(committed / "curves.csv"), saved["speed"], meta, tmp_path)
+    assert (tmp_path / "summary.md").read_text() == (committed / "summary.md").read_text()
+    assert json.loads((tmp_path / "summary.json").read_text()) == saved
+
+
+def test_a_run_without_scratch_or_belief_reads_no_ratio_and_says_every_part_trains(tmp_path):
+    meta = {"command": "python scripts/transfer_online.py --variants memoryless", "pretrained": None,
+            "settings": {"candidate": "c", "pretraining_tasks": ["reach-v3"]}, "tasks": ["coffee-button-v3"],
+            "demos": 3, "env_steps": 1000, "evals": 1, "eval_episodes": 20, "seeds": [0, 1], "p": 1.0,
+            "variants": ["memoryless"], "transfer_tasks": ["coffee-button-v3"], "target": "results-x",
+            "machine": {"cpu": "cpu", "cores": 2}, "wall_time_s": 1.0}
+    online.report(curves({"memoryless": {0: [50.0, 60.0], 1050: [80.0, 90.0]}}), [], meta, tmp_path)
+    text = (tmp_path / "summary.md").read_text()
+    assert "(`make results-x`)" in text and "No belief: every start here is trained from random initialisation" in text
+    assert "memoryless trains every part." in text and "frozen" not in text
+    assert "No scratch start ran here, so no env-step ratio is read." in text and "Sample efficiency" not in text
+    assert "| coffee-button-v3 | memoryless | 55 [" in text
+    saved = json.loads((tmp_path / "summary.json").read_text())
+    assert saved["efficiency"] == [] and saved["at_target"] == {}
