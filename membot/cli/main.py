@@ -248,6 +248,15 @@ def _tune_dropout(args: list[str]) -> None:
     print(f"tune-dropout results: {out} (selection.md: the validation scores and the choice)")
 
 
+def _eval_offline(args: list[str]) -> None:
+    from membot.evaluation.offline import EvalOfflineConfig, run_eval_offline
+
+    out = run_eval_offline(_parse(EvalOfflineConfig, args), command=" ".join(["membot eval-offline", *args]))
+    summary = (out / "summary.md").read_text()
+    print("\n" + summary[summary.index("**every step**"):summary.index("Checkpoints:")].strip() + "\n")
+    print(f"eval-offline results: {out} (summary.md, summary.json, episodes.csv)")
+
+
 def _trace(args: list[str]) -> None:
     from membot.evaluation.trace import TraceConfig, trace
 
@@ -267,6 +276,7 @@ COMMANDS: dict[tuple[str, ...], tuple[Callable[[list[str]], None], str]] = {
     ("push", "dataset"): (_push("dataset"), "push a local LeRobot dataset to the Hub"),
     ("push", "policy"): (_push("policy"), "push a membot checkpoint (pretrained_model folder) to the Hub"),
     ("eval-dropout",): (_eval_dropout, "success and return vs observation probability p (trains what is missing)"),
+    ("eval-offline",): (_eval_offline, "action error vs p on a dataset's recorded episodes (no simulator needed)"),
     ("tune-dropout",): (_tune_dropout, "choose each method's training settings on the validation split, report test"),
     ("trace",): (_trace, "every step of a sweep's episodes (eval-dropout's options; trains nothing) -> CSV"),
 }

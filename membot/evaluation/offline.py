@@ -1,0 +1,243 @@
+"""Dropout measured on recorded episodes, without a simulator: how far a policy's actions fall from a dataset's
+when frames go missing (``membot eval-offline``).
+
+A real robot's dataset has no simulator to roll out in, so ``eval-dropout``'s success rate cannot be had. What can
+be had is the question a belief answers: given the frames that arrived, what action comes next? Each checkpoint acts
+step by step (``act``, one belief per episode, as on the robot) along each recorded episode, the frames its mask drops
+zeroed, and its action is compared with the recorded one. The error is open-loop: the recorded states go on whatever
+the policy does, so a small error is necessary for acting well under dropout, not proof of it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from membot.dropout import DropoutConfig, episode_rng, sample_mask
+
+COLUMNS = ("checkpoint", "p", "episode", "task", "steps", "dropped", "nmse", "nmse_dropped", "nmse_observed", "mse")
+
+
+@dataclass
+class EvalOfflineConfig:
+    """``membot eval-offline``: action error against p on a LeRobot dataset's episodes, one row per checkpoint."""
+
+    # name -> pretrained_model folder or Hub repo id, e.g. {membot: outputs/a/..., memoryless: outputs/b/...}
+    checkpoints: dict[str, str] = field(default_factory=dict)
+    dataset_repo_id: str = ""
+    dataset_root: str | None = None  # default $HF_LEROBOT_HOME/<dataset_repo_id>
+    # the episodes to replay (held out from training, so the error is not memorised); None: every episode
+    episodes: list[int] | None = None
+    ps: list[float] = field(default_factory=lambda: [0.25, 0.5, 0.75, 1.0])  # probability that a frame arrives
+    mode: str = "iid"  # iid | burst (Gilbert-Elliott outages of mean length mean_outage frames)
+    mean_outage: float = 5.0
+    # an episode's mask is a function of (mask_seed, episode index) alone: every checkpoint meets the same outages
+    mask_seed: int = 0
+    output_dir: str = "outputs/eval_offline"
+    device: str | None = None  # where the checkpoints act: None picks CUDA when present, else the CPU; or name one
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        if not self.checkpoints:
+            raise ValueError("checkpoints is empty: name at least one, e.g. --checkpoints='{membot: DIR}'")
+        if not self.dataset_repo_id:
+            raise ValueError("dataset_repo_id is empty: name the LeRobot dataset whose episodes to replay")
+        if not self.ps:
+            raise ValueError("ps is empty: name at least one observation probability")
+        for p in self.ps:
+            DropoutConfig(mode=self.mode, p=p, mean_outage=self.mean_outage)  # p in [0, 1], mode and L checked
+        if self.episodes is not None and not self.episodes:
+            raise ValueError("episodes is empty: leave it unset to replay every episode")
+
+
+@dataclass
+class Episodes:
+    """The replayed episodes' states (N, T, D) and actions (N, T, A), zero-padded past each one's ``length``."""
+
+    index: list[int]
+    task: list[str]
+    length: np.ndarray
+    states: np.ndarray
+    actions: np.ndarray
+    action_var: np.ndarray  # (A,) the dataset's action variance: what predicting the mean action scores per entry
+
+
+def read_episodes(cfg: EvalOfflineConfig) -> Episodes:
+    """The chosen episodes of the dataset, held in memory (one column read, not a query per frame)."""
+    from lerobot.utils.constants import ACTION, OBS_STATE
+
+    from membot.hub import open_dataset
+
+    dataset = open_dataset(cfg.dataset_repo_id, cfg.dataset_root)
+    for key in (OBS_STATE, ACTION):
+        if key not in dataset.features:
+            raise ValueError(f"dataset {cfg.dataset_repo_id} has no {key!r} feature; it has {sorted(dataset.features)}")
+    table = dataset.hf_dataset.with_format(None).with_format("numpy")
+    episode_of = np.asarray(table["episode_index"], dtype=np.int64)
+    states = np.asarray(table[OBS_STATE], dtype=np.float32)
+    actions = np.asarray(table[ACTION], dtype=np.float32)
+    task_index = np.asarray(table["task_index"], dtype=np.int64)
+    tasks = dataset.meta.tasks
+    name_of = {int(i): t for t, i in zip(tasks.index, tasks["task_index"], strict=True)}
+    present = sorted(set(episode_of.tolist()))
+    wanted = present if cfg.episodes is None else list(cfg.episodes)
+    missing = sorted(set(wanted) - set(present))
+    if missing:
+        raise ValueError(f"dataset {cfg.dataset_repo_id} has no episode(s) {missing}; it holds {len(present)} "
+                         f"(indices {present[0]}-{present[-1]})")
+    rows = [np.flatnonzero(episode_of == e) for e in wanted]
+    length = np.array([len(r) for r in rows])
+    n, t = len(rows), int(length.max())
+    padded_s = np.zeros((n, t, states.shape[1]), dtype=np.float32)
+    padded_a = np.zeros((n, t, actions.shape[1]), dtype=np.float32)
+    for i, r in enumerate(rows):
+        padded_s[i, :len(r)], padded_a[i, :len(r)] = states[r], actions[r]
+    return Episodes(index=wanted, task=[name_of[int(task_index[r[0]])] for r in rows], length=length,
+                    states=padded_s, actions=padded_a, action_var=actions.var(axis=0))
+
+
+def check_fits(name: str, path: Path, policy: Any, episodes: Episodes, repo_id: str) -> None:
+    """A checkpoint must take the dataset's state and act in its action space, and know every replayed task."""
+    from lerobot.utils.constants import ACTION, OBS_STATE
+
+    cfg = policy.config
+    images = sorted(k for k, f in cfg.input_features.items() if f.type.name == "VISUAL")
+    if images:
+        raise ValueError(f"checkpoint {name} ({path}) takes camera images {images}; eval-offline replays states only")
+    state, action = cfg.input_features[OBS_STATE].shape[-1], cfg.output_features[ACTION].shape[-1]
+    if (state, action) != (episodes.states.shape[-1], episodes.actions.shape[-1]):
+        raise ValueError(f"checkpoint {name} ({path}) takes states of {state} and acts in {action} entries; dataset "
+                         f"{repo_id} has states of {episodes.states.shape[-1]} and actions of "
+                         f"{episodes.actions.shape[-1]}")
+    known = getattr(cfg, "task_names", None)
+    unknown = sorted(set(episodes.task) - set(known)) if known else []
+    if unknown:
+        raise ValueError(f"checkpoint {name} ({path}) has no head for task(s) {unknown} of dataset {repo_id}; it "
+                         f"knows {known}")
+
+
+def replay(policy: Any, pre: Any, post: Any, episodes: Episodes, masks: np.ndarray, bar: Any = None) -> np.ndarray:
+    """The policy's actions (N, T, A) along every episode at once, one belief each, the frames whose mask is False
+    zeroed (an all-zero state is an outage to a MEMBOT policy, and what any other policy would be given)."""
+    from membot.checkpoints import act
+
+    policy.reset()
+    out = np.zeros_like(episodes.actions)
+    for t in range(episodes.states.shape[1]):
+        frame = np.where(masks[:, t, None], episodes.states[:, t], 0.0).astype(np.float32)
+        out[:, t] = act(policy, pre, post, frame, episodes.task)
+        if bar is not None:
+            bar.update(1)
+    return out
+
+
+def episode_errors(predicted: np.ndarray, episodes: Episodes, masks: np.ndarray) -> list[dict]:
+    """Per episode: the squared action error summed over entries, over the dataset's total action variance (nmse: 1
+    is as far off as always acting the mean action), on all its steps, its dropped ones and its observed ones."""
+    squared = ((predicted - episodes.actions) ** 2).sum(axis=-1)
+    total_var = max(float(episodes.action_var.sum()), 1e-12)
+    rows = []
+    for i, n in enumerate(episodes.length):
+        err, seen = squared[i, :n], masks[i, :n]
+        rows.append({"episode": episodes.index[i], "task": episodes.task[i], "steps": int(n),
+                     "dropped": int((~seen).sum()), "nmse": _mean(err) / total_var,
+                     "nmse_dropped": _mean(err[~seen]) / total_var, "nmse_observed": _mean(err[seen]) / total_var,
+                     "mse": _mean(err) / predicted.shape[-1]})
+    return rows
+
+
+def _mean(x: np.ndarray) -> float:
+    return float(x.mean()) if len(x) else math.nan
+
+
+def summarize(rows: list[dict]) -> list[dict]:
+    """Mean nmse over episodes per (checkpoint, p), with the std over episodes and a normal 95% interval of the mean."""
+    import pandas as pd
+
+    out = []
+    for (name, p), g in pd.DataFrame(rows).groupby(["checkpoint", "p"], sort=False):
+        entry = {"checkpoint": name, "p": float(p), "episodes": len(g)}
+        for key in ("nmse", "nmse_dropped", "nmse_observed"):
+            x = g[key].dropna().to_numpy()
+            mean = float(x.mean()) if len(x) else math.nan
+            std = float(x.std(ddof=1)) if len(x) > 1 else math.nan
+            half = 1.96 * std / math.sqrt(len(x)) if len(x) > 1 else math.nan
+            entry.update({key: mean, f"{key}_std": std, f"{key}_low": mean - half, f"{key}_high": mean + half})
+        out.append(entry)
+    return out
+
+
+def render(summary: list[dict], meta: dict) -> str:
+    ps = sorted({s["p"] for s in summary})
+    names = list(dict.fromkeys(s["checkpoint"] for s in summary))
+    cell = {(s["checkpoint"], s["p"]): s for s in summary}
+
+    def text(s: dict, key: str) -> str:
+        return "-" if math.isnan(s[key]) else f"{s[key]:.3f} [{s[f'{key}_low']:.3f}-{s[f'{key}_high']:.3f}]"
+
+    lines = ["# Action error under dropout on recorded episodes (`membot eval-offline`)\n",
+             f"Command: `{meta['command']}`. Dataset `{meta['dataset']}`, {meta['episodes']} episodes "
+             f"({meta['steps']} steps); {meta['mode']} masks, seed {meta['mask_seed']} (episode e's mask depends on "
+             f"(seed, e) alone: every checkpoint meets the same outages). Machine: {meta['machine']['cpu']}; wall time "
+             f"{meta['wall_time_s']:.0f} s.\n",
+             "Normalized action error (squared error over the dataset's action variance; 1 = always acting the mean "
+             "action), mean over episodes [normal 95% interval]. Open-loop: the recorded states go on whatever the "
+             "policy does.\n"]
+    for key, title in (("nmse", "every step"), ("nmse_dropped", "dropped steps only (what memory has to carry)")):
+        lines += [f"**{title}**\n", "| checkpoint | " + " | ".join(f"p = {p}" for p in ps) + " |",
+                  "|---|" + "---|" * len(ps)]
+        lines += [f"| {n} | " + " | ".join(text(cell[n, p], key) if (n, p) in cell else "-" for p in ps) + " |"
+                  for n in names]
+        lines.append("")
+    lines += ["Checkpoints:"] + [f"- {n}: `{path}`" for n, path in meta["checkpoints"].items()]
+    return "\n".join(lines) + "\n"
+
+
+def run_eval_offline(cfg: EvalOfflineConfig, command: str = "membot eval-offline") -> Path:
+    """Replay every checkpoint at every p; write episodes.csv, summary.json and summary.md to ``output_dir`` (each
+    atomically, after every replay is done: a failed run leaves no partial results)."""
+    import pandas as pd
+    from tqdm.auto import tqdm
+
+    from membot.checkpoints import load_pretrained, resolve_checkpoint
+    from membot.data.writing import write_text_atomic
+    from membot.evaluation.sweep_config import resolve_device
+    from membot.machine import machine
+
+    start = time.perf_counter()
+    episodes = read_episodes(cfg)
+    loaded, device = {}, resolve_device(cfg.device)
+    for name, path in cfg.checkpoints.items():  # every checkpoint checked before any replay
+        folder = resolve_checkpoint(path)
+        policy, pre, post = load_pretrained(folder, device=device)
+        check_fits(name, folder, policy, episodes, cfg.dataset_repo_id)
+        loaded[name] = (folder, policy, pre, post)
+    masks = {p: np.zeros(episodes.states.shape[:2], dtype=bool) for p in cfg.ps}
+    for p in cfg.ps:
+        drop = DropoutConfig(mode=cfg.mode, p=p, mean_outage=cfg.mean_outage)
+        for i, (e, n) in enumerate(zip(episodes.index, episodes.length, strict=True)):
+            masks[p][i, :n] = sample_mask(drop, int(n), episode_rng(cfg.mask_seed, e))
+    rows = []
+    steps = episodes.states.shape[1] * len(cfg.ps) * len(loaded)
+    with tqdm(total=steps, desc="eval-offline", unit="step", disable=not cfg.progress) as bar:
+        for name, (_, policy, pre, post) in loaded.items():
+            for p in cfg.ps:
+                predicted = replay(policy, pre, post, episodes, masks[p], bar)
+                rows += [{"checkpoint": name, "p": p, **r} for r in episode_errors(predicted, episodes, masks[p])]
+    out = Path(cfg.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = summarize(rows)
+    meta = {"command": command, "config": asdict(cfg), "dataset": cfg.dataset_repo_id,
+            "episodes": len(episodes.index), "steps": int(episodes.length.sum()), "mode": cfg.mode,
+            "mask_seed": cfg.mask_seed, "checkpoints": {n: str(v[0]) for n, v in loaded.items()}, "device": device,
+            "machine": machine(), "wall_time_s": round(time.perf_counter() - start, 1)}
+    write_text_atomic(out / "episodes.csv", pd.DataFrame(rows, columns=list(COLUMNS)).to_csv(index=False))
+    write_text_atomic(out / "summary.json", json.dumps({**meta, "summary": summary}, indent=1) + "\n")
+    write_text_atomic(out / "summary.md", render(summary, meta))
+    return out

@@ -1,0 +1,106 @@
+"""membot eval-offline replays a dataset's recorded episodes with frames dropped: every episode keeps its own belief
+when they are replayed together, every checkpoint meets the same masks, the error is normalized so that acting the
+mean action scores 1, and bad input is an error that names it before anything is written."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from lerobot_policy_membot import MembotConfig
+
+from membot.checkpoints import act, load_pretrained
+from membot.dropout import DropoutConfig, episode_rng, sample_mask
+from membot.evaluation.offline import EvalOfflineConfig, episode_errors, read_episodes, replay, run_eval_offline
+from membot.training.pretrain import PretrainConfig, pretrain
+
+
+@pytest.fixture(scope="module")
+def checkpoints(small_dataset, tmp_path_factory):
+    cfg, root = small_dataset
+    small = {"encoder_dims": [32, 32], "observer_dim": 32, "belief_dim": 32, "head_dims": [32], "decoder_dims": [32]}
+    out = {}
+    for name, policy in (("membot", MembotConfig(observer="lstm", history="full", **small)),
+                         ("memoryless", MembotConfig(observer="none", history="partial", history_steps=1,
+                                                     observer_input_mask=False, observer_input_prev_action=False,
+                                                     **small))):
+        out[name] = str(pretrain(PretrainConfig(
+            repo_id=cfg.repo_id, root=str(root), output_dir=str(tmp_path_factory.mktemp(name)), policy=policy,
+            steps=20, batch_size=8, save_freq=20, progress=False)))
+    return out
+
+
+def config(small_dataset, checkpoints, tmp_path, **kwargs) -> EvalOfflineConfig:
+    cfg, root = small_dataset
+    return EvalOfflineConfig(**{"checkpoints": checkpoints, "dataset_repo_id": cfg.repo_id, "dataset_root": str(root),
+                                "output_dir": str(tmp_path / "off"), "progress": False, **kwargs})
+
+
+def test_episodes_replayed_together_act_as_each_replayed_alone_with_its_own_belief(small_dataset, checkpoints,
+                                                                                   tmp_path):
+    episodes = read_episodes(config(small_dataset, checkpoints, tmp_path))
+    assert len(episodes.index) == 6 and set(episodes.task) == {"reach-v3", "drawer-close-v3"}
+    masks = np.stack([np.arange(episodes.states.shape[1]) % 3 != 1] * len(episodes.index))  # every third frame drops
+    policy, pre, post = load_pretrained(checkpoints["membot"])
+    together = replay(policy, pre, post, episodes, masks)
+    for i in (0, 4):  # a reach episode and a drawer-close one, step by step as on a robot
+        policy.reset()
+        alone = [act(policy, pre, post, episodes.states[i, t] * masks[i, t], episodes.task[i])[0]
+                 for t in range(episodes.length[i])]
+        np.testing.assert_allclose(together[i, :episodes.length[i]], np.stack(alone), atol=1e-5)
+
+
+def test_every_checkpoint_meets_the_masks_of_the_sweep_and_the_table_holds_each_p(small_dataset, checkpoints,
+                                                                                   tmp_path):
+    cfg = config(small_dataset, checkpoints, tmp_path, ps=[0.0, 0.5, 1.0], mask_seed=7)
+    out = run_eval_offline(cfg)
+    rows = pd.read_csv(out / "episodes.csv")
+    assert len(rows) == 2 * 3 * 6
+    episodes = read_episodes(cfg)
+    for (name, p), g in rows.groupby(["checkpoint", "p"]):
+        want = [int((~sample_mask(DropoutConfig(p=p), int(n), episode_rng(7, e))).sum())
+                for e, n in zip(episodes.index, episodes.length, strict=True)]
+        assert g.sort_values("episode").dropped.tolist() == want, (name, p)
+    at = {p: g for p, g in rows.groupby("p")}
+    assert (at[1.0].dropped == 0).all() and at[1.0].nmse_dropped.isna().all()
+    assert (at[0.0].dropped == at[0.0].steps).all() and np.allclose(at[0.0].nmse, at[0.0].nmse_dropped)
+    summary = json.loads((out / "summary.json").read_text())
+    assert {(s["checkpoint"], s["p"]) for s in summary["summary"]} == {(n, p) for n in checkpoints
+                                                                        for p in (0.0, 0.5, 1.0)}
+    membot_p05 = rows[(rows.checkpoint == "membot") & (rows.p == 0.5)].nmse
+    cell = next(s for s in summary["summary"] if s["checkpoint"] == "membot" and s["p"] == 0.5)
+    assert cell["nmse"] == pytest.approx(membot_p05.mean()) and cell["nmse_std"] == pytest.approx(membot_p05.std())
+    assert "| membot | " in (out / "summary.md").read_text()
+
+
+def test_acting_the_recorded_action_scores_0_and_the_mean_action_scores_1(small_dataset, checkpoints, tmp_path):
+    episodes = read_episodes(config(small_dataset, checkpoints, tmp_path))
+    masks = np.ones(episodes.states.shape[:2], dtype=bool)
+    assert all(r["nmse"] == 0 for r in episode_errors(episodes.actions.copy(), episodes, masks))
+    real = np.concatenate([episodes.actions[i, :n] for i, n in enumerate(episodes.length)])
+    rows = episode_errors(np.broadcast_to(real.mean(axis=0), episodes.actions.shape).copy(), episodes, masks)
+    # over every step of the dataset, the mean action's squared error is the action variance itself
+    assert sum(r["nmse"] * r["steps"] for r in rows) / sum(r["steps"] for r in rows) == pytest.approx(1.0, rel=1e-5)
+
+
+def test_bad_input_names_what_is_wrong_and_writes_nothing(small_dataset, checkpoints, tmp_path, membot_cli):
+    with pytest.raises(ValueError, match=r"no episode\(s\) \[99\]"):
+        run_eval_offline(config(small_dataset, checkpoints, tmp_path, episodes=[0, 99]))
+    with pytest.raises(FileNotFoundError, match="nowhere"):
+        run_eval_offline(config(small_dataset, {**checkpoints, "other": str(tmp_path / "nowhere")}, tmp_path))
+    with pytest.raises(ValueError, match="p=1.5 is outside"):
+        config(small_dataset, checkpoints, tmp_path, ps=[0.5, 1.5])
+    assert not (tmp_path / "off").exists()
+    cfg, root = small_dataset
+    code, stderr = membot_cli(["eval-offline", "--checkpoints={}", f"--dataset_repo_id={cfg.repo_id}"])
+    assert code == 2 and "checkpoints is empty" in stderr
+
+
+def test_the_command_line_replays_the_episodes_it_names(small_dataset, checkpoints, tmp_path, membot_cli):
+    cfg, root = small_dataset
+    code, _ = membot_cli(["eval-offline", f"--checkpoints={json.dumps({'membot': checkpoints['membot']})}",
+                          f"--dataset_repo_id={cfg.repo_id}", f"--dataset_root={root}", "--ps=[0.5]",
+                          "--episodes=[0,3]", f"--output_dir={tmp_path / 'cli'}", "--progress=false"])
+    assert code == 0
+    summary = json.loads((tmp_path / "cli" / "summary.json").read_text())
+    assert summary["episodes"] == 2 and summary["config"]["episodes"] == [0, 3]
