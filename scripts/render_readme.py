@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 from readme_blocks.common import ROOT, make_target
-from readme_blocks.metaworld import demo, headline, new_tasks, paper, tuned, tuned_beside
+from readme_blocks.metaworld import demo, eval_offline, headline, new_tasks, paper, tuned, tuned_beside
 from readme_blocks.pixels import PIXEL_SEED_RUNS, pixels, pixels_seeds
 from readme_blocks.robosuite import (
     CAN_MATRIX_ROWS,
@@ -52,6 +52,7 @@ from readme_blocks.transfer import (
     transfer_cross,
     transfer_no_prev14,
     transfer_online,
+    transfer_online_memoryless,
     transfer_steps,
     transfer_wide36,
     transfer_wide36_seeds,
@@ -59,13 +60,14 @@ from readme_blocks.transfer import (
 )
 
 BLOCK = re.compile(r"(<!-- generated:(?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- /generated:(?P=name) -->)", re.S)
-RENDERERS = {"demo": demo, "headline": headline, "tuned": tuned,
+RENDERERS = {"demo": demo, "eval_offline": eval_offline, "headline": headline, "tuned": tuned,
              "tuned_tcp": functools.partial(tuned, name="tuned_tcp"),
              "tuned_tcp_gru": functools.partial(tuned_beside, name="tuned_tcp_gru", beside="tuned_tcp"),
              "tuned_tcp_gru_val3": functools.partial(tuned_beside, name="tuned_tcp_gru_val3", beside="tuned_tcp"),
              "new_tasks": new_tasks, "robomimic": robomimic,
              "robomimic_object": robomimic_object, "robomimic_pixels": robomimic_pixels, "paper": paper, "speed": speed,
              "scaling": scaling, "transfer": transfer, "transfer_online": transfer_online,
+             "transfer_online_memoryless": transfer_online_memoryless,
              "transfer_belief_seeds": transfer_belief_seeds,
              "transfer_steps": transfer_steps, "transfer_wider10": transfer_wider10,
              "transfer_no_prev14": transfer_no_prev14,

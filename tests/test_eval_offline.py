@@ -2,6 +2,7 @@
 when they are replayed together, every checkpoint meets the same masks, the error is normalized so that acting the
 mean action scores 1, and bad input is an error that names it before anything is written."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -104,3 +105,98 @@ def test_the_command_line_replays_the_episodes_it_names(small_dataset, checkpoin
     assert code == 0
     summary = json.loads((tmp_path / "cli" / "summary.json").read_text())
     assert summary["episodes"] == 2 and summary["config"]["episodes"] == [0, 3]
+
+
+def _script():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[1] / "scripts" / "offline_vs_sim.py"
+    spec = importlib.util.spec_from_file_location("offline_vs_sim", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_make_results_offline_replays_each_tasks_later_demos_and_reads_agreement_per_p(small_dataset):
+    script = _script()
+    cfg, root = small_dataset
+    later = script.held_out_episodes(cfg.repo_id, root, start=1)  # 3 demos of each of 2 tasks: the last 2 of each
+    episodes = read_episodes(EvalOfflineConfig(checkpoints={"x": "unused"}, dataset_repo_id=cfg.repo_id,
+                                               dataset_root=str(root), episodes=later))
+    assert len(later) == 4 and sorted(episodes.task) == ["drawer-close-v3"] * 2 + ["reach-v3"] * 2
+    sim = pd.DataFrame([{"method": "a", "p": 0.5, "episodes": 20, "success": 90.0, "low": 70, "high": 97},
+                        {"method": "b", "p": 0.5, "episodes": 20, "success": 40.0, "low": 22, "high": 61},
+                        {"method": "a", "p": 1.0, "episodes": 20, "success": 95.0, "low": 76, "high": 99},
+                        {"method": "b", "p": 1.0, "episodes": 20, "success": 100.0, "low": 84, "high": 100}])
+    offline = [{"checkpoint": m, "p": p, "nmse": e, "nmse_low": e, "nmse_high": e, "nmse_dropped": e,
+                "nmse_dropped_low": e, "nmse_dropped_high": e}
+               for m, p, e in (("a", 0.5, 0.1), ("b", 0.5, 1.2), ("a", 1.0, 0.02), ("b", 1.0, 0.05))]
+    meta = {"command": "c", "sweep_command": "s", "sweep_episodes": 20, "tasks": ["t"], "replayed": 4,
+            "machine": {"cpu": "cpu", "cores": 2}, "wall_time_s": 60.0}
+    text = script.beside(sim, offline, meta)
+    assert "- p = 0.5: highest success a (50 points ahead), lowest error a: agree" in text
+    assert ("- p = 1.0: highest success b (5 points ahead (their Wilson intervals overlap: no difference in the "
+            "simulator)), lowest error a: disagree") in text
+    sim.loc[3, "success"] = 95.0
+    assert "- p = 1.0: the same success in the simulator, lowest error a: no ranking to agree with" in script.beside(
+        sim, offline, meta)
+
+
+def test_a_pixel_policy_replays_its_cameras_and_a_camera_of_another_size_is_refused(tmp_path):
+    from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld
+
+    common = {"tasks": ["reach-v3"], "episodes": 2, "cameras": ["corner2"], "state": "proprio", "progress": False}
+    root = collect_metaworld(CollectMetaWorldConfig(**common, image_size=16, repo_id="local/px",
+                                                    root=str(tmp_path / "px")))
+    ckpt = str(pretrain(PretrainConfig(
+        repo_id="local/px", root=str(root), output_dir=str(tmp_path / "run"), steps=4, batch_size=4, save_freq=4,
+        progress=False, policy=MembotConfig(observer="lstm", history="partial", history_steps=4, encoder_dims=[16],
+                                            observer_dim=16, belief_dim=16, head_dims=[16], decoder_dims=[16],
+                                            image_channels=[8], image_embedding_dim=8))))
+    cfg = EvalOfflineConfig(checkpoints={"px": ckpt}, dataset_repo_id="local/px", dataset_root=str(root),
+                            progress=False, output_dir=str(tmp_path / "off"))
+    episodes = read_episodes(cfg, ("observation.images.corner2",))
+    frames = episodes.images["observation.images.corner2"]
+    assert frames.shape[2:] == (16, 16, 3) and frames.dtype == np.uint8 and frames[0, 0].any()
+    masks = np.stack([np.arange(episodes.states.shape[1]) % 2 == 0] * 2)
+    policy, pre, post = load_pretrained(ckpt)
+    together = replay(policy, pre, post, episodes, masks)
+    policy.reset()
+    alone = [act(policy, pre, post, {"agent_pos": episodes.states[1:2, t] * masks[1, t],
+                                     "pixels": {"corner2": frames[1:2, t] * masks[1, t]}}, "reach-v3")[0]
+             for t in range(episodes.length[1])]
+    np.testing.assert_allclose(together[1, :episodes.length[1]], np.stack(alone), atol=1e-5)
+    black = {**episodes.images, "observation.images.corner2": np.zeros_like(frames)}
+    unseen = replay(policy, pre, post, dataclasses.replace(episodes, images=black), masks)
+    assert not np.allclose(unseen[1, :episodes.length[1]], together[1, :episodes.length[1]])  # the camera is read
+    larger = collect_metaworld(CollectMetaWorldConfig(**common, image_size=24, repo_id="local/px24",
+                                                      root=str(tmp_path / "px24")))
+    with pytest.raises(ValueError, match=r"takes observation.images.corner2 of shape \(3, 16, 16\)"):
+        run_eval_offline(dataclasses.replace(cfg, dataset_repo_id="local/px24", dataset_root=str(larger)))
+    assert not (tmp_path / "off").exists()
+
+
+def test_camera_frames_stored_as_video_are_decoded_for_the_replay(tmp_path):
+    """LeRobot's own datasets store cameras as video: their frames come back as an env gives them (lossy codec)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    features = {"observation.state": {"dtype": "float32", "shape": (3,), "names": None},
+                "action": {"dtype": "float32", "shape": (2,), "names": None},
+                "observation.images.cam": {"dtype": "video", "shape": (32, 32, 3),
+                                           "names": ["height", "width", "channels"]}}
+    dataset = LeRobotDataset.create("local/video", fps=10, features=features, root=tmp_path / "video", use_videos=True)
+    written = [[40 * t + 20 * e for t in range(6 - e)] for e in range(2)]  # episode 1 is a step shorter
+    for levels in written:
+        for level in levels:
+            dataset.add_frame({"observation.state": np.zeros(3, np.float32), "action": np.zeros(2, np.float32),
+                               "observation.images.cam": np.full((32, 32, 3), level, np.uint8), "task": "t"})
+        dataset.save_episode()
+    dataset.finalize()
+    episodes = read_episodes(EvalOfflineConfig(checkpoints={"x": "unused"}, dataset_repo_id="local/video",
+                                               dataset_root=str(tmp_path / "video")), ("observation.images.cam",))
+    frames = episodes.images["observation.images.cam"]
+    assert frames.shape == (2, 6, 32, 32, 3) and frames.dtype == np.uint8
+    for e, levels in enumerate(written):
+        np.testing.assert_allclose(frames[e, :len(levels)].mean(axis=(1, 2, 3)), levels, atol=3)
+    assert not frames[1, 5].any()  # past its end, the shorter episode is padded with black frames

@@ -58,7 +58,8 @@ class EvalOfflineConfig:
 
 @dataclass
 class Episodes:
-    """The replayed episodes' states (N, T, D) and actions (N, T, A), zero-padded past each one's ``length``."""
+    """The replayed episodes' states (N, T, D), actions (N, T, A) and camera frames ({key: (N, T, H, W, 3) uint8}),
+    zero-padded past each one's ``length``."""
 
     index: list[int]
     task: list[str]
@@ -66,16 +67,18 @@ class Episodes:
     states: np.ndarray
     actions: np.ndarray
     action_var: np.ndarray  # (A,) the dataset's action variance: what predicting the mean action scores per entry
+    images: dict[str, np.ndarray] = field(default_factory=dict)
 
 
-def read_episodes(cfg: EvalOfflineConfig) -> Episodes:
-    """The chosen episodes of the dataset, held in memory (one column read, not a query per frame)."""
+def read_episodes(cfg: EvalOfflineConfig, cameras: tuple[str, ...] = ()) -> Episodes:
+    """The chosen episodes of the dataset, held in memory: states and actions by one column read each, and the
+    ``cameras`` image features the checkpoints take (video features decoded frame by frame by LeRobot)."""
     from lerobot.utils.constants import ACTION, OBS_STATE
 
     from membot.hub import open_dataset
 
     dataset = open_dataset(cfg.dataset_repo_id, cfg.dataset_root)
-    for key in (OBS_STATE, ACTION):
+    for key in (OBS_STATE, ACTION, *cameras):
         if key not in dataset.features:
             raise ValueError(f"dataset {cfg.dataset_repo_id} has no {key!r} feature; it has {sorted(dataset.features)}")
     table = dataset.hf_dataset.with_format(None).with_format("numpy")
@@ -98,18 +101,38 @@ def read_episodes(cfg: EvalOfflineConfig) -> Episodes:
     padded_a = np.zeros((n, t, actions.shape[1]), dtype=np.float32)
     for i, r in enumerate(rows):
         padded_s[i, :len(r)], padded_a[i, :len(r)] = states[r], actions[r]
+    images = {key: _camera_frames(dataset, table, key, rows, t) for key in cameras}
     return Episodes(index=wanted, task=[name_of[int(task_index[r[0]])] for r in rows], length=length,
-                    states=padded_s, actions=padded_a, action_var=actions.var(axis=0))
+                    states=padded_s, actions=padded_a, action_var=actions.var(axis=0), images=images)
+
+
+def _camera_frames(dataset: Any, table: Any, key: str, rows: list[np.ndarray], steps: int) -> np.ndarray:
+    """One camera's frames of the replayed episodes as (N, T, H, W, 3) uint8, as an env gives them."""
+    if dataset.features[key]["dtype"] == "image":
+        def frames(r: np.ndarray) -> np.ndarray:
+            return np.stack([np.asarray(x) for x in table[r.tolist()][key]])
+    else:  # a video: LeRobot decodes each frame (floats in [0, 1], channels first)
+        def frames(r: np.ndarray) -> np.ndarray:
+            return np.stack([(dataset[int(i)][key].numpy().transpose(1, 2, 0) * 255).round().astype(np.uint8)
+                             for i in r])
+    first = frames(rows[0][:1])
+    out = np.zeros((len(rows), steps, *first.shape[1:]), dtype=np.uint8)
+    for i, r in enumerate(rows):
+        out[i, :len(r)] = frames(r)
+    return out
 
 
 def check_fits(name: str, path: Path, policy: Any, episodes: Episodes, repo_id: str) -> None:
-    """A checkpoint must take the dataset's state and act in its action space, and know every replayed task."""
+    """A checkpoint must take the dataset's state and camera frames, act in its action space, and know every replayed
+    task."""
     from lerobot.utils.constants import ACTION, OBS_STATE
 
     cfg = policy.config
-    images = sorted(k for k, f in cfg.input_features.items() if f.type.name == "VISUAL")
-    if images:
-        raise ValueError(f"checkpoint {name} ({path}) takes camera images {images}; eval-offline replays states only")
+    for key in camera_keys(policy):
+        want, have = tuple(cfg.input_features[key].shape), episodes.images[key].shape[2:]
+        if want != (have[2], have[0], have[1]):
+            raise ValueError(f"checkpoint {name} ({path}) takes {key} of shape {want} (channels first); dataset "
+                             f"{repo_id} has frames of {have} (height, width, channels)")
     state, action = cfg.input_features[OBS_STATE].shape[-1], cfg.output_features[ACTION].shape[-1]
     if (state, action) != (episodes.states.shape[-1], episodes.actions.shape[-1]):
         raise ValueError(f"checkpoint {name} ({path}) takes states of {state} and acts in {action} entries; dataset "
@@ -122,15 +145,29 @@ def check_fits(name: str, path: Path, policy: Any, episodes: Episodes, repo_id: 
                          f"knows {known}")
 
 
+def camera_keys(policy: Any) -> tuple[str, ...]:
+    """The image features a policy takes (``observation.images.<camera>``)."""
+    return tuple(k for k, f in policy.config.input_features.items() if f.type.name == "VISUAL")
+
+
 def replay(policy: Any, pre: Any, post: Any, episodes: Episodes, masks: np.ndarray, bar: Any = None) -> np.ndarray:
     """The policy's actions (N, T, A) along every episode at once, one belief each, the frames whose mask is False
-    zeroed (an all-zero state is an outage to a MEMBOT policy, and what any other policy would be given)."""
+    zeroed, state and cameras together, as ``ObservationDropout`` zeroes an env's (an all-zero state is an outage to a
+    MEMBOT policy, and what any other policy would be given)."""
+    from lerobot.utils.constants import OBS_IMAGES
+
     from membot.checkpoints import act
 
+    cameras = {key.removeprefix(f"{OBS_IMAGES}."): key for key in camera_keys(policy)}
     policy.reset()
     out = np.zeros_like(episodes.actions)
     for t in range(episodes.states.shape[1]):
-        frame = np.where(masks[:, t, None], episodes.states[:, t], 0.0).astype(np.float32)
+        seen = masks[:, t]
+        frame: Any = np.where(seen[:, None], episodes.states[:, t], 0.0).astype(np.float32)
+        if cameras:  # an env's pixel observation, converted as LeRobot converts env frames
+            frame = {"agent_pos": frame, "pixels": {
+                camera: np.where(seen[:, None, None, None], episodes.images[key][:, t], 0) for camera, key in
+                cameras.items()}}
         out[:, t] = act(policy, pre, post, frame, episodes.task)
         if bar is not None:
             bar.update(1)
@@ -211,13 +248,14 @@ def run_eval_offline(cfg: EvalOfflineConfig, command: str = "membot eval-offline
     from membot.machine import machine
 
     start = time.perf_counter()
-    episodes = read_episodes(cfg)
     loaded, device = {}, resolve_device(cfg.device)
-    for name, path in cfg.checkpoints.items():  # every checkpoint checked before any replay
+    for name, path in cfg.checkpoints.items():
         folder = resolve_checkpoint(path)
-        policy, pre, post = load_pretrained(folder, device=device)
+        loaded[name] = (folder, *load_pretrained(folder, device=device))
+    cameras = tuple(dict.fromkeys(k for _, policy, _, _ in loaded.values() for k in camera_keys(policy)))
+    episodes = read_episodes(cfg, cameras)
+    for name, (folder, policy, _, _) in loaded.items():  # every checkpoint checked before any replay
         check_fits(name, folder, policy, episodes, cfg.dataset_repo_id)
-        loaded[name] = (folder, policy, pre, post)
     masks = {p: np.zeros(episodes.states.shape[:2], dtype=bool) for p in cfg.ps}
     for p in cfg.ps:
         drop = DropoutConfig(mode=cfg.mode, p=p, mean_outage=cfg.mean_outage)

@@ -245,3 +245,29 @@ def paper(results: Path) -> str:
             "([docs/protocol.md](docs/protocol.md)):\n\n" + "\n".join(lines)
             + f"\n\n`{meta['command']}` ({wall_text(meta)}; "
             "[results/eval_dropout/paper/](results/eval_dropout/paper/comparison_paper.md))\n")
+
+
+def eval_offline(results: Path) -> str:
+    """`make results-offline`: the action error on recorded demos beside the simulator's success, per method and p."""
+    meta = json.loads((results / "eval_offline" / "beside_sim.json").read_text())
+    off = {(s["checkpoint"], s["p"]): s for s in meta["offline"]}
+
+    def err(s: dict, key: str) -> str:
+        if s[key] is None or np.isnan(s[key]):
+            return "-"
+        return f"{s[key]:.2f} [{s[f'{key}_low']:.2f}-{s[f'{key}_high']:.2f}]"
+
+    lines = ["| method | p | success in the simulator (%) | action error, every step | action error, dropped steps |",
+             "|---|---|---|---|---|"]
+    for r in sorted(meta["sim"], key=lambda r: (r["method"], r["p"])):
+        s = off[r["method"], r["p"]]
+        lines.append(f"| {method_label(r['method'])} | {r['p']} | {r['success']:.0f} [{r['low']:.0f}-"
+                     f"{r['high']:.0f}] | {err(s, 'nmse')} | {err(s, 'nmse_dropped')} |")
+    text = (results / "eval_offline" / "beside_sim.md").read_text()
+    agreement = text[text.index("Agreement per p"):].strip()
+    return ("\n".join(lines) + f"\n\n{agreement}\n\nSuccess: {meta['sweep_episodes']} test episodes a cell in the "
+            "simulator, Wilson "
+            f"95%. Action error: squared error over the dataset's action variance (1 = always acting the mean action) "
+            f"on {meta['replayed']} recorded demos of {', '.join(meta['tasks'])} the checkpoints never saw, mean over "
+            "episodes [95%]. `" + meta["command"] + f"` ({wall_text(meta)}; {meta['machine']['cpu']}; "
+            "`make results-offline`; [results/eval_offline/](results/eval_offline/beside_sim.md))\n")

@@ -482,6 +482,53 @@ def transfer_online(results: Path) -> str:
             "[results/transfer_online/](results/transfer_online/summary.md))\n")
 
 
+# the runs of make results-transfer-online-memoryless, one folder of results/transfer_online_memoryless/ each
+MEMORYLESS_ONLINE = ("p0.5", "p1.0")
+
+
+def transfer_online_memoryless(results: Path) -> str:
+    """The memoryless row online at p = 0.5 and 1.0, beside scratch MEMBOT's p = 0.5 curves of results/transfer_online
+    (the same schedule, seeds and test episodes; its own machine, named)."""
+    runs = [json.loads((results / "transfer_online_memoryless" / p / "summary.json").read_text())
+            for p in MEMORYLESS_ONLINE]
+    scratch_run = json.loads((results / "transfer_online" / "summary.json").read_text())
+    scratch = pd.DataFrame(scratch_run["cells"])
+    scratch = scratch[scratch.variant == "scratch"]
+    steps = sorted({int(s) for meta in runs for s in pd.DataFrame(meta["cells"]).env_steps} | set(scratch.env_steps))
+    lines = ["| task | start | p | " + " | ".join(f"{s:,}" for s in steps) + " |",
+             "|---|---|---|" + "---|" * len(steps)]
+
+    def row(task: str, cells: pd.DataFrame, label: str, p: float) -> str:
+        cells = cells.set_index("env_steps")
+        return f"| {task} | {label} | {p} | " + " | ".join(
+            f"{cells.loc[s, 'success']:.0f} [{cells.loc[s, 'low']:.0f}-{cells.loc[s, 'high']:.0f}]"
+            if s in cells.index else "-" for s in steps) + " |"
+
+    last = {}
+    for task in runs[0]["tasks"]:
+        for meta in runs:
+            cells = pd.DataFrame(meta["cells"])
+            cells = cells[(cells.task == task) & (cells.variant == "memoryless")]
+            lines.append(row(task, cells, "memoryless", meta["p"]))
+            last[task, meta["p"]] = cells.sort_values("env_steps").success.iloc[-1]
+        mine = scratch[scratch.task == task]
+        lines.append(row(task, mine, "scratch MEMBOT", scratch_run["p"]))
+        last[task, "scratch"] = mine.sort_values("env_steps").success.iloc[-1]
+    p_low = runs[0]["p"]
+    gaps = [last[t, "scratch"] - last[t, p_low] for t in runs[0]["tasks"]]
+    first = runs[0]
+    commands = "; ".join(f"`{meta['command']}` ({wall_text(meta)}, the runs' own logs {_run_minutes(meta):.0f} min of "
+                         f"finetuning)" for meta in runs)
+    return ("\n".join(lines) + f"\n\nSuccess (%) [Wilson 95%] against env steps online, pooled over "
+            f"{len(first['seeds'])} seeds x {first['eval_episodes']} test episodes an evaluation (iid dropout at the "
+            f"row's p, online and in evaluation); env step 0 is the offline start ({first['demos']} demos, "
+            f"{first['env_steps']:,} env steps a run). The memoryless rows ran on {first['machine']['cpu']}; scratch "
+            f"MEMBOT's are the table above's ({scratch_run['machine']['cpu']}). At the last evaluation, at p = "
+            f"{p_low}, scratch MEMBOT is {min(gaps):+.0f} to {max(gaps):+.0f} points from the memoryless policy "
+            f"over the {len(gaps)} tasks.\n\n{commands}; `make results-transfer-online-memoryless`; "
+            "[results/transfer_online_memoryless/](results/transfer_online_memoryless/p0.5/summary.md)\n")
+
+
 CROSS_BELIEFS = (("transfer_robomimic3", "robosuite -> MetaWorld"), ("transfer_metaworld5", "MetaWorld -> robosuite"),
                  ("transfer_metaworld5_no_prev", "MetaWorld -> robosuite, no a_{t-1}"),
                  ("transfer_robomimic3_no_prev", "robosuite -> MetaWorld, no a_{t-1}"),

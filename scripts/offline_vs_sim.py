@@ -1,0 +1,138 @@
+"""Does the action error on recorded episodes rank policies as the simulator's success does? (make results-offline)
+
+    python scripts/offline_vs_sim.py [--out results/eval_offline] [--work outputs/results_offline]
+
+The demo's sweep (`membot eval-dropout --preset=demo`: MEMBOT-LSTM partial-10 and the memoryless policy with an MLP
+encoder, trained on 30 demos of plate-slide and drawer-close, evaluated at iid p in {0.5, 0.75, 1.0}) gives each
+checkpoint's success. Then `membot eval-offline` replays demos the checkpoints never saw through them at the same p:
+50 scripted demos of each task are collected, and the last 20 of each (position sets 30-49 of MT1(task, seed=0), where
+the training demos took sets 0-29) are replayed. The two measures are set side by side per method and p; nothing is
+chosen on either. Writes {episodes.csv, summary.md, summary.json} (eval-offline's) and {beside_sim.md,
+beside_sim.json} to --out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import pandas as pd
+
+from membot.data.writing import holds_dataset, write_text_atomic
+from membot.results import RESULTS, machine
+
+ROOT = Path(__file__).resolve().parent.parent
+HELD_OUT_FROM = 30  # the demo preset's demos per task: the replayed demos start after them
+COLLECTED = 50  # demos per task collected for replaying: one per position set of MT1(task, seed=0)
+
+
+def _shown(path: Path) -> str:
+    """A path as the results record it: relative to the repository when inside it."""
+    path = path.resolve()
+    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
+
+
+def held_out_episodes(repo_id: str, root: Path, start: int) -> list[int]:
+    """The dataset's episodes from the ``start``-th of each task on (episode k of a task runs on position set k)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    episodes = LeRobotDatasetMetadata(repo_id, root=root).episodes
+    per_task: dict[str, list[int]] = {}
+    for e, tasks in zip(episodes["episode_index"], episodes["tasks"], strict=True):
+        per_task.setdefault(tasks[0], []).append(int(e))
+    return sorted(e for eps in per_task.values() for e in sorted(eps)[start:])
+
+
+def sim_success(sweep_out: Path) -> pd.DataFrame:
+    """Success (%) per method and p from the sweep's episodes, pooled over tasks and seeds, with Wilson intervals."""
+    from membot.evaluation.report import wilson
+
+    episodes = pd.read_csv(sweep_out / "episodes.csv")
+    rows = []
+    for (method, p), g in episodes[episodes["mode"] == "iid"].groupby(["method", "p"]):
+        k, n = int(g.success.sum()), len(g)
+        low, high = wilson(k, n)
+        rows.append({"method": method, "p": float(p), "episodes": n, "success": 100 * k / n, "low": 100 * low,
+                     "high": 100 * high})
+    return pd.DataFrame(rows)
+
+
+def beside(sim: pd.DataFrame, offline: list[dict], meta: dict) -> str:
+    off = {(s["checkpoint"], s["p"]): s for s in offline}
+    lines = ["# Action error on recorded episodes beside the simulator's success (`make results-offline`)\n",
+             f"Command: `{meta['command']}`. Sweep: `{meta['sweep_command']}` ({meta['sweep_episodes']} test episodes "
+             f"a cell, pooled over its tasks {', '.join(meta['tasks'])}). Replayed: {meta['replayed']} scripted demos "
+             f"the checkpoints never saw (the last {COLLECTED - HELD_OUT_FROM} of {COLLECTED} per task). Machine: "
+             f"{meta['machine']['cpu']}, {meta['machine']['cores']} cores; wall time {meta['wall_time_s'] / 60:.1f} "
+             "min. Nothing was chosen on these numbers.\n",
+             "| method | p | success in the simulator (%) [Wilson 95%] | action error, every step [95%] | "
+             "action error, dropped steps [95%] |", "|---|---|---|---|---|"]
+    for r in sim.sort_values(["method", "p"]).itertuples():
+        s = off[r.method, r.p]
+
+        def err(key: str, s: dict = s) -> str:
+            return "-" if pd.isna(s[key]) else f"{s[key]:.3f} [{s[f'{key}_low']:.3f}-{s[f'{key}_high']:.3f}]"
+
+        lines.append(f"| {r.method} | {r.p} | {r.success:.0f} [{r.low:.0f}-{r.high:.0f}] | {err('nmse')} | "
+                     f"{err('nmse_dropped')} |")
+    lines += ["", "Action error: squared error over the dataset's action variance (1 = always acting the mean action), "
+              "mean over the replayed episodes; open-loop, so it can only suggest, not measure, closed-loop success.",
+              "", "Agreement per p (the method with the higher success has the lower error at every step):"]
+    for p, g in sim.groupby("p"):
+        ahead, behind = g.sort_values("success").iloc[-1], g.sort_values("success").iloc[0]
+        best_off = min(g.method, key=lambda m: off[m, p]["nmse"])
+        gap = ahead.success - behind.success
+        if gap == 0:
+            lines.append(f"- p = {p}: the same success in the simulator, lowest error {best_off}: no ranking to agree "
+                         "with")
+            continue
+        overlap = (" (their Wilson intervals overlap: no difference in the simulator)" if ahead.low <= behind.high
+                   else "")
+        lines.append(f"- p = {p}: highest success {ahead.method} ({gap:.0f} points ahead{overlap}), lowest error "
+                     f"{best_off}: " + ("agree" if ahead.method == best_off else "disagree"))
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", type=Path, default=RESULTS / "eval_offline")
+    # relative to the repository (make's working folder), so that the results record the checkpoints' paths as such
+    parser.add_argument("--work", type=Path, default=Path("outputs") / "results_offline")
+    args = parser.parse_args()
+
+    from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld
+    from membot.evaluation.offline import EvalOfflineConfig, run_eval_offline
+    from membot.evaluation.sweep import EvalDropoutConfig, run_eval_dropout
+    from membot.evaluation.sweep_training import checkpoint_dir
+
+    start = time.perf_counter()
+    sweep = EvalDropoutConfig(preset="demo", output_dir=str(args.work / "sweep"), work_dir=str(args.work / "work"))
+    sweep_command = (f"membot eval-dropout --preset=demo --output_dir={_shown(Path(sweep.output_dir))} "
+                     f"--work_dir={_shown(Path(sweep.work_dir))}")
+    sweep_out = run_eval_dropout(sweep, command=sweep_command)
+    data = CollectMetaWorldConfig(tasks=list(sweep.tasks), episodes=COLLECTED, repo_id="local/offline_replay",
+                                  root=str(args.work / "replay"), progress=True)
+    if not holds_dataset(Path(data.root)):
+        collect_metaworld(data)
+    episodes = held_out_episodes(data.repo_id, Path(data.root), HELD_OUT_FROM)
+    own_out = args.out.resolve() != (RESULTS / "eval_offline").resolve()
+    command = "python scripts/offline_vs_sim.py" + (f" --out {args.out}" if own_out else "")
+    offline = EvalOfflineConfig(checkpoints={m: str(checkpoint_dir(sweep, m)) for m in sweep.methods},
+                                dataset_repo_id=data.repo_id, dataset_root=data.root, episodes=episodes,
+                                ps=list(sweep.obs_probs), output_dir=str(args.out))
+    out = run_eval_offline(offline, command=command)
+    summary = json.loads((out / "summary.json").read_text())["summary"]
+    sim = sim_success(sweep_out)
+    meta = {"command": command, "sweep_command": sweep_command, "tasks": list(sweep.tasks),
+            "sweep_episodes": int(sim.episodes.iloc[0]), "replayed": len(episodes), "machine": machine(),
+            "wall_time_s": round(time.perf_counter() - start, 1)}
+    write_text_atomic(out / "beside_sim.json", json.dumps(
+        {**meta, "sim": json.loads(sim.to_json(orient="records")), "offline": summary}, indent=1) + "\n")
+    write_text_atomic(out / "beside_sim.md", beside(sim, summary, meta))
+    print((out / "beside_sim.md").read_text())
+
+
+if __name__ == "__main__":
+    main()
