@@ -7,8 +7,8 @@ encoder, trained on 30 demos of plate-slide and drawer-close, evaluated at iid p
 checkpoint's success. Then `membot eval-offline` replays demos the checkpoints never saw through them at the same p:
 50 scripted demos of each task are collected, and the last 20 of each (position sets 30-49 of MT1(task, seed=0), where
 the training demos took sets 0-29) are replayed. The two measures are set side by side per method and p; nothing is
-chosen on either. Writes {episodes.csv, summary.md, summary.json} (eval-offline's) and {beside_sim.md,
-beside_sim.json} to --out.
+chosen on either. Writes {episodes.csv, summary.md, summary.json, fig_action_error.png} (eval-offline's) and
+{beside_sim.md, beside_sim.json} to --out.
 """
 
 from __future__ import annotations

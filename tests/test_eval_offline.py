@@ -72,6 +72,7 @@ def test_every_checkpoint_meets_the_masks_of_the_sweep_and_the_table_holds_each_
     cell = next(s for s in summary["summary"] if s["checkpoint"] == "membot" and s["p"] == 0.5)
     assert cell["nmse"] == pytest.approx(membot_p05.mean()) and cell["nmse_std"] == pytest.approx(membot_p05.std())
     assert "| membot | " in (out / "summary.md").read_text()
+    assert (out / "fig_action_error.png").read_bytes()[:4] == b"\x89PNG"
 
 
 def test_acting_the_recorded_action_scores_0_and_the_mean_action_scores_1(small_dataset, checkpoints, tmp_path):

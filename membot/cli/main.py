@@ -254,7 +254,7 @@ def _eval_offline(args: list[str]) -> None:
     out = run_eval_offline(_parse(EvalOfflineConfig, args), command=" ".join(["membot eval-offline", *args]))
     summary = (out / "summary.md").read_text()
     print("\n" + summary[summary.index("**every step**"):summary.index("Checkpoints:")].strip() + "\n")
-    print(f"eval-offline results: {out} (summary.md, summary.json, episodes.csv)")
+    print(f"eval-offline results: {out} (summary.md, summary.json, episodes.csv, fig_action_error.png)")
 
 
 def _trace(args: list[str]) -> None:

@@ -236,9 +236,36 @@ def render(summary: list[dict], meta: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def plot(summary: list[dict], path: Path) -> None:
+    """Action error against p per checkpoint, every step and dropped steps, with the 95% intervals as bands."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from membot.data.writing import savefig_atomic
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4), sharey=True)
+    for ax, (key, title) in zip(axes, (("nmse", "every step"), ("nmse_dropped", "dropped steps")), strict=True):
+        for name in dict.fromkeys(s["checkpoint"] for s in summary):
+            rows = sorted((s for s in summary if s["checkpoint"] == name and not math.isnan(s[key])),
+                          key=lambda s: s["p"])
+            if not rows:
+                continue
+            ps = [s["p"] for s in rows]
+            ax.plot(ps, [s[key] for s in rows], marker="o", label=name)
+            ax.fill_between(ps, [s[f"{key}_low"] for s in rows], [s[f"{key}_high"] for s in rows], alpha=0.2)
+        ax.set(title=title, xlabel="p (probability that a frame arrives)")
+    axes[0].set_ylabel("action error (1 = the mean action)")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    savefig_atomic(fig, path, dpi=110)
+    plt.close(fig)
+
+
 def run_eval_offline(cfg: EvalOfflineConfig, command: str = "membot eval-offline") -> Path:
-    """Replay every checkpoint at every p; write episodes.csv, summary.json and summary.md to ``output_dir`` (each
-    atomically, after every replay is done: a failed run leaves no partial results)."""
+    """Replay every checkpoint at every p; write episodes.csv, summary.json, summary.md and fig_action_error.png to
+    ``output_dir`` (each atomically, after every replay is done: a failed run leaves no partial results)."""
     import pandas as pd
     from tqdm.auto import tqdm
 
@@ -278,4 +305,5 @@ def run_eval_offline(cfg: EvalOfflineConfig, command: str = "membot eval-offline
     write_text_atomic(out / "episodes.csv", pd.DataFrame(rows, columns=list(COLUMNS)).to_csv(index=False))
     write_text_atomic(out / "summary.json", json.dumps({**meta, "summary": summary}, indent=1) + "\n")
     write_text_atomic(out / "summary.md", render(summary, meta))
+    plot(summary, out / "fig_action_error.png")
     return out
