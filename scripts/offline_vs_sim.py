@@ -121,7 +121,7 @@ def main() -> None:
     command = "python scripts/offline_vs_sim.py" + (f" --out {args.out}" if own_out else "")
     offline = EvalOfflineConfig(checkpoints={m: str(checkpoint_dir(sweep, m)) for m in sweep.methods},
                                 dataset_repo_id=data.repo_id, dataset_root=data.root, episodes=episodes,
-                                ps=list(sweep.obs_probs), output_dir=str(args.out))
+                                obs_probs=list(sweep.obs_probs), output_dir=str(args.out))
     out = run_eval_offline(offline, command=command)
     summary = json.loads((out / "summary.json").read_text())["summary"]
     sim = sim_success(sweep_out)

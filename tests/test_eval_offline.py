@@ -53,7 +53,7 @@ def test_episodes_replayed_together_act_as_each_replayed_alone_with_its_own_beli
 
 def test_every_checkpoint_meets_the_masks_of_the_sweep_and_the_table_holds_each_p(small_dataset, checkpoints,
                                                                                    tmp_path):
-    cfg = config(small_dataset, checkpoints, tmp_path, ps=[0.0, 0.5, 1.0], mask_seed=7)
+    cfg = config(small_dataset, checkpoints, tmp_path, obs_probs=[0.0, 0.5, 1.0], mask_seed=7)
     out = run_eval_offline(cfg)
     rows = pd.read_csv(out / "episodes.csv")
     assert len(rows) == 2 * 3 * 6
@@ -91,7 +91,7 @@ def test_bad_input_names_what_is_wrong_and_writes_nothing(small_dataset, checkpo
     with pytest.raises(FileNotFoundError, match="nowhere"):
         run_eval_offline(config(small_dataset, {**checkpoints, "other": str(tmp_path / "nowhere")}, tmp_path))
     with pytest.raises(ValueError, match="p=1.5 is outside"):
-        config(small_dataset, checkpoints, tmp_path, ps=[0.5, 1.5])
+        config(small_dataset, checkpoints, tmp_path, obs_probs=[0.5, 1.5])
     assert not (tmp_path / "off").exists()
     cfg, root = small_dataset
     code, stderr = membot_cli(["eval-offline", "--checkpoints={}", f"--dataset_repo_id={cfg.repo_id}"])
@@ -101,7 +101,7 @@ def test_bad_input_names_what_is_wrong_and_writes_nothing(small_dataset, checkpo
 def test_the_command_line_replays_the_episodes_it_names(small_dataset, checkpoints, tmp_path, membot_cli):
     cfg, root = small_dataset
     code, _ = membot_cli(["eval-offline", f"--checkpoints={json.dumps({'membot': checkpoints['membot']})}",
-                          f"--dataset_repo_id={cfg.repo_id}", f"--dataset_root={root}", "--ps=[0.5]",
+                          f"--dataset_repo_id={cfg.repo_id}", f"--dataset_root={root}", "--obs_probs=[0.5]",
                           "--episodes=[0,3]", f"--output_dir={tmp_path / 'cli'}", "--progress=false"])
     assert code == 0
     summary = json.loads((tmp_path / "cli" / "summary.json").read_text())

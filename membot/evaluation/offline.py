@@ -30,27 +30,28 @@ class EvalOfflineConfig:
 
     # name -> pretrained_model folder or Hub repo id, e.g. {membot: outputs/a/..., memoryless: outputs/b/...}
     checkpoints: dict[str, str] = field(default_factory=dict)
-    dataset_repo_id: str = ""
+    dataset_repo_id: str = ""  # the LeRobot dataset whose episodes are replayed (a local one, or the Hub's)
     dataset_root: str | None = None  # default $HF_LEROBOT_HOME/<dataset_repo_id>
     # the episodes to replay (held out from training, so the error is not memorised); None: every episode
     episodes: list[int] | None = None
-    ps: list[float] = field(default_factory=lambda: [0.25, 0.5, 0.75, 1.0])  # probability that a frame arrives
+    # the probabilities p that a frame arrives (eval-dropout's name for its iid grid)
+    obs_probs: list[float] = field(default_factory=lambda: [0.25, 0.5, 0.75, 1.0])
     mode: str = "iid"  # iid | burst (Gilbert-Elliott outages of mean length mean_outage frames)
-    mean_outage: float = 5.0
+    mean_outage: float = 5.0  # L, frames (burst mode only)
     # an episode's mask is a function of (mask_seed, episode index) alone: every checkpoint meets the same outages
     mask_seed: int = 0
-    output_dir: str = "outputs/eval_offline"
+    output_dir: str = "outputs/eval_offline"  # episodes.csv, summary.md/json, fig_action_error.png
     device: str | None = None  # where the checkpoints act: None picks CUDA when present, else the CPU; or name one
-    progress: bool = True
+    progress: bool = True  # a bar of the replayed steps
 
     def __post_init__(self) -> None:
         if not self.checkpoints:
             raise ValueError("checkpoints is empty: name at least one, e.g. --checkpoints='{membot: DIR}'")
         if not self.dataset_repo_id:
             raise ValueError("dataset_repo_id is empty: name the LeRobot dataset whose episodes to replay")
-        if not self.ps:
-            raise ValueError("ps is empty: name at least one observation probability")
-        for p in self.ps:
+        if not self.obs_probs:
+            raise ValueError("obs_probs is empty: name at least one observation probability")
+        for p in self.obs_probs:
             DropoutConfig(mode=self.mode, p=p, mean_outage=self.mean_outage)  # p in [0, 1], mode and L checked
         if self.episodes is not None and not self.episodes:
             raise ValueError("episodes is empty: leave it unset to replay every episode")
@@ -283,16 +284,16 @@ def run_eval_offline(cfg: EvalOfflineConfig, command: str = "membot eval-offline
     episodes = read_episodes(cfg, cameras)
     for name, (folder, policy, _, _) in loaded.items():  # every checkpoint checked before any replay
         check_fits(name, folder, policy, episodes, cfg.dataset_repo_id)
-    masks = {p: np.zeros(episodes.states.shape[:2], dtype=bool) for p in cfg.ps}
-    for p in cfg.ps:
+    masks = {p: np.zeros(episodes.states.shape[:2], dtype=bool) for p in cfg.obs_probs}
+    for p in cfg.obs_probs:
         drop = DropoutConfig(mode=cfg.mode, p=p, mean_outage=cfg.mean_outage)
         for i, (e, n) in enumerate(zip(episodes.index, episodes.length, strict=True)):
             masks[p][i, :n] = sample_mask(drop, int(n), episode_rng(cfg.mask_seed, e))
     rows = []
-    steps = episodes.states.shape[1] * len(cfg.ps) * len(loaded)
+    steps = episodes.states.shape[1] * len(cfg.obs_probs) * len(loaded)
     with tqdm(total=steps, desc="eval-offline", unit="step", disable=not cfg.progress) as bar:
         for name, (_, policy, pre, post) in loaded.items():
-            for p in cfg.ps:
+            for p in cfg.obs_probs:
                 predicted = replay(policy, pre, post, episodes, masks[p], bar)
                 rows += [{"checkpoint": name, "p": p, **r} for r in episode_errors(predicted, episodes, masks[p])]
     out = Path(cfg.output_dir)
