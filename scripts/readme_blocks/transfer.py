@@ -510,12 +510,16 @@ def transfer_online_memoryless(results: Path) -> str:
             cells = pd.DataFrame(meta["cells"])
             cells = cells[(cells.task == task) & (cells.variant == "memoryless")]
             lines.append(row(task, cells, "memoryless", meta["p"]))
-            last[task, meta["p"]] = cells.sort_values("env_steps").success.iloc[-1]
+            last[task, meta["p"]] = cells.sort_values("env_steps").iloc[-1]
         mine = scratch[scratch.task == task]
         lines.append(row(task, mine, "scratch MEMBOT", scratch_run["p"]))
-        last[task, "scratch"] = mine.sort_values("env_steps").success.iloc[-1]
+        last[task, "scratch"] = mine.sort_values("env_steps").iloc[-1]
     p_low = runs[0]["p"]
-    gaps = [last[t, "scratch"] - last[t, p_low] for t in runs[0]["tasks"]]
+    gaps = []
+    for t in runs[0]["tasks"]:
+        a, b = last[t, "scratch"], last[t, p_low]
+        apart = "apart" if a.low > b.high or b.low > a.high else "intervals overlap"
+        gaps.append(f"{t} {a.success - b.success:+.0f} ({apart})")
     first = runs[0]
     commands = "; ".join(f"`{meta['command']}` ({wall_text(meta)}, the runs' own logs {_run_minutes(meta):.0f} min of "
                          f"finetuning)" for meta in runs)
@@ -523,9 +527,9 @@ def transfer_online_memoryless(results: Path) -> str:
             f"{len(first['seeds'])} seeds x {first['eval_episodes']} test episodes an evaluation (iid dropout at the "
             f"row's p, online and in evaluation); env step 0 is the offline start ({first['demos']} demos, "
             f"{first['env_steps']:,} env steps a run). The memoryless rows ran on {first['machine']['cpu']}; scratch "
-            f"MEMBOT's are the table above's ({scratch_run['machine']['cpu']}). At the last evaluation, at p = "
-            f"{p_low}, scratch MEMBOT is {min(gaps):+.0f} to {max(gaps):+.0f} points from the memoryless policy "
-            f"over the {len(gaps)} tasks.\n\n{commands}; `make results-transfer-online-memoryless`; "
+            f"MEMBOT's are the table above's ({scratch_run['machine']['cpu']}). Scratch MEMBOT less the memoryless "
+            f"policy at the last evaluation, p = {p_low}, in points: {'; '.join(gaps)}.\n\n{commands}; "
+            "`make results-transfer-online-memoryless`; "
             "[results/transfer_online_memoryless/](results/transfer_online_memoryless/p0.5/summary.md)\n")
 
 
