@@ -168,6 +168,14 @@ def test_a_pixel_policy_replays_its_cameras_and_a_camera_of_another_size_is_refu
                                      "pixels": {"corner2": frames[1:2, t] * masks[1, t]}}, "reach-v3")[0]
              for t in range(episodes.length[1])]
     np.testing.assert_allclose(together[1, :episodes.length[1]], np.stack(alone), atol=1e-5)
+    # --dropout_group=cameras: the camera drops on its own mask, and the state stays
+    own = {"observation.images.corner2": ~masks}
+    camera_only = replay(policy, pre, post, episodes, masks, camera_masks=own)
+    policy.reset()
+    alone = [act(policy, pre, post, {"agent_pos": episodes.states[1:2, t],
+                                     "pixels": {"corner2": frames[1:2, t] * (not masks[1, t])}}, "reach-v3")[0]
+             for t in range(episodes.length[1])]
+    np.testing.assert_allclose(camera_only[1, :episodes.length[1]], np.stack(alone), atol=1e-5)
     black = {**episodes.images, "observation.images.corner2": np.zeros_like(frames)}
     unseen = replay(policy, pre, post, dataclasses.replace(episodes, images=black), masks)
     assert not np.allclose(unseen[1, :episodes.length[1]], together[1, :episodes.length[1]])  # the camera is read
@@ -201,3 +209,30 @@ def test_camera_frames_stored_as_video_are_decoded_for_the_replay(tmp_path):
     for e, levels in enumerate(written):
         np.testing.assert_allclose(frames[e, :len(levels)].mean(axis=(1, 2, 3)), levels, atol=3)
     assert not frames[1, 5].any()  # past its end, the shorter episode is padded with black frames
+
+
+def test_camera_masks_are_drawn_as_the_pixel_envs_draw_them():
+    """Camera g of the dataset's order drops on group_rng(seed, e, g), the first on the episode's own mask; the frame
+    is whole when every replayed camera is seen."""
+    from membot.dropout import group_rng
+    from membot.evaluation.offline import Episodes, draw_masks
+
+    n, t = 3, 40
+    episodes = Episodes(index=[4, 7, 9], task=["t"] * n, length=np.array([40, 25, 33]),
+                        states=np.zeros((n, t, 2)), actions=np.zeros((n, t, 1)), action_var=np.ones(1),
+                        images={"cam.b": np.zeros((n, t, 8, 8, 3)), "cam.a": np.zeros((n, t, 8, 8, 3))},
+                        camera_order=["cam.a", "cam.b"])
+    drop = DropoutConfig(p=0.6)
+    frame, cameras = draw_masks(drop, episodes, seed=3, group="cameras")
+    for i, (e, steps) in enumerate(zip(episodes.index, episodes.length, strict=True)):
+        np.testing.assert_array_equal(cameras["cam.a"][i, :steps], sample_mask(drop, steps, episode_rng(3, e)))
+        np.testing.assert_array_equal(cameras["cam.b"][i, :steps], sample_mask(drop, steps, group_rng(3, e, 1)))
+        assert not cameras["cam.a"][i, steps:].any()
+    np.testing.assert_array_equal(frame, cameras["cam.a"] & cameras["cam.b"])
+    whole, none = draw_masks(drop, episodes, seed=3)
+    np.testing.assert_array_equal(whole, cameras["cam.a"])
+    assert none == {}
+    with pytest.raises(ValueError, match="no checkpoint takes a camera"):
+        draw_masks(drop, dataclasses.replace(episodes, images={}), seed=3, group="cameras")
+    with pytest.raises(ValueError, match="dropout_group='eyes' must be one of"):
+        EvalOfflineConfig(checkpoints={"x": "y"}, dataset_repo_id="d", dropout_group="eyes")

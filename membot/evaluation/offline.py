@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from membot.dropout import DropoutConfig, episode_rng, sample_mask
+from membot.dropout import SENSOR_GROUPS, DropoutConfig, episode_rng, group_rng, sample_mask
 
 COLUMNS = ("checkpoint", "p", "episode", "task", "steps", "dropped", "nmse", "nmse_dropped", "nmse_observed", "mse")
 
@@ -38,6 +38,9 @@ class EvalOfflineConfig:
     obs_probs: list[float] = field(default_factory=lambda: [0.25, 0.5, 0.75, 1.0])
     mode: str = "iid"  # iid | burst (Gilbert-Elliott outages of mean length mean_outage frames)
     mean_outage: float = 5.0  # L, frames (burst mode only)
+    # what an outage hides: all (the whole frame, state and cameras together) | cameras (each camera on its own mask,
+    # the state always seen: eval-dropout's --camera_dropout=cameras)
+    dropout_group: str = "all"
     # an episode's mask is a function of (mask_seed, episode index) alone: every checkpoint meets the same outages
     mask_seed: int = 0
     output_dir: str = "outputs/eval_offline"  # episodes.csv, summary.md/json, fig_action_error.png
@@ -53,6 +56,8 @@ class EvalOfflineConfig:
             raise ValueError("obs_probs is empty: name at least one observation probability")
         for p in self.obs_probs:
             DropoutConfig(mode=self.mode, p=p, mean_outage=self.mean_outage)  # p in [0, 1], mode and L checked
+        if self.dropout_group not in SENSOR_GROUPS:
+            raise ValueError(f"dropout_group={self.dropout_group!r} must be one of {SENSOR_GROUPS}")
         if self.episodes is not None and not self.episodes:
             raise ValueError("episodes is empty: leave it unset to replay every episode")
 
@@ -69,6 +74,7 @@ class Episodes:
     actions: np.ndarray
     action_var: np.ndarray  # (A,) the dataset's action variance: what predicting the mean action scores per entry
     images: dict[str, np.ndarray] = field(default_factory=dict)
+    camera_order: list[str] = field(default_factory=list)  # every camera of the dataset, in its features' order
 
 
 def read_episodes(cfg: EvalOfflineConfig, cameras: tuple[str, ...] = ()) -> Episodes:
@@ -103,8 +109,10 @@ def read_episodes(cfg: EvalOfflineConfig, cameras: tuple[str, ...] = ()) -> Epis
     for i, r in enumerate(rows):
         padded_s[i, :len(r)], padded_a[i, :len(r)] = states[r], actions[r]
     images = {key: _camera_frames(dataset, table, key, rows, t) for key in cameras}
+    order = [k for k, f in dataset.features.items() if f["dtype"] in ("image", "video")]
     return Episodes(index=wanted, task=[name_of[int(task_index[r[0]])] for r in rows], length=length,
-                    states=padded_s, actions=padded_a, action_var=actions.var(axis=0), images=images)
+                    states=padded_s, actions=padded_a, action_var=actions.var(axis=0), images=images,
+                    camera_order=order)
 
 
 def _camera_frames(dataset: Any, table: Any, key: str, rows: list[np.ndarray], steps: int) -> np.ndarray:
@@ -151,10 +159,34 @@ def camera_keys(policy: Any) -> tuple[str, ...]:
     return tuple(k for k, f in policy.config.input_features.items() if f.type.name == "VISUAL")
 
 
-def replay(policy: Any, pre: Any, post: Any, episodes: Episodes, masks: np.ndarray, bar: Any = None) -> np.ndarray:
+def draw_masks(drop: DropoutConfig, episodes: Episodes, seed: int, group: str = "all"
+               ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """(N, T) bits of the frame being whole, and with ``group='cameras'`` each replayed camera's own (N, T) bits,
+    drawn as ``ObservationDropout`` draws an env's: the frame's (or the first camera's) from ``episode_rng(seed, e)``,
+    camera g >= 1 of the dataset's order from ``group_rng(seed, e, g)``. In camera mode the frame is whole when every
+    replayed camera is seen."""
+    shape = episodes.states.shape[:2]
+
+    def draw(g: int) -> np.ndarray:
+        bits = np.zeros(shape, dtype=bool)
+        for i, (e, n) in enumerate(zip(episodes.index, episodes.length, strict=True)):
+            bits[i, :n] = sample_mask(drop, int(n), episode_rng(seed, e) if g == 0 else group_rng(seed, e, g))
+        return bits
+
+    if group == "all":
+        return draw(0), {}
+    if not episodes.images:
+        raise ValueError("dropout_group='cameras' drops each camera on its own mask: no checkpoint takes a camera")
+    cameras = {key: draw(episodes.camera_order.index(key)) for key in episodes.images}
+    return np.logical_and.reduce(list(cameras.values())), cameras
+
+
+def replay(policy: Any, pre: Any, post: Any, episodes: Episodes, masks: np.ndarray, bar: Any = None,
+           camera_masks: dict[str, np.ndarray] | None = None) -> np.ndarray:
     """The policy's actions (N, T, A) along every episode at once, one belief each, the frames whose mask is False
     zeroed, state and cameras together, as ``ObservationDropout`` zeroes an env's (an all-zero state is an outage to a
-    MEMBOT policy, and what any other policy would be given)."""
+    MEMBOT policy, and what any other policy would be given). With ``camera_masks`` each camera is zeroed on its own
+    and the state is always seen."""
     from lerobot.utils.constants import OBS_IMAGES
 
     from membot.checkpoints import act
@@ -164,11 +196,13 @@ def replay(policy: Any, pre: Any, post: Any, episodes: Episodes, masks: np.ndarr
     out = np.zeros_like(episodes.actions)
     for t in range(episodes.states.shape[1]):
         seen = masks[:, t]
-        frame: Any = np.where(seen[:, None], episodes.states[:, t], 0.0).astype(np.float32)
+        state = episodes.states[:, t] if camera_masks else np.where(seen[:, None], episodes.states[:, t], 0.0)
+        frame: Any = state.astype(np.float32)
         if cameras:  # an env's pixel observation, converted as LeRobot converts env frames
+            shown = {key: (camera_masks[key] if camera_masks else masks)[:, t, None, None, None] for key in
+                     cameras.values()}
             frame = {"agent_pos": frame, "pixels": {
-                camera: np.where(seen[:, None, None, None], episodes.images[key][:, t], 0) for camera, key in
-                cameras.items()}}
+                camera: np.where(shown[key], episodes.images[key][:, t], 0) for camera, key in cameras.items()}}
         out[:, t] = act(policy, pre, post, frame, episodes.task)
         if bar is not None:
             bar.update(1)
@@ -221,7 +255,9 @@ def render(summary: list[dict], meta: dict) -> str:
 
     lines = ["# Action error under dropout on recorded episodes (`membot eval-offline`)\n",
              f"Command: `{meta['command']}`. Dataset `{meta['dataset']}`, {meta['episodes']} episodes "
-             f"({meta['steps']} steps); {meta['mode']} masks, seed {meta['mask_seed']} (episode e's mask depends on "
+             f"({meta['steps']} steps); {meta['mode']} masks, seed {meta['mask_seed']}"
+             f"{', each camera on its own (the state always seen)' if meta.get('dropout_group') == 'cameras' else ''}"
+             " (episode e's mask depends on "
              f"(seed, e) alone: every checkpoint meets the same outages). Machine: {meta['machine']['cpu']}; wall time "
              f"{meta['wall_time_s']:.0f} s.\n",
              "Normalized action error (squared error over the dataset's action variance; 1 = always acting the mean "
@@ -284,23 +320,22 @@ def run_eval_offline(cfg: EvalOfflineConfig, command: str = "membot eval-offline
     episodes = read_episodes(cfg, cameras)
     for name, (folder, policy, _, _) in loaded.items():  # every checkpoint checked before any replay
         check_fits(name, folder, policy, episodes, cfg.dataset_repo_id)
-    masks = {p: np.zeros(episodes.states.shape[:2], dtype=bool) for p in cfg.obs_probs}
-    for p in cfg.obs_probs:
-        drop = DropoutConfig(mode=cfg.mode, p=p, mean_outage=cfg.mean_outage)
-        for i, (e, n) in enumerate(zip(episodes.index, episodes.length, strict=True)):
-            masks[p][i, :n] = sample_mask(drop, int(n), episode_rng(cfg.mask_seed, e))
+    masks = {p: draw_masks(DropoutConfig(mode=cfg.mode, p=p, mean_outage=cfg.mean_outage), episodes, cfg.mask_seed,
+                           cfg.dropout_group) for p in cfg.obs_probs}
     rows = []
     steps = episodes.states.shape[1] * len(cfg.obs_probs) * len(loaded)
     with tqdm(total=steps, desc="eval-offline", unit="step", disable=not cfg.progress) as bar:
         for name, (_, policy, pre, post) in loaded.items():
             for p in cfg.obs_probs:
-                predicted = replay(policy, pre, post, episodes, masks[p], bar)
-                rows += [{"checkpoint": name, "p": p, **r} for r in episode_errors(predicted, episodes, masks[p])]
+                frame, cameras = masks[p]
+                predicted = replay(policy, pre, post, episodes, frame, bar, cameras or None)
+                rows += [{"checkpoint": name, "p": p, **r} for r in episode_errors(predicted, episodes, frame)]
     out = Path(cfg.output_dir)
     out.mkdir(parents=True, exist_ok=True)
     summary = summarize(rows)
     meta = {"command": command, "config": asdict(cfg), "dataset": cfg.dataset_repo_id,
             "episodes": len(episodes.index), "steps": int(episodes.length.sum()), "mode": cfg.mode,
+            "dropout_group": cfg.dropout_group,
             "mask_seed": cfg.mask_seed, "checkpoints": {n: str(v[0]) for n, v in loaded.items()}, "device": device,
             "machine": machine(), "wall_time_s": round(time.perf_counter() - start, 1)}
     write_text_atomic(out / "episodes.csv", pd.DataFrame(rows, columns=list(COLUMNS)).to_csv(index=False))
