@@ -28,12 +28,6 @@ HELD_OUT_FROM = 30  # the demo preset's demos per task: the replayed demos start
 COLLECTED = 50  # demos per task collected for replaying: one per position set of MT1(task, seed=0)
 
 
-def _shown(path: Path) -> str:
-    """A path as the results record it: relative to the repository when inside it."""
-    path = path.resolve()
-    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
-
-
 def held_out_episodes(repo_id: str, root: Path, start: int) -> list[int]:
     """The dataset's episodes from the ``start``-th of each task on (episode k of a task runs on position set k)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
@@ -59,6 +53,10 @@ def sim_success(sweep_out: Path) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def _error(s: dict, key: str) -> str:
+    return "-" if pd.isna(s[key]) else f"{s[key]:.3f} [{s[f'{key}_low']:.3f}-{s[f'{key}_high']:.3f}]"
+
+
 def beside(sim: pd.DataFrame, offline: list[dict], meta: dict) -> str:
     off = {(s["checkpoint"], s["p"]): s for s in offline}
     lines = ["# Action error on recorded episodes beside the simulator's success (`make results-offline`)\n",
@@ -71,12 +69,8 @@ def beside(sim: pd.DataFrame, offline: list[dict], meta: dict) -> str:
              "action error, dropped steps [95%] |", "|---|---|---|---|---|"]
     for r in sim.sort_values(["method", "p"]).itertuples():
         s = off[r.method, r.p]
-
-        def err(key: str, s: dict = s) -> str:
-            return "-" if pd.isna(s[key]) else f"{s[key]:.3f} [{s[f'{key}_low']:.3f}-{s[f'{key}_high']:.3f}]"
-
-        lines.append(f"| {r.method} | {r.p} | {r.success:.0f} [{r.low:.0f}-{r.high:.0f}] | {err('nmse')} | "
-                     f"{err('nmse_dropped')} |")
+        lines.append(f"| {r.method} | {r.p} | {r.success:.0f} [{r.low:.0f}-{r.high:.0f}] | {_error(s, 'nmse')} | "
+                     f"{_error(s, 'nmse_dropped')} |")
     lines += ["", "Action error: squared error over the dataset's action variance (1 = always acting the mean action), "
               "mean over the replayed episodes; open-loop, so it can only suggest, not measure, closed-loop success.",
               "", "Agreement per p (the method with the higher success has the lower error at every step):"]
@@ -101,6 +95,8 @@ def main() -> None:
     # relative to the repository (make's working folder), so that the results record the checkpoints' paths as such
     parser.add_argument("--work", type=Path, default=Path("outputs") / "results_offline")
     args = parser.parse_args()
+
+    from transfer import _shown  # scripts/transfer.py: a path as the result files record it
 
     from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld
     from membot.evaluation.offline import EvalOfflineConfig, run_eval_offline

@@ -182,9 +182,7 @@ def _starts_text(meta: dict) -> str:
 def _frozen_text(variants) -> str:
     frozen = [v for v in variants if v in BELIEF_VARIANTS]
     trained = [v for v in variants if v not in BELIEF_VARIANTS]
-    if frozen == ["transfer", "new_head"] and trained == ["scratch"]:  # the words of the committed run
-        return "the belief stays frozen (--joint_encoder=false) for transfer and new_head, scratch trains every part."
-    return "; ".join(
+    return ", ".join(
         ([f"the belief stays frozen (--joint_encoder=false) for {' and '.join(frozen)}"] if frozen else [])
         + ([f"{' and '.join(trained)} {'trains' if len(trained) == 1 else 'train'} every part"] if trained else [])
     ) + "."

@@ -137,7 +137,7 @@ def check_fits(name: str, path: Path, policy: Any, episodes: Episodes, repo_id: 
     from lerobot.utils.constants import ACTION, OBS_STATE
 
     cfg = policy.config
-    for key in camera_keys(policy):
+    for key in cfg.image_features:
         want, have = tuple(cfg.input_features[key].shape), episodes.images[key].shape[2:]
         if want != (have[2], have[0], have[1]):
             raise ValueError(f"checkpoint {name} ({path}) takes {key} of shape {want} (channels first); dataset "
@@ -152,11 +152,6 @@ def check_fits(name: str, path: Path, policy: Any, episodes: Episodes, repo_id: 
     if unknown:
         raise ValueError(f"checkpoint {name} ({path}) has no head for task(s) {unknown} of dataset {repo_id}; it "
                          f"knows {known}")
-
-
-def camera_keys(policy: Any) -> tuple[str, ...]:
-    """The image features a policy takes (``observation.images.<camera>``)."""
-    return tuple(k for k, f in policy.config.input_features.items() if f.type.name == "VISUAL")
 
 
 def draw_masks(drop: DropoutConfig, episodes: Episodes, seed: int, group: str = "all"
@@ -191,7 +186,7 @@ def replay(policy: Any, pre: Any, post: Any, episodes: Episodes, masks: np.ndarr
 
     from membot.checkpoints import act
 
-    cameras = {key.removeprefix(f"{OBS_IMAGES}."): key for key in camera_keys(policy)}
+    cameras = {key.removeprefix(f"{OBS_IMAGES}."): key for key in policy.config.image_features}
     policy.reset()
     out = np.zeros_like(episodes.actions)
     for t in range(episodes.states.shape[1]):
@@ -316,7 +311,7 @@ def run_eval_offline(cfg: EvalOfflineConfig, command: str = "membot eval-offline
     for name, path in cfg.checkpoints.items():
         folder = resolve_checkpoint(path)
         loaded[name] = (folder, *load_pretrained(folder, device=device))
-    cameras = tuple(dict.fromkeys(k for _, policy, _, _ in loaded.values() for k in camera_keys(policy)))
+    cameras = tuple(dict.fromkeys(k for _, policy, _, _ in loaded.values() for k in policy.config.image_features))
     episodes = read_episodes(cfg, cameras)
     for name, (folder, policy, _, _) in loaded.items():  # every checkpoint checked before any replay
         check_fits(name, folder, policy, episodes, cfg.dataset_repo_id)
@@ -327,9 +322,9 @@ def run_eval_offline(cfg: EvalOfflineConfig, command: str = "membot eval-offline
     with tqdm(total=steps, desc="eval-offline", unit="step", disable=not cfg.progress) as bar:
         for name, (_, policy, pre, post) in loaded.items():
             for p in cfg.obs_probs:
-                frame, cameras = masks[p]
-                predicted = replay(policy, pre, post, episodes, frame, bar, cameras or None)
-                rows += [{"checkpoint": name, "p": p, **r} for r in episode_errors(predicted, episodes, frame)]
+                whole, per_camera = masks[p]
+                predicted = replay(policy, pre, post, episodes, whole, bar, per_camera or None)
+                rows += [{"checkpoint": name, "p": p, **r} for r in episode_errors(predicted, episodes, whole)]
     out = Path(cfg.output_dir)
     out.mkdir(parents=True, exist_ok=True)
     summary = summarize(rows)
