@@ -111,8 +111,9 @@ def load_pretrained(path: str | Path, device: str = "cpu", new_tasks: list[str] 
 
 @torch.inference_mode()
 def act(policy: Any, pre: Any, post: Any, obs: np.ndarray | dict, task: str | list[str]) -> np.ndarray:
-    """One batched, stateful policy step on raw env observations -> actions (N, A): states (N, D), or a pixel env's
-    ``{'agent_pos': (N, D), 'pixels': {camera: (N, H, W, 3) uint8}}`` (converted as LeRobot converts env frames)."""
+    """One batched, stateful policy step on raw env observations -> actions (N, A): states (N, D), or an env's dict
+    ``{'agent_pos': (N, D)}`` with a pixel env's ``'pixels': {camera: (N, H, W, 3) uint8}`` and/or an
+    ``'environment_state': (N, E)`` (converted as LeRobot converts env frames)."""
     if isinstance(obs, dict):
         from lerobot.envs.utils import preprocess_observation
 

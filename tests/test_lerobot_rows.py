@@ -121,3 +121,62 @@ def test_a_lerobot_row_it_cannot_act_is_refused_naming_why(act_runs, tmp_path):
     with pytest.raises(ValueError, match=r"acts on \['observation.environment_state'\], which the reach-v3 env"):
         run_eval_dropout(cfg)
     assert not (tmp_path / "env_state" / "out").exists()  # no half-written output
+
+
+def lerobot_nmse(checkpoint: Path, repo_id: str, root: Path, episode: int, p: float) -> float:
+    """A checkpoint's eval-offline error on one episode computed from LeRobot's own pieces alone: the dataset's frames
+    as LeRobotDataset gives them, the policy and processors as lerobot-train saved them, every observation zeroed
+    where the episode's mask drops the frame."""
+    import torch
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.factory import make_pre_post_processors
+    from lerobot.utils.constants import ACTION
+
+    from membot.dropout import DropoutConfig, episode_rng, sample_mask
+
+    cfg = PreTrainedConfig.from_pretrained(checkpoint)
+    cfg.device = "cpu"
+    policy = ACTPolicy.from_pretrained(checkpoint, config=cfg).eval()
+    pre, post = make_pre_post_processors(cfg, pretrained_path=str(checkpoint))
+    dataset = LeRobotDataset(repo_id, root=root)
+    rows = [i for i in range(len(dataset)) if int(dataset.hf_dataset[i]["episode_index"]) == episode]
+    seen = sample_mask(DropoutConfig(p=p), len(rows), episode_rng(0, episode))
+    actions = torch.stack([dataset.hf_dataset[i][ACTION] for i in range(len(dataset))]).numpy()
+    total_var = actions.var(axis=0).sum()
+    policy.reset()
+    errors = []
+    with torch.inference_mode():
+        for t, i in enumerate(rows):
+            item = dataset[i]
+            batch = {k: (item[k] if seen[t] else torch.zeros_like(item[k]))[None] for k in cfg.input_features}
+            action = post(policy.select_action(pre({**batch, "task": [item["task"]]}))).numpy()[0]
+            errors.append(((action - item[ACTION].numpy()) ** 2).sum())
+    return float(np.mean(errors) / total_var)
+
+
+@pytest.mark.parametrize("checkpoint", ["act", "act_env_state"])
+def test_eval_offline_replays_an_act_as_lerobots_own_pieces_act_on_the_dataset(act_runs, tmp_path, checkpoint):
+    # ACT on camera and state, and an ACT that also takes observation.environment_state, which eval-offline replays
+    # from the dataset and drops with the frame
+    from membot.evaluation.offline import EvalOfflineConfig, run_eval_offline
+
+    repo_id, root = ("local/act_noenv", act_runs["data"].parent / "noenv") if checkpoint == "act" else (
+        "local/act_pix", act_runs["data"])
+    out = run_eval_offline(EvalOfflineConfig(
+        checkpoints={checkpoint: str(act_runs[checkpoint])}, dataset_repo_id=repo_id, dataset_root=str(root),
+        obs_probs=[0.5, 1.0], output_dir=str(tmp_path / "out"), progress=False))
+    rows = pd.read_csv(out / "episodes.csv")
+    assert len(rows) == 4 and rows.loc[rows.p == 0.5, "dropped"].sum() > 0  # 2 episodes x 2 p, frames dropped
+    for r in rows.itertuples():
+        assert r.nmse == pytest.approx(lerobot_nmse(act_runs[checkpoint], repo_id, root, r.episode, r.p), rel=1e-4)
+
+
+def test_eval_offline_refuses_an_act_whose_environment_state_the_dataset_lacks(act_runs, tmp_path):
+    from membot.evaluation.offline import EvalOfflineConfig, run_eval_offline
+
+    cfg = EvalOfflineConfig(checkpoints={"act": str(act_runs["act_env_state"])}, dataset_repo_id="local/act_noenv",
+                            dataset_root=str(act_runs["data"].parent / "noenv"), output_dir=str(tmp_path / "out"),
+                            progress=False)
+    with pytest.raises(ValueError, match="dataset local/act_noenv has no 'observation.environment_state' feature"):
+        run_eval_offline(cfg)
+    assert not (tmp_path / "out").exists()

@@ -64,8 +64,8 @@ class EvalOfflineConfig:
 
 @dataclass
 class Episodes:
-    """The replayed episodes' states (N, T, D), actions (N, T, A) and camera frames ({key: (N, T, H, W, 3) uint8}),
-    zero-padded past each one's ``length``."""
+    """The replayed episodes' states (N, T, D), actions (N, T, A), camera frames ({key: (N, T, H, W, 3) uint8}) and
+    environment states (N, T, E) where a checkpoint takes them, zero-padded past each one's ``length``."""
 
     index: list[int]
     task: list[str]
@@ -75,17 +75,19 @@ class Episodes:
     action_var: np.ndarray  # (A,) the dataset's action variance: what predicting the mean action scores per entry
     images: dict[str, np.ndarray] = field(default_factory=dict)
     camera_order: list[str] = field(default_factory=list)  # every camera of the dataset, in its features' order
+    env_states: np.ndarray | None = None  # observation.environment_state: object poses some datasets record
 
 
-def read_episodes(cfg: EvalOfflineConfig, cameras: tuple[str, ...] = ()) -> Episodes:
-    """The chosen episodes of the dataset, held in memory: states and actions by one column read each, and the
-    ``cameras`` image features the checkpoints take (video features decoded frame by frame by LeRobot)."""
-    from lerobot.utils.constants import ACTION, OBS_STATE
+def read_episodes(cfg: EvalOfflineConfig, cameras: tuple[str, ...] = (), env_state: bool = False) -> Episodes:
+    """The chosen episodes of the dataset, held in memory: states and actions by one column read each, the
+    ``cameras`` image features the checkpoints take (video features decoded frame by frame by LeRobot), and with
+    ``env_state`` the environment state."""
+    from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 
     from membot.hub import open_dataset
 
     dataset = open_dataset(cfg.dataset_repo_id, cfg.dataset_root)
-    for key in (OBS_STATE, ACTION, *cameras):
+    for key in (OBS_STATE, ACTION, *cameras, *([OBS_ENV_STATE] if env_state else [])):
         if key not in dataset.features:
             raise ValueError(f"dataset {cfg.dataset_repo_id} has no {key!r} feature; it has {sorted(dataset.features)}")
     table = dataset.hf_dataset.with_format(None).with_format("numpy")
@@ -103,16 +105,22 @@ def read_episodes(cfg: EvalOfflineConfig, cameras: tuple[str, ...] = ()) -> Epis
                          f"(indices {present[0]}-{present[-1]})")
     rows = [np.flatnonzero(episode_of == e) for e in wanted]
     length = np.array([len(r) for r in rows])
-    n, t = len(rows), int(length.max())
-    padded_s = np.zeros((n, t, states.shape[1]), dtype=np.float32)
-    padded_a = np.zeros((n, t, actions.shape[1]), dtype=np.float32)
-    for i, r in enumerate(rows):
-        padded_s[i, :len(r)], padded_a[i, :len(r)] = states[r], actions[r]
+    t = int(length.max())
+    padded_s, padded_a = _padded(states, rows, t), _padded(actions, rows, t)
+    padded_e = _padded(np.asarray(table[OBS_ENV_STATE], dtype=np.float32), rows, t) if env_state else None
     images = {key: _camera_frames(dataset, table, key, rows, t) for key in cameras}
     order = [k for k, f in dataset.features.items() if f["dtype"] in ("image", "video")]
     return Episodes(index=wanted, task=[name_of[int(task_index[r[0]])] for r in rows], length=length,
                     states=padded_s, actions=padded_a, action_var=actions.var(axis=0), images=images,
-                    camera_order=order)
+                    camera_order=order, env_states=padded_e)
+
+
+def _padded(column: np.ndarray, rows: list[np.ndarray], steps: int) -> np.ndarray:
+    """One column's rows of each replayed episode as (N, T, width), zero past each episode's end."""
+    out = np.zeros((len(rows), steps, column.shape[1]), dtype=np.float32)
+    for i, r in enumerate(rows):
+        out[i, :len(r)] = column[r]
+    return out
 
 
 def _camera_frames(dataset: Any, table: Any, key: str, rows: list[np.ndarray], steps: int) -> np.ndarray:
@@ -132,9 +140,9 @@ def _camera_frames(dataset: Any, table: Any, key: str, rows: list[np.ndarray], s
 
 
 def check_fits(name: str, path: Path, policy: Any, episodes: Episodes, repo_id: str) -> None:
-    """A checkpoint must take the dataset's state and camera frames, act in its action space, and know every replayed
-    task."""
-    from lerobot.utils.constants import ACTION, OBS_STATE
+    """A checkpoint must take the dataset's state, environment state and camera frames, act in its action space, and
+    know every replayed task."""
+    from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 
     cfg = policy.config
     for key in cfg.image_features:
@@ -147,6 +155,11 @@ def check_fits(name: str, path: Path, policy: Any, episodes: Episodes, repo_id: 
         raise ValueError(f"checkpoint {name} ({path}) takes states of {state} and acts in {action} entries; dataset "
                          f"{repo_id} has states of {episodes.states.shape[-1]} and actions of "
                          f"{episodes.actions.shape[-1]}")
+    if OBS_ENV_STATE in cfg.input_features:
+        want, have = cfg.input_features[OBS_ENV_STATE].shape[-1], episodes.env_states.shape[-1]
+        if want != have:
+            raise ValueError(f"checkpoint {name} ({path}) takes {OBS_ENV_STATE} of {want} entries; dataset {repo_id} "
+                             f"has {have}")
     known = getattr(cfg, "task_names", None)
     unknown = sorted(set(episodes.task) - set(known)) if known else []
     if unknown:
@@ -179,25 +192,31 @@ def draw_masks(drop: DropoutConfig, episodes: Episodes, seed: int, group: str = 
 def replay(policy: Any, pre: Any, post: Any, episodes: Episodes, masks: np.ndarray, bar: Any = None,
            camera_masks: dict[str, np.ndarray] | None = None) -> np.ndarray:
     """The policy's actions (N, T, A) along every episode at once, one belief each, the frames whose mask is False
-    zeroed, state and cameras together, as ``ObservationDropout`` zeroes an env's (an all-zero state is an outage to a
-    MEMBOT policy, and what any other policy would be given). With ``camera_masks`` each camera is zeroed on its own
-    and the state is always seen."""
-    from lerobot.utils.constants import OBS_IMAGES
+    zeroed, state, environment state and cameras together, as ``ObservationDropout`` zeroes an env's (an all-zero
+    state is an outage to a MEMBOT policy, and what any other policy would be given). With ``camera_masks`` each camera
+    is zeroed on its own and the states are always seen."""
+    from lerobot.utils.constants import OBS_ENV_STATE, OBS_IMAGES
 
     from membot.checkpoints import act
 
     cameras = {key.removeprefix(f"{OBS_IMAGES}."): key for key in policy.config.image_features}
+    env_states = episodes.env_states if OBS_ENV_STATE in policy.config.input_features else None
     policy.reset()
     out = np.zeros_like(episodes.actions)
     for t in range(episodes.states.shape[1]):
         seen = masks[:, t]
         state = episodes.states[:, t] if camera_masks else np.where(seen[:, None], episodes.states[:, t], 0.0)
         frame: Any = state.astype(np.float32)
-        if cameras:  # an env's pixel observation, converted as LeRobot converts env frames
+        if cameras or env_states is not None:  # an env's observation dict, converted as LeRobot converts env frames
+            frame = {"agent_pos": frame}
+        if env_states is not None:
+            frame["environment_state"] = env_states[:, t] if camera_masks else np.where(
+                seen[:, None], env_states[:, t], 0.0).astype(np.float32)
+        if cameras:
             shown = {key: (camera_masks[key] if camera_masks else masks)[:, t, None, None, None] for key in
                      cameras.values()}
-            frame = {"agent_pos": frame, "pixels": {
-                camera: np.where(shown[key], episodes.images[key][:, t], 0) for camera, key in cameras.items()}}
+            frame["pixels"] = {
+                camera: np.where(shown[key], episodes.images[key][:, t], 0) for camera, key in cameras.items()}
         out[:, t] = act(policy, pre, post, frame, episodes.task)
         if bar is not None:
             bar.update(1)
@@ -299,6 +318,7 @@ def run_eval_offline(cfg: EvalOfflineConfig, command: str = "membot eval-offline
     """Replay every checkpoint at every p; write episodes.csv, summary.json, summary.md and fig_action_error.png to
     ``output_dir`` (each atomically, after every replay is done: a failed run leaves no partial results)."""
     import pandas as pd
+    from lerobot.utils.constants import OBS_ENV_STATE
     from tqdm.auto import tqdm
 
     from membot.checkpoints import load_pretrained, resolve_checkpoint
@@ -312,7 +332,8 @@ def run_eval_offline(cfg: EvalOfflineConfig, command: str = "membot eval-offline
         folder = resolve_checkpoint(path)
         loaded[name] = (folder, *load_pretrained(folder, device=device))
     cameras = tuple(dict.fromkeys(k for _, policy, _, _ in loaded.values() for k in policy.config.image_features))
-    episodes = read_episodes(cfg, cameras)
+    env_state = any(OBS_ENV_STATE in policy.config.input_features for _, policy, _, _ in loaded.values())
+    episodes = read_episodes(cfg, cameras, env_state)
     for name, (folder, policy, _, _) in loaded.items():  # every checkpoint checked before any replay
         check_fits(name, folder, policy, episodes, cfg.dataset_repo_id)
     masks = {p: draw_masks(DropoutConfig(mode=cfg.mode, p=p, mean_outage=cfg.mean_outage), episodes, cfg.mask_seed,
