@@ -236,3 +236,61 @@ def test_camera_masks_are_drawn_as_the_pixel_envs_draw_them():
         draw_masks(drop, dataclasses.replace(episodes, images={}), seed=3, group="cameras")
     with pytest.raises(ValueError, match="dropout_group='eyes' must be one of"):
         EvalOfflineConfig(checkpoints={"x": "y"}, dataset_repo_id="d", dropout_group="eyes")
+
+
+def test_a_state_group_drops_alone_and_the_rest_of_the_state_stays(small_dataset, checkpoints, tmp_path):
+    # one flaky sensor of a robot's state: entries 4-6 (MetaWorld's object position) drop, the hand's stay
+    cfg = config(small_dataset, checkpoints, tmp_path, obs_probs=[0.5], dropout_dims=[4, 5, 6], mask_seed=3)
+    out = run_eval_offline(cfg)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["dropout_dims"] == [4, 5, 6] and "hiding state entries 4-6 only" in (out / "summary.md").read_text()
+    episodes = read_episodes(cfg)
+    rows = pd.read_csv(out / "episodes.csv")
+    want = [int((~sample_mask(DropoutConfig(p=0.5), int(n), episode_rng(3, e))).sum())
+            for e, n in zip(episodes.index, episodes.length, strict=True)]
+    assert rows[rows.checkpoint == "membot"].sort_values("episode").dropped.tolist() == want  # the frame's own mask
+    masks = np.stack([np.arange(episodes.states.shape[1]) % 3 != 1] * len(episodes.index))
+    policy, pre, post = load_pretrained(checkpoints["membot"])
+    part = replay(policy, pre, post, episodes, masks, state_dims=[4, 5, 6])
+    policy.reset()
+    alone = []
+    for t in range(episodes.length[0]):
+        state = episodes.states[0, t].copy()
+        if not masks[0, t]:
+            state[4:7] = 0.0
+        alone.append(act(policy, pre, post, state, episodes.task[0])[0])
+    np.testing.assert_allclose(part[0, :episodes.length[0]], np.stack(alone), atol=1e-5)
+    whole = replay(policy, pre, post, episodes, masks)
+    assert not np.allclose(part, whole, atol=1e-4)  # hiding three entries is not hiding the frame
+
+
+def test_a_state_group_that_does_not_fit_is_refused_before_any_replay(small_dataset, checkpoints, tmp_path):
+    with pytest.raises(ValueError, match="dropout_dims=\\[38, 39\\] out of range: dataset .* states of 39 entries"):
+        run_eval_offline(config(small_dataset, checkpoints, tmp_path, dropout_dims=[38, 39]))
+    with pytest.raises(FileNotFoundError, match="not converted by `membot convert robomimic`"):
+        run_eval_offline(config(small_dataset, checkpoints, tmp_path, dropout_group="object"))
+    assert not (tmp_path / "off").exists()
+    with pytest.raises(ValueError, match="it goes with dropout_group='all', not 'cameras'"):
+        config(small_dataset, checkpoints, tmp_path, dropout_dims=[4], dropout_group="cameras")
+    for bad in ([], [-1], [4, 4]):
+        with pytest.raises(ValueError, match="must be distinct state indices >= 0"):
+            config(small_dataset, checkpoints, tmp_path, dropout_dims=bad)
+
+
+def test_the_object_group_of_a_robomimic_dataset_is_its_layouts_object_key(tmp_path):
+    from membot.data.robomimic import ConvertRobomimicConfig, RecordRobomimicConfig, convert_robomimic, record_robomimic
+
+    record_robomimic(RecordRobomimicConfig(env_name="Lift", episodes=2, output=str(tmp_path / "lift.hdf5"),
+                                           progress=False, valid_fraction=0.0))
+    root = convert_robomimic(ConvertRobomimicConfig(file=str(tmp_path / "lift.hdf5"), root=str(tmp_path / "lift"),
+                                                    repo_id="local/lift_off", progress=False))
+    policy = MembotConfig(observer="none", history="partial", history_steps=1, observer_input_mask=False,
+                          observer_input_prev_action=False, encoder_dims=[16], head_dims=[16], decoder_dims=[16])
+    path = pretrain(PretrainConfig(repo_id="local/lift_off", root=str(root), output_dir=str(tmp_path / "ck"),
+                                   policy=policy, steps=4, batch_size=8, save_freq=4, progress=False))
+    out = run_eval_offline(EvalOfflineConfig(
+        checkpoints={"memoryless": str(path)}, dataset_repo_id="local/lift_off", dataset_root=str(root),
+        obs_probs=[0.5], dropout_group="object", output_dir=str(tmp_path / "off"), progress=False))
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["dropout_dims"] == list(range(9, 19))  # Lift's object state; proprioception (0-8) stays
+    assert "hiding the object state, state entries 9-18 only" in (out / "summary.md").read_text()

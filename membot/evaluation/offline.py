@@ -19,8 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from membot.dropout import SENSOR_GROUPS, DropoutConfig, episode_rng, group_rng, sample_mask
+from membot.dropout import DropoutConfig, episode_rng, group_rng, sample_mask
 
+DROPOUT_GROUPS = ("all", "cameras", "object")
 COLUMNS = ("checkpoint", "p", "episode", "task", "steps", "dropped", "nmse", "nmse_dropped", "nmse_observed", "mse")
 
 
@@ -39,8 +40,12 @@ class EvalOfflineConfig:
     mode: str = "iid"  # iid | burst (Gilbert-Elliott outages of mean length mean_outage frames)
     mean_outage: float = 5.0  # L, frames (burst mode only)
     # what an outage hides: all (the whole frame, state and cameras together) | cameras (each camera on its own mask,
-    # the state always seen: eval-dropout's --camera_dropout=cameras)
+    # the state always seen: eval-dropout's --camera_dropout=cameras) | object (robomimic's object state, from a
+    # dataset `membot convert robomimic` wrote: eval-dropout's --robosuite_dropout=object)
     dropout_group: str = "all"
+    # with group all: only these entries of observation.state drop (one flaky sensor of your robot's state), the rest
+    # of the state, the environment state and the cameras always seen; None: the whole frame
+    dropout_dims: list[int] | None = None
     # an episode's mask is a function of (mask_seed, episode index) alone: every checkpoint meets the same outages
     mask_seed: int = 0
     output_dir: str = "outputs/eval_offline"  # episodes.csv, summary.md/json, fig_action_error.png
@@ -56,8 +61,15 @@ class EvalOfflineConfig:
             raise ValueError("obs_probs is empty: name at least one observation probability")
         for p in self.obs_probs:
             DropoutConfig(mode=self.mode, p=p, mean_outage=self.mean_outage)  # p in [0, 1], mode and L checked
-        if self.dropout_group not in SENSOR_GROUPS:
-            raise ValueError(f"dropout_group={self.dropout_group!r} must be one of {SENSOR_GROUPS}")
+        if self.dropout_group not in DROPOUT_GROUPS:
+            raise ValueError(f"dropout_group={self.dropout_group!r} must be one of {DROPOUT_GROUPS}")
+        if self.dropout_dims is not None:
+            if self.dropout_group != "all":
+                raise ValueError(f"dropout_dims names the state entries that drop; it goes with dropout_group='all', "
+                                 f"not {self.dropout_group!r}")
+            if not self.dropout_dims or min(self.dropout_dims) < 0 or len(set(self.dropout_dims)) < len(
+                    self.dropout_dims):
+                raise ValueError(f"dropout_dims={self.dropout_dims} must be distinct state indices >= 0, at least one")
         if self.episodes is not None and not self.episodes:
             raise ValueError("episodes is empty: leave it unset to replay every episode")
 
@@ -76,6 +88,7 @@ class Episodes:
     images: dict[str, np.ndarray] = field(default_factory=dict)
     camera_order: list[str] = field(default_factory=list)  # every camera of the dataset, in its features' order
     env_states: np.ndarray | None = None  # observation.environment_state: object poses some datasets record
+    root: Path | None = None  # the dataset's folder
 
 
 def read_episodes(cfg: EvalOfflineConfig, cameras: tuple[str, ...] = (), env_state: bool = False) -> Episodes:
@@ -112,7 +125,7 @@ def read_episodes(cfg: EvalOfflineConfig, cameras: tuple[str, ...] = (), env_sta
     order = [k for k, f in dataset.features.items() if f["dtype"] in ("image", "video")]
     return Episodes(index=wanted, task=[name_of[int(task_index[r[0]])] for r in rows], length=length,
                     states=padded_s, actions=padded_a, action_var=actions.var(axis=0), images=images,
-                    camera_order=order, env_states=padded_e)
+                    camera_order=order, env_states=padded_e, root=Path(dataset.root))
 
 
 def _padded(column: np.ndarray, rows: list[np.ndarray], steps: int) -> np.ndarray:
@@ -167,6 +180,21 @@ def check_fits(name: str, path: Path, policy: Any, episodes: Episodes, repo_id: 
                          f"knows {known}")
 
 
+def state_dims(cfg: EvalOfflineConfig, episodes: Episodes) -> list[int] | None:
+    """The state entries an outage hides (None: the whole frame): ``dropout_dims``, or with group ``object`` the
+    object key's entries of a converted robomimic dataset's layout, as eval-dropout's robosuite envs hide them."""
+    dims = cfg.dropout_dims
+    if cfg.dropout_group == "object":
+        from membot.envs.robosuite import group_dims, read_robomimic_meta
+
+        dims = group_dims(read_robomimic_meta(episodes.root), "object")
+    width = episodes.states.shape[-1]
+    if dims is not None and max(dims) >= width:
+        raise ValueError(f"dropout_dims={dims} out of range: dataset {cfg.dataset_repo_id} has states of {width} "
+                         "entries")
+    return dims
+
+
 def draw_masks(drop: DropoutConfig, episodes: Episodes, seed: int, group: str = "all"
                ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """(N, T) bits of the frame being whole, and with ``group='cameras'`` each replayed camera's own (N, T) bits,
@@ -181,7 +209,7 @@ def draw_masks(drop: DropoutConfig, episodes: Episodes, seed: int, group: str = 
             bits[i, :n] = sample_mask(drop, int(n), episode_rng(seed, e) if g == 0 else group_rng(seed, e, g))
         return bits
 
-    if group == "all":
+    if group in ("all", "object"):  # the frame's (or its state group's) one mask
         return draw(0), {}
     if not episodes.images:
         raise ValueError("dropout_group='cameras' drops each camera on its own mask: no checkpoint takes a camera")
@@ -190,31 +218,35 @@ def draw_masks(drop: DropoutConfig, episodes: Episodes, seed: int, group: str = 
 
 
 def replay(policy: Any, pre: Any, post: Any, episodes: Episodes, masks: np.ndarray, bar: Any = None,
-           camera_masks: dict[str, np.ndarray] | None = None) -> np.ndarray:
+           camera_masks: dict[str, np.ndarray] | None = None, state_dims: list[int] | None = None) -> np.ndarray:
     """The policy's actions (N, T, A) along every episode at once, one belief each, the frames whose mask is False
     zeroed, state, environment state and cameras together, as ``ObservationDropout`` zeroes an env's (an all-zero
     state is an outage to a MEMBOT policy, and what any other policy would be given). With ``camera_masks`` each camera
-    is zeroed on its own and the states are always seen."""
+    is zeroed on its own and the states are always seen; with ``state_dims`` only those state entries are (a MEMBOT
+    policy trained with them as its ``mask_dims`` reads the outage from them), and the rest is always seen."""
     from lerobot.utils.constants import OBS_ENV_STATE, OBS_IMAGES
 
     from membot.checkpoints import act
 
     cameras = {key.removeprefix(f"{OBS_IMAGES}."): key for key in policy.config.image_features}
     env_states = episodes.env_states if OBS_ENV_STATE in policy.config.input_features else None
+    hides = np.ones(episodes.states.shape[-1], dtype=bool) if state_dims is None else np.isin(
+        np.arange(episodes.states.shape[-1]), state_dims)  # the state entries an outage zeroes
+    rest_seen = bool(camera_masks) or state_dims is not None  # the environment state and cameras never drop
     policy.reset()
     out = np.zeros_like(episodes.actions)
     for t in range(episodes.states.shape[1]):
         seen = masks[:, t]
-        state = episodes.states[:, t] if camera_masks else np.where(seen[:, None], episodes.states[:, t], 0.0)
+        state = episodes.states[:, t] if camera_masks else np.where(seen[:, None] | ~hides, episodes.states[:, t], 0.0)
         frame: Any = state.astype(np.float32)
         if cameras or env_states is not None:  # an env's observation dict, converted as LeRobot converts env frames
             frame = {"agent_pos": frame}
         if env_states is not None:
-            frame["environment_state"] = env_states[:, t] if camera_masks else np.where(
+            frame["environment_state"] = env_states[:, t] if rest_seen else np.where(
                 seen[:, None], env_states[:, t], 0.0).astype(np.float32)
         if cameras:
-            shown = {key: (camera_masks[key] if camera_masks else masks)[:, t, None, None, None] for key in
-                     cameras.values()}
+            shown = {key: camera_masks[key][:, t, None, None, None] if camera_masks else
+                     (masks[:, t] | rest_seen)[:, None, None, None] for key in cameras.values()}
             frame["pixels"] = {
                 camera: np.where(shown[key], episodes.images[key][:, t], 0) for camera, key in cameras.items()}
         out[:, t] = act(policy, pre, post, frame, episodes.task)
@@ -271,6 +303,7 @@ def render(summary: list[dict], meta: dict) -> str:
              f"Command: `{meta['command']}`. Dataset `{meta['dataset']}`, {meta['episodes']} episodes "
              f"({meta['steps']} steps); {meta['mode']} masks, seed {meta['mask_seed']}"
              f"{', each camera on its own (the state always seen)' if meta.get('dropout_group') == 'cameras' else ''}"
+             f"{_dims_text(meta)}"
              " (episode e's mask depends on "
              f"(seed, e) alone: every checkpoint meets the same outages). Machine: {meta['machine']['cpu']}; wall time "
              f"{meta['wall_time_s']:.0f} s.\n",
@@ -285,6 +318,15 @@ def render(summary: list[dict], meta: dict) -> str:
         lines.append("")
     lines += ["Checkpoints:"] + [f"- {n}: `{path}`" for n, path in meta["checkpoints"].items()]
     return "\n".join(lines) + "\n"
+
+
+def _dims_text(meta: dict) -> str:
+    dims = meta.get("dropout_dims")
+    if dims is None:
+        return ""
+    group = "the object state, " if meta.get("dropout_group") == "object" else ""
+    shown = f"{dims[0]}-{dims[-1]}" if dims == list(range(dims[0], dims[-1] + 1)) else str(dims)
+    return f", hiding {group}state entries {shown} only (the rest always seen)"
 
 
 def plot(summary: list[dict], path: Path) -> None:
@@ -336,6 +378,7 @@ def run_eval_offline(cfg: EvalOfflineConfig, command: str = "membot eval-offline
     episodes = read_episodes(cfg, cameras, env_state)
     for name, (folder, policy, _, _) in loaded.items():  # every checkpoint checked before any replay
         check_fits(name, folder, policy, episodes, cfg.dataset_repo_id)
+    dims = state_dims(cfg, episodes)
     masks = {p: draw_masks(DropoutConfig(mode=cfg.mode, p=p, mean_outage=cfg.mean_outage), episodes, cfg.mask_seed,
                            cfg.dropout_group) for p in cfg.obs_probs}
     rows = []
@@ -344,14 +387,14 @@ def run_eval_offline(cfg: EvalOfflineConfig, command: str = "membot eval-offline
         for name, (_, policy, pre, post) in loaded.items():
             for p in cfg.obs_probs:
                 whole, per_camera = masks[p]
-                predicted = replay(policy, pre, post, episodes, whole, bar, per_camera or None)
+                predicted = replay(policy, pre, post, episodes, whole, bar, per_camera or None, dims)
                 rows += [{"checkpoint": name, "p": p, **r} for r in episode_errors(predicted, episodes, whole)]
     out = Path(cfg.output_dir)
     out.mkdir(parents=True, exist_ok=True)
     summary = summarize(rows)
     meta = {"command": command, "config": asdict(cfg), "dataset": cfg.dataset_repo_id,
             "episodes": len(episodes.index), "steps": int(episodes.length.sum()), "mode": cfg.mode,
-            "dropout_group": cfg.dropout_group,
+            "dropout_group": cfg.dropout_group, "dropout_dims": dims,
             "mask_seed": cfg.mask_seed, "checkpoints": {n: str(v[0]) for n, v in loaded.items()}, "device": device,
             "machine": machine(), "wall_time_s": round(time.perf_counter() - start, 1)}
     write_text_atomic(out / "episodes.csv", pd.DataFrame(rows, columns=list(COLUMNS)).to_csv(index=False))
