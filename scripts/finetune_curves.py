@@ -32,7 +32,7 @@ import pandas as pd
 
 from membot.data.writing import savefig_atomic, write_text_atomic
 from membot.finetune import FinetuneConfig
-from membot.parallel import BACKENDS, job_runner
+from membot.parallel import BACKENDS, StepCounts, counted_bar, job_runner
 from membot.paths import default_repo_id
 from membot.protocols import PAPER_TASKS
 from membot.results import RESULTS, machine, sweep_lstm_checkpoint
@@ -59,7 +59,8 @@ def weak_start(run_dir: Path, steps: int) -> Path:
                                    save_freq=steps, log_freq=max(1, steps // 10)), resume=True)
 
 
-def job(args) -> list[dict]:
+def job(args: tuple, counts: StepCounts | None = None, slot: int = 0) -> list[dict]:
+    """Finetune one start (or resume it) and return its curve and speed; its env steps go to ``counts[slot]``."""
     import torch
 
     from membot.dropout import DropoutConfig
@@ -74,15 +75,16 @@ def job(args) -> list[dict]:
                          actor_bc_weight=anchor if variant == "sac_bc" else 0.0, utd=0.5, seed=seed,
                          eval_every=max(1, steps // evals), eval_episodes=eval_episodes,
                          save_every=max(1, steps // evals), resume=True, progress=False)
-    curve, speed = finetune_curve(cfg)
+    curve, speed = finetune_curve(cfg, counts=counts, slot=slot)
     key = {"start": start, "variant": variant, "task": task, "p": p, "seed": seed}
     return [{**key, **r} for r in curve] + [{**key, "speed": True, **speed}]
 
 
-def indexed_job(item: tuple[int, tuple]) -> tuple[int, list[dict]]:
-    """``job`` with its place in the job list, so results finishing in any order are reported in list order."""
-    index, args = item
-    return index, job(args)
+def indexed_job(item: tuple[int, tuple, StepCounts | None]) -> tuple[int, list[dict]]:
+    """``job`` with its place in the job list, so results finishing in any order are reported in list order; the
+    place is also its slot in the runner's step counts."""
+    index, args, counts = item
+    return index, job(args, counts, index)
 
 
 def main() -> None:
@@ -127,8 +129,9 @@ def main() -> None:
         jobs += [(start, starts[start], variant, t, p, seed, args.env_steps, args.run_dir, args.evals,
                   args.eval_episodes, args.actor_bc_weight)
                  for seed in seeds for variant in variants for t in args.tasks for p in probs]
-    with job_runner(args.backend, args.workers, args.ray_address) as runner:
-        finished = dict(runner.map(indexed_job, list(enumerate(jobs))))
+    with job_runner(args.backend, args.workers, args.ray_address, slots=len(jobs)) as runner, \
+            counted_bar(runner, args.env_steps * len(jobs), f"finetune {len(jobs)} runs", "step", True) as counts:
+        finished = dict(runner.map(indexed_job, [(i, j, counts) for i, j in enumerate(jobs)]))
     results = [r for i in range(len(jobs)) for r in finished[i]]
     curves = pd.DataFrame([r for r in results if "speed" not in r])
     speed = [r for r in results if "speed" in r]

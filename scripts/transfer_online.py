@@ -55,14 +55,15 @@ OFFLINE_STEPS = 1000  # make results-transfer's --steps: the starts are its runs
 
 
 def job(args: tuple) -> list[dict]:
-    """Train (or reuse) one offline start, finetune it online and return its evaluations, env step 0 first."""
+    """Train (or reuse) one offline start, finetune it online and return its evaluations, env step 0 first; its env
+    steps go to its slot of the runner's counts."""
     import torch
     import transfer
 
     from membot.dropout import DropoutConfig
     from membot.finetune import FinetuneEnv, PolicySource, finetune_curve
 
-    variant, task, n, seed, settings, pretrained, work, env_steps, evals, eval_episodes, p = args
+    variant, task, n, seed, settings, pretrained, work, env_steps, evals, eval_episodes, p, counts, slot = args
     torch.set_num_threads(1)
     run = work / task / f"n{n}" / f"{variant}_s{seed}"  # scripts/transfer.py's run folder for this start
     episodes = transfer.task_episodes(task)[:n]
@@ -79,7 +80,8 @@ def job(args: tuple) -> list[dict]:
                          utd=0.5, actor_bc_weight=ANCHOR, joint_encoder=variant not in BELIEF_VARIANTS, seed=seed,
                          eval_every=max(1, env_steps // evals), eval_episodes=eval_episodes,
                          save_every=max(1, env_steps // evals), resume=True, progress=False)
-    curve, speed = finetune_curve(cfg, evaluate_start=variant != "new_head")  # new_head's start is made online
+    curve, speed = finetune_curve(cfg, evaluate_start=variant != "new_head",  # new_head's start is made online
+                                  counts=counts, slot=slot)
     key = {"variant": variant, "task": task, "demos": n, "seed": seed, "p": p}
     return [{**key, **r} for r in curve] + [{**key, "speed": True, **speed}]
 
@@ -289,7 +291,7 @@ def main() -> None:
         return
     import transfer
 
-    from membot.parallel import job_runner
+    from membot.parallel import counted_bar, job_runner
 
     args.tasks = args.tasks or list(transfer.HELD_OUT)
     args.transfer_tasks = args.transfer_tasks or args.tasks
@@ -302,14 +304,15 @@ def main() -> None:
         pretrained, settings = transfer.pretrained_checkpoint("tuned5", args.work_dir, args.candidate)
     else:  # only starts from random initialisation: no belief to train
         pretrained, settings = None, transfer.tuned_settings("tuned5", args.candidate)
-    jobs = [(v, t, args.demos, s, settings, pretrained, args.work_dir, args.env_steps, args.evals,
-             args.eval_episodes, args.p) for t in args.tasks for s in args.seeds for v in args.variants
-            if v != "transfer" or t in args.transfer_tasks]
+    starts = [(v, t, s) for t in args.tasks for s in args.seeds for v in args.variants
+              if v != "transfer" or t in args.transfer_tasks]
     results = []
-    with job_runner("process", args.workers) as runner:
-        for i, rows in enumerate(runner.map(job, jobs), 1):
+    with job_runner("process", args.workers, slots=len(starts)) as runner, \
+            counted_bar(runner, args.env_steps * len(starts), f"online {len(starts)} runs", "step", True) as counts:
+        jobs = [(v, t, args.demos, s, settings, pretrained, args.work_dir, args.env_steps, args.evals,
+                 args.eval_episodes, args.p, counts, slot) for slot, (v, t, s) in enumerate(starts)]
+        for rows in runner.map(job, jobs):
             results += rows
-            print(f"online runs: {i}/{len(jobs)} done", flush=True)
     curves = pd.DataFrame([r for r in results if "speed" not in r]).sort_values(
         ["task", "variant", "seed", "env_steps"])
     speed = [r for r in results if "speed" in r]

@@ -415,3 +415,25 @@ def test_finetune_curve_starts_with_the_start_and_resumes_without_evaluating_it_
                       output_dir=str(tmp_path / "ft2"))
     assert [r["env_steps"] for r in finetune_curve(fresh, evaluate_start=False)[0]] == [r["env_steps"]
                                                                                        for r in curve[1:]]
+
+
+def test_env_steps_go_to_a_runners_counts_as_they_are_taken_and_resume_where_they_stopped(weak_policy, tmp_path,
+                                                                                          small_dataset):
+    # what a driver's bar over many runs reads (scripts/finetune_curves.py, scripts/transfer_online.py)
+    from membot.parallel import job_runner
+
+    with job_runner("process", 1, slots=2) as runner:
+        part = small_cfg(weak_policy, tmp_path, small_dataset, total_env_steps=60, save_every=30)
+        finetune(part, runner.steps, slot=1)
+        stopped = int(torch.load(tmp_path / "ft" / "finetune_state.pt", weights_only=False)["env_steps"])
+        assert runner.steps.total() == 60 < stopped  # the episode that ends the run steps past 60: the count stops
+        whole = small_cfg(weak_policy, tmp_path, small_dataset, total_env_steps=400, resume=True)
+        runner.steps.set(1, 0)
+        seen = []
+        original = runner.steps.set
+        runner.steps.set = lambda slot, value: (seen.append((slot, value)), original(slot, value))
+        finetune(whole, runner.steps, slot=1)
+        assert seen[0] == (1, stopped)  # the resumed run starts from its checkpoint's env steps
+        values = [v for _, v in seen]
+        assert values == sorted(values) and set(values) == set(range(stopped, 401))  # one a step, counting up
+        assert runner.steps.total() == 400

@@ -15,6 +15,7 @@ import logging
 import math
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import gymnasium as gym
 import numpy as np
@@ -27,6 +28,9 @@ from membot.finetune.learner import RecurrentSAC
 from membot.finetune.replay import EpisodeReplay
 from membot.paths import FINETUNE_STATE, model_dir
 from membot.protocols import get_protocol
+
+if TYPE_CHECKING:
+    from membot.parallel import StepCounts
 
 log = logging.getLogger(__name__)
 LOG_FIELDS = ["env_steps", "episode", "episode_return", "success", "p", "critic_loss", "actor_loss", "alpha", "q_mean",
@@ -114,8 +118,9 @@ def _demos(cfg: FinetuneConfig, policy):
     return EpisodeWindows(dataset, window_deltas(policy))
 
 
-def finetune(cfg: FinetuneConfig) -> Path:
-    """Run (or resume) finetuning; returns the final ``pretrained_model`` folder."""
+def finetune(cfg: FinetuneConfig, counts: StepCounts | None = None, slot: int = 0) -> Path:
+    """Run (or resume) finetuning; returns the final ``pretrained_model`` folder. With ``counts`` (a job runner's), the
+    env steps done so far go to ``slot`` as they are taken, for a driver's bar over many runs."""
     from membot.checkpoints import load_pretrained, require_membot
 
     out = Path(cfg.output_dir)
@@ -163,6 +168,12 @@ def finetune(cfg: FinetuneConfig) -> Path:
         tracker = wandb.init(project="membot-finetune", config=dataclasses.asdict(cfg), dir=str(out),
                              resume="allow", name=out.name)
     bar = tqdm(total=cfg.total_env_steps, initial=env_steps, desc=f"finetune {cfg.env.task}", disable=not cfg.progress)
+
+    def report() -> None:  # the episode that ends the run may step past the total: the bar stops at it
+        if counts is not None:
+            counts.set(slot, min(env_steps, cfg.total_env_steps))
+
+    report()
     t0 = time.perf_counter() - seconds_before
     last_good = None
     while env_steps < cfg.total_env_steps:
@@ -185,6 +196,7 @@ def finetune(cfg: FinetuneConfig) -> Path:
             obs, done = next_obs, terminated or truncated
             env_steps += 1
             bar.update(1)
+            report()
             if env_steps >= cfg.learning_starts and replay.size:
                 for _ in range(int(cfg.utd) + (rng.random() < cfg.utd % 1)):
                     info_u = sac.update(replay, rng, demos)
@@ -221,7 +233,8 @@ def finetune(cfg: FinetuneConfig) -> Path:
     return model_dir(out)
 
 
-def finetune_curve(cfg: FinetuneConfig, evaluate_start: bool = True) -> tuple[list[dict], dict]:
+def finetune_curve(cfg: FinetuneConfig, evaluate_start: bool = True, counts: StepCounts | None = None,
+                   slot: int = 0) -> tuple[list[dict], dict]:
     """Run (or resume) ``cfg`` and return its learning curve, one ``{env_steps, success, return}`` per evaluation
     (the start's own at env step 0 first, kept in the run folder so that a rerun only resumes), and its speed
     ``{env_steps, seconds}``. The curve stops at the episode that reached ``total_env_steps``: a run carried on past
@@ -244,7 +257,7 @@ def finetune_curve(cfg: FinetuneConfig, evaluate_start: bool = True) -> tuple[li
             out.mkdir(parents=True, exist_ok=True)
             write_json_atomic(cached, before)  # a run killed while writing it leaves none, not half of one
         rows.append({"env_steps": 0, "success": before["success"], "return": before["return"]})
-    finetune(cfg)
+    finetune(cfg, counts, slot)
     log = pd.read_csv(out / "log.csv")
     log = log[log.env_steps.shift(fill_value=0) < cfg.total_env_steps]
     rows += [{"env_steps": int(r.env_steps), "success": r.eval_success, "return": r.eval_return}
