@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 from hub_server import LocalHub
@@ -237,7 +238,7 @@ def test_a_multi_source_checkpoint_acts_on_each_source_through_the_hub(hub, smal
 @pytest.mark.slow
 def test_a_pushed_checkpoint_runs_by_repo_id_in_every_command(hub, small_dataset, tmp_path):
     cfg_ds, root = small_dataset
-    push_from_lerobot_train(hub, small_dataset, tmp_path)
+    local = push_from_lerobot_train(hub, small_dataset, tmp_path)
     obs = np.random.default_rng(0).normal(size=(6, 2, 39)).astype(np.float32)
     np.save(tmp_path / "obs.npy", obs)
     reader = hub_env(hub, tmp_path / "reader")
@@ -252,6 +253,17 @@ def test_a_pushed_checkpoint_runs_by_repo_id_in_every_command(hub, small_dataset
          "--workers=1", f"--output_dir={tmp_path / 'ev'}", f"--work_dir={tmp_path / 'evw'}", "--progress=false"],
         reader)
     assert (tmp_path / "ev" / "table_absolute.md").is_file()
+    # eval-offline on a checkpoint and a dataset both named by repo id gives the local run's errors
+    run([BIN / "membot", "push", "dataset", f"--path={root}", "--repo_id=alice/small-demos"],
+        hub_env(hub, tmp_path / "pusher"))
+    offline = ["--obs_probs=[0.5]", "--episodes=[1,4]", "--progress=false"]
+    run([BIN / "membot", "eval-offline", "--checkpoints={membot: alice/membot-test}",
+         "--dataset_repo_id=alice/small-demos", f"--output_dir={tmp_path / 'off_hub'}", *offline], reader)
+    run([BIN / "membot", "eval-offline", f"--checkpoints={{membot: {local}}}", f"--dataset_repo_id={cfg_ds.repo_id}",
+         f"--dataset_root={root}", f"--output_dir={tmp_path / 'off_local'}", *offline], reader)
+    hub_rows, local_rows = (pd.read_csv(tmp_path / d / "episodes.csv") for d in ("off_hub", "off_local"))
+    assert len(hub_rows) == 2 and hub_rows.dropped.sum() > 0
+    pd.testing.assert_frame_equal(hub_rows, local_rows)
     # --policy.path=user/name continues training in lerobot-train, and starts membot finetune
     run([BIN / "lerobot-train", f"--dataset.repo_id={cfg_ds.repo_id}", f"--dataset.root={root}",
          "--dataset.video_backend=pyav", "--policy.path=alice/membot-test", "--policy.device=cpu",
