@@ -52,6 +52,7 @@ DEFAULT_VARIANTS = ("transfer", "scratch", "new_head")
 DEFAULT_OUT = RESULTS / "transfer_online"
 ANCHOR = FinetuneConfig.actor_bc_weight
 OFFLINE_STEPS = 1000  # make results-transfer's --steps: the starts are its runs
+TARGET_P = 0.5  # the sample-efficiency target is set at this p; at others it asks for the curves only
 
 
 def job(args: tuple) -> list[dict]:
@@ -191,8 +192,10 @@ def _frozen_text(variants) -> str:
 
 
 def _efficiency_lines(eff: list[dict], meta: dict, others: list[str], met: dict) -> list[str]:
+    at_target = meta["p"] == TARGET_P
     lines = ["", "Sample efficiency: env steps to reach 90% of the from-scratch plateau (scratch's best pooled "
-              f"evaluation); the issue's target is a ratio scratch / transfer >= 2 at p = {meta['p']}.\n",
+              f"evaluation); the issue's target is a ratio scratch / transfer >= 2 at p = {TARGET_P}"
+              + ("" if at_target else f", so at p = {meta['p']} the ratios are read with no target") + ".\n",
               "| task | scratch plateau | bar | scratch needs | " + " | ".join(f"{v} needs (ratio)" for v in others)
               + " |", "|---|---|---|---|" + "---|" * len(others)]
     for e in eff:
@@ -201,7 +204,8 @@ def _efficiency_lines(eff: list[dict], meta: dict, others: list[str], met: dict)
                      + " | ".join("-" if v not in need else ("not reached" if need[v] is None else f"{need[v]:,}")
                                   + ("" if v == "scratch" else f" ({_ratio(e, v)})") for v in ("scratch", *others))
                      + " |")  # "-": a start not run on this task (--transfer-tasks)
-    lines += ["", "Tasks with a ratio >= 2 (the target asks for at least three): " + "; ".join(
+    asks = "the target asks for at least three" if at_target else f"no target at p = {meta['p']}"
+    lines += ["", f"Tasks with a ratio >= 2 ({asks}): " + "; ".join(
         f"{v} {len(t)} of {n}" + (f" ({', '.join(t)})" if t else "") for v, (t, n) in met.items()) + "."]
     return lines
 
