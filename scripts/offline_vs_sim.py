@@ -1,13 +1,16 @@
 """Does the action error on recorded episodes rank policies as the simulator's success does? (make results-offline)
 
     python scripts/offline_vs_sim.py [--out results/eval_offline] [--work outputs/results_offline]
+                                     [--methods membot_lstm_partial10 memoryless_encoder ...]
 
 The demo's sweep (`membot eval-dropout --preset=demo`: MEMBOT-LSTM partial-10 and the memoryless policy with an MLP
 encoder, trained on 30 demos of plate-slide and drawer-close, evaluated at iid p in {0.5, 0.75, 1.0}) gives each
 checkpoint's success. Then `membot eval-offline` replays demos the checkpoints never saw through them at the same p:
 50 scripted demos of each task are collected, and the last 20 of each (position sets 30-49 of MT1(task, seed=0), where
 the training demos took sets 0-29) are replayed. The two measures are set side by side per method and p; nothing is
-chosen on either. Writes {episodes.csv, summary.md, summary.json, fig_action_error.png} (eval-offline's) and
+chosen on either. --methods trains and replays others of the sweep's methods too, on the same demos; with more than
+two, every pair the simulator separates (Wilson intervals apart) is checked for the error ordering it the same way.
+Writes {episodes.csv, summary.md, summary.json, fig_action_error.png} (eval-offline's) and
 {beside_sim.md, beside_sim.json} to --out.
 """
 
@@ -53,6 +56,37 @@ def sim_success(sweep_out: Path) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def pair_agreement(sim: pd.DataFrame, offline: list[dict]) -> list[dict]:
+    """Per p, every pair of methods whose simulator intervals are apart, and whether the one with the higher success
+    has the lower error at every step (ties in the error count as not agreeing)."""
+    off = {(s["checkpoint"], s["p"]): s["nmse"] for s in offline}
+    rows = []
+    for p, g in sim.groupby("p"):
+        cells = list(g.itertuples())
+        for i, a in enumerate(cells):
+            for b in cells[i + 1:]:
+                if a.low <= b.high and b.low <= a.high:
+                    continue  # no difference in the simulator to agree with
+                ahead, behind = (a, b) if a.success > b.success else (b, a)
+                rows.append({"p": float(p), "ahead": ahead.method, "behind": behind.method,
+                             "points": float(ahead.success - behind.success),
+                             "agree": bool(off[ahead.method, p] < off[behind.method, p])})
+    return rows
+
+
+def rank_correlation(sim: pd.DataFrame, offline: list[dict]) -> dict[float, float | None]:
+    """Per p, Spearman's rho between success and minus the error over the methods (None where either is constant)."""
+    from scipy.stats import spearmanr
+
+    off = {(s["checkpoint"], s["p"]): s["nmse"] for s in offline}
+    out = {}
+    for p, g in sim.groupby("p"):
+        errors = [-off[m, p] for m in g.method]
+        constant = g.success.nunique() < 2 or len(set(errors)) < 2
+        out[float(p)] = None if constant else float(spearmanr(g.success, errors).statistic)
+    return out
+
+
 def _error(s: dict, key: str) -> str:
     return "-" if pd.isna(s[key]) else f"{s[key]:.3f} [{s[f'{key}_low']:.3f}-{s[f'{key}_high']:.3f}]"
 
@@ -86,6 +120,20 @@ def beside(sim: pd.DataFrame, offline: list[dict], meta: dict) -> str:
                    else "")
         lines.append(f"- p = {p}: highest success {ahead.method} ({gap:.0f} points ahead{overlap}), lowest error "
                      f"{best_off}: " + ("agree" if ahead.method == best_off else "disagree"))
+    if sim.method.nunique() > 2:
+        pairs, rho = pair_agreement(sim, offline), rank_correlation(sim, offline)
+        lines += ["", "Every pair of methods the simulator separates (Wilson intervals apart), per p: does the one "
+                  "with the higher success have the lower error at every step?", "",
+                  "| p | pairs apart in the simulator | error orders them the same way | Spearman's rho (success, "
+                  "minus error) over the methods |", "|---|---|---|---|"]
+        for p in sorted(rho):
+            here = [r for r in pairs if r["p"] == p]
+            agree = sum(r["agree"] for r in here)
+            lines.append(f"| {p} | {len(here)} | {agree} of {len(here)} | "
+                         + ("- (constant)" if rho[p] is None else f"{rho[p]:+.2f}") + " |")
+        wrong = [r for r in pairs if not r["agree"]]
+        lines += ["", "Pairs the error orders the other way: " + ("none" if not wrong else "; ".join(
+            f"p = {r['p']}: {r['ahead']} ahead of {r['behind']} by {r['points']:.0f} points" for r in wrong)) + "."]
     return "\n".join(lines) + "\n"
 
 
@@ -94,6 +142,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=RESULTS / "eval_offline")
     # relative to the repository (make's working folder), so that the results record the checkpoints' paths as such
     parser.add_argument("--work", type=Path, default=Path("outputs") / "results_offline")
+    parser.add_argument("--methods", nargs="+", default=None, help="the sweep's methods (default: the demo preset's)")
     args = parser.parse_args()
 
     from transfer import _shown  # scripts/transfer.py: a path as the result files record it
@@ -104,9 +153,11 @@ def main() -> None:
     from membot.evaluation.sweep_training import checkpoint_dir
 
     start = time.perf_counter()
-    sweep = EvalDropoutConfig(preset="demo", output_dir=str(args.work / "sweep"), work_dir=str(args.work / "work"))
+    sweep = EvalDropoutConfig(preset="demo", methods=args.methods, output_dir=str(args.work / "sweep"),
+                              work_dir=str(args.work / "work"))
     sweep_command = (f"membot eval-dropout --preset=demo --output_dir={_shown(Path(sweep.output_dir))} "
-                     f"--work_dir={_shown(Path(sweep.work_dir))}")
+                     f"--work_dir={_shown(Path(sweep.work_dir))}"
+                     + ("" if args.methods is None else f" --methods=[{','.join(args.methods)}]"))
     sweep_out = run_eval_dropout(sweep, command=sweep_command)
     data = CollectMetaWorldConfig(tasks=list(sweep.tasks), episodes=COLLECTED, repo_id="local/offline_replay",
                                   root=str(args.work / "replay"), progress=True)
@@ -114,7 +165,9 @@ def main() -> None:
         collect_metaworld(data)
     episodes = held_out_episodes(data.repo_id, Path(data.root), HELD_OUT_FROM)
     own_out = args.out.resolve() != (RESULTS / "eval_offline").resolve()
-    command = "python scripts/offline_vs_sim.py" + (f" --out {args.out}" if own_out else "")
+    command = ("python scripts/offline_vs_sim.py" + (f" --out {args.out}" if own_out else "")
+               + ("" if args.work == Path("outputs") / "results_offline" else f" --work {args.work}")
+               + ("" if args.methods is None else f" --methods {' '.join(args.methods)}"))
     offline = EvalOfflineConfig(checkpoints={m: str(checkpoint_dir(sweep, m)) for m in sweep.methods},
                                 dataset_repo_id=data.repo_id, dataset_root=data.root, episodes=episodes,
                                 obs_probs=list(sweep.obs_probs), output_dir=str(args.out))
@@ -124,8 +177,11 @@ def main() -> None:
     meta = {"command": command, "sweep_command": sweep_command, "tasks": list(sweep.tasks),
             "sweep_episodes": int(sim.episodes.iloc[0]), "replayed": len(episodes), "machine": machine(),
             "wall_time_s": round(time.perf_counter() - start, 1)}
+    extra = {} if sim.method.nunique() <= 2 else {
+        "pairs": pair_agreement(sim, summary),
+        "spearman": {str(p): r for p, r in rank_correlation(sim, summary).items()}}
     write_text_atomic(out / "beside_sim.json", json.dumps(
-        {**meta, "sim": json.loads(sim.to_json(orient="records")), "offline": summary}, indent=1) + "\n")
+        {**meta, "sim": json.loads(sim.to_json(orient="records")), "offline": summary, **extra}, indent=1) + "\n")
     write_text_atomic(out / "beside_sim.md", beside(sim, summary, meta))
     print((out / "beside_sim.md").read_text())
 

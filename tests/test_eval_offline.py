@@ -144,6 +144,29 @@ def test_make_results_offline_replays_each_tasks_later_demos_and_reads_agreement
         sim, offline, meta)
 
 
+def test_with_more_methods_every_pair_the_simulator_separates_is_checked_against_the_error():
+    script = _script()
+    sim = pd.DataFrame([{"method": m, "p": 0.5, "episodes": 40, "success": s, "low": lo, "high": hi}
+                        for m, s, lo, hi in (("a", 80.0, 65, 90), ("b", 40.0, 26, 55), ("c", 78.0, 63, 88),
+                                             ("d", 10.0, 4, 23))])
+    errors = {"a": 0.1, "b": 0.5, "c": 0.05, "d": 0.3}  # d is far behind in the simulator but errs less than b
+    offline = [{"checkpoint": m, "p": 0.5, "nmse": e, "nmse_low": e, "nmse_high": e, "nmse_dropped": e,
+                "nmse_dropped_low": e, "nmse_dropped_high": e} for m, e in errors.items()]
+    pairs = script.pair_agreement(sim, offline)
+    # a-c overlap in the simulator: not a pair; the other five are
+    assert {(r["ahead"], r["behind"]): r["agree"] for r in pairs} == {
+        ("a", "b"): True, ("a", "d"): True, ("c", "b"): True, ("c", "d"): True, ("b", "d"): False}
+    rho = script.rank_correlation(sim, offline)[0.5]
+    assert rho == pytest.approx(0.6)  # success ranks a4 b2 c3 d1, minus error ranks a3 b1 c4 d2: sum d^2 = 4
+    meta = {"command": "c", "sweep_command": "s", "sweep_episodes": 40, "tasks": ["t"], "replayed": 4,
+            "machine": {"cpu": "cpu", "cores": 2}, "wall_time_s": 60.0}
+    text = script.beside(sim, offline, meta)
+    assert "| 0.5 | 5 | 4 of 5 | +0.60 |" in text
+    assert "Pairs the error orders the other way: p = 0.5: b ahead of d by 30 points." in text
+    sim.success = 100.0
+    assert script.rank_correlation(sim, offline)[0.5] is None  # every method at 100%: nothing to rank
+
+
 def test_a_pixel_policy_replays_its_cameras_and_a_camera_of_another_size_is_refused(tmp_path):
     from membot.data.metaworld import CollectMetaWorldConfig, collect_metaworld
 
