@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.membot-installed
 
-.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-eval-robosuite-partial30 bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-offline results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-tuned-tcp-gru results-tuned-tcp-gru-val3 results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-tuned-square-matrix3 results-tuned-lift-matrix3 results-tuned-lift-matrix3-acting results-tuned-lift-matrix3-prev results-tuned-lift-matrix3-1000-x5 results-tuned-lift-matrix3-1000-x5-val3 results-tuned-lift-matrix3-1000-x5-memoryless results-tuned-lift-matrix3-1000-x5-framestack results-tuned-lift-matrix3-1000-x5-partial30 results-tuned-square-matrix3-1000 results-tuned-square-matrix3-1000-x5 results-tuned-square-matrix3-1000-x5-memoryless results-tuned-square-matrix3-1000-x5-framestack results-tuned-square-matrix3-1000-x5-val3 results-tuned-square-matrix3-1000-x5-partial30 results-outage-lengths results-tuned-square-matrix-encoder results-tuned-square-matrix-memoryless results-tuned-can-matrix3 results-tuned-can-matrix3-prev results-tuned-can-matrix3-partial30 results-tuned-can-matrix-memoryless results-tuned-can-matrix-encoder robomimic-data-matrix results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-steps results-transfer-belief-seeds results-transfer-online results-transfer-online-memoryless results-transfer-tcp5 results-transfer-wide15 results-transfer-wider10 results-transfer-no-prev14 results-transfer-wide36 results-transfer-wide36-seeds results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-metaworld5-no-prev results-transfer-both8 results-transfer-robomimic3-no-prev results-transfer-both8-no-prev results-pixels results-pixels-no-prev results-pixels-steps results-pixels-steps-seed1001 results-pixels-steps-seed1002 results-pixels-seeds results-pixels-act results-robomimic-pixels readme render-targets collect-metaworld eval-dropout \
+.PHONY: install system-packages demo test test-slow lint bench bench-collect bench-render bench-pixels bench-train bench-eval bench-eval-robosuite bench-eval-robosuite-partial30 bench-robomimic bench-finetune bench-membot-train bench-backends bench-gpu finetune-curves finetune-curves-long finetune-curves-p1 results-demo results-offline results-offline-methods results-standard results-paper results-memoryless-validation results-tuned results-tuned-tcp results-tuned-tcp-gru results-tuned-tcp-gru-val3 results-expert-margins results-new-tasks robomimic-data results-robomimic results-tuned-robomimic results-tuned-square results-tuned-square-dart results-tuned-square-dart3 results-tuned-square-clean3 results-tuned-square-matrix3 results-tuned-lift-matrix3 results-tuned-lift-matrix3-acting results-tuned-lift-matrix3-prev results-tuned-lift-matrix3-1000-x5 results-tuned-lift-matrix3-1000-x5-val3 results-tuned-lift-matrix3-1000-x5-memoryless results-tuned-lift-matrix3-1000-x5-framestack results-tuned-lift-matrix3-1000-x5-partial30 results-tuned-square-matrix3-1000 results-tuned-square-matrix3-1000-x5 results-tuned-square-matrix3-1000-x5-memoryless results-tuned-square-matrix3-1000-x5-framestack results-tuned-square-matrix3-1000-x5-val3 results-tuned-square-matrix3-1000-x5-partial30 results-outage-lengths results-tuned-square-matrix-encoder results-tuned-square-matrix-memoryless results-tuned-can-matrix3 results-tuned-can-matrix3-prev results-tuned-can-matrix3-partial30 results-tuned-can-matrix-memoryless results-tuned-can-matrix-encoder robomimic-data-matrix results-square-grasp results-square-clean-sample results-tuned-can-long results-tuned-can-sample results-tuned-can-val2 results-tuned-can-gmm results-can-p-curve results-can-p-curve-sample results-transfer results-transfer-steps results-transfer-belief-seeds results-transfer-online results-transfer-online-memoryless results-transfer-online-p1 results-transfer-tcp5 results-transfer-wide15 results-transfer-wider10 results-transfer-no-prev14 results-transfer-wide36 results-transfer-wide36-seeds results-transfer-robomimic3 results-transfer-metaworld5 results-transfer-metaworld5-no-prev results-transfer-both8 results-transfer-robomimic3-no-prev results-transfer-both8-no-prev results-pixels results-pixels-no-prev results-pixels-steps results-pixels-steps-seed1001 results-pixels-steps-seed1002 results-pixels-seeds results-pixels-act results-robomimic-pixels readme render-targets collect-metaworld eval-dropout \
 	convert-robomimic record-robosuite finetune clean
 
 install: $(STAMP) system-packages
@@ -56,6 +56,15 @@ results-demo: install
 results-offline: install
 	rm -rf outputs/results_offline
 	$(PY) scripts/offline_vs_sim.py
+
+# results/eval_offline_methods: the same for six of the sweep's methods on the demo's tasks and demos (the demo's
+# two, MEMBOT-LSTM with the full history, MEMBOT-GRU, a 4-frame stack, the memoryless policy without an encoder):
+# does the error order every pair of methods the simulator separates as the simulator does? (about 15 min of 2 cores)
+results-offline-methods: install
+	rm -rf outputs/results_offline_methods
+	$(PY) scripts/offline_vs_sim.py --out results/eval_offline_methods --work outputs/results_offline_methods \
+	  --methods membot_lstm_partial10 memoryless_encoder membot_lstm_full membot_gru framestack4 memoryless \
+	  --make-target results-offline-methods
 
 # results/eval_dropout/standard: 5 tasks, 9 methods, iid + burst, 3 seeds (hours on 2 cores; its summary.json has no
 # wall time: the run predates recording it)
@@ -159,6 +168,13 @@ results-transfer-online-memoryless: install
 	for p in 0.5 1.0; do $(PY) scripts/transfer_online.py --variants memoryless --p $$p \
 	  --out results/transfer_online_memoryless/p$$p --make-target results-transfer-online-memoryless \
 	  $(if $(TRANSFER_CANDIDATE),--candidate $(TRANSFER_CANDIDATE)) || exit 1; done
+
+# results/transfer_online_p1.0: make results-transfer-online's scratch and new_head starts at p = 1.0 (nothing drops),
+# the issue's second p, with the same schedule, seeds and test episodes. About 90 min of 2 cores on an idle machine,
+# more where the belief and the offline starts are not yet in outputs/transfer
+results-transfer-online-p1: install
+	$(PY) scripts/transfer_online.py --variants scratch new_head --p 1.0 --out results/transfer_online_p1.0 \
+	  --make-target results-transfer-online-p1 $(if $(TRANSFER_CANDIDATE),--candidate $(TRANSFER_CANDIDATE))
 
 # results/transfer_tcp5: the same, from make results-tuned-tcp's MEMBOT-LSTM belief at the settings its validation
 # split chose (five tasks, reach demos steering the TCP); its from-scratch rows take those settings too. The target's

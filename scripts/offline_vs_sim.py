@@ -93,7 +93,9 @@ def _error(s: dict, key: str) -> str:
 
 def beside(sim: pd.DataFrame, offline: list[dict], meta: dict) -> str:
     off = {(s["checkpoint"], s["p"]): s for s in offline}
-    lines = ["# Action error on recorded episodes beside the simulator's success (`make results-offline`)\n",
+    several = sim.method.nunique() > 2
+    lines = ["# Action error on recorded episodes beside the simulator's success "
+             f"(`make {meta.get('target', 'results-offline')}`)\n",
              f"Command: `{meta['command']}`. Sweep: `{meta['sweep_command']}` ({meta['sweep_episodes']} test episodes "
              f"a cell, pooled over its tasks {', '.join(meta['tasks'])}). Replayed: {meta['replayed']} scripted demos "
              f"the checkpoints never saw (the last {COLLECTED - HELD_OUT_FROM} of {COLLECTED} per task). Machine: "
@@ -106,8 +108,10 @@ def beside(sim: pd.DataFrame, offline: list[dict], meta: dict) -> str:
         lines.append(f"| {r.method} | {r.p} | {r.success:.0f} [{r.low:.0f}-{r.high:.0f}] | {_error(s, 'nmse')} | "
                      f"{_error(s, 'nmse_dropped')} |")
     lines += ["", "Action error: squared error over the dataset's action variance (1 = always acting the mean action), "
-              "mean over the replayed episodes; open-loop, so it can only suggest, not measure, closed-loop success.",
-              "", "Agreement per p (the method with the higher success has the lower error at every step):"]
+              "mean over the replayed episodes; open-loop, so it can only suggest, not measure, closed-loop success."]
+    if several:  # the best against the worst says little among many: every separated pair is read below
+        return "\n".join(lines + _pair_lines(sim, offline)) + "\n"
+    lines += ["", "Agreement per p (the method with the higher success has the lower error at every step):"]
     for p, g in sim.groupby("p"):
         ahead, behind = g.sort_values("success").iloc[-1], g.sort_values("success").iloc[0]
         best_off = min(g.method, key=lambda m: off[m, p]["nmse"])
@@ -120,21 +124,23 @@ def beside(sim: pd.DataFrame, offline: list[dict], meta: dict) -> str:
                    else "")
         lines.append(f"- p = {p}: highest success {ahead.method} ({gap:.0f} points ahead{overlap}), lowest error "
                      f"{best_off}: " + ("agree" if ahead.method == best_off else "disagree"))
-    if sim.method.nunique() > 2:
-        pairs, rho = pair_agreement(sim, offline), rank_correlation(sim, offline)
-        lines += ["", "Every pair of methods the simulator separates (Wilson intervals apart), per p: does the one "
-                  "with the higher success have the lower error at every step?", "",
-                  "| p | pairs apart in the simulator | error orders them the same way | Spearman's rho (success, "
-                  "minus error) over the methods |", "|---|---|---|---|"]
-        for p in sorted(rho):
-            here = [r for r in pairs if r["p"] == p]
-            agree = sum(r["agree"] for r in here)
-            lines.append(f"| {p} | {len(here)} | {agree} of {len(here)} | "
-                         + ("- (constant)" if rho[p] is None else f"{rho[p]:+.2f}") + " |")
-        wrong = [r for r in pairs if not r["agree"]]
-        lines += ["", "Pairs the error orders the other way: " + ("none" if not wrong else "; ".join(
-            f"p = {r['p']}: {r['ahead']} ahead of {r['behind']} by {r['points']:.0f} points" for r in wrong)) + "."]
     return "\n".join(lines) + "\n"
+
+
+def _pair_lines(sim: pd.DataFrame, offline: list[dict]) -> list[str]:
+    pairs, rho = pair_agreement(sim, offline), rank_correlation(sim, offline)
+    lines = ["", "Every pair of methods the simulator separates (Wilson intervals apart), per p: does the one "
+             "with the higher success have the lower error at every step?", "",
+             "| p | pairs apart in the simulator | error orders them the same way | Spearman's rho (success, "
+             "minus error) over the methods |", "|---|---|---|---|"]
+    for p in sorted(rho):
+        here = [r for r in pairs if r["p"] == p]
+        agree = sum(r["agree"] for r in here)
+        lines.append(f"| {p} | {len(here)} | {agree} of {len(here)} | "
+                     + ("- (constant)" if rho[p] is None else f"{rho[p]:+.2f}") + " |")
+    wrong = [r for r in pairs if not r["agree"]]
+    return lines + ["", "Pairs the error orders the other way: " + ("none" if not wrong else "; ".join(
+        f"p = {r['p']}: {r['ahead']} ahead of {r['behind']} by {r['points']:.0f} points" for r in wrong)) + "."]
 
 
 def main() -> None:
@@ -143,7 +149,14 @@ def main() -> None:
     # relative to the repository (make's working folder), so that the results record the checkpoints' paths as such
     parser.add_argument("--work", type=Path, default=Path("outputs") / "results_offline")
     parser.add_argument("--methods", nargs="+", default=None, help="the sweep's methods (default: the demo preset's)")
+    parser.add_argument("--make-target", default="results-offline", help="the target the results name")
+    parser.add_argument("--report-only", action="store_true", help="rewrite beside_sim.md from beside_sim.json")
     args = parser.parse_args()
+    if args.report_only:
+        saved = json.loads((args.out / "beside_sim.json").read_text())
+        meta = {k: v for k, v in saved.items() if k not in ("sim", "offline", "pairs", "spearman")}
+        write_text_atomic(args.out / "beside_sim.md", beside(pd.DataFrame(saved["sim"]), saved["offline"], meta))
+        return
 
     from transfer import _shown  # scripts/transfer.py: a path as the result files record it
 
@@ -167,7 +180,8 @@ def main() -> None:
     own_out = args.out.resolve() != (RESULTS / "eval_offline").resolve()
     command = ("python scripts/offline_vs_sim.py" + (f" --out {args.out}" if own_out else "")
                + ("" if args.work == Path("outputs") / "results_offline" else f" --work {args.work}")
-               + ("" if args.methods is None else f" --methods {' '.join(args.methods)}"))
+               + ("" if args.methods is None else f" --methods {' '.join(args.methods)}")
+               + ("" if args.make_target == "results-offline" else f" --make-target {args.make_target}"))
     offline = EvalOfflineConfig(checkpoints={m: str(checkpoint_dir(sweep, m)) for m in sweep.methods},
                                 dataset_repo_id=data.repo_id, dataset_root=data.root, episodes=episodes,
                                 obs_probs=list(sweep.obs_probs), output_dir=str(args.out))
@@ -175,7 +189,8 @@ def main() -> None:
     summary = json.loads((out / "summary.json").read_text())["summary"]
     sim = sim_success(sweep_out)
     meta = {"command": command, "sweep_command": sweep_command, "tasks": list(sweep.tasks),
-            "sweep_episodes": int(sim.episodes.iloc[0]), "replayed": len(episodes), "machine": machine(),
+            "sweep_episodes": int(sim.episodes.iloc[0]), "replayed": len(episodes), "target": args.make_target,
+            "machine": machine(),
             "wall_time_s": round(time.perf_counter() - start, 1)}
     extra = {} if sim.method.nunique() <= 2 else {
         "pairs": pair_agreement(sim, summary),

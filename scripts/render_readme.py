@@ -18,7 +18,16 @@ import sys
 from pathlib import Path
 
 from readme_blocks.common import ROOT, make_target
-from readme_blocks.metaworld import demo, eval_offline, headline, new_tasks, paper, tuned, tuned_beside
+from readme_blocks.metaworld import (
+    demo,
+    eval_offline,
+    eval_offline_methods,
+    headline,
+    new_tasks,
+    paper,
+    tuned,
+    tuned_beside,
+)
 from readme_blocks.pixels import PIXEL_SEED_RUNS, pixels, pixels_seeds
 from readme_blocks.robosuite import (
     CAN_MATRIX_ROWS,
@@ -60,7 +69,8 @@ from readme_blocks.transfer import (
 )
 
 BLOCK = re.compile(r"(<!-- generated:(?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- /generated:(?P=name) -->)", re.S)
-RENDERERS = {"demo": demo, "eval_offline": eval_offline, "headline": headline, "tuned": tuned,
+RENDERERS = {"demo": demo, "eval_offline": eval_offline, "eval_offline_methods": eval_offline_methods,
+             "headline": headline, "tuned": tuned,
              "tuned_tcp": functools.partial(tuned, name="tuned_tcp"),
              "tuned_tcp_gru": functools.partial(tuned_beside, name="tuned_tcp_gru", beside="tuned_tcp"),
              "tuned_tcp_gru_val3": functools.partial(tuned_beside, name="tuned_tcp_gru_val3", beside="tuned_tcp"),

@@ -161,7 +161,7 @@ def test_with_more_methods_every_pair_the_simulator_separates_is_checked_against
     meta = {"command": "c", "sweep_command": "s", "sweep_episodes": 40, "tasks": ["t"], "replayed": 4,
             "machine": {"cpu": "cpu", "cores": 2}, "wall_time_s": 60.0}
     text = script.beside(sim, offline, meta)
-    assert "| 0.5 | 5 | 4 of 5 | +0.60 |" in text
+    assert "| 0.5 | 5 | 4 of 5 | +0.60 |" in text and "Agreement per p" not in text  # best against worst says little
     assert "Pairs the error orders the other way: p = 0.5: b ahead of d by 30 points." in text
     sim.success = 100.0
     assert script.rank_correlation(sim, offline)[0.5] is None  # every method at 100%: nothing to rank

@@ -271,3 +271,33 @@ def eval_offline(results: Path) -> str:
             f"on {meta['replayed']} recorded demos of {', '.join(meta['tasks'])} the checkpoints never saw, mean over "
             "episodes [95%]. `" + meta["command"] + f"` ({wall_text(meta)}; {meta['machine']['cpu']}; "
             "`make results-offline`; [results/eval_offline/](results/eval_offline/beside_sim.md))\n")
+
+
+def eval_offline_methods(results: Path) -> str:
+    """`make results-offline-methods`: six methods' success and action error per p, and how many of the pairs the
+    simulator separates the error orders the same way."""
+    meta = json.loads((results / "eval_offline_methods" / "beside_sim.json").read_text())
+    ps = sorted({r["p"] for r in meta["sim"]})
+    sim = {(r["method"], r["p"]): r for r in meta["sim"]}
+    off = {(s["checkpoint"], s["p"]): s for s in meta["offline"]}
+    methods = sorted({r["method"] for r in meta["sim"]}, key=lambda m: -sim[m, ps[0]]["success"])
+    lines = ["| method | " + " | ".join(f"p = {p}: success (%) | error" for p in ps) + " |",
+             "|---|" + "---|---|" * len(ps)]
+    for m in methods:
+        lines.append(f"| {method_label(m)} | " + " | ".join(
+            f"{sim[m, p]['success']:.0f} [{sim[m, p]['low']:.0f}-{sim[m, p]['high']:.0f}] | {off[m, p]['nmse']:.3f}"
+            for p in ps) + " |")
+    lines += ["", "| p | pairs of methods apart in the simulator | the error orders them the same way | "
+              "Spearman's rho |", "|---|---|---|---|"]
+    for p in ps:
+        here = [r for r in meta["pairs"] if r["p"] == p]
+        rho = meta["spearman"][str(p)]
+        lines.append(f"| {p} | {len(here)} | {sum(r['agree'] for r in here)} | "
+                     + ("-" if rho is None else f"{rho:+.2f}") + " |")
+    wrong = [r for r in meta["pairs"] if not r["agree"]]
+    return ("\n".join(lines) + "\n\nOrdered the other way: " + ("none" if not wrong else "; ".join(
+        f"p = {r['p']}, {method_label(r['ahead'])} {r['points']:.0f} points ahead of {method_label(r['behind'])}"
+        for r in wrong)) + f". Success: {meta['sweep_episodes']} simulator episodes a cell, Wilson 95%; error: every "
+        f"step of {meta['replayed']} recorded demos the checkpoints never saw, mean over episodes. `{meta['command']}` "
+        f"({wall_text(meta)}; {meta['machine']['cpu']}; `make results-offline-methods`; "
+        "[results/eval_offline_methods/](results/eval_offline_methods/beside_sim.md))\n")
