@@ -199,6 +199,14 @@ def test_a_pixel_policy_replays_its_cameras_and_a_camera_of_another_size_is_refu
                                      "pixels": {"corner2": frames[1:2, t] * (not masks[1, t])}}, "reach-v3")[0]
              for t in range(episodes.length[1])]
     np.testing.assert_allclose(camera_only[1, :episodes.length[1]], np.stack(alone), atol=1e-5)
+    # --dropout_dims: only those state entries drop, and the camera stays
+    part = replay(policy, pre, post, episodes, masks, state_dims=[0, 1, 2])
+    policy.reset()
+    hand = np.array([0.0, 0.0, 0.0] + [1.0] * (episodes.states.shape[-1] - 3), dtype=np.float32)
+    alone = [act(policy, pre, post, {"agent_pos": episodes.states[1:2, t] * (hand if not masks[1, t] else 1.0),
+                                     "pixels": {"corner2": frames[1:2, t]}}, "reach-v3")[0]
+             for t in range(episodes.length[1])]
+    np.testing.assert_allclose(part[1, :episodes.length[1]], np.stack(alone), atol=1e-5)
     black = {**episodes.images, "observation.images.corner2": np.zeros_like(frames)}
     unseen = replay(policy, pre, post, dataclasses.replace(episodes, images=black), masks)
     assert not np.allclose(unseen[1, :episodes.length[1]], together[1, :episodes.length[1]])  # the camera is read
