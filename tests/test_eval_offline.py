@@ -275,6 +275,9 @@ def test_a_state_group_drops_alone_and_the_rest_of_the_state_stays(small_dataset
     out = run_eval_offline(cfg)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["dropout_dims"] == [4, 5, 6] and "hiding state entries 4-6 only" in (out / "summary.md").read_text()
+    # neither checkpoint was trained with mask_dims: the summary says they are not told of these outages
+    assert summary["unaware_of_outage"] == ["membot", "memoryless"]
+    assert "trained without `--policy.mask_dims=[4, 5, 6]`" in (out / "summary.md").read_text()
     episodes = read_episodes(cfg)
     rows = pd.read_csv(out / "episodes.csv")
     want = [int((~sample_mask(DropoutConfig(p=0.5), int(n), episode_rng(3, e))).sum())
@@ -293,6 +296,20 @@ def test_a_state_group_drops_alone_and_the_rest_of_the_state_stays(small_dataset
     np.testing.assert_allclose(part[0, :episodes.length[0]], np.stack(alone), atol=1e-5)
     whole = replay(policy, pre, post, episodes, masks)
     assert not np.allclose(part, whole, atol=1e-4)  # hiding three entries is not hiding the frame
+
+
+def test_a_membot_checkpoint_trained_on_the_hidden_entries_reads_their_outages(small_dataset, checkpoints, tmp_path):
+    cfg, root = small_dataset
+    small = {"encoder_dims": [32, 32], "observer_dim": 32, "belief_dim": 32, "head_dims": [32], "decoder_dims": [32]}
+    grouped = str(pretrain(PretrainConfig(
+        repo_id=cfg.repo_id, root=str(root), output_dir=str(tmp_path / "grouped"), progress=False, steps=2,
+        batch_size=8, save_freq=2, policy=MembotConfig(observer="lstm", history="full", mask_dims=[6, 4, 5], **small))))
+    both = {"grouped": grouped, "membot": checkpoints["membot"]}
+    for dims, unaware in (([4, 5, 6], ["membot"]), ([4, 5], ["grouped", "membot"]), (None, [])):
+        out = run_eval_offline(config(small_dataset, both, tmp_path / str(dims), obs_probs=[0.5], episodes=[0],
+                                      dropout_dims=dims))
+        assert json.loads((out / "summary.json").read_text())["unaware_of_outage"] == unaware
+        assert ("not flagged to them" in (out / "summary.md").read_text()) == bool(unaware)
 
 
 def test_a_state_group_that_does_not_fit_is_refused_before_any_replay(small_dataset, checkpoints, tmp_path):

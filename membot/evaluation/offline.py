@@ -11,6 +11,7 @@ the policy does, so a small error is necessary for acting well under dropout, no
 from __future__ import annotations
 
 import json
+import logging
 import math
 import time
 from dataclasses import asdict, dataclass, field
@@ -195,6 +196,13 @@ def state_dims(cfg: EvalOfflineConfig, episodes: Episodes) -> list[int] | None:
     return dims
 
 
+def unaware_of_outage(policy_config: Any, dims: list[int] | None) -> bool:
+    """Whether a MEMBOT checkpoint meets outages of ``dims`` it cannot read: it takes a frame as missing when its
+    ``mask_dims`` (all of the state when empty) are zero, so other hidden entries' zeros reach it as readings."""
+    mask_dims = getattr(policy_config, "mask_dims", None)
+    return dims is not None and mask_dims is not None and sorted(mask_dims) != sorted(dims)
+
+
 def draw_masks(drop: DropoutConfig, episodes: Episodes, seed: int, group: str = "all"
                ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """(N, T) bits of the frame being whole, and with ``group='cameras'`` each replayed camera's own (N, T) bits,
@@ -317,6 +325,10 @@ def render(summary: list[dict], meta: dict) -> str:
                   for n in names]
         lines.append("")
     lines += ["Checkpoints:"] + [f"- {n}: `{path}`" for n, path in meta["checkpoints"].items()]
+    if meta.get("unaware_of_outage"):
+        lines += ["", f"{', '.join(meta['unaware_of_outage'])}: MEMBOT checkpoints trained without "
+                  f"`--policy.mask_dims={meta['dropout_dims']}`, so these outages are not flagged to them: they read "
+                  "the hidden entries' zeros as readings."]
     return "\n".join(lines) + "\n"
 
 
@@ -379,6 +391,10 @@ def run_eval_offline(cfg: EvalOfflineConfig, command: str = "membot eval-offline
     for name, (folder, policy, _, _) in loaded.items():  # every checkpoint checked before any replay
         check_fits(name, folder, policy, episodes, cfg.dataset_repo_id)
     dims = state_dims(cfg, episodes)
+    unaware = [name for name, (_, policy, _, _) in loaded.items() if unaware_of_outage(policy.config, dims)]
+    if unaware:
+        logging.warning("%s: MEMBOT checkpoints trained without --policy.mask_dims=%s read these outages' zeros as "
+                        "readings", ", ".join(unaware), dims)
     masks = {p: draw_masks(DropoutConfig(mode=cfg.mode, p=p, mean_outage=cfg.mean_outage), episodes, cfg.mask_seed,
                            cfg.dropout_group) for p in cfg.obs_probs}
     rows = []
@@ -394,7 +410,7 @@ def run_eval_offline(cfg: EvalOfflineConfig, command: str = "membot eval-offline
     summary = summarize(rows)
     meta = {"command": command, "config": asdict(cfg), "dataset": cfg.dataset_repo_id,
             "episodes": len(episodes.index), "steps": int(episodes.length.sum()), "mode": cfg.mode,
-            "dropout_group": cfg.dropout_group, "dropout_dims": dims,
+            "dropout_group": cfg.dropout_group, "dropout_dims": dims, "unaware_of_outage": unaware,
             "mask_seed": cfg.mask_seed, "checkpoints": {n: str(v[0]) for n, v in loaded.items()}, "device": device,
             "machine": machine(), "wall_time_s": round(time.perf_counter() - start, 1)}
     write_text_atomic(out / "episodes.csv", pd.DataFrame(rows, columns=list(COLUMNS)).to_csv(index=False))
