@@ -170,8 +170,8 @@ results-transfer-online-memoryless: install
 	  $(if $(TRANSFER_CANDIDATE),--candidate $(TRANSFER_CANDIDATE)) || exit 1; done
 
 # results/transfer_online_p1.0: make results-transfer-online's scratch and new_head starts at p = 1.0 (nothing drops),
-# the issue's second p, with the same schedule, seeds and test episodes. About 90 min of 2 cores on an idle machine,
-# more where the belief and the offline starts are not yet in outputs/transfer
+# the issue's second p, with the same schedule, seeds and test episodes. About 100 min of 2 cores from a fresh clone
+# (the belief, the held-out demos and the offline starts made first, about 5 min), less where outputs/transfer has them
 results-transfer-online-p1: install
 	$(PY) scripts/transfer_online.py --variants scratch new_head --p 1.0 --out results/transfer_online_p1.0 \
 	  --make-target results-transfer-online-p1 $(if $(TRANSFER_CANDIDATE),--candidate $(TRANSFER_CANDIDATE))

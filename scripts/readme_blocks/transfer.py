@@ -438,10 +438,10 @@ def _run_minutes(meta: dict) -> float:
 ONLINE_LABELS = {"transfer": "frozen + map", "scratch": "scratch", "new_head": "new head, online only"}
 
 
-def transfer_online(results: Path) -> str:
-    """Online adaptation: success at p = 0.5 against env steps of recurrent SAC from each start, and the env-step
-    ratio per held-out task."""
-    meta = json.loads((results / "transfer_online" / "summary.json").read_text())
+def transfer_online(results: Path, folder: str = "transfer_online") -> str:
+    """Online adaptation: success at the run's p against env steps of recurrent SAC from each start, and the env-step
+    ratio per held-out task (the issue's target is at p = 0.5)."""
+    meta = json.loads((results / folder / "summary.json").read_text())
     cells = pd.DataFrame(meta["cells"])
     steps = sorted(cells.env_steps.unique())
     variants = [v for v in ONLINE_LABELS if v in meta["variants"]]
@@ -470,7 +470,8 @@ def transfer_online(results: Path) -> str:
         ratios.append(f"- {e['task']}: bar {e['bar']:.0f}% (scratch's best {e['scratch_plateau']:.0f}%); "
                       + "; ".join(texts))
     if "at_target" in meta:
-        ratios.append("- at >= 2x (the target asks for three tasks): " + "; ".join(
+        asks = "the target asks for three tasks" if meta["p"] == 0.5 else f"no target at p = {meta['p']}"
+        ratios.append(f"- at >= 2x ({asks}): " + "; ".join(
             f"{ONLINE_LABELS[v]} {len(a['tasks'])} of {a['of']}" + (f" ({', '.join(a['tasks'])})" if a["tasks"] else "")
             for v, a in meta["at_target"].items()))
     return ("\n".join(lines) + f"\n\nSuccess (%) at iid p = {meta['p']} [Wilson 95%] against env steps online, "
@@ -478,8 +479,13 @@ def transfer_online(results: Path) -> str:
             f"0 is the offline start ({meta['demos']} demos, {meta['env_steps']:,} env steps a run). Env-step ratio "
             "(from scratch / from the start, to reach 90% of scratch's best evaluation):\n\n" + "\n".join(ratios)
             + f"\n\n`{meta['command']}` ({wall_text(meta)}, the runs' own logs {_run_minutes(meta):.0f} min of "
-            f"finetuning; {meta['machine']['cpu']}; `make results-transfer-online`; "
-            "[results/transfer_online/](results/transfer_online/summary.md))\n")
+            f"finetuning; {meta['machine']['cpu']}; `make {meta.get('target', 'results-transfer-online')}`; "
+            f"[results/{folder}/](results/{folder}/summary.md))\n")
+
+
+def transfer_online_p1(results: Path) -> str:
+    """The same starts online at p = 1.0 (make results-transfer-online-p1)."""
+    return transfer_online(results, "transfer_online_p1.0")
 
 
 # the runs of make results-transfer-online-memoryless, one folder of results/transfer_online_memoryless/ each
