@@ -33,7 +33,7 @@ import pandas as pd
 from membot.data.writing import savefig_atomic, write_text_atomic
 from membot.finetune import FinetuneConfig
 from membot.parallel import BACKENDS, StepCounts, counted_bar, job_runner
-from membot.paths import default_repo_id
+from membot.paths import default_repo_id, finished_env_steps
 from membot.protocols import PAPER_TASKS
 from membot.results import RESULTS, machine, sweep_lstm_checkpoint
 
@@ -59,6 +59,11 @@ def weak_start(run_dir: Path, steps: int) -> Path:
                                    save_freq=steps, log_freq=max(1, steps // 10)), resume=True)
 
 
+def curve_dir(run_dir: Path, start: str, variant: str, task: str, p: float, seed: int) -> Path:
+    """Where one curve's run keeps its checkpoints and log."""
+    return run_dir / f"{start}_{variant}" / (f"{task}_p{p:.2f}" + (f"_s{seed}" if seed else ""))
+
+
 def job(args: tuple, counts: StepCounts | None = None, slot: int = 0) -> list[dict]:
     """Finetune one start (or resume it) and return its curve and speed; its env steps go to ``counts[slot]``."""
     import torch
@@ -68,7 +73,7 @@ def job(args: tuple, counts: StepCounts | None = None, slot: int = 0) -> list[di
 
     start, ckpt, variant, task, p, seed, steps, run_dir, evals, eval_episodes, anchor = args
     torch.set_num_threads(1)
-    out = run_dir / f"{start}_{variant}" / (f"{task}_p{p:.2f}" + (f"_s{seed}" if seed else ""))
+    out = curve_dir(run_dir, start, variant, task, p, seed)
     cfg = FinetuneConfig(policy=PolicySource(str(ckpt)), env=FinetuneEnv(task=task, dropout=DropoutConfig(p=p)),
                          output_dir=str(out), demo_repo_id=DEMOS, total_env_steps=steps,
                          learning_starts=min(500, steps // 4), actor_starts=NEVER if variant == "bc_only" else 500,
@@ -131,6 +136,8 @@ def main() -> None:
                  for seed in seeds for variant in variants for t in args.tasks for p in probs]
     with job_runner(args.backend, args.workers, args.ray_address, slots=len(jobs)) as runner, \
             counted_bar(runner, args.env_steps * len(jobs), f"finetune {len(jobs)} runs", "step", True) as counts:
+        for i, (start, _, variant, t, p, seed, *_) in enumerate(jobs):  # runs reused from --run-dir count as done
+            counts.set(i, finished_env_steps(curve_dir(args.run_dir, start, variant, t, p, seed), args.env_steps))
         finished = dict(runner.map(indexed_job, [(i, j, counts) for i, j in enumerate(jobs)]))
     results = [r for i in range(len(jobs)) for r in finished[i]]
     curves = pd.DataFrame([r for r in results if "speed" not in r])

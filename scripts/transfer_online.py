@@ -43,6 +43,7 @@ import pandas as pd
 
 from membot.data.writing import savefig_atomic, write_text_atomic
 from membot.finetune import FinetuneConfig
+from membot.paths import finished_env_steps
 from membot.results import RESULTS, machine
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -53,6 +54,16 @@ DEFAULT_OUT = RESULTS / "transfer_online"
 ANCHOR = FinetuneConfig.actor_bc_weight
 OFFLINE_STEPS = 1000  # make results-transfer's --steps: the starts are its runs
 TARGET_P = 0.5  # the issue's sample-efficiency target is set at this p; at others it asks for the curves only
+
+
+def start_dir(work: Path, variant: str, task: str, n: int, seed: int) -> Path:
+    """scripts/transfer.py's run folder for this start (its offline training under train/)."""
+    return work / task / f"n{n}" / f"{variant}_s{seed}"
+
+
+def online_dir(run: Path, p: float) -> Path:
+    """Where a start's online run at ``p`` keeps its checkpoints and log."""
+    return run / f"online_p{p:.2f}"
 
 
 def job(args: tuple) -> list[dict]:
@@ -66,14 +77,14 @@ def job(args: tuple) -> list[dict]:
 
     variant, task, n, seed, settings, pretrained, work, env_steps, evals, eval_episodes, p, counts, slot = args
     torch.set_num_threads(1)
-    run = work / task / f"n{n}" / f"{variant}_s{seed}"  # scripts/transfer.py's run folder for this start
+    run = start_dir(work, variant, task, n, seed)
     episodes = transfer.task_episodes(task)[:n]
     if variant == "new_head":
         start = pretrained
     else:
         start = transfer.train(variant, task, episodes, seed, OFFLINE_STEPS, settings, pretrained, run / "train")
     repo_id, root = transfer.held_out_data(task)
-    out = run / f"online_p{p:.2f}"
+    out = online_dir(run, p)
     cfg = FinetuneConfig(policy=PolicySource(str(start), new_task=variant == "new_head"),
                          env=FinetuneEnv(task=task, dropout=DropoutConfig(p=p)),
                          output_dir=str(out), demo_repo_id=repo_id, demo_root=str(root), demo_episodes=episodes,
@@ -315,6 +326,9 @@ def main() -> None:
             counted_bar(runner, args.env_steps * len(starts), f"online {len(starts)} runs", "step", True) as counts:
         jobs = [(v, t, args.demos, s, settings, pretrained, args.work_dir, args.env_steps, args.evals,
                  args.eval_episodes, args.p, counts, slot) for slot, (v, t, s) in enumerate(starts)]
+        for slot, (v, t, s) in enumerate(starts):  # runs a resumed driver reuses count as done from the start
+            counts.set(slot, finished_env_steps(online_dir(start_dir(args.work_dir, v, t, args.demos, s), args.p),
+                                                args.env_steps))
         for rows in runner.map(job, jobs):
             results += rows
     curves = pd.DataFrame([r for r in results if "speed" not in r]).sort_values(

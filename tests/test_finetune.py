@@ -421,12 +421,16 @@ def test_env_steps_go_to_a_runners_counts_as_they_are_taken_and_resume_where_the
                                                                                           small_dataset):
     # what a driver's bar over many runs reads (scripts/finetune_curves.py, scripts/transfer_online.py)
     from membot.parallel import job_runner
+    from membot.paths import finished_env_steps
 
     with job_runner("process", 1, slots=2) as runner:
         part = small_cfg(weak_policy, tmp_path, small_dataset, total_env_steps=60, save_every=30)
         finetune(part, runner.steps, slot=1)
         stopped = int(torch.load(tmp_path / "ft" / "finetune_state.pt", weights_only=False)["env_steps"])
         assert runner.steps.total() == 60 < stopped  # the episode that ends the run steps past 60: the count stops
+        # a driver counts a run its work folder already finished as done before the run's job comes up
+        assert finished_env_steps(tmp_path / "ft", 60) == 60 and finished_env_steps(tmp_path / "ft", 400) == 0
+        assert finished_env_steps(tmp_path / "nothing", 60) == 0
         whole = small_cfg(weak_policy, tmp_path, small_dataset, total_env_steps=400, resume=True)
         runner.steps.set(1, 0)
         seen = []
@@ -436,4 +440,4 @@ def test_env_steps_go_to_a_runners_counts_as_they_are_taken_and_resume_where_the
         assert seen[0] == (1, stopped)  # the resumed run starts from its checkpoint's env steps
         values = [v for _, v in seen]
         assert values == sorted(values) and set(values) == set(range(stopped, 401))  # one a step, counting up
-        assert runner.steps.total() == 400
+        assert runner.steps.total() == 400 == finished_env_steps(tmp_path / "ft", 400)
