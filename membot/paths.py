@@ -26,18 +26,6 @@ def last_model(output_dir: str | Path) -> Path:
     return Path(output_dir) / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / MODEL_DIR
 
 
-def finished_env_steps(output_dir: str | Path, total_env_steps: int) -> int:
-    """``total_env_steps`` where a finetuning run in ``output_dir`` has already taken them (its resume file is there
-    and its log reaches them), else 0: a resumed driver's bar counts such a run done before its job comes up."""
-    out = Path(output_dir)
-    log = out / "log.csv"
-    if not (out / FINETUNE_STATE).is_file() or not log.is_file():
-        return 0
-    lines = log.read_text().splitlines()
-    last = lines[-1].split(",", 1)[0] if len(lines) > 1 else ""
-    return total_env_steps if last.isdigit() and int(last) >= total_env_steps else 0
-
-
 def default_repo_id(protocol: str = "standard", preset: str | None = None, expert_aim: str = "hand") -> str:
     """The local dataset a protocol's commands read by default (the 60-demo one), or the smaller one a sweep preset
     (``demo``, ``small``) collects for itself; demos of TCP-aimed reach experts get their own (``_tcp``)."""

@@ -31,9 +31,9 @@ from pathlib import Path
 import pandas as pd
 
 from membot.data.writing import savefig_atomic, write_text_atomic
-from membot.finetune import FinetuneConfig
+from membot.finetune import FinetuneConfig, finished_env_steps
 from membot.parallel import BACKENDS, StepCounts, counted_bar, job_runner
-from membot.paths import default_repo_id, finished_env_steps
+from membot.paths import default_repo_id
 from membot.protocols import PAPER_TASKS
 from membot.results import RESULTS, machine, sweep_lstm_checkpoint
 

@@ -42,8 +42,7 @@ from pathlib import Path
 import pandas as pd
 
 from membot.data.writing import savefig_atomic, write_text_atomic
-from membot.finetune import FinetuneConfig
-from membot.paths import finished_env_steps
+from membot.finetune import FinetuneConfig, finished_env_steps
 from membot.results import RESULTS, machine
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -420,8 +420,8 @@ def test_finetune_curve_starts_with_the_start_and_resumes_without_evaluating_it_
 def test_env_steps_go_to_a_runners_counts_as_they_are_taken_and_resume_where_they_stopped(weak_policy, tmp_path,
                                                                                           small_dataset):
     # what a driver's bar over many runs reads (scripts/finetune_curves.py, scripts/transfer_online.py)
+    from membot.finetune import finished_env_steps
     from membot.parallel import job_runner
-    from membot.paths import finished_env_steps
 
     with job_runner("process", 1, slots=2) as runner:
         part = small_cfg(weak_policy, tmp_path, small_dataset, total_env_steps=60, save_every=30)

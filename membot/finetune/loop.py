@@ -233,6 +233,17 @@ def finetune(cfg: FinetuneConfig, counts: StepCounts | None = None, slot: int = 
     return model_dir(out)
 
 
+def finished_env_steps(output_dir: str | Path, total_env_steps: int) -> int:
+    """``total_env_steps`` where a run in ``output_dir`` has already taken them (its resume file is there and its
+    log reaches them), else 0: a resumed driver's bar counts such a run done before its job comes up."""
+    out = Path(output_dir)
+    if not (out / FINETUNE_STATE).is_file() or not (out / "log.csv").is_file():
+        return 0
+    with open(out / "log.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    return total_env_steps if rows and int(rows[-1]["env_steps"]) >= total_env_steps else 0
+
+
 def finetune_curve(cfg: FinetuneConfig, evaluate_start: bool = True, counts: StepCounts | None = None,
                    slot: int = 0) -> tuple[list[dict], dict]:
     """Run (or resume) ``cfg`` and return its learning curve, one ``{env_steps, success, return}`` per evaluation
