@@ -201,11 +201,21 @@ def _frozen_text(variants) -> str:
     ) + "."
 
 
+def target_reading(meta: dict) -> str:
+    """How a run's ratios stand to the issue's target: ``target`` (its p, on the tasks it counts on), ``other_tasks``
+    (its p, other tasks) or ``no_target`` (another p)."""
+    if meta["p"] != meta["target_p"]:
+        return "no_target"
+    return "target" if set(meta["tasks"]) <= set(meta["target_tasks"]) else "other_tasks"
+
+
 def _efficiency_lines(eff: list[dict], meta: dict, others: list[str], met: dict) -> list[str]:
-    at_target = meta["p"] == TARGET_P
+    reading, target_p = target_reading(meta), meta["target_p"]
     lines = ["", "Sample efficiency: env steps to reach 90% of the from-scratch plateau (scratch's best pooled "
-              f"evaluation); the issue's target is a ratio scratch / transfer >= 2 at p = {TARGET_P}"
-              + ("" if at_target else f", so at p = {meta['p']} the ratios are read with no target") + ".\n",
+              f"evaluation); the issue's target is a ratio scratch / transfer >= 2 at p = {target_p}"
+              + {"target": "", "no_target": f", so at p = {meta['p']} the ratios are read with no target",
+                 "other_tasks": ", counted on the first four held-out tasks, so on these the ratios are read with no "
+                                "target"}[reading] + ".\n",
               "| task | scratch plateau | bar | scratch needs | " + " | ".join(f"{v} needs (ratio)" for v in others)
               + " |", "|---|---|---|---|" + "---|" * len(others)]
     for e in eff:
@@ -214,7 +224,8 @@ def _efficiency_lines(eff: list[dict], meta: dict, others: list[str], met: dict)
                      + " | ".join("-" if v not in need else ("not reached" if need[v] is None else f"{need[v]:,}")
                                   + ("" if v == "scratch" else f" ({_ratio(e, v)})") for v in ("scratch", *others))
                      + " |")  # "-": a start not run on this task (--transfer-tasks)
-    asks = "the target asks for at least three" if at_target else f"no target at p = {meta['p']}"
+    asks = {"target": "the target asks for at least three", "no_target": f"no target at p = {meta['p']}",
+            "other_tasks": "the target counts on the first four, not on these"}[reading]
     lines += ["", f"Tasks with a ratio >= 2 ({asks}): " + "; ".join(
         f"{v} {len(t)} of {n}" + (f" ({', '.join(t)})" if t else "") for v, (t, n) in met.items()) + "."]
     return lines
@@ -299,8 +310,12 @@ def main() -> None:
     parser.add_argument("--report-only", action="store_true", help="rewrite the tables and plot from curves.csv")
     args = parser.parse_args()
     if args.report_only:
+        import transfer
+
         saved = json.loads((args.out / "summary.json").read_text())
-        meta = {k: v for k, v in saved.items() if k not in ("cells", "efficiency", "at_target", "speed")}
+        # summaries written before the target's fields were recorded all ran on the first four tasks
+        meta = {"target_p": TARGET_P, "target_tasks": list(transfer.HELD_OUT),
+                **{k: v for k, v in saved.items() if k not in ("cells", "efficiency", "at_target", "speed")}}
         report(pd.read_csv(args.out / "curves.csv"), saved["speed"], meta, args.out)
         return
     import transfer
@@ -343,7 +358,7 @@ def main() -> None:
         "" if args.transfer_tasks == args.tasks else f" --transfer-tasks {' '.join(args.transfer_tasks)}") + (
         "" if args.out.resolve() == DEFAULT_OUT.resolve() else f" --out {transfer._shown(args.out.resolve())}")
     meta = {"command": command, "pretrained": None if pretrained is None else transfer._shown(pretrained),
-            "target": args.make_target,
+            "target": args.make_target, "target_p": TARGET_P, "target_tasks": list(transfer.HELD_OUT),
             "settings": settings, "tasks": args.tasks, "demos": args.demos, "env_steps": args.env_steps,
             "evals": args.evals, "eval_episodes": args.eval_episodes, "seeds": args.seeds, "p": args.p,
             "variants": args.variants, "transfer_tasks": args.transfer_tasks,

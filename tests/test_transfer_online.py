@@ -92,3 +92,26 @@ def test_a_run_without_scratch_or_belief_reads_no_ratio_and_says_every_part_trai
     assert "| coffee-button-v3 | memoryless | 55 [" in text
     saved = json.loads((tmp_path / "summary.json").read_text())
     assert saved["efficiency"] == [] and saved["at_target"] == {}
+
+
+
+@pytest.mark.parametrize(("tasks", "p", "reading", "says"), [
+    (["coffee-button-v3"], 0.5, "target", "the target asks for at least three"),
+    (["door-close-v3"], 0.5, "other_tasks", "the target counts on the first four, not on these"),
+    (["coffee-button-v3"], 1.0, "no_target", "no target at p = 1.0"),
+])
+def test_the_summary_reads_the_target_only_at_its_p_on_the_tasks_it_counts_on(tmp_path, tasks, p, reading, says):
+    """A run on the wider held-out tasks at the target's p reports its ratios without counting them to the target
+    (the summary.json records the target's p and tasks)."""
+    meta = {"command": "python scripts/transfer_online.py", "pretrained": "belief",
+            "settings": {"candidate": "c", "pretraining_tasks": ["reach-v3"]}, "tasks": tasks, "demos": 3,
+            "env_steps": 2000, "evals": 2, "eval_episodes": 20, "seeds": [0], "p": p,
+            "variants": ["scratch", "new_head"], "transfer_tasks": tasks, "target": "results-x", "target_p": 0.5,
+            "target_tasks": ["button-press-topdown-v3", "coffee-button-v3", "window-open-v3", "faucet-open-v3"],
+            "machine": {"cpu": "cpu", "cores": 2}, "wall_time_s": 1.0}
+    assert online.target_reading(meta) == reading
+    online.report(curves({"scratch": {0: [40.0], 1000: [60.0], 2000: [100.0]},
+                          "new_head": {1000: [95.0], 2000: [100.0]}}, task=tasks[0]), [], meta, tmp_path)
+    text = (tmp_path / "summary.md").read_text()
+    assert f"Tasks with a ratio >= 2 ({says}): new_head 1 of 1 ({tasks[0]})." in text
+    assert json.loads((tmp_path / "summary.json").read_text())["target_tasks"] == meta["target_tasks"]

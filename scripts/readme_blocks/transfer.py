@@ -470,7 +470,12 @@ def transfer_online(results: Path, folder: str = "transfer_online") -> str:
         ratios.append(f"- {e['task']}: bar {e['bar']:.0f}% (scratch's best {e['scratch_plateau']:.0f}%); "
                       + "; ".join(texts))
     if "at_target" in meta:
-        asks = "the target asks for three tasks" if meta["p"] == 0.5 else f"no target at p = {meta['p']}"
+        if meta["p"] != meta["target_p"]:
+            asks = f"no target at p = {meta['p']}"
+        elif set(meta["tasks"]) <= set(meta["target_tasks"]):
+            asks = "the target asks for three tasks"
+        else:
+            asks = "the target counts on the first four held-out tasks, not on these"
         ratios.append(f"- at >= 2x ({asks}): " + "; ".join(
             f"{ONLINE_LABELS[v]} {len(a['tasks'])} of {a['of']}" + (f" ({', '.join(a['tasks'])})" if a["tasks"] else "")
             for v, a in meta["at_target"].items()))
