@@ -299,5 +299,5 @@ def eval_offline_methods(results: Path) -> str:
         f"p = {r['p']}, {method_label(r['ahead'])} {r['points']:.0f} points ahead of {method_label(r['behind'])}"
         for r in wrong)) + f". Success: {meta['sweep_episodes']} simulator episodes a cell, Wilson 95%; error: every "
         f"step of {meta['replayed']} recorded demos the checkpoints never saw, mean over episodes. `{meta['command']}` "
-        f"({wall_text(meta)}; {meta['machine']['cpu']}; `make results-offline-methods`; "
+        f"({wall_text(meta)}; {meta['machine']['cpu']}; `make {meta['target']}`; "
         "[results/eval_offline_methods/](results/eval_offline_methods/beside_sim.md))\n")
