@@ -210,6 +210,29 @@ def test_resume_continues_exactly(weak_policy, tmp_path, small_dataset):
     assert sb["seconds"] >= seconds.iloc[-1] - 0.05  # the state is saved after the last row (logged to 0.1 s)
 
 
+def test_a_run_killed_after_its_checkpoint_logs_the_replayed_episodes_once(weak_policy, tmp_path, small_dataset):
+    """Episodes logged after the last checkpoint (a kill before the next one) run again on resume, from the
+    checkpoint's exact state: the log then holds each of them once, as the uninterrupted run's does."""
+    import shutil
+
+    finetune(small_cfg(weak_policy, tmp_path / "a", small_dataset, total_env_steps=160))
+    run = tmp_path / "b" / "ft"
+    finetune(small_cfg(weak_policy, tmp_path / "b", small_dataset, total_env_steps=60))
+    shutil.copytree(run, tmp_path / "checkpoint_at_60")
+    finetune(small_cfg(weak_policy, tmp_path / "b", small_dataset, total_env_steps=160, resume=True))
+    for name in ("finetune_state.pt", "pretrained_model"):  # killed after logging on, before checkpointing again
+        shutil.rmtree(run / name) if (run / name).is_dir() else (run / name).unlink()
+        moved = tmp_path / "checkpoint_at_60" / name
+        shutil.copytree(moved, run / name) if moved.is_dir() else shutil.copy(moved, run / name)
+    logged_past = pd.read_csv(run / "log.csv").env_steps.max()
+    assert logged_past > torch.load(run / "finetune_state.pt", weights_only=False)["env_steps"]
+    finetune(small_cfg(weak_policy, tmp_path / "b", small_dataset, total_env_steps=160, resume=True))
+    straight, resumed = (pd.read_csv(d / "ft" / "log.csv").drop(columns="seconds")
+                         for d in (tmp_path / "a", tmp_path / "b"))
+    assert resumed.env_steps.is_unique
+    pd.testing.assert_frame_equal(resumed, straight)
+
+
 def test_bad_input_is_a_clear_error(weak_policy, tmp_path, membot_cli):
     for i, (args, match) in enumerate((
         ([f"--policy.path={tmp_path / 'nothing'}"], "not found"),

@@ -3,7 +3,8 @@ env step, evaluate and checkpoint between episodes. ``membot finetune --policy.p
 --env.dropout.p=0.5`` runs it (``make finetune``).
 
 Resume is exact: a checkpoint is written only between episodes and holds weights, optimizers, replay buffer,
-priorities, every RNG state and the env's episode counter.
+priorities, every RNG state and the env's episode counter. The episodes a killed run logged after its last checkpoint
+run again on resume, so the log keeps its rows up to the checkpoint only.
 """
 
 from __future__ import annotations
@@ -118,6 +119,27 @@ def _demos(cfg: FinetuneConfig, policy):
     return EpisodeWindows(dataset, window_deltas(policy))
 
 
+def _forget_rows_after(log_path: Path, env_steps: int) -> None:
+    """Keep the log's rows up to a resumed checkpoint's ``env_steps``: a run killed after it logged the episodes that
+    the resumed run takes again from that checkpoint, and each belongs in the log once."""
+    import io
+
+    from membot.data.writing import write_text_atomic
+
+    with open(log_path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    kept = [r for r in rows if int(r["env_steps"]) <= env_steps]
+    if len(kept) == len(rows):
+        return
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=LOG_FIELDS, extrasaction="ignore", lineterminator="\r\n")
+    writer.writeheader()
+    writer.writerows(kept)
+    write_text_atomic(log_path, text.getvalue())
+    log.info("%s: %d rows logged after the checkpoint at env step %d are taken again", log_path, len(rows) - len(kept),
+             env_steps)
+
+
 def finetune(cfg: FinetuneConfig, counts: StepCounts | None = None, slot: int = 0) -> Path:
     """Run (or resume) finetuning; returns the final ``pretrained_model`` folder. With ``counts`` (a job runner's), the
     env steps done so far go to ``slot`` as they are taken, for a driver's bar over many runs."""
@@ -156,6 +178,8 @@ def finetune(cfg: FinetuneConfig, counts: StepCounts | None = None, slot: int = 
         log.info("resumed %s at env step %d", out, env_steps)
     log_path = out / "log.csv"
     out.mkdir(parents=True, exist_ok=True)
+    if resume and log_path.is_file():
+        _forget_rows_after(log_path, env_steps)
     if not resume or not log_path.is_file():
         with open(log_path, "w", newline="") as f:
             csv.writer(f).writerow(LOG_FIELDS)
