@@ -2,6 +2,7 @@
 and a short run that improves a weak policy (slow)."""
 
 import re
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -25,6 +26,7 @@ from membot.finetune import (
     n_step_returns,
 )
 from membot.hub import open_dataset
+from membot.paths import model_dir
 from membot.training.pretrain import PretrainConfig, pretrain
 from membot.training.windows import EpisodeWindows
 
@@ -181,8 +183,16 @@ def test_whole_episode_windows_are_exactly_the_stored_episodes():
     assert seen == {2, 3, 4}
 
 
-def test_resume_continues_exactly(weak_policy, tmp_path, small_dataset):
-    straight = finetune(small_cfg(weak_policy, tmp_path / "a", small_dataset, total_env_steps=160))
+@pytest.fixture(scope="module")
+def straight_run(weak_policy, small_dataset, tmp_path_factory) -> Path:
+    """160 env steps in one go: the run folder (``ft``) that the resume tests compare against."""
+    out = tmp_path_factory.mktemp("straight")
+    finetune(small_cfg(weak_policy, out, small_dataset, total_env_steps=160))
+    return out / "ft"
+
+
+def test_resume_continues_exactly(weak_policy, tmp_path, small_dataset, straight_run):
+    straight = model_dir(straight_run)
     part = small_cfg(weak_policy, tmp_path / "b", small_dataset, total_env_steps=60)
     finetune(part)  # stops at the first episode end after 60 steps, checkpoints there
     resumed = finetune(small_cfg(weak_policy, tmp_path / "b", small_dataset, total_env_steps=160, resume=True))
@@ -192,7 +202,7 @@ def test_resume_continues_exactly(weak_policy, tmp_path, small_dataset):
     assert a.keys() == b.keys()
     for k in a:
         torch.testing.assert_close(a[k], b[k], rtol=0, atol=0)
-    sa = torch.load(tmp_path / "a" / "ft" / "finetune_state.pt", weights_only=False)
+    sa = torch.load(straight_run / "finetune_state.pt", weights_only=False)
     sb = torch.load(tmp_path / "b" / "ft" / "finetune_state.pt", weights_only=False)
     for k, v in sa["sac"]["critics"].items():
         torch.testing.assert_close(v, sb["sac"]["critics"][k], rtol=0, atol=0)
@@ -210,12 +220,12 @@ def test_resume_continues_exactly(weak_policy, tmp_path, small_dataset):
     assert sb["seconds"] >= seconds.iloc[-1] - 0.05  # the state is saved after the last row (logged to 0.1 s)
 
 
-def test_a_run_killed_after_its_checkpoint_logs_the_replayed_episodes_once(weak_policy, tmp_path, small_dataset):
+def test_a_run_killed_after_its_checkpoint_logs_the_replayed_episodes_once(weak_policy, tmp_path, small_dataset,
+                                                                          straight_run):
     """Episodes logged after the last checkpoint (a kill before the next one) run again on resume, from the
     checkpoint's exact state: the log then holds each of them once, as the uninterrupted run's does."""
     import shutil
 
-    finetune(small_cfg(weak_policy, tmp_path / "a", small_dataset, total_env_steps=160))
     run = tmp_path / "b" / "ft"
     finetune(small_cfg(weak_policy, tmp_path / "b", small_dataset, total_env_steps=60))
     shutil.copytree(run, tmp_path / "checkpoint_at_60")
@@ -227,8 +237,7 @@ def test_a_run_killed_after_its_checkpoint_logs_the_replayed_episodes_once(weak_
     logged_past = pd.read_csv(run / "log.csv").env_steps.max()
     assert logged_past > torch.load(run / "finetune_state.pt", weights_only=False)["env_steps"]
     finetune(small_cfg(weak_policy, tmp_path / "b", small_dataset, total_env_steps=160, resume=True))
-    straight, resumed = (pd.read_csv(d / "ft" / "log.csv").drop(columns="seconds")
-                         for d in (tmp_path / "a", tmp_path / "b"))
+    straight, resumed = (pd.read_csv(d / "log.csv").drop(columns="seconds") for d in (straight_run, run))
     assert resumed.env_steps.is_unique
     pd.testing.assert_frame_equal(resumed, straight)
 
