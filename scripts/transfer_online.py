@@ -276,8 +276,12 @@ def report(curves: pd.DataFrame, speed: list[dict], meta: dict, out: Path) -> No
     write_text_atomic(out / "summary.json", json.dumps(
         {**meta, "cells": json.loads(cells.to_json(orient="records")), "efficiency": eff, "speed": speed,
          "at_target": {v: {"tasks": t, "of": n} for v, (t, n) in met.items()}}, indent=1) + "\n")
-    fig, axes = plt.subplots(1, len(meta["tasks"]), figsize=(4.5 * len(meta["tasks"]), 3.2), squeeze=False)
-    for ax, task in zip(axes[0], meta["tasks"], strict=True):
+    cols = min(4, len(meta["tasks"]))  # four panels a row
+    rows = -(-len(meta["tasks"]) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.5 * cols, 3.2 * rows), squeeze=False)
+    for ax in axes.flat[len(meta["tasks"]):]:
+        ax.set_visible(False)
+    for ax, task in zip(axes.flat, meta["tasks"], strict=False):
         for v in starts_on(meta, task):
             row = cells[(cells.task == task) & (cells.variant == v)].sort_values("env_steps")
             ax.plot(row.env_steps, row.success, marker="o", color=COLORS[v], label=v)
