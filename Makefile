@@ -177,8 +177,8 @@ results-transfer-online-p1: install
 	  --make-target results-transfer-online-p1 $(if $(TRANSFER_CANDIDATE),--candidate $(TRANSFER_CANDIDATE))
 
 # results/transfer_online_wider10: make results-transfer-online's scratch and new_head starts at p = 0.5 on the ten
-# wider held-out tasks of make results-transfer-wider10, training seed 0 only (one pass, about 100 min of 2 cores with
-# the held-out demos and the offline starts made first). The target still counts on the first four; these tasks say
+# wider held-out tasks of make results-transfer-wider10, training seed 0 only (one pass, about 80 min of 2 cores with
+# the offline starts made first). The target still counts on the first four; these tasks say
 # how far the new head's online gain reaches beyond them
 results-transfer-online-wider10: install
 	$(PY) scripts/transfer_online.py --variants scratch new_head --tasks $(TRANSFER_WIDER) --seeds 0 \

@@ -152,8 +152,8 @@ def starts_on(meta: dict, task: str) -> list[str]:
 
 def _ratio(e: dict, v: str) -> str:
     r = e["ratios"][v]
-    if r is None:
-        return "n/a (not reached)"
+    if r is None:  # the cell already says the start never reaches the bar
+        return "n/a"
     if r == float("inf"):
         return "at the bar from the start"
     if e["env_steps_needed"]["scratch"] == 0:
@@ -318,8 +318,9 @@ def main() -> None:
 
         saved = json.loads((args.out / "summary.json").read_text())
         # summaries written before the target's fields were recorded all ran on the first four tasks
-        meta = {"target_p": TARGET_P, "target_tasks": list(transfer.HELD_OUT),
-                **{k: v for k, v in saved.items() if k not in ("cells", "efficiency", "at_target", "speed")}}
+        meta = {k: v for k, v in saved.items() if k not in ("cells", "efficiency", "at_target", "speed")}
+        meta.setdefault("target_p", TARGET_P)
+        meta.setdefault("target_tasks", list(transfer.HELD_OUT))
         report(pd.read_csv(args.out / "curves.csv"), saved["speed"], meta, args.out)
         return
     import transfer

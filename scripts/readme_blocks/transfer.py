@@ -460,7 +460,8 @@ def transfer_online(results: Path, folder: str = "transfer_online") -> str:
         texts = []
         for v, r in e["ratios"].items():
             if r is None:
-                texts.append(f"{ONLINE_LABELS[v]} n/a ({'scratch' if need['scratch'] is None else v} never reaches it)")
+                who = "scratch never reaches" if need["scratch"] is None else "never reaches"
+                texts.append(f"{ONLINE_LABELS[v]} n/a ({who} the bar in {meta['env_steps']:,} env steps)")
             elif r == float("inf"):
                 texts.append(f"{ONLINE_LABELS[v]} at the bar before any env step, scratch after {need['scratch']:,}")
             elif need["scratch"] == 0:
@@ -480,7 +481,8 @@ def transfer_online(results: Path, folder: str = "transfer_online") -> str:
             f"{ONLINE_LABELS[v]} {len(a['tasks'])} of {a['of']}" + (f" ({', '.join(a['tasks'])})" if a["tasks"] else "")
             for v, a in meta["at_target"].items()))
     return ("\n".join(lines) + f"\n\nSuccess (%) at iid p = {meta['p']} [Wilson 95%] against env steps online, "
-            f"pooled over {len(meta['seeds'])} seeds x {meta['eval_episodes']} test episodes an evaluation; env step "
+            f"pooled over {len(meta['seeds'])} seed{'s' if len(meta['seeds']) != 1 else ''} x "
+            f"{meta['eval_episodes']} test episodes an evaluation; env step "
             f"0 is the offline start ({meta['demos']} demos, {meta['env_steps']:,} env steps a run). Env-step ratio "
             "(from scratch / from the start, to reach 90% of scratch's best evaluation):\n\n" + "\n".join(ratios)
             + f"\n\n`{meta['command']}` ({wall_text(meta)}, the runs' own logs {_run_minutes(meta):.0f} min of "
@@ -491,6 +493,11 @@ def transfer_online(results: Path, folder: str = "transfer_online") -> str:
 def transfer_online_p1(results: Path) -> str:
     """The same starts online at p = 1.0 (make results-transfer-online-p1)."""
     return transfer_online(results, "transfer_online_p1.0")
+
+
+def transfer_online_wider10(results: Path) -> str:
+    """The same starts online at p = 0.5 on the ten wider held-out tasks (make results-transfer-online-wider10)."""
+    return transfer_online(results, "transfer_online_wider10")
 
 
 # the runs of make results-transfer-online-memoryless, one folder of results/transfer_online_memoryless/ each
