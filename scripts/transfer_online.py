@@ -274,7 +274,8 @@ def report(curves: pd.DataFrame, speed: list[dict], meta: dict, out: Path) -> No
                   "clock, so other jobs on the machine slow it)."]
     write_text_atomic(out / "summary.md", "\n".join(lines) + "\n")
     write_text_atomic(out / "summary.json", json.dumps(
-        {**meta, "cells": json.loads(cells.to_json(orient="records")), "efficiency": eff, "speed": speed,
+        {**meta, **({"target_reading": target_reading(meta)} if eff else {}),  # a ratio to read: scratch ran
+         "cells": json.loads(cells.to_json(orient="records")), "efficiency": eff, "speed": speed,
          "at_target": {v: {"tasks": t, "of": n} for v, (t, n) in met.items()}}, indent=1) + "\n")
     cols = min(4, len(meta["tasks"]))  # four panels a row
     rows = -(-len(meta["tasks"]) // cols)
@@ -318,7 +319,8 @@ def main() -> None:
 
         saved = json.loads((args.out / "summary.json").read_text())
         # summaries written before the target's fields were recorded all ran on the first four tasks
-        meta = {k: v for k, v in saved.items() if k not in ("cells", "efficiency", "at_target", "speed")}
+        derived = ("cells", "efficiency", "at_target", "speed", "target_reading")
+        meta = {k: v for k, v in saved.items() if k not in derived}
         meta.setdefault("target_p", TARGET_P)
         meta.setdefault("target_tasks", list(transfer.HELD_OUT))
         report(pd.read_csv(args.out / "curves.csv"), saved["speed"], meta, args.out)

@@ -94,7 +94,6 @@ def test_a_run_without_scratch_or_belief_reads_no_ratio_and_says_every_part_trai
     assert saved["efficiency"] == [] and saved["at_target"] == {}
 
 
-
 @pytest.mark.parametrize(("tasks", "p", "reading", "says"), [
     (["coffee-button-v3"], 0.5, "target", "the target asks for at least three"),
     (["door-close-v3"], 0.5, "other_tasks", "the target counts on the first four, not on these"),

@@ -471,12 +471,9 @@ def transfer_online(results: Path, folder: str = "transfer_online") -> str:
         ratios.append(f"- {e['task']}: bar {e['bar']:.0f}% (scratch's best {e['scratch_plateau']:.0f}%); "
                       + "; ".join(texts))
     if "at_target" in meta:
-        if meta["p"] != meta["target_p"]:
-            asks = f"no target at p = {meta['p']}"
-        elif set(meta["tasks"]) <= set(meta["target_tasks"]):
-            asks = "the target asks for three tasks"
-        else:
-            asks = "the target counts on the first four held-out tasks, not on these"
+        asks = {"target": "the target asks for three tasks", "no_target": f"no target at p = {meta['p']}",
+                "other_tasks": "the target counts on the first four held-out tasks, not on these"}[
+            meta["target_reading"]]  # scripts/transfer_online.py's target_reading
         ratios.append(f"- at >= 2x ({asks}): " + "; ".join(
             f"{ONLINE_LABELS[v]} {len(a['tasks'])} of {a['of']}" + (f" ({', '.join(a['tasks'])})" if a["tasks"] else "")
             for v, a in meta["at_target"].items()))
